@@ -1,0 +1,30 @@
+"""softmaps: soft maps between surfaces (Solomon, Nguyen, Butscher, Ben-Chen, Guibas, SGP 2012).
+
+A soft map is a probability matrix ``A`` (source patches x target patches) found by a convex
+program that trades descriptor agreement against continuity measured by a generalised Earth
+Mover's Distance. Quick start::
+
+    import softmaps
+    src, tgt = softmaps.example_pair()
+    m = softmaps.soft_map(src, tgt, n_patches=20)
+    print(m.summary())
+"""
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from .errors import (MapFileError, MeshError, OutputError, ParameterError, SoftmapsError,
+                     SolverError)
+from .examples import example_pair, example_shape
+from .mesh import Mesh, load_mesh, make_mesh
+from .patches import Patches, compute_patches
+from .preprocess import Shape, descriptor_distances, preprocess
+from .program import Program
+from .softmap import SoftMap, build_program, soft_map
+
+__all__ = [
+    "__version__", "SoftmapsError", "MeshError", "ParameterError", "SolverError",
+    "MapFileError", "OutputError", "Mesh", "load_mesh", "make_mesh", "example_pair",
+    "example_shape", "Patches", "compute_patches", "Shape", "preprocess",
+    "descriptor_distances", "Program", "SoftMap", "build_program", "soft_map",
+]

@@ -1,0 +1,133 @@
+"""Point descriptors (wave and heat kernel signatures) and patch descriptor distances Phi."""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import ParameterError
+from .spectral import Spectrum
+
+
+def _positive_spectrum(spec: Spectrum) -> tuple[np.ndarray, np.ndarray]:
+    # The constant eigenvector carries no shape information and log(0) is undefined.
+    keep = spec.evals > 1e-8 * max(float(spec.evals[-1]), 1e-300)
+    if keep.sum() < 2:
+        raise ParameterError("need at least two non-zero eigenvalues for a kernel signature")
+    return spec.evals[keep], spec.evecs[:, keep]
+
+
+def wks(spec: Spectrum, n_energies: int = 100, variance: float = 6.0) -> np.ndarray:
+    """Wave kernel signature (Aubry, Schlickewei, Cremers 2011).
+
+    ``WKS(x, e) = sum_k phi_k(x)^2 exp(-(e - log lambda_k)^2 / (2 sigma^2)) / C_e`` with the
+    log-energies ``e`` evenly spaced on ``[log lambda_1, log lambda_max / 1.02]`` (the original
+    sampling), ``sigma = variance * (e_2 - e_1)`` and ``C_e`` the sum of the Gaussian weights,
+    so that every energy band is normalised.
+
+    Parameters
+    ----------
+    spec : Spectrum
+    n_energies : int
+        Number of log-energy samples (descriptor dimension).
+    variance : float
+        Width of the energy bands in units of the sampling step (6 in the original code).
+
+    Returns
+    -------
+    (n, n_energies) float64
+    """
+    if n_energies < 2:
+        raise ParameterError(f"WKS needs at least 2 energies, got {n_energies}")
+    if variance <= 0:
+        raise ParameterError(f"WKS variance must be positive, got {variance}")
+    lam, phi = _positive_spectrum(spec)
+    log_l = np.log(lam)
+    e = np.linspace(log_l[0], log_l[-1] / 1.02, n_energies)
+    sigma = (e[1] - e[0]) * variance
+    weights = np.exp(-((e[None, :] - log_l[:, None]) ** 2) / (2.0 * sigma**2))  # (k, E)
+    return (phi**2 @ weights) / weights.sum(axis=0)
+
+
+def hks(spec: Spectrum, n_times: int = 100) -> np.ndarray:
+    """Scaled heat kernel signature (Sun, Ovsjanikov, Guibas 2009).
+
+    ``HKS(x, t) = sum_k exp(-lambda_k t) phi_k(x)^2 / sum_k exp(-lambda_k t)`` at ``n_times``
+    times log-spaced on ``[4 ln 10 / lambda_max, 4 ln 10 / lambda_1]``.
+
+    Returns
+    -------
+    (n, n_times) float64
+    """
+    if n_times < 2:
+        raise ParameterError(f"HKS needs at least 2 times, got {n_times}")
+    lam, phi = _positive_spectrum(spec)
+    t = np.geomspace(4 * np.log(10) / lam[-1], 4 * np.log(10) / lam[0], n_times)
+    weights = np.exp(-lam[:, None] * t[None, :])
+    return (phi**2 @ weights) / weights.sum(axis=0)
+
+
+def patch_distance_matrix(
+    desc1: np.ndarray,
+    labels1: np.ndarray,
+    desc2: np.ndarray,
+    labels2: np.ndarray,
+    *,
+    chunk: int = 8,
+) -> np.ndarray:
+    """Mean L1 descriptor difference between every pair of patches, exactly.
+
+    ``Phi[i, j] = 1 / (|U_i| |V_j|) sum_{x in U_i} sum_{y in V_j} || d1(x) - d2(y) ||_1``
+
+    For each descriptor dimension the sum of absolute differences is an integral of the
+    cumulative counts: with ``t`` the merged sorted values and ``C_i(t)`` (``D_j(t)``) the number
+    of vertices of ``U_i`` (``V_j``) with value ``<= t``,
+    ``sum |a - b| = int C_i (|V_j| - D_j) + D_j (|U_i| - C_i) dt``, whose cross term is one
+    matrix product ``C W D^T`` per dimension. The cost is ``O(K N1 N2 (n1 + n2))`` flops with no
+    sampling; ``chunk`` dimensions are batched into one product to bound memory.
+
+    Parameters
+    ----------
+    desc1 : (n1, K) float
+    labels1 : (n1,) int in ``[0, N1)``
+    desc2 : (n2, K) float
+    labels2 : (n2,) int in ``[0, N2)``
+
+    Returns
+    -------
+    (N1, N2) float64
+    """
+    desc1 = np.asarray(desc1, dtype=np.float64)
+    desc2 = np.asarray(desc2, dtype=np.float64)
+    if desc1.ndim != 2 or desc2.ndim != 2 or desc1.shape[1] != desc2.shape[1]:
+        raise ParameterError(
+            f"descriptor arrays must be (n, K) with the same K, got {desc1.shape} and {desc2.shape}"
+        )
+    n1, K = desc1.shape
+    n2 = desc2.shape[0]
+    N1 = int(labels1.max()) + 1
+    N2 = int(labels2.max()) + 1
+    size1 = np.bincount(labels1, minlength=N1).astype(np.float64)
+    size2 = np.bincount(labels2, minlength=N2).astype(np.float64)
+
+    lab = np.concatenate([labels1, labels2 + N1])
+    total = np.zeros((N1, N2))
+    for k0 in range(0, K, chunk):
+        ks = range(k0, min(K, k0 + chunk))
+        Cs, Ds, Ws = [], [], []
+        for k in ks:
+            vals = np.concatenate([desc1[:, k], desc2[:, k]])
+            order = np.argsort(vals, kind="stable")
+            w = np.diff(vals[order])  # (n1 + n2 - 1,) widths between consecutive values
+            onehot = np.zeros((N1 + N2, n1 + n2))
+            onehot[lab[order], np.arange(n1 + n2)] = 1.0
+            cum = np.cumsum(onehot, axis=1)[:, :-1]  # counts <= t on each interval
+            Cs.append(cum[:N1])
+            Ds.append(cum[N1:])
+            Ws.append(w)
+        C = np.concatenate(Cs, axis=1)
+        D = np.concatenate(Ds, axis=1)
+        W = np.concatenate(Ws)
+        CW = C * W
+        total += (CW.sum(axis=1)[:, None] * size2[None, :]
+                  + size1[:, None] * (D * W).sum(axis=1)[None, :]
+                  - 2.0 * (CW @ D.T))
+    return total / (size1[:, None] * size2[None, :])

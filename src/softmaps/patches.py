@@ -1,0 +1,211 @@
+"""Geodesic farthest-point sampling, Voronoi patches and the patch adjacency graph (paper §3.2).
+
+Geodesic distances come from the heat method of potpourri3d (Crane, Weischedel, Wardetzky
+2013), whose solver factorises its two linear systems once per mesh; each further source costs
+two back-substitutions.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from .errors import ParameterError
+from .mesh import Mesh, mesh_edges
+
+
+@dataclass(frozen=True, eq=False)
+class Patches:
+    """A decomposition of a mesh into geodesic Voronoi cells.
+
+    Attributes
+    ----------
+    labels : (n,) int64
+        Patch of each vertex.
+    centers : (N,) int64
+        Vertex id of each farthest-point sample (``labels[centers[i]] == i``).
+    areas : (N,) float64
+        Patch areas (sum of the vertex areas of the cell); they sum to the mesh area.
+    edges : (E, 2) int64
+        Adjacent patch pairs ``(i, k)``, ``i < k``: some mesh edge joins the two cells.
+    lengths : (E,) float64
+        Geodesic distance between the two centres of each patch edge.
+    """
+
+    labels: np.ndarray
+    centers: np.ndarray
+    areas: np.ndarray
+    edges: np.ndarray
+    lengths: np.ndarray
+
+    @property
+    def n_patches(self) -> int:
+        return int(len(self.centers))
+
+    @property
+    def n_edges(self) -> int:
+        return int(len(self.edges))
+
+
+def is_edge_manifold(F: np.ndarray) -> bool:
+    """True when every edge has one or two incident triangles."""
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    n = int(F.max()) + 1
+    _, counts = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)
+    return bool(counts.max() <= 2)
+
+
+class GeodesicSolver:
+    """Heat-method geodesic distances on one mesh, factorised once.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    t_coef : float
+        Heat-method time step factor (potpourri3d's default 1).
+    """
+
+    def __init__(self, mesh: Mesh, t_coef: float = 1.0) -> None:
+        import potpourri3d as pp3d
+
+        self.mesh = mesh
+        # The intrinsic-Delaunay ("robust") variant is needed only on non-manifold input and
+        # costs about 1.5x per solve.
+        self.robust = not is_edge_manifold(mesh.F)
+        self._solver = pp3d.MeshHeatMethodDistanceSolver(
+            mesh.V, mesh.F, t_coef=t_coef, use_robust=self.robust
+        )
+
+    def distance(self, source: int) -> np.ndarray:
+        """Geodesic distance from vertex ``source`` to every vertex, ``(n,)``."""
+        d = np.asarray(self._solver.compute_distance(int(source)), dtype=np.float64)
+        return np.maximum(d, 0.0)
+
+
+def farthest_point_sampling(
+    solver: GeodesicSolver, n: int, *, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Geodesic farthest-point samples.
+
+    The first sample is the vertex farthest from a seeded random vertex; each further sample is
+    the vertex farthest from all samples so far.
+
+    Returns
+    -------
+    centers : (n,) int64
+    dists : (n, n_vertices) float64
+        Geodesic distance from each centre to every vertex.
+    """
+    nv = solver.mesh.n_vertices
+    if not isinstance(n, (int, np.integer)) or n < 2:
+        raise ParameterError(f"number of patches must be an integer >= 2, got {n!r}")
+    if n > nv:
+        raise ParameterError(f"number of patches ({n}) exceeds the vertex count ({nv})")
+    rng = np.random.default_rng(seed)
+    start = int(rng.integers(nv))
+    first = int(np.argmax(solver.distance(start)))
+    centers = np.empty(n, dtype=np.int64)
+    dists = np.empty((n, nv))
+    centers[0] = first
+    dists[0] = solver.distance(first)
+    nearest = dists[0].copy()
+    for k in range(1, n):
+        nearest[centers[:k]] = -1.0  # never pick a centre twice, even with inexact distances
+        c = int(np.argmax(nearest))
+        centers[k] = c
+        dists[k] = solver.distance(c)
+        np.minimum(nearest, dists[k], out=nearest)
+    return centers, dists
+
+
+def _vertex_adjacency(n: int, edges: np.ndarray) -> sp.csr_matrix:
+    w = np.ones(len(edges))
+    A = sp.coo_matrix((w, (edges[:, 0], edges[:, 1])), shape=(n, n))
+    return (A + A.T).tocsr()
+
+
+def voronoi_labels(
+    dists: np.ndarray, centers: np.ndarray, edges: np.ndarray
+) -> np.ndarray:
+    """Geodesic Voronoi cells, each made connected.
+
+    Vertices go to their nearest centre. Heat-method distances are approximate, so a cell can
+    have stray pieces cut off from its centre; those vertices are handed to an adjacent cell
+    (the neighbour whose centre is nearest), which keeps the partition a set of connected cells.
+    """
+    n_centers, nv = dists.shape
+    labels = np.argmin(dists, axis=0)
+    labels[centers] = np.arange(n_centers)
+    for _ in range(nv):
+        same = labels[edges[:, 0]] == labels[edges[:, 1]]
+        _, comp = connected_components(_vertex_adjacency(nv, edges[same]), directed=False)
+        orphan = comp != comp[centers][labels]
+        if not orphan.any():
+            return labels
+        # Move the orphans that touch a non-orphan vertex; the rest follow in later rounds.
+        e = edges[orphan[edges[:, 0]] != orphan[edges[:, 1]]]
+        src = np.where(orphan[e[:, 0]], e[:, 0], e[:, 1])
+        dst = np.where(orphan[e[:, 0]], e[:, 1], e[:, 0])
+        cand = labels[dst]
+        cost = dists[cand, src]
+        order = np.lexsort((cost, src))
+        src, cand = src[order], cand[order]
+        first = np.ones(len(src), dtype=bool)
+        first[1:] = src[1:] != src[:-1]
+        labels[src[first]] = cand[first]
+    raise RuntimeError("Voronoi repair did not converge")  # unreachable: each round shrinks orphans
+
+
+def patch_graph(
+    labels: np.ndarray, edges: np.ndarray, center_dists: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Adjacent patch pairs and the geodesic distance between their centres.
+
+    Parameters
+    ----------
+    labels : (n,) int
+    edges : (k, 2) int
+        Mesh edges.
+    center_dists : (N, N) float
+        Geodesic distance between centres (symmetrised).
+    """
+    pe = np.sort(labels[edges], axis=1)
+    pe = pe[pe[:, 0] != pe[:, 1]]
+    n = len(center_dists)
+    key = np.unique(pe[:, 0] * n + pe[:, 1])
+    pe = np.stack([key // n, key % n], axis=1)
+    return pe.astype(np.int64), center_dists[pe[:, 0], pe[:, 1]]
+
+
+def patches_from_samples(mesh: Mesh, centers: np.ndarray, dists: np.ndarray) -> Patches:
+    """Voronoi cells and patch graph for given centres and their ``(N, n)`` distance fields."""
+    edges = mesh_edges(mesh.F)
+    labels = voronoi_labels(dists, centers, edges)
+    cd = dists[:, centers]
+    cd = 0.5 * (cd + cd.T)
+    pedges, lengths = patch_graph(labels, edges, cd)
+    areas = np.bincount(labels, weights=mesh.vertex_areas(), minlength=len(centers))
+    return Patches(labels=labels, centers=np.asarray(centers, dtype=np.int64), areas=areas,
+                   edges=pedges, lengths=lengths)
+
+
+def compute_patches(
+    mesh: Mesh, n_patches: int, *, seed: int = 0, solver: GeodesicSolver | None = None
+) -> Patches:
+    """Farthest-point samples, Voronoi cells and patch graph of a mesh.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    n_patches : int
+        Number of patches ``N``, ``2 <= N <= n_vertices``.
+    seed : int
+        Seed of the first sample.
+    solver : GeodesicSolver, optional
+        Reuse a factorised solver.
+    """
+    solver = solver or GeodesicSolver(mesh)
+    centers, dists = farthest_point_sampling(solver, n_patches, seed=seed)
+    return patches_from_samples(mesh, centers, dists)

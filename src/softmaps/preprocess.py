@@ -1,0 +1,120 @@
+"""One call from a mesh to everything the soft-map program needs about it."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .descriptors import hks, patch_distance_matrix, wks
+from .errors import ParameterError
+from .mesh import Mesh, MeshLike, as_mesh
+from .patches import GeodesicSolver, Patches, farthest_point_sampling, patches_from_samples
+from .spectral import Spectrum, spectrum
+
+DESCRIPTORS = ("wks", "hks")
+
+
+@dataclass(frozen=True, eq=False)
+class Shape:
+    """A preprocessed surface.
+
+    Attributes
+    ----------
+    mesh : Mesh
+        Unit-area mesh.
+    spectrum : Spectrum
+        Low Laplace-Beltrami eigenpairs.
+    descriptor : (n, K) float64
+        Per-vertex descriptor (WKS or HKS).
+    patches : Patches
+        Farthest-point Voronoi patches and their adjacency graph.
+    center_distances : (N, n) float64
+        Geodesic distance from every patch centre to every vertex.
+    params : dict
+        Parameters used.
+    timings : dict
+        Seconds per step.
+    """
+
+    mesh: Mesh
+    spectrum: Spectrum
+    descriptor: np.ndarray
+    patches: Patches
+    center_distances: np.ndarray
+    params: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+
+def _check_int(name: str, value, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ParameterError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def preprocess(
+    mesh: MeshLike,
+    n_patches: int = 80,
+    *,
+    n_eigs: int = 100,
+    descriptor: str = "wks",
+    n_descriptor: int = 100,
+    wks_variance: float = 6.0,
+    seed: int = 0,
+    keep_largest: bool = False,
+) -> Shape:
+    """Spectrum, descriptors, patches and patch graph of one surface.
+
+    Parameters
+    ----------
+    mesh : Mesh, path, or (V, F)
+    n_patches : int
+        Number of farthest-point patches ``N``.
+    n_eigs : int
+        Number of Laplace-Beltrami eigenpairs (paper: WKS from the low spectrum; default 100).
+    descriptor : {"wks", "hks"}
+    n_descriptor : int
+        Number of energies (WKS) or times (HKS).
+    wks_variance : float
+        WKS band width in sampling steps.
+    seed : int
+        Seed of the farthest-point sampling.
+    keep_largest : bool
+        Keep the largest connected component of a multi-component mesh.
+    """
+    if descriptor not in DESCRIPTORS:
+        raise ParameterError(f"unknown descriptor {descriptor!r}; choose from {DESCRIPTORS}")
+    n_patches = _check_int("number of patches", n_patches, 2)
+    n_eigs = _check_int("number of eigenpairs", n_eigs, 3)
+    n_descriptor = _check_int("descriptor size", n_descriptor, 2)
+    mesh = as_mesh(mesh, keep_largest=keep_largest)
+    if n_patches > mesh.n_vertices:
+        raise ParameterError(
+            f"number of patches ({n_patches}) exceeds the vertex count of {mesh.name} "
+            f"({mesh.n_vertices})"
+        )
+    timings = {}
+    t = time.perf_counter()
+    spec = spectrum(mesh.V, mesh.F, n_eigs)
+    timings["spectrum"] = time.perf_counter() - t
+    t = time.perf_counter()
+    if descriptor == "wks":
+        desc = wks(spec, n_descriptor, wks_variance)
+    else:
+        desc = hks(spec, n_descriptor)
+    timings["descriptor"] = time.perf_counter() - t
+    t = time.perf_counter()
+    solver = GeodesicSolver(mesh)
+    centers, dists = farthest_point_sampling(solver, n_patches, seed=seed)
+    patches = patches_from_samples(mesh, centers, dists)
+    timings["patches"] = time.perf_counter() - t
+    params = dict(n_patches=n_patches, n_eigs=n_eigs, descriptor=descriptor,
+                  n_descriptor=n_descriptor, wks_variance=wks_variance, seed=seed)
+    return Shape(mesh=mesh, spectrum=spec, descriptor=desc, patches=patches,
+                 center_distances=dists, params=params, timings=timings)
+
+
+def descriptor_distances(source: Shape, target: Shape) -> np.ndarray:
+    """``Phi`` ``(N1, N2)``: mean L1 descriptor difference between source and target patches."""
+    return patch_distance_matrix(source.descriptor, source.patches.labels,
+                                 target.descriptor, target.patches.labels)

@@ -1,0 +1,220 @@
+"""The soft-map convex program (paper §4, Appendix A) as data, and its sparse LP/QP form.
+
+Notation of ``DESIGN.md``: ``D1`` ``(E1, N1)`` signed incidence of the source patch graph,
+``B2 = D2^T`` ``(N2, E2)`` node-by-edge incidence of the target graph, ``l1, l2`` edge lengths,
+``d1, d2`` garbage costs. Continuity of all source edges at once (rows of A, measured on the
+target graph) and of all target edges (columns, on the source graph)::
+
+    D1 A   = X1 B2^T + H1        sum_e' l2 |X1[e, :]| + d2 sum |H1[e, :]| <= budget
+    D2 A^T = X2 B1^T + H2        sum_e  l1 |X2[e, :]| + d1 sum |H2[e, :]| <= budget
+
+Automatic lambda (Appendix A): ``min <Phi - mean Phi, A> + beta_auto ||A||^2`` with budget 1 and
+``A >= 0`` (no sum constraint); the soft map is ``A / sum A`` and, for ``beta = 0``,
+``lambda* = -optimum``. Fixed lambda (4): ``min <Phi, A> + lambda y + beta_fixed ||A||^2`` with
+``sum A = 1``, ``A >= 0`` and budget ``y``.
+
+The sharpness weight is given relative to the data so that one default serves every pair:
+``beta_fixed = beta * std(Phi) * N1 * N2``, which makes the term ``beta * std(Phi)`` times the
+sharpness relative to the uniform map (``N1 N2 ||A||^2``); the automatic form, whose ``A`` has
+sum ``1 / E_cont`` instead of 1, uses ``beta_auto = beta_fixed * e_ref`` with ``e_ref`` the mean
+of ``mean(l1) / N1`` and ``mean(l2) / N2``, the order of ``E_cont`` of a continuous map.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .errors import ParameterError
+from .gemd import DEFAULT_GARBAGE_FACTOR, garbage_cost, incidence
+
+DEFAULT_BETA = 1e-3
+
+
+@dataclass(frozen=True, eq=False)
+class Graph:
+    """A patch graph: ``n`` nodes, ``edges`` ``(E, 2)``, positive ``lengths`` ``(E,)``, garbage cost."""
+
+    n: int
+    edges: np.ndarray
+    lengths: np.ndarray
+    garbage: float
+
+    @property
+    def n_edges(self) -> int:
+        return int(len(self.edges))
+
+    def as_tuple(self) -> tuple[np.ndarray, np.ndarray, float]:
+        return self.edges, self.lengths, self.garbage
+
+
+def make_graph(n: int, edges, lengths, garbage_factor: float = DEFAULT_GARBAGE_FACTOR) -> Graph:
+    """Check a patch graph and attach its garbage cost ``factor * max(lengths)``."""
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    lengths = np.asarray(lengths, dtype=np.float64)
+    if len(edges) == 0:
+        raise ParameterError("patch graph has no edges")
+    if len(lengths) != len(edges) or not np.all(np.isfinite(lengths)) or (lengths <= 0).any():
+        raise ParameterError("patch graph edge lengths must be finite and positive, one per edge")
+    if edges.min() < 0 or edges.max() >= n:
+        raise ParameterError("patch graph edge refers to a node out of range")
+    return Graph(int(n), edges, lengths, garbage_cost(lengths, garbage_factor))
+
+
+@dataclass(frozen=True, eq=False)
+class Program:
+    """One instance of the soft-map program.
+
+    Attributes
+    ----------
+    phi : (N1, N2) float64
+        Descriptor distances, source patches by target patches.
+    source, target : Graph
+        Patch graphs of the two surfaces.
+    beta : float
+        Relative sharpness weight (see the module notes), ``>= 0``.
+    """
+
+    phi: np.ndarray
+    source: Graph
+    target: Graph
+    beta: float = DEFAULT_BETA
+
+    def __post_init__(self) -> None:
+        phi = np.asarray(self.phi, dtype=np.float64)
+        if phi.shape != (self.source.n, self.target.n):
+            raise ParameterError(
+                f"Phi has shape {phi.shape}, expected ({self.source.n}, {self.target.n})"
+            )
+        if not np.all(np.isfinite(phi)):
+            raise ParameterError("Phi has NaN or infinite entries")
+        if not np.isfinite(self.beta) or self.beta < 0:
+            raise ParameterError(f"beta must be >= 0, got {self.beta}")
+        object.__setattr__(self, "phi", phi)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.phi.shape
+
+    @property
+    def beta_fixed(self) -> float:
+        """Coefficient of ``||A||_F^2`` in the fixed-lambda program."""
+        N1, N2 = self.shape
+        return float(self.beta * np.std(self.phi) * N1 * N2)
+
+    @property
+    def beta_auto(self) -> float:
+        """Coefficient of ``||A||_F^2`` in the automatic-lambda program."""
+        e_ref = 0.5 * (self.source.lengths.mean() / self.source.n
+                       + self.target.lengths.mean() / self.target.n)
+        return self.beta_fixed * float(e_ref)
+
+    def energies(self, P: np.ndarray) -> dict:
+        """``E_phi``, ``E_cont`` (exact GEMD, max over both graphs' edges) and ``E_s`` of a map."""
+        from .gemd import continuity_energies
+
+        rows, cols = continuity_energies(P, self.source.as_tuple(), self.target.as_tuple())
+        return dict(E_phi=float((self.phi * P).sum()),
+                    E_cont=float(max(rows.max(), cols.max())),
+                    E_s=float((P**2).sum()),
+                    row_gemd=rows, col_gemd=cols)
+
+
+@dataclass(frozen=True, eq=False)
+class LinearForm:
+    """``min c^T v + 1/2 v^T diag(q) v`` s.t. ``row_lower <= M v <= row_upper``, ``col bounds``.
+
+    ``a`` is the slice of ``v`` holding ``A`` in row-major order; ``y`` the index of the budget
+    variable (fixed lambda) or None.
+    """
+
+    c: np.ndarray
+    q: np.ndarray
+    M: sp.csc_matrix
+    row_lower: np.ndarray
+    row_upper: np.ndarray
+    col_lower: np.ndarray
+    col_upper: np.ndarray
+    a: slice
+    y: int | None
+
+
+def _transpose_permutation(N1: int, N2: int) -> sp.csr_matrix:
+    """``P`` with ``P @ vec(A) = vec(A^T)`` for row-major vectorisation of ``A`` ``(N1, N2)``."""
+    idx = np.arange(N1 * N2).reshape(N1, N2).T.ravel()
+    return sp.csr_matrix((np.ones(N1 * N2), (np.arange(N1 * N2), idx)), shape=(N1 * N2, N1 * N2))
+
+
+def linear_form(prog: Program, lam: float | None = None) -> LinearForm:
+    """The program as one sparse LP/QP; ``lam=None`` is the automatic-lambda form.
+
+    Variables, in order: ``a`` (N1 N2), ``X1+, X1-`` (E1 E2 each), ``H1+, H1-`` (E1 N2 each),
+    ``X2+, X2-`` (E2 E1 each), ``H2+, H2-`` (E2 N1 each), then ``y`` for fixed lambda; all >= 0.
+    """
+    N1, N2 = prog.shape
+    E1, E2 = prog.source.n_edges, prog.target.n_edges
+    D1 = incidence(N1, prog.source.edges)
+    D2 = incidence(N2, prog.target.edges)
+    B1, B2 = D1.T.tocsr(), D2.T.tocsr()
+    l1, l2 = prog.source.lengths, prog.target.lengths
+    d1, d2 = prog.source.garbage, prog.target.garbage
+
+    # Equalities: kron(D1, I) a - kron(I, B2) (X1+ - X1-) - (H1+ - H1-) = 0, and likewise.
+    K1a = sp.kron(D1, sp.identity(N2), format="csr")
+    K1x = sp.kron(sp.identity(E1), B2, format="csr")
+    I1h = sp.identity(E1 * N2, format="csr")
+    K2a = sp.kron(D2, sp.identity(N1), format="csr") @ _transpose_permutation(N1, N2)
+    K2x = sp.kron(sp.identity(E2), B1, format="csr")
+    I2h = sp.identity(E2 * N1, format="csr")
+    Z = lambda r, c: sp.csr_matrix((r, c))  # noqa: E731
+    nx1, nh1, nx2, nh2 = E1 * E2, E1 * N2, E2 * E1, E2 * N1
+    eq1 = sp.hstack([K1a, -K1x, K1x, -I1h, I1h, Z(E1 * N2, 2 * nx2 + 2 * nh2)])
+    eq2 = sp.hstack([K2a, Z(E2 * N1, 2 * nx1 + 2 * nh1), -K2x, K2x, -I2h, I2h])
+
+    # Budgets: one row per edge, weighted L1 norm of that edge's flow and disposal.
+    W1x = sp.kron(sp.identity(E1), l2[None, :], format="csr")
+    W1h = sp.kron(sp.identity(E1), np.full((1, N2), d2), format="csr")
+    W2x = sp.kron(sp.identity(E2), l1[None, :], format="csr")
+    W2h = sp.kron(sp.identity(E2), np.full((1, N1), d1), format="csr")
+    bud1 = sp.hstack([Z(E1, N1 * N2), W1x, W1x, W1h, W1h, Z(E1, 2 * nx2 + 2 * nh2)])
+    bud2 = sp.hstack([Z(E2, N1 * N2 + 2 * nx1 + 2 * nh1), W2x, W2x, W2h, W2h])
+
+    nvar = N1 * N2 + 2 * (nx1 + nh1 + nx2 + nh2)
+    blocks = [eq1, eq2, bud1, bud2]
+    lower = [np.zeros(E1 * N2), np.zeros(E2 * N1), np.full(E1 + E2, -np.inf)]
+    phi = prog.phi.ravel()
+    if lam is None:
+        c = np.concatenate([phi - phi.mean(), np.zeros(nvar - N1 * N2)])
+        upper = [np.zeros(E1 * N2), np.zeros(E2 * N1), np.ones(E1 + E2)]
+        qa = 2.0 * prog.beta_auto
+        y = None
+    else:
+        # Budget rows become "GEMD_e - y <= 0"; one more row fixes the total mass.
+        ycol = sp.csr_matrix(np.concatenate([np.zeros(E1 * N2 + E2 * N1), -np.ones(E1 + E2)])[:, None])
+        blocks = [sp.hstack([sp.vstack(blocks), ycol]),
+                  sp.hstack([sp.csr_matrix(np.ones((1, N1 * N2))), Z(1, nvar - N1 * N2 + 1)])]
+        y = nvar
+        nvar += 1
+        c = np.concatenate([phi, np.zeros(nvar - N1 * N2 - 1), [lam]])
+        upper = [np.zeros(E1 * N2), np.zeros(E2 * N1), np.zeros(E1 + E2), [1.0]]
+        lower.append([1.0])
+        qa = 2.0 * prog.beta_fixed
+    M = sp.vstack(blocks, format="csc")
+    q = np.zeros(nvar)
+    q[: N1 * N2] = qa
+    return LinearForm(c=c, q=q, M=M, row_lower=np.concatenate(lower),
+                      row_upper=np.concatenate(upper), col_lower=np.zeros(nvar),
+                      col_upper=np.full(nvar, np.inf), a=slice(0, N1 * N2), y=y)
+
+
+def check_lambda(lam) -> float:
+    if lam is None:
+        raise ParameterError("lambda must be a number")
+    try:
+        lam = float(lam)
+    except (TypeError, ValueError):
+        raise ParameterError(f"lambda must be a number, got {lam!r}") from None
+    if not np.isfinite(lam) or lam < 0:
+        raise ParameterError(f"lambda must be finite and >= 0, got {lam}")
+    return lam

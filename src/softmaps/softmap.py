@@ -1,0 +1,362 @@
+"""The :class:`SoftMap` result and :func:`soft_map`, the one-call pipeline.
+
+Direction: the source surface indexes rows (axis 0), the target columns. ``A[i, j]`` is the
+probability of the pair (source patch ``U_i``, target patch ``V_j``); row ``i`` normalised is the
+forward soft map of ``U_i``, column ``j`` normalised the backward soft map of ``V_j``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+import warnings
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from ._io import atomic_path, check_writable
+from ._progress import Progress, ProgressLike
+from .errors import MapFileError, ParameterError
+from .gemd import DEFAULT_GARBAGE_FACTOR
+from .mesh import MeshLike
+from .patches import Patches
+from .preprocess import Shape, descriptor_distances, preprocess
+from .program import DEFAULT_BETA, Program, check_lambda, make_graph
+from .solvers import SOLVERS, SolverResult, solve
+
+#: Patches per surface by default for each solver: the reference solvers are exact but slow
+#: (HiGHS/Clarabel need about a minute at 30-40 patches; 80 is out of their reach).
+DEFAULT_PATCHES = {"highs": 30, "clarabel": 30}
+FORMAT = "softmaps.softmap/1"
+_REQUIRED = ("A", "source_labels", "target_labels", "source_centers", "target_centers",
+             "lambda_", "source_n_vertices", "source_n_faces", "target_n_vertices",
+             "target_n_faces", "metadata")
+
+
+def _normalise_rows(A: np.ndarray) -> np.ndarray:
+    s = A.sum(axis=1, keepdims=True)
+    return np.divide(A, s, out=np.full_like(A, 1.0 / A.shape[1]), where=s > 0)
+
+
+@dataclass(frozen=True, eq=False)
+class SoftMap:
+    """A soft correspondence between two patch-decomposed surfaces.
+
+    Attributes
+    ----------
+    A : (N1, N2) float64
+        Probability matrix, ``A >= 0``, ``A.sum() == 1``; rows are source patches.
+    lambda_ : float
+        Continuity weight of the map: ``lambda*`` for the automatic program, else the given one.
+    mode : {"auto", "fixed"}
+    beta : float
+        Relative sharpness weight (see :mod:`softmaps.program`).
+    E_phi, E_cont, E_s : float
+        Descriptor energy ``<Phi, A>``, continuity (max exact GEMD over both graphs' edges)
+        and sharpness ``||A||_F^2``.
+    source_patches, target_patches : Patches
+    phi : (N1, N2) float64
+        Descriptor distances used.
+    source_n_vertices, source_n_faces, target_n_vertices, target_n_faces : int
+    solver : str
+    status : str
+        ``"optimal"`` or ``"time_limit"``.
+    gap : float or None
+        Certified relative optimality gap, where the solver gives one.
+    timings : dict
+        Seconds per step.
+    metadata : dict
+        Parameters, versions and seed (JSON-serialisable).
+    """
+
+    A: np.ndarray
+    lambda_: float
+    mode: str
+    beta: float
+    E_phi: float
+    E_cont: float
+    E_s: float
+    source_patches: Patches
+    target_patches: Patches
+    phi: np.ndarray
+    source_n_vertices: int
+    source_n_faces: int
+    target_n_vertices: int
+    target_n_faces: int
+    solver: str = "unknown"
+    status: str = "optimal"
+    gap: float | None = None
+    timings: dict = field(default_factory=dict)
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.A.shape
+
+    @property
+    def forward(self) -> np.ndarray:
+        """Row-normalised ``A`` ``(N1, N2)``: row i is the distribution over target patches of U_i."""
+        return _normalise_rows(self.A)
+
+    @property
+    def backward(self) -> np.ndarray:
+        """Column-normalised ``A``, transposed ``(N2, N1)``: row j is the distribution of V_j."""
+        return _normalise_rows(self.A.T)
+
+    @property
+    def sharpness_ratio(self) -> float:
+        """``N1 N2 ||A||^2``: sharpness relative to the uniform map (1 = uniform)."""
+        return float(self.A.size * self.E_s)
+
+    def summary(self) -> str:
+        """A few lines for people: sizes, lambda, energies, solver and times."""
+        N1, N2 = self.shape
+        t = ", ".join(f"{k} {v:.2f} s" for k, v in self.timings.items())
+        gap = "" if self.gap is None else f", gap {self.gap:.1e}"
+        lam = "lambda*" if self.mode == "auto" else "lambda"
+        return "\n".join([
+            f"patches     {N1} (source, {self.source_n_vertices} vertices) x "
+            f"{N2} (target, {self.target_n_vertices} vertices)",
+            f"{lam:<11} {self.lambda_:.6g}   beta {self.beta:g}",
+            f"energies    E_phi {self.E_phi:.6g}   E_cont {self.E_cont:.6g}   "
+            f"E_s {self.E_s:.4g} ({self.sharpness_ratio:.2f} x uniform)",
+            f"solver      {self.solver}: {self.status}{gap}",
+            f"times       {t}",
+        ])
+
+    # -- persistence -------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the map to one ``.npz`` file, atomically (temporary file, then rename).
+
+        The file holds plain arrays readable without this package: ``A``, ``source_labels``,
+        ``target_labels``, ``source_centers``, ``target_centers``, ``lambda_``, vertex and face
+        counts, patch graphs, ``phi``, energies, and ``metadata`` (a JSON string).
+        """
+        path = Path(path)
+        if path.suffix != ".npz":
+            raise ParameterError(f"soft-map files end in .npz, got {path.name}")
+        arrays = dict(A=self.A, lambda_=np.float64(self.lambda_), phi=self.phi,
+                      E_phi=np.float64(self.E_phi), E_cont=np.float64(self.E_cont),
+                      E_s=np.float64(self.E_s), beta=np.float64(self.beta),
+                      source_n_vertices=np.int64(self.source_n_vertices),
+                      source_n_faces=np.int64(self.source_n_faces),
+                      target_n_vertices=np.int64(self.target_n_vertices),
+                      target_n_faces=np.int64(self.target_n_faces))
+        for side, p in (("source", self.source_patches), ("target", self.target_patches)):
+            arrays.update({f"{side}_labels": p.labels, f"{side}_centers": p.centers,
+                           f"{side}_areas": p.areas, f"{side}_edges": p.edges,
+                           f"{side}_lengths": p.lengths})
+        meta = dict(self.metadata, format=FORMAT, mode=self.mode, solver=self.solver,
+                    status=self.status, gap=self.gap, timings=self.timings)
+        arrays["metadata"] = np.array(json.dumps(meta))
+        with atomic_path(path, suffix=".npz") as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "SoftMap":
+        """Read a map written by :meth:`save`.
+
+        Raises
+        ------
+        MapFileError
+            Missing, corrupt or foreign file, or inconsistent contents.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise MapFileError(f"soft-map file not found: {path}")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+            raise MapFileError(f"{path} is not a readable .npz file: {exc}") from None
+        missing = [k for k in _REQUIRED if k not in data]
+        if missing:
+            raise MapFileError(f"{path} is not a soft-map file (missing {', '.join(missing)})")
+        try:
+            meta = json.loads(str(data["metadata"]))
+        except (json.JSONDecodeError, TypeError):
+            raise MapFileError(f"{path}: metadata is not valid JSON") from None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise MapFileError(f"{path}: unknown soft-map format {meta.get('format')!r}")
+        A = np.asarray(data["A"], dtype=np.float64)
+        if A.ndim != 2 or not np.all(np.isfinite(A)) or (A < 0).any() or abs(A.sum() - 1) > 1e-6:
+            raise MapFileError(f"{path}: A is not a probability matrix")
+
+        def patches(side: str, N: int, n: int) -> Patches:
+            p = Patches(labels=data[f"{side}_labels"].astype(np.int64),
+                        centers=data[f"{side}_centers"].astype(np.int64),
+                        areas=data.get(f"{side}_areas", np.zeros(N)),
+                        edges=data.get(f"{side}_edges", np.zeros((0, 2), np.int64)),
+                        lengths=data.get(f"{side}_lengths", np.zeros(0)))
+            if p.labels.shape != (n,) or p.centers.shape != (N,) or (
+                    len(p.labels) and (p.labels.min() < 0 or p.labels.max() >= N)):
+                raise MapFileError(f"{path}: {side} patch labels do not match A")
+            return p
+
+        n1, n2 = int(data["source_n_vertices"]), int(data["target_n_vertices"])
+        return cls(A=A, lambda_=float(data["lambda_"]), mode=meta.get("mode", "auto"),
+                   beta=float(data.get("beta", np.nan)), E_phi=float(data.get("E_phi", np.nan)),
+                   E_cont=float(data.get("E_cont", np.nan)), E_s=float(data.get("E_s", np.nan)),
+                   source_patches=patches("source", A.shape[0], n1),
+                   target_patches=patches("target", A.shape[1], n2),
+                   phi=data.get("phi", np.full(A.shape, np.nan)),
+                   source_n_vertices=n1, source_n_faces=int(data["source_n_faces"]),
+                   target_n_vertices=n2, target_n_faces=int(data["target_n_faces"]),
+                   solver=meta.get("solver", "unknown"), status=meta.get("status", "unknown"),
+                   gap=meta.get("gap"), timings=meta.get("timings", {}), metadata=meta)
+
+
+def build_program(source: Shape, target: Shape, *, beta: float = DEFAULT_BETA,
+                  garbage_factor: float = DEFAULT_GARBAGE_FACTOR) -> Program:
+    """The soft-map program of two preprocessed shapes."""
+    g1 = make_graph(source.patches.n_patches, source.patches.edges, source.patches.lengths,
+                    garbage_factor)
+    g2 = make_graph(target.patches.n_patches, target.patches.edges, target.patches.lengths,
+                    garbage_factor)
+    return Program(descriptor_distances(source, target), g1, g2, beta)
+
+
+def map_from_solution(program: Program, result: SolverResult, lam: float | None) -> tuple:
+    """Normalised map, the lambda it stands for, and its energies.
+
+    For the automatic form, ``lambda* = -<Phi - mean Phi, A> / max GEMD(A)`` (equal to minus the
+    LP optimum when ``beta = 0``, and well defined for ``beta > 0``).
+    """
+    A = np.maximum(result.A, 0.0)
+    total = A.sum()
+    if not np.isfinite(total) or total <= 0:
+        # An all-zero sharpest solution means the uniform map is optimal (lambda* = 0).
+        P = np.full(program.shape, 1.0 / (program.shape[0] * program.shape[1]))
+        e = program.energies(P)
+        return P, 0.0 if lam is None else lam, e
+    P = A / total
+    e = program.energies(P)
+    if lam is None:
+        phit = program.phi - program.phi.mean()
+        lam = 0.0 if e["E_cont"] <= 0 else float(-(phit * P).sum() / e["E_cont"])
+    return P, lam, e
+
+
+def _versions() -> dict:
+    import scipy
+
+    return dict(softmaps=__version__, numpy=np.__version__, scipy=scipy.__version__,
+                python=platform.python_version())
+
+
+def soft_map(
+    source: MeshLike | Shape,
+    target: MeshLike | Shape,
+    n_patches: int | None = None,
+    *,
+    lam: float | None = None,
+    beta: float = DEFAULT_BETA,
+    solver: str = "highs",
+    seed: int = 0,
+    garbage_factor: float = DEFAULT_GARBAGE_FACTOR,
+    n_eigs: int = 100,
+    descriptor: str = "wks",
+    keep_largest: bool = False,
+    time_limit: float = 600.0,
+    progress: ProgressLike = False,
+    output: str | os.PathLike | None = None,
+) -> SoftMap:
+    """Compute the soft map from ``source`` to ``target`` (paper §4).
+
+    Parameters
+    ----------
+    source, target : Mesh, path, (V, F) pair, or preprocessed Shape
+        Rows of the result are source patches.
+    n_patches : int, optional
+        Patches per surface (default: what the solver handles in reasonable time, see
+        ``DEFAULT_PATCHES``). Ignored for Shapes, which carry their patches.
+    lam : float, optional
+        Continuity weight; None (default) chooses ``lambda*`` automatically (Appendix A), the
+        largest weight before the map turns uniform.
+    beta : float
+        Relative sharpness tie-breaker, ``>= 0`` (default 1e-3; see :mod:`softmaps.program`).
+    solver : str
+        ``"highs"`` (reference, exact) or ``"clarabel"``.
+    seed : int
+        Seed of the farthest-point sampling (the only randomness).
+    garbage_factor : float
+        Garbage cost as a multiple of the longest patch-graph edge, ``>= 1`` (paper: 10).
+    n_eigs, descriptor, keep_largest
+        Passed to :func:`softmaps.preprocess.preprocess`.
+    time_limit : float
+        Solver time limit in seconds.
+    progress : bool or callable
+        Report stages on stderr (True) or to a callable taking a message.
+    output : path, optional
+        Also save the result there (checked for writability before any computation).
+
+    Returns
+    -------
+    SoftMap
+    """
+    if solver not in SOLVERS:
+        raise ParameterError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
+    if lam is not None:
+        lam = check_lambda(lam)
+    if not np.isfinite(beta) or beta < 0:
+        raise ParameterError(f"beta must be >= 0, got {beta}")
+    if not np.isfinite(garbage_factor) or garbage_factor < 1:
+        raise ParameterError(f"garbage factor must be >= 1, got {garbage_factor}")
+    if output is not None:
+        output = check_writable(output)
+        if output.suffix != ".npz":
+            raise ParameterError(f"soft-map files end in .npz, got {output.name}")
+    if n_patches is None:
+        n_patches = DEFAULT_PATCHES.get(solver, 80)
+    report = Progress(progress)
+    timings: dict = {}
+    shapes = []
+    for side, obj in (("source", source), ("target", target)):
+        if isinstance(obj, Shape):
+            shapes.append(obj)
+            continue
+        report(f"preprocessing {side}: spectrum ({n_eigs} eigenpairs), {descriptor.upper()}, "
+               f"{n_patches} patches")
+        t = time.perf_counter()
+        shapes.append(preprocess(obj, n_patches, n_eigs=n_eigs, descriptor=descriptor,
+                                 seed=seed, keep_largest=keep_largest))
+        timings[f"preprocess_{side}"] = time.perf_counter() - t
+    s1, s2 = shapes
+    t = time.perf_counter()
+    program = build_program(s1, s2, beta=beta, garbage_factor=garbage_factor)
+    timings["phi"] = time.perf_counter() - t
+    N1, N2 = program.shape
+    report(f"solving the {'automatic' if lam is None else 'fixed'}-lambda program "
+           f"({N1} x {N2} patches) with {solver}")
+    result = solve(program, lam, solver=solver, time_limit=time_limit)
+    timings["solve"] = result.seconds
+    if result.status != "optimal":
+        warnings.warn(f"solver stopped with status {result.status}"
+                      + ("" if result.gap is None else f" (gap {result.gap:.2e})"), stacklevel=2)
+    t = time.perf_counter()
+    P, lam_used, e = map_from_solution(program, result, lam)
+    timings["energies"] = time.perf_counter() - t
+    meta = dict(params=dict(n_patches=[N1, N2], lam=lam, beta=beta, solver=solver, seed=seed,
+                            garbage_factor=garbage_factor, n_eigs=s1.params.get("n_eigs"),
+                            descriptor=s1.params.get("descriptor")),
+                versions=_versions(), seed=seed,
+                source=s1.mesh.name, target=s2.mesh.name,
+                solver_info={k: v for k, v in result.info.items()
+                             if isinstance(v, (int, float, str, type(None)))})
+    sm = SoftMap(A=P, lambda_=float(lam_used), mode="auto" if lam is None else "fixed",
+                 beta=float(beta), E_phi=e["E_phi"], E_cont=e["E_cont"], E_s=e["E_s"],
+                 source_patches=s1.patches, target_patches=s2.patches, phi=program.phi,
+                 source_n_vertices=s1.mesh.n_vertices, source_n_faces=s1.mesh.n_faces,
+                 target_n_vertices=s2.mesh.n_vertices, target_n_faces=s2.mesh.n_faces,
+                 solver=result.solver, status=result.status, gap=result.gap,
+                 timings=timings, metadata=meta)
+    if output is not None:
+        sm.save(output)
+        report(f"wrote {output}")
+    return sm

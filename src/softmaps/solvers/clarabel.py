@@ -1,0 +1,81 @@
+"""Interior-point solver for the QP form (beta > 0): the sparse program on Clarabel.
+
+HiGHS's QP solver is an active-set method and stalls on this program (measured: no progress
+in 358k iterations at 10 patches), so the reference backend hands QPs to Clarabel, an
+interior-point conic solver, with the same sparse matrices as the LP.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import ParameterError, SolverError
+from ..program import Program, check_lambda, linear_form
+from . import SolverResult
+
+
+def solve_clarabel(
+    program: Program,
+    lam: float | None = None,
+    *,
+    time_limit: float = 600.0,
+    tolerance: float = 1e-9,
+    verbose: bool = False,
+) -> SolverResult:
+    """Solve the automatic (``lam=None``) or fixed-lambda program with Clarabel.
+
+    Raises
+    ------
+    SolverError
+        Time limit, infeasibility or numerical failure.
+    """
+    import clarabel
+
+    if lam is not None:
+        lam = check_lambda(lam)
+    if not (time_limit > 0):
+        raise ParameterError(f"time limit must be positive, got {time_limit}")
+    t0 = time.perf_counter()
+    f = linear_form(program, lam)
+    n = f.M.shape[1]
+    M = f.M.tocsr()
+    eq = np.isfinite(f.row_lower) & (f.row_lower == f.row_upper)
+    up = ~eq & np.isfinite(f.row_upper)
+    lo = ~eq & np.isfinite(f.row_lower)
+    # Clarabel's form: A x + s = b with s in cones; here s = 0 (equalities) or s >= 0.
+    A = sp.vstack([M[eq], M[up], -M[lo], -sp.identity(n)], format="csc")
+    b = np.concatenate([f.row_upper[eq], f.row_upper[up], -f.row_lower[lo], -f.col_lower])
+    cones = [clarabel.ZeroConeT(int(eq.sum())),
+             clarabel.NonnegativeConeT(int(up.sum() + lo.sum()) + n)]
+    st = clarabel.DefaultSettings()
+    st.verbose = bool(verbose)
+    st.time_limit = float(time_limit)
+    st.tol_gap_abs = tolerance
+    st.tol_gap_rel = tolerance
+    st.tol_feas = tolerance
+    solver = clarabel.DefaultSolver(sp.diags(f.q).tocsc(), f.c, A, b, cones, st)
+    sol = solver.solve()
+    seconds = time.perf_counter() - t0
+    status = str(sol.status)
+    if "MaxTime" in status:
+        raise SolverError(
+            f"Clarabel reached its time limit ({time_limit:g} s); use fewer patches or more time"
+        )
+    if status not in ("Solved", "AlmostSolved"):
+        raise SolverError(f"Clarabel did not solve the program: {status}")
+    x = np.asarray(sol.x)
+    if not np.all(np.isfinite(x)):
+        raise SolverError("Clarabel returned non-finite values")
+    N1, N2 = program.shape
+    Amat = np.maximum(x[f.a].reshape(N1, N2), 0.0)
+    if lam is None:
+        Amat -= Amat.min()
+    else:
+        Amat /= Amat.sum()
+    return SolverResult(A=Amat, objective=float(sol.obj_val), status="optimal",
+                        gap=None, seconds=seconds, iterations=int(sol.iterations),
+                        solver="clarabel",
+                        info=dict(n_variables=n, clarabel_status=status,
+                                  y=None if f.y is None else float(x[f.y])))
