@@ -1,0 +1,65 @@
+"""Entry point of the ``softmaps`` command.
+
+Each subcommand lives in its own module of this package, exposing ``add_parser(subparsers)``
+(which sets ``func`` on its parser) and a ``run(args) -> int``. Errors of the package are printed
+on one line and exit with code 2; nothing is written on failure.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import warnings
+from typing import Sequence
+
+from .. import __version__
+from ..errors import SoftmapsError
+
+#: Subcommand modules, in the order ``--help`` lists them.
+COMMANDS = ("map", "preprocess", "example", "sweep", "view", "demo")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="softmaps",
+        description="Soft maps between surfaces (Solomon et al., SGP 2012).",
+    )
+    parser.add_argument("--version", action="version", version=f"softmaps {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            mod = importlib.import_module(f".{name}", __package__)
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.endswith(f"cli.{name}"):
+                continue  # a subcommand not built yet
+            raise
+        mod.add_parser(sub)
+    return parser
+
+
+class _UsageError(Exception):
+    pass
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code (0 success, 2 bad input or failure)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    warnings.simplefilter("default")
+    # Library warnings become one clean line each instead of file:line noise.
+    warnings.showwarning = lambda msg, cat, *a, **k: print(f"warning: {msg}", file=sys.stderr)
+    try:
+        return int(args.func(args) or 0)
+    except SoftmapsError as exc:
+        print(f"softmaps: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("softmaps: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

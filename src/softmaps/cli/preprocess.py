@@ -1,0 +1,30 @@
+"""``softmaps preprocess MESH``: validate a mesh and report its patches (a dry run)."""
+from __future__ import annotations
+
+from ._common import add_preprocess_args
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("preprocess", help="validate a mesh and report spectrum and patches",
+                       description="Load and validate MESH, compute its spectrum, descriptor "
+                                   "and patches, and print a summary.")
+    p.add_argument("mesh", help="mesh file (OFF, OBJ, PLY or STL)")
+    add_preprocess_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from ..preprocess import preprocess
+
+    s = preprocess(args.mesh, args.patches or 80, n_eigs=args.eigs, descriptor=args.descriptor,
+                   seed=args.seed, keep_largest=args.keep_largest)
+    p = s.patches
+    print(f"mesh        {s.mesh.name}: {s.mesh.n_vertices} vertices, {s.mesh.n_faces} faces "
+          f"(rescaled by {s.mesh.scale:.4g} to unit area)")
+    print(f"spectrum    {len(s.spectrum.evals)} eigenvalues up to {s.spectrum.evals[-1]:.4g}")
+    print(f"patches     {p.n_patches}, {p.n_edges} adjacencies, area {p.areas.min():.4g}.."
+          f"{p.areas.max():.4g}, edge length {p.lengths.min():.4g}..{p.lengths.max():.4g}")
+    print("times       " + ", ".join(f"{k} {v:.2f} s" for k, v in s.timings.items()))
+    return 0 if np.isfinite(s.descriptor).all() else 2
