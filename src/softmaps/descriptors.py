@@ -131,3 +131,36 @@ def patch_distance_matrix(
                   + size1[:, None] * (D * W).sum(axis=1)[None, :]
                   - 2.0 * (CW @ D.T))
     return total / (size1[:, None] * size2[None, :])
+
+
+def patch_self_distances(desc: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Mean L1 descriptor difference within each patch, ``(N,)``: the diagonal of
+    :func:`patch_distance_matrix` of a descriptor with itself.
+
+    Uses ``sum_{x, x'} |a_x - a_x'| = 2 sum_k (2k - m + 1) a_(k)`` over sorted values.
+    """
+    desc = np.asarray(desc, dtype=np.float64)
+    N = int(labels.max()) + 1
+    out = np.zeros(N)
+    order = np.argsort(labels, kind="stable")
+    bounds = np.searchsorted(labels[order], np.arange(N + 1))
+    for i in range(N):
+        a = np.sort(desc[order[bounds[i]:bounds[i + 1]]], axis=0)
+        m = len(a)
+        w = 2.0 * np.arange(m) - m + 1
+        out[i] = 2.0 * (w @ a).sum() / (m * m)
+    return out
+
+
+PHI_MODES = ("mean", "energy")
+
+
+def energy_distance_matrix(phi: np.ndarray, self1: np.ndarray, self2: np.ndarray) -> np.ndarray:
+    """``Phi_ij - (s1_i + s2_j) / 2``: the energy distance between the two patches' descriptor
+    distributions (Szekely & Rizzo), zero for identical distributions and non-negative.
+
+    The paper's mean L1 difference ``Phi`` includes each patch's own spread, so a patch can be
+    nearer (in ``Phi``) to a neighbour with less spread than to an identical copy of itself;
+    subtracting the within-patch terms removes that bias.
+    """
+    return np.maximum(phi - 0.5 * (self1[:, None] + self2[None, :]), 0.0)

@@ -55,11 +55,15 @@ def figure_sdf(points: np.ndarray, pose: str = "a") -> np.ndarray:
         raise ParameterError(f"unknown pose {pose!r}; choose from {sorted(POSES)}")
     q = POSES[pose]
     k = 0.06
+    # Evaluating at (|x|, y, z) with the right-hand limbs only makes the field exactly
+    # mirror-symmetric (smooth unions are not associative, so adding left and right limbs in
+    # sequence would not be).
+    points = np.column_stack([np.abs(points[:, 0]), points[:, 1], points[:, 2]])
     d = _capsule(points, np.array([0, 0, -0.25]), np.array([0, 0, 0.35]), 0.22)
     d = _smooth_union(d, _capsule(points, np.array([0, 0, 0.5]), np.array([0, 0, 0.7]), 0.08), k)
     d = _smooth_union(d, np.linalg.norm(points - np.array([0, 0, 0.78]), axis=1) - 0.17, k)
     d = _smooth_union(d, np.linalg.norm(points - np.array([0, 0.17, 0.78]), axis=1) - 0.05, 0.03)
-    for side in (-1.0, 1.0):
+    for side in (1.0,):
         s, e, h = _limb(np.array([side * 0.24, 0, 0.38]), side, q["arm"], q["elbow"], 0.38, 0.34, True)
         d = _smooth_union(d, _capsule(points, s, e, 0.075), k)
         d = _smooth_union(d, _capsule(points, e, h, 0.065), k)
@@ -85,8 +89,9 @@ def example_shape(pose: str = "a", resolution: float = 0.04) -> Mesh:
     if not (0.005 <= resolution <= 0.2):
         raise ParameterError(f"resolution must be in [0.005, 0.2], got {resolution}")
     half = np.array([1.5, 0.6, 1.8])
-    # Odd sample counts centred on 0 keep the grid, and so the mesh, mirror-symmetric in x.
-    counts = 2 * np.ceil(half / resolution).astype(int) + 1
+    # Even sample counts centred on 0 keep the grid, and so the mesh, mirror-symmetric in x,
+    # with no vertex on the symmetry plane (every vertex has a distinct mirror twin).
+    counts = 2 * np.ceil(half / resolution).astype(int)
     axes = [np.linspace(-h, h, c) for h, c in zip(half, counts)]
     X, Y, Z = np.meshgrid(*axes, indexing="ij")
     pts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1)

@@ -6,7 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .descriptors import hks, patch_distance_matrix, wks
+from .descriptors import (PHI_MODES, energy_distance_matrix, hks, patch_distance_matrix,
+                          patch_self_distances, wks)
 from .errors import ParameterError
 from .mesh import Mesh, MeshLike, as_mesh
 from .patches import GeodesicSolver, Patches, farthest_point_sampling, patches_from_samples
@@ -114,7 +115,20 @@ def preprocess(
                  center_distances=dists, params=params, timings=timings)
 
 
-def descriptor_distances(source: Shape, target: Shape) -> np.ndarray:
-    """``Phi`` ``(N1, N2)``: mean L1 descriptor difference between source and target patches."""
-    return patch_distance_matrix(source.descriptor, source.patches.labels,
-                                 target.descriptor, target.patches.labels)
+def descriptor_distances(source: Shape, target: Shape, mode: str = "mean") -> np.ndarray:
+    """``Phi`` ``(N1, N2)`` between source and target patches.
+
+    ``mode="mean"`` (the paper's): mean L1 descriptor difference over all vertex pairs.
+    ``mode="energy"``: that minus half of each patch's own mean difference (energy distance),
+    which is zero between identical patches (see
+    :func:`softmaps.descriptors.energy_distance_matrix`).
+    """
+    if mode not in PHI_MODES:
+        raise ParameterError(f"unknown Phi mode {mode!r}; choose from {PHI_MODES}")
+    phi = patch_distance_matrix(source.descriptor, source.patches.labels,
+                                target.descriptor, target.patches.labels)
+    if mode == "energy":
+        phi = energy_distance_matrix(
+            phi, patch_self_distances(source.descriptor, source.patches.labels),
+            patch_self_distances(target.descriptor, target.patches.labels))
+    return phi

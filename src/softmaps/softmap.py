@@ -213,13 +213,14 @@ class SoftMap:
 
 
 def build_program(source: Shape, target: Shape, *, beta: float = DEFAULT_BETA,
-                  garbage_factor: float = DEFAULT_GARBAGE_FACTOR) -> Program:
+                  garbage_factor: float = DEFAULT_GARBAGE_FACTOR,
+                  phi_mode: str = "mean") -> Program:
     """The soft-map program of two preprocessed shapes."""
     g1 = make_graph(source.patches.n_patches, source.patches.edges, source.patches.lengths,
                     garbage_factor)
     g2 = make_graph(target.patches.n_patches, target.patches.edges, target.patches.lengths,
                     garbage_factor)
-    return Program(descriptor_distances(source, target), g1, g2, beta)
+    return Program(descriptor_distances(source, target, phi_mode), g1, g2, beta)
 
 
 def map_from_solution(program: Program, result: SolverResult, lam: float | None) -> tuple:
@@ -262,6 +263,7 @@ def soft_map(
     garbage_factor: float = DEFAULT_GARBAGE_FACTOR,
     n_eigs: int = 100,
     descriptor: str = "wks",
+    phi_mode: str = "mean",
     keep_largest: bool = False,
     time_limit: float = 600.0,
     progress: ProgressLike = False,
@@ -287,6 +289,9 @@ def soft_map(
         Seed of the farthest-point sampling (the only randomness).
     garbage_factor : float
         Garbage cost as a multiple of the longest patch-graph edge, ``>= 1`` (paper: 10).
+    phi_mode : {"mean", "energy"}
+        Descriptor distance: the paper's mean L1 difference, or the energy distance (see
+        :func:`softmaps.preprocess.descriptor_distances`).
     n_eigs, descriptor, keep_largest
         Passed to :func:`softmaps.preprocess.preprocess`.
     time_limit : float
@@ -308,6 +313,10 @@ def soft_map(
         raise ParameterError(f"beta must be >= 0, got {beta}")
     if not np.isfinite(garbage_factor) or garbage_factor < 1:
         raise ParameterError(f"garbage factor must be >= 1, got {garbage_factor}")
+    from .descriptors import PHI_MODES
+
+    if phi_mode not in PHI_MODES:
+        raise ParameterError(f"unknown Phi mode {phi_mode!r}; choose from {PHI_MODES}")
     if output is not None:
         output = check_writable(output)
         if output.suffix != ".npz":
@@ -329,7 +338,7 @@ def soft_map(
         timings[f"preprocess_{side}"] = time.perf_counter() - t
     s1, s2 = shapes
     t = time.perf_counter()
-    program = build_program(s1, s2, beta=beta, garbage_factor=garbage_factor)
+    program = build_program(s1, s2, beta=beta, garbage_factor=garbage_factor, phi_mode=phi_mode)
     timings["phi"] = time.perf_counter() - t
     N1, N2 = program.shape
     report(f"solving the {'automatic' if lam is None else 'fixed'}-lambda program "
@@ -344,7 +353,7 @@ def soft_map(
     timings["energies"] = time.perf_counter() - t
     meta = dict(params=dict(n_patches=[N1, N2], lam=lam, beta=beta, solver=solver, seed=seed,
                             garbage_factor=garbage_factor, n_eigs=s1.params.get("n_eigs"),
-                            descriptor=s1.params.get("descriptor")),
+                            descriptor=s1.params.get("descriptor"), phi_mode=phi_mode),
                 versions=_versions(), seed=seed,
                 source=s1.mesh.name, target=s2.mesh.name,
                 solver_info={k: v for k, v in result.info.items()

@@ -17,6 +17,9 @@ def add_preprocess_args(p: argparse.ArgumentParser, *, patches: bool = True) -> 
     p.add_argument("--eigs", type=int, default=100, help="Laplace-Beltrami eigenpairs (100)")
     p.add_argument("--descriptor", choices=("wks", "hks"), default="wks",
                    help="point descriptor (wks)")
+    p.add_argument("--phi", dest="phi_mode", choices=("mean", "energy"), default="mean",
+                   help="descriptor distance: the paper's mean L1 difference (mean) or the "
+                        "energy distance (energy)")
     p.add_argument("--keep-largest", action="store_true",
                    help="keep the largest connected component of a multi-component mesh")
 

@@ -21,7 +21,8 @@ def run(args) -> int:
 
     m = soft_map(args.source, args.target, args.patches, lam=args.lam, beta=args.beta,
                  solver=args.solver, seed=args.seed, garbage_factor=args.garbage_factor,
-                 n_eigs=args.eigs, descriptor=args.descriptor, keep_largest=args.keep_largest,
+                 n_eigs=args.eigs, descriptor=args.descriptor, phi_mode=args.phi_mode,
+                 keep_largest=args.keep_largest,
                  time_limit=args.time_limit, progress=not args.quiet, output=args.output)
     print(m.summary())
     print(f"wrote {args.output}")

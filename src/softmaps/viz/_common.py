@@ -1,0 +1,180 @@
+"""Pieces shared by the HTML viewer and the static figures.
+
+Colours, the Figure-1 superposition rule, patch-boundary geometry, the automatic camera and the
+check that a soft-map file belongs to the meshes it is shown on.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import MapFileError, ParameterError
+
+#: Distinct colours for superposed patches (Figure 1 style); cycled beyond ten.
+PALETTE = ("#e41a1c", "#377eb8", "#4daf4a", "#984ea3", "#ff7f00",
+           "#a65628", "#f781bf", "#17becf", "#bcbd22", "#666666")
+#: Neutral surface colour where nothing is selected or the probability is zero.
+BASE = "#d9d9d9"
+#: Sequential colour scale of a single distribution (white-ish to dark red), as plotly pairs.
+DENSITY_SCALE = (
+    (0.0, "#f7f7f7"), (0.15, "#fde0c5"), (0.35, "#fba35f"),
+    (0.6, "#e8552b"), (0.85, "#b1141f"), (1.0, "#67000d"),
+)
+
+
+def hex_to_rgb(c: str) -> np.ndarray:
+    """``"#rrggbb"`` to floats in [0, 1], shape ``(3,)``."""
+    c = c.lstrip("#")
+    return np.array([int(c[k:k + 2], 16) for k in (0, 2, 4)], dtype=np.float64) / 255.0
+
+
+def palette_rgb(k: int) -> np.ndarray:
+    """The ``k``-th superposition colour, ``(3,)`` floats."""
+    return hex_to_rgb(PALETTE[k % len(PALETTE)])
+
+
+def superpose(distributions: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Per-vertex colours of several distributions drawn at once (Figure 1).
+
+    Parameters
+    ----------
+    distributions : (k, N) float
+        Row ``s`` is a distribution over the N patches of the surface shown, drawn in
+        ``palette_rgb(s)``.
+    labels : (n,) int
+        Patch of every vertex of that surface.
+
+    Returns
+    -------
+    (n, 3) float in [0, 1]
+        Each distribution is scaled to its own maximum (weight ``w_s`` in [0, 1] per patch); a
+        vertex takes the weight-averaged colour of the distributions present, blended over the
+        neutral grey by the largest weight. The JavaScript viewer uses the same rule.
+    """
+    distributions = np.atleast_2d(np.asarray(distributions, dtype=np.float64))
+    k, _ = distributions.shape
+    peak = distributions.max(axis=1, keepdims=True)
+    w = np.divide(distributions, peak, out=np.zeros_like(distributions), where=peak > 0)
+    w = w[:, labels]  # (k, n)
+    cols = np.stack([palette_rgb(s) for s in range(k)])  # (k, 3)
+    tot = w.sum(axis=0)
+    mix = np.divide(w.T @ cols, tot[:, None], out=np.zeros((len(labels), 3)),
+                    where=tot[:, None] > 0)
+    alpha = w.max(axis=0)[:, None] if k else np.zeros((len(labels), 1))
+    return hex_to_rgb(BASE)[None, :] * (1 - alpha) + mix * alpha
+
+
+def boundary_faces(F: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Boolean ``(m,)``: triangles whose corners lie in more than one patch."""
+    L = labels[F]
+    return (L[:, 0] != L[:, 1]) | (L[:, 1] != L[:, 2])
+
+
+def boundary_segments(V: np.ndarray, F: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Line segments tracing the patch boundaries across the triangles, ``(s, 2, 3)``.
+
+    In a triangle with two patches the segment joins the midpoints of its two cut edges; with
+    three patches, each cut edge's midpoint is joined to the centroid.
+    """
+    F = np.asarray(F)
+    L = labels[F]
+    mask = boundary_faces(F, labels)
+    Fb, Lb = F[mask], L[mask]
+    if not len(Fb):
+        return np.zeros((0, 2, 3))
+    P = V[Fb]  # (b, 3, 3)
+    mids = [(P[:, a] + P[:, b]) / 2 for a, b in ((0, 1), (1, 2), (2, 0))]
+    cut = np.stack([Lb[:, 0] != Lb[:, 1], Lb[:, 1] != Lb[:, 2], Lb[:, 2] != Lb[:, 0]], axis=1)
+    ncut = cut.sum(axis=1)
+    segs = []
+    two = ncut == 2
+    if two.any():
+        # Two cut edges: join their midpoints.
+        idx = np.argsort(~cut[two], axis=1, kind="stable")[:, :2]
+        M = np.stack(mids, axis=1)[two]  # (t, 3, 3)
+        r = np.arange(len(M))
+        segs.append(np.stack([M[r, idx[:, 0]], M[r, idx[:, 1]]], axis=1))
+    three = ncut == 3
+    if three.any():
+        c = P[three].mean(axis=1)
+        for m in mids:
+            segs.append(np.stack([m[three], c], axis=1))
+    return np.concatenate(segs) if segs else np.zeros((0, 2, 3))
+
+
+def view_frame(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A camera direction and up vector that suit most standing shapes.
+
+    The eye looks along the axis of least extent (the front of a standing figure whose depth
+    is smallest, from the positive side), with the axis of largest extent up.
+
+    Returns
+    -------
+    eye, up : (3,) unit vectors in the mesh's coordinates
+    """
+    ext = V.max(axis=0) - V.min(axis=0)
+    order = np.argsort(ext)
+    eye = np.zeros(3)
+    eye[order[0]] = 1.0
+    up = np.zeros(3)
+    up[order[2]] = 1.0
+    return eye, up
+
+
+def spread_patches(centers_xyz: np.ndarray, k: int) -> list[int]:
+    """``k`` patches far apart from each other (farthest-point order on the patch centres).
+
+    Starts from the centre farthest from the centroid, which is deterministic and usually a
+    limb tip, the most telling place to show a soft map.
+    """
+    n = len(centers_xyz)
+    k = max(1, min(int(k), n))
+    d0 = np.linalg.norm(centers_xyz - centers_xyz.mean(axis=0), axis=1)
+    chosen = [int(np.argmax(d0))]
+    dist = np.linalg.norm(centers_xyz - centers_xyz[chosen[0]], axis=1)
+    while len(chosen) < k:
+        nxt = int(np.argmax(dist))
+        chosen.append(nxt)
+        dist = np.minimum(dist, np.linalg.norm(centers_xyz - centers_xyz[nxt], axis=1))
+    return chosen
+
+
+def check_patches_arg(patches, n: int) -> list[int]:
+    """Validate a list of source patch ids."""
+    try:
+        out = [int(p) for p in patches]
+    except (TypeError, ValueError):
+        raise ParameterError(f"patches must be a list of integers, got {patches!r}") from None
+    bad = [p for p in out if not 0 <= p < n]
+    if bad or not out:
+        raise ParameterError(f"patch ids must be in [0, {n - 1}], got {out}")
+    return out
+
+
+def check_map_matches(sm, source, target, source_name: str = "source mesh",
+                      target_name: str = "target mesh") -> None:
+    """Raise :class:`MapFileError` unless ``sm`` was computed on these two meshes.
+
+    Compares vertex and face counts and the length of the stored per-vertex patch labels with
+    the meshes given (after the same validation that :func:`softmaps.mesh.load_mesh` applies),
+    and says when source and target look swapped.
+    """
+    def fits(nv, nf, labels, mesh):
+        return nv == mesh.n_vertices and nf == mesh.n_faces and len(labels) == mesh.n_vertices
+
+    ok_s = fits(sm.source_n_vertices, sm.source_n_faces, sm.source_patches.labels, source)
+    ok_t = fits(sm.target_n_vertices, sm.target_n_faces, sm.target_patches.labels, target)
+    if ok_s and ok_t:
+        return
+    swapped = (fits(sm.source_n_vertices, sm.source_n_faces, sm.source_patches.labels, target)
+               and fits(sm.target_n_vertices, sm.target_n_faces, sm.target_patches.labels,
+                        source))
+    if swapped:
+        raise MapFileError("the soft map does not match the meshes: source and target look "
+                           "swapped (give the source mesh first)")
+    side, name, nv, nf, mesh = (("source", source_name, sm.source_n_vertices,
+                                 sm.source_n_faces, source) if not ok_s else
+                                ("target", target_name, sm.target_n_vertices,
+                                 sm.target_n_faces, target))
+    raise MapFileError(f"the soft map does not match the {side} mesh: it was computed on "
+                       f"{nv} vertices / {nf} faces, {name} has {mesh.n_vertices} vertices / "
+                       f"{mesh.n_faces} faces")

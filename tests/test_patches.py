@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from softmaps import ParameterError, compute_patches, preprocess
+from softmaps.mesh import mesh_edges
+from softmaps.patches import GeodesicSolver, farthest_point_sampling
+
+
+@pytest.fixture(scope="module")
+def mesh(pair):
+    return pair[1]
+
+
+def test_fps_covers_the_surface(mesh):
+    solver = GeodesicSolver(mesh)
+    centers, dists = farthest_point_sampling(solver, 40, seed=0)
+    covering = dists.min(axis=0).max()
+    cd = dists[:, centers]
+    separation = (cd + np.eye(40) * 1e9).min()
+    packing = separation / 2
+    # Farthest-point property: every point is within the separation of some sample.
+    assert packing <= covering <= 2.0 * packing * 1.1
+
+
+def test_cells_partition_and_are_connected(mesh):
+    p = compute_patches(mesh, 30, seed=2)
+    assert p.labels.shape == (mesh.n_vertices,)
+    assert set(np.unique(p.labels)) == set(range(30))
+    np.testing.assert_array_equal(p.labels[p.centers], np.arange(30))
+    assert p.areas.sum() == pytest.approx(1.0)
+    e = mesh_edges(mesh.F)
+    for k in range(30):
+        inside = np.flatnonzero(p.labels == k)
+        sub = e[(p.labels[e[:, 0]] == k) & (p.labels[e[:, 1]] == k)]
+        idx = np.searchsorted(inside, sub)
+        g = sp.coo_matrix((np.ones(len(sub)), (idx[:, 0], idx[:, 1])), shape=(len(inside),) * 2)
+        assert connected_components(g, directed=False)[0] == 1, f"cell {k} is not connected"
+
+
+def test_patch_graph_connected_and_lengths_positive(mesh):
+    p = compute_patches(mesh, 30, seed=2)
+    assert (p.edges[:, 0] < p.edges[:, 1]).all()
+    g = sp.coo_matrix((np.ones(p.n_edges), (p.edges[:, 0], p.edges[:, 1])), shape=(30, 30))
+    assert connected_components(g, directed=False)[0] == 1
+    assert (p.lengths > 0).all()
+    # Adjacent centres are closer than the whole surface is wide.
+    assert p.lengths.max() < 1.0
+
+
+def test_seeded_and_deterministic(mesh):
+    a = compute_patches(mesh, 20, seed=5)
+    b = compute_patches(mesh, 20, seed=5)
+    c = compute_patches(mesh, 20, seed=6)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    np.testing.assert_array_equal(a.centers, b.centers)
+    assert not np.array_equal(a.centers, c.centers)
+
+
+def test_patch_count_checked(mesh):
+    with pytest.raises(ParameterError, match=">= 2"):
+        compute_patches(mesh, 1)
+    with pytest.raises(ParameterError, match="exceeds the vertex count"):
+        preprocess(mesh, mesh.n_vertices + 1)
