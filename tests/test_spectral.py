@@ -8,7 +8,7 @@ from conftest import icosphere
 
 def test_unit_sphere_spectrum_matches_l_l_plus_1():
     m = make_mesh(*icosphere(4))
-    spec = spectrum(m.V, m.F, 36)
+    spec = spectrum(m.V, m.F, 40)
     # Unit area: a sphere of radius r = 1/sqrt(4 pi) has eigenvalues l (l + 1) / r^2.
     scaled = spec.evals * m.area / (4 * np.pi)
     k = 0

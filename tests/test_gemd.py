@@ -1,0 +1,69 @@
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+from softmaps.gemd import GEMD, garbage_cost, incidence
+from softmaps.errors import ParameterError
+
+
+def random_graph(rng, n):
+    # A random spanning tree plus extra edges: connected, with cycles.
+    edges = {tuple(sorted((k, int(rng.integers(k))))) for k in range(1, n)}
+    while len(edges) < 2 * n:
+        i, j = rng.choice(n, 2, replace=False)
+        edges.add((min(i, j), max(i, j)))
+    edges = np.array(sorted(edges))
+    return edges, rng.uniform(0.5, 2.0, len(edges))
+
+
+def transshipment_lp(c, c2, edges, lengths, d):
+    """Independent oracle: min sum l |x| + d sum |h| s.t. B x + h = c - c2, as a dense LP."""
+    n, E = len(c), len(edges)
+    B = incidence(n, edges).T.toarray()
+    # variables x+, x-, h+, h- >= 0
+    A_eq = np.hstack([B, -B, np.eye(n), -np.eye(n)])
+    cost = np.concatenate([lengths, lengths, np.full(2 * n, d)])
+    res = linprog(cost, A_eq=A_eq, b_eq=c - c2, bounds=(0, None), method="highs")
+    assert res.status == 0
+    return res.fun
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_gemd_equals_transshipment_lp(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(5, 25))
+    edges, lengths = random_graph(rng, n)
+    d = garbage_cost(lengths, float(rng.choice([1.0, 3.0, 10.0])))
+    g = GEMD(n, edges, lengths, d)
+    for _ in range(5):
+        c = rng.random(n) * (rng.random(n) < 0.7)
+        c2 = rng.random(n) * rng.uniform(0.2, 3.0)
+        assert g(c, c2) == pytest.approx(transshipment_lp(c, c2, edges, lengths, d), abs=1e-8, rel=1e-9)
+
+
+def test_gemd_is_a_metric_on_samples():
+    rng = np.random.default_rng(11)
+    edges, lengths = random_graph(rng, 15)
+    g = GEMD(15, edges, lengths, garbage_cost(lengths))
+    X = rng.random((8, 15)) * rng.uniform(0.1, 2.0, (8, 1))
+    for a in X:
+        assert g(a, a) == pytest.approx(0.0, abs=1e-12)
+        for b in X:
+            assert g(a, b) == pytest.approx(g(b, a), abs=1e-10)
+            if not np.allclose(a, b):
+                assert g(a, b) > 0
+            for c in X:
+                assert g(a, c) <= g(a, b) + g(b, c) + 1e-10
+
+
+def test_gemd_garbage_handles_unequal_mass():
+    edges = np.array([[0, 1], [1, 2]])
+    g = GEMD(3, edges, np.array([1.0, 1.0]), 5.0)
+    # Moving one unit over one edge costs 1; disposing of one unit costs the garbage cost.
+    assert g(np.array([1.0, 0, 0]), np.array([0, 1.0, 0])) == pytest.approx(1.0)
+    assert g(np.array([1.0, 0, 0]), np.zeros(3)) == pytest.approx(5.0)
+    with pytest.raises(ParameterError):
+        g(np.array([-1.0, 0, 0]), np.zeros(3))
+    with pytest.raises(ParameterError):
+        garbage_cost(np.array([1.0]), 0.5)

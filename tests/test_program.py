@@ -1,0 +1,139 @@
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+import softmaps
+from softmaps import ParameterError, SolverError, make_mesh, soft_map
+from softmaps.descriptors import patch_distance_matrix, wks
+from softmaps.patches import GeodesicSolver, patches_from_samples
+from softmaps.program import Program, make_graph
+from softmaps.softmap import map_from_solution
+from softmaps.solvers import solve
+
+
+def _is_uniform(A, tol=1e-6):
+    return np.abs(A * A.size - 1).max() < tol
+
+
+def _check_probability(A):
+    assert (A >= 0).all()
+    assert A.sum() == pytest.approx(1.0, abs=1e-9)
+
+
+def test_auto_lambda_is_the_phase_transition(program10):
+    auto = solve(program10, None)
+    P, lam_star, e = map_from_solution(program10, auto, None)
+    _check_probability(P)
+    assert auto.A.min() == 0.0  # sharpest member of the ray of optima
+    # The LP optimum is -lambda*, lambda* read from the exact GEMD of the map.
+    assert -auto.objective == pytest.approx(lam_star, rel=1e-6)
+    below = solve(program10, 0.9 * lam_star)
+    above = solve(program10, 1.1 * lam_star)
+    _check_probability(below.A)
+    _check_probability(above.A)
+    assert not _is_uniform(below.A, 1e-2)
+    assert _is_uniform(above.A)
+
+
+def test_lambda_star_agrees_with_bisection(program10):
+    lam_star = -solve(program10, None).objective
+    lo, hi = 0.0, 2.0 * lam_star
+    assert _is_uniform(solve(program10, hi).A)
+    while hi - lo > 1e-5 * lam_star:
+        mid = 0.5 * (lo + hi)
+        if _is_uniform(solve(program10, mid).A):
+            hi = mid
+        else:
+            lo = mid
+    assert 0.5 * (lo + hi) == pytest.approx(lam_star, rel=1e-4)
+
+
+def test_beta_removes_the_offset(shapes10):
+    prog = softmaps.build_program(*shapes10, beta=1e-3)
+    res = solve(prog, None)
+    # beta > 0 picks the member of the optimal ray with the smallest norm: min(A) = 0.
+    assert res.A.min() <= 1e-6 * res.A.max()
+    P, lam, _ = map_from_solution(prog, res, None)
+    _check_probability(P)
+    lp = solve(softmaps.build_program(*shapes10, beta=0.0), None)
+    assert lam == pytest.approx(-lp.objective, rel=0.05)  # a tie-breaker, not a new problem
+
+
+def _mirror_map(V):
+    d, idx = cKDTree(V).query(V * [-1.0, 1.0, 1.0])
+    assert d.max() < 1e-6
+    assert (idx[idx] == np.arange(len(V))).all()
+    return idx
+
+
+def _symmetric_patches(mesh, n_pairs):
+    sigma = _mirror_map(mesh.V)
+    solver = GeodesicSolver(mesh)
+    centers, rows = [], []
+    nearest = solver.distance(int(np.argmax(mesh.V[:, 2])))
+    for _ in range(n_pairs):
+        cand = np.where(mesh.V[:, 0] > 0, nearest, -1.0)
+        c = int(np.argmax(cand))
+        d = solver.distance(c)
+        centers += [c, int(sigma[c])]
+        rows += [d, d[sigma]]  # distance from the mirror centre, exactly mirrored
+        nearest = np.minimum(nearest, np.minimum(d, d[sigma]))
+    centers = np.array(centers)
+    perm = np.arange(len(centers)) ^ 1  # patch 2k <-> 2k + 1
+    return patches_from_samples(mesh, centers, np.array(rows)), perm, sigma
+
+
+def test_map_to_mirror_image_is_symmetric(pair):
+    src = pair[0]
+    mirror = make_mesh(src.V * [-1.0, 1.0, 1.0], src.F[:, ::-1])
+    patches, perm, sigma = _symmetric_patches(src, 6)
+    N = len(perm)
+    assert (perm[patches.labels] == patches.labels[sigma]).mean() > 0.97
+    w1 = wks(softmaps.spectral.spectrum(src.V, src.F, 60))
+    w2 = wks(softmaps.spectral.spectrum(mirror.V, mirror.F, 60))
+    phi = patch_distance_matrix(w1, patches.labels, w2, patches.labels)
+    # Exact symmetry of the data (the triangulation itself is not mirror-symmetric).
+    phi = 0.5 * (phi + phi[perm][:, perm])
+    e = {tuple(sorted(p)) for p in patches.edges.tolist()}
+    e |= {tuple(sorted((perm[i], perm[k]))) for i, k in e}
+    edges = np.array(sorted(e))
+    cd = {tuple(p): l for p, l in zip(patches.edges.tolist(), patches.lengths)}
+    lengths = np.array([cd.get((i, k), cd.get(tuple(sorted((perm[i], perm[k]))), np.nan))
+                        for i, k in edges])
+    g = make_graph(N, edges, lengths)
+    prog = Program(phi, g, g, beta=1e-3)
+    P, _, _ = map_from_solution(prog, solve(prog, None), None)
+    _check_probability(P)
+    assert not _is_uniform(P, 1e-2)
+    np.testing.assert_allclose(P[perm][:, perm], P, atol=1e-5 * P.max())
+
+
+def test_self_map_concentrates_on_diagonal_or_twin(pair):
+    m = pair[0]
+    s = softmaps.preprocess(m, 16, seed=3)
+    sm = soft_map(s, s, beta=1e-3)
+    _check_probability(sm.A)
+    sigma = _mirror_map(m.V)
+    twin = s.patches.labels[sigma[s.patches.centers]]
+    N = 16
+    near = np.zeros((N, N), dtype=bool)
+    near[np.arange(N), np.arange(N)] = True
+    near[np.arange(N), twin] = True
+    # Mass on the diagonal and on each patch's mirror twin, against the uniform share.
+    share = sm.A[near].sum()
+    assert share > 5 * near.sum() / N**2
+    # Most rows peak on the patch itself or its twin.
+    hits = near[np.arange(N), np.argmax(sm.A, axis=1)]
+    assert hits.mean() >= 0.75
+
+
+def test_parameters_and_failures_are_reported(shapes10, program10):
+    s, t = shapes10
+    for kw, msg in [(dict(lam=-1.0), "lambda"), (dict(beta=-1e-3), "beta"),
+                    (dict(garbage_factor=0.5), "garbage"), (dict(solver="cplex"), "unknown solver")]:
+        with pytest.raises(ParameterError, match=msg):
+            soft_map(s, t, **kw)
+    with pytest.raises(SolverError, match="time limit"):
+        solve(program10, None, time_limit=1e-6)
+    with pytest.raises(ParameterError):
+        Program(np.full(program10.shape, np.nan), program10.source, program10.target)
