@@ -49,7 +49,7 @@ def test_phi_is_exact_mean_l1():
     l2 = rng.integers(0, 3, 45)
     l1[:4] = np.arange(4)
     l2[:3] = np.arange(3)
-    P = patch_distance_matrix(d1, l1, d2, l2, chunk=2)
+    P = patch_distance_matrix(d1, l1, d2, l2)
     for i in range(4):
         for j in range(3):
             a, b = d1[l1 == i], d2[l2 == j]

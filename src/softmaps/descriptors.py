@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from .errors import ParameterError
 from .spectral import Spectrum
@@ -70,19 +71,16 @@ def patch_distance_matrix(
     labels1: np.ndarray,
     desc2: np.ndarray,
     labels2: np.ndarray,
-    *,
-    chunk: int = 8,
 ) -> np.ndarray:
     """Mean L1 descriptor difference between every pair of patches, exactly.
 
     ``Phi[i, j] = 1 / (|U_i| |V_j|) sum_{x in U_i} sum_{y in V_j} || d1(x) - d2(y) ||_1``
 
-    For each descriptor dimension the sum of absolute differences is an integral of the
-    cumulative counts: with ``t`` the merged sorted values and ``C_i(t)`` (``D_j(t)``) the number
-    of vertices of ``U_i`` (``V_j``) with value ``<= t``,
-    ``sum |a - b| = int C_i (|V_j| - D_j) + D_j (|U_i| - C_i) dt``, whose cross term is one
-    matrix product ``C W D^T`` per dimension. The cost is ``O(K N1 N2 (n1 + n2))`` flops with no
-    sampling; ``chunk`` dimensions are batched into one product to bound memory.
+    No sampling: for each descriptor dimension, with ``cnt_j(a)`` the number and ``S_j(a)`` the
+    sum of the values of patch ``V_j`` that are ``<= a`` and ``T_j`` their total,
+    ``sum_{y in V_j} |a - b_y| = a (2 cnt_j(a) - |V_j|) - 2 S_j(a) + T_j``. Both counts come
+    from cumulative sums over the sorted target values, read at each source value's rank; the
+    per-vertex sums are then pooled over each source patch. Cost ``O(K n1 N2)`` plus sorting.
 
     Parameters
     ----------
@@ -101,6 +99,8 @@ def patch_distance_matrix(
         raise ParameterError(
             f"descriptor arrays must be (n, K) with the same K, got {desc1.shape} and {desc2.shape}"
         )
+    labels1 = np.asarray(labels1)
+    labels2 = np.asarray(labels2)
     n1, K = desc1.shape
     n2 = desc2.shape[0]
     N1 = int(labels1.max()) + 1
@@ -108,29 +108,31 @@ def patch_distance_matrix(
     size1 = np.bincount(labels1, minlength=N1).astype(np.float64)
     size2 = np.bincount(labels2, minlength=N2).astype(np.float64)
 
-    lab = np.concatenate([labels1, labels2 + N1])
-    total = np.zeros((N1, N2))
-    for k0 in range(0, K, chunk):
-        ks = range(k0, min(K, k0 + chunk))
-        Cs, Ds, Ws = [], [], []
-        for k in ks:
-            vals = np.concatenate([desc1[:, k], desc2[:, k]])
-            order = np.argsort(vals, kind="stable")
-            w = np.diff(vals[order])  # (n1 + n2 - 1,) widths between consecutive values
-            onehot = np.zeros((N1 + N2, n1 + n2))
-            onehot[lab[order], np.arange(n1 + n2)] = 1.0
-            cum = np.cumsum(onehot, axis=1)[:, :-1]  # counts <= t on each interval
-            Cs.append(cum[:N1])
-            Ds.append(cum[N1:])
-            Ws.append(w)
-        C = np.concatenate(Cs, axis=1)
-        D = np.concatenate(Ds, axis=1)
-        W = np.concatenate(Ws)
-        CW = C * W
-        total += (CW.sum(axis=1)[:, None] * size2[None, :]
-                  + size1[:, None] * (D * W).sum(axis=1)[None, :]
-                  - 2.0 * (CW @ D.T))
-    return total / (size1[:, None] * size2[None, :])
+    F = np.zeros((n1, N2))  # F[x, j] = sum over y in V_j of ||d1(x) - d2(y)||_1
+    rows = np.arange(1, n2 + 1)
+    Q = np.empty((n2 + 1, 2 * N2))
+    for k in range(K):
+        b = desc2[:, k]
+        order = np.argsort(b, kind="stable")
+        bs = b[order]
+        lab = labels2[order]
+        Q.fill(0.0)
+        Q[rows, lab] = 1.0
+        Q[rows, N2 + lab] = bs
+        np.cumsum(Q, axis=0, out=Q)
+        a = desc1[:, k]
+        G = Q[np.searchsorted(bs, a, side="right")]  # (n1, 2 N2): counts, sums up to a
+        cnt, S = G[:, :N2], G[:, N2:]
+        # In place on the gathered copy: F += a (2 cnt - |V|) - 2 S + T.
+        cnt *= 2.0
+        cnt -= size2
+        cnt *= a[:, None]
+        S *= -2.0
+        S += Q[-1, N2:]
+        F += cnt
+        F += S
+    pool = sp.csr_matrix((np.ones(n1), (labels1, np.arange(n1))), shape=(N1, n1))
+    return (pool @ F) / (size1[:, None] * size2[None, :])
 
 
 def patch_self_distances(desc: np.ndarray, labels: np.ndarray) -> np.ndarray:
