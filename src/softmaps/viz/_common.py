@@ -14,10 +14,11 @@ PALETTE = ("#e41a1c", "#377eb8", "#4daf4a", "#984ea3", "#ff7f00",
            "#a65628", "#f781bf", "#17becf", "#bcbd22", "#666666")
 #: Neutral surface colour where nothing is selected or the probability is zero.
 BASE = "#d9d9d9"
-#: Sequential colour scale of a single distribution (white-ish to dark red), as plotly pairs.
+#: Sequential colour scale of one distribution (light grey, yellow, red), as plotly pairs; the
+#: early yellow keeps the small probabilities of a spread map visible.
 DENSITY_SCALE = (
-    (0.0, "#f7f7f7"), (0.15, "#fde0c5"), (0.35, "#fba35f"),
-    (0.6, "#e8552b"), (0.85, "#b1141f"), (1.0, "#67000d"),
+    (0.0, "#f2f2f2"), (0.08, "#ffeda0"), (0.25, "#feb24c"),
+    (0.5, "#f03b20"), (0.75, "#bd0026"), (1.0, "#67000d"),
 )
 
 
@@ -32,7 +33,7 @@ def palette_rgb(k: int) -> np.ndarray:
     return hex_to_rgb(PALETTE[k % len(PALETTE)])
 
 
-def superpose(distributions: np.ndarray, labels: np.ndarray) -> np.ndarray:
+def superpose(distributions: np.ndarray, labels: np.ndarray, colours=None) -> np.ndarray:
     """Per-vertex colours of several distributions drawn at once (Figure 1).
 
     Parameters
@@ -42,25 +43,31 @@ def superpose(distributions: np.ndarray, labels: np.ndarray) -> np.ndarray:
         ``palette_rgb(s)``.
     labels : (n,) int
         Patch of every vertex of that surface.
+    colours : sequence of int, optional
+        Palette index of each distribution (default ``0 .. k-1``).
 
     Returns
     -------
     (n, 3) float in [0, 1]
-        Each distribution is scaled to its own maximum (weight ``w_s`` in [0, 1] per patch); a
-        vertex takes the weight-averaged colour of the distributions present, blended over the
-        neutral grey by the largest weight. The JavaScript viewer uses the same rule.
+        Each distribution is scaled to its own maximum (weight ``w_s`` in [0, 1] per patch);
+        a vertex takes the colour of the distribution with the largest weight there, blended
+        over the neutral grey by that weight. (Averaging the colours instead turns the
+        symmetric ambiguities that soft maps exist to show into an unreadable grey.) The
+        JavaScript viewer uses the same rule.
     """
     distributions = np.atleast_2d(np.asarray(distributions, dtype=np.float64))
     k, _ = distributions.shape
+    n = len(labels)
+    if k == 0:
+        return np.tile(hex_to_rgb(BASE), (n, 1))
     peak = distributions.max(axis=1, keepdims=True)
     w = np.divide(distributions, peak, out=np.zeros_like(distributions), where=peak > 0)
     w = w[:, labels]  # (k, n)
-    cols = np.stack([palette_rgb(s) for s in range(k)])  # (k, 3)
-    tot = w.sum(axis=0)
-    mix = np.divide(w.T @ cols, tot[:, None], out=np.zeros((len(labels), 3)),
-                    where=tot[:, None] > 0)
-    alpha = w.max(axis=0)[:, None] if k else np.zeros((len(labels), 1))
-    return hex_to_rgb(BASE)[None, :] * (1 - alpha) + mix * alpha
+    best = np.argmax(w, axis=0)
+    alpha = w[best, np.arange(n)][:, None]
+    idx = range(k) if colours is None else colours
+    cols = np.stack([palette_rgb(int(s)) for s in idx])  # (k, 3)
+    return hex_to_rgb(BASE)[None, :] * (1 - alpha) + cols[best] * alpha
 
 
 def boundary_faces(F: np.ndarray, labels: np.ndarray) -> np.ndarray:

@@ -67,7 +67,7 @@ def _side_payload(mesh, patches, name: str) -> dict:
         ncut = ((L[:, 0] != L[:, 1]).astype(int) + (L[:, 1] != L[:, 2]) + (L[:, 2] != L[:, 0]))
         normals = np.concatenate([n[ncut == 2]] + [n[ncut == 3]] * 3)
         diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
-        segs = segs + 0.002 * diag * normals[:, None, :]
+        segs = segs + 0.004 * diag * normals[:, None, :]
     eye, up = view_frame(V)
     areas = np.asarray(patches.areas, dtype=np.float64)
     if areas.shape != (N,) or not np.all(areas > 0):
@@ -288,14 +288,10 @@ function superposedColours(side, dists) {  // same rule as softmaps.viz._common.
   var w = dists.map(function (d) { var m = Math.max.apply(null, d);
     return d.map(function (x) { return m > 0 ? x / m : 0; }); });
   for (var v = 0; v < n; v++) {
-    var tot = 0, mx = 0, mix = [0, 0, 0];
-    for (var k = 0; k < w.length; k++) {
-      var wk = w[k][L[v]], c = PAL[k % PAL.length];
-      tot += wk; mx = Math.max(mx, wk);
-      mix[0] += wk * c[0]; mix[1] += wk * c[1]; mix[2] += wk * c[2];
-    }
-    var rgb = [0, 0, 0];
-    for (var ch = 0; ch < 3; ch++) rgb[ch] = BASE[ch] * (1 - mx) + (tot > 0 ? mix[ch] / tot : 0) * mx;
+    var best = 0, mx = 0;
+    for (var k = 0; k < w.length; k++) { if (w[k][L[v]] > mx) { mx = w[k][L[v]]; best = k; } }
+    var c = PAL[best % PAL.length], rgb = [0, 0, 0];
+    for (var ch = 0; ch < 3; ch++) rgb[ch] = BASE[ch] * (1 - mx) + c[ch] * mx;
     out[v] = rgbStr(rgb);
   }
   return out;
@@ -374,7 +370,7 @@ function render() {
       t.vertexcolor = superposedColours(shown, state.distributions);
       status.textContent = state.selectedPatches.length + " " + sel + " patch" +
         (state.selectedPatches.length > 1 ? "es" : "") + " superposed on the " + shown +
-        " (each distribution scaled to its own maximum). Click more, or on the " + shown +
+        " (each scaled to its own maximum; where they overlap, the strongest is shown). Click more, or on the " + shown +
         " to start over from there.";
       state.selectedPatches.forEach(function (p, k) {
         var sw = document.createElement("span"); sw.className = "sw";
@@ -454,7 +450,8 @@ render().then(function () {
     if (!side) return;
     var v = pt.pointNumber;
     if (typeof v !== "number" || !(v >= 0 && v < S[side].n)) v = nearestVertex(side, pt.x, pt.y, pt.z);
-    select(side, S[side].labels[v], v);
+    // Leave plotly's event handler before redrawing (a redraw inside it recurses).
+    setTimeout(function () { select(side, S[side].labels[v], v); }, 0);
   });
   gd.on("plotly_relayout", function (ev) {
     if (syncing || !document.getElementById("link").checked) return;
