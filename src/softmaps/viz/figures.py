@@ -133,7 +133,8 @@ def panel_colours(sm, source, target, patches) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plot_panel(sm, source, target, path: str | os.PathLike, *, patches=None, n_show: int = 4,
-               views=("front",), separate: bool = True, width: int = 1200, dpi: int = 100,
+               views=("front",), separate: bool = True,
+               size: tuple[int, int | None] = (1200, None), dpi: int = 100,
                title: str | None = None, boundaries: bool = True) -> Path:
     """Figure-1 style panel of soft map ``sm``: source patches and their superposed soft maps.
 
@@ -153,8 +154,8 @@ def plot_panel(sm, source, target, path: str | os.PathLike, *, patches=None, n_s
     separate : bool
         Add a row with one small copy of the target per patch (as the paper does when maps
         overlap too much to superpose), drawn from the first view.
-    width : int
-        Figure width in pixels (at ``dpi``); the height follows from the rows:
+    size : (width, height)
+        Figure size in pixels (at ``dpi``); a height of None follows from the rows:
         ``width * (0.6 * len(views) + 0.3 * separate)`` plus a header for the legend.
     boundaries : bool
         Darken the triangles along patch boundaries.
@@ -175,15 +176,19 @@ def plot_panel(sm, source, target, path: str | os.PathLike, *, patches=None, n_s
     patches = check_patches_arg(patches, N1)
     views = list(views) or ["front"]
     src, tgt = panel_colours(sm, source, target, patches)
-    width = int(width)
-    if width < 200:
-        raise ParameterError(f"width must be at least 200 pixels, got {width}")
+    try:
+        width, height = int(size[0]), (None if size[1] is None else int(size[1]))
+    except (TypeError, ValueError, IndexError):
+        raise ParameterError(f"size is (width, height) in pixels, got {size!r}") from None
+    if width < 200 or (height is not None and height < 200):
+        raise ParameterError(f"the figure must be at least 200 x 200 pixels, got {size}")
     ncol = 2 if len(patches) > 2 else len(patches)
     legend_px = 22 * int(np.ceil(len(patches) / ncol)) + 8
     title_px = 34 if title else 6
     big, small = 0.6 * width, (0.3 * width if separate else 0.0)
     head = title_px + legend_px + 26
-    height = int(round(big * len(views) + small + head))
+    if height is None:
+        height = int(round(big * len(views) + small + head))
     fig = _figure(width, height, dpi)
     top = 1 - head / height
     ratios = [big] * len(views) + ([small] if separate else [])
