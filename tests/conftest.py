@@ -44,3 +44,32 @@ def icosphere(subdivisions: int = 3):
 
     s = trimesh.creation.icosphere(subdivisions=subdivisions)
     return np.asarray(s.vertices), np.asarray(s.faces)
+
+
+from scipy.spatial import cKDTree  # noqa: E402
+
+from softmaps.patches import GeodesicSolver, patches_from_samples  # noqa: E402
+
+
+def mirror_map(V):
+    d, idx = cKDTree(V).query(V * [-1.0, 1.0, 1.0])
+    assert d.max() < 1e-6
+    assert (idx[idx] == np.arange(len(V))).all()
+    return idx
+
+
+def symmetric_patches(mesh, n_pairs):
+    sigma = mirror_map(mesh.V)
+    solver = GeodesicSolver(mesh)
+    centers, rows = [], []
+    nearest = solver.distance(int(np.argmax(mesh.V[:, 2])))
+    for _ in range(n_pairs):
+        cand = np.where(mesh.V[:, 0] > 0, nearest, -1.0)
+        c = int(np.argmax(cand))
+        d = solver.distance(c)
+        centers += [c, int(sigma[c])]
+        rows += [d, d[sigma]]  # distance from the mirror centre, exactly mirrored
+        nearest = np.minimum(nearest, np.minimum(d, d[sigma]))
+    centers = np.array(centers)
+    perm = np.arange(len(centers)) ^ 1  # patch 2k <-> 2k + 1
+    return patches_from_samples(mesh, centers, np.array(rows)), perm, sigma

@@ -5,7 +5,7 @@ from scipy.spatial import cKDTree
 import softmaps
 from softmaps import ParameterError, SolverError, make_mesh, soft_map
 from softmaps.descriptors import patch_distance_matrix, wks
-from softmaps.patches import GeodesicSolver, patches_from_samples
+from conftest import mirror_map as _mirror_map, symmetric_patches as _symmetric_patches
 from softmaps.program import Program, make_graph
 from softmaps.softmap import map_from_solution
 from softmaps.solvers import solve
@@ -57,30 +57,6 @@ def test_beta_removes_the_offset(shapes10):
     _check_probability(P)
     lp = solve(softmaps.build_program(*shapes10, beta=0.0), None)
     assert lam == pytest.approx(-lp.objective, rel=0.05)  # a tie-breaker, not a new problem
-
-
-def _mirror_map(V):
-    d, idx = cKDTree(V).query(V * [-1.0, 1.0, 1.0])
-    assert d.max() < 1e-6
-    assert (idx[idx] == np.arange(len(V))).all()
-    return idx
-
-
-def _symmetric_patches(mesh, n_pairs):
-    sigma = _mirror_map(mesh.V)
-    solver = GeodesicSolver(mesh)
-    centers, rows = [], []
-    nearest = solver.distance(int(np.argmax(mesh.V[:, 2])))
-    for _ in range(n_pairs):
-        cand = np.where(mesh.V[:, 0] > 0, nearest, -1.0)
-        c = int(np.argmax(cand))
-        d = solver.distance(c)
-        centers += [c, int(sigma[c])]
-        rows += [d, d[sigma]]  # distance from the mirror centre, exactly mirrored
-        nearest = np.minimum(nearest, np.minimum(d, d[sigma]))
-    centers = np.array(centers)
-    perm = np.arange(len(centers)) ^ 1  # patch 2k <-> 2k + 1
-    return patches_from_samples(mesh, centers, np.array(rows)), perm, sigma
 
 
 def test_map_to_mirror_image_is_symmetric(pair):

@@ -16,7 +16,8 @@ from .. import __version__
 from ..errors import SoftmapsError
 
 #: Subcommand modules, in the order ``--help`` lists them.
-COMMANDS = ("map", "preprocess", "example", "sweep", "view", "demo")
+COMMANDS = ("map", "preprocess", "example", "sweep", "evaluate", "view", "demo",
+            "collection", "collection_report")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
             if exc.name and exc.name.endswith(f"cli.{name}"):
                 continue  # a subcommand not built yet
             raise
-        mod.add_parser(sub)
+        mod.add_parser(sub)  # module collection_report registers "collection-report"
     return parser
 
 

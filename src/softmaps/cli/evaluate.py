@@ -1,0 +1,63 @@
+"""``softmaps evaluate MAP.npz --source-gt F --target-gt F``: scores against ground truth."""
+from __future__ import annotations
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("evaluate", help="score a soft map against ground-truth correspondences",
+                       description="Eq. (5) validation scores (E_av, E_max over the direct and "
+                                   "symmetric ground truth), sharpness, and, given the meshes, "
+                                   "expected geodesic error against the uniform map.")
+    p.add_argument("map", help="soft map .npz")
+    p.add_argument("--source-gt", required=True, help=".vts file of the source (1-based ids)")
+    p.add_argument("--target-gt", required=True, help=".vts file of the target, line-aligned")
+    p.add_argument("--symmetric-gt", help=".vts of the target's left-right symmetric ground truth")
+    p.add_argument("--source", help="source mesh (for geodesic measures)")
+    p.add_argument("--target", help="target mesh (for geodesic measures)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..errors import MapFileError, ParameterError
+    from ..evaluate import (expected_geodesic_error, gt_pairs, read_vts, scaled_sharpness,
+                            sharpness_ratio, to_mesh_indices, validation_scores)
+    from ..mesh import load_mesh
+    from ..softmap import SoftMap
+
+    sm = SoftMap.load(args.map)
+    n1, n2 = sm.source_n_vertices, sm.target_n_vertices
+    src = tgt = None
+    if bool(args.source) != bool(args.target):
+        raise ParameterError("give both --source and --target meshes, or neither")
+    if args.source:
+        src, tgt = load_mesh(args.source), load_mesh(args.target)
+        if (src.n_vertices, tgt.n_vertices) != (n1, n2):
+            raise MapFileError(f"{args.map} was computed on meshes of {n1} and {n2} vertices, "
+                               f"not {src.n_vertices} and {tgt.n_vertices}")
+    # Ground-truth ids refer to the files' vertices; check them against the original counts.
+    n1_file = n1 if src is None else int(src.original_index.max()) + 1
+    n2_file = n2 if tgt is None else int(tgt.original_index.max()) + 1
+    xs = read_vts(args.source_gt, n1_file)
+    direct = gt_pairs(xs, read_vts(args.target_gt, n2_file))
+    maps = [direct]
+    if args.symmetric_gt:
+        maps.append(gt_pairs(xs, read_vts(args.symmetric_gt, n2_file)))
+    if src is not None:
+        maps = [to_mesh_indices(p, src, tgt) for p in maps]
+    sl, tl = sm.source_patches.labels, sm.target_patches.labels
+    v = validation_scores(sm.A, sl, tl, maps)
+    print(f"validation (Eq. 5)  E_av {v['E_av']:.3f}   E_max {v['E_max']:.3f}   "
+          f"(uniform map: 1.000)")
+    print(f"sharpness           E_S scaled {scaled_sharpness(sm.A):.4f}   "
+          f"{sharpness_ratio(sm.A):.2f} x uniform")
+    if src is not None:
+        rep = expected_geodesic_error(sm.A, sl, tgt, sm.target_patches, maps[0])
+        print(f"expected geodesic error  {rep.error:.4f}   uniform {rep.uniform_error:.4f}   "
+              f"ratio {rep.ratio:.3f}   mass within 0.05/0.1: "
+              f"{rep.mass_within[0.05]:.3f}/{rep.mass_within[0.1]:.3f}")
+        if len(maps) > 1:
+            rs = expected_geodesic_error(sm.A, sl, tgt, sm.target_patches, maps[0],
+                                         symmetric_targets=maps[1][:, 1])
+            print(f"symmetry-aware           {rs.error:.4f}   uniform {rs.uniform_error:.4f}   "
+                  f"ratio {rs.ratio:.3f}   mass within 0.05/0.1: "
+                  f"{rs.mass_within[0.05]:.3f}/{rs.mass_within[0.1]:.3f}")
+    return 0
