@@ -1,0 +1,169 @@
+"""Table 1 of the paper on the shared data, with baselines (run by hand; not a test).
+
+For pairs of FAUST humans, TOSCA within-class pairs and the non-isometric gorilla/man/woman
+group, computes soft maps with the package defaults and reports, for each method:
+Eq. (5) E_av / E_max (direct and left-right symmetric ground truth), scaled sharpness E_S
+(permutation = 1), sharpness relative to uniform, symmetry-aware expected geodesic error and its
+ratio to the uniform map's, and the mean geodesic error of the argmax point map.
+
+Methods: this project's soft map; the uniform map; softmax(-Phi / tau) with tau chosen to match
+the soft map's sharpness; POT's entropic Gromov-Wasserstein coupling on the same patches
+(geodesic distances between patch centres, patch-area marginals); Blended Intrinsic Maps point
+maps shipped with the data (gorilla/man/woman only), converted to soft maps by counting.
+
+    python benchmarks/table1.py [--data DIR] [-n 80] [--solver fast] [--quick]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+import softmaps
+from softmaps.evaluate import (PointDistances, argmax_point_map, expected_geodesic_error,
+                               point_map_errors, pointmap_to_softmap, read_map, read_vts,
+                               scaled_sharpness, sharpness_ratio, to_mesh_indices,
+                               validation_scores)
+from softmaps.solvers import SOLVERS
+
+FAUST = [("tr_reg_000", "tr_reg_005"), ("tr_reg_010", "tr_reg_015"), ("tr_reg_000", "tr_reg_020"),
+         ("tr_reg_030", "tr_reg_045")]
+TOSCA = [("cat0", "cat1"), ("dog0", "dog1"), ("horse0", "horse5"), ("wolf0", "wolf1"),
+         ("centaur0", "centaur1")]
+NONISO = [("8_man_01", "8_woman_01"), ("8_gorilla_01", "8_man_01"), ("8_woman_02", "8_gorilla_01")]
+
+
+def softmax_matched(phi: np.ndarray, target_ratio: float) -> np.ndarray:
+    """softmax(-Phi / tau) over all entries with tau bisected to the given sharpness ratio."""
+    z = (phi - phi.min()) / (phi.std() + 1e-300)
+    lo, hi = 1e-4, 1e4
+    for _ in range(200):
+        tau = np.sqrt(lo * hi)
+        P = np.exp(-z / tau)
+        P /= P.sum()
+        if sharpness_ratio(P) > target_ratio:
+            lo = tau
+        else:
+            hi = tau
+    return P
+
+
+def entropic_gw(S, T, eps: float) -> np.ndarray:
+    import ot
+
+    C1 = S.center_distances[:, S.patches.centers]
+    C2 = T.center_distances[:, T.patches.centers]
+    C1 = 0.5 * (C1 + C1.T)
+    C2 = 0.5 * (C2 + C2.T)
+    p, q = S.patches.areas / S.patches.areas.sum(), T.patches.areas / T.patches.areas.sum()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        G = ot.gromov.entropic_gromov_wasserstein(C1, C2, p, q, "square_loss", epsilon=eps,
+                                                  max_iter=2000)
+    return G / G.sum()
+
+
+def metrics(A, S, T, pairs, sym_pairs, dist, dist_sym=None) -> dict:
+    sl = S.patches.labels
+    v = validation_scores(A, sl, T.patches.labels, [pairs, sym_pairs])
+    rep = expected_geodesic_error(A, sl, T.mesh, T.patches, pairs,
+                                  symmetric_targets=sym_pairs[:, 1], distances=dist)
+    pm = argmax_point_map(A, sl, T.patches.centers)
+    pe = point_map_errors(pm, pairs, T.mesh, symmetric_targets=sym_pairs[:, 1])
+    return dict(E_av=v["E_av"], E_max=v["E_max"], E_S=scaled_sharpness(A),
+                sharp=sharpness_ratio(A), err=rep.error, ratio=rep.ratio,
+                mass01=rep.mass_within[0.1], point_err=float(pe.mean()))
+
+
+def main() -> int:
+    here = Path(__file__).resolve().parents[1]
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=os.environ.get("SOFTMAPS_DATA", here.parent / "shared" / "data"))
+    ap.add_argument("-n", "--patches", type=int, default=None)
+    ap.add_argument("--solver", default="fast" if "fast" in SOLVERS else "highs")
+    ap.add_argument("--gw-eps", type=float, default=2e-3)
+    ap.add_argument("--quick", action="store_true", help="one pair per set")
+    ap.add_argument("--out", default=here / "benchmarks" / "results" / "table1.md")
+    args = ap.parse_args()
+    data = Path(args.data)
+    if not (data / "faust_r5k").is_dir():
+        print(f"no shared data under {data}", file=sys.stderr)
+        return 1
+    n = args.patches or softmaps.softmap.DEFAULT_PATCHES.get(args.solver, 80)
+    sets = [("FAUST humans", "faust_r5k", FAUST), ("TOSCA within class", "tosca_r5k", TOSCA),
+            ("gorilla/man/woman", "tosca_r5k", NONISO)]
+    cache: dict = {}
+
+    def shape(folder, name):
+        key = (folder, name)
+        if key not in cache:
+            cache[key] = softmaps.preprocess(data / folder / "meshes" / f"{name}.off", n)
+        return cache[key]
+
+    rows = []
+    for set_name, folder, pairs in sets:
+        for a, b in pairs[:1] if args.quick else pairs:
+            S, T = shape(folder, a), shape(folder, b)
+            gt = data / folder / "gt"
+            xs = read_vts(gt / f"{a}.vts", S.mesh.n_vertices)
+            direct = to_mesh_indices(np.stack([xs, read_vts(gt / f"{b}.vts", T.mesh.n_vertices)], 1), S.mesh, T.mesh)
+            sym = to_mesh_indices(np.stack([xs, read_vts(gt / f"{b}.sym.vts", T.mesh.n_vertices)], 1), S.mesh, T.mesh)
+            dist = PointDistances(T.mesh, T.patches, np.concatenate([direct[:, 1], sym[:, 1]]))
+            t = time.perf_counter()
+            sm = softmaps.soft_map(S, T, solver=args.solver)
+            t_map = time.perf_counter() - t
+            methods = {"soft map (this project)": sm.A,
+                       "uniform": np.full(sm.A.shape, 1.0 / sm.A.size),
+                       "softmax(-Phi), same sharpness": softmax_matched(sm.phi, sm.sharpness_ratio)}
+            try:
+                methods["entropic GW (POT)"] = entropic_gw(S, T, args.gw_eps)
+            except Exception as exc:  # report, do not hide
+                print(f"GW failed on {a}-{b}: {exc}", file=sys.stderr)
+            bim = data / folder / "reference_maps" / "BIM"
+            if (bim / f"{a}_{b}.map").exists():
+                fwd = read_map(bim / f"{a}_{b}.map", S.mesh.n_vertices, T.mesh.n_vertices)
+                bwd = read_map(bim / f"{b}_{a}.map", T.mesh.n_vertices, S.mesh.n_vertices) \
+                    if (bim / f"{b}_{a}.map").exists() else None
+                methods["BIM [KLF11], counted"] = pointmap_to_softmap(
+                    S.patches.labels, T.patches.labels, forward=fwd, backward=bwd)
+            for m, A in methods.items():
+                r = metrics(A, S, T, direct, sym, dist)
+                r.update(set=set_name, pair=f"{a} -> {b}", method=m,
+                         seconds=t_map if m.startswith("soft map") else None)
+                rows.append(r)
+                print(f"{set_name:20s} {a:>12s} -> {b:<12s} {m:32s} E_av {r['E_av']:.3f} "
+                      f"E_max {r['E_max']:.3f} E_S {r['E_S']:.3f} sharp {r['sharp']:.2f} "
+                      f"err {r['err']:.3f} ratio {r['ratio']:.3f} point {r['point_err']:.3f}",
+                      flush=True)
+
+    lines = [f"N = {n} patches, solver {args.solver}, defaults otherwise; means over pairs.", "",
+             "| set | method | pairs | E_av | E_max | E_S (perm. = 1) | sharpness / uniform | "
+             "sym. expected geodesic error | ratio to uniform | mass within 0.1 | argmax point error |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for set_name, _, _ in sets:
+        for m in dict.fromkeys(r["method"] for r in rows if r["set"] == set_name):
+            sel = [r for r in rows if r["set"] == set_name and r["method"] == m]
+            mean = {k: np.mean([r[k] for r in sel]) for k in
+                    ("E_av", "E_max", "E_S", "sharp", "err", "ratio", "mass01", "point_err")}
+            lines.append(f"| {set_name} | {m} | {len(sel)} | {mean['E_av']:.3f} | "
+                         f"{mean['E_max']:.3f} | {mean['E_S']:.3f} | {mean['sharp']:.2f} | "
+                         f"{mean['err']:.3f} | {mean['ratio']:.3f} | {mean['mass01']:.3f} | "
+                         f"{mean['point_err']:.3f} |")
+    text = "\n".join(lines)
+    print("\n" + text)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text + "\n")
+    (out.with_suffix(".json")).write_text(json.dumps(rows, indent=1))
+    print(f"\nwrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
