@@ -36,7 +36,9 @@ FAUST = [("tr_reg_000", "tr_reg_005"), ("tr_reg_010", "tr_reg_015"), ("tr_reg_00
          ("tr_reg_030", "tr_reg_045")]
 TOSCA = [("cat0", "cat1"), ("dog0", "dog1"), ("horse0", "horse5"), ("wolf0", "wolf1"),
          ("centaur0", "centaur1")]
-NONISO = [("8_man_01", "8_woman_01"), ("8_gorilla_01", "8_man_01"), ("8_woman_02", "8_gorilla_01")]
+# Pairs with a shipped BIM map (gorilla vs. humans is the non-isometric case).
+NONISO = [("8_gorilla_01", "8_man_01"), ("8_woman_01", "8_gorilla_01"), ("8_gorilla_01", "8_woman_02"),
+          ("8_woman_01", "8_woman_02")]
 
 
 def softmax_matched(phi: np.ndarray, target_ratio: float) -> np.ndarray:
