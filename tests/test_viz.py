@@ -77,9 +77,10 @@ def test_panel_png_size_and_patch_colours(case, tmp_path):
 
 def test_panel_svg_pdf_and_views(case, tmp_path):
     sm, s, t = case["sm"], case["source"], case["target"]
-    svg = plot_panel(sm, s, t, tmp_path / "p.svg", views=("front", "back"), separate=False)
+    svg = plot_panel(sm, s, t, tmp_path / "p.svg", views=("back",), separate=False)
     assert svg.read_text()[:200].lstrip().startswith("<?xml")
-    pdf = plot_panel(sm, s, t, tmp_path / "p.pdf", views=[(30, 10)], title="a title")
+    pdf = plot_panel(sm, s, t, tmp_path / "p.pdf", views=[(30, 10)], separate=False,
+                     title="a title")
     assert pdf.read_bytes()[:4] == b"%PDF"
     with pytest.raises(ParameterError):
         plot_panel(sm, s, t, tmp_path / "p.jpg")

@@ -284,16 +284,17 @@ function selectionColours(side, patches) {
   return out;
 }
 function superposedColours(side, dists) {  // same rule as softmaps.viz._common.superpose
-  var L = S[side].labels, n = S[side].n, out = new Array(n);
+  var L = S[side].labels, n = S[side].n, out = new Array(n), per = new Array(S[side].N);
   var w = dists.map(function (d) { var m = Math.max.apply(null, d);
     return d.map(function (x) { return m > 0 ? x / m : 0; }); });
-  for (var v = 0; v < n; v++) {
+  for (var q = 0; q < per.length; q++) {  // one colour per patch, then spread over its vertices
     var best = 0, mx = 0;
-    for (var k = 0; k < w.length; k++) { if (w[k][L[v]] > mx) { mx = w[k][L[v]]; best = k; } }
+    for (var k = 0; k < w.length; k++) { if (w[k][q] > mx) { mx = w[k][q]; best = k; } }
     var c = PAL[best % PAL.length], rgb = [0, 0, 0];
     for (var ch = 0; ch < 3; ch++) rgb[ch] = BASE[ch] * (1 - mx) + c[ch] * mx;
-    out[v] = rgbStr(rgb);
+    per[q] = rgbStr(rgb);
   }
+  for (var v = 0; v < n; v++) out[v] = per[L[v]];
   return out;
 }
 
@@ -379,6 +380,11 @@ function render() {
       });
     }
   }
+  // A mesh that changes between colour scale and vertex colours gets a new WebGL object (a new
+  // uid): plotly's mesh keeps the old colour-scale texture otherwise and mixes the two.
+  sides.forEach(function (side) {
+    var tr = trs[TRACE[side]]; tr.uid = side + (tr.intensity ? "-scale" : "-colours");
+  });
   var note = {source: "", target: ""};
   if (state.shownSide) { note[state.selectedSide] = " (selection)";
                          note[state.shownSide] = " (" + state.direction + " soft map)"; }
