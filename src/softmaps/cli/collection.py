@@ -1,0 +1,54 @@
+"""``softmaps collection SHAPES... --store DIR``: soft maps of all pairs of a collection on Dask."""
+from __future__ import annotations
+
+from ._common import add_preprocess_args, add_program_args
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "collection", help="soft maps between all pairs of a shape collection (on Dask)",
+        description="Preprocess every shape once, compute the soft map of every requested "
+                    "ordered pair on a Dask cluster (a local one by default), and the "
+                    "collection bases (paper §5.2), into a resumable store: rerunning the "
+                    "same command computes only what is missing; results are checked against "
+                    "the input files' hashes and the parameters.")
+    p.add_argument("shapes", nargs="+", metavar="SHAPE",
+                   help="mesh files (OFF, OBJ, PLY or STL) or folders of them; each shape is "
+                        "named by its file stem")
+    p.add_argument("--store", required=True, metavar="DIR", help="store folder (created)")
+    p.add_argument("--pairs", default="all", metavar="all|FILE",
+                   help="'all' ordered pairs of distinct shapes (default), or a file of "
+                        "'source target' lines (file stems)")
+    p.add_argument("--self", dest="include_self", action="store_true",
+                   help="with --pairs all, also compute the self maps")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="address of a running Dask scheduler (tcp://host:port); default: a "
+                        "local cluster on this machine")
+    p.add_argument("--workers", type=int, default=None, metavar="K",
+                   help="worker processes of the local cluster (default: one per CPU)")
+    p.add_argument("--connect-timeout", type=float, default=5.0, metavar="S",
+                   help="seconds to wait for the scheduler and its first worker (5)")
+    p.add_argument("--recompute", action="store_true",
+                   help="accept a store made with other parameters or format: recompute its "
+                        "results with the ones given")
+    p.add_argument("--no-bases", dest="bases", action="store_false",
+                   help="skip the collection bases at the end")
+    add_preprocess_args(p)
+    add_program_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..collection import compute_collection
+
+    res = compute_collection(
+        args.shapes, args.store, args.patches, pairs=args.pairs,
+        include_self=args.include_self, scheduler=args.scheduler, n_workers=args.workers,
+        solver=args.solver, seed=args.seed, lam=args.lam, beta=args.beta,
+        garbage_factor=args.garbage_factor, n_eigs=args.eigs, descriptor=args.descriptor,
+        phi_mode=args.phi_mode, keep_largest=args.keep_largest, time_limit=args.time_limit,
+        recompute=args.recompute, connect_timeout=args.connect_timeout, bases=args.bases,
+        progress=not args.quiet)
+    print(res.summary())
+    # 0: every requested pair is in the store; 1: some shapes or pairs failed (see above).
+    return 0 if res.complete else 1
