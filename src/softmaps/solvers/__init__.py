@@ -44,7 +44,7 @@ class SolverResult:
     info: dict = field(default_factory=dict)
 
 
-SOLVERS = ("highs", "clarabel")
+SOLVERS = ("highs", "clarabel", "fast")
 
 
 def solve(program, lam=None, solver: str = "highs", **options) -> SolverResult:
@@ -57,4 +57,8 @@ def solve(program, lam=None, solver: str = "highs", **options) -> SolverResult:
         from .clarabel import solve_clarabel
 
         return solve_clarabel(program, lam, **options)
+    if solver == "fast":
+        from .fast import solve_fast
+
+        return solve_fast(program, lam, **options)
     raise ParameterError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")

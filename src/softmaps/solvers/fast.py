@@ -1,0 +1,787 @@
+"""Structured first-order solver of the soft-map program (ADMM with exact Laplacian solves).
+
+The solver works on the matrix form of ``DESIGN.md`` without ever assembling the sparse LP.
+
+Problem
+-------
+With ``D1`` ``(E1, N1)``, ``D2`` ``(E2, N2)`` the signed incidences of the two patch graphs,
+``B_k = D_k^T``, lengths ``l_k`` and garbage costs ``d_k``, the garbage variables of the GEMD
+transshipment problem eliminate exactly, so the GEMD of a difference vector ``r`` on graph ``k``
+is the norm
+
+.. math::
+
+    \\mathcal N_k(r) = \\min_f \\; l_k^T |f| + d_k \\, \\| r - B_k f \\|_1 ,
+    \\qquad
+    \\mathcal N_k^*(u) = \\max\\big(\\|u\\|_\\infty / d_k,\\;
+                                   \\max_{e} |(B_k^T u)_e| / l_{k,e}\\big)
+
+(its dual norm is the Kantorovich-Rubinstein potential norm with the garbage bound). The
+automatic-lambda program (Appendix A of the paper) is
+
+.. math::
+
+    \\min_{A \\ge 0} \\langle \\Phi - \\bar\\Phi, A\\rangle + \\beta_a \\|A\\|_F^2
+    \\quad\\text{s.t.}\\quad \\mathcal N_2((D_1 A)_e) \\le 1,\\;
+    \\mathcal N_1((D_2 A^T)_{e'}) \\le 1 ,
+
+and the fixed-lambda program (4) is
+:math:`\\min_{A \\in \\Delta} \\langle\\Phi, A\\rangle + \\lambda y + \\beta_f \\|A\\|_F^2`
+with every edge norm ``<= y`` (``Delta`` the probability simplex). Both are the programs of
+:func:`softmaps.program.linear_form`, with the same optimal values.
+
+Algorithm
+---------
+Split ``x = (A, G_1, G_2)`` (``G_k`` the scaled flows, one row per edge of the other graph) from
+``z`` = the per-edge blocks ``(f', h')`` of scaled flow and disposal, ``f' = sigma f``,
+``h' = kappa (R - f B^T)`` with ``R = D_1 A`` (or ``D_2 A^T``), each row in a weighted l1 ball
+(automatic form) or in the l1 cone ``||z||_w <= y`` (fixed form), plus ``Z_0 = A`` in the
+non-negative orthant or the simplex. ADMM [BPCPE11] with a per-row penalty ``rho * omega_e``
+alternates:
+
+* an exact least-squares solve in ``x``: the flows eliminate in closed form
+  (``(I + C^T C)^{-1} = (I + kappa^2 L_w)^{-1}``, ``L_w`` a weighted graph Laplacian) and the
+  remaining equation for ``A`` is the Sylvester-type system
+  ``(2 beta + rho_0) A + rho kappa_2^2 L_{w,1} A M_2 + rho kappa_1^2 M_1 A L_{w,2} = RHS``,
+  diagonal in the eigenbases of the two weighted Laplacians (eigendecomposed once; choosing
+  ``omega = c / sigma^2`` makes every factor commute);
+* row-wise projections onto weighted l1 balls / cones (vectorised Michelot-Newton iterations,
+  exact in finitely many steps) and onto the orthant / simplex;
+* a scaled multiplier step, with over-relaxation and residual balancing of ``rho``
+  (refactorisation is free: only the diagonal changes).
+
+Certificate
+-----------
+Every few iterations:
+
+* *upper bound*: the current ``A`` is made exactly feasible (automatic form: shifted to
+  ``min A = 0`` and scaled by the largest edge GEMD, with the optimal scale for ``beta > 0``;
+  fixed form: projected on the simplex, ``y`` = largest GEMD). Edge GEMDs are bounded above
+  by the iterate's own flows (cheap) and, near the end, evaluated exactly with POT
+  (:func:`softmaps.gemd.continuity_energies`);
+* *lower bound*: the multipliers of the disposal blocks are the edge potentials ``U_1, U_2``;
+  Lagrangian duality gives, for **any** ``U``,
+  ``min_A <Phi + D_1^T U_1 + U_2^T D_2, A> + beta ||A||^2 - sum_e N^*(U_e)`` (automatic form)
+  or the same minimum over the simplex with ``U`` scaled so that ``sum N^*(U_e) <= lambda``
+  (fixed form). Before evaluation ``U`` is corrected by a Laplacian (Sylvester) solve so that
+  the reduced cost matches the stationarity condition (for ``beta = 0`` exactly zero /
+  constant), which turns a near-optimal ``U`` into a near-tight bound.
+
+The solver stops when ``(upper - lower) / max(|upper|, |lower|) <= tol`` (status
+``"optimal"``) or at the time limit (status ``"time_limit"``, best feasible map, its gap and a
+:class:`RuntimeWarning`). Non-finite iterates raise :class:`softmaps.errors.SolverError`.
+
+References
+----------
+.. [SNBBG12] J. Solomon, A. Nguyen, A. Butscher, M. Ben-Chen, L. Guibas, "Soft maps between
+   surfaces", Computer Graphics Forum (SGP) 31(5), 2012.
+.. [BPCPE11] S. Boyd, N. Parikh, E. Chu, B. Peleato, J. Eckstein, "Distributed optimization and
+   statistical learning via the alternating direction method of multipliers", Foundations and
+   Trends in Machine Learning 3(1), 2011.
+.. [Mic86] C. Michelot, "A finite algorithm for finding the projection of a point onto the
+   canonical simplex of R^n", JOTA 50(1), 1986.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import ParameterError, SolverError
+from ..gemd import incidence
+from ..program import Program, check_lambda
+from . import SolverResult
+
+__all__ = ["solve_fast"]
+
+
+# ----------------------------------------------------------------------------- projections
+
+def _proj_l1_rows(X: np.ndarray, w: np.ndarray, t0: np.ndarray, cone: bool,
+                  maxit: int = 200) -> tuple[np.ndarray, np.ndarray]:
+    """Project each row of ``X`` on ``{z : sum_i w_i |z_i| <= r}``.
+
+    ``cone=False``: ball of radius ``r = t0`` (per row). ``cone=True``: the pair
+    ``(x_row, t0_row)`` is projected on the cone ``{(z, t) : ||z||_w <= t}``; the returned
+    threshold ``tau`` then gives ``t = t0 + tau``. Rows already inside are returned unchanged;
+    rows in the polar cone become zero (``tau = -t0``).
+
+    Michelot-type Newton iterations on the threshold from below: exact after finitely many
+    steps (the active set stops changing).
+    """
+    a = np.abs(X)
+    wa = a * w
+    ww = w * w
+    extra = 1.0 if cone else 0.0
+    s1 = wa.sum(axis=1)
+    tau = np.zeros(len(X))
+    outside = s1 > t0
+    if cone:
+        # Polar cone: max_i |x_i| / w_i <= -t0  ->  projection is the origin.
+        qmax = (a / w).max(axis=1)
+        polar = qmax <= -t0
+        outside &= ~polar
+    rows = np.flatnonzero(outside)
+    tau[rows] = (s1[rows] - t0[rows]) / (ww.sum() + extra)
+    for _ in range(maxit):
+        if len(rows) == 0:
+            break
+        tr = tau[rows]
+        m = a[rows] > tr[:, None] * w
+        new = ((wa[rows] * m).sum(axis=1) - t0[rows]) / ((m * ww).sum(axis=1) + extra)
+        moved = new > tr + 1e-15 * np.abs(tr)
+        tau[rows] = np.maximum(new, tr)
+        rows = rows[moved]
+    Z = np.sign(X) * np.maximum(a - tau[:, None] * w, 0.0)
+    if cone:
+        tau = np.where(polar, -t0, tau)
+        Z[polar] = 0.0
+    return Z, tau
+
+
+def _proj_simplex(v: np.ndarray, total: float = 1.0) -> np.ndarray:
+    """Euclidean projection of a vector (any shape) on ``{x >= 0, sum x = total}``."""
+    x = v.ravel()
+    tau = (x.sum() - total) / x.size
+    for _ in range(500):
+        m = x > tau
+        new = (x[m].sum() - total) / m.sum()
+        if new <= tau + 1e-15 * abs(tau):
+            tau = max(new, tau) if new > tau else tau
+            break
+        tau = new
+    return np.maximum(v - tau, 0.0)
+
+
+# ----------------------------------------------------------------------------- structure
+
+class _Block:
+    """One family of constraints: rows = edges of graph ``r``, entries on graph ``e``.
+
+    Block 1: rows are source edges, ``R = D1 A`` ``(E1, N2)``, flows on target edges.
+    Block 2: rows are target edges, ``R = D2 A^T`` ``(E2, N1)``, flows on source edges.
+    """
+
+    def __init__(self, Drow, omega, Be, le, de, sigma_e, kappa, Me):
+        self.Drow = Drow                      # (Er, nr) sparse
+        self.DrowT = Drow.T.tocsr()
+        self.omega = omega                    # (Er,) row penalty weights
+        self.kappa = float(kappa)
+        self.sigma = sigma_e                  # (Ee,) flow scaling
+        self.Be = Be                          # (ne, Ee) sparse
+        self.le, self.de = le, float(de)
+        # C = kappa diag(1/sigma) Be^T  (Ee, ne)
+        self.C = sp.diags(self.kappa / sigma_e) @ Be.T.tocsr()
+        self.C = sp.csr_matrix(self.C)
+        self.CT = self.C.T.tocsr()
+        self.M = Me                           # (ne, ne) = (I + kappa^2 L_w,e)^{-1}
+        self.wf = le / sigma_e                # ball weights of f'
+        self.wh = np.full(Be.shape[0], de / self.kappa)  # ball weights of h'
+        self.w = np.concatenate([self.wf, self.wh])
+        self.Ee = Be.shape[1]
+        self.Er = Drow.shape[0]
+
+    def right(self, G):
+        """``G @ C`` for dense ``G`` ``(Er, Ee)``."""
+        return (self.CT @ G.T).T
+
+    def rightT(self, Y):
+        """``Y @ C^T`` for dense ``Y`` ``(Er, ne)``."""
+        return (self.C @ Y.T).T
+
+
+def _laplacian(n, edges, weights):
+    D = incidence(n, edges)
+    return (D.T @ sp.diags(weights) @ D).toarray(), D
+
+
+class _Structure:
+    def __init__(self, prog: Program, flow_power: float, kappa_factor: float):
+        N1, N2 = prog.shape
+        g1, g2 = prog.source, prog.target
+        l1, l2 = g1.lengths, g2.lengths
+        self.N1, self.N2 = N1, N2
+        # Flow scaling sigma = l^p (normalised), row weights omega = c / sigma^2 (commuting).
+        s1 = (l1 / l1.mean()) ** flow_power
+        s2 = (l2 / l2.mean()) ** flow_power
+        s1 = s1 * l1.mean()
+        s2 = s2 * l2.mean()
+        om1 = (l1.mean() / s1) ** 2
+        om2 = (l2.mean() / s2) ** 2
+        c1 = l1.mean() ** 2
+        c2 = l2.mean() ** 2
+        Lw1, D1 = _laplacian(N1, g1.edges, 1.0 / s1**2)
+        Lw2, D2 = _laplacian(N2, g2.edges, 1.0 / s2**2)
+        lam1, V1 = np.linalg.eigh(Lw1)
+        lam2, V2 = np.linalg.eigh(Lw2)
+        lam1 = np.maximum(lam1, 0.0)
+        lam2 = np.maximum(lam2, 0.0)
+        lam1[0] = lam2[0] = 0.0
+        self.V1, self.V2, self.lam1, self.lam2 = V1, V2, lam1, lam2
+        # kappa: scaling of the disposal part; default balances it with the flows.
+        k1 = kappa_factor * g1.garbage
+        k2 = kappa_factor * g2.garbage
+        M1 = (V1 / (1.0 + k1**2 * lam1)) @ V1.T
+        M2 = (V2 / (1.0 + k2**2 * lam2)) @ V2.T
+        self.b1 = _Block(D1, om1, D2.T.tocsr(), l2, g2.garbage, s2, k2, M2)
+        self.b2 = _Block(D2, om2, D1.T.tocsr(), l1, g1.garbage, s1, k1, M1)
+        # Eigenvalue grid of the A-system (without rho and the diagonal part).
+        self.grid = (k2**2 * c1 * lam1[:, None] / (1.0 + k2**2 * lam2[None, :])
+                     + k1**2 * c2 * lam2[None, :] / (1.0 + k1**2 * lam1[:, None]))
+        # Unweighted-or-weighted Laplacian pair for dual corrections: D^T Omega D = c Lw.
+        self.corr_grid = c1 * lam1[:, None] + c2 * lam2[None, :]
+        self.c1, self.c2 = c1, c2
+        self.D1, self.D2 = D1, D2
+        self.D1T, self.D2T = D1.T.tocsr(), D2.T.tocsr()
+        self.B1, self.B2 = D1.T.tocsr(), D2.T.tocsr()
+        self.l1, self.l2 = l1, l2
+        self.d1, self.d2 = g1.garbage, g2.garbage
+
+    # --- eigenbasis transforms
+    def to_eig(self, X):
+        return self.V1.T @ X @ self.V2
+
+    def from_eig(self, X):
+        return self.V1 @ X @ self.V2.T
+
+    # --- operator pieces
+    def R1(self, A):
+        return self.D1 @ A
+
+    def R2(self, A):
+        return self.D2 @ A.T
+
+    def T(self, U1, U2):
+        """``D1^T U1 + U2^T D2`` (N1, N2)."""
+        return self.D1T @ U1 + (self.D2T @ U2).T
+
+    def dual_norms(self, U1, U2):
+        """``N_2^*`` of the rows of ``U1`` and ``N_1^*`` of the rows of ``U2``."""
+        n1 = np.maximum(np.abs(U1).max(axis=1) / self.d2,
+                        np.abs((self.D2 @ U1.T).T / self.l2).max(axis=1))
+        n2 = np.maximum(np.abs(U2).max(axis=1) / self.d1,
+                        np.abs((self.D1 @ U2.T).T / self.l1).max(axis=1))
+        return n1, n2
+
+    def correction(self, Delta):
+        """``(dU1, dU2)`` with ``T(dU1, dU2) = Delta`` (``Delta`` must sum to zero).
+
+        ``dU1 = Omega1 D1 X``, ``dU2 = Omega2 D2 X^T`` with
+        ``c1 Lw1 X + X c2 Lw2 = Delta`` solved in the eigenbases.
+        """
+        H = self.to_eig(Delta)
+        g = self.corr_grid.copy()
+        g[0, 0] = 1.0
+        H = H / g
+        H[0, 0] = 0.0
+        X = self.from_eig(H)
+        dU1 = self.b1.omega[:, None] * (self.D1 @ X) * 1.0
+        dU2 = self.b2.omega[:, None] * (self.D2 @ X.T)
+        # omega = c / sigma^2 and Lw = D^T diag(1/sigma^2) D: T(dU) = c1 Lw1 X + X c2 Lw2.
+        return dU1, dU2
+
+    def flow_gemd_bounds(self, A, G1, G2):
+        """Upper bounds of every edge GEMD of ``A`` from the flows ``G`` (scaled)."""
+        out = []
+        for b, R, G in ((self.b1, self.R1(A), G1), (self.b2, self.R2(A), G2)):
+            f = G / b.sigma
+            h = R - (b.Be @ f.T).T
+            out.append(np.abs(f) @ b.le + b.de * np.abs(h).sum(axis=1))
+        return out
+
+
+# ----------------------------------------------------------------------------- bounds
+
+def _exact_gemds(prog, A):
+    from ..gemd import continuity_energies
+
+    return continuity_energies(np.maximum(A, 0.0), prog.source.as_tuple(),
+                               prog.target.as_tuple())
+
+
+def _primal_auto(phi0, beta, A, e1, e2):
+    """Feasible auto-form point from ``A`` (already shifted, >= 0) and edge GEMD bounds."""
+    s = max(float(e1.max()), float(e2.max()))
+    lin = float((phi0 * A).sum())
+    quad = beta * float((A * A).sum())
+    if s <= 0:
+        return 0.0, np.zeros_like(A)
+    tmax = 1.0 / s
+    if quad > 0:
+        t = min(tmax, max(0.0, -lin / (2.0 * quad)))
+    else:
+        t = tmax if lin < 0 else 0.0
+    return t * lin + t * t * quad, t * A
+
+
+def _primal_fixed(phi, beta, lam, P, e1, e2):
+    y = max(float(e1.max()), float(e2.max()))
+    return float((phi * P).sum()) + lam * y + beta * float((P * P).sum()), y
+
+
+def _dual_auto(S, phi0, beta, U1, U2):
+    G = phi0 + S.T(U1, U2)
+    n1, n2 = S.dual_norms(U1, U2)
+    pen = float(n1.sum() + n2.sum())
+    if beta > 0:
+        neg = np.maximum(-G, 0.0)
+        return -float((neg * neg).sum()) / (4.0 * beta) - pen
+    if (G < -1e-12 * max(1.0, np.abs(phi0).max())).any():
+        return -np.inf
+    return -pen
+
+
+def _simplex_min(G, beta):
+    """``min_{A in simplex} <G, A> + beta ||A||^2``."""
+    if beta <= 0:
+        return float(G.min())
+    A = _proj_simplex(-G / (2.0 * beta))
+    return float((G * A).sum() + beta * (A * A).sum())
+
+
+def _dual_fixed(S, phi, beta, lam, U1, U2):
+    n1, n2 = S.dual_norms(U1, U2)
+    pen = float(n1.sum() + n2.sum())
+    th = 1.0 if pen <= lam else lam / pen
+    G = phi + th * S.T(U1, U2)
+    return _simplex_min(G, beta)
+
+
+# ----------------------------------------------------------------------------- solver
+
+def solve_fast(
+    program: Program,
+    lam: float | None = None,
+    *,
+    tol: float = 1e-4,
+    time_limit: float = 600.0,
+    verbose: bool = False,
+    max_iter: int = 1_000_000,
+    rho: float | None = None,
+    relax: float = 1.6,
+    check_every: int = 10,
+    flow_power: float = 0.0,
+    kappa_factor: float = 1.0,
+    nonneg_block: bool | None = None,
+    exact_check: bool = True,
+    exact_factor: float = 20.0,
+    anderson: int = 0,
+    safeguard: float = 2.0,
+    balance_every: int = 50,
+    warm_start: dict | None = None,
+) -> SolverResult:
+    """Solve the automatic (``lam=None``) or fixed-lambda soft-map program to a certified gap.
+
+    Parameters
+    ----------
+    program : Program
+        The instance (``phi`` source patches x target patches, two patch graphs, ``beta``).
+    lam : float or None
+        Continuity weight of program (4); None for the automatic-lambda program (Appendix A).
+    tol : float
+        Relative optimality gap ``(upper - lower) / max(|upper|, |lower|)`` to stop at.
+    time_limit : float
+        Seconds. On expiry the best feasible map is returned with status ``"time_limit"``,
+        its certified gap and a :class:`RuntimeWarning`.
+    verbose : bool
+        Print progress (iteration, bounds, gap, penalty).
+    max_iter : int
+        Iteration cap (treated like the time limit).
+    rho : float, optional
+        Initial ADMM penalty (default from the data scale; adapted by residual balancing).
+    relax : float
+        Over-relaxation factor in ``(0, 2)``.
+    check_every : int
+        Iterations between bound evaluations.
+    flow_power, kappa_factor : float
+        Metric of the splitting: flows scaled by ``l^flow_power``, disposal by
+        ``kappa_factor * d``.
+    nonneg_block : bool, optional
+        Split ``A >= 0`` off as its own block (always for ``beta > 0`` and the fixed form;
+        for the automatic LP the constraint is redundant and is dropped by default).
+    exact_check : bool
+        Evaluate the exact edge GEMDs (POT) for the primal bound once the cheap bound is
+        within a few times ``tol`` and for the returned map.
+    warm_start : dict, optional
+        ``result.info["state"]`` of an earlier solve of the same program (for a lambda sweep).
+
+    Returns
+    -------
+    SolverResult
+        ``A`` source x target patches (automatic form: unnormalised with ``min A = 0``; fixed
+        form: a probability matrix), ``objective`` = the upper bound attained by ``A``
+        (exactly feasible), ``gap`` = certified relative gap, ``info`` with ``lower``,
+        ``upper``, ``y`` (fixed form), ``row_gemd`` / ``col_gemd`` and ``stop``.
+
+    Raises
+    ------
+    SolverError
+        Non-finite iterates (NaN input or divergence).
+    """
+    t_start = time.perf_counter()
+    if not isinstance(program, Program):
+        raise ParameterError("solve_fast needs a softmaps.program.Program")
+    fixed = lam is not None
+    if fixed:
+        lam = check_lambda(lam)
+    if not (time_limit > 0):
+        raise ParameterError(f"time limit must be positive, got {time_limit}")
+    if not (tol > 0):
+        raise ParameterError(f"tolerance must be positive, got {tol}")
+    if not (0 < relax < 2):
+        raise ParameterError(f"relaxation must be in (0, 2), got {relax}")
+    phi = np.asarray(program.phi, dtype=np.float64)
+    if not np.all(np.isfinite(phi)):
+        raise SolverError("Phi has NaN or infinite entries")
+    N1, N2 = program.shape
+    phi0 = phi - phi.mean()
+    beta = program.beta_fixed if fixed else program.beta_auto
+    if nonneg_block is None:
+        nonneg_block = fixed or beta > 0
+    S = _Structure(program, flow_power, kappa_factor)
+    b1, b2 = S.b1, S.b2
+
+    # --- scale: work with phi normalised to unit std so that rho's default is data-free.
+    scale = float(np.abs(phi0).max())
+    if scale <= 0 or not np.isfinite(scale):
+        scale = 1.0
+
+    # --- state: one flat vector u = (Z1, W1, Z2, W2[, Z0, W0][, T1, WT1, T2, WT2])
+    shapes = [("Z1", (b1.Er, b1.Ee + N2)), ("W1", (b1.Er, b1.Ee + N2)),
+              ("Z2", (b2.Er, b2.Ee + N1)), ("W2", (b2.Er, b2.Ee + N1))]
+    if nonneg_block:
+        shapes += [("Z0", (N1, N2)), ("W0", (N1, N2))]
+    if fixed:
+        shapes += [("T1", (b1.Er,)), ("WT1", (b1.Er,)), ("T2", (b2.Er,)), ("WT2", (b2.Er,))]
+    offsets = {}
+    pos = 0
+    for name, shp in shapes:
+        size = int(np.prod(shp))
+        offsets[name] = (pos, pos + size, shp)
+        pos += size
+    n_state = pos
+
+    def view(u, name):
+        a, b, shp = offsets[name]
+        return u[a:b].reshape(shp)
+
+    u = np.zeros(n_state)
+    if nonneg_block:
+        view(u, "Z0")[:] = 1.0 / (N1 * N2) if fixed else 0.0
+    if rho is None:
+        rho = 2.0 * scale
+    rho0 = rho if nonneg_block else 0.0
+    if warm_start is not None:
+        if warm_start.get("n_state") != n_state:
+            raise ParameterError("warm start state does not match this program/form")
+        u = np.array(warm_start["u"], dtype=np.float64)
+        rho, rho0 = float(warm_start["rho"]), float(warm_start["rho0"])
+
+    om1 = b1.omega[:, None]
+    om2 = b2.omega[:, None]
+    omsum = float(b1.omega.sum() + b2.omega.sum())
+    # penalty weights of the state entries (for residual norms), W-parts only
+    wts = np.zeros(n_state)
+    for name, om in (("Z1", om1), ("W1", om1), ("Z2", om2), ("W2", om2)):
+        a, b_, shp = offsets[name]
+        wts[a:b_] = np.broadcast_to(om, shp).ravel()
+    for name in ("Z0", "W0"):
+        if name in offsets:
+            a, b_, _ = offsets[name]
+            wts[a:b_] = rho0 / rho if rho > 0 else 1.0
+    for name, om in (("T1", b1.omega), ("WT1", b1.omega), ("T2", b2.omega), ("WT2", b2.omega)):
+        if name in offsets:
+            a, b_, _ = offsets[name]
+            wts[a:b_] = om
+    sw = np.sqrt(wts)
+
+    def diag_of(rho, rho0):
+        dg = 2.0 * beta + rho0 + rho * S.grid
+        if dg[0, 0] <= 0:
+            dg = dg.copy()
+            dg[0, 0] = np.inf   # shift mode of the automatic LP: keep A's mean at 0
+        return dg
+
+    dg = diag_of(rho, rho0)
+    X = {}
+
+    def step(u):
+        """One over-relaxed ADMM step ``u -> g(u)``; the x-iterate goes to ``X``."""
+        Z1, W1, Z2, W2 = (view(u, k) for k in ("Z1", "W1", "Z2", "W2"))
+        P1 = Z1[:, : b1.Ee] - W1[:, : b1.Ee]
+        Q1 = Z1[:, b1.Ee:] - W1[:, b1.Ee:]
+        P2 = Z2[:, : b2.Ee] - W2[:, : b2.Ee]
+        Q2 = Z2[:, b2.Ee:] - W2[:, b2.Ee:]
+        Y1 = Q1 + b1.right(P1)          # (E1, N2)
+        Y2 = Q2 + b2.right(P2)          # (E2, N1)
+        rhs = -(phi0)
+        rhs = rhs + rho * b1.kappa * (S.D1T @ (om1 * Y1)) @ b1.M
+        rhs = rhs + rho * b2.kappa * ((S.D2T @ (om2 * Y2)) @ b2.M).T
+        if nonneg_block:
+            Z0, W0 = view(u, "Z0"), view(u, "W0")
+            rhs = rhs + rho0 * (Z0 - W0)
+        H = S.to_eig(rhs) / dg
+        if not np.isfinite(dg[0, 0]):
+            H[0, 0] = 0.0
+        A = S.from_eig(H)
+        R1 = b1.kappa * S.R1(A)
+        R2 = b2.kappa * S.R2(A)
+        G1 = P1 + b1.rightT((R1 - Y1) @ b1.M)
+        G2 = P2 + b2.rightT((R2 - Y2) @ b2.M)
+        un = np.empty_like(u)
+        Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
+        # V = relax * Kx + (1 - relax) * Z + W, written into W-slots first
+        W1n[:, : b1.Ee] = G1
+        W1n[:, b1.Ee:] = R1 - b1.right(G1)
+        W2n[:, : b2.Ee] = G2
+        W2n[:, b2.Ee:] = R2 - b2.right(G2)
+        X.update(A=A, G1=G1, G2=G2)
+        for Wn, Z, W in ((W1n, Z1, W1), (W2n, Z2, W2)):
+            Wn *= relax
+            Wn += (1.0 - relax) * Z
+            Wn += W
+        if fixed:
+            T1, WT1, T2, WT2 = (view(u, k) for k in ("T1", "WT1", "T2", "WT2"))
+            y = (float((b1.omega * (T1 - WT1)).sum() + (b2.omega * (T2 - WT2)).sum())
+                 - lam / rho) / omsum
+            X["y"] = y
+            Vt1 = relax * y + (1 - relax) * T1 + WT1
+            Vt2 = relax * y + (1 - relax) * T2 + WT2
+            Z1n[:], tau1 = _proj_l1_rows(W1n, b1.w, Vt1, True)
+            Z2n[:], tau2 = _proj_l1_rows(W2n, b2.w, Vt2, True)
+            view(un, "T1")[:] = Vt1 + tau1
+            view(un, "T2")[:] = Vt2 + tau2
+            view(un, "WT1")[:] = -tau1
+            view(un, "WT2")[:] = -tau2
+        else:
+            Z1n[:], _ = _proj_l1_rows(W1n, b1.w, ones1, False)
+            Z2n[:], _ = _proj_l1_rows(W2n, b2.w, ones2, False)
+        W1n -= Z1n
+        W2n -= Z2n
+        if nonneg_block:
+            V0 = relax * A + (1 - relax) * Z0 + W0
+            Z0n = _proj_simplex(V0) if fixed else np.maximum(V0, 0.0)
+            view(un, "Z0")[:] = Z0n
+            view(un, "W0")[:] = V0 - Z0n
+        return un
+
+    ones1 = np.ones(b1.Er)
+    ones2 = np.ones(b2.Er)
+
+    best = dict(upper=np.inf, lower=-np.inf, A=None, y=None, exact=False)
+    history = []
+    n_exact = 0
+    t_exact = 0.0
+    last_exact = dict(upper=np.inf)
+
+    def certify(u, force_exact=False):
+        nonlocal n_exact, t_exact
+        A, G1, G2 = X["A"], X["G1"], X["G2"]
+        W1, W2 = view(u, "W1"), view(u, "W2")
+        # ---- lower bound from the disposal multipliers (valid for any U)
+        U1 = b1.kappa * rho * om1 * W1[:, b1.Ee:]
+        U2 = b2.kappa * rho * om2 * W2[:, b2.Ee:]
+        cost = phi if fixed else phi0
+        dual = ((lambda V1, V2: _dual_fixed(S, phi, beta, lam, V1, V2)) if fixed else
+                (lambda V1, V2: _dual_auto(S, phi0, beta, V1, V2)))
+        lbs = [dual(U1, U2)]
+        # corrected potentials: reduced cost moved to its stationary value
+        Gc = cost + S.T(U1, U2)
+        if not fixed and beta == 0:
+            target = np.zeros_like(A)
+        else:
+            target = -2.0 * beta * A
+            if nonneg_block:
+                target = target - rho0 * view(u, "W0")
+        target = target + (Gc.sum() - target.sum()) / target.size
+        dU1, dU2 = S.correction(target - Gc)
+        lbs.append(dual(U1 + dU1, U2 + dU2))
+        lower = max(lbs)
+        # ---- upper bound from the current map (flows bound the GEMDs)
+        if fixed:
+            cands = [_proj_simplex(A)]
+            if nonneg_block:
+                cands.append(view(u, "Z0"))
+        else:
+            cands = [A - A.min()]
+            if nonneg_block:
+                Z0 = view(u, "Z0")
+                cands.append(Z0 - Z0.min())
+        for P in cands:
+            e1, e2 = S.flow_gemd_bounds(P, G1, G2)
+            if fixed:
+                val, yy = _primal_fixed(phi, beta, lam, P, e1, e2)
+                Pf = P
+            else:
+                val, Pf = _primal_auto(phi0, beta, P, e1, e2)
+                yy = None
+            if val < best["upper"]:
+                best.update(upper=val, A=Pf.copy(), y=yy, exact=False)
+        best["lower"] = max(best["lower"], lower)
+        gap = _rel_gap(best["upper"], best["lower"])
+        want = exact_check and (force_exact or gap <= exact_factor * tol) and not best["exact"]
+        if want and np.isfinite(best["lower"]):
+            t0 = time.perf_counter()
+            cur = best["A"]
+            e1, e2 = _exact_gemds(program, cur)
+            n_exact += 1
+            if fixed:
+                val, yy = _primal_fixed(phi, beta, lam, cur, e1, e2)
+                Pf = cur
+            else:
+                val, Pf = _primal_auto(phi0, beta, cur, e1, e2)
+                yy = None
+            best.update(upper=min(val, best["upper"]), exact=True)
+            if val <= best["upper"]:
+                best.update(A=Pf, y=yy)
+            t_exact += time.perf_counter() - t0
+            gap = _rel_gap(best["upper"], best["lower"])
+        return gap
+
+    # ---------------- main loop: ADMM with safeguarded Anderson acceleration
+    it = 0
+    stop = None
+    gap = np.inf
+    mem_dF, mem_dG = [], []
+    f_prev = g_prev = None
+    n_aa = n_rej = 0
+    res_plain = np.inf
+    u_plain = None
+    last_aa = False
+    while True:
+        gu = step(u)
+        it += 1
+        f = (gu - u) * sw
+        fn = float(np.linalg.norm(f))
+        if not np.isfinite(fn):
+            raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
+        if last_aa and fn > safeguard * res_plain and u_plain is not None:
+            # reject the accelerated point: restart from the last plain iterate
+            n_rej += 1
+            u = u_plain
+            mem_dF.clear()
+            mem_dG.clear()
+            f_prev = g_prev = None
+            last_aa = False
+            continue
+        res_plain = fn
+        u_plain = gu
+        if anderson > 0:
+            if f_prev is not None:
+                mem_dF.append(f - f_prev)
+                mem_dG.append(gu - g_prev)
+                if len(mem_dF) > anderson:
+                    mem_dF.pop(0)
+                    mem_dG.pop(0)
+            f_prev, g_prev = f, gu
+        if anderson > 0 and len(mem_dF) >= 2:
+            dF = np.array(mem_dF)
+            gram = dF @ dF.T
+            reg = 1e-10 * np.trace(gram) + 1e-300
+            try:
+                gam = np.linalg.solve(gram + reg * np.eye(len(gram)), dF @ f)
+            except np.linalg.LinAlgError:
+                gam = None
+            if gam is not None and np.all(np.isfinite(gam)) and np.abs(gam).max() < 1e4:
+                u = gu - np.array(mem_dG).T @ gam
+                n_aa += 1
+                last_aa = True
+            else:
+                u = gu
+                last_aa = False
+        else:
+            u = gu
+            last_aa = False
+        if it % check_every == 0:
+            if not (np.isfinite(X["A"]).all() and np.isfinite(u).all()):
+                raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
+            gap = certify(gu)
+            elapsed = time.perf_counter() - t_start
+            history.append((it, elapsed, best["upper"], best["lower"], gap, rho))
+            if verbose:
+                print(f"[fast] it {it:6d} t {elapsed:7.2f}s  up {best['upper']:.8e} "
+                      f"lo {best['lower']:.8e} gap {gap:.2e} rho {rho:.3e} res {fn:.2e} "
+                      f"aa {n_aa} rej {n_rej}", flush=True)
+            if gap <= tol:
+                stop = "tolerance"
+                break
+            if elapsed >= time_limit:
+                stop = "time_limit"
+                break
+            if it >= max_iter:
+                stop = "max_iter"
+                break
+            # residual balancing of rho (primal vs dual residual of the plain step)
+            if balance_every and it % balance_every == 0:
+                Z1o, Z2o = view(u_plain, "Z1"), view(u_plain, "Z2")
+                W1o, W2o = view(u_plain, "W1"), view(u_plain, "W2")
+                Kz1 = np.hstack([X["G1"], b1.kappa * S.R1(X["A"]) - b1.right(X["G1"])])
+                Kz2 = np.hstack([X["G2"], b2.kappa * S.R2(X["A"]) - b2.right(X["G2"])])
+                rp = np.sqrt((om1 * (Kz1 - Z1o) ** 2).sum() + (om2 * (Kz2 - Z2o) ** 2).sum())
+                nz = np.sqrt((om1 * Z1o**2).sum() + (om2 * Z2o**2).sum()) + 1e-300
+                nw = np.sqrt((om1 * W1o**2).sum() + (om2 * W2o**2).sum()) + 1e-300
+                # dual residual ~ rho * change of Z between plain steps
+                if "Zlast" in X:
+                    rd = np.linalg.norm((np.concatenate([Z1o.ravel(), Z2o.ravel()])
+                                         - X["Zlast"]) * X["swz"]) / nz
+                else:
+                    rd = None
+                X["Zlast"] = np.concatenate([Z1o.ravel(), Z2o.ravel()])
+                X["swz"] = np.concatenate([np.broadcast_to(np.sqrt(om1), Z1o.shape).ravel(),
+                                           np.broadcast_to(np.sqrt(om2), Z2o.shape).ravel()])
+                if rd is not None:
+                    rp_rel = rp / nz
+                    rd_rel = rd * nz / nw / balance_every
+                    fac = None
+                    if rp_rel > 10 * rd_rel:
+                        fac = 2.0
+                    elif rd_rel > 10 * rp_rel:
+                        fac = 0.5
+                    if fac is not None:
+                        rho *= fac
+                        rho0 *= fac
+                        for k in ("W1", "W2", "W0", "WT1", "WT2"):
+                            if k in offsets:
+                                view(u, k)[:] /= fac
+                                view(u_plain, k)[:] /= fac
+                        dg = diag_of(rho, rho0)
+                        mem_dF.clear()
+                        mem_dG.clear()
+                        f_prev = g_prev = None
+                        last_aa = False
+                        X.pop("Zlast")
+        elif time.perf_counter() - t_start >= time_limit and best["A"] is not None:
+            stop = "time_limit"
+            break
+
+    if not best["exact"]:
+        gap = certify(u_plain, force_exact=exact_check)
+    gap = _rel_gap(best["upper"], best["lower"])
+    status = "optimal" if gap <= tol else "time_limit"
+    Aout = np.array(best["A"], dtype=np.float64)
+    if fixed:
+        Aout = np.maximum(Aout, 0.0)
+        Aout /= Aout.sum()
+    else:
+        Aout = Aout - Aout.min()
+    if status != "optimal":
+        warnings.warn(f"fast solver stopped ({stop}) at relative gap {gap:.2e} > tol {tol:g}; "
+                      "returning the best feasible map", RuntimeWarning, stacklevel=2)
+    seconds = time.perf_counter() - t_start
+    info = dict(lower=best["lower"], upper=best["upper"], stop=stop, exact_bound=best["exact"],
+                rho=rho, n_exact=n_exact, exact_seconds=t_exact, history=history,
+                n_variables=int(N1 * N2 + X["G1"].size + X["G2"].size + (1 if fixed else 0)),
+                anderson_steps=n_aa, anderson_rejected=n_rej,
+                y=best["y"])
+    info["state"] = dict(u=u_plain, rho=rho, rho0=rho0, n_state=n_state)
+    return SolverResult(A=Aout, objective=float(best["upper"]), status=status, gap=float(gap),
+                        seconds=seconds, iterations=it, solver="fast", info=info)
+
+
+def _rel_gap(upper, lower):
+    if not np.isfinite(upper) or not np.isfinite(lower):
+        return np.inf
+    den = max(abs(upper), abs(lower), 1e-300)
+    return max(0.0, (upper - lower) / den)
