@@ -1,0 +1,180 @@
+"""Benchmark of the soft-map solvers on real mesh pairs (run by hand, not a test).
+
+Usage::
+
+    python benchmarks/bench_solver.py                 # N = 20, 40, 80, 160; fast + reference
+    python benchmarks/bench_solver.py --sizes 20 40 80 --no-reference
+    python benchmarks/bench_solver.py --with-320      # add N = 320
+    SOFTMAPS_DATA=/path/to/data python benchmarks/bench_solver.py
+
+Each solve runs in its own subprocess so that the peak resident memory (``ru_maxrss``) is that
+solve's alone. The program is the automatic-lambda form with the default beta (1e-3), i.e. the
+QP that the reference hands to Clarabel (HiGHS for beta = 0 with ``--beta 0``). OR-tools PDLP
+(generic first-order, LP only) runs when ``ortools`` is installed and beta = 0.
+
+Prints a markdown table: pair, N, variables (of the fast solver's split / of the sparse LP),
+seconds, peak memory, certified relative gap, objective, and status.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pickle
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+DATA = Path(os.environ.get("SOFTMAPS_DATA",
+                           Path(__file__).resolve().parents[2] / "shared" / "data"))
+PAIRS = {
+    "FAUST 000-005": ("faust_r5k/meshes/tr_reg_000.off", "faust_r5k/meshes/tr_reg_005.off"),
+    "TOSCA cat0-cat1": ("tosca_r5k/meshes/cat0.off", "tosca_r5k/meshes/cat1.off"),
+}
+
+
+def build(pair: str, n: int, beta: float, cache: Path) -> Path:
+    import softmaps
+    from softmaps.mesh import load_mesh
+
+    out = cache / f"{pair.split()[0]}_{n}_{beta:g}.pkl"
+    if not out.exists():
+        a, b = PAIRS[pair]
+        s = softmaps.preprocess(load_mesh(str(DATA / a)), n)
+        t = softmaps.preprocess(load_mesh(str(DATA / b)), n)
+        prog = softmaps.build_program(s, t, beta=beta)
+        out.write_bytes(pickle.dumps(prog))
+    return out
+
+
+def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
+    """Solve one pickled program (in this process) and return a result row."""
+    import warnings
+
+    import numpy as np
+
+    prog = pickle.loads(Path(path).read_bytes())
+    N1, N2 = prog.shape
+    E1, E2 = prog.source.n_edges, prog.target.n_edges
+    lp_vars = N1 * N2 + 2 * (2 * E1 * E2 + E1 * N2 + E2 * N1)
+    t0 = time.perf_counter()
+    row = dict(solver=solver, N=N1, lp_vars=lp_vars)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if solver == "fast":
+                from softmaps.solvers.fast import solve_fast
+
+                r = solve_fast(prog, None, tol=tol, time_limit=time_limit)
+                row.update(vars=r.info["n_variables"], gap=r.gap, objective=r.objective,
+                           status=r.status, iterations=r.iterations)
+            elif solver == "reference":
+                from softmaps.solvers import solve
+
+                r = solve(prog, None, solver="highs", time_limit=time_limit)
+                name = r.solver
+                row.update(vars=lp_vars, gap=r.gap, objective=r.objective, status=r.status,
+                           solver=f"reference ({name})", iterations=r.iterations)
+            elif solver == "pdlp":
+                row.update(run_pdlp(prog, tol, time_limit), vars=lp_vars)
+    except Exception as exc:  # noqa: BLE001 - reported in the table
+        row.update(status=f"failed: {type(exc).__name__}: {str(exc)[:60]}")
+    row["seconds"] = time.perf_counter() - t0
+    row["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return row
+
+
+def run_pdlp(prog, tol: float, time_limit: float) -> dict:
+    """OR-tools PDLP on the sparse LP (beta = 0 only)."""
+    import numpy as np
+    from ortools.pdlp import solve_log_pb2, solvers_pb2  # noqa: F401
+    from ortools.pdlp.python import pdlp
+
+    from softmaps.program import linear_form
+
+    if prog.beta > 0:
+        return dict(status="skipped (QP)")
+    f = linear_form(prog, None)
+    qp = pdlp.QuadraticProgram()
+    qp.objective_vector = f.c
+    qp.constraint_matrix = f.M.tocsc()
+    qp.constraint_lower_bounds = f.row_lower
+    qp.constraint_upper_bounds = f.row_upper
+    qp.variable_lower_bounds = f.col_lower
+    qp.variable_upper_bounds = f.col_upper
+    params = solvers_pb2.PrimalDualHybridGradientParams()
+    crit = params.termination_criteria
+    crit.simple_optimality_criteria.eps_optimal_relative = tol
+    crit.simple_optimality_criteria.eps_optimal_absolute = 0.0
+    crit.time_sec_limit = time_limit
+    res = pdlp.primal_dual_hybrid_gradient(qp, params)
+    st = res.solve_log.termination_reason
+    obj = float(np.dot(f.c, res.primal_solution))
+    return dict(objective=obj, gap=None,
+                status=solve_log_pb2.TerminationReason.Name(st),
+                iterations=int(res.solve_log.iteration_count))
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[20, 40, 80, 160])
+    ap.add_argument("--with-320", action="store_true", help="add N = 320")
+    ap.add_argument("--pairs", nargs="+", default=list(PAIRS), choices=list(PAIRS))
+    ap.add_argument("--beta", type=float, default=1e-3)
+    ap.add_argument("--tol", type=float, default=1e-4)
+    ap.add_argument("--time-limit", type=float, default=600.0)
+    ap.add_argument("--no-reference", action="store_true", help="skip HiGHS/Clarabel")
+    ap.add_argument("--reference-max-n", type=int, default=40,
+                    help="largest N given to the reference (it needs minutes at 40)")
+    ap.add_argument("--one", nargs=4, metavar=("PATH", "SOLVER", "TOL", "TLIM"),
+                    help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.one:
+        print(json.dumps(run_one(args.one[0], args.one[1], float(args.one[2]),
+                                 float(args.one[3]))))
+        return
+    if not DATA.is_dir():
+        sys.exit(f"data folder {DATA} not found (set SOFTMAPS_DATA)")
+    sizes = sorted(set(args.sizes + ([320] if args.with_320 else [])))
+    solvers = ["fast"]
+    if not args.no_reference:
+        solvers.append("reference")
+    try:
+        import ortools  # noqa: F401
+        if args.beta == 0:
+            solvers.append("pdlp")
+    except ImportError:
+        print("(ortools not installed: PDLP column skipped)", file=sys.stderr)
+    cache = Path(tempfile.mkdtemp(prefix="softmaps_bench_"))
+    rows = []
+    print("| pair | N | solver | variables | seconds | peak MB | gap | objective | status |")
+    print("|---|---|---|---|---|---|---|---|---|", flush=True)
+    for pair in args.pairs:
+        for n in sizes:
+            path = build(pair, n, args.beta, cache)
+            for solver in solvers:
+                if solver != "fast" and n > args.reference_max_n:
+                    continue
+                out = subprocess.run(
+                    [sys.executable, __file__, "--one", str(path), solver, str(args.tol),
+                     str(args.time_limit)], capture_output=True, text=True)
+                try:
+                    row = json.loads(out.stdout.strip().splitlines()[-1])
+                except (IndexError, json.JSONDecodeError):
+                    row = dict(solver=solver, N=n, status="crashed: " + out.stderr[-80:])
+                rows.append(row)
+                gap = row.get("gap")
+                gap_s = "-" if gap is None else f"{gap:.1e}"
+                obj = row.get("objective")
+                print(f"| {pair} | {n} | {row.get('solver')} | {row.get('vars', '-')} | "
+                      f"{row.get('seconds', float('nan')):.1f} | "
+                      f"{row.get('peak_mb', float('nan')):.0f} | {gap_s} | "
+                      f"{'-' if obj is None else f'{obj:.6g}'} | {row.get('status')} |",
+                      flush=True)
+
+
+if __name__ == "__main__":
+    main()

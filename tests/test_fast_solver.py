@@ -1,0 +1,201 @@
+"""The structured first-order solver against the exact references (HiGHS LP, Clarabel QP)."""
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from softmaps.errors import SolverError
+from softmaps.program import Program, make_graph
+from softmaps.solvers import SOLVERS, solve
+from softmaps.solvers.fast import _proj_l1_rows, _proj_simplex, solve_fast
+from softmaps.gemd import continuity_energies
+
+DATA = Path(os.environ.get("SOFTMAPS_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+
+
+def grid_graph(rows, cols, rng):
+    """A jittered grid patch graph with diagonals (planar, like a patch adjacency)."""
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    pts = np.stack(np.meshgrid(np.arange(cols), np.arange(rows)), -1).reshape(-1, 2).astype(float)
+    pts += rng.uniform(-0.25, 0.25, pts.shape)
+    edges = []
+    for r in range(rows):
+        for c in range(cols):
+            if c + 1 < cols:
+                edges.append((idx[r, c], idx[r, c + 1]))
+            if r + 1 < rows:
+                edges.append((idx[r, c], idx[r + 1, c]))
+            if r + 1 < rows and c + 1 < cols and rng.random() < 0.5:
+                edges.append((idx[r, c], idx[r + 1, c + 1]))
+    edges = np.sort(np.array(edges), axis=1)
+    lengths = np.linalg.norm(pts[edges[:, 0]] - pts[edges[:, 1]], axis=1) / (rows * cols)
+    return make_graph(rows * cols, edges, lengths), pts
+
+
+def procedural(shape1=(3, 3), shape2=(3, 4), beta=0.0, seed=0):
+    """Two grid graphs and a descriptor distance that prefers the 'identity' correspondence."""
+    rng = np.random.default_rng(seed)
+    g1, p1 = grid_graph(*shape1, rng)
+    g2, p2 = grid_graph(*shape2, rng)
+    q1 = p1 / p1.max(0)
+    q2 = p2 / p2.max(0)
+    phi = np.linalg.norm(q1[:, None] - q2[None], axis=-1) + 0.3 * rng.random((g1.n, g2.n))
+    return Program(phi, g1, g2, beta)
+
+
+@pytest.fixture(scope="module")
+def lp():
+    return procedural((3, 3), (3, 4), beta=0.0, seed=1)
+
+
+@pytest.fixture(scope="module")
+def qp():
+    return procedural((3, 4), (3, 3), beta=1e-3, seed=2)
+
+
+def rel(a, b):
+    return abs(a - b) / max(abs(b), 1e-12)
+
+
+def lambda_star(prog, A):
+    """``-<Phi - mean Phi, P> / E_cont(P)`` of the normalised map (exact GEMDs)."""
+    P = A / A.sum()
+    r, c = continuity_energies(P, prog.source.as_tuple(), prog.target.as_tuple())
+    return -float(((prog.phi - prog.phi.mean()) * P).sum()) / max(r.max(), c.max())
+
+
+def check_feasible(prog, res, lam):
+    A = res.A
+    assert np.all(np.isfinite(A)) and A.min() >= 0
+    r, c = continuity_energies(A, prog.source.as_tuple(), prog.target.as_tuple())
+    emax = max(r.max(), c.max())
+    if lam is None:
+        assert A.min() == 0.0
+        assert emax <= 1.0 + 1e-9
+        val = ((prog.phi - prog.phi.mean()) * A).sum() + prog.beta_auto * (A * A).sum()
+    else:
+        assert abs(A.sum() - 1.0) <= 1e-12
+        assert emax <= res.info["y"] * (1 + 1e-9) + 1e-15
+        val = (prog.phi * A).sum() + lam * res.info["y"] + prog.beta_fixed * (A * A).sum()
+    # the reported objective is attained by the returned (exactly feasible) map
+    assert rel(val, res.objective) <= 1e-9
+    assert res.gap is not None and 0 <= res.gap <= 1e-4
+    assert res.status == "optimal"
+    assert res.info["lower"] <= res.objective + 1e-9 * abs(res.objective)
+
+
+def test_registered():
+    assert "fast" in SOLVERS
+
+
+def test_projections_exact():
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((50, 20))
+    w = rng.uniform(0.5, 3.0, 20)
+    t0 = rng.uniform(0.1, 2.0, 50)
+    Z, _ = _proj_l1_rows(X, w, t0, cone=False)
+    norms = np.abs(Z) @ w
+    inside = np.abs(X) @ w <= t0
+    assert np.allclose(Z[inside], X[inside])
+    assert np.allclose(norms[~inside], t0[~inside])
+    # optimality: the residual is a normal vector of the ball at Z (sign/ratio test)
+    for i in np.flatnonzero(~inside)[:5]:
+        d = X[i] - Z[i]
+        ratio = d / w
+        nz = Z[i] != 0
+        assert np.allclose(ratio[nz], ratio[nz][0] * np.sign(Z[i][nz]) * np.sign(ratio[nz][0]))
+    # cone: (z, t) with ||z||_w <= t and residual in the polar cone
+    t0c = rng.uniform(-1.0, 1.0, 50)
+    Zc, tau = _proj_l1_rows(X, w, t0c, cone=True)
+    assert np.all(np.abs(Zc) @ w <= t0c + tau + 1e-12)
+    v = rng.random(30) - 0.3
+    s = _proj_simplex(v)
+    assert s.min() >= 0 and abs(s.sum() - 1) < 1e-12
+
+
+def test_auto_lp_matches_highs(lp):
+    ref = solve(lp, None, solver="highs")
+    res = solve(lp, None, solver="fast")
+    assert res.status == "optimal" and res.solver == "fast"
+    assert rel(res.objective, ref.objective) <= 1e-4
+    # beta = 0: lambda* = -optimum
+    assert rel(-res.objective, -ref.objective) <= 1e-4
+    check_feasible(lp, res, None)
+
+
+def test_auto_qp_matches_clarabel(qp):
+    ref = solve(qp, None, solver="clarabel")
+    # A is only pinned down by the (small) beta term: ask for a tighter gap than the default
+    res = solve_fast(qp, None, tol=1e-5)
+    assert res.status == "optimal"
+    assert rel(res.objective, ref.objective) <= 1e-4
+    assert rel(lambda_star(qp, res.A), lambda_star(qp, ref.A)) <= 1e-4
+    assert np.abs(res.A / res.A.sum() - ref.A / ref.A.sum()).sum() <= 1e-3
+    check_feasible(qp, res, None)
+
+
+@pytest.mark.parametrize("beta", [0.0, 1e-3])
+def test_fixed_lambda_matches_reference(lp, beta):
+    prog = Program(lp.phi, lp.source, lp.target, beta)
+    lam_star = -solve(lp, None, solver="highs").objective
+    lam = 0.5 * lam_star
+    ref = solve(prog, lam, solver="highs")
+    res = solve_fast(prog, lam, tol=1e-5 if beta > 0 else 1e-4)
+    assert res.status == "optimal"
+    assert rel(res.objective, ref.objective) <= 1e-4
+    if beta > 0:
+        assert np.abs(res.A - ref.A).sum() <= 1e-3
+    check_feasible(prog, res, lam)
+
+
+def test_time_limit_returns_feasible_map(lp):
+    with pytest.warns(RuntimeWarning, match="gap"):
+        res = solve_fast(lp, None, time_limit=1e-6)
+    assert res.status == "time_limit"
+    assert res.gap is not None and res.gap > 1e-4
+    A = res.A
+    r, c = continuity_energies(A, lp.source.as_tuple(), lp.target.as_tuple())
+    assert A.min() == 0.0 and max(r.max(), c.max()) <= 1.0 + 1e-9
+    assert res.objective <= 0.0
+
+
+def test_time_limit_fixed_form(lp):
+    with pytest.warns(RuntimeWarning):
+        res = solve_fast(lp, 10.0, time_limit=1e-6)
+    assert res.status == "time_limit" and abs(res.A.sum() - 1) < 1e-12 and res.A.min() >= 0
+
+
+def test_nan_phi_raises(lp):
+    bad = Program(lp.phi, lp.source, lp.target, 0.0)
+    phi = bad.phi.copy()
+    phi[0, 0] = np.nan
+    object.__setattr__(bad, "phi", phi)  # bypass Program's own check
+    with pytest.raises(SolverError):
+        solve_fast(bad)
+
+
+def test_divergence_raises(lp):
+    with pytest.raises(SolverError, match="diverged|non-finite"):
+        solve_fast(lp, None, rho=float("nan"))
+
+
+@pytest.mark.skipif(not (DATA / "faust_r5k" / "meshes").is_dir(), reason="data folder absent")
+def test_real_mesh_pair():
+    import softmaps
+    from softmaps.mesh import load_mesh
+
+    m = DATA / "faust_r5k" / "meshes"
+    s = softmaps.preprocess(load_mesh(str(m / "tr_reg_000.off")), 10)
+    t = softmaps.preprocess(load_mesh(str(m / "tr_reg_005.off")), 10)
+    prog = softmaps.build_program(s, t, beta=1e-3)
+    ref = solve(prog, None, solver="clarabel")
+    res = solve_fast(prog, None, tol=1e-5)
+    assert res.status == "optimal"
+    assert rel(res.objective, ref.objective) <= 1e-4
+    assert rel(lambda_star(prog, res.A), lambda_star(prog, ref.A)) <= 1e-4
+    assert np.abs(res.A / res.A.sum() - ref.A / ref.A.sum()).sum() <= 1e-3
+    check_feasible(prog, res, None)
