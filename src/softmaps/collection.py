@@ -206,6 +206,10 @@ class CollectionResult:
         ``startup``: cluster start or connection.
     bases : Path or None
         ``bases.npz`` when collection bases were computed.
+    cluster : str
+        Where the work ran.
+    pending : list of (source, target)
+        Pairs that were missing or stale when the run began (what a dry run would compute).
     """
 
     store: Path
@@ -220,6 +224,7 @@ class CollectionResult:
     timings: dict = field(default_factory=dict)
     bases: Path | None = None
     cluster: str = ""
+    pending: list = field(default_factory=list)
 
     @property
     def complete(self) -> bool:
@@ -228,6 +233,15 @@ class CollectionResult:
 
     def summary(self) -> str:
         n = len(self.pairs)
+        if self.cluster.startswith("none (dry run)"):
+            lines = [f"store       {self.store}",
+                     f"shapes      {len(self.shapes)} readable, {len(self.failed_shapes)} not",
+                     f"pairs       {n} requested: {len(self.reused)} current, "
+                     f"{len(self.pending)} to compute, {len(self.skipped_pairs)} skipped"]
+            lines += [f"to compute  {s} -> {t}" for s, t in self.pending[:20]]
+            if len(self.pending) > 20:
+                lines.append(f"            ... and {len(self.pending) - 20} more")
+            return "\n".join(lines)
         rate = len(self.computed) / self.elapsed * 60 if self.elapsed > 0 else 0.0
         lines = [
             f"store       {self.store}",
@@ -348,6 +362,7 @@ def compute_collection(
     recompute: bool = False,
     connect_timeout: float = 5.0,
     bases: bool = True,
+    dry_run: bool = False,
     progress: ProgressLike = False,
 ) -> CollectionResult:
     """Soft maps of the requested ordered pairs of ``shapes``, computed on Dask into ``store``.
@@ -380,6 +395,9 @@ def compute_collection(
         Seconds to wait for the scheduler (and for its first worker).
     bases : bool
         Compute the collection bases into ``bases.npz`` at the end.
+    dry_run : bool
+        Only find what is current and what would be computed (``result.pending``); start
+        no cluster and write nothing.
     progress : bool or callable
         Progress lines (pairs done, rate, time left) on stderr, or to a callable.
 
@@ -439,6 +457,12 @@ def compute_collection(
     result.timings = dict(startup=0.0, preprocess=0.0, solve=0.0)
     run = _Run(st, inputs, wanted, pre, prog, seed, time_limit, result, report)
     run.prepare()  # what is current, what is missing (no cluster needed)
+    result.pending = list(run.pending)
+    if dry_run:
+        result.shapes = [n for n in names if n not in result.failed_shapes]
+        result.cluster = "none (dry run)"
+        result.elapsed = time.perf_counter() - t_start
+        return result
     if run.pending:
         t = time.perf_counter()
         client, cluster, result.cluster = _connect(scheduler, n_workers, connect_timeout)

@@ -33,6 +33,8 @@ def add_parser(sub) -> None:
                         "results with the ones given")
     p.add_argument("--no-bases", dest="bases", action="store_false",
                    help="skip the collection bases at the end")
+    p.add_argument("--dry-run", action="store_true",
+                   help="only report what is current and what would be computed")
     add_preprocess_args(p)
     add_program_args(p)
     p.set_defaults(func=run)
@@ -48,7 +50,9 @@ def run(args) -> int:
         garbage_factor=args.garbage_factor, n_eigs=args.eigs, descriptor=args.descriptor,
         phi_mode=args.phi_mode, keep_largest=args.keep_largest, time_limit=args.time_limit,
         recompute=args.recompute, connect_timeout=args.connect_timeout, bases=args.bases,
-        progress=not args.quiet)
+        dry_run=args.dry_run, progress=not args.quiet)
     print(res.summary())
+    if args.dry_run:
+        return 0
     # 0: every requested pair is in the store; 1: some shapes or pairs failed (see above).
     return 0 if res.complete else 1
