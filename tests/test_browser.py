@@ -73,16 +73,24 @@ def _frontmost_centre(page, side: str, centres) -> tuple[int, dict]:
     return k, pos[k]
 
 
-def _real_click(page, x: float, y: float) -> None:
-    """Move (plotly picks on hover), then press and release at the same pixel."""
+def _real_click(page, x: float, y: float, side: str) -> None:
+    """Move (plotly picks on hover), wait for the hover pick, then press and release there."""
     n = _clicks(page)
+    curve = 0 if side == "source" else 2
+    page.evaluate("""() => { window.__hover = null;
+        const gd = document.getElementById('plot');
+        if (!window.__hoverHooked) { window.__hoverHooked = true;
+          gd.on('plotly_hover', e => { window.__hover = e.points[0].curveNumber; }); } }""")
     for dx in (-2, -1, 0):
         page.mouse.move(x + dx, y)
-        page.wait_for_timeout(150)
-    page.mouse.down()
-    page.mouse.up()
+        page.wait_for_timeout(100)
+    page.wait_for_function(f"window.__hover === {curve}", timeout=60000, polling=100)
+    page.evaluate("document.body.removeAttribute('data-softmaps-pick')")
+    page.mouse.down()  # plotly reports the pick while the button is down ...
+    page.wait_for_selector("body[data-softmaps-pick]", state="attached", timeout=60000)
+    page.mouse.up()  # ... and the viewer acts when it comes up at the same place
     page.wait_for_selector(f"body[data-softmaps-clicks='{n + 1}']", state="attached",
-                           timeout=20000)
+                           timeout=60000)
 
 
 def test_loads_offline_without_errors(page_case):
@@ -96,7 +104,7 @@ def test_loads_offline_without_errors(page_case):
 def test_click_source_patch_shows_forward_map(page_case):
     page, sm = page_case["page"], page_case["sm"]
     patch, pos = _frontmost_centre(page, "source", sm.source_patches.centers)
-    _real_click(page, pos["x"], pos["y"])
+    _real_click(page, pos["x"], pos["y"], "source")
     st = page.evaluate("window.softmapsState")
     assert st["selectedSide"] == "source" and st["direction"] == "forward"
     assert st["selectedVertex"] is not None
@@ -116,7 +124,7 @@ def test_click_source_patch_shows_forward_map(page_case):
 def test_click_target_patch_shows_backward_map(page_case):
     page, sm = page_case["page"], page_case["sm"]
     patch, pos = _frontmost_centre(page, "target", sm.target_patches.centers)
-    _real_click(page, pos["x"], pos["y"])
+    _real_click(page, pos["x"], pos["y"], "target")
     st = page.evaluate("window.softmapsState")
     assert st["selectedSide"] == "target" and st["direction"] == "backward"
     assert st["selectedPatch"] == patch

@@ -449,6 +449,17 @@ function project(side, vertex) {
 var gd = document.getElementById("plot");
 var syncing = false;
 render().then(function () {
+  // plotly's 3-D click fires while the button is down (also when a drag to rotate starts), so
+  // a pick counts only when the button comes up where it went down.
+  var down = null, pending = null, lastUp = null;
+  function apply(pick) { pending = null; select(pick.side, S[pick.side].labels[pick.v], pick.v); }
+  gd.addEventListener("pointerdown", function (e) {
+    down = [e.clientX, e.clientY]; pending = null; lastUp = null; }, true);
+  window.addEventListener("pointerup", function (e) {
+    var still = down && Math.hypot(e.clientX - down[0], e.clientY - down[1]) < 5;
+    down = null;
+    if (still && pending) apply(pending); else lastUp = still ? Date.now() : null;
+  }, true);
   gd.on("plotly_click", function (ev) {
     var pt = ev && ev.points && ev.points[0];
     if (!pt) return;
@@ -456,8 +467,11 @@ render().then(function () {
     if (!side) return;
     var v = pt.pointNumber;
     if (typeof v !== "number" || !(v >= 0 && v < S[side].n)) v = nearestVertex(side, pt.x, pt.y, pt.z);
+    document.body.setAttribute("data-softmaps-pick", side + ":" + v);
+    var pick = {side: side, v: v};
     // Leave plotly's event handler before redrawing (a redraw inside it recurses).
-    setTimeout(function () { select(side, S[side].labels[v], v); }, 0);
+    if (down) pending = pick;  // wait for the button to come up
+    else if (lastUp && Date.now() - lastUp < 500) { lastUp = null; setTimeout(function () { apply(pick); }, 0); }
   });
   gd.on("plotly_relayout", function (ev) {
     if (syncing || !document.getElementById("link").checked) return;
