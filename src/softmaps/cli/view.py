@@ -49,9 +49,9 @@ def run(args) -> int:
         raise ParameterError(f"the viewer is an .html file, got {out.name}")
     png = None
     if args.png is not None:
-        from ..viz.figures import _check_output
+        from ..viz.figures import check_figure_path
 
-        png, _ = _check_output(args.png)
+        png = check_figure_path(args.png)
     sm = load_map(args.map)
     source = load_mesh(args.source, keep_largest=args.keep_largest)
     target = load_mesh(args.target, keep_largest=args.keep_largest)

@@ -46,6 +46,11 @@ def _check_output(path) -> tuple[Path, str]:
     return check_writable(path), fmt
 
 
+def check_figure_path(path: str | os.PathLike) -> Path:
+    """Fail early (ParameterError / OutputError) unless ``path`` is a writable figure file."""
+    return _check_output(path)[0]
+
+
 def _save(fig, path: Path, fmt: str) -> Path:
     with atomic_path(path, suffix=path.suffix) as tmp:
         fig.savefig(tmp, format=fmt, dpi=fig.dpi, facecolor="white")
