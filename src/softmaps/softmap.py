@@ -171,7 +171,7 @@ class SoftMap:
         if not path.is_file():
             raise MapFileError(f"soft-map file not found: {path}")
         try:
-            with np.load(path, allow_pickle=False) as z:
+            with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
         except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
             raise MapFileError(f"{path} is not a readable .npz file: {exc}") from None
@@ -341,8 +341,10 @@ def soft_map(
     program = build_program(s1, s2, beta=beta, garbage_factor=garbage_factor, phi_mode=phi_mode)
     timings["phi"] = time.perf_counter() - t
     N1, N2 = program.shape
+    via = (" (a QP for beta > 0: solved by Clarabel, as HiGHS's QP solver stalls on it)"
+           if solver == "highs" and beta > 0 else "")
     report(f"solving the {'automatic' if lam is None else 'fixed'}-lambda program "
-           f"({N1} x {N2} patches) with {solver}")
+           f"({N1} x {N2} patches) with {solver}{via}")
     result = solve(program, lam, solver=solver, time_limit=time_limit)
     timings["solve"] = result.seconds
     if result.status != "optimal":

@@ -42,30 +42,12 @@ class LambdaSweep:
     lambda_star: float
     uniform_E_phi: float
 
-    def plot(self, path=None):
-        """Draw Figure 4 with matplotlib; save to ``path`` if given. Returns the figure."""
-        import matplotlib
+    def plot(self, path):
+        """Draw Figure 4 into ``path`` (.png, .svg or .pdf); see
+        :func:`softmaps.viz.figures.plot_lambda_sweep`."""
+        from .viz.figures import plot_lambda_sweep
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax1 = plt.subplots(figsize=(6, 3.6))
-        ax1.plot(self.lambdas, self.E_phi, "o-", color="tab:blue", label=r"$E_\phi$")
-        ax1.set_xlabel(r"$\lambda$")
-        ax1.set_ylabel(r"$E_\phi$", color="tab:blue")
-        ax2 = ax1.twinx()
-        ax2.plot(self.lambdas, self.E_cont, "s-", color="tab:red", label=r"$E_{cont}$")
-        ax2.set_ylabel(r"$E_{cont}$", color="tab:red")
-        ax1.axvline(self.lambda_star, color="gray", ls="--", lw=1)
-        ax1.text(self.lambda_star, ax1.get_ylim()[1], r" $\lambda^*$", va="top", color="gray")
-        ax1.set_title("Energies of the optimal soft map against the continuity weight")
-        fig.tight_layout()
-        if path is not None:
-            from ._io import atomic_path
-
-            with atomic_path(path, suffix=f".{str(path).rsplit('.', 1)[-1]}") as tmp:
-                fig.savefig(tmp, dpi=150, format=str(path).rsplit(".", 1)[-1])
-        return fig
+        return plot_lambda_sweep(self.lambdas, self.E_phi, self.E_cont, self.lambda_star, path)
 
 
 def lambda_sweep(

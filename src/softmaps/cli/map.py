@@ -11,19 +11,43 @@ def add_parser(sub) -> None:
     p.add_argument("source", help="source mesh (OFF, OBJ, PLY or STL)")
     p.add_argument("target", help="target mesh")
     p.add_argument("-o", "--output", default="softmap.npz", help="output .npz (softmap.npz)")
+    p.add_argument("--html", default=None, metavar="FILE", help="also write the interactive viewer")
+    p.add_argument("--png", default=None, metavar="FILE",
+                   help="also write the Figure-1 panel (.png/.svg/.pdf)")
     add_preprocess_args(p)
     add_program_args(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    from .._io import check_writable
+    from ..mesh import load_mesh
     from ..softmap import soft_map
 
-    m = soft_map(args.source, args.target, args.patches, lam=args.lam, beta=args.beta,
+    # Check every output before the long computation.
+    if args.html:
+        check_writable(args.html)
+    if args.png:
+        from ..viz.figures import check_figure_path
+
+        check_figure_path(args.png)
+    src = load_mesh(args.source, keep_largest=args.keep_largest)
+    tgt = load_mesh(args.target, keep_largest=args.keep_largest)
+    m = soft_map(src, tgt, args.patches, lam=args.lam, beta=args.beta,
                  solver=args.solver, seed=args.seed, garbage_factor=args.garbage_factor,
                  n_eigs=args.eigs, descriptor=args.descriptor, phi_mode=args.phi_mode,
                  keep_largest=args.keep_largest,
                  time_limit=args.time_limit, progress=not args.quiet, output=args.output)
     print(m.summary())
     print(f"wrote {args.output}")
+    if args.html:
+        from ..viz import write_view_html
+
+        write_view_html(m, src, tgt, args.html)
+        print(f"wrote {args.html}")
+    if args.png:
+        from ..viz import plot_panel
+
+        plot_panel(m, src, tgt, args.png)
+        print(f"wrote {args.png}")
     return 0
