@@ -34,7 +34,7 @@ from . import __version__
 from ._progress import Progress, ProgressLike
 from .collection_store import (SHAPE_FORMAT, STORE_FORMAT, Store, StoreError, check_name,
                                compact_shape, digest, file_sha256)
-from .errors import MeshError, ParameterError, SoftmapsError
+from .errors import ParameterError, SoftmapsError
 from .gemd import DEFAULT_GARBAGE_FACTOR
 from .mesh import SUPPORTED_FORMATS, Mesh
 from .program import DEFAULT_BETA, check_lambda
@@ -565,6 +565,8 @@ class _Run:
                     self.client.cancel(pending)
                 except Exception:
                     pass
+        for s, t in self.pending + self.deferred:  # cannot happen; never lose a pair silently
+            self.res.failed_pairs[(s, t)] = "not computed (its shapes never became ready)"
         if self.res.computed:
             self.st.update_index({})  # drop entries of vanished files
 

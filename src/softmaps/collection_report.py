@@ -160,7 +160,8 @@ def plot_errors(names, E: np.ndarray, k: int, path: Path, vmax: float = 0.25) ->
     ax.set_yticklabels(names, fontsize=fs)
     ax.set_xlabel("target")
     ax.set_ylabel("source")
-    ax.set_title(f"relative L2 error, projection on {k} collection-basis vectors")
+    ax.set_title(f"relative L2 error of the projection on k = {k} collection-basis vectors\n"
+                 "(k capped at each basis size)", fontsize=9)
     cb = fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
     cb.set_label("error (clipped at 25 %)")
     fig.tight_layout()
@@ -170,7 +171,7 @@ def plot_errors(names, E: np.ndarray, k: int, path: Path, vmax: float = 0.25) ->
 def _bases_for(store, maps_A: dict, report_notes: list):
     """Saved collection bases when they belong to the current maps, else recomputed."""
     from .analysis import collection_bases
-    from .collection import _save_bases, load_bases  # noqa: F401
+    from .collection import load_bases
     from .collection_store import digest
 
     off = {k: A for k, A in maps_A.items() if k[0] != k[1]}
