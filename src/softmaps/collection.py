@@ -280,7 +280,7 @@ def _connect(scheduler, n_workers: int | None, timeout: float):
         if n < 1:
             raise ParameterError(f"number of workers must be >= 1, got {n}")
         cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                           dashboard_address=None,
+                                           dashboard_address=":0",  # no fixed port
                                            silence_logs=logging.ERROR)
         client = distributed.Client(cluster)
         return client, cluster, f"local, {n} workers x 1 thread"
