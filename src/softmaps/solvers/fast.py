@@ -654,7 +654,7 @@ def solve_fast(
         gu = step(u)
         it += 1
         f = (gu - u) * sw
-        fn = float(np.linalg.norm(f))
+        fn = float(np.sqrt(np.einsum("i,i->", f, f)))  # no BLAS: threaded ddot stalls on busy cores
         if not np.isfinite(fn):
             raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
         if last_aa and fn > safeguard * res_plain and u_plain is not None:
