@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from softmaps import ParameterError
-from softmaps.analysis import (basis_from_columns, collection_bases, low_rank, low_rank_errors,
+from softmaps.analysis import (collection_bases, low_rank, low_rank_errors,
                                map_bases, project, projection_errors, untangle)
 
 

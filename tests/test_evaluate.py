@@ -82,7 +82,6 @@ def test_symmetric_variant_of_mirrored_map_equals_direct(mesh):
 
 
 def test_pointmap_softmap_roundtrip(patches):
-    N = patches.n_patches
     lab = patches.labels
     # Identity point map: counting gives the patch-diagonal map, whose argmax maps back home.
     A = pointmap_to_softmap(lab, lab, forward=np.arange(len(lab)), backward=np.arange(len(lab)))

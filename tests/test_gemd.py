@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from softmaps.gemd import GEMD, garbage_cost, incidence
@@ -19,7 +18,7 @@ def random_graph(rng, n):
 
 def transshipment_lp(c, c2, edges, lengths, d):
     """Independent oracle: min sum l |x| + d sum |h| s.t. B x + h = c - c2, as a dense LP."""
-    n, E = len(c), len(edges)
+    n = len(c)
     B = incidence(n, edges).T.toarray()
     # variables x+, x-, h+, h- >= 0
     A_eq = np.hstack([B, -B, np.eye(n), -np.eye(n)])

@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
 
 import softmaps
 from softmaps import ParameterError, SolverError, make_mesh, soft_map

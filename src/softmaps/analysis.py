@@ -128,7 +128,8 @@ def _shape_names(maps: MapCollection) -> list[str]:
     return names
 
 
-def collection_bases(maps: MapCollection, k: int | None = None) -> dict[str, Basis]:
+def collection_bases(maps: MapCollection, k: int | None = None, *,
+                     skip_missing: bool = False) -> dict[str, Basis]:
     """Probabilistic bases of a shape collection (§5.2).
 
     For each shape ``s``, the columns of all its outgoing maps ``maps[(s, t)]``, ``t != s``, are
@@ -140,6 +141,9 @@ def collection_bases(maps: MapCollection, k: int | None = None) -> dict[str, Bas
     maps : mapping ``(source name, target name) -> (N_s, N_t)`` probability matrix
     k : int, optional
         Keep only the first ``k`` vectors of each basis.
+    skip_missing : bool
+        Leave out shapes that have no outgoing map to another shape (e.g. a partial pair list)
+        instead of raising.
     """
     names = _shape_names(maps)
     if len(names) < 2:
@@ -149,6 +153,8 @@ def collection_bases(maps: MapCollection, k: int | None = None) -> dict[str, Bas
         blocks = [np.asarray(A, dtype=np.float64) for (a, t), A in sorted(maps.items())
                   if a == s and t != s]
         if not blocks:
+            if skip_missing:
+                continue
             raise ParameterError(f"shape {s!r} has no outgoing map to another shape")
         if len({b.shape[0] for b in blocks}) != 1:
             raise ParameterError(f"maps from {s!r} disagree on its number of patches")

@@ -37,7 +37,7 @@ from .collection_store import (SHAPE_FORMAT, STORE_FORMAT, Store, StoreError, ch
 from .errors import ParameterError, SoftmapsError
 from .gemd import DEFAULT_GARBAGE_FACTOR
 from .mesh import SUPPORTED_FORMATS, Mesh
-from .program import DEFAULT_BETA, check_lambda
+from .program import DEFAULT_BETA
 
 __all__ = ["compute_collection", "CollectionResult", "SchedulerError", "StoreError",
            "read_pairs", "load_collection_maps"]
@@ -414,26 +414,16 @@ def compute_collection(
     ParameterError
         Bad parameters, unknown solver, unknown shapes in ``pairs``.
     """
-    from .softmap import DEFAULT_PATCHES
-    from .solvers import SOLVERS
+    from .softmap import DEFAULT_PATCHES, check_map_parameters
 
     t_start = time.perf_counter()
     report = Progress(progress)
-    if solver not in SOLVERS:
-        raise ParameterError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
-    if lam is not None:
-        lam = check_lambda(lam)
-    if not np.isfinite(beta) or beta < 0:
-        raise ParameterError(f"beta must be >= 0, got {beta}")
-    if not np.isfinite(garbage_factor) or garbage_factor < 1:
-        raise ParameterError(f"garbage factor must be >= 1, got {garbage_factor}")
+    lam = check_map_parameters(solver=solver, lam=lam, beta=beta,
+                               garbage_factor=garbage_factor, phi_mode=phi_mode)
     if not (np.isfinite(time_limit) and time_limit > 0):
         raise ParameterError(f"time limit must be > 0, got {time_limit}")
-    from .descriptors import PHI_MODES
     from .preprocess import DESCRIPTORS
 
-    if phi_mode not in PHI_MODES:
-        raise ParameterError(f"unknown Phi mode {phi_mode!r}; choose from {PHI_MODES}")
     if descriptor not in DESCRIPTORS:
         raise ParameterError(f"unknown descriptor {descriptor!r}; choose from {DESCRIPTORS}")
     if n_patches is None:
@@ -745,16 +735,8 @@ def _save_bases(st: Store, current: dict, pre, prog, report) -> Path | None:
     except ImportError:
         report("collection bases skipped: softmaps.analysis is not available")
         return None
-    sources = {s for s, _ in maps}
     try:
-        if sources == {n for pair in maps for n in pair}:
-            bases = collection_bases(maps)
-        else:  # some shapes only receive maps: a basis for each shape that has outgoing ones
-            bases = {}
-            for s in sorted(sources):
-                sub = {k: v for k, v in maps.items() if k[0] == s}
-                sub.update({(t, s): v.T for (_, t), v in sub.items()})  # so every name is a source
-                bases[s] = collection_bases(sub)[s]
+        bases = collection_bases(maps, skip_missing=True)
     except SoftmapsError as exc:
         report(f"collection bases skipped: {exc}")
         return None

@@ -187,15 +187,7 @@ def _bases_for(store, maps_A: dict, report_notes: list):
         report_notes.append("bases.npz does not match the current maps: bases recomputed")
     if not off:
         return {}
-    sources = {s for s, _ in off}
-    if sources == {n for pair in off for n in pair}:
-        return collection_bases(off)
-    bases = {}
-    for s in sorted(sources):
-        sub = {k: v for k, v in off.items() if k[0] == s}
-        sub.update({(t, s): v.T for (_, t), v in list(sub.items())})
-        bases[s] = collection_bases(sub)[s]
-    return bases
+    return collection_bases(off, skip_missing=True)
 
 
 def collection_report(store: str | os.PathLike, out: str | os.PathLike | None = None, *,

@@ -244,6 +244,27 @@ def map_from_solution(program: Program, result: SolverResult, lam: float | None)
     return P, lam, e
 
 
+def check_map_parameters(*, solver: str, lam, beta: float, garbage_factor: float,
+                         phi_mode: str) -> float | None:
+    """Validate the parameters of the soft-map program (one place for every caller).
+
+    Returns ``lam`` as a float (or None for automatic lambda).
+    """
+    from .descriptors import PHI_MODES
+
+    if solver not in SOLVERS:
+        raise ParameterError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
+    if lam is not None:
+        lam = check_lambda(lam)
+    if not np.isfinite(beta) or beta < 0:
+        raise ParameterError(f"beta must be >= 0, got {beta}")
+    if not np.isfinite(garbage_factor) or garbage_factor < 1:
+        raise ParameterError(f"garbage factor must be >= 1, got {garbage_factor}")
+    if phi_mode not in PHI_MODES:
+        raise ParameterError(f"unknown Phi mode {phi_mode!r}; choose from {PHI_MODES}")
+    return lam
+
+
 def _versions() -> dict:
     import scipy
 
@@ -305,18 +326,8 @@ def soft_map(
     -------
     SoftMap
     """
-    if solver not in SOLVERS:
-        raise ParameterError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
-    if lam is not None:
-        lam = check_lambda(lam)
-    if not np.isfinite(beta) or beta < 0:
-        raise ParameterError(f"beta must be >= 0, got {beta}")
-    if not np.isfinite(garbage_factor) or garbage_factor < 1:
-        raise ParameterError(f"garbage factor must be >= 1, got {garbage_factor}")
-    from .descriptors import PHI_MODES
-
-    if phi_mode not in PHI_MODES:
-        raise ParameterError(f"unknown Phi mode {phi_mode!r}; choose from {PHI_MODES}")
+    lam = check_map_parameters(solver=solver, lam=lam, beta=beta,
+                               garbage_factor=garbage_factor, phi_mode=phi_mode)
     if output is not None:
         output = check_writable(output)
         if output.suffix != ".npz":
