@@ -9,7 +9,8 @@ ratio to the uniform map's, and the mean geodesic error of the argmax point map.
 Methods: this project's soft map; the uniform map; softmax(-Phi / tau) with tau chosen to match
 the soft map's sharpness; POT's entropic Gromov-Wasserstein coupling on the same patches
 (geodesic distances between patch centres, patch-area marginals); Blended Intrinsic Maps point
-maps shipped with the data (gorilla/man/woman only), converted to soft maps by counting.
+maps shipped with the data (gorilla/man/woman only) and functional maps refined by ZoomOut
+(pyfmaps, optional: `pip install pyfmaps`), both converted to soft maps by counting.
 
     python benchmarks/table1.py [--data DIR] [-n 80] [--solver fast] [--quick]
 """
@@ -71,6 +72,25 @@ def entropic_gw(S, T, eps: float) -> np.ndarray:
     return G / G.sum()
 
 
+def zoomout_softmap(S, T):
+    """pyFM functional map (WKS, orientation term) refined by ZoomOut, counted into a soft map.
+
+    pyFM's point map goes from target vertices to source vertices, so it is counted as the
+    backward map. Returns None when pyfmaps is not installed.
+    """
+    try:
+        from pyFM.functional import FunctionalMapping
+        from pyFM.mesh import TriMesh
+    except ImportError:
+        return None
+    model = FunctionalMapping(TriMesh(S.mesh.V, S.mesh.F), TriMesh(T.mesh.V, T.mesh.F))
+    model.preprocess(n_descr=100, descr_type="WKS", subsample_step=5, k_process=200)
+    model.fit(K=(35, 35), w_descr=1e0, w_lap=1e-2, w_dcomm=1e-1, w_orient=1e-1)
+    FM = model.zoomout_refine(nit=15, step=5)
+    p21 = np.asarray(model.get_p2p(FM=FM))
+    return pointmap_to_softmap(S.patches.labels, T.patches.labels, backward=p21)
+
+
 def metrics(A, S, T, pairs, sym_pairs, dist, dist_sym=None) -> dict:
     sl = S.patches.labels
     v = validation_scores(A, sl, T.patches.labels, [pairs, sym_pairs])
@@ -88,9 +108,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=os.environ.get("SOFTMAPS_DATA", here.parent / "shared" / "data"))
     ap.add_argument("-n", "--patches", type=int, default=None)
-    ap.add_argument("--solver", default="fast" if "fast" in SOLVERS else "highs")
+    ap.add_argument("--solver", default="highs", choices=SOLVERS)
     ap.add_argument("--gw-eps", type=float, default=2e-3)
     ap.add_argument("--quick", action="store_true", help="one pair per set")
+    ap.add_argument("--no-zoomout", action="store_true", help="skip the pyFM + ZoomOut baseline")
     ap.add_argument("--out", default=here / "benchmarks" / "results" / "table1.md")
     args = ap.parse_args()
     data = Path(args.data)
@@ -127,6 +148,10 @@ def main() -> int:
                 methods["entropic GW (POT)"] = entropic_gw(S, T, args.gw_eps)
             except Exception as exc:  # report, do not hide
                 print(f"GW failed on {a}-{b}: {exc}", file=sys.stderr)
+            if not args.no_zoomout:
+                zo = zoomout_softmap(S, T)
+                if zo is not None:
+                    methods["pyFM + ZoomOut, counted"] = zo
             bim = data / folder / "reference_maps" / "BIM"
             if (bim / f"{a}_{b}.map").exists():
                 fwd = read_map(bim / f"{a}_{b}.map", S.mesh.n_vertices, T.mesh.n_vertices)
