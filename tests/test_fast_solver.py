@@ -199,3 +199,11 @@ def test_real_mesh_pair():
     assert rel(lambda_star(prog, res.A), lambda_star(prog, ref.A)) <= 1e-4
     assert np.abs(res.A / res.A.sum() - ref.A / ref.A.sum()).sum() <= 1e-3
     check_feasible(prog, res, None)
+
+
+def test_halpern_restarts_match_highs(lp):
+    ref = solve(lp, None, solver="highs")
+    res = solve_fast(lp, None, halpern=True)
+    assert res.status == "optimal" and res.info["restarts"] >= 1
+    assert rel(res.objective, ref.objective) <= 1e-4
+    check_feasible(lp, res, None)

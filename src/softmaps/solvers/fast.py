@@ -48,7 +48,14 @@ alternates:
 * row-wise projections onto weighted l1 balls / cones (vectorised Michelot-Newton iterations,
   exact in finitely many steps) and onto the orthant / simplex;
 * a scaled multiplier step, with over-relaxation and residual balancing of ``rho``
-  (refactorisation is free: only the diagonal changes).
+  (refactorisation is free: only the diagonal changes);
+* optionally (``halpern=True``), Halpern anchoring of the whole fixed-point map with adaptive
+  restarts (r2HPDHG-style; the anchor restarts when the fixed-point residual has dropped
+  enough, or stalls).
+
+Performance note: the fixed-point residual norm is computed without BLAS; a threaded OpenBLAS
+``ddot`` on a state of ~10k entries cost 4 ms per call on busy cores (8x the rest of the
+iteration at N = 20).
 
 Certificate
 -----------
@@ -198,7 +205,8 @@ def _laplacian(n, edges, weights):
 
 
 class _Structure:
-    def __init__(self, prog: Program, flow_power: float, kappa_factor: float):
+    def __init__(self, prog: Program, flow_power: float, kappa_factor: float,
+                 block_weight: float = 1.0):
         N1, N2 = prog.shape
         g1, g2 = prog.source, prog.target
         l1, l2 = g1.lengths, g2.lengths
@@ -208,10 +216,12 @@ class _Structure:
         s2 = (l2 / l2.mean()) ** flow_power
         s1 = s1 * l1.mean()
         s2 = s2 * l2.mean()
-        om1 = (l1.mean() / s1) ** 2
-        om2 = (l2.mean() / s2) ** 2
-        c1 = l1.mean() ** 2
-        c2 = l2.mean() ** 2
+        # block_weight: relative penalty of block 1 (source edges) over block 2
+        gw1, gw2 = np.sqrt(block_weight), 1.0 / np.sqrt(block_weight)
+        om1 = gw1 * (l1.mean() / s1) ** 2
+        om2 = gw2 * (l2.mean() / s2) ** 2
+        c1 = gw1 * l1.mean() ** 2
+        c2 = gw2 * l2.mean() ** 2
         Lw1, D1 = _laplacian(N1, g1.edges, 1.0 / s1**2)
         Lw2, D2 = _laplacian(N2, g2.edges, 1.0 / s2**2)
         lam1, V1 = np.linalg.eigh(Lw1)
@@ -360,7 +370,7 @@ def solve_fast(
     verbose: bool = False,
     max_iter: int = 1_000_000,
     rho: float | None = None,
-    relax: float = 1.6,
+    relax: float | None = None,
     check_every: int = 10,
     flow_power: float = 0.0,
     kappa_factor: float = 1.0,
@@ -371,6 +381,9 @@ def solve_fast(
     safeguard: float = 2.0,
     balance_every: int = 50,
     warm_start: dict | None = None,
+    halpern: bool = False,
+    block_weight: float = 1.0,
+    restart_beta: tuple = (0.2, 0.8, 0.36),
 ) -> SolverResult:
     """Solve the automatic (``lam=None``) or fixed-lambda soft-map program to a certified gap.
 
@@ -391,8 +404,8 @@ def solve_fast(
         Iteration cap (treated like the time limit).
     rho : float, optional
         Initial ADMM penalty (default from the data scale; adapted by residual balancing).
-    relax : float
-        Over-relaxation factor in ``(0, 2)``.
+    relax : float, optional
+        Over-relaxation factor in ``(0, 2)`` (default 1.9 with ``halpern``, else 1.6).
     check_every : int
         Iterations between bound evaluations.
     flow_power, kappa_factor : float
@@ -404,6 +417,21 @@ def solve_fast(
     exact_check : bool
         Evaluate the exact edge GEMDs (POT) for the primal bound once the cheap bound is
         within a few times ``tol`` and for the returned map.
+    halpern : bool
+        Halpern (anchored) iterations on the over-relaxed ADMM map with adaptive restarts as
+        in r2HPDHG/PDLP: ``u <- k/(k+1) T(u) + 1/(k+1) u_anchor``; the anchor restarts at
+        ``T(u)`` when the fixed-point residual drops below ``restart_beta[0]`` times its value
+        at the last restart, below ``restart_beta[1]`` times it while rising, or after
+        ``restart_beta[2]`` times the total iteration count (and whenever ``rho`` changes).
+        Replaces Anderson acceleration when on. Measured (to the same certified gap): about
+        1.2-1.5x fewer iterations on the TOSCA cat pair (N = 20, 40) and on the small QP of the
+        tests, neutral on FAUST; off by default because the map it stops at is farther from
+        the QP's unique optimiser (L1 4e-3 instead of 4e-4 at gap 1e-5 on the test QP: the
+        small beta term pins ``A`` much more loosely than the objective).
+    restart_beta : (float, float, float)
+        Sufficient, necessary and artificial restart factors of ``halpern``.
+    block_weight : float
+        Penalty of the source-edge block relative to the target-edge block (experimental).
     warm_start : dict, optional
         ``result.info["state"]`` of an earlier solve of the same program (for a lambda sweep).
 
@@ -430,6 +458,8 @@ def solve_fast(
         raise ParameterError(f"time limit must be positive, got {time_limit}")
     if not (tol > 0):
         raise ParameterError(f"tolerance must be positive, got {tol}")
+    if relax is None:
+        relax = 1.9 if halpern else 1.6
     if not (0 < relax < 2):
         raise ParameterError(f"relaxation must be in (0, 2), got {relax}")
     phi = np.asarray(program.phi, dtype=np.float64)
@@ -440,7 +470,7 @@ def solve_fast(
     beta = program.beta_fixed if fixed else program.beta_auto
     if nonneg_block is None:
         nonneg_block = fixed or beta > 0
-    S = _Structure(program, flow_power, kappa_factor)
+    S = _Structure(program, flow_power, kappa_factor, block_weight)
     b1, b2 = S.b1, S.b2
 
     # --- scale: work with phi normalised to unit std so that rho's default is data-free.
@@ -650,6 +680,9 @@ def solve_fast(
     res_plain = np.inf
     u_plain = None
     last_aa = False
+    anchor = None
+    kh = n_restart = 0
+    r_restart = r_prev = np.inf
     while True:
         gu = step(u)
         it += 1
@@ -668,6 +701,21 @@ def solve_fast(
             continue
         res_plain = fn
         u_plain = gu
+        if halpern:
+            kh += 1
+            if anchor is None:
+                r_restart = r_prev = fn
+            b_suff, b_nec, b_art = restart_beta
+            if (anchor is None or fn <= b_suff * r_restart
+                    or (fn <= b_nec * r_restart and fn > r_prev) or kh >= b_art * it):
+                anchor = gu.copy()
+                kh = 0
+                r_restart = fn
+                n_restart += 1
+                u = gu
+            else:
+                u = (kh / (kh + 1.0)) * gu + (1.0 / (kh + 1.0)) * anchor
+            r_prev = fn
         if anderson > 0:
             if f_prev is not None:
                 mem_dF.append(f - f_prev)
@@ -676,7 +724,9 @@ def solve_fast(
                     mem_dF.pop(0)
                     mem_dG.pop(0)
             f_prev, g_prev = f, gu
-        if anderson > 0 and len(mem_dF) >= 2:
+        if halpern:
+            pass
+        elif anderson > 0 and len(mem_dF) >= 2:
             dF = np.array(mem_dF)
             gram = dF @ dF.T
             reg = 1e-10 * np.trace(gram) + 1e-300
@@ -751,6 +801,7 @@ def solve_fast(
                         mem_dG.clear()
                         f_prev = g_prev = None
                         last_aa = False
+                        anchor = None
                         X.pop("Zlast")
         elif time.perf_counter() - t_start >= time_limit and best["A"] is not None:
             stop = "time_limit"
@@ -773,9 +824,10 @@ def solve_fast(
     info = dict(lower=best["lower"], upper=best["upper"], stop=stop, exact_bound=best["exact"],
                 rho=rho, n_exact=n_exact, exact_seconds=t_exact, history=history,
                 n_variables=int(N1 * N2 + X["G1"].size + X["G2"].size + (1 if fixed else 0)),
-                anderson_steps=n_aa, anderson_rejected=n_rej,
+                anderson_steps=n_aa, anderson_rejected=n_rej, restarts=n_restart,
                 y=best["y"])
     info["state"] = dict(u=u_plain, rho=rho, rho0=rho0, n_state=n_state)
+    info["last_x"] = dict(A=X["A"], G1=X["G1"], G2=X["G2"])
     return SolverResult(A=Aout, objective=float(best["upper"]), status=status, gap=float(gap),
                         seconds=seconds, iterations=it, solver="fast", info=info)
 
