@@ -100,6 +100,7 @@ from ..errors import ParameterError, SolverError
 from ..gemd import incidence
 from ..program import Program, check_lambda
 from . import SolverResult
+from .fast_blas import blas_threads
 
 __all__ = ["solve_fast"]
 
@@ -384,6 +385,7 @@ def solve_fast(
     halpern: bool = False,
     block_weight: float = 1.0,
     restart_beta: tuple = (0.2, 0.8, 0.36),
+    n_blas_threads: int | None = 1,
 ) -> SolverResult:
     """Solve the automatic (``lam=None``) or fixed-lambda soft-map program to a certified gap.
 
@@ -432,6 +434,11 @@ def solve_fast(
         Sufficient, necessary and artificial restart factors of ``halpern``.
     block_weight : float
         Penalty of the source-edge block relative to the target-edge block (experimental).
+    n_blas_threads : int or None
+        OpenBLAS threads during the solve (restored afterwards; process-wide while it runs).
+        Default 1: the dense products are small and threaded BLAS synchronisation cost up to
+        100x their work on a busy machine (:mod:`softmaps.solvers.fast_blas`). None: leave
+        the setting alone.
     warm_start : dict, optional
         ``result.info["state"]`` of an earlier solve of the same program (for a lambda sweep).
 
@@ -448,388 +455,389 @@ def solve_fast(
     SolverError
         Non-finite iterates (NaN input or divergence).
     """
-    t_start = time.perf_counter()
-    if not isinstance(program, Program):
-        raise ParameterError("solve_fast needs a softmaps.program.Program")
-    fixed = lam is not None
-    if fixed:
-        lam = check_lambda(lam)
-    if not (time_limit > 0):
-        raise ParameterError(f"time limit must be positive, got {time_limit}")
-    if not (tol > 0):
-        raise ParameterError(f"tolerance must be positive, got {tol}")
-    if relax is None:
-        relax = 1.9 if halpern else 1.6
-    if not (0 < relax < 2):
-        raise ParameterError(f"relaxation must be in (0, 2), got {relax}")
-    phi = np.asarray(program.phi, dtype=np.float64)
-    if not np.all(np.isfinite(phi)):
-        raise SolverError("Phi has NaN or infinite entries")
-    N1, N2 = program.shape
-    phi0 = phi - phi.mean()
-    beta = program.beta_fixed if fixed else program.beta_auto
-    if nonneg_block is None:
-        nonneg_block = fixed or beta > 0
-    S = _Structure(program, flow_power, kappa_factor, block_weight)
-    b1, b2 = S.b1, S.b2
-
-    # --- scale: work with phi normalised to unit std so that rho's default is data-free.
-    scale = float(np.abs(phi0).max())
-    if scale <= 0 or not np.isfinite(scale):
-        scale = 1.0
-
-    # --- state: one flat vector u = (Z1, W1, Z2, W2[, Z0, W0][, T1, WT1, T2, WT2])
-    shapes = [("Z1", (b1.Er, b1.Ee + N2)), ("W1", (b1.Er, b1.Ee + N2)),
-              ("Z2", (b2.Er, b2.Ee + N1)), ("W2", (b2.Er, b2.Ee + N1))]
-    if nonneg_block:
-        shapes += [("Z0", (N1, N2)), ("W0", (N1, N2))]
-    if fixed:
-        shapes += [("T1", (b1.Er,)), ("WT1", (b1.Er,)), ("T2", (b2.Er,)), ("WT2", (b2.Er,))]
-    offsets = {}
-    pos = 0
-    for name, shp in shapes:
-        size = int(np.prod(shp))
-        offsets[name] = (pos, pos + size, shp)
-        pos += size
-    n_state = pos
-
-    def view(u, name):
-        a, b, shp = offsets[name]
-        return u[a:b].reshape(shp)
-
-    u = np.zeros(n_state)
-    if nonneg_block:
-        view(u, "Z0")[:] = 1.0 / (N1 * N2) if fixed else 0.0
-    if rho is None:
-        rho = 2.0 * scale
-    rho0 = rho if nonneg_block else 0.0
-    if warm_start is not None:
-        if warm_start.get("n_state") != n_state:
-            raise ParameterError("warm start state does not match this program/form")
-        u = np.array(warm_start["u"], dtype=np.float64)
-        rho, rho0 = float(warm_start["rho"]), float(warm_start["rho0"])
-
-    om1 = b1.omega[:, None]
-    om2 = b2.omega[:, None]
-    omsum = float(b1.omega.sum() + b2.omega.sum())
-    # penalty weights of the state entries (for residual norms), W-parts only
-    wts = np.zeros(n_state)
-    for name, om in (("Z1", om1), ("W1", om1), ("Z2", om2), ("W2", om2)):
-        a, b_, shp = offsets[name]
-        wts[a:b_] = np.broadcast_to(om, shp).ravel()
-    for name in ("Z0", "W0"):
-        if name in offsets:
-            a, b_, _ = offsets[name]
-            wts[a:b_] = rho0 / rho if rho > 0 else 1.0
-    for name, om in (("T1", b1.omega), ("WT1", b1.omega), ("T2", b2.omega), ("WT2", b2.omega)):
-        if name in offsets:
-            a, b_, _ = offsets[name]
-            wts[a:b_] = om
-    sw = np.sqrt(wts)
-
-    def diag_of(rho, rho0):
-        dg = 2.0 * beta + rho0 + rho * S.grid
-        if dg[0, 0] <= 0:
-            dg = dg.copy()
-            dg[0, 0] = np.inf   # shift mode of the automatic LP: keep A's mean at 0
-        return dg
-
-    dg = diag_of(rho, rho0)
-    X = {}
-
-    def step(u):
-        """One over-relaxed ADMM step ``u -> g(u)``; the x-iterate goes to ``X``."""
-        Z1, W1, Z2, W2 = (view(u, k) for k in ("Z1", "W1", "Z2", "W2"))
-        P1 = Z1[:, : b1.Ee] - W1[:, : b1.Ee]
-        Q1 = Z1[:, b1.Ee:] - W1[:, b1.Ee:]
-        P2 = Z2[:, : b2.Ee] - W2[:, : b2.Ee]
-        Q2 = Z2[:, b2.Ee:] - W2[:, b2.Ee:]
-        Y1 = Q1 + b1.right(P1)          # (E1, N2)
-        Y2 = Q2 + b2.right(P2)          # (E2, N1)
-        rhs = -(phi0)
-        rhs = rhs + rho * b1.kappa * (S.D1T @ (om1 * Y1)) @ b1.M
-        rhs = rhs + rho * b2.kappa * ((S.D2T @ (om2 * Y2)) @ b2.M).T
-        if nonneg_block:
-            Z0, W0 = view(u, "Z0"), view(u, "W0")
-            rhs = rhs + rho0 * (Z0 - W0)
-        H = S.to_eig(rhs) / dg
-        if not np.isfinite(dg[0, 0]):
-            H[0, 0] = 0.0
-        A = S.from_eig(H)
-        R1 = b1.kappa * S.R1(A)
-        R2 = b2.kappa * S.R2(A)
-        G1 = P1 + b1.rightT((R1 - Y1) @ b1.M)
-        G2 = P2 + b2.rightT((R2 - Y2) @ b2.M)
-        un = np.empty_like(u)
-        Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
-        # V = relax * Kx + (1 - relax) * Z + W, written into W-slots first
-        W1n[:, : b1.Ee] = G1
-        W1n[:, b1.Ee:] = R1 - b1.right(G1)
-        W2n[:, : b2.Ee] = G2
-        W2n[:, b2.Ee:] = R2 - b2.right(G2)
-        X.update(A=A, G1=G1, G2=G2)
-        for Wn, Z, W in ((W1n, Z1, W1), (W2n, Z2, W2)):
-            Wn *= relax
-            Wn += (1.0 - relax) * Z
-            Wn += W
+    with blas_threads(n_blas_threads):
+        t_start = time.perf_counter()
+        if not isinstance(program, Program):
+            raise ParameterError("solve_fast needs a softmaps.program.Program")
+        fixed = lam is not None
         if fixed:
-            T1, WT1, T2, WT2 = (view(u, k) for k in ("T1", "WT1", "T2", "WT2"))
-            y = (float((b1.omega * (T1 - WT1)).sum() + (b2.omega * (T2 - WT2)).sum())
-                 - lam / rho) / omsum
-            X["y"] = y
-            Vt1 = relax * y + (1 - relax) * T1 + WT1
-            Vt2 = relax * y + (1 - relax) * T2 + WT2
-            Z1n[:], tau1 = _proj_l1_rows(W1n, b1.w, Vt1, True)
-            Z2n[:], tau2 = _proj_l1_rows(W2n, b2.w, Vt2, True)
-            view(un, "T1")[:] = Vt1 + tau1
-            view(un, "T2")[:] = Vt2 + tau2
-            view(un, "WT1")[:] = -tau1
-            view(un, "WT2")[:] = -tau2
-        else:
-            Z1n[:], _ = _proj_l1_rows(W1n, b1.w, ones1, False)
-            Z2n[:], _ = _proj_l1_rows(W2n, b2.w, ones2, False)
-        W1n -= Z1n
-        W2n -= Z2n
+            lam = check_lambda(lam)
+        if not (time_limit > 0):
+            raise ParameterError(f"time limit must be positive, got {time_limit}")
+        if not (tol > 0):
+            raise ParameterError(f"tolerance must be positive, got {tol}")
+        if relax is None:
+            relax = 1.9 if halpern else 1.6
+        if not (0 < relax < 2):
+            raise ParameterError(f"relaxation must be in (0, 2), got {relax}")
+        phi = np.asarray(program.phi, dtype=np.float64)
+        if not np.all(np.isfinite(phi)):
+            raise SolverError("Phi has NaN or infinite entries")
+        N1, N2 = program.shape
+        phi0 = phi - phi.mean()
+        beta = program.beta_fixed if fixed else program.beta_auto
+        if nonneg_block is None:
+            nonneg_block = fixed or beta > 0
+        S = _Structure(program, flow_power, kappa_factor, block_weight)
+        b1, b2 = S.b1, S.b2
+
+        # --- scale: work with phi normalised to unit std so that rho's default is data-free.
+        scale = float(np.abs(phi0).max())
+        if scale <= 0 or not np.isfinite(scale):
+            scale = 1.0
+
+        # --- state: one flat vector u = (Z1, W1, Z2, W2[, Z0, W0][, T1, WT1, T2, WT2])
+        shapes = [("Z1", (b1.Er, b1.Ee + N2)), ("W1", (b1.Er, b1.Ee + N2)),
+                  ("Z2", (b2.Er, b2.Ee + N1)), ("W2", (b2.Er, b2.Ee + N1))]
         if nonneg_block:
-            V0 = relax * A + (1 - relax) * Z0 + W0
-            Z0n = _proj_simplex(V0) if fixed else np.maximum(V0, 0.0)
-            view(un, "Z0")[:] = Z0n
-            view(un, "W0")[:] = V0 - Z0n
-        return un
-
-    ones1 = np.ones(b1.Er)
-    ones2 = np.ones(b2.Er)
-
-    best = dict(upper=np.inf, lower=-np.inf, A=None, y=None, exact=False)
-    history = []
-    n_exact = 0
-    t_exact = 0.0
-    last_exact = dict(upper=np.inf)
-
-    def certify(u, force_exact=False):
-        nonlocal n_exact, t_exact
-        A, G1, G2 = X["A"], X["G1"], X["G2"]
-        W1, W2 = view(u, "W1"), view(u, "W2")
-        # ---- lower bound from the disposal multipliers (valid for any U)
-        U1 = b1.kappa * rho * om1 * W1[:, b1.Ee:]
-        U2 = b2.kappa * rho * om2 * W2[:, b2.Ee:]
-        cost = phi if fixed else phi0
-        dual = ((lambda V1, V2: _dual_fixed(S, phi, beta, lam, V1, V2)) if fixed else
-                (lambda V1, V2: _dual_auto(S, phi0, beta, V1, V2)))
-        lbs = [dual(U1, U2)]
-        # corrected potentials: reduced cost moved to its stationary value
-        Gc = cost + S.T(U1, U2)
-        if not fixed and beta == 0:
-            target = np.zeros_like(A)
-        else:
-            target = -2.0 * beta * A
-            if nonneg_block:
-                target = target - rho0 * view(u, "W0")
-        target = target + (Gc.sum() - target.sum()) / target.size
-        dU1, dU2 = S.correction(target - Gc)
-        lbs.append(dual(U1 + dU1, U2 + dU2))
-        lower = max(lbs)
-        # ---- upper bound from the current map (flows bound the GEMDs)
+            shapes += [("Z0", (N1, N2)), ("W0", (N1, N2))]
         if fixed:
-            cands = [_proj_simplex(A)]
+            shapes += [("T1", (b1.Er,)), ("WT1", (b1.Er,)), ("T2", (b2.Er,)), ("WT2", (b2.Er,))]
+        offsets = {}
+        pos = 0
+        for name, shp in shapes:
+            size = int(np.prod(shp))
+            offsets[name] = (pos, pos + size, shp)
+            pos += size
+        n_state = pos
+
+        def view(u, name):
+            a, b, shp = offsets[name]
+            return u[a:b].reshape(shp)
+
+        u = np.zeros(n_state)
+        if nonneg_block:
+            view(u, "Z0")[:] = 1.0 / (N1 * N2) if fixed else 0.0
+        if rho is None:
+            rho = 2.0 * scale
+        rho0 = rho if nonneg_block else 0.0
+        if warm_start is not None:
+            if warm_start.get("n_state") != n_state:
+                raise ParameterError("warm start state does not match this program/form")
+            u = np.array(warm_start["u"], dtype=np.float64)
+            rho, rho0 = float(warm_start["rho"]), float(warm_start["rho0"])
+
+        om1 = b1.omega[:, None]
+        om2 = b2.omega[:, None]
+        omsum = float(b1.omega.sum() + b2.omega.sum())
+        # penalty weights of the state entries (for residual norms), W-parts only
+        wts = np.zeros(n_state)
+        for name, om in (("Z1", om1), ("W1", om1), ("Z2", om2), ("W2", om2)):
+            a, b_, shp = offsets[name]
+            wts[a:b_] = np.broadcast_to(om, shp).ravel()
+        for name in ("Z0", "W0"):
+            if name in offsets:
+                a, b_, _ = offsets[name]
+                wts[a:b_] = rho0 / rho if rho > 0 else 1.0
+        for name, om in (("T1", b1.omega), ("WT1", b1.omega), ("T2", b2.omega), ("WT2", b2.omega)):
+            if name in offsets:
+                a, b_, _ = offsets[name]
+                wts[a:b_] = om
+        sw = np.sqrt(wts)
+
+        def diag_of(rho, rho0):
+            dg = 2.0 * beta + rho0 + rho * S.grid
+            if dg[0, 0] <= 0:
+                dg = dg.copy()
+                dg[0, 0] = np.inf   # shift mode of the automatic LP: keep A's mean at 0
+            return dg
+
+        dg = diag_of(rho, rho0)
+        X = {}
+
+        def step(u):
+            """One over-relaxed ADMM step ``u -> g(u)``; the x-iterate goes to ``X``."""
+            Z1, W1, Z2, W2 = (view(u, k) for k in ("Z1", "W1", "Z2", "W2"))
+            P1 = Z1[:, : b1.Ee] - W1[:, : b1.Ee]
+            Q1 = Z1[:, b1.Ee:] - W1[:, b1.Ee:]
+            P2 = Z2[:, : b2.Ee] - W2[:, : b2.Ee]
+            Q2 = Z2[:, b2.Ee:] - W2[:, b2.Ee:]
+            Y1 = Q1 + b1.right(P1)          # (E1, N2)
+            Y2 = Q2 + b2.right(P2)          # (E2, N1)
+            rhs = -(phi0)
+            rhs = rhs + rho * b1.kappa * (S.D1T @ (om1 * Y1)) @ b1.M
+            rhs = rhs + rho * b2.kappa * ((S.D2T @ (om2 * Y2)) @ b2.M).T
             if nonneg_block:
-                cands.append(view(u, "Z0"))
-        else:
-            cands = [A - A.min()]
+                Z0, W0 = view(u, "Z0"), view(u, "W0")
+                rhs = rhs + rho0 * (Z0 - W0)
+            H = S.to_eig(rhs) / dg
+            if not np.isfinite(dg[0, 0]):
+                H[0, 0] = 0.0
+            A = S.from_eig(H)
+            R1 = b1.kappa * S.R1(A)
+            R2 = b2.kappa * S.R2(A)
+            G1 = P1 + b1.rightT((R1 - Y1) @ b1.M)
+            G2 = P2 + b2.rightT((R2 - Y2) @ b2.M)
+            un = np.empty_like(u)
+            Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
+            # V = relax * Kx + (1 - relax) * Z + W, written into W-slots first
+            W1n[:, : b1.Ee] = G1
+            W1n[:, b1.Ee:] = R1 - b1.right(G1)
+            W2n[:, : b2.Ee] = G2
+            W2n[:, b2.Ee:] = R2 - b2.right(G2)
+            X.update(A=A, G1=G1, G2=G2)
+            for Wn, Z, W in ((W1n, Z1, W1), (W2n, Z2, W2)):
+                Wn *= relax
+                Wn += (1.0 - relax) * Z
+                Wn += W
+            if fixed:
+                T1, WT1, T2, WT2 = (view(u, k) for k in ("T1", "WT1", "T2", "WT2"))
+                y = (float((b1.omega * (T1 - WT1)).sum() + (b2.omega * (T2 - WT2)).sum())
+                     - lam / rho) / omsum
+                X["y"] = y
+                Vt1 = relax * y + (1 - relax) * T1 + WT1
+                Vt2 = relax * y + (1 - relax) * T2 + WT2
+                Z1n[:], tau1 = _proj_l1_rows(W1n, b1.w, Vt1, True)
+                Z2n[:], tau2 = _proj_l1_rows(W2n, b2.w, Vt2, True)
+                view(un, "T1")[:] = Vt1 + tau1
+                view(un, "T2")[:] = Vt2 + tau2
+                view(un, "WT1")[:] = -tau1
+                view(un, "WT2")[:] = -tau2
+            else:
+                Z1n[:], _ = _proj_l1_rows(W1n, b1.w, ones1, False)
+                Z2n[:], _ = _proj_l1_rows(W2n, b2.w, ones2, False)
+            W1n -= Z1n
+            W2n -= Z2n
             if nonneg_block:
-                Z0 = view(u, "Z0")
-                cands.append(Z0 - Z0.min())
-        for P in cands:
-            e1, e2 = S.flow_gemd_bounds(P, G1, G2)
-            if fixed:
-                val, yy = _primal_fixed(phi, beta, lam, P, e1, e2)
-                Pf = P
+                V0 = relax * A + (1 - relax) * Z0 + W0
+                Z0n = _proj_simplex(V0) if fixed else np.maximum(V0, 0.0)
+                view(un, "Z0")[:] = Z0n
+                view(un, "W0")[:] = V0 - Z0n
+            return un
+
+        ones1 = np.ones(b1.Er)
+        ones2 = np.ones(b2.Er)
+
+        best = dict(upper=np.inf, lower=-np.inf, A=None, y=None, exact=False)
+        history = []
+        n_exact = 0
+        t_exact = 0.0
+        last_exact = dict(upper=np.inf)
+
+        def certify(u, force_exact=False):
+            nonlocal n_exact, t_exact
+            A, G1, G2 = X["A"], X["G1"], X["G2"]
+            W1, W2 = view(u, "W1"), view(u, "W2")
+            # ---- lower bound from the disposal multipliers (valid for any U)
+            U1 = b1.kappa * rho * om1 * W1[:, b1.Ee:]
+            U2 = b2.kappa * rho * om2 * W2[:, b2.Ee:]
+            cost = phi if fixed else phi0
+            dual = ((lambda V1, V2: _dual_fixed(S, phi, beta, lam, V1, V2)) if fixed else
+                    (lambda V1, V2: _dual_auto(S, phi0, beta, V1, V2)))
+            lbs = [dual(U1, U2)]
+            # corrected potentials: reduced cost moved to its stationary value
+            Gc = cost + S.T(U1, U2)
+            if not fixed and beta == 0:
+                target = np.zeros_like(A)
             else:
-                val, Pf = _primal_auto(phi0, beta, P, e1, e2)
-                yy = None
-            if val < best["upper"]:
-                best.update(upper=val, A=Pf.copy(), y=yy, exact=False)
-        best["lower"] = max(best["lower"], lower)
-        gap = _rel_gap(best["upper"], best["lower"])
-        want = exact_check and (force_exact or gap <= exact_factor * tol) and not best["exact"]
-        if want and np.isfinite(best["lower"]):
-            t0 = time.perf_counter()
-            cur = best["A"]
-            e1, e2 = _exact_gemds(program, cur)
-            n_exact += 1
+                target = -2.0 * beta * A
+                if nonneg_block:
+                    target = target - rho0 * view(u, "W0")
+            target = target + (Gc.sum() - target.sum()) / target.size
+            dU1, dU2 = S.correction(target - Gc)
+            lbs.append(dual(U1 + dU1, U2 + dU2))
+            lower = max(lbs)
+            # ---- upper bound from the current map (flows bound the GEMDs)
             if fixed:
-                val, yy = _primal_fixed(phi, beta, lam, cur, e1, e2)
-                Pf = cur
+                cands = [_proj_simplex(A)]
+                if nonneg_block:
+                    cands.append(view(u, "Z0"))
             else:
-                val, Pf = _primal_auto(phi0, beta, cur, e1, e2)
-                yy = None
-            best.update(upper=min(val, best["upper"]), exact=True)
-            if val <= best["upper"]:
-                best.update(A=Pf, y=yy)
-            t_exact += time.perf_counter() - t0
+                cands = [A - A.min()]
+                if nonneg_block:
+                    Z0 = view(u, "Z0")
+                    cands.append(Z0 - Z0.min())
+            for P in cands:
+                e1, e2 = S.flow_gemd_bounds(P, G1, G2)
+                if fixed:
+                    val, yy = _primal_fixed(phi, beta, lam, P, e1, e2)
+                    Pf = P
+                else:
+                    val, Pf = _primal_auto(phi0, beta, P, e1, e2)
+                    yy = None
+                if val < best["upper"]:
+                    best.update(upper=val, A=Pf.copy(), y=yy, exact=False)
+            best["lower"] = max(best["lower"], lower)
             gap = _rel_gap(best["upper"], best["lower"])
-        return gap
+            want = exact_check and (force_exact or gap <= exact_factor * tol) and not best["exact"]
+            if want and np.isfinite(best["lower"]):
+                t0 = time.perf_counter()
+                cur = best["A"]
+                e1, e2 = _exact_gemds(program, cur)
+                n_exact += 1
+                if fixed:
+                    val, yy = _primal_fixed(phi, beta, lam, cur, e1, e2)
+                    Pf = cur
+                else:
+                    val, Pf = _primal_auto(phi0, beta, cur, e1, e2)
+                    yy = None
+                best.update(upper=min(val, best["upper"]), exact=True)
+                if val <= best["upper"]:
+                    best.update(A=Pf, y=yy)
+                t_exact += time.perf_counter() - t0
+                gap = _rel_gap(best["upper"], best["lower"])
+            return gap
 
-    # ---------------- main loop: ADMM with safeguarded Anderson acceleration
-    it = 0
-    stop = None
-    gap = np.inf
-    mem_dF, mem_dG = [], []
-    f_prev = g_prev = None
-    n_aa = n_rej = 0
-    res_plain = np.inf
-    u_plain = None
-    last_aa = False
-    anchor = None
-    kh = n_restart = 0
-    r_restart = r_prev = np.inf
-    while True:
-        gu = step(u)
-        it += 1
-        f = (gu - u) * sw
-        fn = float(np.sqrt(np.einsum("i,i->", f, f)))  # no BLAS: threaded ddot stalls on busy cores
-        if not np.isfinite(fn):
-            raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
-        if last_aa and fn > safeguard * res_plain and u_plain is not None:
-            # reject the accelerated point: restart from the last plain iterate
-            n_rej += 1
-            u = u_plain
-            mem_dF.clear()
-            mem_dG.clear()
-            f_prev = g_prev = None
-            last_aa = False
-            continue
-        res_plain = fn
-        u_plain = gu
-        if halpern:
-            kh += 1
-            if anchor is None:
-                r_restart = r_prev = fn
-            b_suff, b_nec, b_art = restart_beta
-            if (anchor is None or fn <= b_suff * r_restart
-                    or (fn <= b_nec * r_restart and fn > r_prev) or kh >= b_art * it):
-                anchor = gu.copy()
-                kh = 0
-                r_restart = fn
-                n_restart += 1
-                u = gu
-            else:
-                u = (kh / (kh + 1.0)) * gu + (1.0 / (kh + 1.0)) * anchor
-            r_prev = fn
-        if anderson > 0:
-            if f_prev is not None:
-                mem_dF.append(f - f_prev)
-                mem_dG.append(gu - g_prev)
-                if len(mem_dF) > anderson:
-                    mem_dF.pop(0)
-                    mem_dG.pop(0)
-            f_prev, g_prev = f, gu
-        if halpern:
-            pass
-        elif anderson > 0 and len(mem_dF) >= 2:
-            dF = np.array(mem_dF)
-            gram = dF @ dF.T
-            reg = 1e-10 * np.trace(gram) + 1e-300
-            try:
-                gam = np.linalg.solve(gram + reg * np.eye(len(gram)), dF @ f)
-            except np.linalg.LinAlgError:
-                gam = None
-            if gam is not None and np.all(np.isfinite(gam)) and np.abs(gam).max() < 1e4:
-                u = gu - np.array(mem_dG).T @ gam
-                n_aa += 1
-                last_aa = True
+        # ---------------- main loop: ADMM with safeguarded Anderson acceleration
+        it = 0
+        stop = None
+        gap = np.inf
+        mem_dF, mem_dG = [], []
+        f_prev = g_prev = None
+        n_aa = n_rej = 0
+        res_plain = np.inf
+        u_plain = None
+        last_aa = False
+        anchor = None
+        kh = n_restart = 0
+        r_restart = r_prev = np.inf
+        while True:
+            gu = step(u)
+            it += 1
+            f = (gu - u) * sw
+            fn = float(np.sqrt(np.einsum("i,i->", f, f)))  # no BLAS: threaded ddot stalls on busy cores
+            if not np.isfinite(fn):
+                raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
+            if last_aa and fn > safeguard * res_plain and u_plain is not None:
+                # reject the accelerated point: restart from the last plain iterate
+                n_rej += 1
+                u = u_plain
+                mem_dF.clear()
+                mem_dG.clear()
+                f_prev = g_prev = None
+                last_aa = False
+                continue
+            res_plain = fn
+            u_plain = gu
+            if halpern:
+                kh += 1
+                if anchor is None:
+                    r_restart = r_prev = fn
+                b_suff, b_nec, b_art = restart_beta
+                if (anchor is None or fn <= b_suff * r_restart
+                        or (fn <= b_nec * r_restart and fn > r_prev) or kh >= b_art * it):
+                    anchor = gu.copy()
+                    kh = 0
+                    r_restart = fn
+                    n_restart += 1
+                    u = gu
+                else:
+                    u = (kh / (kh + 1.0)) * gu + (1.0 / (kh + 1.0)) * anchor
+                r_prev = fn
+            if anderson > 0:
+                if f_prev is not None:
+                    mem_dF.append(f - f_prev)
+                    mem_dG.append(gu - g_prev)
+                    if len(mem_dF) > anderson:
+                        mem_dF.pop(0)
+                        mem_dG.pop(0)
+                f_prev, g_prev = f, gu
+            if halpern:
+                pass
+            elif anderson > 0 and len(mem_dF) >= 2:
+                dF = np.array(mem_dF)
+                gram = dF @ dF.T
+                reg = 1e-10 * np.trace(gram) + 1e-300
+                try:
+                    gam = np.linalg.solve(gram + reg * np.eye(len(gram)), dF @ f)
+                except np.linalg.LinAlgError:
+                    gam = None
+                if gam is not None and np.all(np.isfinite(gam)) and np.abs(gam).max() < 1e4:
+                    u = gu - np.array(mem_dG).T @ gam
+                    n_aa += 1
+                    last_aa = True
+                else:
+                    u = gu
+                    last_aa = False
             else:
                 u = gu
                 last_aa = False
-        else:
-            u = gu
-            last_aa = False
-        if it % check_every == 0:
-            if not (np.isfinite(X["A"]).all() and np.isfinite(u).all()):
-                raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
-            gap = certify(gu)
-            elapsed = time.perf_counter() - t_start
-            history.append((it, elapsed, best["upper"], best["lower"], gap, rho))
-            if verbose:
-                print(f"[fast] it {it:6d} t {elapsed:7.2f}s  up {best['upper']:.8e} "
-                      f"lo {best['lower']:.8e} gap {gap:.2e} rho {rho:.3e} res {fn:.2e} "
-                      f"aa {n_aa} rej {n_rej}", flush=True)
-            if gap <= tol:
-                stop = "tolerance"
-                break
-            if elapsed >= time_limit:
+            if it % check_every == 0:
+                if not (np.isfinite(X["A"]).all() and np.isfinite(u).all()):
+                    raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
+                gap = certify(gu)
+                elapsed = time.perf_counter() - t_start
+                history.append((it, elapsed, best["upper"], best["lower"], gap, rho))
+                if verbose:
+                    print(f"[fast] it {it:6d} t {elapsed:7.2f}s  up {best['upper']:.8e} "
+                          f"lo {best['lower']:.8e} gap {gap:.2e} rho {rho:.3e} res {fn:.2e} "
+                          f"aa {n_aa} rej {n_rej}", flush=True)
+                if gap <= tol:
+                    stop = "tolerance"
+                    break
+                if elapsed >= time_limit:
+                    stop = "time_limit"
+                    break
+                if it >= max_iter:
+                    stop = "max_iter"
+                    break
+                # residual balancing of rho (primal vs dual residual of the plain step)
+                if balance_every and it % balance_every == 0:
+                    Z1o, Z2o = view(u_plain, "Z1"), view(u_plain, "Z2")
+                    W1o, W2o = view(u_plain, "W1"), view(u_plain, "W2")
+                    Kz1 = np.hstack([X["G1"], b1.kappa * S.R1(X["A"]) - b1.right(X["G1"])])
+                    Kz2 = np.hstack([X["G2"], b2.kappa * S.R2(X["A"]) - b2.right(X["G2"])])
+                    rp = np.sqrt((om1 * (Kz1 - Z1o) ** 2).sum() + (om2 * (Kz2 - Z2o) ** 2).sum())
+                    nz = np.sqrt((om1 * Z1o**2).sum() + (om2 * Z2o**2).sum()) + 1e-300
+                    nw = np.sqrt((om1 * W1o**2).sum() + (om2 * W2o**2).sum()) + 1e-300
+                    # dual residual ~ rho * change of Z between plain steps
+                    if "Zlast" in X:
+                        rd = np.linalg.norm((np.concatenate([Z1o.ravel(), Z2o.ravel()])
+                                             - X["Zlast"]) * X["swz"]) / nz
+                    else:
+                        rd = None
+                    X["Zlast"] = np.concatenate([Z1o.ravel(), Z2o.ravel()])
+                    X["swz"] = np.concatenate([np.broadcast_to(np.sqrt(om1), Z1o.shape).ravel(),
+                                               np.broadcast_to(np.sqrt(om2), Z2o.shape).ravel()])
+                    if rd is not None:
+                        rp_rel = rp / nz
+                        rd_rel = rd * nz / nw / balance_every
+                        fac = None
+                        if rp_rel > 10 * rd_rel:
+                            fac = 2.0
+                        elif rd_rel > 10 * rp_rel:
+                            fac = 0.5
+                        if fac is not None:
+                            rho *= fac
+                            rho0 *= fac
+                            for k in ("W1", "W2", "W0", "WT1", "WT2"):
+                                if k in offsets:
+                                    view(u, k)[:] /= fac
+                                    view(u_plain, k)[:] /= fac
+                            dg = diag_of(rho, rho0)
+                            mem_dF.clear()
+                            mem_dG.clear()
+                            f_prev = g_prev = None
+                            last_aa = False
+                            anchor = None
+                            X.pop("Zlast")
+            elif time.perf_counter() - t_start >= time_limit and best["A"] is not None:
                 stop = "time_limit"
                 break
-            if it >= max_iter:
-                stop = "max_iter"
-                break
-            # residual balancing of rho (primal vs dual residual of the plain step)
-            if balance_every and it % balance_every == 0:
-                Z1o, Z2o = view(u_plain, "Z1"), view(u_plain, "Z2")
-                W1o, W2o = view(u_plain, "W1"), view(u_plain, "W2")
-                Kz1 = np.hstack([X["G1"], b1.kappa * S.R1(X["A"]) - b1.right(X["G1"])])
-                Kz2 = np.hstack([X["G2"], b2.kappa * S.R2(X["A"]) - b2.right(X["G2"])])
-                rp = np.sqrt((om1 * (Kz1 - Z1o) ** 2).sum() + (om2 * (Kz2 - Z2o) ** 2).sum())
-                nz = np.sqrt((om1 * Z1o**2).sum() + (om2 * Z2o**2).sum()) + 1e-300
-                nw = np.sqrt((om1 * W1o**2).sum() + (om2 * W2o**2).sum()) + 1e-300
-                # dual residual ~ rho * change of Z between plain steps
-                if "Zlast" in X:
-                    rd = np.linalg.norm((np.concatenate([Z1o.ravel(), Z2o.ravel()])
-                                         - X["Zlast"]) * X["swz"]) / nz
-                else:
-                    rd = None
-                X["Zlast"] = np.concatenate([Z1o.ravel(), Z2o.ravel()])
-                X["swz"] = np.concatenate([np.broadcast_to(np.sqrt(om1), Z1o.shape).ravel(),
-                                           np.broadcast_to(np.sqrt(om2), Z2o.shape).ravel()])
-                if rd is not None:
-                    rp_rel = rp / nz
-                    rd_rel = rd * nz / nw / balance_every
-                    fac = None
-                    if rp_rel > 10 * rd_rel:
-                        fac = 2.0
-                    elif rd_rel > 10 * rp_rel:
-                        fac = 0.5
-                    if fac is not None:
-                        rho *= fac
-                        rho0 *= fac
-                        for k in ("W1", "W2", "W0", "WT1", "WT2"):
-                            if k in offsets:
-                                view(u, k)[:] /= fac
-                                view(u_plain, k)[:] /= fac
-                        dg = diag_of(rho, rho0)
-                        mem_dF.clear()
-                        mem_dG.clear()
-                        f_prev = g_prev = None
-                        last_aa = False
-                        anchor = None
-                        X.pop("Zlast")
-        elif time.perf_counter() - t_start >= time_limit and best["A"] is not None:
-            stop = "time_limit"
-            break
 
-    if not best["exact"]:
-        gap = certify(u_plain, force_exact=exact_check)
-    gap = _rel_gap(best["upper"], best["lower"])
-    status = "optimal" if gap <= tol else "time_limit"
-    Aout = np.array(best["A"], dtype=np.float64)
-    if fixed:
-        Aout = np.maximum(Aout, 0.0)
-        Aout /= Aout.sum()
-    else:
-        Aout = Aout - Aout.min()
-    if status != "optimal":
-        warnings.warn(f"fast solver stopped ({stop}) at relative gap {gap:.2e} > tol {tol:g}; "
-                      "returning the best feasible map", RuntimeWarning, stacklevel=2)
-    seconds = time.perf_counter() - t_start
-    info = dict(lower=best["lower"], upper=best["upper"], stop=stop, exact_bound=best["exact"],
-                rho=rho, n_exact=n_exact, exact_seconds=t_exact, history=history,
-                n_variables=int(N1 * N2 + X["G1"].size + X["G2"].size + (1 if fixed else 0)),
-                anderson_steps=n_aa, anderson_rejected=n_rej, restarts=n_restart,
-                y=best["y"])
-    info["state"] = dict(u=u_plain, rho=rho, rho0=rho0, n_state=n_state)
-    info["last_x"] = dict(A=X["A"], G1=X["G1"], G2=X["G2"])
-    return SolverResult(A=Aout, objective=float(best["upper"]), status=status, gap=float(gap),
-                        seconds=seconds, iterations=it, solver="fast", info=info)
+        if not best["exact"]:
+            gap = certify(u_plain, force_exact=exact_check)
+        gap = _rel_gap(best["upper"], best["lower"])
+        status = "optimal" if gap <= tol else "time_limit"
+        Aout = np.array(best["A"], dtype=np.float64)
+        if fixed:
+            Aout = np.maximum(Aout, 0.0)
+            Aout /= Aout.sum()
+        else:
+            Aout = Aout - Aout.min()
+        if status != "optimal":
+            warnings.warn(f"fast solver stopped ({stop}) at relative gap {gap:.2e} > tol {tol:g}; "
+                          "returning the best feasible map", RuntimeWarning, stacklevel=2)
+        seconds = time.perf_counter() - t_start
+        info = dict(lower=best["lower"], upper=best["upper"], stop=stop, exact_bound=best["exact"],
+                    rho=rho, n_exact=n_exact, exact_seconds=t_exact, history=history,
+                    n_variables=int(N1 * N2 + X["G1"].size + X["G2"].size + (1 if fixed else 0)),
+                    anderson_steps=n_aa, anderson_rejected=n_rej, restarts=n_restart,
+                    y=best["y"])
+        info["state"] = dict(u=u_plain, rho=rho, rho0=rho0, n_state=n_state)
+        info["last_x"] = dict(A=X["A"], G1=X["G1"], G2=X["G2"])
+        return SolverResult(A=Aout, objective=float(best["upper"]), status=status, gap=float(gap),
+                            seconds=seconds, iterations=it, solver="fast", info=info)
 
 
 def _rel_gap(upper, lower):
