@@ -312,18 +312,59 @@ def _exact_gemds(prog, A):
                                prog.target.as_tuple())
 
 
-def _primal_auto(phi0, beta, A, e1, e2):
+class _ExactMax:
+    """Exact largest edge GEMD of a map, evaluating only the edges that can attain it.
+
+    Every edge's GEMD is at most its flow bound, so edges are evaluated (POT, exact) in order
+    of decreasing bound until the next bound is below the largest exact value found: the
+    result is the exact maximum over all edges, usually after a fraction of the edges (the
+    ones whose constraints are nearly active).
+    """
+
+    def __init__(self, prog):
+        from ..gemd import GEMD
+
+        self.src_edges, self.tgt_edges = prog.source.edges, prog.target.edges
+        self.g_tgt = GEMD(prog.target.n, *prog.target.as_tuple())   # rows of A
+        self.g_src = GEMD(prog.source.n, *prog.source.as_tuple())   # columns of A
+        self.evaluated = 0
+
+    def __call__(self, A, b1, b2):
+        A = np.maximum(A, 0.0)
+        AT = A.T
+        E1 = len(b1)
+        bounds = np.concatenate([b1, b2])
+        order = np.argsort(-bounds, kind="stable")
+        best = -np.inf
+        for k in order:
+            # exact <= bound; stop with a margin for rounding in the bound itself
+            if bounds[k] <= best * (1.0 - 1e-12) and best > 0:
+                break
+            if k < E1:
+                p, q = self.src_edges[k]
+                val = self.g_tgt(A[p], A[q])
+            else:
+                p, q = self.tgt_edges[k - E1]
+                val = self.g_src(AT[p], AT[q])
+            self.evaluated += 1
+            best = max(best, val)
+        return np.array([max(best, 0.0)])
+
+
+def _primal_auto(phi0, beta, A, e1, e2, with_scale=False):
     """Feasible auto-form point from ``A`` (already shifted, >= 0) and edge GEMD bounds."""
     s = max(float(e1.max()), float(e2.max()))
     lin = float((phi0 * A).sum())
     quad = beta * float((A * A).sum())
     if s <= 0:
-        return 0.0, np.zeros_like(A)
+        return (0.0, np.zeros_like(A), 0.0) if with_scale else (0.0, np.zeros_like(A))
     tmax = 1.0 / s
     if quad > 0:
         t = min(tmax, max(0.0, -lin / (2.0 * quad)))
     else:
         t = tmax if lin < 0 else 0.0
+    if with_scale:
+        return t * lin + t * t * quad, t * A, t
     return t * lin + t * t * quad, t * A
 
 
@@ -609,6 +650,7 @@ def solve_fast(
         ones2 = np.ones(b2.Er)
 
         best = dict(upper=np.inf, lower=-np.inf, A=None, y=None, exact=False)
+        exact_max = _ExactMax(program)
         history = []
         n_exact = 0
         t_exact = 0.0
@@ -651,19 +693,24 @@ def solve_fast(
                 e1, e2 = S.flow_gemd_bounds(P, G1, G2)
                 if fixed:
                     val, yy = _primal_fixed(phi, beta, lam, P, e1, e2)
-                    Pf = P
+                    Pf, ts = P, 1.0
                 else:
-                    val, Pf = _primal_auto(phi0, beta, P, e1, e2)
+                    val, Pf, ts = _primal_auto(phi0, beta, P, e1, e2, with_scale=True)
                     yy = None
                 if val < best["upper"]:
-                    best.update(upper=val, A=Pf.copy(), y=yy, exact=False)
+                    best.update(upper=val, A=Pf.copy(), y=yy, exact=False,
+                                bounds=(ts * e1, ts * e2))
             best["lower"] = max(best["lower"], lower)
             gap = _rel_gap(best["upper"], best["lower"])
             want = exact_check and (force_exact or gap <= exact_factor * tol) and not best["exact"]
             if want and np.isfinite(best["lower"]):
                 t0 = time.perf_counter()
                 cur = best["A"]
-                e1, e2 = _exact_gemds(program, cur)
+                if "bounds" in best:
+                    e1 = exact_max(cur, *best["bounds"])
+                    e2 = e1
+                else:
+                    e1, e2 = _exact_gemds(program, cur)
                 n_exact += 1
                 if fixed:
                     val, yy = _primal_fixed(phi, beta, lam, cur, e1, e2)
@@ -830,7 +877,8 @@ def solve_fast(
                           "returning the best feasible map", RuntimeWarning, stacklevel=2)
         seconds = time.perf_counter() - t_start
         info = dict(lower=best["lower"], upper=best["upper"], stop=stop, exact_bound=best["exact"],
-                    rho=rho, n_exact=n_exact, exact_seconds=t_exact, history=history,
+                    rho=rho, n_exact=n_exact, exact_seconds=t_exact,
+                        exact_edges=exact_max.evaluated, history=history,
                     n_variables=int(N1 * N2 + X["G1"].size + X["G2"].size + (1 if fixed else 0)),
                     anderson_steps=n_aa, anderson_rejected=n_rej, restarts=n_restart,
                     y=best["y"])
