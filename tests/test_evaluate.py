@@ -147,3 +147,16 @@ def test_cli_evaluate_on_faust(shared_data, tmp_path, capsys):
     bad = tmp_path / "bad.vts"
     bad.write_text("1\n99999\n")
     assert main(["evaluate", str(out), "--source-gt", str(bad), "--target-gt", str(bad)]) == 2
+
+
+def test_rows_without_mass_read_as_uniform(mesh, patches, self_pairs):
+    N = patches.n_patches
+    A = np.eye(N) / (N - 1)
+    A[0, 0] = 0.0  # source patch 0 receives nothing, as in a counted point map
+    dist = PointDistances(mesh, patches, self_pairs[:, 1])
+    rep = expected_geodesic_error(A, patches.labels, mesh, patches, self_pairs, distances=dist)
+    assert np.isfinite(rep.per_pair).all()
+    uni = expected_geodesic_error(np.full((N, N), 1 / N**2), patches.labels, mesh, patches,
+                                  self_pairs, distances=dist)
+    hit = patches.labels[self_pairs[:, 0]] == 0
+    np.testing.assert_allclose(rep.per_pair[hit], uni.per_pair[hit])

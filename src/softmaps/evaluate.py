@@ -243,15 +243,17 @@ def expected_geodesic_error(A: np.ndarray, source_labels: np.ndarray, target_mes
             raise ParameterError("symmetric ground truth must be aligned with the pairs")
         D = np.minimum(D, dist.patch_mean[dist.rows(symmetric_targets)])
         Dc = np.minimum(Dc, dist.center[dist.rows(symmetric_targets)])
-    rows = A / A.sum(axis=1, keepdims=True)
+    # A row without mass (a counted point map can miss a patch) says nothing: read it as uniform.
+    mass = A.sum(axis=1, keepdims=True)
+    rows = np.divide(A, mass, out=np.full_like(A, 1.0 / A.shape[1]), where=mass > 0)
     F = rows[source_labels[pairs[:, 0]]]
     per_pair = (F * D).sum(axis=1)
     uniform = D.mean(axis=1)
     err, uerr = float(per_pair.mean()), float(uniform.mean())
-    mass = {r: float((F * (Dc <= r)).sum(axis=1).mean()) for r in (0.05, 0.1)}
+    within = {r: float((F * (Dc <= r)).sum(axis=1).mean()) for r in (0.05, 0.1)}
     curve = (per_pair[None, :] <= THRESHOLDS[:, None]).mean(axis=1)
     return GeodesicReport(error=err, uniform_error=uerr, ratio=err / uerr if uerr > 0 else np.nan,
-                          per_pair=per_pair, curve=curve, mass_within=mass)
+                          per_pair=per_pair, curve=curve, mass_within=within)
 
 
 def argmax_point_map(A: np.ndarray, source_labels: np.ndarray, target_centers: np.ndarray) -> np.ndarray:
@@ -266,7 +268,8 @@ def expected_point_map(A: np.ndarray, source_labels: np.ndarray,
 
     ``target_center_distances`` is ``(N2, n2)``, as :attr:`softmaps.preprocess.Shape.center_distances`.
     """
-    rows = A / A.sum(axis=1, keepdims=True)
+    mass = A.sum(axis=1, keepdims=True)
+    rows = np.divide(A, mass, out=np.full_like(A, 1.0 / A.shape[1]), where=mass > 0)
     cost = rows @ (np.asarray(target_center_distances) ** 2)  # (N1, n2)
     return np.argmin(cost, axis=1)[source_labels]
 
