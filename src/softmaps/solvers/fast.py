@@ -427,6 +427,10 @@ def solve_fast(
     block_weight: float = 1.0,
     restart_beta: tuple = (0.2, 0.8, 0.36),
     n_blas_threads: int | None = 1,
+    balance_ratio: float = 10.0,
+    balance_factor: float = 2.0,
+    rho_scale: float = 2.0,
+    nonneg_weight: float = 0.1,
 ) -> SolverResult:
     """Solve the automatic (``lam=None``) or fixed-lambda soft-map program to a certified gap.
 
@@ -475,6 +479,16 @@ def solve_fast(
         Sufficient, necessary and artificial restart factors of ``halpern``.
     block_weight : float
         Penalty of the source-edge block relative to the target-edge block (experimental).
+    balance_ratio, balance_factor : float
+        Residual balancing: ``rho`` is multiplied / divided by ``balance_factor`` when the
+        relative primal and dual residuals differ by more than ``balance_ratio``.
+    rho_scale : float
+        Default initial ``rho`` = ``rho_scale * max |Phi - mean Phi|``.
+    nonneg_weight : float
+        Penalty of the ``A >= 0`` block relative to ``rho`` (kept through balancing).
+        Default 0.1: measured iterations to gap 1e-4 (beta = 1e-3), weight 1 -> 0.1:
+        TOSCA cat0-cat1 N = 20: 15020 -> 3290, N = 40: 36830 -> 6200; FAUST 000-005
+        N = 40: 3350 -> 3110, N = 80: 6710 -> 8900 (0.01 behaves like 0.1, 10 is 7x worse).
     n_blas_threads : int or None
         OpenBLAS threads during the solve (restored afterwards; process-wide while it runs).
         Default 1: the dense products are small and threaded BLAS synchronisation cost up to
@@ -550,8 +564,8 @@ def solve_fast(
         if nonneg_block:
             view(u, "Z0")[:] = 1.0 / (N1 * N2) if fixed else 0.0
         if rho is None:
-            rho = 2.0 * scale
-        rho0 = rho if nonneg_block else 0.0
+            rho = rho_scale * scale
+        rho0 = nonneg_weight * rho if nonneg_block else 0.0
         if warm_start is not None:
             if warm_start.get("n_state") != n_state:
                 raise ParameterError("warm start state does not match this program/form")
@@ -840,10 +854,10 @@ def solve_fast(
                         rp_rel = rp / nz
                         rd_rel = rd * nz / nw / balance_every
                         fac = None
-                        if rp_rel > 10 * rd_rel:
-                            fac = 2.0
-                        elif rd_rel > 10 * rp_rel:
-                            fac = 0.5
+                        if rp_rel > balance_ratio * rd_rel:
+                            fac = balance_factor
+                        elif rd_rel > balance_ratio * rp_rel:
+                            fac = 1.0 / balance_factor
                         if fac is not None:
                             rho *= fac
                             rho0 *= fac
