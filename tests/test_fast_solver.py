@@ -207,3 +207,18 @@ def test_halpern_restarts_match_highs(lp):
     assert res.status == "optimal" and res.info["restarts"] >= 1
     assert rel(res.objective, ref.objective) <= 1e-4
     check_feasible(lp, res, None)
+
+
+def test_exact_max_skips_edges_but_keeps_the_max(lp):
+    from softmaps.solvers.fast import _ExactMax
+
+    rng = np.random.default_rng(3)
+    A = rng.random(lp.shape)
+    r, c = continuity_energies(A, lp.source.as_tuple(), lp.target.as_tuple())
+    # any upper bounds of the edge GEMDs: exact values inflated at random
+    b1 = r * (1.0 + rng.uniform(0.0, 0.05, r.shape))
+    b2 = c * (1.0 + rng.uniform(0.0, 0.05, c.shape))
+    em = _ExactMax(lp)
+    got = float(em(A, b1, b2)[0])
+    assert abs(got - max(r.max(), c.max())) <= 1e-12 * max(r.max(), c.max())
+    assert em.evaluated < len(r) + len(c)
