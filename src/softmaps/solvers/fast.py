@@ -64,8 +64,9 @@ Every few iterations:
 * *upper bound*: the current ``A`` is made exactly feasible (automatic form: shifted to
   ``min A = 0`` and scaled by the largest edge GEMD, with the optimal scale for ``beta > 0``;
   fixed form: projected on the simplex, ``y`` = largest GEMD). Edge GEMDs are bounded above
-  by the iterate's own flows (cheap) and, near the end, evaluated exactly with POT
-  (:func:`softmaps.gemd.continuity_energies`);
+  by the iterate's own flows (cheap) and, near the end, evaluated exactly with POT, only on
+  the edges whose flow bound is at least the largest exact value found so far (the exact
+  maximum, from a few dozen edges instead of all; :class:`_ExactMax`);
 * *lower bound*: the multipliers of the disposal blocks are the edge potentials ``U_1, U_2``;
   Lagrangian duality gives, for **any** ``U``,
   ``min_A <Phi + D_1^T U_1 + U_2^T D_2, A> + beta ||A||^2 - sum_e N^*(U_e)`` (automatic form)
@@ -429,7 +430,7 @@ def solve_fast(
     n_blas_threads: int | None = 1,
     balance_ratio: float = 10.0,
     balance_factor: float = 2.0,
-    rho_scale: float = 2.0,
+    rho_scale: float | None = None,
     nonneg_weight: float = 0.1,
 ) -> SolverResult:
     """Solve the automatic (``lam=None``) or fixed-lambda soft-map program to a certified gap.
@@ -482,8 +483,12 @@ def solve_fast(
     balance_ratio, balance_factor : float
         Residual balancing: ``rho`` is multiplied / divided by ``balance_factor`` when the
         relative primal and dual residuals differ by more than ``balance_ratio``.
-    rho_scale : float
-        Default initial ``rho`` = ``rho_scale * max |Phi - mean Phi|``.
+    rho_scale : float, optional
+        Default initial ``rho`` = ``rho_scale * max |Phi - mean Phi|``; default 2 below
+        ``sqrt(N1 N2) = 30`` and 20 above. Measured iterations (2 -> 20): FAUST 000-005
+        N = 20: 1810 -> 2950, 40: 3110 -> 2110, 80: 8900 -> 4760; TOSCA cat0-cat1 N = 20:
+        3290 -> 4030, 40: 6200 -> 5240, 80: 6220 -> 5530 (the optimal penalty grows with the
+        size of the objective; residual balancing alone gets there slowly).
     nonneg_weight : float
         Penalty of the ``A >= 0`` block relative to ``rho`` (kept through balancing).
         Default 0.1: measured iterations to gap 1e-4 (beta = 1e-3), weight 1 -> 0.1:
@@ -564,6 +569,8 @@ def solve_fast(
         if nonneg_block:
             view(u, "Z0")[:] = 1.0 / (N1 * N2) if fixed else 0.0
         if rho is None:
+            if rho_scale is None:
+                rho_scale = 2.0 if np.sqrt(N1 * N2) < 30 else 20.0
             rho = rho_scale * scale
         rho0 = nonneg_weight * rho if nonneg_block else 0.0
         if warm_start is not None:
