@@ -13,7 +13,7 @@ QP that the reference hands to Clarabel (HiGHS for beta = 0 with ``--beta 0``). 
 (generic first-order, LP only) runs when ``ortools`` is installed and beta = 0.
 
 Prints a markdown table: pair, N, variables (of the fast solver's split / of the sparse LP),
-seconds, peak memory, certified relative gap, objective, and status.
+seconds, iterations, peak memory, certified relative gap, objective, and status.
 """
 from __future__ import annotations
 
@@ -150,8 +150,9 @@ def main(argv=None) -> None:
         print("(ortools not installed: PDLP column skipped)", file=sys.stderr)
     cache = Path(tempfile.mkdtemp(prefix="softmaps_bench_"))
     rows = []
-    print("| pair | N | solver | variables | seconds | peak MB | gap | objective | status |")
-    print("|---|---|---|---|---|---|---|---|---|", flush=True)
+    print("| pair | N | solver | variables | seconds | iterations | peak MB | gap | objective "
+          "| status |")
+    print("|---|---|---|---|---|---|---|---|---|---|", flush=True)
     for pair in args.pairs:
         for n in sizes:
             path = build(pair, n, args.beta, cache)
@@ -170,7 +171,7 @@ def main(argv=None) -> None:
                 gap_s = "-" if gap is None else f"{gap:.1e}"
                 obj = row.get("objective")
                 print(f"| {pair} | {n} | {row.get('solver')} | {row.get('vars', '-')} | "
-                      f"{row.get('seconds', float('nan')):.1f} | "
+                      f"{row.get('seconds', float('nan')):.1f} | {row.get('iterations', '-')} | "
                       f"{row.get('peak_mb', float('nan')):.0f} | {gap_s} | "
                       f"{'-' if obj is None else f'{obj:.6g}'} | {row.get('status')} |",
                       flush=True)

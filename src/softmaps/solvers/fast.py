@@ -763,7 +763,8 @@ def solve_fast(
             gu = step(u)
             it += 1
             f = (gu - u) * sw
-            fn = float(np.sqrt(np.einsum("i,i->", f, f)))  # no BLAS: threaded ddot stalls on busy cores
+            # no BLAS here: a threaded ddot stalls on busy cores
+            fn = float(np.sqrt(np.einsum("i,i->", f, f)))
             if not np.isfinite(fn):
                 raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
             if last_aa and fn > safeguard * res_plain and u_plain is not None:
@@ -822,7 +823,8 @@ def solve_fast(
                 last_aa = False
             if it % check_every == 0:
                 if not (np.isfinite(X["A"]).all() and np.isfinite(u).all()):
-                    raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
+                    raise SolverError(
+                        f"fast solver diverged (non-finite iterate at iteration {it})")
                 gap = certify(gu)
                 elapsed = time.perf_counter() - t_start
                 history.append((it, elapsed, best["upper"], best["lower"], gap, rho))
