@@ -420,6 +420,7 @@ def solve_fast(
     nonneg_block: bool | None = None,
     exact_check: bool = True,
     exact_factor: float = 20.0,
+    exact_share: float = 0.2,
     anderson: int = 0,
     safeguard: float = 2.0,
     balance_every: int = 50,
@@ -499,6 +500,10 @@ def solve_fast(
         Default 1: the dense products are small and threaded BLAS synchronisation cost up to
         100x their work on a busy machine (:mod:`softmaps.solvers.fast_blas`). None: leave
         the setting alone.
+    exact_share : float
+        Near the end (gap within ``exact_factor * tol``) the newest map's exact GEMDs are
+        evaluated even when its flow bound is not the best, while exact evaluations have
+        taken at most this share of the elapsed time.
     warm_start : dict, optional
         ``result.info["state"]`` of an earlier solve of the same program (for a lambda sweep).
 
@@ -710,6 +715,7 @@ def solve_fast(
                 if nonneg_block:
                     Z0 = view(u, "Z0")
                     cands.append(Z0 - Z0.min())
+            latest = None
             for P in cands:
                 e1, e2 = S.flow_gemd_bounds(P, G1, G2)
                 if fixed:
@@ -718,6 +724,8 @@ def solve_fast(
                 else:
                     val, Pf, ts = _primal_auto(phi0, beta, P, e1, e2, with_scale=True)
                     yy = None
+                if latest is None or val < latest[0]:
+                    latest = (val, Pf, ts * e1, ts * e2)
                 if val < best["upper"]:
                     best.update(upper=val, A=Pf.copy(), y=yy, exact=False,
                                 bounds=(ts * e1, ts * e2))
@@ -742,6 +750,25 @@ def solve_fast(
                 best.update(upper=min(val, best["upper"]), exact=True)
                 if val <= best["upper"]:
                     best.update(A=Pf, y=yy)
+                t_exact += time.perf_counter() - t0
+                gap = _rel_gap(best["upper"], best["lower"])
+            elif (exact_check and gap <= exact_factor * tol and latest is not None
+                  and latest[0] > best["upper"]
+                  and t_exact <= exact_share * (time.perf_counter() - t_start)):
+                # The flow bound of the newest map is looser than the best exact bound, but
+                # its exact GEMDs may be tighter: evaluate them (within a time share).
+                t0 = time.perf_counter()
+                _, cur, c1, c2 = latest
+                em = exact_max(cur, c1, c2)
+                n_exact += 1
+                if fixed:
+                    val, yy = _primal_fixed(phi, beta, lam, cur, em, em)
+                    Pf = cur
+                else:
+                    val, Pf = _primal_auto(phi0, beta, cur, em, em)
+                    yy = None
+                if val < best["upper"]:
+                    best.update(upper=val, A=Pf.copy(), y=yy, exact=True)
                 t_exact += time.perf_counter() - t0
                 gap = _rel_gap(best["upper"], best["lower"])
             return gap
