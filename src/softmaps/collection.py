@@ -38,6 +38,7 @@ from .errors import ParameterError, SoftmapsError
 from .gemd import DEFAULT_GARBAGE_FACTOR
 from .mesh import SUPPORTED_FORMATS, Mesh
 from .program import DEFAULT_BETA
+from .softmap import DEFAULT_SOLVER
 
 __all__ = ["compute_collection", "CollectionResult", "SchedulerError", "StoreError",
            "read_pairs", "load_collection_maps"]
@@ -349,7 +350,7 @@ def compute_collection(
     include_self: bool = False,
     scheduler=None,
     n_workers: int | None = None,
-    solver: str = "highs",
+    solver: str = DEFAULT_SOLVER,
     seed: int = 0,
     lam: float | None = None,
     beta: float = DEFAULT_BETA,

@@ -29,8 +29,10 @@ from .program import DEFAULT_BETA, Program, check_lambda, make_graph
 from .solvers import SOLVERS, SolverResult, solve
 
 #: Patches per surface by default for each solver: the reference solvers are exact but slow
-#: (HiGHS/Clarabel need about a minute at 30-40 patches; 80 is out of their reach).
-DEFAULT_PATCHES = {"highs": 30, "clarabel": 30}
+#: (HiGHS/Clarabel need about a minute at 30-40 patches; 80 is out of their reach), the
+#: structured solver does the paper's 80 in well under a minute.
+DEFAULT_PATCHES = {"highs": 30, "clarabel": 30, "fast": 80}
+DEFAULT_SOLVER = "fast"
 FORMAT = "softmaps.softmap/1"
 _REQUIRED = ("A", "source_labels", "target_labels", "source_centers", "target_centers",
              "lambda_", "source_n_vertices", "source_n_faces", "target_n_vertices",
@@ -279,7 +281,7 @@ def soft_map(
     *,
     lam: float | None = None,
     beta: float = DEFAULT_BETA,
-    solver: str = "highs",
+    solver: str = DEFAULT_SOLVER,
     seed: int = 0,
     garbage_factor: float = DEFAULT_GARBAGE_FACTOR,
     n_eigs: int = 100,
@@ -305,6 +307,7 @@ def soft_map(
     beta : float
         Relative sharpness tie-breaker, ``>= 0`` (default 1e-3; see :mod:`softmaps.program`).
     solver : str
+        ``"fast"`` (default: structured first-order solver with a certified gap of 1e-4),
         ``"highs"`` (reference, exact) or ``"clarabel"``.
     seed : int
         Seed of the farthest-point sampling (the only randomness).

@@ -11,8 +11,8 @@ from ..solvers import SOLVERS
 def add_preprocess_args(p: argparse.ArgumentParser, *, patches: bool = True) -> None:
     if patches:
         p.add_argument("-n", "--patches", type=int, default=None, metavar="N",
-                       help="patches per surface (default: what the solver handles in "
-                            "reasonable time; 30 for the reference solvers)")
+                       help="patches per surface (default: 80 with the fast solver, 30 with "
+                            "the reference solvers)")
     p.add_argument("--seed", type=int, default=0, help="seed of the farthest-point sampling")
     p.add_argument("--eigs", type=int, default=100, help="Laplace-Beltrami eigenpairs (100)")
     p.add_argument("--descriptor", choices=("wks", "hks"), default="wks",
@@ -34,8 +34,9 @@ def add_program_args(p: argparse.ArgumentParser) -> None:
                    help=f"relative sharpness tie-breaker (default {DEFAULT_BETA:g})")
     p.add_argument("--garbage-factor", type=float, default=DEFAULT_GARBAGE_FACTOR,
                    help="garbage cost as a multiple of the longest patch edge (10)")
-    p.add_argument("--solver", default="highs", metavar="NAME",
-                   help=f"solver backend: {', '.join(SOLVERS)} (default highs)")
+    p.add_argument("--solver", default="fast", metavar="NAME",
+                   help=f"solver backend: {', '.join(SOLVERS)} (default fast; highs is the "
+                        "exact reference)")
     p.add_argument("--time-limit", type=float, default=600.0, metavar="S",
                    help="solver time limit in seconds (600)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress display")
