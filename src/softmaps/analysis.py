@@ -111,6 +111,13 @@ def low_rank_errors(A: np.ndarray, ks: Sequence[int] | None = None) -> tuple[np.
     return ks, errs
 
 
+def normalise_rows(A: np.ndarray) -> np.ndarray:
+    """Rows of ``A`` scaled to sum 1; a row without mass becomes uniform (it says nothing)."""
+    A = np.asarray(A, dtype=np.float64)
+    s = A.sum(axis=1, keepdims=True)
+    return np.divide(A, s, out=np.full_like(A, 1.0 / A.shape[1]), where=s > 0)
+
+
 def to_probability(A: np.ndarray) -> np.ndarray:
     """Clip negative entries of a projected map and renormalise it to sum 1."""
     P = np.maximum(np.asarray(A, dtype=np.float64), 0.0)

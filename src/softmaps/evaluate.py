@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .analysis import normalise_rows
 from .errors import ParameterError
 
 THRESHOLDS = np.linspace(0.0, 0.25, 51)
@@ -243,10 +244,8 @@ def expected_geodesic_error(A: np.ndarray, source_labels: np.ndarray, target_mes
             raise ParameterError("symmetric ground truth must be aligned with the pairs")
         D = np.minimum(D, dist.patch_mean[dist.rows(symmetric_targets)])
         Dc = np.minimum(Dc, dist.center[dist.rows(symmetric_targets)])
-    # A row without mass (a counted point map can miss a patch) says nothing: read it as uniform.
-    mass = A.sum(axis=1, keepdims=True)
-    rows = np.divide(A, mass, out=np.full_like(A, 1.0 / A.shape[1]), where=mass > 0)
-    F = rows[source_labels[pairs[:, 0]]]
+    # A row without mass (a counted point map can miss a patch) is read as uniform.
+    F = normalise_rows(A)[source_labels[pairs[:, 0]]]
     per_pair = (F * D).sum(axis=1)
     uniform = D.mean(axis=1)
     err, uerr = float(per_pair.mean()), float(uniform.mean())
@@ -268,9 +267,7 @@ def expected_point_map(A: np.ndarray, source_labels: np.ndarray,
 
     ``target_center_distances`` is ``(N2, n2)``, as :attr:`softmaps.preprocess.Shape.center_distances`.
     """
-    mass = A.sum(axis=1, keepdims=True)
-    rows = np.divide(A, mass, out=np.full_like(A, 1.0 / A.shape[1]), where=mass > 0)
-    cost = rows @ (np.asarray(target_center_distances) ** 2)  # (N1, n2)
+    cost = normalise_rows(A) @ (np.asarray(target_center_distances) ** 2)  # (N1, n2)
     return np.argmin(cost, axis=1)[source_labels]
 
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from . import __version__
 from ._io import atomic_path, check_writable
+from .analysis import normalise_rows
 from ._progress import Progress, ProgressLike
 from .errors import MapFileError, ParameterError
 from .gemd import DEFAULT_GARBAGE_FACTOR
@@ -37,11 +38,6 @@ FORMAT = "softmaps.softmap/1"
 _REQUIRED = ("A", "source_labels", "target_labels", "source_centers", "target_centers",
              "lambda_", "source_n_vertices", "source_n_faces", "target_n_vertices",
              "target_n_faces", "metadata")
-
-
-def _normalise_rows(A: np.ndarray) -> np.ndarray:
-    s = A.sum(axis=1, keepdims=True)
-    return np.divide(A, s, out=np.full_like(A, 1.0 / A.shape[1]), where=s > 0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,12 +98,12 @@ class SoftMap:
     @property
     def forward(self) -> np.ndarray:
         """Row-normalised ``A`` ``(N1, N2)``: row i is the distribution over target patches of U_i."""
-        return _normalise_rows(self.A)
+        return normalise_rows(self.A)
 
     @property
     def backward(self) -> np.ndarray:
         """Column-normalised ``A``, transposed ``(N2, N1)``: row j is the distribution of V_j."""
-        return _normalise_rows(self.A.T)
+        return normalise_rows(self.A.T)
 
     @property
     def sharpness_ratio(self) -> float:
