@@ -423,15 +423,14 @@ def compute_collection(
                                garbage_factor=garbage_factor, phi_mode=phi_mode)
     if not (np.isfinite(time_limit) and time_limit > 0):
         raise ParameterError(f"time limit must be > 0, got {time_limit}")
-    from .preprocess import DESCRIPTORS
+    from .preprocess import DESCRIPTORS, check_int
 
     if descriptor not in DESCRIPTORS:
         raise ParameterError(f"unknown descriptor {descriptor!r}; choose from {DESCRIPTORS}")
     if n_patches is None:
         n_patches = DEFAULT_PATCHES.get(solver, 80)
-    for what, v, low in (("number of patches", n_patches, 2), ("number of eigenpairs", n_eigs, 3)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
-            raise ParameterError(f"{what} must be an integer >= {low}, got {v!r}")
+    n_patches = check_int("number of patches", n_patches, 2)
+    n_eigs = check_int("number of eigenpairs", n_eigs, 3)
     pre, prog = collection_params(n_patches=n_patches, n_eigs=n_eigs, descriptor=descriptor,
                                   seed=seed, keep_largest=keep_largest, lam=lam, beta=beta,
                                   garbage_factor=garbage_factor, phi_mode=phi_mode,

@@ -47,7 +47,8 @@ class Shape:
     timings: dict = field(default_factory=dict)
 
 
-def _check_int(name: str, value, low: int) -> int:
+def check_int(name: str, value, low: int) -> int:
+    """``value`` as an int, or a :class:`ParameterError` unless it is an integer ``>= low``."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
         raise ParameterError(f"{name} must be an integer >= {low}, got {value!r}")
     return int(value)
@@ -85,9 +86,9 @@ def preprocess(
     """
     if descriptor not in DESCRIPTORS:
         raise ParameterError(f"unknown descriptor {descriptor!r}; choose from {DESCRIPTORS}")
-    n_patches = _check_int("number of patches", n_patches, 2)
-    n_eigs = _check_int("number of eigenpairs", n_eigs, 3)
-    n_descriptor = _check_int("descriptor size", n_descriptor, 2)
+    n_patches = check_int("number of patches", n_patches, 2)
+    n_eigs = check_int("number of eigenpairs", n_eigs, 3)
+    n_descriptor = check_int("descriptor size", n_descriptor, 2)
     mesh = as_mesh(mesh, keep_largest=keep_largest)
     if n_patches > mesh.n_vertices:
         raise ParameterError(
