@@ -352,21 +352,22 @@ class _ExactMax:
         return np.array([max(best, 0.0)])
 
 
-def _primal_auto(phi0, beta, A, e1, e2, with_scale=False):
-    """Feasible auto-form point from ``A`` (already shifted, >= 0) and edge GEMD bounds."""
+def _primal_auto(phi0, beta, A, e1, e2):
+    """Feasible auto-form point from ``A`` (already shifted, >= 0) and edge GEMD bounds.
+
+    Returns the objective value, the rescaled map ``t A`` and the scale ``t``.
+    """
     s = max(float(e1.max()), float(e2.max()))
     lin = float((phi0 * A).sum())
     quad = beta * float((A * A).sum())
     if s <= 0:
-        return (0.0, np.zeros_like(A), 0.0) if with_scale else (0.0, np.zeros_like(A))
+        return 0.0, np.zeros_like(A), 0.0
     tmax = 1.0 / s
     if quad > 0:
         t = min(tmax, max(0.0, -lin / (2.0 * quad)))
     else:
         t = tmax if lin < 0 else 0.0
-    if with_scale:
-        return t * lin + t * t * quad, t * A, t
-    return t * lin + t * t * quad, t * A
+    return t * lin + t * t * quad, t * A, t
 
 
 def _primal_fixed(phi, beta, lam, P, e1, e2):
@@ -680,7 +681,15 @@ def solve_fast(
         history = []
         n_exact = 0
         t_exact = 0.0
-        last_exact = dict(upper=np.inf)
+
+        def primal(P, e1, e2):
+            """Value, feasible map, budget y (fixed form) and scale of map P whose edge GEMDs
+            are bounded by e1, e2."""
+            if fixed:
+                val, yy = _primal_fixed(phi, beta, lam, P, e1, e2)
+                return val, P, yy, 1.0
+            val, Pf, ts = _primal_auto(phi0, beta, P, e1, e2)
+            return val, Pf, None, ts
 
         def certify(u, force_exact=False):
             nonlocal n_exact, t_exact
@@ -718,12 +727,7 @@ def solve_fast(
             latest = None
             for P in cands:
                 e1, e2 = S.flow_gemd_bounds(P, G1, G2)
-                if fixed:
-                    val, yy = _primal_fixed(phi, beta, lam, P, e1, e2)
-                    Pf, ts = P, 1.0
-                else:
-                    val, Pf, ts = _primal_auto(phi0, beta, P, e1, e2, with_scale=True)
-                    yy = None
+                val, Pf, yy, ts = primal(P, e1, e2)
                 if latest is None or val < latest[0]:
                     latest = (val, Pf, ts * e1, ts * e2)
                 if val < best["upper"]:
@@ -741,12 +745,7 @@ def solve_fast(
                 else:
                     e1, e2 = _exact_gemds(program, cur)
                 n_exact += 1
-                if fixed:
-                    val, yy = _primal_fixed(phi, beta, lam, cur, e1, e2)
-                    Pf = cur
-                else:
-                    val, Pf = _primal_auto(phi0, beta, cur, e1, e2)
-                    yy = None
+                val, Pf, yy, _ = primal(cur, e1, e2)
                 best.update(upper=min(val, best["upper"]), exact=True)
                 if val <= best["upper"]:
                     best.update(A=Pf, y=yy)
@@ -761,12 +760,7 @@ def solve_fast(
                 _, cur, c1, c2 = latest
                 em = exact_max(cur, c1, c2)
                 n_exact += 1
-                if fixed:
-                    val, yy = _primal_fixed(phi, beta, lam, cur, em, em)
-                    Pf = cur
-                else:
-                    val, Pf = _primal_auto(phi0, beta, cur, em, em)
-                    yy = None
+                val, Pf, yy, _ = primal(cur, em, em)
                 if val < best["upper"]:
                     best.update(upper=val, A=Pf.copy(), y=yy, exact=True)
                 t_exact += time.perf_counter() - t0
