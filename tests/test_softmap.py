@@ -19,11 +19,36 @@ def test_result_fields(small_map):
     np.testing.assert_allclose(m.forward.sum(axis=1), 1.0)
     np.testing.assert_allclose(m.backward.sum(axis=1), 1.0)
     np.testing.assert_allclose(m.forward * m.A.sum(axis=1, keepdims=True), m.A)
-    assert m.mode == "auto" and m.lambda_ > 0
+    # The default: the fixed program at DEFAULT_LAMBDA_SCALE x lambda*.
+    assert m.mode == "scaled" and m.lambda_star > 0
+    assert m.lambda_ == pytest.approx(softmaps.softmap.DEFAULT_LAMBDA_SCALE * m.lambda_star)
     assert m.E_s == pytest.approx((m.A**2).sum())
     assert m.E_phi == pytest.approx((m.A * m.phi).sum())
     assert m.E_cont > 0 and m.status == "optimal"
-    assert "lambda*" in m.summary()
+    assert "x lambda*" in m.summary()
+
+
+def test_paper_recipe_and_scaled_map(shapes10, small_map):
+    paper = soft_map(*shapes10, **softmaps.softmap.PAPER_RECIPE)
+    assert paper.mode == "auto" and paper.lambda_ == paper.lambda_star
+    assert "lambda*" in paper.summary()
+    # lambda* of the default run (found to 1e-2) agrees with the paper run's.
+    assert small_map.lambda_star == pytest.approx(paper.lambda_star, rel=2e-2)
+    # Below lambda* the optimum trades continuity for descriptor energy: sharper, lower E_phi.
+    assert small_map.sharpness_ratio > paper.sharpness_ratio
+    assert small_map.E_phi < paper.E_phi
+    # The scaled map is the fixed-lambda optimum at that lambda.
+    fixed = soft_map(*shapes10, lam=small_map.lambda_)
+    assert fixed.mode == "fixed" and fixed.lambda_star is None
+    assert np.abs(fixed.A - small_map.A).sum() < 1e-2
+    assert fixed.E_phi + fixed.lambda_ * fixed.E_cont == pytest.approx(
+        small_map.E_phi + small_map.lambda_ * small_map.E_cont, rel=1e-3)
+
+
+@pytest.mark.parametrize("scale", [0, -0.1, 1.5, float("nan"), "x"])
+def test_bad_lambda_scale(shapes10, scale):
+    with pytest.raises(softmaps.ParameterError, match="lambda scale"):
+        soft_map(*shapes10, lambda_scale=scale)
 
 
 def test_save_load_roundtrip_and_plain_arrays(small_map, tmp_path):
@@ -39,6 +64,7 @@ def test_save_load_roundtrip_and_plain_arrays(small_map, tmp_path):
     np.testing.assert_array_equal(back.A, small_map.A)
     np.testing.assert_array_equal(back.source_patches.labels, small_map.source_patches.labels)
     assert back.lambda_ == small_map.lambda_ and back.E_cont == small_map.E_cont
+    assert back.mode == small_map.mode and back.lambda_star == small_map.lambda_star
     assert [p.name for p in tmp_path.iterdir()] == ["m.npz"]  # no temporary left behind
 
 
@@ -73,13 +99,21 @@ def test_cli_map_on_example(tmp_path, capsys):
     assert "lambda*" in text and "wrote" in text
     m = SoftMap.load(out)
     assert m.A.shape == (8, 8) and m.source_n_vertices > 1000
+    assert m.mode == "scaled"
+    paper = tmp_path / "paper.npz"
+    assert main(["map", str(tmp_path / "figure_a.off"), str(tmp_path / "figure_b.off"),
+                 "-n", "8", "--seed", "1", "-q", "--paper", "-o", str(paper)]) == 0
+    p = SoftMap.load(paper)
+    assert p.mode == "auto" and p.metadata["params"]["phi_mode"] == "mean"
+    assert p.lambda_star == pytest.approx(m.lambda_star, rel=2e-2)
 
 
 def test_cli_parameter_errors(tmp_path, capsys):
     assert main(["example", "--out", str(tmp_path)]) == 0
     a, b = str(tmp_path / "figure_a.off"), str(tmp_path / "figure_b.off")
     for extra in (["--lambda", "-1"], ["--beta", "-0.1"], ["--solver", "nope"],
-                  ["--garbage-factor", "0.2"], ["-n", "1"]):
+                  ["--garbage-factor", "0.2"], ["-n", "1"], ["--lambda-scale", "2"],
+                  ["--paper", "--phi", "energy"], ["--paper", "--lambda-scale", "0.5"]):
         assert main(["map", a, b, "-q", "-o", str(tmp_path / "x.npz")] + extra) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("softmaps: error:")

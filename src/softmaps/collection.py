@@ -175,6 +175,7 @@ def _pair_task(source, target, prog: dict, seed: int, time_limit: float):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the status travels in the result
         sm = soft_map(source, target, lam=prog["lam"], beta=prog["beta"],
+                        lambda_scale=prog.get("lambda_scale") or 1.0,
                         solver=prog["solver"], seed=seed,
                         garbage_factor=prog["garbage_factor"], phi_mode=prog["phi_mode"],
                         time_limit=time_limit)
@@ -322,11 +323,12 @@ def _first_line(exc: BaseException) -> str:
 
 # -- the run --------------------------------------------------------------------------------
 def collection_params(*, n_patches, n_eigs, descriptor, seed, keep_largest, lam, beta,
-                      garbage_factor, phi_mode, solver) -> tuple[dict, dict]:
+                      garbage_factor, phi_mode, solver, lambda_scale=1.0) -> tuple[dict, dict]:
     """The preprocessing and program parameters a stored result depends on."""
     pre = dict(n_patches=int(n_patches), n_eigs=int(n_eigs), descriptor=str(descriptor),
                seed=int(seed), keep_largest=bool(keep_largest))
-    prog = dict(lam=None if lam is None else float(lam), beta=float(beta),
+    prog = dict(lam=None if lam is None else float(lam),
+                lambda_scale=None if lam is not None else float(lambda_scale), beta=float(beta),
                 garbage_factor=float(garbage_factor), phi_mode=str(phi_mode),
                 solver=str(solver))
     return pre, prog
@@ -353,11 +355,12 @@ def compute_collection(
     solver: str = DEFAULT_SOLVER,
     seed: int = 0,
     lam: float | None = None,
+    lambda_scale: float | None = None,
     beta: float = DEFAULT_BETA,
     garbage_factor: float = DEFAULT_GARBAGE_FACTOR,
     n_eigs: int = 100,
     descriptor: str = "wks",
-    phi_mode: str = "mean",
+    phi_mode: str | None = None,
     keep_largest: bool = False,
     time_limit: float = 600.0,
     recompute: bool = False,
@@ -386,9 +389,9 @@ def compute_collection(
     scheduler : str or distributed.Client, optional
         Address of a running Dask scheduler (``tcp://host:port``); None starts a local cluster
         of ``n_workers`` single-threaded worker processes (default: one per CPU).
-    solver, seed, lam, beta, garbage_factor, n_eigs, descriptor, phi_mode, keep_largest,
-    time_limit
-        As in :func:`softmaps.soft_map`.
+    solver, seed, lam, lambda_scale, beta, garbage_factor, n_eigs, descriptor, phi_mode,
+    keep_largest, time_limit
+        As in :func:`softmaps.soft_map` (None: its defaults).
     recompute : bool
         Accept a store made with other parameters (or another format): its results are
         recomputed with the new ones, file by file.
@@ -415,12 +418,16 @@ def compute_collection(
     ParameterError
         Bad parameters, unknown solver, unknown shapes in ``pairs``.
     """
-    from .softmap import DEFAULT_PATCHES, check_map_parameters
+    from .softmap import (DEFAULT_LAMBDA_SCALE, DEFAULT_PATCHES, DEFAULT_PHI_MODE,
+                          check_map_parameters)
 
     t_start = time.perf_counter()
     report = Progress(progress)
+    lambda_scale = DEFAULT_LAMBDA_SCALE if lambda_scale is None else lambda_scale
+    phi_mode = DEFAULT_PHI_MODE if phi_mode is None else phi_mode
     lam = check_map_parameters(solver=solver, lam=lam, beta=beta,
-                               garbage_factor=garbage_factor, phi_mode=phi_mode)
+                               garbage_factor=garbage_factor, phi_mode=phi_mode,
+                               lambda_scale=lambda_scale)
     if not (np.isfinite(time_limit) and time_limit > 0):
         raise ParameterError(f"time limit must be > 0, got {time_limit}")
     from .preprocess import DESCRIPTORS, check_int
@@ -434,7 +441,7 @@ def compute_collection(
     pre, prog = collection_params(n_patches=n_patches, n_eigs=n_eigs, descriptor=descriptor,
                                   seed=seed, keep_largest=keep_largest, lam=lam, beta=beta,
                                   garbage_factor=garbage_factor, phi_mode=phi_mode,
-                                  solver=solver)
+                                  solver=solver, lambda_scale=lambda_scale)
     params = dict(pre, **prog)
 
     inputs = _read_inputs(shapes)
@@ -788,7 +795,8 @@ def load_collection_maps(store: str | os.PathLike) -> tuple[dict, dict, dict]:
         raise StoreError(f"{st.root} is a store of format {meta.get('format')!r}; this version "
                          f"reads {STORE_FORMAT!r}")
     params = meta.get("params", {})
-    prog = {k: params.get(k) for k in ("lam", "beta", "garbage_factor", "phi_mode", "solver")}
+    prog = {k: params.get(k) for k in ("lam", "lambda_scale", "beta", "garbage_factor",
+                                       "phi_mode", "solver")}
     shapes = {n: st.shape_info(n) for n in st.shape_names()}
     shapes = {n: m for n, m in shapes.items() if m}
     maps, stale = {}, {}

@@ -34,6 +34,17 @@ from .solvers import SOLVERS, SolverResult, solve
 #: structured solver does the paper's 80 in well under a minute.
 DEFAULT_PATCHES = {"highs": 30, "clarabel": 30, "fast": 80}
 DEFAULT_SOLVER = "fast"
+#: Default lambda as a multiple of lambda* (see :func:`soft_map`; chosen in
+#: ``benchmarks/study_quality.py``). 1 is the paper's automatic map.
+DEFAULT_LAMBDA_SCALE = 0.1
+#: The paper's recipe (§4 and Appendix A): lambda = lambda*, Phi the mean L1 WKS difference.
+PAPER_RECIPE = dict(lambda_scale=1.0, phi_mode="mean", descriptor="wks")
+#: Relative gap to which lambda* is found before a scaled solve: the rule needs lambda* only
+#: to about a percent, and the automatic program's last digits are its slowest.
+LAMBDA_STAR_TOL = 1e-2
+MODES = ("auto", "scaled", "fixed")
+#: Default descriptor distance (see :func:`softmaps.preprocess.descriptor_distances`).
+DEFAULT_PHI_MODE = "mean"
 FORMAT = "softmaps.softmap/1"
 _REQUIRED = ("A", "source_labels", "target_labels", "source_centers", "target_centers",
              "lambda_", "source_n_vertices", "source_n_faces", "target_n_vertices",
@@ -49,8 +60,12 @@ class SoftMap:
     A : (N1, N2) float64
         Probability matrix, ``A >= 0``, ``A.sum() == 1``; rows are source patches.
     lambda_ : float
-        Continuity weight of the map: ``lambda*`` for the automatic program, else the given one.
-    mode : {"auto", "fixed"}
+        Continuity weight of the map: ``lambda*`` for the automatic program, else the weight
+        the fixed-lambda program was solved at.
+    mode : {"auto", "scaled", "fixed"}
+        ``"auto"``: the automatic program's map (lambda = lambda*, the paper's recipe);
+        ``"scaled"``: the fixed program at ``lambda_scale * lambda*``; ``"fixed"``: at a
+        given lambda.
     beta : float
         Relative sharpness weight (see :mod:`softmaps.program`).
     E_phi, E_cont, E_s : float
@@ -69,6 +84,8 @@ class SoftMap:
         Seconds per step.
     metadata : dict
         Parameters, versions and seed (JSON-serialisable).
+    lambda_star : float or None
+        ``lambda*`` of the automatic program where it was solved (modes auto and scaled).
     """
 
     A: np.ndarray
@@ -90,6 +107,7 @@ class SoftMap:
     gap: float | None = None
     timings: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
+    lambda_star: float | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -116,10 +134,13 @@ class SoftMap:
         t = ", ".join(f"{k} {v:.2f} s" for k, v in self.timings.items())
         gap = "" if self.gap is None else f", gap {self.gap:.1e}"
         lam = "lambda*" if self.mode == "auto" else "lambda"
+        scaled = ""
+        if self.mode == "scaled" and self.lambda_star:
+            scaled = f" ({self.lambda_ / self.lambda_star:.3g} x lambda* {self.lambda_star:.6g})"
         return "\n".join([
             f"patches     {N1} (source, {self.source_n_vertices} vertices) x "
             f"{N2} (target, {self.target_n_vertices} vertices)",
-            f"{lam:<11} {self.lambda_:.6g}   beta {self.beta:g}",
+            f"{lam:<11} {self.lambda_:.6g}{scaled}   beta {self.beta:g}",
             f"energies    E_phi {self.E_phi:.6g}   E_cont {self.E_cont:.6g}   "
             f"E_s {self.E_s:.4g} ({self.sharpness_ratio:.2f} x uniform)",
             f"solver      {self.solver}: {self.status}{gap}",
@@ -140,6 +161,8 @@ class SoftMap:
         arrays = dict(A=self.A, lambda_=np.float64(self.lambda_), phi=self.phi,
                       E_phi=np.float64(self.E_phi), E_cont=np.float64(self.E_cont),
                       E_s=np.float64(self.E_s), beta=np.float64(self.beta),
+                      lambda_star=np.float64(np.nan if self.lambda_star is None
+                                             else self.lambda_star),
                       source_n_vertices=np.int64(self.source_n_vertices),
                       source_n_faces=np.int64(self.source_n_faces),
                       target_n_vertices=np.int64(self.target_n_vertices),
@@ -198,7 +221,11 @@ class SoftMap:
             return p
 
         n1, n2 = int(data["source_n_vertices"]), int(data["target_n_vertices"])
-        return cls(A=A, lambda_=float(data["lambda_"]), mode=meta.get("mode", "auto"),
+        lam_star = float(data.get("lambda_star", np.nan))
+        mode = meta.get("mode", "auto")
+        if mode not in MODES:
+            raise MapFileError(f"{path}: unknown mode {mode!r}")
+        return cls(A=A, lambda_=float(data["lambda_"]), mode=mode,
                    beta=float(data.get("beta", np.nan)), E_phi=float(data.get("E_phi", np.nan)),
                    E_cont=float(data.get("E_cont", np.nan)), E_s=float(data.get("E_s", np.nan)),
                    source_patches=patches("source", A.shape[0], n1),
@@ -207,7 +234,8 @@ class SoftMap:
                    source_n_vertices=n1, source_n_faces=int(data["source_n_faces"]),
                    target_n_vertices=n2, target_n_faces=int(data["target_n_faces"]),
                    solver=meta.get("solver", "unknown"), status=meta.get("status", "unknown"),
-                   gap=meta.get("gap"), timings=meta.get("timings", {}), metadata=meta)
+                   gap=meta.get("gap"), timings=meta.get("timings", {}), metadata=meta,
+                   lambda_star=None if not np.isfinite(lam_star) else lam_star)
 
 
 def build_program(source: Shape, target: Shape, *, beta: float = DEFAULT_BETA,
@@ -243,7 +271,7 @@ def map_from_solution(program: Program, result: SolverResult, lam: float | None)
 
 
 def check_map_parameters(*, solver: str, lam, beta: float, garbage_factor: float,
-                         phi_mode: str) -> float | None:
+                         phi_mode: str, lambda_scale: float = 1.0) -> float | None:
     """Validate the parameters of the soft-map program (one place for every caller).
 
     Returns ``lam`` as a float (or None for automatic lambda).
@@ -260,7 +288,26 @@ def check_map_parameters(*, solver: str, lam, beta: float, garbage_factor: float
         raise ParameterError(f"garbage factor must be >= 1, got {garbage_factor}")
     if phi_mode not in PHI_MODES:
         raise ParameterError(f"unknown Phi mode {phi_mode!r}; choose from {PHI_MODES}")
+    check_lambda_scale(lambda_scale)
     return lam
+
+
+def check_lambda_scale(scale) -> float:
+    """``scale`` as a float in ``(0, 1]``, else a :class:`ParameterError`."""
+    try:
+        scale = float(scale)
+    except (TypeError, ValueError):
+        raise ParameterError(f"lambda scale must be a number, got {scale!r}") from None
+    if not np.isfinite(scale) or not 0 < scale <= 1:
+        raise ParameterError(
+            f"lambda scale must be in (0, 1], got {scale} (above 1 the optimum is the uniform map)")
+    return scale
+
+
+def _check_status(result: SolverResult, what: str) -> None:
+    if result.status != "optimal":
+        warnings.warn(f"solver stopped with status {result.status} on the {what}"
+                      + ("" if result.gap is None else f" (gap {result.gap:.2e})"), stacklevel=3)
 
 
 def _versions() -> dict:
@@ -276,13 +323,14 @@ def soft_map(
     n_patches: int | None = None,
     *,
     lam: float | None = None,
+    lambda_scale: float = DEFAULT_LAMBDA_SCALE,
     beta: float = DEFAULT_BETA,
     solver: str = DEFAULT_SOLVER,
     seed: int = 0,
     garbage_factor: float = DEFAULT_GARBAGE_FACTOR,
     n_eigs: int = 100,
     descriptor: str = "wks",
-    phi_mode: str = "mean",
+    phi_mode: str = DEFAULT_PHI_MODE,
     keep_largest: bool = False,
     time_limit: float = 600.0,
     progress: ProgressLike = False,
@@ -298,8 +346,14 @@ def soft_map(
         Patches per surface (default: what the solver handles in reasonable time, see
         ``DEFAULT_PATCHES``). Ignored for Shapes, which carry their patches.
     lam : float, optional
-        Continuity weight; None (default) chooses ``lambda*`` automatically (Appendix A), the
-        largest weight before the map turns uniform.
+        Continuity weight of program (4). None (default): chosen from ``lambda*``, the largest
+        weight before the map turns uniform, found by the automatic program (Appendix A):
+        ``lam = lambda_scale * lambda*``.
+    lambda_scale : float
+        In ``(0, 1]``, used when ``lam`` is None. 1 returns the automatic program's map (the
+        paper's recipe, :data:`PAPER_RECIPE`); the default 0.1 solves the fixed program at a
+        tenth of lambda*, which on the shared FAUST/TOSCA data gives maps several times
+        sharper and with a fraction of the expected geodesic error (README, "Quality").
     beta : float
         Relative sharpness tie-breaker, ``>= 0`` (default 1e-3; see :mod:`softmaps.program`).
     solver : str
@@ -326,7 +380,9 @@ def soft_map(
     SoftMap
     """
     lam = check_map_parameters(solver=solver, lam=lam, beta=beta,
-                               garbage_factor=garbage_factor, phi_mode=phi_mode)
+                               garbage_factor=garbage_factor, phi_mode=phi_mode,
+                               lambda_scale=lambda_scale)
+    lambda_scale = float(lambda_scale)
     if output is not None:
         output = check_writable(output)
         if output.suffix != ".npz":
@@ -353,24 +409,48 @@ def soft_map(
     N1, N2 = program.shape
     via = (" (a QP for beta > 0: solved by Clarabel, as HiGHS's QP solver stalls on it)"
            if solver == "highs" and beta > 0 else "")
-    report(f"solving the {'automatic' if lam is None else 'fixed'}-lambda program "
-           f"({N1} x {N2} patches) with {solver}{via}")
-    result = solve(program, lam, solver=solver, time_limit=time_limit)
-    timings["solve"] = result.seconds
-    if result.status != "optimal":
-        warnings.warn(f"solver stopped with status {result.status}"
-                      + ("" if result.gap is None else f" (gap {result.gap:.2e})"), stacklevel=2)
-    t = time.perf_counter()
-    P, lam_used, e = map_from_solution(program, result, lam)
-    timings["energies"] = time.perf_counter() - t
-    meta = dict(params=dict(n_patches=[N1, N2], lam=lam, beta=beta, solver=solver, seed=seed,
+    lam_star = None
+    mode = "fixed" if lam is not None else ("auto" if lambda_scale == 1.0 else "scaled")
+    solve_time = 0.0
+    if lam is None:
+        report(f"solving the automatic-lambda program ({N1} x {N2} patches) with {solver}{via}"
+               + ("" if mode == "auto" else " for lambda*"))
+        opts = {"tol": LAMBDA_STAR_TOL} if (solver == "fast" and mode == "scaled") else {}
+        result = solve(program, None, solver=solver, time_limit=time_limit, **opts)
+        solve_time += result.seconds
+        _check_status(result, "automatic program")
+        t = time.perf_counter()
+        P, lam_star, e = map_from_solution(program, result, None)
+        timings["energies"] = time.perf_counter() - t
+        if mode == "scaled" and lam_star <= 0:
+            report("lambda* = 0: the uniform map is optimal at every lambda; returning it")
+            mode = "auto"
+        if mode == "scaled":
+            lam = lambda_scale * lam_star
+            report(f"lambda* = {lam_star:.6g}; solving the fixed program at "
+                   f"{lambda_scale:g} x lambda* = {lam:.6g}")
+    if lam is not None:
+        if mode == "fixed":
+            report(f"solving the fixed-lambda program ({N1} x {N2} patches) with {solver}{via}")
+        result = solve(program, lam, solver=solver,
+                       time_limit=max(time_limit - solve_time, 1.0))
+        solve_time += result.seconds
+        _check_status(result, "fixed program")
+        t = time.perf_counter()
+        P, _, e = map_from_solution(program, result, lam)
+        timings["energies"] = time.perf_counter() - t
+    timings["solve"] = solve_time
+    lam_used = lam_star if mode == "auto" else lam
+    meta = dict(params=dict(n_patches=[N1, N2], lam=None if mode != "fixed" else lam,
+                            lambda_scale=None if mode == "fixed" else lambda_scale,
+                            beta=beta, solver=solver, seed=seed,
                             garbage_factor=garbage_factor, n_eigs=s1.params.get("n_eigs"),
                             descriptor=s1.params.get("descriptor"), phi_mode=phi_mode),
                 versions=_versions(), seed=seed,
                 source=s1.mesh.name, target=s2.mesh.name,
                 solver_info={k: v for k, v in result.info.items()
                              if isinstance(v, (int, float, str, type(None)))})
-    sm = SoftMap(A=P, lambda_=float(lam_used), mode="auto" if lam is None else "fixed",
+    sm = SoftMap(A=P, lambda_=float(lam_used), mode=mode, lambda_star=lam_star,
                  beta=float(beta), E_phi=e["E_phi"], E_cont=e["E_cont"], E_s=e["E_s"],
                  source_patches=s1.patches, target_patches=s2.patches, phi=program.phi,
                  source_n_vertices=s1.mesh.n_vertices, source_n_faces=s1.mesh.n_faces,

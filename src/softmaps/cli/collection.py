@@ -1,7 +1,7 @@
 """``softmaps collection SHAPES... --store DIR``: soft maps of all pairs of a collection on Dask."""
 from __future__ import annotations
 
-from ._common import add_preprocess_args, add_program_args
+from ._common import add_preprocess_args, add_program_args, recipe_args
 
 
 def add_parser(sub) -> None:
@@ -47,8 +47,8 @@ def run(args) -> int:
         args.shapes, args.store, args.patches, pairs=args.pairs,
         include_self=args.include_self, scheduler=args.scheduler, n_workers=args.workers,
         solver=args.solver, seed=args.seed, lam=args.lam, beta=args.beta,
-        garbage_factor=args.garbage_factor, n_eigs=args.eigs, descriptor=args.descriptor,
-        phi_mode=args.phi_mode, keep_largest=args.keep_largest, time_limit=args.time_limit,
+        garbage_factor=args.garbage_factor, n_eigs=args.eigs, **recipe_args(args),
+        keep_largest=args.keep_largest, time_limit=args.time_limit,
         recompute=args.recompute, connect_timeout=args.connect_timeout, bases=args.bases,
         dry_run=args.dry_run, progress=not args.quiet)
     print(res.summary())

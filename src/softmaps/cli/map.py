@@ -1,7 +1,7 @@
 """``softmaps map SOURCE TARGET``: compute a soft map and save it as ``.npz``."""
 from __future__ import annotations
 
-from ._common import add_preprocess_args, add_program_args
+from ._common import add_preprocess_args, add_program_args, recipe_args
 
 
 def add_parser(sub) -> None:
@@ -31,11 +31,12 @@ def run(args) -> int:
         from ..viz.figures import check_figure_path
 
         check_figure_path(args.png)
+    recipe = recipe_args(args)
     src = load_mesh(args.source, keep_largest=args.keep_largest)
     tgt = load_mesh(args.target, keep_largest=args.keep_largest)
-    m = soft_map(src, tgt, args.patches, lam=args.lam, beta=args.beta,
+    m = soft_map(src, tgt, args.patches, lam=args.lam, beta=args.beta, **recipe,
                  solver=args.solver, seed=args.seed, garbage_factor=args.garbage_factor,
-                 n_eigs=args.eigs, descriptor=args.descriptor, phi_mode=args.phi_mode,
+                 n_eigs=args.eigs,
                  keep_largest=args.keep_largest,
                  time_limit=args.time_limit, progress=not args.quiet, output=args.output)
     print(m.summary())

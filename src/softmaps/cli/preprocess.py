@@ -18,7 +18,7 @@ def run(args) -> int:
 
     from ..preprocess import preprocess
 
-    s = preprocess(args.mesh, args.patches or 80, n_eigs=args.eigs, descriptor=args.descriptor,
+    s = preprocess(args.mesh, args.patches or 80, n_eigs=args.eigs, descriptor=args.descriptor or "wks",
                    seed=args.seed, keep_largest=args.keep_largest)
     p = s.patches
     print(f"mesh        {s.mesh.name}: {s.mesh.n_vertices} vertices, {s.mesh.n_faces} faces "

@@ -1,7 +1,7 @@
 """``softmaps sweep SOURCE TARGET``: the lambda sweep of Figure 4, as a table and a plot."""
 from __future__ import annotations
 
-from ._common import add_preprocess_args, add_program_args
+from ._common import add_preprocess_args, add_program_args, recipe_args
 
 
 def add_parser(sub) -> None:
@@ -13,7 +13,7 @@ def add_parser(sub) -> None:
     p.add_argument("--png", default=None, help="write the plot to this file (.png/.svg/.pdf)")
     p.add_argument("--csv", default=None, help="write the table to this CSV file")
     add_preprocess_args(p)
-    add_program_args(p)
+    add_program_args(p, choose_lambda=False)
     p.set_defaults(func=run)
 
 
@@ -28,11 +28,12 @@ def run(args) -> int:
     for path in (args.png, args.csv):
         if path:
             check_writable(path)
+    recipe = recipe_args(args)
     n = args.patches or DEFAULT_PATCHES.get(args.solver, 80)
-    shapes = [preprocess(m, n, n_eigs=args.eigs, descriptor=args.descriptor, seed=args.seed,
+    shapes = [preprocess(m, n, n_eigs=args.eigs, descriptor=recipe["descriptor"], seed=args.seed,
                          keep_largest=args.keep_largest) for m in (args.source, args.target)]
     prog = build_program(*shapes, beta=args.beta, garbage_factor=args.garbage_factor,
-                         phi_mode=args.phi_mode)
+                         phi_mode=recipe["phi_mode"])
     sw = lambda_sweep(prog, solver=args.solver, time_limit=args.time_limit,
                       progress=not args.quiet)
     print(f"lambda* = {sw.lambda_star:.6g}   mean(Phi) = {sw.uniform_E_phi:.6g}")
