@@ -9,6 +9,7 @@ symmetry-aware expected geodesic error and its ratio to the uniform map's, besid
 
     python benchmarks/study_quality.py [-n 40] [--fractions 1 0.5 0.2 0.1] [--phi wks:mean wks:energy]
         [--beta 1e-3] [--quick] [--cache DIR] [--out benchmarks/results/study_quality.json] [--plot]
+    python benchmarks/study_quality.py --from-json run1.json run2.json --plot --out all.json
 
 Phi variants are ``DESCRIPTOR:MODE`` with DESCRIPTOR one of wks, hks, wks+hks (the two
 descriptors' Phi matrices, each divided by its standard deviation, summed) and MODE ``mean``
@@ -74,7 +75,16 @@ def main() -> int:
     ap.add_argument("--cache", default=None, help="folder for preprocessed shapes (pickles)")
     ap.add_argument("--out", default=HERE / "results" / "study_quality.json")
     ap.add_argument("--plot", action="store_true")
+    ap.add_argument("--from-json", nargs="+", default=None, metavar="FILE",
+                    help="only summarise (and with --plot, plot into --out's .png) earlier runs")
     args = ap.parse_args()
+    if args.from_json:
+        rows = [r for f in args.from_json for r in json.loads(Path(f).read_text())]
+        summary(rows)
+        if args.plot:
+            plot(rows, Path(args.out).with_suffix(".png"))
+            print(f"wrote {Path(args.out).with_suffix('.png')}")
+        return 0
     data = Path(args.data)
     if not (data / "faust_r5k").is_dir():
         print(f"no shared data under {data}", file=sys.stderr)

@@ -6,13 +6,15 @@ Eq. (5) E_av / E_max (direct and left-right symmetric ground truth), scaled shar
 (permutation = 1), sharpness relative to uniform, symmetry-aware expected geodesic error and its
 ratio to the uniform map's, and the mean geodesic error of the argmax point map.
 
-Methods: this project's soft map; the uniform map; softmax(-Phi / tau) with tau chosen to match
+Methods: this project's soft map with the package defaults (lambda = 0.1 x lambda*) and with
+the paper's recipe (lambda = lambda*, ``--recipes`` picks); the uniform map; softmax(-Phi / tau) with tau chosen to match
 the soft map's sharpness; POT's entropic Gromov-Wasserstein coupling on the same patches
 (geodesic distances between patch centres, patch-area marginals); Blended Intrinsic Maps point
 maps shipped with the data (gorilla/man/woman only) and functional maps refined by ZoomOut
 (pyfmaps, optional: `pip install pyfmaps`), both converted to soft maps by counting.
 
     python benchmarks/table1.py [--data DIR] [-n 80] [--solver fast] [--quick]
+        [--recipes defaults paper] [--out benchmarks/results/table1.md]
 """
 from __future__ import annotations
 
@@ -112,6 +114,9 @@ def main() -> int:
     ap.add_argument("--gw-eps", type=float, default=2e-3)
     ap.add_argument("--quick", action="store_true", help="one pair per set")
     ap.add_argument("--no-zoomout", action="store_true", help="skip the pyFM + ZoomOut baseline")
+    ap.add_argument("--recipes", nargs="+", default=["defaults", "paper"],
+                    choices=["defaults", "paper"],
+                    help="soft maps to compute: package defaults and/or the paper's recipe")
     ap.add_argument("--out", default=here / "benchmarks" / "results" / "table1.md")
     args = ap.parse_args()
     data = Path(args.data)
@@ -138,12 +143,19 @@ def main() -> int:
             direct = to_mesh_indices(np.stack([xs, read_vts(gt / f"{b}.vts", T.mesh.n_vertices)], 1), S.mesh, T.mesh)
             sym = to_mesh_indices(np.stack([xs, read_vts(gt / f"{b}.sym.vts", T.mesh.n_vertices)], 1), S.mesh, T.mesh)
             dist = PointDistances(T.mesh, T.patches, np.concatenate([direct[:, 1], sym[:, 1]]))
-            t = time.perf_counter()
-            sm = softmaps.soft_map(S, T, solver=args.solver)
-            t_map = time.perf_counter() - t
-            methods = {"soft map (this project)": sm.A,
-                       "uniform": np.full(sm.A.shape, 1.0 / sm.A.size),
-                       "softmax(-Phi), same sharpness": softmax_matched(sm.phi, sm.sharpness_ratio)}
+            methods, seconds = {}, {}
+            for recipe in args.recipes:
+                kw = softmaps.softmap.PAPER_RECIPE if recipe == "paper" else {}
+                kw = {k: v for k, v in kw.items() if k != "descriptor"}  # shapes carry it
+                t = time.perf_counter()
+                sm = softmaps.soft_map(S, T, solver=args.solver, **kw)
+                name = f"soft map ({'paper recipe' if recipe == 'paper' else 'defaults'})"
+                seconds[name] = time.perf_counter() - t
+                methods[name] = sm.A
+                if recipe == args.recipes[0]:
+                    methods["uniform"] = np.full(sm.A.shape, 1.0 / sm.A.size)
+                    methods[f"softmax(-Phi), sharpness of {name}"] = softmax_matched(
+                        sm.phi, sm.sharpness_ratio)
             try:
                 methods["entropic GW (POT)"] = entropic_gw(S, T, args.gw_eps)
             except Exception as exc:  # report, do not hide
@@ -161,15 +173,15 @@ def main() -> int:
                     S.patches.labels, T.patches.labels, forward=fwd, backward=bwd)
             for m, A in methods.items():
                 r = metrics(A, S, T, direct, sym, dist)
-                r.update(set=set_name, pair=f"{a} -> {b}", method=m,
-                         seconds=t_map if m.startswith("soft map") else None)
+                r.update(set=set_name, pair=f"{a} -> {b}", method=m, seconds=seconds.get(m))
                 rows.append(r)
                 print(f"{set_name:20s} {a:>12s} -> {b:<12s} {m:32s} E_av {r['E_av']:.3f} "
                       f"E_max {r['E_max']:.3f} E_S {r['E_S']:.3f} sharp {r['sharp']:.2f} "
                       f"err {r['err']:.3f} ratio {r['ratio']:.3f} point {r['point_err']:.3f}",
                       flush=True)
 
-    lines = [f"N = {n} patches, solver {args.solver}, defaults otherwise; means over pairs.", "",
+    lines = [f"N = {n} patches, solver {args.solver}; means over pairs. Soft map (defaults): "
+             "lambda = 0.1 x lambda*; (paper recipe): lambda = lambda* (Appendix A).", "",
              "| set | method | pairs | E_av | E_max | E_S (perm. = 1) | sharpness / uniform | "
              "sym. expected geodesic error | ratio to uniform | mass within 0.1 | argmax point error |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
