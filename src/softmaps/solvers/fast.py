@@ -105,6 +105,8 @@ from .fast_blas import blas_threads
 
 __all__ = ["solve_fast"]
 
+_RHO_PER_LAM = 60.0
+
 
 # ----------------------------------------------------------------------------- projections
 
@@ -575,9 +577,14 @@ def solve_fast(
         if nonneg_block:
             view(u, "Z0")[:] = 1.0 / (N1 * N2) if fixed else 0.0
         if rho is None:
-            if rho_scale is None:
-                rho_scale = 2.0 if np.sqrt(N1 * N2) < 30 else 20.0
-            rho = rho_scale * scale
+            if fixed and rho_scale is None:
+                # the multipliers scale with lam (sum of edge dual norms = lam), the map is a
+                # probability matrix: rho ~ lam (measured: see the docstring)
+                rho = max(_RHO_PER_LAM * lam, 20.0 * scale)
+            else:
+                if rho_scale is None:
+                    rho_scale = 2.0 if np.sqrt(N1 * N2) < 30 else 20.0
+                rho = rho_scale * scale
         rho0 = nonneg_weight * rho if nonneg_block else 0.0
         if warm_start is not None:
             if warm_start.get("n_state") != n_state:
@@ -644,6 +651,12 @@ def solve_fast(
             W2n[:, : b2.Ee] = G2
             W2n[:, b2.Ee:] = R2 - b2.right(G2)
             X.update(A=A, G1=G1, G2=G2)
+            if X.get("want_ux"):
+                # multipliers consistent with the x-step (exact stationarity in A and G)
+                X["Ux1"] = b1.kappa * rho * om1 * (W1n[:, b1.Ee:] - Z1[:, b1.Ee:] + W1[:, b1.Ee:])
+                X["Ux2"] = b2.kappa * rho * om2 * (W2n[:, b2.Ee:] - Z2[:, b2.Ee:] + W2[:, b2.Ee:])
+                if nonneg_block:
+                    X["M0x"] = rho0 * (A - view(u, "Z0") + view(u, "W0"))
             for Wn, Z, W in ((W1n, Z1, W1), (W2n, Z2, W2)):
                 Wn *= relax
                 Wn += (1.0 - relax) * Z
@@ -691,29 +704,37 @@ def solve_fast(
             val, Pf, ts = _primal_auto(phi0, beta, P, e1, e2)
             return val, Pf, None, ts
 
-        def certify(u, force_exact=False):
+        def certify(u, force_exact=False, duals=()):
+            """Update the bounds; ``duals``: extra ``(U1, U2, M0)`` potentials to try."""
             nonlocal n_exact, t_exact
             A, G1, G2 = X["A"], X["G1"], X["G2"]
             W1, W2 = view(u, "W1"), view(u, "W2")
-            # ---- lower bound from the disposal multipliers (valid for any U)
-            U1 = b1.kappa * rho * om1 * W1[:, b1.Ee:]
-            U2 = b2.kappa * rho * om2 * W2[:, b2.Ee:]
+            # ---- lower bound from the disposal multipliers (valid for any U). Besides those
+            # of ``u`` (exact in the dual cones, G-stationary only at convergence), the
+            # multipliers of the x-step (exactly stationary in A and the flows) are tried:
+            # their dual norms carry no flow-stationarity excess, a much tighter bound.
             cost = phi if fixed else phi0
             dual = ((lambda V1, V2: _dual_fixed(S, phi, beta, lam, V1, V2)) if fixed else
                     (lambda V1, V2: _dual_auto(S, phi0, beta, V1, V2)))
-            lbs = [dual(U1, U2)]
-            # corrected potentials: reduced cost moved to its stationary value
-            Gc = cost + S.T(U1, U2)
-            if not fixed and beta == 0:
-                target = np.zeros_like(A)
-            else:
-                target = -2.0 * beta * A
-                if nonneg_block:
-                    target = target - rho0 * view(u, "W0")
-            target = target + (Gc.sum() - target.sum()) / target.size
-            dU1, dU2 = S.correction(target - Gc)
-            lbs.append(dual(U1 + dU1, U2 + dU2))
-            lower = max(lbs)
+            lbs = []
+            own = (b1.kappa * rho * om1 * W1[:, b1.Ee:], b2.kappa * rho * om2 * W2[:, b2.Ee:],
+                   rho0 * view(u, "W0") if nonneg_block else None)
+            for U1, U2, M0 in (own,) + tuple(duals):
+                lbs.append((dual(U1, U2), U1, U2))
+                # corrected potentials: reduced cost moved to its stationary value
+                Gc = cost + S.T(U1, U2)
+                if not fixed and beta == 0:
+                    target = np.zeros_like(A)
+                else:
+                    target = -2.0 * beta * A
+                    if nonneg_block:
+                        target = target - M0
+                target = target + (Gc.sum() - target.sum()) / target.size
+                dU1, dU2 = S.correction(target - Gc)
+                lbs.append((dual(U1 + dU1, U2 + dU2), U1 + dU1, U2 + dU2))
+            lower, Ub1, Ub2 = max(lbs, key=lambda t_: t_[0])
+            if lower > best["lower"]:
+                best["dual"] = (Ub1, Ub2)
             # ---- upper bound from the current map (flows bound the GEMDs)
             if fixed:
                 cands = [_proj_simplex(A)]
@@ -781,6 +802,7 @@ def solve_fast(
         kh = n_restart = 0
         r_restart = r_prev = np.inf
         while True:
+            X["want_ux"] = (it + 1) % check_every == 0
             gu = step(u)
             it += 1
             f = (gu - u) * sw
@@ -846,7 +868,7 @@ def solve_fast(
                 if not (np.isfinite(X["A"]).all() and np.isfinite(u).all()):
                     raise SolverError(
                         f"fast solver diverged (non-finite iterate at iteration {it})")
-                gap = certify(gu)
+                gap = certify(gu, duals=[(X["Ux1"], X["Ux2"], X.get("M0x"))])
                 elapsed = time.perf_counter() - t_start
                 history.append((it, elapsed, best["upper"], best["lower"], gap, rho))
                 if verbose:
@@ -925,7 +947,7 @@ def solve_fast(
                         exact_edges=exact_max.evaluated, history=history,
                     n_variables=int(N1 * N2 + X["G1"].size + X["G2"].size + (1 if fixed else 0)),
                     anderson_steps=n_aa, anderson_rejected=n_rej, restarts=n_restart,
-                    y=best["y"])
+                    y=best["y"], dual=best.get("dual"))
         info["state"] = dict(u=u_plain, rho=rho, rho0=rho0, n_state=n_state)
         info["last_x"] = dict(A=X["A"], G1=X["G1"], G2=X["G2"])
         return SolverResult(A=Aout, objective=float(best["upper"]), status=status, gap=float(gap),
