@@ -11,9 +11,10 @@ symmetry-aware expected geodesic error and its ratio to the uniform map's, besid
         [--beta 1e-3] [--quick] [--cache DIR] [--out benchmarks/results/study_quality.json] [--plot]
     python benchmarks/study_quality.py --from-json run1.json run2.json --plot --out all.json
 
-Phi variants are ``DESCRIPTOR:MODE`` with DESCRIPTOR one of wks, hks, wks+hks (the two
-descriptors' Phi matrices, each divided by its standard deviation, summed) and MODE ``mean``
-(the paper's) or ``energy``.
+Phi variants are ``DESCRIPTOR:MODE[:rowcol]`` with DESCRIPTOR one of wks, hks, wks+hks (the two
+descriptors' Phi matrices, each divided by its standard deviation, summed), MODE ``mean``
+(the paper's) or ``energy``, and ``rowcol`` to subtract half of each row's and each column's
+minimum (a normalisation that gives every patch a zero-cost partner).
 """
 from __future__ import annotations
 
@@ -117,8 +118,13 @@ def main() -> int:
             g1 = make_graph(S.patches.n_patches, S.patches.edges, S.patches.lengths)
             g2 = make_graph(T.patches.n_patches, T.patches.edges, T.patches.lengths)
             for variant in args.phi:
-                desc, mode = variant.split(":")
-                prog = Program(descriptor_phi(S, T, desc, mode), g1, g2, args.beta)
+                desc, mode, *norm = variant.split(":")
+                phi = descriptor_phi(S, T, desc, mode)
+                if norm == ["rowcol"]:
+                    phi = phi - 0.5 * (phi.min(axis=1, keepdims=True) + phi.min(axis=0, keepdims=True))
+                elif norm:
+                    raise SystemExit(f"unknown Phi normalisation {norm}")
+                prog = Program(phi, g1, g2, args.beta)
                 t = time.perf_counter()
                 auto = solve(prog, None, solver=args.solver)
                 A_auto, lam_star, _ = map_from_solution(prog, auto, None)

@@ -6,7 +6,7 @@ Eq. (5) E_av / E_max (direct and left-right symmetric ground truth), scaled shar
 (permutation = 1), sharpness relative to uniform, symmetry-aware expected geodesic error and its
 ratio to the uniform map's, and the mean geodesic error of the argmax point map.
 
-Methods: this project's soft map with the package defaults (lambda = 0.1 x lambda*) and with
+Methods: this project's soft map with the package defaults (lambda = DEFAULT_LAMBDA_SCALE x lambda*) and with
 the paper's recipe (lambda = lambda*, ``--recipes`` picks); the uniform map; softmax(-Phi / tau) with tau chosen to match
 the soft map's sharpness; POT's entropic Gromov-Wasserstein coupling on the same patches
 (geodesic distances between patch centres, patch-area marginals); Blended Intrinsic Maps point
@@ -181,7 +181,7 @@ def main() -> int:
                       flush=True)
 
     lines = [f"N = {n} patches, solver {args.solver}; means over pairs. Soft map (defaults): "
-             "lambda = 0.1 x lambda*; (paper recipe): lambda = lambda* (Appendix A).", "",
+             f"lambda = {softmaps.softmap.DEFAULT_LAMBDA_SCALE:g} x lambda*; (paper recipe): lambda = lambda* (Appendix A).", "",
              "| set | method | pairs | E_av | E_max | E_S (perm. = 1) | sharpness / uniform | "
              "sym. expected geodesic error | ratio to uniform | mass within 0.1 | argmax point error |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]

@@ -36,7 +36,7 @@ DEFAULT_PATCHES = {"highs": 30, "clarabel": 30, "fast": 80}
 DEFAULT_SOLVER = "fast"
 #: Default lambda as a multiple of lambda* (see :func:`soft_map`; chosen in
 #: ``benchmarks/study_quality.py``). 1 is the paper's automatic map.
-DEFAULT_LAMBDA_SCALE = 0.1
+DEFAULT_LAMBDA_SCALE = 0.2
 #: The paper's recipe (§4 and Appendix A): lambda = lambda*, Phi the mean L1 WKS difference.
 PAPER_RECIPE = dict(lambda_scale=1.0, phi_mode="mean", descriptor="wks")
 #: Relative gap to which lambda* is found before a scaled solve: the rule needs lambda* only
@@ -351,8 +351,8 @@ def soft_map(
         ``lam = lambda_scale * lambda*``.
     lambda_scale : float
         In ``(0, 1]``, used when ``lam`` is None. 1 returns the automatic program's map (the
-        paper's recipe, :data:`PAPER_RECIPE`); the default 0.1 solves the fixed program at a
-        tenth of lambda*, which on the shared FAUST/TOSCA data gives maps several times
+        paper's recipe, :data:`PAPER_RECIPE`); the default 0.2 solves the fixed program at a
+        fifth of lambda*, which on the shared FAUST/TOSCA data gives maps several times
         sharper and with a fraction of the expected geodesic error (README, "Quality").
     beta : float
         Relative sharpness tie-breaker, ``>= 0`` (default 1e-3; see :mod:`softmaps.program`).
