@@ -113,6 +113,10 @@ def main() -> int:
     ap.add_argument("--solver", default="highs", choices=SOLVERS)
     ap.add_argument("--gw-eps", type=float, default=2e-3)
     ap.add_argument("--quick", action="store_true", help="one pair per set")
+    ap.add_argument("--pairs-per-set", type=int, default=None, metavar="K",
+                    help="only the first K pairs of each set")
+    ap.add_argument("--sets", nargs="+", default=None,
+                    help="keep only sets whose name or folder contains one of these words")
     ap.add_argument("--no-zoomout", action="store_true", help="skip the pyFM + ZoomOut baseline")
     ap.add_argument("--recipes", nargs="+", default=["defaults", "paper"],
                     choices=["defaults", "paper"],
@@ -135,8 +139,11 @@ def main() -> int:
         return cache[key]
 
     rows = []
+    if args.sets:
+        sets = [s for s in sets if any(w.lower() in f"{s[0]} {s[1]}".lower() for w in args.sets)]
+    k = 1 if args.quick else args.pairs_per_set
     for set_name, folder, pairs in sets:
-        for a, b in pairs[:1] if args.quick else pairs:
+        for a, b in pairs[:k]:
             S, T = shape(folder, a), shape(folder, b)
             gt = data / folder / "gt"
             xs = read_vts(gt / f"{a}.vts", S.mesh.n_vertices)
