@@ -5,12 +5,17 @@ Usage::
     python benchmarks/bench_solver.py                 # N = 20, 40, 80, 160; fast + reference
     python benchmarks/bench_solver.py --sizes 20 40 80 --no-reference
     python benchmarks/bench_solver.py --with-320      # add N = 320
+    python benchmarks/bench_solver.py --sizes 40 80 --no-reference --fixed-scale 0.1
     SOFTMAPS_DATA=/path/to/data python benchmarks/bench_solver.py
 
 Each solve runs in its own subprocess so that the peak resident memory (``ru_maxrss``) is that
 solve's alone. The program is the automatic-lambda form with the default beta (1e-3), i.e. the
 QP that the reference hands to Clarabel (HiGHS for beta = 0 with ``--beta 0``). OR-tools PDLP
 (generic first-order, LP only) runs when ``ortools`` is installed and beta = 0.
+
+``--fixed-scale S`` also times the default two-step path of ``soft_map`` (fast solver only): the
+automatic program to a gap of 1e-2 for lambda*, then the fixed program at ``S * lambda*`` to
+``--tol`` (rows ``fast auto 1e-2`` and ``fast fixed S x lambda*``).
 
 Prints a markdown table: pair, N, variables (of the fast solver's split / of the sparse LP),
 seconds, iterations, peak memory, certified relative gap, objective, and status.
@@ -51,7 +56,11 @@ def build(pair: str, n: int, beta: float, cache: Path) -> Path:
 
 
 def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
-    """Solve one pickled program (in this process) and return a result row."""
+    """Solve one pickled program (in this process) and return a result row.
+
+    ``solver = "fixed:S"``: the two-step path (automatic at 1e-2, fixed at ``S * lambda*``);
+    the row holds the fixed solve and the automatic one under ``auto``.
+    """
     import warnings
 
     import numpy as np
@@ -71,6 +80,19 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
                 r = solve_fast(prog, None, tol=tol, time_limit=time_limit)
                 row.update(vars=r.info["n_variables"], gap=r.gap, objective=r.objective,
                            status=r.status, iterations=r.iterations)
+            elif solver.startswith("fixed:"):
+                from softmaps.softmap import map_from_solution
+                from softmaps.solvers.fast import solve_fast
+
+                fs = float(solver.split(":")[1])
+                a = solve_fast(prog, None, tol=1e-2, time_limit=time_limit)
+                _, lam_star, _ = map_from_solution(prog, a, None)
+                r = solve_fast(prog, fs * lam_star, tol=tol,
+                               time_limit=max(time_limit - a.seconds, 1.0))
+                row.update(vars=r.info["n_variables"], gap=r.gap, objective=r.objective,
+                           status=r.status, iterations=r.iterations, seconds_fixed=r.seconds,
+                           solver=f"fast fixed {fs:g} x lambda*", lambda_star=lam_star,
+                           auto=dict(iterations=a.iterations, seconds=a.seconds, gap=a.gap))
             elif solver == "reference":
                 from softmaps.solvers import solve
 
@@ -129,6 +151,8 @@ def main(argv=None) -> None:
     ap.add_argument("--no-reference", action="store_true", help="skip HiGHS/Clarabel")
     ap.add_argument("--reference-max-n", type=int, default=40,
                     help="largest N given to the reference (it needs minutes at 40)")
+    ap.add_argument("--fixed-scale", type=float, default=None, metavar="S",
+                    help="also time auto (tol 1e-2) + fixed at S x lambda* (fast solver)")
     ap.add_argument("--one", nargs=4, metavar=("PATH", "SOLVER", "TOL", "TLIM"),
                     help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -140,6 +164,8 @@ def main(argv=None) -> None:
         sys.exit(f"data folder {DATA} not found (set SOFTMAPS_DATA)")
     sizes = sorted(set(args.sizes + ([320] if args.with_320 else [])))
     solvers = ["fast"]
+    if args.fixed_scale is not None:
+        solvers.append(f"fixed:{args.fixed_scale:g}")
     if not args.no_reference:
         solvers.append("reference")
     try:
@@ -157,7 +183,7 @@ def main(argv=None) -> None:
         for n in sizes:
             path = build(pair, n, args.beta, cache)
             for solver in solvers:
-                if solver != "fast" and n > args.reference_max_n:
+                if solver in ("reference", "pdlp") and n > args.reference_max_n:
                     continue
                 out = subprocess.run(
                     [sys.executable, __file__, "--one", str(path), solver, str(args.tol),
@@ -167,11 +193,17 @@ def main(argv=None) -> None:
                 except (IndexError, json.JSONDecodeError):
                     row = dict(solver=solver, N=n, status="crashed: " + out.stderr[-80:])
                 rows.append(row)
+                if "auto" in row:
+                    a = row["auto"]
+                    print(f"| {pair} | {n} | fast auto 1e-2 | - | {a['seconds']:.1f} | "
+                          f"{a['iterations']} | - | {a['gap']:.1e} | - | lambda* = "
+                          f"{row.get('lambda_star', float('nan')):.6g} |", flush=True)
                 gap = row.get("gap")
                 gap_s = "-" if gap is None else f"{gap:.1e}"
                 obj = row.get("objective")
                 print(f"| {pair} | {n} | {row.get('solver')} | {row.get('vars', '-')} | "
-                      f"{row.get('seconds', float('nan')):.1f} | {row.get('iterations', '-')} | "
+                      f"{row.get('seconds_fixed', row.get('seconds', float('nan'))):.1f} | "
+                      f"{row.get('iterations', '-')} | "
                       f"{row.get('peak_mb', float('nan')):.0f} | {gap_s} | "
                       f"{'-' if obj is None else f'{obj:.6g}'} | {row.get('status')} |",
                       flush=True)

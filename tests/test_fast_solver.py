@@ -152,6 +152,23 @@ def test_fixed_lambda_matches_reference(lp, beta):
     check_feasible(prog, res, lam)
 
 
+@pytest.mark.parametrize("scale", [0.1, 0.5])
+def test_fixed_lambda_small_scale_qp_bounds(qp, scale):
+    """The default path's fixed solve (lam a fraction of lambda*): certified against Clarabel,
+    and the lower bound (x-step multipliers included) stays below the optimum mid-run."""
+    lam = scale * lambda_star(qp, solve(qp, None, solver="clarabel").A)
+    ref = solve(qp, lam, solver="clarabel")
+    res = solve_fast(qp, lam, tol=1e-5)
+    assert rel(res.objective, ref.objective) <= 1e-4
+    check_feasible(qp, res, lam)
+    assert res.info["lower"] <= ref.objective * (1 + 1e-7)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        early = solve_fast(qp, lam, max_iter=30, check_every=5)
+    assert early.info["lower"] <= ref.objective * (1 + 1e-7)
+    assert early.objective >= ref.objective * (1 - 1e-7)
+
+
 def test_time_limit_returns_feasible_map(lp):
     with pytest.warns(RuntimeWarning, match="gap"):
         res = solve_fast(lp, None, time_limit=1e-6)

@@ -73,7 +73,15 @@ Every few iterations:
   or the same minimum over the simplex with ``U`` scaled so that ``sum N^*(U_e) <= lambda``
   (fixed form). Before evaluation ``U`` is corrected by a Laplacian (Sylvester) solve so that
   the reduced cost matches the stationarity condition (for ``beta = 0`` exactly zero /
-  constant), which turns a near-optimal ``U`` into a near-tight bound.
+  constant), which turns a near-optimal ``U`` into a near-tight bound. Two ``U`` are tried:
+  the multipliers of the state (exactly in the dual cones of the edge blocks, but stationary in
+  the flows only at convergence, so ``N^*(U_e)``, which recomputes the flow part as
+  ``B^T U_e``, exceeds the state's own budget) and those of the x-step,
+  ``rho (K x - Z + W)`` (exactly stationary in ``A`` and the flows). In the fixed form the
+  first kind loses ``(sum N^*(U_e) - lambda) y`` to the rescaling of ``U``, the second does
+  not: at the same iterate the bound is 10-30x tighter (TOSCA cat0-cat1 N = 40, iteration
+  3000: 1.8e-4 -> 1e-5 below the optimum), which cut the fixed solve at 0.1 lambda* from
+  4750 to 1990 iterations there (FAUST 000-005 N = 80 was limited by the upper bound).
 
 The solver stops when ``(upper - lower) / max(|upper|, |lower|) <= tol`` (status
 ``"optimal"``) or at the time limit (status ``"time_limit"``, best feasible map, its gap and a
@@ -457,7 +465,10 @@ def solve_fast(
     rho : float, optional
         Initial ADMM penalty (default from the data scale; adapted by residual balancing).
     relax : float, optional
-        Over-relaxation factor in ``(0, 2)`` (default 1.9 with ``halpern``, else 1.6).
+        Over-relaxation factor in ``(0, 2)`` (default 1.9 with ``halpern``, else 1.8 for the
+        fixed form and 1.6 for the automatic one). Fixed form at 0.1 lambda*, iterations
+        1.6 -> 1.8: FAUST 000-005 N = 40: 2650 -> 2430, N = 80: 2470 -> 2200; TOSCA cat0-cat1
+        N = 40: 920 -> 820, N = 80: 3790 -> 3380 (1.9: 2570, 2110, 830, 3190).
     check_every : int
         Iterations between bound evaluations.
     flow_power, kappa_factor : float
@@ -488,7 +499,16 @@ def solve_fast(
         Residual balancing: ``rho`` is multiplied / divided by ``balance_factor`` when the
         relative primal and dual residuals differ by more than ``balance_ratio``.
     rho_scale : float, optional
-        Default initial ``rho`` = ``rho_scale * max |Phi - mean Phi|``; default 2 below
+        Automatic form (and the fixed form when given): initial
+        ``rho`` = ``rho_scale * max |Phi - mean Phi|``. The fixed form's default is
+        ``rho = max(60 lam, 20 max |Phi - mean Phi|)``: its edge multipliers have dual norms
+        summing to ``lam`` while the map sums to 1, and the penalty that residual balancing
+        settles at grows with ``lam``, not with ``Phi`` (best rho / lam 40-85 on the four
+        instances below). Measured iterations of the fixed form at 0.1 lambda* (tol 1e-4),
+        old default 20 max|Phi - mean Phi| -> 60 lam: FAUST 000-005 N = 40: 3590 -> 2650,
+        TOSCA cat0-cat1 N = 40: 1990 -> 920 (at 0.03 / 0.3 / 1 lambda*: 1660 -> 730,
+        2670 -> 1690, 4110 -> 2640), FAUST N = 80: 8970 -> 2470, cat N = 80: 4350 -> 3790.
+        Automatic form: default 2 below
         ``sqrt(N1 N2) = 30`` and 20 above. Measured iterations (2 -> 20): FAUST 000-005
         N = 20: 1810 -> 2950, 40: 3110 -> 2110, 80: 8900 -> 4760; TOSCA cat0-cat1 N = 20:
         3290 -> 4030, 40: 6200 -> 5240, 80: 6220 -> 5530 (the optimal penalty grows with the
@@ -535,7 +555,7 @@ def solve_fast(
         if not (tol > 0):
             raise ParameterError(f"tolerance must be positive, got {tol}")
         if relax is None:
-            relax = 1.9 if halpern else 1.6
+            relax = 1.9 if halpern else (1.8 if lam is not None else 1.6)
         if not (0 < relax < 2):
             raise ParameterError(f"relaxation must be in (0, 2), got {relax}")
         phi = np.asarray(program.phi, dtype=np.float64)
