@@ -115,6 +115,10 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="one pair per set")
     ap.add_argument("--pairs-per-set", type=int, default=None, metavar="K",
                     help="only the first K pairs of each set")
+    ap.add_argument("--first-pair", type=int, default=0, metavar="I",
+                    help="skip the first I pairs of each set")
+    ap.add_argument("--from-json", nargs="+", default=None, metavar="FILE",
+                    help="only merge earlier runs' JSON rows into one table at --out")
     ap.add_argument("--sets", nargs="+", default=None,
                     help="keep only sets whose name or folder contains one of these words")
     ap.add_argument("--no-zoomout", action="store_true", help="skip the pyFM + ZoomOut baseline")
@@ -123,6 +127,13 @@ def main() -> int:
                     help="soft maps to compute: package defaults and/or the paper's recipe")
     ap.add_argument("--out", default=here / "benchmarks" / "results" / "table1.md")
     args = ap.parse_args()
+    if args.from_json:
+        rows = [r for f in args.from_json for r in json.loads(Path(f).read_text())]
+        sets = [(r["set"],) for r in rows]
+        head = f"merged from {len(args.from_json)} runs" + (
+            f", N = {args.patches} patches, solver {args.solver}" if args.patches else "")
+        write_table(rows, sets, head, Path(args.out))
+        return 0
     data = Path(args.data)
     if not (data / "faust_r5k").is_dir():
         print(f"no shared data under {data}", file=sys.stderr)
@@ -143,7 +154,7 @@ def main() -> int:
         sets = [s for s in sets if any(w.lower() in f"{s[0]} {s[1]}".lower() for w in args.sets)]
     k = 1 if args.quick else args.pairs_per_set
     for set_name, folder, pairs in sets:
-        for a, b in pairs[:k]:
+        for a, b in pairs[args.first_pair:None if k is None else args.first_pair + k]:
             S, T = shape(folder, a), shape(folder, b)
             gt = data / folder / "gt"
             xs = read_vts(gt / f"{a}.vts", S.mesh.n_vertices)
@@ -187,12 +198,19 @@ def main() -> int:
                       f"err {r['err']:.3f} ratio {r['ratio']:.3f} point {r['point_err']:.3f}",
                       flush=True)
 
-    lines = [f"N = {n} patches, solver {args.solver}; means over pairs. Soft map (defaults): "
-             f"lambda = {softmaps.softmap.DEFAULT_LAMBDA_SCALE:g} x lambda*; (paper recipe): lambda = lambda* (Appendix A).", "",
+    write_table(rows, sets, f"N = {n} patches, solver {args.solver}", Path(args.out))
+    return 0
+
+
+def write_table(rows: list, sets: list, head: str, out: Path) -> None:
+    """Means over pairs per set and method, as markdown (``out``) and JSON rows (``out.json``)."""
+    lines = [f"{head}; means over pairs. Soft map (defaults): lambda = "
+             f"{softmaps.softmap.DEFAULT_LAMBDA_SCALE:g} x lambda*; (paper recipe): lambda = "
+             "lambda* (Appendix A).", "",
              "| set | method | pairs | E_av | E_max | E_S (perm. = 1) | sharpness / uniform | "
              "sym. expected geodesic error | ratio to uniform | mass within 0.1 | argmax point error |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for set_name, _, _ in sets:
+    for set_name in dict.fromkeys(s[0] for s in sets):
         for m in dict.fromkeys(r["method"] for r in rows if r["set"] == set_name):
             sel = [r for r in rows if r["set"] == set_name and r["method"] == m]
             mean = {k: np.mean([r[k] for r in sel]) for k in
@@ -203,12 +221,10 @@ def main() -> int:
                          f"{mean['point_err']:.3f} |")
     text = "\n".join(lines)
     print("\n" + text)
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text + "\n")
-    (out.with_suffix(".json")).write_text(json.dumps(rows, indent=1))
+    out.with_suffix(".json").write_text(json.dumps(rows, indent=1))
     print(f"\nwrote {out}")
-    return 0
 
 
 if __name__ == "__main__":
