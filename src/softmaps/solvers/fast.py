@@ -465,10 +465,12 @@ def solve_fast(
     rho : float, optional
         Initial ADMM penalty (default from the data scale; adapted by residual balancing).
     relax : float, optional
-        Over-relaxation factor in ``(0, 2)`` (default 1.9 with ``halpern``, else 1.8 for the
-        fixed form and 1.6 for the automatic one). Fixed form at 0.1 lambda*, iterations
-        1.6 -> 1.8: FAUST 000-005 N = 40: 2650 -> 2430, N = 80: 2470 -> 2200; TOSCA cat0-cat1
-        N = 40: 920 -> 820, N = 80: 3790 -> 3380 (1.9: 2570, 2110, 830, 3190).
+        Over-relaxation factor in ``(0, 2)`` (default 1.9 with ``halpern``, else 1.8).
+        Iterations 1.6 -> 1.8, fixed form at 0.1 lambda*: FAUST 000-005 N = 40: 2650 -> 2430,
+        N = 80: 2470 -> 2200; TOSCA cat0-cat1 N = 40: 920 -> 820, N = 80: 3790 -> 3380
+        (1.9: 2570, 2110, 830, 3190); automatic form to 1e-2: FAUST N = 40: 220 -> 220,
+        N = 80: 280 -> 230, cat N = 40: 460 -> 420, N = 80: 750 -> 690; to 1e-4: FAUST
+        N = 40: 2110 -> 2020, cat N = 40: 4930 -> 4440.
     check_every : int
         Iterations between bound evaluations.
     flow_power, kappa_factor : float
@@ -555,7 +557,7 @@ def solve_fast(
         if not (tol > 0):
             raise ParameterError(f"tolerance must be positive, got {tol}")
         if relax is None:
-            relax = 1.9 if halpern else (1.8 if lam is not None else 1.6)
+            relax = 1.9 if halpern else 1.8
         if not (0 < relax < 2):
             raise ParameterError(f"relaxation must be in (0, 2), got {relax}")
         phi = np.asarray(program.phi, dtype=np.float64)
