@@ -527,8 +527,9 @@ def solve_fast(
         the setting alone.
     exact_share : float
         Near the end (gap within ``exact_factor * tol``) the newest map's exact GEMDs are
-        evaluated even when its flow bound is not the best, while exact evaluations have
-        taken at most this share of the elapsed time.
+        evaluated even when its flow bound is not the best, at every ``round(1 /
+        exact_share)``-th bound check (0: never). Paced by checks rather than by time so that
+        results do not depend on the machine's load.
     warm_start : dict, optional
         ``result.info["state"]`` of an earlier solve of the same program (for a lambda sweep).
 
@@ -716,6 +717,10 @@ def solve_fast(
         history = []
         n_exact = 0
         t_exact = 0.0
+        n_near = 0  # bound checks within exact_factor * tol of the target gap
+        # Extra exact evaluations are paced by bound checks, not by the clock, so that the
+        # result does not depend on the machine's load (the same input gives the same map).
+        exact_period = max(1, int(round(1.0 / exact_share))) if exact_share > 0 else 0
 
         def primal(P, e1, e2):
             """Value, feasible map, budget y (fixed form) and scale of map P whose edge GEMDs
@@ -728,7 +733,7 @@ def solve_fast(
 
         def certify(u, force_exact=False, duals=()):
             """Update the bounds; ``duals``: extra ``(U1, U2, M0)`` potentials to try."""
-            nonlocal n_exact, t_exact
+            nonlocal n_exact, t_exact, n_near
             A, G1, G2 = X["A"], X["G1"], X["G2"]
             W1, W2 = view(u, "W1"), view(u, "W2")
             # ---- lower bound from the disposal multipliers (valid for any U). Besides those
@@ -795,10 +800,10 @@ def solve_fast(
                 t_exact += time.perf_counter() - t0
                 gap = _rel_gap(best["upper"], best["lower"])
             elif (exact_check and gap <= exact_factor * tol and latest is not None
-                  and latest[0] > best["upper"]
-                  and t_exact <= exact_share * (time.perf_counter() - t_start)):
+                  and latest[0] > best["upper"] and exact_period
+                  and (n_near := n_near + 1) % exact_period == 0):
                 # The flow bound of the newest map is looser than the best exact bound, but
-                # its exact GEMDs may be tighter: evaluate them (within a time share).
+                # its exact GEMDs may be tighter: evaluate them (every exact_period checks).
                 t0 = time.perf_counter()
                 _, cur, c1, c2 = latest
                 em = exact_max(cur, c1, c2)
