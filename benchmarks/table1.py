@@ -112,6 +112,8 @@ def main() -> int:
     ap.add_argument("-n", "--patches", type=int, default=None)
     ap.add_argument("--solver", default="highs", choices=SOLVERS)
     ap.add_argument("--gw-eps", type=float, default=2e-3)
+    ap.add_argument("--beta", type=float, default=softmaps.program.DEFAULT_BETA,
+                    help="beta of the soft maps (default: the package default)")
     ap.add_argument("--quick", action="store_true", help="one pair per set")
     ap.add_argument("--pairs-per-set", type=int, default=None, metavar="K",
                     help="only the first K pairs of each set")
@@ -166,7 +168,7 @@ def main() -> int:
                 kw = softmaps.softmap.PAPER_RECIPE if recipe == "paper" else {}
                 kw = {k: v for k, v in kw.items() if k != "descriptor"}  # shapes carry it
                 t = time.perf_counter()
-                sm = softmaps.soft_map(S, T, solver=args.solver, **kw)
+                sm = softmaps.soft_map(S, T, solver=args.solver, beta=args.beta, **kw)
                 name = f"soft map ({'paper recipe' if recipe == 'paper' else 'defaults'})"
                 seconds[name] = time.perf_counter() - t
                 methods[name] = sm.A
