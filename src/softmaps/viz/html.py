@@ -124,9 +124,11 @@ def view_html(sm, source, target, *, title: str | None = None,
         palette=list(PALETTE), base=BASE, scale=[list(p) for p in DENSITY_SCALE],
     )
     payload = json.dumps(data, separators=(",", ":")).replace("</", "<\\/")
+    lam = f"{'lambda*' if sm.mode == 'auto' else 'lambda'} = {sm.lambda_:.4g}"
+    if sm.mode == "scaled" and getattr(sm, "lambda_star", None):
+        lam += f" ({sm.lambda_ / sm.lambda_star:.3g} x lambda*)"
     info = (f"{A.shape[0]} source patches ({sm.source_n_vertices} vertices) \u00d7 "
-            f"{A.shape[1]} target patches ({sm.target_n_vertices} vertices); "
-            f"{'lambda*' if sm.mode == 'auto' else 'lambda'} = {sm.lambda_:.4g}")
+            f"{A.shape[1]} target patches ({sm.target_n_vertices} vertices); {lam}")
     page = _TEMPLATE
     for key, value in (("@@TITLE@@", _html.escape(title)), ("@@INFO@@", _html.escape(info)),
                        ("@@APP@@", _APP_JS), ("@@DATA@@", payload)):
