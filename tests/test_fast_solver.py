@@ -239,3 +239,74 @@ def test_exact_max_skips_edges_but_keeps_the_max(lp):
     got = float(em(A, b1, b2)[0])
     assert abs(got - max(r.max(), c.max())) <= 1e-12 * max(r.max(), c.max())
     assert em.evaluated < len(r) + len(c)
+
+
+# ----------------------------------------------------------------------------- array backends
+
+def _backend_available(name):
+    """Skip unless the optional packages of backend ``name`` are installed."""
+    if name == "torch":
+        pytest.importorskip("array_api_compat")
+        pytest.importorskip("torch")
+    else:
+        pytest.importorskip(name)
+
+
+# array_api_strict (the standard only, slow: ~30 s per case) on one case; torch on both
+@pytest.mark.parametrize("backend, case", [("torch", "lp"), ("torch", "qp"),
+                                           ("array_api_strict", "lp")])
+def test_array_backend_matches_numpy(backend, case, lp, qp):
+    """The array-API loop follows the NumPy one up to rounding: same certified optimum."""
+    _backend_available(backend)
+    prog = lp if case == "lp" else qp
+    auto = solve_fast(prog, None)
+    lam = 0.5 * lambda_star(prog, auto.A)
+    for lam_, ref in ((None, auto), (lam, solve_fast(prog, lam))):
+        res = solve_fast(prog, lam_, backend=backend)
+        assert res.info["backend"] == backend
+        assert isinstance(res.A, np.ndarray) and isinstance(res.info["state"]["u"], np.ndarray)
+        assert rel(res.objective, ref.objective) <= 1e-6
+        check_feasible(prog, res, lam_)
+        # same iterates up to rounding: the stopping check lands at the same iteration here
+        assert res.iterations == ref.iterations
+
+
+def test_array_backend_accelerations_and_warm_start(lp):
+    backend = "torch"
+    _backend_available(backend)
+    for kw in (dict(halpern=True), dict(anderson=3)):
+        res = solve_fast(lp, None, backend=backend, **kw)
+        check_feasible(lp, res, None)
+    with pytest.warns(RuntimeWarning, match="max_iter"):
+        first = solve_fast(lp, None, backend=backend, max_iter=200, tol=1e-12,
+                           exact_check=False)
+    warm = solve_fast(lp, None, backend=backend, warm_start=first.info["state"])
+    check_feasible(lp, warm, None)
+
+
+def test_array_projections_match_numpy():
+    _backend_available("array_api_strict")
+    import array_api_strict as xp
+
+    from softmaps.solvers.fast import _proj_l1_rows_xp, _proj_simplex_xp
+
+    rng = np.random.default_rng(3)
+    X = rng.standard_normal((40, 15))
+    w = rng.uniform(0.5, 3.0, 15)
+    for cone, t0 in ((False, rng.uniform(0.1, 2.0, 40)), (True, rng.uniform(-1.0, 1.0, 40))):
+        Z, tau = _proj_l1_rows(X, w, t0, cone)
+        Zx, taux = _proj_l1_rows_xp(xp, xp.asarray(X), xp.asarray(w), xp.asarray(t0), cone)
+        assert np.allclose(np.from_dlpack(Zx), Z, rtol=0, atol=1e-13)
+        assert np.allclose(np.from_dlpack(taux), tau, rtol=0, atol=1e-13)
+    v = rng.random((6, 5)) - 0.3
+    assert np.allclose(np.from_dlpack(_proj_simplex_xp(xp, xp.asarray(v))), _proj_simplex(v),
+                       rtol=0, atol=1e-15)
+
+
+def test_unknown_backend_raises(lp):
+    from softmaps.errors import ParameterError
+
+    with pytest.raises(ParameterError):
+        solve_fast(lp, None, backend="jax-on-a-toaster")
+    with pytest.raises(ParameterError):
+        solve_fast(lp, None, device="cuda")

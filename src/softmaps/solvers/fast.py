@@ -57,6 +57,16 @@ Performance note: the fixed-point residual norm is computed without BLAS; a thre
 ``ddot`` on a state of ~10k entries cost 4 ms per call on busy cores (8x the rest of the
 iteration at N = 20).
 
+Array backends
+--------------
+The ADMM loop (eigenbasis transforms, projections, residuals, the cheap bounds) is written
+against the array API: ``backend="torch"`` / ``"cupy"`` (optional extra ``softmaps[gpu]``,
+``array-api-compat`` imported lazily; :mod:`softmaps.solvers._xp`) runs it in that library,
+on ``device`` (e.g. a GPU), with dense incidence matrices. The setup (Laplacian
+eigendecompositions) and the exact GEMDs (POT) stay on NumPy and are converted at those
+boundaries. The default ``"numpy"`` keeps the NumPy/SciPy code (SciPy sparse incidences, the
+original projections): bit-identical results.
+
 Certificate
 -----------
 Every few iterations:
@@ -109,6 +119,7 @@ from ..errors import ParameterError, SolverError
 from ..gemd import incidence
 from ..program import Program, check_lambda
 from . import SolverResult
+from ._xp import Backend, get_backend
 from .fast_blas import blas_threads
 
 __all__ = ["solve_fast"]
@@ -174,6 +185,53 @@ def _proj_simplex(v: np.ndarray, total: float = 1.0) -> np.ndarray:
     return np.maximum(v - tau, 0.0)
 
 
+def _proj_l1_rows_xp(xp, X, w, t0, cone: bool, maxit: int = 200):
+    """:func:`_proj_l1_rows` in the array namespace ``xp`` (masks instead of row subsets,
+    no integer-array assignment: array API only)."""
+    a = xp.abs(X)
+    wa = a * w
+    ww = w * w
+    extra = 1.0 if cone else 0.0
+    s1 = xp.sum(wa, axis=1)
+    outside = s1 > t0
+    if cone:
+        qmax = xp.max(a / w, axis=1)
+        polar = qmax <= -t0
+        outside = outside & ~polar
+    zero = xp.zeros_like(s1)
+    tau = xp.where(outside, (s1 - t0) / (xp.sum(ww) + extra), zero)
+    active = outside
+    for _ in range(maxit):
+        if not bool(xp.any(active)):
+            break
+        m = xp.astype(a > tau[:, None] * w, X.dtype)
+        num = xp.sum(wa * m, axis=1) - t0
+        den = xp.sum(m * ww, axis=1) + extra
+        new = xp.where(active, num / xp.where(den > 0, den, zero + 1.0), tau)
+        active = active & (new > tau + 1e-15 * xp.abs(tau))
+        tau = xp.where(new > tau, new, tau)
+    Z = xp.sign(X) * xp.clip(a - tau[:, None] * w, min=0.0)
+    if cone:
+        tau = xp.where(polar, -t0, tau)
+        Z = xp.where(polar[:, None], xp.zeros_like(Z), Z)
+    return Z, tau
+
+
+def _proj_simplex_xp(xp, v, total: float = 1.0):
+    """:func:`_proj_simplex` in the array namespace ``xp``."""
+    x = xp.reshape(v, (-1,))
+    tau = (float(xp.sum(x)) - total) / x.shape[0]
+    for _ in range(500):
+        m = x > tau
+        new = (float(xp.sum(xp.where(m, x, xp.zeros_like(x)))) - total) / float(
+            xp.sum(xp.astype(m, x.dtype)))
+        if new <= tau + 1e-15 * abs(tau):
+            tau = max(new, tau)
+            break
+        tau = new
+    return xp.clip(v - tau, min=0.0)
+
+
 # ----------------------------------------------------------------------------- structure
 
 class _Block:
@@ -201,6 +259,13 @@ class _Block:
         self.w = np.concatenate([self.wf, self.wh])
         self.Ee = Be.shape[1]
         self.Er = Drow.shape[0]
+
+    _ARRAYS = ("Drow", "DrowT", "omega", "sigma", "Be", "le", "C", "CT", "M", "wf", "wh", "w")
+
+    def to_backend(self, bk: Backend):
+        """Move the arrays to ``bk`` (sparse matrices become dense there)."""
+        for name in self._ARRAYS:
+            setattr(self, name, bk.asarray(getattr(self, name)))
 
     def right(self, G):
         """``G @ C`` for dense ``G`` ``(Er, Ee)``."""
@@ -260,6 +325,22 @@ class _Structure:
         self.B1, self.B2 = D1.T.tocsr(), D2.T.tocsr()
         self.l1, self.l2 = l1, l2
         self.d1, self.d2 = g1.garbage, g2.garbage
+        self.grid_np = self.grid
+        self.xp = np
+        self.bk = get_backend("numpy")
+
+    _ARRAYS = ("V1", "V2", "grid", "corr_grid", "D1", "D2", "D1T", "D2T", "B1", "B2",
+               "l1", "l2")
+
+    def to_backend(self, bk: Backend):
+        """Move the arrays of the ADMM loop to ``bk`` (no-op for NumPy)."""
+        if bk.is_numpy:
+            return
+        for name in self._ARRAYS:
+            setattr(self, name, bk.asarray(getattr(self, name)))
+        self.b1.to_backend(bk)
+        self.b2.to_backend(bk)
+        self.xp, self.bk = bk.xp, bk
 
     # --- eigenbasis transforms
     def to_eig(self, X):
@@ -281,10 +362,11 @@ class _Structure:
 
     def dual_norms(self, U1, U2):
         """``N_2^*`` of the rows of ``U1`` and ``N_1^*`` of the rows of ``U2``."""
-        n1 = np.maximum(np.abs(U1).max(axis=1) / self.d2,
-                        np.abs((self.D2 @ U1.T).T / self.l2).max(axis=1))
-        n2 = np.maximum(np.abs(U2).max(axis=1) / self.d1,
-                        np.abs((self.D1 @ U2.T).T / self.l1).max(axis=1))
+        xp = self.xp
+        n1 = xp.maximum(xp.max(xp.abs(U1), axis=1) / self.d2,
+                        xp.max(xp.abs((self.D2 @ U1.T).T / self.l2), axis=1))
+        n2 = xp.maximum(xp.max(xp.abs(U2), axis=1) / self.d1,
+                        xp.max(xp.abs((self.D1 @ U2.T).T / self.l1), axis=1))
         return n1, n2
 
     def correction(self, Delta):
@@ -294,7 +376,7 @@ class _Structure:
         ``c1 Lw1 X + X c2 Lw2 = Delta`` solved in the eigenbases.
         """
         H = self.to_eig(Delta)
-        g = self.corr_grid.copy()
+        g = self.bk.copy(self.corr_grid)
         g[0, 0] = 1.0
         H = H / g
         H[0, 0] = 0.0
@@ -310,7 +392,7 @@ class _Structure:
         for b, R, G in ((self.b1, self.R1(A), G1), (self.b2, self.R2(A), G2)):
             f = G / b.sigma
             h = R - (b.Be @ f.T).T
-            out.append(np.abs(f) @ b.le + b.de * np.abs(h).sum(axis=1))
+            out.append(self.xp.abs(f) @ b.le + b.de * self.xp.sum(self.xp.abs(h), axis=1))
         return out
 
 
@@ -362,16 +444,16 @@ class _ExactMax:
         return np.array([max(best, 0.0)])
 
 
-def _primal_auto(phi0, beta, A, e1, e2):
+def _primal_auto(phi0, beta, A, e1, e2, xp=np):
     """Feasible auto-form point from ``A`` (already shifted, >= 0) and edge GEMD bounds.
 
     Returns the objective value, the rescaled map ``t A`` and the scale ``t``.
     """
-    s = max(float(e1.max()), float(e2.max()))
-    lin = float((phi0 * A).sum())
-    quad = beta * float((A * A).sum())
+    s = max(float(xp.max(e1)), float(xp.max(e2)))
+    lin = float(xp.sum(phi0 * A))
+    quad = beta * float(xp.sum(A * A))
     if s <= 0:
-        return 0.0, np.zeros_like(A), 0.0
+        return 0.0, xp.zeros_like(A), 0.0
     tmax = 1.0 / s
     if quad > 0:
         t = min(tmax, max(0.0, -lin / (2.0 * quad)))
@@ -380,37 +462,46 @@ def _primal_auto(phi0, beta, A, e1, e2):
     return t * lin + t * t * quad, t * A, t
 
 
-def _primal_fixed(phi, beta, lam, P, e1, e2):
-    y = max(float(e1.max()), float(e2.max()))
-    return float((phi * P).sum()) + lam * y + beta * float((P * P).sum()), y
+def _primal_fixed(phi, beta, lam, P, e1, e2, xp=np):
+    y = max(float(xp.max(e1)), float(xp.max(e2)))
+    return float(xp.sum(phi * P)) + lam * y + beta * float(xp.sum(P * P)), y
 
 
 def _dual_auto(S, phi0, beta, U1, U2):
+    xp = S.xp
     G = phi0 + S.T(U1, U2)
     n1, n2 = S.dual_norms(U1, U2)
-    pen = float(n1.sum() + n2.sum())
+    pen = float(xp.sum(n1) + xp.sum(n2))
     if beta > 0:
-        neg = np.maximum(-G, 0.0)
-        return -float((neg * neg).sum()) / (4.0 * beta) - pen
-    if (G < -1e-12 * max(1.0, np.abs(phi0).max())).any():
+        neg = S.bk.relu(-G)
+        return -float(xp.sum(neg * neg)) / (4.0 * beta) - pen
+    if bool(xp.any(G < -1e-12 * max(1.0, float(xp.max(xp.abs(phi0)))))):
         return -np.inf
     return -pen
 
 
-def _simplex_min(G, beta):
+def _simplex_min(G, beta, bk: Backend | None = None):
     """``min_{A in simplex} <G, A> + beta ||A||^2``."""
+    if bk is None or bk.is_numpy:
+        xp, proj = np, _proj_simplex
+    else:
+        xp = bk.xp
+
+        def proj(v):
+            return _proj_simplex_xp(xp, v)
     if beta <= 0:
-        return float(G.min())
-    A = _proj_simplex(-G / (2.0 * beta))
-    return float((G * A).sum() + beta * (A * A).sum())
+        return float(xp.min(G))
+    A = proj(-G / (2.0 * beta))
+    return float(xp.sum(G * A) + beta * xp.sum(A * A))
 
 
 def _dual_fixed(S, phi, beta, lam, U1, U2):
+    xp = S.xp
     n1, n2 = S.dual_norms(U1, U2)
-    pen = float(n1.sum() + n2.sum())
+    pen = float(xp.sum(n1) + xp.sum(n2))
     th = 1.0 if pen <= lam else lam / pen
     G = phi + th * S.T(U1, U2)
-    return _simplex_min(G, beta)
+    return _simplex_min(G, beta, S.bk)
 
 
 # ----------------------------------------------------------------------------- solver
@@ -444,6 +535,8 @@ def solve_fast(
     balance_factor: float = 2.0,
     rho_scale: float | None = None,
     nonneg_weight: float = 0.1,
+    backend: str = "numpy",
+    device=None,
 ) -> SolverResult:
     """Solve the automatic (``lam=None``) or fixed-lambda soft-map program to a certified gap.
 
@@ -521,7 +614,8 @@ def solve_fast(
         TOSCA cat0-cat1 N = 20: 15020 -> 3290, N = 40: 36830 -> 6200; FAUST 000-005
         N = 40: 3350 -> 3110, N = 80: 6710 -> 8900 (0.01 behaves like 0.1, 10 is 7x worse).
     n_blas_threads : int or None
-        OpenBLAS threads during the solve (restored afterwards; process-wide while it runs).
+        OpenBLAS threads (and PyTorch's CPU threads with ``backend="torch"``) during the
+        solve (restored afterwards; process-wide while it runs).
         Default 1: the dense products are small and threaded BLAS synchronisation cost up to
         100x their work on a busy machine (:mod:`softmaps.solvers.fast_blas`). None: leave
         the setting alone.
@@ -532,6 +626,19 @@ def solve_fast(
         results do not depend on the machine's load.
     warm_start : dict, optional
         ``result.info["state"]`` of an earlier solve of the same program (for a lambda sweep).
+    backend : {"numpy", "torch", "cupy", "array_api_strict"}
+        Array library of the ADMM loop (eigenbasis transforms, projections, residuals, the
+        cheap bounds). ``"numpy"`` (default) is the original NumPy/SciPy code. The others go
+        through the array API (optional extra ``softmaps[gpu]``: ``array-api-compat`` plus
+        the library, imported only when requested) with dense incidence matrices, in
+        float64; the exact GEMDs (POT), the eigendecompositions and the setup stay on the CPU
+        and are converted at those boundaries. ``"array_api_strict"`` is for testing that
+        the loop uses the standard only. The iterates agree with NumPy's up to rounding, so
+        the iteration count may differ by a bound check or so.
+    device : str, optional
+        Device of the arrays for a non-NumPy backend (e.g. ``"cuda"``, ``"cuda:1"``);
+        None: the library's default (the CPU for torch, the current GPU for cupy).
+        Every iteration syncs a few scalars (residual norm, projection activity) to the host.
 
     Returns
     -------
@@ -546,8 +653,18 @@ def solve_fast(
     SolverError
         Non-finite iterates (NaN input or divergence).
     """
-    with blas_threads(n_blas_threads):
+    bk = get_backend(backend, device)
+    with blas_threads(n_blas_threads), bk.cpu_threads(n_blas_threads):
         t_start = time.perf_counter()
+        xp = bk.xp
+        if bk.is_numpy:
+            proj_l1, proj_simplex = _proj_l1_rows, _proj_simplex
+        else:
+            def proj_l1(X_, w_, t_, cone_):
+                return _proj_l1_rows_xp(xp, X_, w_, t_, cone_)
+
+            def proj_simplex(v_):
+                return _proj_simplex_xp(xp, v_)
         if not isinstance(program, Program):
             raise ParameterError("solve_fast needs a softmaps.program.Program")
         fixed = lam is not None
@@ -594,7 +711,8 @@ def solve_fast(
 
         def view(u, name):
             a, b, shp = offsets[name]
-            return u[a:b].reshape(shp)
+            part = u[a:b]
+            return part.reshape(shp) if isinstance(part, np.ndarray) else xp.reshape(part, shp)
 
         u = np.zeros(n_state)
         if nonneg_block:
@@ -632,15 +750,23 @@ def solve_fast(
                 a, b_, _ = offsets[name]
                 wts[a:b_] = om
         sw = np.sqrt(wts)
+        # --- from here on the loop's arrays live on the backend (no-op for NumPy)
+        S.to_backend(bk)
+        om1 = b1.omega[:, None]
+        om2 = b2.omega[:, None]
+        sw = bk.asarray(sw)
+        u = bk.asarray(u)
+        phi = bk.asarray(phi)
+        phi0 = bk.asarray(phi0)
 
         def diag_of(rho, rho0):
-            dg = 2.0 * beta + rho0 + rho * S.grid
+            dg = 2.0 * beta + rho0 + rho * S.grid_np
             if dg[0, 0] <= 0:
                 dg = dg.copy()
                 dg[0, 0] = np.inf   # shift mode of the automatic LP: keep A's mean at 0
-            return dg
+            return bk.asarray(dg), bool(np.isfinite(dg[0, 0]))
 
-        dg = diag_of(rho, rho0)
+        dg, dg_finite = diag_of(rho, rho0)
         X = {}
 
         def step(u):
@@ -659,14 +785,14 @@ def solve_fast(
                 Z0, W0 = view(u, "Z0"), view(u, "W0")
                 rhs = rhs + rho0 * (Z0 - W0)
             H = S.to_eig(rhs) / dg
-            if not np.isfinite(dg[0, 0]):
+            if not dg_finite:
                 H[0, 0] = 0.0
             A = S.from_eig(H)
             R1 = b1.kappa * S.R1(A)
             R2 = b2.kappa * S.R2(A)
             G1 = P1 + b1.rightT((R1 - Y1) @ b1.M)
             G2 = P2 + b2.rightT((R2 - Y2) @ b2.M)
-            un = np.empty_like(u)
+            un = xp.empty_like(u)
             Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
             # V = relax * Kx + (1 - relax) * Z + W, written into W-slots first
             W1n[:, : b1.Ee] = G1
@@ -686,31 +812,31 @@ def solve_fast(
                 Wn += W
             if fixed:
                 T1, WT1, T2, WT2 = (view(u, k) for k in ("T1", "WT1", "T2", "WT2"))
-                y = (float((b1.omega * (T1 - WT1)).sum() + (b2.omega * (T2 - WT2)).sum())
+                y = (float(xp.sum(b1.omega * (T1 - WT1)) + xp.sum(b2.omega * (T2 - WT2)))
                      - lam / rho) / omsum
                 X["y"] = y
                 Vt1 = relax * y + (1 - relax) * T1 + WT1
                 Vt2 = relax * y + (1 - relax) * T2 + WT2
-                Z1n[:], tau1 = _proj_l1_rows(W1n, b1.w, Vt1, True)
-                Z2n[:], tau2 = _proj_l1_rows(W2n, b2.w, Vt2, True)
-                view(un, "T1")[:] = Vt1 + tau1
-                view(un, "T2")[:] = Vt2 + tau2
-                view(un, "WT1")[:] = -tau1
-                view(un, "WT2")[:] = -tau2
+                Z1n[...], tau1 = proj_l1(W1n, b1.w, Vt1, True)
+                Z2n[...], tau2 = proj_l1(W2n, b2.w, Vt2, True)
+                view(un, "T1")[...] = Vt1 + tau1
+                view(un, "T2")[...] = Vt2 + tau2
+                view(un, "WT1")[...] = -tau1
+                view(un, "WT2")[...] = -tau2
             else:
-                Z1n[:], _ = _proj_l1_rows(W1n, b1.w, ones1, False)
-                Z2n[:], _ = _proj_l1_rows(W2n, b2.w, ones2, False)
+                Z1n[...], _ = proj_l1(W1n, b1.w, ones1, False)
+                Z2n[...], _ = proj_l1(W2n, b2.w, ones2, False)
             W1n -= Z1n
             W2n -= Z2n
             if nonneg_block:
                 V0 = relax * A + (1 - relax) * Z0 + W0
-                Z0n = _proj_simplex(V0) if fixed else np.maximum(V0, 0.0)
-                view(un, "Z0")[:] = Z0n
-                view(un, "W0")[:] = V0 - Z0n
+                Z0n = proj_simplex(V0) if fixed else bk.relu(V0)
+                view(un, "Z0")[...] = Z0n
+                view(un, "W0")[...] = V0 - Z0n
             return un
 
-        ones1 = np.ones(b1.Er)
-        ones2 = np.ones(b2.Er)
+        ones1 = bk.asarray(np.ones(b1.Er))
+        ones2 = bk.asarray(np.ones(b2.Er))
 
         best = dict(upper=np.inf, lower=-np.inf, A=None, y=None, exact=False)
         exact_max = _ExactMax(program)
@@ -726,9 +852,9 @@ def solve_fast(
             """Value, feasible map, budget y (fixed form) and scale of map P whose edge GEMDs
             are bounded by e1, e2."""
             if fixed:
-                val, yy = _primal_fixed(phi, beta, lam, P, e1, e2)
+                val, yy = _primal_fixed(phi, beta, lam, P, e1, e2, xp)
                 return val, P, yy, 1.0
-            val, Pf, ts = _primal_auto(phi0, beta, P, e1, e2)
+            val, Pf, ts = _primal_auto(phi0, beta, P, e1, e2, xp)
             return val, Pf, None, ts
 
         def certify(u, force_exact=False, duals=()):
@@ -751,12 +877,12 @@ def solve_fast(
                 # corrected potentials: reduced cost moved to its stationary value
                 Gc = cost + S.T(U1, U2)
                 if not fixed and beta == 0:
-                    target = np.zeros_like(A)
+                    target = xp.zeros_like(A)
                 else:
                     target = -2.0 * beta * A
                     if nonneg_block:
                         target = target - M0
-                target = target + (Gc.sum() - target.sum()) / target.size
+                target = target + (xp.sum(Gc) - xp.sum(target)) / (N1 * N2)
                 dU1, dU2 = S.correction(target - Gc)
                 lbs.append((dual(U1 + dU1, U2 + dU2), U1 + dU1, U2 + dU2))
             lower, Ub1, Ub2 = max(lbs, key=lambda t_: t_[0])
@@ -764,14 +890,14 @@ def solve_fast(
                 best["dual"] = (Ub1, Ub2)
             # ---- upper bound from the current map (flows bound the GEMDs)
             if fixed:
-                cands = [_proj_simplex(A)]
+                cands = [proj_simplex(A)]
                 if nonneg_block:
                     cands.append(view(u, "Z0"))
             else:
-                cands = [A - A.min()]
+                cands = [A - xp.min(A)]
                 if nonneg_block:
                     Z0 = view(u, "Z0")
-                    cands.append(Z0 - Z0.min())
+                    cands.append(Z0 - xp.min(Z0))
             latest = None
             for P in cands:
                 e1, e2 = S.flow_gemd_bounds(P, G1, G2)
@@ -779,7 +905,7 @@ def solve_fast(
                 if latest is None or val < latest[0]:
                     latest = (val, Pf, ts * e1, ts * e2)
                 if val < best["upper"]:
-                    best.update(upper=val, A=Pf.copy(), y=yy, exact=False,
+                    best.update(upper=val, A=bk.copy(Pf), y=yy, exact=False,
                                 bounds=(ts * e1, ts * e2))
             best["lower"] = max(best["lower"], lower)
             gap = _rel_gap(best["upper"], best["lower"])
@@ -787,11 +913,13 @@ def solve_fast(
             if want and np.isfinite(best["lower"]):
                 t0 = time.perf_counter()
                 cur = best["A"]
+                # exact GEMDs (POT) on the CPU
+                cur_np = bk.to_numpy(cur)
                 if "bounds" in best:
-                    e1 = exact_max(cur, *best["bounds"])
+                    e1 = bk.asarray(exact_max(cur_np, *map(bk.to_numpy, best["bounds"])))
                     e2 = e1
                 else:
-                    e1, e2 = _exact_gemds(program, cur)
+                    e1, e2 = map(bk.asarray, _exact_gemds(program, cur_np))
                 n_exact += 1
                 val, Pf, yy, _ = primal(cur, e1, e2)
                 best.update(upper=min(val, best["upper"]), exact=True)
@@ -806,11 +934,11 @@ def solve_fast(
                 # its exact GEMDs may be tighter: evaluate them (every exact_period checks).
                 t0 = time.perf_counter()
                 _, cur, c1, c2 = latest
-                em = exact_max(cur, c1, c2)
+                em = bk.asarray(exact_max(bk.to_numpy(cur), bk.to_numpy(c1), bk.to_numpy(c2)))
                 n_exact += 1
                 val, Pf, yy, _ = primal(cur, em, em)
                 if val < best["upper"]:
-                    best.update(upper=val, A=Pf.copy(), y=yy, exact=True)
+                    best.update(upper=val, A=bk.copy(Pf), y=yy, exact=True)
                 t_exact += time.perf_counter() - t0
                 gap = _rel_gap(best["upper"], best["lower"])
             return gap
@@ -834,7 +962,7 @@ def solve_fast(
             it += 1
             f = (gu - u) * sw
             # no BLAS here: a threaded ddot stalls on busy cores
-            fn = float(np.sqrt(np.einsum("i,i->", f, f)))
+            fn = bk.norm(f)
             if not np.isfinite(fn):
                 raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
             if last_aa and fn > safeguard * res_plain and u_plain is not None:
@@ -855,7 +983,7 @@ def solve_fast(
                 b_suff, b_nec, b_art = restart_beta
                 if (anchor is None or fn <= b_suff * r_restart
                         or (fn <= b_nec * r_restart and fn > r_prev) or kh >= b_art * it):
-                    anchor = gu.copy()
+                    anchor = bk.copy(gu)
                     kh = 0
                     r_restart = fn
                     n_restart += 1
@@ -874,15 +1002,22 @@ def solve_fast(
             if halpern:
                 pass
             elif anderson > 0 and len(mem_dF) >= 2:
-                dF = np.array(mem_dF)
-                gram = dF @ dF.T
+                if bk.is_numpy:
+                    dF = np.array(mem_dF)
+                    gram, rhs_aa = dF @ dF.T, dF @ f
+                else:   # small Gram system solved on the CPU
+                    dF = xp.stack(mem_dF)
+                    gram, rhs_aa = bk.to_numpy(dF @ dF.T), bk.to_numpy(dF @ f)
                 reg = 1e-10 * np.trace(gram) + 1e-300
                 try:
-                    gam = np.linalg.solve(gram + reg * np.eye(len(gram)), dF @ f)
+                    gam = np.linalg.solve(gram + reg * np.eye(len(gram)), rhs_aa)
                 except np.linalg.LinAlgError:
                     gam = None
                 if gam is not None and np.all(np.isfinite(gam)) and np.abs(gam).max() < 1e4:
-                    u = gu - np.array(mem_dG).T @ gam
+                    if bk.is_numpy:
+                        u = gu - np.array(mem_dG).T @ gam
+                    else:
+                        u = gu - xp.stack(mem_dG).T @ bk.asarray(gam)
                     n_aa += 1
                     last_aa = True
                 else:
@@ -892,7 +1027,7 @@ def solve_fast(
                 u = gu
                 last_aa = False
             if it % check_every == 0:
-                if not (np.isfinite(X["A"]).all() and np.isfinite(u).all()):
+                if not (bool(xp.all(xp.isfinite(X["A"]))) and bool(xp.all(xp.isfinite(u)))):
                     raise SolverError(
                         f"fast solver diverged (non-finite iterate at iteration {it})")
                 gap = certify(gu, duals=[(X["Ux1"], X["Ux2"], X.get("M0x"))])
@@ -915,20 +1050,26 @@ def solve_fast(
                 if balance_every and it % balance_every == 0:
                     Z1o, Z2o = view(u_plain, "Z1"), view(u_plain, "Z2")
                     W1o, W2o = view(u_plain, "W1"), view(u_plain, "W2")
-                    Kz1 = np.hstack([X["G1"], b1.kappa * S.R1(X["A"]) - b1.right(X["G1"])])
-                    Kz2 = np.hstack([X["G2"], b2.kappa * S.R2(X["A"]) - b2.right(X["G2"])])
-                    rp = np.sqrt((om1 * (Kz1 - Z1o) ** 2).sum() + (om2 * (Kz2 - Z2o) ** 2).sum())
-                    nz = np.sqrt((om1 * Z1o**2).sum() + (om2 * Z2o**2).sum()) + 1e-300
-                    nw = np.sqrt((om1 * W1o**2).sum() + (om2 * W2o**2).sum()) + 1e-300
+                    Kz1 = xp.concat([X["G1"], b1.kappa * S.R1(X["A"]) - b1.right(X["G1"])],
+                                    axis=1)
+                    Kz2 = xp.concat([X["G2"], b2.kappa * S.R2(X["A"]) - b2.right(X["G2"])],
+                                    axis=1)
+                    rp = float(xp.sqrt(xp.sum(om1 * (Kz1 - Z1o) ** 2)
+                                       + xp.sum(om2 * (Kz2 - Z2o) ** 2)))
+                    nz = float(xp.sqrt(xp.sum(om1 * Z1o**2) + xp.sum(om2 * Z2o**2))) + 1e-300
+                    nw = float(xp.sqrt(xp.sum(om1 * W1o**2) + xp.sum(om2 * W2o**2))) + 1e-300
+                    zcat = xp.concat([xp.reshape(Z1o, (-1,)), xp.reshape(Z2o, (-1,))])
                     # dual residual ~ rho * change of Z between plain steps
                     if "Zlast" in X:
-                        rd = np.linalg.norm((np.concatenate([Z1o.ravel(), Z2o.ravel()])
-                                             - X["Zlast"]) * X["swz"]) / nz
+                        dz = (zcat - X["Zlast"]) * X["swz"]
+                        rd = (np.linalg.norm(dz) if bk.is_numpy
+                              else float(xp.linalg.vector_norm(dz))) / nz
                     else:
                         rd = None
-                    X["Zlast"] = np.concatenate([Z1o.ravel(), Z2o.ravel()])
-                    X["swz"] = np.concatenate([np.broadcast_to(np.sqrt(om1), Z1o.shape).ravel(),
-                                               np.broadcast_to(np.sqrt(om2), Z2o.shape).ravel()])
+                    X["Zlast"] = zcat
+                    X["swz"] = xp.concat(
+                        [xp.reshape(xp.broadcast_to(xp.sqrt(om1), Z1o.shape), (-1,)),
+                         xp.reshape(xp.broadcast_to(xp.sqrt(om2), Z2o.shape), (-1,))])
                     if rd is not None:
                         rp_rel = rp / nz
                         rd_rel = rd * nz / nw / balance_every
@@ -942,9 +1083,9 @@ def solve_fast(
                             rho0 *= fac
                             for k in ("W1", "W2", "W0", "WT1", "WT2"):
                                 if k in offsets:
-                                    view(u, k)[:] /= fac
-                                    view(u_plain, k)[:] /= fac
-                            dg = diag_of(rho, rho0)
+                                    view(u, k)[...] /= fac
+                                    view(u_plain, k)[...] /= fac
+                            dg, dg_finite = diag_of(rho, rho0)
                             mem_dF.clear()
                             mem_dG.clear()
                             f_prev = g_prev = None
@@ -959,7 +1100,7 @@ def solve_fast(
             gap = certify(u_plain, force_exact=exact_check)
         gap = _rel_gap(best["upper"], best["lower"])
         status = "optimal" if gap <= tol else "time_limit"
-        Aout = np.array(best["A"], dtype=np.float64)
+        Aout = np.array(bk.to_numpy(best["A"]), dtype=np.float64)
         if fixed:
             Aout = np.maximum(Aout, 0.0)
             Aout /= Aout.sum()
@@ -972,11 +1113,13 @@ def solve_fast(
         info = dict(lower=best["lower"], upper=best["upper"], stop=stop, exact_bound=best["exact"],
                     rho=rho, n_exact=n_exact, exact_seconds=t_exact,
                         exact_edges=exact_max.evaluated, history=history,
-                    n_variables=int(N1 * N2 + X["G1"].size + X["G2"].size + (1 if fixed else 0)),
+                    n_variables=int(N1 * N2 + b1.Er * b1.Ee + b2.Er * b2.Ee + (1 if fixed else 0)),
                     anderson_steps=n_aa, anderson_rejected=n_rej, restarts=n_restart,
-                    y=best["y"], dual=best.get("dual"))
-        info["state"] = dict(u=u_plain, rho=rho, rho0=rho0, n_state=n_state)
-        info["last_x"] = dict(A=X["A"], G1=X["G1"], G2=X["G2"])
+                    y=best["y"], backend=bk.name,
+                    dual=(None if best.get("dual") is None
+                          else tuple(bk.to_numpy(d) for d in best["dual"])))
+        info["state"] = dict(u=bk.to_numpy(u_plain), rho=rho, rho0=rho0, n_state=n_state)
+        info["last_x"] = {k: bk.to_numpy(X[k]) for k in ("A", "G1", "G2")}
         return SolverResult(A=Aout, objective=float(best["upper"]), status=status, gap=float(gap),
                             seconds=seconds, iterations=it, solver="fast", info=info)
 
