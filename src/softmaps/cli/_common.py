@@ -58,6 +58,10 @@ def recipe_args(args) -> dict:
 
     out = dict(lambda_scale=getattr(args, "lambda_scale", None), phi_mode=args.phi_mode,
                descriptor=args.descriptor)
+    if getattr(args, "lam", None) is not None and (out["lambda_scale"] is not None
+                                                   or getattr(args, "paper", False)):
+        raise ParameterError("--lambda fixes lambda; it cannot be combined with "
+                             "--lambda-scale or --paper")
     if getattr(args, "paper", False):
         for k, v in PAPER_RECIPE.items():
             if out[k] is not None and out[k] != v:
