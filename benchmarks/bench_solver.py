@@ -63,8 +63,6 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
     """
     import warnings
 
-    import numpy as np
-
     prog = pickle.loads(Path(path).read_bytes())
     N1, N2 = prog.shape
     E1, E2 = prog.source.n_edges, prog.target.n_edges

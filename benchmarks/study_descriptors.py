@@ -24,10 +24,9 @@ sys.path.insert(0, str(HERE))
 import softmaps  # noqa: E402
 from softmaps.descriptors import (energy_distance_matrix, hks, patch_distance_matrix,  # noqa: E402
                                   patch_self_distances, wks)
-from softmaps.evaluate import (PointDistances, expected_geodesic_error, read_vts,  # noqa: E402
-                               to_mesh_indices)
+from softmaps.evaluate import expected_geodesic_error  # noqa: E402
 from softmaps.spectral import spectrum  # noqa: E402
-from table1 import FAUST, NONISO, TOSCA, softmax_matched  # noqa: E402
+from table1 import FAUST, NONISO, TOSCA, ground_truth, softmax_matched  # noqa: E402
 
 SETTINGS = [("wks", 50, 6.0), ("wks", 100, 3.0), ("wks", 100, 6.0), ("wks", 100, 12.0),
             ("wks", 200, 6.0), ("hks", 100, None), ("hks", 200, None)]
@@ -50,11 +49,7 @@ def main() -> int:
         for a, b in pairs:
             S, T = (softmaps.preprocess(data / folder / "meshes" / f"{m}.off", args.patches)
                     for m in (a, b))
-            gt = data / folder / "gt"
-            xs = read_vts(gt / f"{a}.vts", S.mesh.n_vertices)
-            direct = to_mesh_indices(np.stack([xs, read_vts(gt / f"{b}.vts", T.mesh.n_vertices)], 1), S.mesh, T.mesh)
-            sym = to_mesh_indices(np.stack([xs, read_vts(gt / f"{b}.sym.vts", T.mesh.n_vertices)], 1), S.mesh, T.mesh)
-            dist = PointDistances(T.mesh, T.patches, np.concatenate([direct[:, 1], sym[:, 1]]))
+            direct, sym, dist = ground_truth(data / folder / "gt", a, b, S, T)
             sl, tl = S.patches.labels, T.patches.labels
             specs = {k: (S.spectrum, T.spectrum) if k == 100 else
                      (spectrum(S.mesh.V, S.mesh.F, k), spectrum(T.mesh.V, T.mesh.F, k))

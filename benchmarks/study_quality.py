@@ -34,11 +34,11 @@ sys.path.insert(0, str(HERE))
 import softmaps  # noqa: E402
 from softmaps.descriptors import (energy_distance_matrix, hks, patch_distance_matrix,  # noqa: E402
                                   patch_self_distances)
-from softmaps.evaluate import PointDistances, read_vts, to_mesh_indices  # noqa: E402
 from softmaps.program import Program, make_graph  # noqa: E402
 from softmaps.softmap import map_from_solution  # noqa: E402
 from softmaps.solvers import solve  # noqa: E402
-from table1 import FAUST, NONISO, TOSCA, metrics, softmax_matched  # noqa: E402
+from table1 import (FAUST, NONISO, TOSCA, ground_truth, metrics, select_sets,  # noqa: E402
+                    softmax_matched)
 
 SETS = [("FAUST humans", "faust_r5k", FAUST), ("TOSCA within class", "tosca_r5k", TOSCA),
         ("gorilla/man/woman", "tosca_r5k", NONISO)]
@@ -105,16 +105,10 @@ def main() -> int:
     rows = []
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    for set_name, folder, pairs in SETS:
-        if args.sets and not any(s.lower() in f"{set_name} {folder}".lower() for s in args.sets):
-            continue
+    for set_name, folder, pairs in select_sets(SETS, args.sets):
         for a, b in pairs[:1] if args.quick else pairs:
             S, T = shape(folder, a), shape(folder, b)
-            gt = data / folder / "gt"
-            xs = read_vts(gt / f"{a}.vts", S.mesh.n_vertices)
-            direct = to_mesh_indices(np.stack([xs, read_vts(gt / f"{b}.vts", T.mesh.n_vertices)], 1), S.mesh, T.mesh)
-            sym = to_mesh_indices(np.stack([xs, read_vts(gt / f"{b}.sym.vts", T.mesh.n_vertices)], 1), S.mesh, T.mesh)
-            dist = PointDistances(T.mesh, T.patches, np.concatenate([direct[:, 1], sym[:, 1]]))
+            direct, sym, dist = ground_truth(data / folder / "gt", a, b, S, T)
             g1 = make_graph(S.patches.n_patches, S.patches.edges, S.patches.lengths)
             g2 = make_graph(T.patches.n_patches, T.patches.edges, T.patches.lengths)
             for variant in args.phi:

@@ -44,6 +44,23 @@ NONISO = [("8_gorilla_01", "8_man_01"), ("8_woman_01", "8_gorilla_01"), ("8_gori
           ("8_woman_01", "8_woman_02")]
 
 
+def ground_truth(gt: Path, a: str, b: str, S, T):
+    """Direct and left-right symmetric ground-truth pairs of ``a -> b`` (mesh vertex ids of the
+    preprocessed shapes ``S``, ``T``) and the target distances both need."""
+    xs = read_vts(gt / f"{a}.vts", S.mesh.n_vertices)
+    direct, sym = (to_mesh_indices(np.stack([xs, read_vts(gt / f"{b}{ext}", T.mesh.n_vertices)], 1),
+                                   S.mesh, T.mesh) for ext in (".vts", ".sym.vts"))
+    dist = PointDistances(T.mesh, T.patches, np.concatenate([direct[:, 1], sym[:, 1]]))
+    return direct, sym, dist
+
+
+def select_sets(sets: list, words) -> list:
+    """The sets whose name or folder contains one of ``words`` (all when ``words`` is empty)."""
+    if not words:
+        return sets
+    return [s for s in sets if any(w.lower() in f"{s[0]} {s[1]}".lower() for w in words)]
+
+
 def softmax_matched(phi: np.ndarray, target_ratio: float) -> np.ndarray:
     """softmax(-Phi / tau) over all entries with tau bisected to the given sharpness ratio."""
     z = (phi - phi.min()) / (phi.std() + 1e-300)
@@ -152,17 +169,12 @@ def main() -> int:
         return cache[key]
 
     rows = []
-    if args.sets:
-        sets = [s for s in sets if any(w.lower() in f"{s[0]} {s[1]}".lower() for w in args.sets)]
+    sets = select_sets(sets, args.sets)
     k = 1 if args.quick else args.pairs_per_set
     for set_name, folder, pairs in sets:
         for a, b in pairs[args.first_pair:None if k is None else args.first_pair + k]:
             S, T = shape(folder, a), shape(folder, b)
-            gt = data / folder / "gt"
-            xs = read_vts(gt / f"{a}.vts", S.mesh.n_vertices)
-            direct = to_mesh_indices(np.stack([xs, read_vts(gt / f"{b}.vts", T.mesh.n_vertices)], 1), S.mesh, T.mesh)
-            sym = to_mesh_indices(np.stack([xs, read_vts(gt / f"{b}.sym.vts", T.mesh.n_vertices)], 1), S.mesh, T.mesh)
-            dist = PointDistances(T.mesh, T.patches, np.concatenate([direct[:, 1], sym[:, 1]]))
+            direct, sym, dist = ground_truth(data / folder / "gt", a, b, S, T)
             methods, seconds = {}, {}
             for recipe in args.recipes:
                 kw = softmaps.softmap.PAPER_RECIPE if recipe == "paper" else {}

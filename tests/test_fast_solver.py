@@ -127,15 +127,20 @@ def test_auto_lp_matches_highs(lp):
     check_feasible(lp, res, None)
 
 
-def test_auto_qp_matches_clarabel(qp):
-    ref = solve(qp, None, solver="clarabel")
+def check_auto_qp_matches_clarabel(prog):
+    """The automatic QP (beta > 0, unique optimiser) agrees with Clarabel's and is feasible."""
+    ref = solve(prog, None, solver="clarabel")
     # A is only pinned down by the (small) beta term: ask for a tighter gap than the default
-    res = solve_fast(qp, None, tol=1e-5)
+    res = solve_fast(prog, None, tol=1e-5)
     assert res.status == "optimal"
     assert rel(res.objective, ref.objective) <= 1e-4
-    assert rel(lambda_star(qp, res.A), lambda_star(qp, ref.A)) <= 1e-4
+    assert rel(lambda_star(prog, res.A), lambda_star(prog, ref.A)) <= 1e-4
     assert np.abs(res.A / res.A.sum() - ref.A / ref.A.sum()).sum() <= 1e-3
-    check_feasible(qp, res, None)
+    check_feasible(prog, res, None)
+
+
+def test_auto_qp_matches_clarabel(qp):
+    check_auto_qp_matches_clarabel(qp)
 
 
 @pytest.mark.parametrize("beta", [0.0, 1e-3])
@@ -209,13 +214,7 @@ def test_real_mesh_pair():
     s = softmaps.preprocess(load_mesh(str(m / "tr_reg_000.off")), 10)
     t = softmaps.preprocess(load_mesh(str(m / "tr_reg_005.off")), 10)
     prog = softmaps.build_program(s, t, beta=1e-3)
-    ref = solve(prog, None, solver="clarabel")
-    res = solve_fast(prog, None, tol=1e-5)
-    assert res.status == "optimal"
-    assert rel(res.objective, ref.objective) <= 1e-4
-    assert rel(lambda_star(prog, res.A), lambda_star(prog, ref.A)) <= 1e-4
-    assert np.abs(res.A / res.A.sum() - ref.A / ref.A.sum()).sum() <= 1e-3
-    check_feasible(prog, res, None)
+    check_auto_qp_matches_clarabel(prog)
 
 
 def test_halpern_restarts_match_highs(lp):
