@@ -309,3 +309,74 @@ def test_unknown_backend_raises(lp):
         solve_fast(lp, None, backend="jax-on-a-toaster")
     with pytest.raises(ParameterError):
         solve_fast(lp, None, device="cuda")
+
+
+def _projection_cases(seed=3):
+    rng = np.random.default_rng(seed)
+    X = rng.standard_normal((60, 25))
+    w = rng.uniform(0.5, 3.0, 25)
+    return X, w, rng.uniform(0.1, 2.0, 60), rng.uniform(-1.0, 1.0, 60), rng
+
+
+def test_projection_warm_start_is_exact():
+    X, w, t_ball, t_cone, rng = _projection_cases()
+    for cone, t0 in ((False, t_ball), (True, t_cone)):
+        Z, tau = _proj_l1_rows(X, w, t0, cone)
+        # guesses left and right of the thresholds, zero, and far beyond every entry
+        for guess in (tau * 0.5, tau * 1.7 + 0.1, np.zeros_like(tau), tau + 1e3,
+                      rng.uniform(-1, 3, len(tau))):
+            Zg, taug = _proj_l1_rows(X, w, t0, cone, tau0=guess)
+            assert np.abs(Zg - Z).max() <= 1e-12
+            assert np.abs(taug - tau).max() <= 1e-12
+
+
+def _compiled():
+    from softmaps.solvers import _kernels
+    return _kernels.available()
+
+
+@pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
+def test_compiled_projection_matches_numpy():
+    from softmaps.solvers import _kernels
+
+    X, w, t_ball, t_cone, rng = _projection_cases(4)
+    for cone, t0 in ((False, t_ball), (True, t_cone)):
+        Z, tau = _proj_l1_rows(X, w, t0, cone)
+        for guess in (None, tau * 0.5, tau + 1e3, rng.uniform(-1, 3, len(tau))):
+            Zc, tauc = _kernels.proj_l1_rows(X, w, t0, cone, tau0=guess)
+            assert np.abs(Zc - Z).max() <= 1e-12
+            assert np.abs(tauc - tau).max() <= 1e-12
+
+
+@pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
+@pytest.mark.parametrize("case", ["auto-lp", "auto-qp", "fixed-qp"])
+def test_compiled_solver_matches_numpy(case, lp, qp):
+    prog, lam = {"auto-lp": (lp, None), "auto-qp": (qp, None), "fixed-qp": (qp, 0.05)}[case]
+    ref = solve_fast(prog, lam, compiled=False)
+    res = solve_fast(prog, lam, compiled=True)
+    assert ref.status == res.status == "optimal"
+    # the same iteration up to rounding (the kernels sum in another order)
+    assert abs(res.iterations - ref.iterations) <= 20
+    assert rel(res.objective, ref.objective) <= 1e-6
+    assert np.abs(res.A - ref.A).sum() <= 1e-3 * np.abs(ref.A).sum()
+    check_feasible(prog, res, lam)
+
+
+def test_compiled_required_but_unavailable(lp, monkeypatch):
+    from softmaps.errors import ParameterError
+    from softmaps.solvers import _kernels
+
+    monkeypatch.setattr(_kernels, "_load", lambda: None)
+    with pytest.raises(ParameterError, match="Numba"):
+        solve_fast(lp, None, compiled=True)
+    assert solve_fast(lp, None).status == "optimal"      # falls back to NumPy
+
+
+def test_fixed_form_tiny_lambda_converges(qp):
+    """lam = 0.1% of lambda*: residual balancing used to cycle rho between two values (the
+    gap stalled at 1e-2); it now balances less often after each reversal."""
+    ref = solve(qp, 0.05, solver="clarabel")
+    res = solve_fast(qp, 0.05, time_limit=60)
+    assert res.status == "optimal"
+    assert rel(res.objective, ref.objective) <= 1e-4
+    check_feasible(qp, res, 0.05)

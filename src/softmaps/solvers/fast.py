@@ -118,7 +118,7 @@ import scipy.sparse as sp
 from ..errors import ParameterError, SolverError
 from ..gemd import incidence
 from ..program import Program, check_lambda
-from . import SolverResult
+from . import SolverResult, _kernels
 from ._xp import Backend, get_backend
 from .fast_blas import blas_threads
 
@@ -130,7 +130,8 @@ _RHO_PER_LAM = 60.0
 # ----------------------------------------------------------------------------- projections
 
 def _proj_l1_rows(X: np.ndarray, w: np.ndarray, t0: np.ndarray, cone: bool,
-                  maxit: int = 200) -> tuple[np.ndarray, np.ndarray]:
+                  maxit: int = 200, tau0: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """Project each row of ``X`` on ``{z : sum_i w_i |z_i| <= r}``.
 
     ``cone=False``: ball of radius ``r = t0`` (per row). ``cone=True``: the pair
@@ -138,8 +139,11 @@ def _proj_l1_rows(X: np.ndarray, w: np.ndarray, t0: np.ndarray, cone: bool,
     threshold ``tau`` then gives ``t = t0 + tau``. Rows already inside are returned unchanged;
     rows in the polar cone become zero (``tau = -t0``).
 
-    Michelot-type Newton iterations on the threshold from below: exact after finitely many
-    steps (the active set stops changing).
+    Michelot-type Newton iterations on the threshold: ``g(tau) = sum_i w_i max(|x_i| - tau
+    w_i, 0) - r(tau)`` is convex and decreasing, so a Newton step from any start lands at or
+    left of the root and the steps from the left increase to it, exactly after finitely many
+    steps (the active set stops changing). ``tau0`` (the thresholds of a nearby problem, e.g.
+    the previous ADMM iteration) only changes the start: about half the steps.
     """
     a = np.abs(X)
     wa = a * w
@@ -148,22 +152,41 @@ def _proj_l1_rows(X: np.ndarray, w: np.ndarray, t0: np.ndarray, cone: bool,
     s1 = wa.sum(axis=1)
     tau = np.zeros(len(X))
     outside = s1 > t0
+    qmax = (a / w).max(axis=1)
     if cone:
         # Polar cone: max_i |x_i| / w_i <= -t0  ->  projection is the origin.
-        qmax = (a / w).max(axis=1)
         polar = qmax <= -t0
         outside &= ~polar
     rows = np.flatnonzero(outside)
-    tau[rows] = (s1[rows] - t0[rows]) / (ww.sum() + extra)
+    cold = (s1[rows] - t0[rows]) / (ww.sum() + extra)
+    first = tau0 is not None
+    if first:
+        tr = tau0[rows]
+        tr = np.where(tr < qmax[rows], tr, cold)   # some entry stays active
+    else:
+        tr = cold
+    tau[rows] = tr
+    if len(rows) < len(X):
+        a_r, wa_r, t0_r = a[rows], wa[rows], t0[rows]
+    else:
+        a_r, wa_r, t0_r = a, wa, t0
     for _ in range(maxit):
         if len(rows) == 0:
             break
-        tr = tau[rows]
-        m = a[rows] > tr[:, None] * w
-        new = ((wa[rows] * m).sum(axis=1) - t0[rows]) / ((m * ww).sum(axis=1) + extra)
-        moved = new > tr + 1e-15 * np.abs(tr)
-        tau[rows] = np.maximum(new, tr)
-        rows = rows[moved]
+        m = a_r > tr[:, None] * w
+        new = (np.einsum("ij,ij->i", wa_r, m) - t0_r) / (m @ ww + extra)
+        if first:
+            moved = new != tr
+            tr = new
+            first = False
+        else:
+            moved = new > tr + 1e-15 * np.abs(tr)
+            tr = np.maximum(new, tr)
+        tau[rows] = tr
+        keep = np.flatnonzero(moved)
+        if len(keep) < len(rows):
+            rows, tr = rows[keep], tr[keep]
+            a_r, wa_r, t0_r = a_r[keep], wa_r[keep], t0_r[keep]
     Z = np.sign(X) * np.maximum(a - tau[:, None] * w, 0.0)
     if cone:
         tau = np.where(polar, -t0, tau)
@@ -537,6 +560,7 @@ def solve_fast(
     nonneg_weight: float = 0.1,
     backend: str = "numpy",
     device=None,
+    compiled: bool | None = None,
 ) -> SolverResult:
     """Solve the automatic (``lam=None``) or fixed-lambda soft-map program to a certified gap.
 
@@ -639,6 +663,11 @@ def solve_fast(
         Device of the arrays for a non-NumPy backend (e.g. ``"cuda"``, ``"cuda:1"``);
         None: the library's default (the CPU for torch, the current GPU for cupy).
         Every iteration syncs a few scalars (residual norm, projection activity) to the host.
+    compiled : bool, optional
+        Row projections by the compiled kernels of :mod:`softmaps.solvers._kernels` (Numba,
+        optional extra ``softmaps[fast]``; NumPy backend only). None (default): when Numba is
+        installed. Both compute the same exact projections (results agree to rounding);
+        each starts from the previous iteration's thresholds.
 
     Returns
     -------
@@ -657,11 +686,30 @@ def solve_fast(
     with blas_threads(n_blas_threads), bk.cpu_threads(n_blas_threads):
         t_start = time.perf_counter()
         xp = bk.xp
-        if bk.is_numpy:
-            proj_l1, proj_simplex = _proj_l1_rows, _proj_simplex
+        if compiled and not (bk.is_numpy and _kernels.available()):
+            raise ParameterError("compiled=True needs the NumPy backend and Numba "
+                                 "(pip install softmaps[fast])")
+        if compiled is None:
+            compiled = bk.is_numpy and _kernels.available()
+        # thresholds of the previous projection of each block: the next one starts there
+        tau_prev: dict = {}
+        if compiled:
+            def proj_l1(X_, w_, t_, cone_, out, key):
+                tau_ = _kernels.proj_l1_rows(X_, w_, t_, cone_, tau_prev.get(key), out)[1]
+                tau_prev[key] = tau_
+                return tau_
+        elif bk.is_numpy:
+            def proj_l1(X_, w_, t_, cone_, out, key):
+                out[...], tau_ = _proj_l1_rows(X_, w_, t_, cone_, tau0=tau_prev.get(key))
+                tau_prev[key] = tau_
+                return tau_
         else:
-            def proj_l1(X_, w_, t_, cone_):
-                return _proj_l1_rows_xp(xp, X_, w_, t_, cone_)
+            def proj_l1(X_, w_, t_, cone_, out, key):
+                out[...], tau_ = _proj_l1_rows_xp(xp, X_, w_, t_, cone_)
+                return tau_
+        if bk.is_numpy:
+            proj_simplex = _proj_simplex
+        else:
 
             def proj_simplex(v_):
                 return _proj_simplex_xp(xp, v_)
@@ -708,6 +756,7 @@ def solve_fast(
             offsets[name] = (pos, pos + size, shp)
             pos += size
         n_state = pos
+        tail0 = offsets["W2"][1]    # state entries after the edge blocks
 
         def view(u, name):
             a, b, shp = offsets[name]
@@ -769,15 +818,46 @@ def solve_fast(
         dg, dg_finite = diag_of(rho, rho0)
         X = {}
 
+        def numpy_edge_update(Z1, W1, Z2, W2, P1, P2, Y1, Y2, R1, R2, t01, t02, want_ux,
+                              Z1n, W1n, Z2n, W2n):
+            """NumPy form of :func:`softmaps.solvers._kernels.edge_update` for both blocks."""
+            G1 = P1 + b1.rightT((R1 - Y1) @ b1.M)
+            G2 = P2 + b2.rightT((R2 - Y2) @ b2.M)
+            # V = relax * Kx + (1 - relax) * Z + W, written into W-slots first
+            W1n[:, : b1.Ee] = G1
+            W1n[:, b1.Ee:] = R1 - b1.right(G1)
+            W2n[:, : b2.Ee] = G2
+            W2n[:, b2.Ee:] = R2 - b2.right(G2)
+            if want_ux:
+                # multipliers consistent with the x-step (exact stationarity in A and G)
+                X["Ux1"] = b1.kappa * rho * om1 * (W1n[:, b1.Ee:] - Z1[:, b1.Ee:]
+                                                   + W1[:, b1.Ee:])
+                X["Ux2"] = b2.kappa * rho * om2 * (W2n[:, b2.Ee:] - Z2[:, b2.Ee:]
+                                                   + W2[:, b2.Ee:])
+            for Wn, Z, W in ((W1n, Z1, W1), (W2n, Z2, W2)):
+                Wn *= relax
+                Wn += (1.0 - relax) * Z
+                Wn += W
+            tau1 = proj_l1(W1n, b1.w, t01, fixed, Z1n, 1)
+            tau2 = proj_l1(W2n, b2.w, t02, fixed, Z2n, 2)
+            W1n -= Z1n
+            W2n -= Z2n
+            return G1, G2, tau1, tau2
+
         def step(u):
             """One over-relaxed ADMM step ``u -> g(u)``; the x-iterate goes to ``X``."""
             Z1, W1, Z2, W2 = (view(u, k) for k in ("Z1", "W1", "Z2", "W2"))
-            P1 = Z1[:, : b1.Ee] - W1[:, : b1.Ee]
-            Q1 = Z1[:, b1.Ee:] - W1[:, b1.Ee:]
-            P2 = Z2[:, : b2.Ee] - W2[:, : b2.Ee]
-            Q2 = Z2[:, b2.Ee:] - W2[:, b2.Ee:]
-            Y1 = Q1 + b1.right(P1)          # (E1, N2)
-            Y2 = Q2 + b2.right(P2)          # (E2, N1)
+            P1 = P2 = None
+            if compiled:
+                Y1 = _kernels.split_sum(Z1, W1, b1.CT)
+                Y2 = _kernels.split_sum(Z2, W2, b2.CT)
+            else:
+                P1 = Z1[:, : b1.Ee] - W1[:, : b1.Ee]
+                Q1 = Z1[:, b1.Ee:] - W1[:, b1.Ee:]
+                P2 = Z2[:, : b2.Ee] - W2[:, : b2.Ee]
+                Q2 = Z2[:, b2.Ee:] - W2[:, b2.Ee:]
+                Y1 = Q1 + b1.right(P1)          # (E1, N2)
+                Y2 = Q2 + b2.right(P2)          # (E2, N1)
             rhs = -(phi0)
             rhs = rhs + rho * b1.kappa * (S.D1T @ (om1 * Y1)) @ b1.M
             rhs = rhs + rho * b2.kappa * ((S.D2T @ (om2 * Y2)) @ b2.M).T
@@ -790,44 +870,43 @@ def solve_fast(
             A = S.from_eig(H)
             R1 = b1.kappa * S.R1(A)
             R2 = b2.kappa * S.R2(A)
-            G1 = P1 + b1.rightT((R1 - Y1) @ b1.M)
-            G2 = P2 + b2.rightT((R2 - Y2) @ b2.M)
             un = xp.empty_like(u)
             Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
-            # V = relax * Kx + (1 - relax) * Z + W, written into W-slots first
-            W1n[:, : b1.Ee] = G1
-            W1n[:, b1.Ee:] = R1 - b1.right(G1)
-            W2n[:, : b2.Ee] = G2
-            W2n[:, b2.Ee:] = R2 - b2.right(G2)
-            X.update(A=A, G1=G1, G2=G2)
-            if X.get("want_ux"):
-                # multipliers consistent with the x-step (exact stationarity in A and G)
-                X["Ux1"] = b1.kappa * rho * om1 * (W1n[:, b1.Ee:] - Z1[:, b1.Ee:] + W1[:, b1.Ee:])
-                X["Ux2"] = b2.kappa * rho * om2 * (W2n[:, b2.Ee:] - Z2[:, b2.Ee:] + W2[:, b2.Ee:])
-                if nonneg_block:
-                    X["M0x"] = rho0 * (A - view(u, "Z0") + view(u, "W0"))
-            for Wn, Z, W in ((W1n, Z1, W1), (W2n, Z2, W2)):
-                Wn *= relax
-                Wn += (1.0 - relax) * Z
-                Wn += W
             if fixed:
                 T1, WT1, T2, WT2 = (view(u, k) for k in ("T1", "WT1", "T2", "WT2"))
                 y = (float(xp.sum(b1.omega * (T1 - WT1)) + xp.sum(b2.omega * (T2 - WT2)))
                      - lam / rho) / omsum
                 X["y"] = y
-                Vt1 = relax * y + (1 - relax) * T1 + WT1
-                Vt2 = relax * y + (1 - relax) * T2 + WT2
-                Z1n[...], tau1 = proj_l1(W1n, b1.w, Vt1, True)
-                Z2n[...], tau2 = proj_l1(W2n, b2.w, Vt2, True)
-                view(un, "T1")[...] = Vt1 + tau1
-                view(un, "T2")[...] = Vt2 + tau2
+                t01 = relax * y + (1 - relax) * T1 + WT1
+                t02 = relax * y + (1 - relax) * T2 + WT2
+            else:
+                t01, t02 = ones1, ones2
+            want_ux = bool(X.get("want_ux"))
+            if compiled:
+                G1, tau1, res1, K1 = _kernels.edge_update(
+                    Z1, W1, (R1 - Y1) @ b1.M, R1, b1.C, b1.CT, relax, b1.w, t01, fixed,
+                    tau_prev.get(1), b1.omega, want_ux, Z1n, W1n)
+                G2, tau2, res2, K2 = _kernels.edge_update(
+                    Z2, W2, (R2 - Y2) @ b2.M, R2, b2.C, b2.CT, relax, b2.w, t02, fixed,
+                    tau_prev.get(2), b2.omega, want_ux, Z2n, W2n)
+                tau_prev[1], tau_prev[2] = tau1, tau2
+                X["res_edges"] = res1 + res2
+                if want_ux:
+                    # multipliers consistent with the x-step (exact stationarity in A and G)
+                    X["Ux1"] = b1.kappa * rho * om1 * K1
+                    X["Ux2"] = b2.kappa * rho * om2 * K2
+            else:
+                G1, G2, tau1, tau2 = numpy_edge_update(
+                    Z1, W1, Z2, W2, P1, P2, Y1, Y2, R1, R2, t01, t02, want_ux, Z1n, W1n,
+                    Z2n, W2n)
+            X.update(A=A, G1=G1, G2=G2)
+            if X.get("want_ux") and nonneg_block:
+                X["M0x"] = rho0 * (A - view(u, "Z0") + view(u, "W0"))
+            if fixed:
+                view(un, "T1")[...] = t01 + tau1
+                view(un, "T2")[...] = t02 + tau2
                 view(un, "WT1")[...] = -tau1
                 view(un, "WT2")[...] = -tau2
-            else:
-                Z1n[...], _ = proj_l1(W1n, b1.w, ones1, False)
-                Z2n[...], _ = proj_l1(W2n, b2.w, ones2, False)
-            W1n -= Z1n
-            W2n -= Z2n
             if nonneg_block:
                 V0 = relax * A + (1 - relax) * Z0 + W0
                 Z0n = proj_simplex(V0) if fixed else bk.relu(V0)
@@ -956,13 +1035,20 @@ def solve_fast(
         anchor = None
         kh = n_restart = 0
         r_restart = r_prev = np.inf
+        next_balance, it_balance, balance_stretch, last_fac = balance_every, 0, 1, None
         while True:
             X["want_ux"] = (it + 1) % check_every == 0
             gu = step(u)
             it += 1
-            f = (gu - u) * sw
-            # no BLAS here: a threaded ddot stalls on busy cores
-            fn = bk.norm(f)
+            if compiled and anderson == 0:
+                # the kernels summed the edge blocks' part; the rest is small
+                f = None
+                fn = float(np.sqrt(X["res_edges"] + bk.norm((gu[tail0:] - u[tail0:])
+                                                            * sw[tail0:]) ** 2))
+            else:
+                f = (gu - u) * sw
+                # no BLAS here: a threaded ddot stalls on busy cores
+                fn = bk.norm(f)
             if not np.isfinite(fn):
                 raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
             if last_aa and fn > safeguard * res_plain and u_plain is not None:
@@ -1047,7 +1133,7 @@ def solve_fast(
                     stop = "max_iter"
                     break
                 # residual balancing of rho (primal vs dual residual of the plain step)
-                if balance_every and it % balance_every == 0:
+                if balance_every and it >= next_balance:
                     Z1o, Z2o = view(u_plain, "Z1"), view(u_plain, "Z2")
                     W1o, W2o = view(u_plain, "W1"), view(u_plain, "W2")
                     Kz1 = xp.concat([X["G1"], b1.kappa * S.R1(X["A"]) - b1.right(X["G1"])],
@@ -1067,18 +1153,26 @@ def solve_fast(
                     else:
                         rd = None
                     X["Zlast"] = zcat
+                    span, it_balance = it - it_balance, it
+                    next_balance = it + balance_every * balance_stretch
                     X["swz"] = xp.concat(
                         [xp.reshape(xp.broadcast_to(xp.sqrt(om1), Z1o.shape), (-1,)),
                          xp.reshape(xp.broadcast_to(xp.sqrt(om2), Z2o.shape), (-1,))])
                     if rd is not None:
                         rp_rel = rp / nz
-                        rd_rel = rd * nz / nw / balance_every
+                        rd_rel = rd * nz / nw / span
                         fac = None
                         if rp_rel > balance_ratio * rd_rel:
                             fac = balance_factor
                         elif rd_rel > balance_ratio * rp_rel:
                             fac = 1.0 / balance_factor
                         if fac is not None:
+                            if last_fac is not None and (fac > 1) != (last_fac > 1):
+                                # rho went back: balance half as often (limit cycles of
+                                # rho were seen on small fixed-form QPs)
+                                balance_stretch *= 2
+                                next_balance = it + balance_every * balance_stretch
+                            last_fac = fac
                             rho *= fac
                             rho0 *= fac
                             for k in ("W1", "W2", "W0", "WT1", "WT2"):

@@ -1,0 +1,139 @@
+"""Numba-compiled kernels of the fast solver (imported only when Numba is installed and
+the kernels are used; see :mod:`softmaps.solvers._kernels`).
+
+The inner loops are written without branches on the data (selects instead) so that LLVM
+vectorises them; ``reassoc`` lets it reorder the sums (the results differ from the NumPy
+path by rounding only, and are the same from run to run).
+"""
+import numba
+import numpy as np
+
+# error_model="numpy": NaN input gives NaN (caught by the solver), not an exception
+_njit = numba.njit(cache=True, nogil=True, error_model="numpy",
+                   fastmath={"reassoc", "contract"})
+
+
+@_njit
+def proj_row(x, w, ww, t0, cone, tau0, warm, z, wa, q):  # pragma: no cover - compiled
+    """Project ``x`` on the weighted l1 ball of radius ``t0`` (or the cone, ``t = t0 + tau``)
+    into ``z``; returns the threshold ``tau``. ``ww = w * w``; ``wa``, ``q`` are buffers."""
+    n = x.shape[0]
+    extra = 1.0 if cone else 0.0
+    s1 = 0.0
+    qmax = 0.0
+    ww_all = 0.0
+    for j in range(n):
+        a = abs(x[j])
+        wa[j] = w[j] * a
+        q[j] = a / w[j]
+        s1 += wa[j]
+        ww_all += ww[j]
+        qmax = max(qmax, q[j])
+    if cone and qmax <= -t0:
+        for j in range(n):
+            z[j] = 0.0
+        return -t0
+    if s1 <= t0:
+        for j in range(n):
+            z[j] = x[j]
+        return 0.0
+    # Newton on g(tau) = sum_j w_j max(|x_j| - tau w_j, 0) - t0 - extra tau: convex and
+    # decreasing, so one step from any start lands at or left of the root and the steps
+    # from the left increase to it in finitely many steps.
+    cold = (s1 - t0) / (ww_all + extra)
+    t = tau0 if warm else cold
+    if not (t < qmax):      # keep at least one entry active (and catch NaN)
+        t = cold
+    first = warm
+    for _ in range(200):
+        num = 0.0
+        den = extra
+        for j in range(n):
+            act = q[j] > t
+            num += wa[j] if act else 0.0
+            den += ww[j] if act else 0.0
+        new = (num - t0) / den
+        if first:
+            first = False
+            if new == t:
+                break
+            t = new
+            continue
+        if new <= t + 1e-15 * abs(t):
+            t = max(t, new)
+            break
+        t = new
+    for j in range(n):
+        r = max(abs(x[j]) - t * w[j], 0.0)
+        z[j] = r if x[j] > 0 else -r
+    return t
+
+
+@_njit
+def proj_rows(X, w, t0, cone, tau0, warm, Z, tau_out):  # pragma: no cover - compiled
+    n = w.shape[0]
+    ww = w * w
+    wa = np.empty(n)
+    q = np.empty(n)
+    for i in range(X.shape[0]):
+        tau_out[i] = proj_row(X[i], w, ww, t0[i], cone, tau0[i], warm, Z[i], wa, q)
+
+
+@_njit
+def split_sum(Z, W, ct_ptr, ct_idx, ct_val, Y):  # pragma: no cover - compiled
+    """``Y = Q + P C`` with ``P = (Z - W)[:, :Ee]``, ``Q = (Z - W)[:, Ee:]``, ``C = CT^T``."""
+    n_rows, n_v = Y.shape
+    n_e = Z.shape[1] - n_v
+    for i in range(n_rows):
+        for k in range(n_v):
+            h = Z[i, n_e + k] - W[i, n_e + k]
+            for p in range(ct_ptr[k], ct_ptr[k + 1]):
+                e = ct_idx[p]
+                h += ct_val[p] * (Z[i, e] - W[i, e])
+            Y[i, k] = h
+
+
+@_njit
+def edge_update(Z, W, Yp, R, c_ptr, c_idx, c_val, ct_ptr, ct_idx, ct_val, relax, w, t0,
+                cone, tau0, warm, om, want_ux, Zn, Wn, G, Ux, tau_out):  # pragma: no cover
+    """Second half of the ADMM step for one block of edge rows.
+
+    ``G = P + Yp C^T`` (the flows of the x-step), ``K = [G, R - G C]``,
+    ``V = relax K + (1 - relax) Z + W``; rows of ``V`` projected into ``Zn``, ``Wn = V - Zn``;
+    ``Ux = (R - G C) - Z_h + W_h`` when ``want_ux``. Returns the weighted squared change
+    ``sum_i om_i ||(Zn, Wn)_i - (Z, W)_i||^2``.
+    """
+    n_rows, n_e = G.shape
+    n_v = R.shape[1]
+    n = n_e + n_v
+    ww = w * w
+    wa = np.empty(n)
+    q = np.empty(n)
+    v = np.empty(n)
+    c = 1.0 - relax
+    res = 0.0
+    for i in range(n_rows):
+        for e in range(n_e):
+            g = Z[i, e] - W[i, e]
+            for p in range(c_ptr[e], c_ptr[e + 1]):
+                g += c_val[p] * Yp[i, c_idx[p]]
+            G[i, e] = g
+            v[e] = relax * g + c * Z[i, e] + W[i, e]
+        for k in range(n_v):
+            h = R[i, k]
+            for p in range(ct_ptr[k], ct_ptr[k + 1]):
+                h -= ct_val[p] * G[i, ct_idx[p]]
+            j = n_e + k
+            if want_ux:
+                Ux[i, k] = h - Z[i, j] + W[i, j]
+            v[j] = relax * h + c * Z[i, j] + W[i, j]
+        tau_out[i] = proj_row(v, w, ww, t0[i], cone, tau0[i], warm, Zn[i], wa, q)
+        r = 0.0
+        for j in range(n):
+            wn = v[j] - Zn[i, j]
+            Wn[i, j] = wn
+            dz = Zn[i, j] - Z[i, j]
+            dw = wn - W[i, j]
+            r += dz * dz + dw * dw
+        res += om[i] * r
+    return res
