@@ -17,6 +17,14 @@ QP that the reference hands to Clarabel (HiGHS for beta = 0 with ``--beta 0``). 
 automatic program to a gap of 1e-2 for lambda*, then the fixed program at ``S * lambda*`` to
 ``--tol`` (rows ``fast auto 1e-2`` and ``fast fixed S x lambda*``).
 
+``--numpy`` adds the fast solver without its Numba kernels (``compiled=False``) as its own rows,
+run in the same session for a side-by-side speed-up.
+
+Seconds are the solve's own: each child process first imports POT and loads the compiled
+kernels (one-time costs of a process, 1-3 s; reported in ``import_s`` of ``--json``), and runs
+with ``POT_BACKEND_DISABLE_PYTORCH=1`` so that an installed PyTorch does not count in the peak
+memory.
+
 Prints a markdown table: pair, N, variables (of the fast solver's split / of the sparse LP),
 seconds, iterations, peak memory, certified relative gap, objective, and status.
 """
@@ -67,15 +75,25 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
     N1, N2 = prog.shape
     E1, E2 = prog.source.n_edges, prog.target.n_edges
     lp_vars = N1 * N2 + 2 * (2 * E1 * E2 + E1 * N2 + E2 * N1)
+    # One-time costs of a process (imports, loading the compiled kernels) are kept out of
+    # the solve time and reported on their own.
+    t_imp = time.perf_counter()
+    import ot  # noqa: F401 (the exact GEMDs)
+    from softmaps.solvers import _kernels
+    compiled = _kernels.available()
+    import_s = time.perf_counter() - t_imp
     t0 = time.perf_counter()
-    row = dict(solver=solver, N=N1, lp_vars=lp_vars)
+    row = dict(solver=solver, N=N1, lp_vars=lp_vars, import_s=import_s)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            if solver == "fast":
+            if solver in ("fast", "fast-numpy"):
                 from softmaps.solvers.fast import solve_fast
 
-                r = solve_fast(prog, None, tol=tol, time_limit=time_limit)
+                use = compiled and solver == "fast"
+                r = solve_fast(prog, None, tol=tol, time_limit=time_limit, compiled=use)
+                if solver == "fast":
+                    row["solver"] = "fast (Numba kernels)" if use else "fast (NumPy)"
                 row.update(vars=r.info["n_variables"], gap=r.gap, objective=r.objective,
                            status=r.status, iterations=r.iterations)
             elif solver.startswith("fixed:"):
@@ -151,6 +169,9 @@ def main(argv=None) -> None:
                     help="largest N given to the reference (it needs minutes at 40)")
     ap.add_argument("--fixed-scale", type=float, default=None, metavar="S",
                     help="also time auto (tol 1e-2) + fixed at S x lambda* (fast solver)")
+    ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    ap.add_argument("--numpy", action="store_true",
+                    help="also time the fast solver without the Numba kernels (side by side)")
     ap.add_argument("--one", nargs=4, metavar=("PATH", "SOLVER", "TOL", "TLIM"),
                     help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -161,7 +182,7 @@ def main(argv=None) -> None:
     if not DATA.is_dir():
         sys.exit(f"data folder {DATA} not found (set SOFTMAPS_DATA)")
     sizes = sorted(set(args.sizes + ([320] if args.with_320 else [])))
-    solvers = ["fast"]
+    solvers = ["fast"] + (["fast-numpy"] if args.numpy else [])
     if args.fixed_scale is not None:
         solvers.append(f"fixed:{args.fixed_scale:g}")
     if not args.no_reference:
@@ -173,6 +194,8 @@ def main(argv=None) -> None:
     except ImportError:
         print("(ortools not installed: PDLP column skipped)", file=sys.stderr)
     cache = Path(tempfile.mkdtemp(prefix="softmaps_bench_"))
+    # POT imports PyTorch when it is installed (+290 MB resident): not the solver's memory
+    env = dict(os.environ, POT_BACKEND_DISABLE_PYTORCH="1")
     rows = []
     print("| pair | N | solver | variables | seconds | iterations | peak MB | gap | objective "
           "| status |")
@@ -185,7 +208,7 @@ def main(argv=None) -> None:
                     continue
                 out = subprocess.run(
                     [sys.executable, __file__, "--one", str(path), solver, str(args.tol),
-                     str(args.time_limit)], capture_output=True, text=True)
+                     str(args.time_limit)], capture_output=True, text=True, env=env)
                 try:
                     row = json.loads(out.stdout.strip().splitlines()[-1])
                 except (IndexError, json.JSONDecodeError):
@@ -205,6 +228,8 @@ def main(argv=None) -> None:
                       f"{row.get('peak_mb', float('nan')):.0f} | {gap_s} | "
                       f"{'-' if obj is None else f'{obj:.6g}'} | {row.get('status')} |",
                       flush=True)
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows, indent=1))
 
 
 if __name__ == "__main__":

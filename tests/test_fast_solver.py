@@ -380,3 +380,19 @@ def test_fixed_form_tiny_lambda_converges(qp):
     assert res.status == "optimal"
     assert rel(res.objective, ref.objective) <= 1e-4
     check_feasible(qp, res, 0.05)
+
+
+@pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
+def test_compiled_threads_do_not_change_the_result(qp):
+    one = solve_fast(qp, None, n_threads=1)
+    two = solve_fast(qp, None, n_threads=2)
+    assert one.iterations == two.iterations
+    assert np.array_equal(one.A, two.A) and one.objective == two.objective
+
+
+def test_bad_thread_count_raises(lp):
+    from softmaps.errors import ParameterError
+
+    for bad in (0, -1, 1.5, "2"):
+        with pytest.raises(ParameterError, match="n_threads"):
+            solve_fast(lp, None, n_threads=bad)

@@ -74,28 +74,44 @@ def proj_l1_rows(X: np.ndarray, w: np.ndarray, t0: np.ndarray, cone: bool,
     return Z, tau
 
 
-def split_sum(Z: np.ndarray, W: np.ndarray, CT) -> np.ndarray:
+def edge_ends(C) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The two entries of each row of a scaled incidence ``C`` ``(Ee, ne)``: columns
+    ``ia, ib`` and values ``ca, cb`` (the kernels' form of ``C``)."""
+    C = C.tocsr(copy=True)
+    C.sum_duplicates()
+    C.sort_indices()
+    if not np.all(np.diff(C.indptr) == 2):
+        raise ValueError("every edge needs two distinct endpoints")
+    idx = C.indices.astype(np.int64)
+    return idx[0::2].copy(), idx[1::2].copy(), C.data[0::2].copy(), C.data[1::2].copy()
+
+
+def split_sum(Z: np.ndarray, W: np.ndarray, ends, n_v: int, n_chunks: int = 1) -> np.ndarray:
     """``Q + P C`` for ``P, Q`` = the flow and disposal columns of ``Z - W``.
 
     Parameters
     ----------
     Z, W : (R, Ee + ne) float64
-    CT : scipy.sparse.csr_matrix (ne, Ee)
-        ``C^T``.
+    ends : tuple
+        :func:`edge_ends` of ``C`` ``(Ee, ne)``.
+    n_v : int
+        ``ne``.
+    n_chunks : int
+        Row chunks run in parallel (Numba threads); the result does not depend on it.
 
     Returns
     -------
     Y : (R, ne) float64
     """
-    Y = np.empty((Z.shape[0], CT.shape[0]))
-    _get()["split_sum"](Z, W, CT.indptr, CT.indices, CT.data, Y)
+    Y = np.empty((Z.shape[0], n_v))
+    _get()["split_sum"](Z, W, *ends, Y, int(n_chunks))
     return Y
 
 
-def edge_update(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, C, CT,
+def edge_update(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
                 relax: float, w: np.ndarray, t0: np.ndarray, cone: bool,
                 tau0: np.ndarray | None, om: np.ndarray, want_ux: bool,
-                Zn: np.ndarray, Wn: np.ndarray):
+                Zn: np.ndarray, Wn: np.ndarray, n_chunks: int = 1):
     """Flows, over-relaxation, row projections and multiplier update of one edge block, fused.
 
     ``G = P + Yp C^T`` with ``P = (Z - W)[:, :Ee]``, ``K = [G, R - G C]``,
@@ -110,7 +126,8 @@ def edge_update(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, C, 
         ``(R - Y) M`` of the x-step.
     R : (R, ne) float64
         Scaled differences ``kappa D A`` of the x-step.
-    C, CT : scipy.sparse.csr_matrix (Ee, ne), (ne, Ee)
+    ends : tuple
+        :func:`edge_ends` of ``C`` ``(Ee, ne)``.
     relax : float
     w, t0, cone, tau0
         As in :func:`proj_l1_rows`.
@@ -121,6 +138,8 @@ def edge_update(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, C, 
         the factor ``kappa rho omega``).
     Zn, Wn : (R, Ee + ne) float64
         Outputs (may be views).
+    n_chunks : int
+        Row chunks run in parallel (Numba threads); the result does not depend on it.
 
     Returns
     -------
@@ -130,16 +149,16 @@ def edge_update(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, C, 
         ``sum_i om_i ||(Zn, Wn)_i - (Z, W)_i||^2``.
     Ux : (R, ne) float64 or None
     """
-    n_rows, n_e = Z.shape[0], C.shape[0]
+    n_rows, n_e, n_v = Z.shape[0], len(ends[0]), R.shape[1]
     G = np.empty((n_rows, n_e))
-    Ux = np.empty((n_rows, CT.shape[0])) if want_ux else np.empty((1, 1))
+    Ux = np.empty((n_rows, n_v)) if want_ux else np.empty((1, 1))
     tau = np.empty(n_rows)
+    res = np.empty(n_rows)
     warm = tau0 is not None
-    res = _get()["edge_update"](Z, W, Yp, R, C.indptr, C.indices, C.data, CT.indptr,
-                                CT.indices, CT.data, float(relax), w, t0, bool(cone),
-                                tau0 if warm else tau, warm, om, bool(want_ux), Zn, Wn, G, Ux,
-                                tau)
-    return G, tau, float(res), (Ux if want_ux else None)
+    _get()["edge_update"](Z, W, Yp, R, *ends, float(relax), w, t0, bool(cone),
+                          tau0 if warm else tau, warm, om, bool(want_ux), Zn, Wn, G, Ux, tau,
+                          res, int(n_chunks))
+    return G, tau, float(res.sum()), (Ux if want_ux else None)
 
 
 def _get():
@@ -147,3 +166,32 @@ def _get():
     if kernels is None:
         raise RuntimeError("compiled kernels unavailable (Numba not installed or disabled)")
     return kernels
+
+
+class threads:
+    """Context manager: Numba's thread count set to ``n`` (None: unchanged) while it runs."""
+
+    def __init__(self, n: int | None):
+        self.n = n
+        self.old = None
+
+    def __enter__(self):
+        if self.n is not None:
+            import numba
+            self.old = numba.get_num_threads()
+            numba.set_num_threads(max(1, min(int(self.n), numba.config.NUMBA_NUM_THREADS)))
+        return self
+
+    def __exit__(self, *exc):
+        if self.old is not None:
+            import numba
+            numba.set_num_threads(self.old)
+        return False
+
+
+def n_threads() -> int:
+    """Numba's current thread count (1 when the kernels are unavailable)."""
+    if _load() is None:
+        return 1
+    import numba
+    return int(numba.get_num_threads())

@@ -7,10 +7,13 @@ path by rounding only, and are the same from run to run).
 """
 import numba
 import numpy as np
+from numba import prange
 
 # error_model="numpy": NaN input gives NaN (caught by the solver), not an exception
 _njit = numba.njit(cache=True, nogil=True, error_model="numpy",
                    fastmath={"reassoc", "contract"})
+_pjit = numba.njit(cache=True, nogil=True, error_model="numpy",
+                   fastmath={"reassoc", "contract"}, parallel=True)
 
 
 @_njit
@@ -79,61 +82,66 @@ def proj_rows(X, w, t0, cone, tau0, warm, Z, tau_out):  # pragma: no cover - com
         tau_out[i] = proj_row(X[i], w, ww, t0[i], cone, tau0[i], warm, Z[i], wa, q)
 
 
-@_njit
-def split_sum(Z, W, ct_ptr, ct_idx, ct_val, Y):  # pragma: no cover - compiled
-    """``Y = Q + P C`` with ``P = (Z - W)[:, :Ee]``, ``Q = (Z - W)[:, Ee:]``, ``C = CT^T``."""
+@_pjit
+def split_sum(Z, W, ia, ib, ca, cb, Y, n_chunks):  # pragma: no cover - compiled
+    """``Y = Q + P C`` with ``P = (Z - W)[:, :Ee]``, ``Q = (Z - W)[:, Ee:]``; row ``e`` of
+    ``C`` is ``ca[e]`` at column ``ia[e]`` and ``cb[e]`` at ``ib[e]`` (an edge's endpoints).
+    Rows are split into ``n_chunks`` parallel chunks (the result does not depend on it)."""
     n_rows, n_v = Y.shape
-    n_e = Z.shape[1] - n_v
-    for i in range(n_rows):
-        for k in range(n_v):
-            h = Z[i, n_e + k] - W[i, n_e + k]
-            for p in range(ct_ptr[k], ct_ptr[k + 1]):
-                e = ct_idx[p]
-                h += ct_val[p] * (Z[i, e] - W[i, e])
-            Y[i, k] = h
+    n_e = ia.shape[0]
+    for ch in prange(n_chunks):
+        for i in range(ch * n_rows // n_chunks, (ch + 1) * n_rows // n_chunks):
+            for k in range(n_v):
+                Y[i, k] = Z[i, n_e + k] - W[i, n_e + k]
+            for e in range(n_e):
+                d = Z[i, e] - W[i, e]
+                Y[i, ia[e]] += ca[e] * d
+                Y[i, ib[e]] += cb[e] * d
 
 
-@_njit
-def edge_update(Z, W, Yp, R, c_ptr, c_idx, c_val, ct_ptr, ct_idx, ct_val, relax, w, t0,
-                cone, tau0, warm, om, want_ux, Zn, Wn, G, Ux, tau_out):  # pragma: no cover
+@_pjit
+def edge_update(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_ux,
+                Zn, Wn, G, Ux, tau_out, res, n_chunks):  # pragma: no cover - compiled
     """Second half of the ADMM step for one block of edge rows.
 
     ``G = P + Yp C^T`` (the flows of the x-step), ``K = [G, R - G C]``,
     ``V = relax K + (1 - relax) Z + W``; rows of ``V`` projected into ``Zn``, ``Wn = V - Zn``;
-    ``Ux = (R - G C) - Z_h + W_h`` when ``want_ux``. Returns the weighted squared change
-    ``sum_i om_i ||(Zn, Wn)_i - (Z, W)_i||^2``.
+    ``Ux = (R - G C) - Z_h + W_h`` when ``want_ux``; ``res[i] = om_i ||(Zn, Wn)_i -
+    (Z, W)_i||^2`` (summed by the caller, in a fixed order). Rows are independent: they are
+    split into ``n_chunks`` parallel chunks, and the result does not depend on it.
     """
     n_rows, n_e = G.shape
     n_v = R.shape[1]
     n = n_e + n_v
     ww = w * w
-    wa = np.empty(n)
-    q = np.empty(n)
-    v = np.empty(n)
     c = 1.0 - relax
-    res = 0.0
-    for i in range(n_rows):
-        for e in range(n_e):
-            g = Z[i, e] - W[i, e]
-            for p in range(c_ptr[e], c_ptr[e + 1]):
-                g += c_val[p] * Yp[i, c_idx[p]]
-            G[i, e] = g
-            v[e] = relax * g + c * Z[i, e] + W[i, e]
-        for k in range(n_v):
-            h = R[i, k]
-            for p in range(ct_ptr[k], ct_ptr[k + 1]):
-                h -= ct_val[p] * G[i, ct_idx[p]]
-            j = n_e + k
-            if want_ux:
-                Ux[i, k] = h - Z[i, j] + W[i, j]
-            v[j] = relax * h + c * Z[i, j] + W[i, j]
-        tau_out[i] = proj_row(v, w, ww, t0[i], cone, tau0[i], warm, Zn[i], wa, q)
-        r = 0.0
-        for j in range(n):
-            wn = v[j] - Zn[i, j]
-            Wn[i, j] = wn
-            dz = Zn[i, j] - Z[i, j]
-            dw = wn - W[i, j]
-            r += dz * dz + dw * dw
-        res += om[i] * r
-    return res
+    for ch in prange(n_chunks):
+        wa = np.empty(n)
+        q = np.empty(n)
+        v = np.empty(n)
+        h = np.empty(n_v)
+        for i in range(ch * n_rows // n_chunks, (ch + 1) * n_rows // n_chunks):
+            for k in range(n_v):
+                h[k] = R[i, k]
+            for e in range(n_e):
+                g = Z[i, e] - W[i, e] + ca[e] * Yp[i, ia[e]] + cb[e] * Yp[i, ib[e]]
+                G[i, e] = g
+                v[e] = relax * g + c * Z[i, e] + W[i, e]
+            for e in range(n_e):
+                g = G[i, e]
+                h[ia[e]] -= ca[e] * g
+                h[ib[e]] -= cb[e] * g
+            for k in range(n_v):
+                j = n_e + k
+                if want_ux:
+                    Ux[i, k] = h[k] - Z[i, j] + W[i, j]
+                v[j] = relax * h[k] + c * Z[i, j] + W[i, j]
+            tau_out[i] = proj_row(v, w, ww, t0[i], cone, tau0[i], warm, Zn[i], wa, q)
+            r = 0.0
+            for j in range(n):
+                wn = v[j] - Zn[i, j]
+                Wn[i, j] = wn
+                dz = Zn[i, j] - Z[i, j]
+                dw = wn - W[i, j]
+                r += dz * dz + dw * dw
+            res[i] = om[i] * r

@@ -111,6 +111,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from contextlib import ExitStack
 
 import numpy as np
 import scipy.sparse as sp
@@ -561,6 +562,7 @@ def solve_fast(
     backend: str = "numpy",
     device=None,
     compiled: bool | None = None,
+    n_threads: int | None = None,
 ) -> SolverResult:
     """Solve the automatic (``lam=None``) or fixed-lambda soft-map program to a certified gap.
 
@@ -668,6 +670,10 @@ def solve_fast(
         optional extra ``softmaps[fast]``; NumPy backend only). None (default): when Numba is
         installed. Both compute the same exact projections (results agree to rounding);
         each starts from the previous iteration's thresholds.
+    n_threads : int, optional
+        Threads of the compiled kernels (their rows are independent: the result does not
+        depend on the count). None: Numba's default (``NUMBA_NUM_THREADS``, all cores).
+        Process-wide while the solve runs, restored afterwards.
 
     Returns
     -------
@@ -683,7 +689,7 @@ def solve_fast(
         Non-finite iterates (NaN input or divergence).
     """
     bk = get_backend(backend, device)
-    with blas_threads(n_blas_threads), bk.cpu_threads(n_blas_threads):
+    with blas_threads(n_blas_threads), bk.cpu_threads(n_blas_threads), ExitStack() as stack:
         t_start = time.perf_counter()
         xp = bk.xp
         if compiled and not (bk.is_numpy and _kernels.available()):
@@ -691,6 +697,13 @@ def solve_fast(
                                  "(pip install softmaps[fast])")
         if compiled is None:
             compiled = bk.is_numpy and _kernels.available()
+        if n_threads is not None and not (isinstance(n_threads, (int, np.integer))
+                                          and n_threads >= 1):
+            raise ParameterError(f"n_threads must be a positive integer, got {n_threads!r}")
+        n_chunks = 1
+        if compiled:
+            stack.enter_context(_kernels.threads(n_threads))
+            n_chunks = _kernels.n_threads()
         # thresholds of the previous projection of each block: the next one starts there
         tau_prev: dict = {}
         if compiled:
@@ -736,6 +749,8 @@ def solve_fast(
             nonneg_block = fixed or beta > 0
         S = _Structure(program, flow_power, kappa_factor, block_weight)
         b1, b2 = S.b1, S.b2
+        if compiled:
+            ends1, ends2 = _kernels.edge_ends(b1.C), _kernels.edge_ends(b2.C)
 
         # --- scale: work with phi normalised to unit std so that rho's default is data-free.
         scale = float(np.abs(phi0).max())
@@ -849,8 +864,8 @@ def solve_fast(
             Z1, W1, Z2, W2 = (view(u, k) for k in ("Z1", "W1", "Z2", "W2"))
             P1 = P2 = None
             if compiled:
-                Y1 = _kernels.split_sum(Z1, W1, b1.CT)
-                Y2 = _kernels.split_sum(Z2, W2, b2.CT)
+                Y1 = _kernels.split_sum(Z1, W1, ends1, N2, n_chunks)
+                Y2 = _kernels.split_sum(Z2, W2, ends2, N1, n_chunks)
             else:
                 P1 = Z1[:, : b1.Ee] - W1[:, : b1.Ee]
                 Q1 = Z1[:, b1.Ee:] - W1[:, b1.Ee:]
@@ -884,11 +899,11 @@ def solve_fast(
             want_ux = bool(X.get("want_ux"))
             if compiled:
                 G1, tau1, res1, K1 = _kernels.edge_update(
-                    Z1, W1, (R1 - Y1) @ b1.M, R1, b1.C, b1.CT, relax, b1.w, t01, fixed,
-                    tau_prev.get(1), b1.omega, want_ux, Z1n, W1n)
+                    Z1, W1, (R1 - Y1) @ b1.M, R1, ends1, relax, b1.w, t01, fixed,
+                    tau_prev.get(1), b1.omega, want_ux, Z1n, W1n, n_chunks)
                 G2, tau2, res2, K2 = _kernels.edge_update(
-                    Z2, W2, (R2 - Y2) @ b2.M, R2, b2.C, b2.CT, relax, b2.w, t02, fixed,
-                    tau_prev.get(2), b2.omega, want_ux, Z2n, W2n)
+                    Z2, W2, (R2 - Y2) @ b2.M, R2, ends2, relax, b2.w, t02, fixed,
+                    tau_prev.get(2), b2.omega, want_ux, Z2n, W2n, n_chunks)
                 tau_prev[1], tau_prev[2] = tau1, tau2
                 X["res_edges"] = res1 + res2
                 if want_ux:
