@@ -1,15 +1,20 @@
 """Compiled kernels of the fast solver (optional: used when Numba is installed).
 
-The row-wise weighted-l1 projections are the largest cost of an ADMM iteration in NumPy:
-each Michelot-Newton step is a handful of full passes over the ``(E, E' + N')`` block, with
-temporary arrays and per-call overhead. Compiled, one row at a time, a step is one pass over
-that row in cache (measured on the captured blocks of FAUST 000-005 N = 80, see
-``benchmarks/bench_kernels.py``).
+In NumPy, most of an ADMM iteration is spent on the two edge blocks ``(E, E' + N')``: the
+flows of the x-step (a product with the scaled incidence ``C``), the over-relaxed point, the
+row-wise weighted-l1 projections (each Michelot-Newton step a handful of full passes with
+temporaries) and the multiplier update. :func:`edge_update` does all of it row by row with
+the row in cache, and :func:`split_sum` the ``Q + P C`` of the next x-step; each edge's two
+endpoints replace the sparse matrix, and the rows run in parallel chunks. Measured on one
+ADMM call of FAUST 000-005 N = 80 (the 199 x 281 block, iteration 2000): NumPy projection
+1.3 ms, compiled 0.11 ms; fused block update 0.26 ms (the README has whole solves).
 
 Both paths compute the same exact projection (the same finite Newton iteration on the
 threshold, started from the caller's guess), so they agree to rounding.
 
-Install with ``pip install softmaps[fast]``; ``SOFTMAPS_NO_NUMBA=1`` forces the NumPy path.
+Install with ``pip install softmaps[fast]``; ``SOFTMAPS_NO_NUMBA=1`` forces the NumPy path
+(as does ``solve_fast(..., compiled=False)``). The first use compiles the kernels (a few
+seconds) and caches them on disk.
 """
 from __future__ import annotations
 
@@ -17,7 +22,8 @@ import os
 
 import numpy as np
 
-__all__ = ["available", "edge_update", "proj_l1_rows", "split_sum"]
+__all__ = ["available", "edge_ends", "edge_update", "n_threads", "proj_l1_rows", "split_sum",
+           "threads"]
 
 _compiled = None
 _failed = False

@@ -57,6 +57,15 @@ Performance note: the fixed-point residual norm is computed without BLAS; a thre
 ``ddot`` on a state of ~10k entries cost 4 ms per call on busy cores (8x the rest of the
 iteration at N = 20).
 
+Compiled kernels
+----------------
+With Numba installed (extra ``softmaps[fast]``), the NumPy backend runs the edge-block half
+of each step (flows, over-relaxation, projections warm-started at the previous thresholds,
+multiplier update, residual) in the kernels of :mod:`softmaps.solvers._kernels`, row chunks
+in parallel. Same iterates up to rounding; the README's solver table has the speed-ups.
+Residual balancing halves its frequency whenever ``rho`` reverses direction: on a small
+fixed-form QP at 0.1% of lambda* it cycled ``rho`` between two values for ever.
+
 Array backends
 --------------
 The ADMM loop (eigenbasis transforms, projections, residuals, the cheap bounds) is written
