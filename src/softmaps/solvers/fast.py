@@ -638,8 +638,11 @@ def solve_fast(
         old default 20 max|Phi - mean Phi| -> 60 lam: FAUST 000-005 N = 40: 3590 -> 2650,
         TOSCA cat0-cat1 N = 40: 1990 -> 920 (at 0.03 / 0.3 / 1 lambda*: 1660 -> 730,
         2670 -> 1690, 4110 -> 2640), FAUST N = 80: 8970 -> 2470, cat N = 80: 4350 -> 3790.
-        Automatic form: default 2 below
-        ``sqrt(N1 N2) = 30`` and 20 above. Measured iterations (2 -> 20): FAUST 000-005
+        Automatic form: default 2 below ``n = sqrt(N1 N2) = 30``, 20 up to ``n = 80`` and
+        ``20 (n / 80)^3`` above (N = 160: 160; measured iterations to 1e-4 with 20 / 80 /
+        180: FAUST 000-005 N = 160: 26760 / 8060 / 7880, TOSCA cat0-cat1 N = 160:
+        11250 / 13470 / 12250; at N = 80, 10 / 20 / 40 / 80: FAUST 8590 / 3420 / 2630 / 4200,
+        cat 4870 / 4770 / 6580 / 5070). Measured iterations (2 -> 20): FAUST 000-005
         N = 20: 1810 -> 2950, 40: 3110 -> 2110, 80: 8900 -> 4760; TOSCA cat0-cat1 N = 20:
         3290 -> 4030, 40: 6200 -> 5240, 80: 6220 -> 5530 (the optimal penalty grows with the
         size of the objective; residual balancing alone gets there slowly).
@@ -675,10 +678,13 @@ def solve_fast(
         None: the library's default (the CPU for torch, the current GPU for cupy).
         Every iteration syncs a few scalars (residual norm, projection activity) to the host.
     compiled : bool, optional
-        Row projections by the compiled kernels of :mod:`softmaps.solvers._kernels` (Numba,
-        optional extra ``softmaps[fast]``; NumPy backend only). None (default): when Numba is
-        installed. Both compute the same exact projections (results agree to rounding);
-        each starts from the previous iteration's thresholds.
+        Run the edge-block half of each step (flows, over-relaxation, row projections,
+        multiplier update, residual) in the compiled kernels of
+        :mod:`softmaps.solvers._kernels` (Numba, optional extra ``softmaps[fast]``; NumPy
+        backend only; True without Numba is a ParameterError). None (default): when Numba is
+        installed. Same iterates as the NumPy code up to rounding (2-2.5x faster at N = 40-80,
+        measured in the README). Both start each projection from the previous iteration's
+        thresholds.
     n_threads : int, optional
         Threads of the compiled kernels (their rows are independent: the result does not
         depend on the count). None: Numba's default (``NUMBA_NUM_THREADS``, all cores).
@@ -797,7 +803,9 @@ def solve_fast(
                 rho = max(_RHO_PER_LAM * lam, 20.0 * scale)
             else:
                 if rho_scale is None:
-                    rho_scale = 2.0 if np.sqrt(N1 * N2) < 30 else 20.0
+                    n_eff = np.sqrt(N1 * N2)
+                    # the best penalty grows with the size (see the docstring)
+                    rho_scale = 2.0 if n_eff < 30 else 20.0 * max(1.0, n_eff / 80.0) ** 3
                 rho = rho_scale * scale
         rho0 = nonneg_weight * rho if nonneg_block else 0.0
         if warm_start is not None:
