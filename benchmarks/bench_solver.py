@@ -31,6 +31,7 @@ seconds, iterations, peak memory, certified relative gap, objective, and status.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import pickle
@@ -78,7 +79,7 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
     # One-time costs of a process (imports, loading the compiled kernels) are kept out of
     # the solve time and reported on their own.
     t_imp = time.perf_counter()
-    import ot  # noqa: F401 (the exact GEMDs)
+    importlib.import_module("ot")   # the exact GEMDs
     from softmaps.solvers import _kernels
     compiled = _kernels.available()
     import_s = time.perf_counter() - t_imp
