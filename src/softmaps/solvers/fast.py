@@ -631,7 +631,9 @@ def solve_fast(
     rho_scale : float, optional
         Automatic form (and the fixed form when given): initial
         ``rho`` = ``rho_scale * max |Phi - mean Phi|``. The fixed form's default is
-        ``rho = max(60 lam, 20 max |Phi - mean Phi|)``: its edge multipliers have dual norms
+        ``rho = max(60 lam, 20 max |Phi - mean Phi|)``, times 3 per doubling of
+        ``n = sqrt(N1 N2)`` above 80 (measured at 0.2 lambda*, N = 160, factor 1/3 / 1 / 3:
+        FAUST 000-005 17720 / 14960 / 5290 iterations, TOSCA cat0-cat1 - / 7030 / 4900): its edge multipliers have dual norms
         summing to ``lam`` while the map sums to 1, and the penalty that residual balancing
         settles at grows with ``lam``, not with ``Phi`` (best rho / lam 40-85 on the four
         instances below). Measured iterations of the fixed form at 0.1 lambda* (tol 1e-4),
@@ -796,14 +798,16 @@ def solve_fast(
         u = np.zeros(n_state)
         if nonneg_block:
             view(u, "Z0")[:] = 1.0 / (N1 * N2) if fixed else 0.0
+        n_eff = np.sqrt(N1 * N2)
         if rho is None:
             if fixed and rho_scale is None:
                 # the multipliers scale with lam (sum of edge dual norms = lam), the map is a
-                # probability matrix: rho ~ lam (measured: see the docstring)
-                rho = max(_RHO_PER_LAM * lam, 20.0 * scale)
+                # probability matrix: rho ~ lam; and the best penalty grows with the size,
+                # 3x per doubling above 80 patches (measured: see the docstring)
+                rho = (max(_RHO_PER_LAM * lam, 20.0 * scale)
+                       * 3.0 ** max(0.0, np.log2(n_eff / 80.0)))
             else:
                 if rho_scale is None:
-                    n_eff = np.sqrt(N1 * N2)
                     # the best penalty grows with the size (see the docstring)
                     rho_scale = 2.0 if n_eff < 30 else 20.0 * max(1.0, n_eff / 80.0) ** 3
                 rho = rho_scale * scale
