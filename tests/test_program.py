@@ -112,3 +112,11 @@ def test_parameters_and_failures_are_reported(shapes10, program10):
         solve(program10, None, time_limit=1e-6)
     with pytest.raises(ParameterError):
         Program(np.full(program10.shape, np.nan), program10.source, program10.target)
+
+
+def test_make_graph_rejects_bad_edges():
+    with pytest.raises(ParameterError, match="itself"):
+        make_graph(3, [[0, 1], [1, 1], [1, 2]], [1.0, 1.0, 1.0])
+    with pytest.raises(ParameterError, match="out of range"):
+        make_graph(3, [[0, 3]], [1.0])
+    assert make_graph(3, [[0, 1], [1, 2]], [1.0, 2.0]).n_edges == 2

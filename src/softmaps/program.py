@@ -59,6 +59,8 @@ def make_graph(n: int, edges, lengths, garbage_factor: float = DEFAULT_GARBAGE_F
         raise ParameterError("patch graph edge lengths must be finite and positive, one per edge")
     if edges.min() < 0 or edges.max() >= n:
         raise ParameterError("patch graph edge refers to a node out of range")
+    if (edges[:, 0] == edges[:, 1]).any():
+        raise ParameterError("patch graph edge joins a node to itself")
     return Graph(int(n), edges, lengths, garbage_cost(lengths, garbage_factor))
 
 

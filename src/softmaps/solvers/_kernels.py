@@ -55,6 +55,9 @@ def proj_l1_rows(X: np.ndarray, w: np.ndarray, t0: np.ndarray, cone: bool,
                  tau0: np.ndarray | None = None, out: np.ndarray | None = None):
     """Compiled :func:`softmaps.solvers.fast._proj_l1_rows` with a warm-start threshold.
 
+    The solver runs the same row projection inside :func:`edge_update`; this entry point
+    checks it on its own against the NumPy one (tests).
+
     Parameters
     ----------
     X : (R, n) float64
@@ -87,6 +90,7 @@ def edge_ends(C) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     C.sum_duplicates()
     C.sort_indices()
     if not np.all(np.diff(C.indptr) == 2):
+        # make_graph rejects self-loops, so this is an internal invariant
         raise ValueError("every edge needs two distinct endpoints")
     idx = C.indices.astype(np.int64)
     return idx[0::2].copy(), idx[1::2].copy(), C.data[0::2].copy(), C.data[1::2].copy()

@@ -162,7 +162,8 @@ def _proj_l1_rows(X: np.ndarray, w: np.ndarray, t0: np.ndarray, cone: bool,
     s1 = wa.sum(axis=1)
     tau = np.zeros(len(X))
     outside = s1 > t0
-    qmax = (a / w).max(axis=1)
+    # largest threshold ratio: for the polar test and to keep a warm start below it
+    qmax = (a / w).max(axis=1) if (cone or tau0 is not None) else None
     if cone:
         # Polar cone: max_i |x_i| / w_i <= -t0  ->  projection is the origin.
         polar = qmax <= -t0
@@ -723,12 +724,8 @@ def solve_fast(
             n_chunks = _kernels.n_threads()
         # thresholds of the previous projection of each block: the next one starts there
         tau_prev: dict = {}
-        if compiled:
-            def proj_l1(X_, w_, t_, cone_, out, key):
-                tau_ = _kernels.proj_l1_rows(X_, w_, t_, cone_, tau_prev.get(key), out)[1]
-                tau_prev[key] = tau_
-                return tau_
-        elif bk.is_numpy:
+        # (the compiled path projects inside _kernels.edge_update)
+        if bk.is_numpy:
             def proj_l1(X_, w_, t_, cone_, out, key):
                 out[...], tau_ = _proj_l1_rows(X_, w_, t_, cone_, tau0=tau_prev.get(key))
                 tau_prev[key] = tau_
@@ -936,7 +933,7 @@ def solve_fast(
                     Z1, W1, Z2, W2, P1, P2, Y1, Y2, R1, R2, t01, t02, want_ux, Z1n, W1n,
                     Z2n, W2n)
             X.update(A=A, G1=G1, G2=G2)
-            if X.get("want_ux") and nonneg_block:
+            if want_ux and nonneg_block:
                 X["M0x"] = rho0 * (A - view(u, "Z0") + view(u, "W0"))
             if fixed:
                 view(un, "T1")[...] = t01 + tau1
