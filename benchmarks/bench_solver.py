@@ -83,8 +83,9 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
     from softmaps.solvers import _kernels
     compiled = _kernels.available()
     import_s = time.perf_counter() - t_imp
+    threads = int(os.environ.get("SOFTMAPS_BENCH_THREADS", "1"))   # set by --threads
     t0 = time.perf_counter()
-    row = dict(solver=solver, N=N1, lp_vars=lp_vars, import_s=import_s)
+    row = dict(solver=solver, N=N1, lp_vars=lp_vars, import_s=import_s, threads=threads)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -92,7 +93,8 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
                 from softmaps.solvers.fast import solve_fast
 
                 use = compiled and solver == "fast"
-                r = solve_fast(prog, None, tol=tol, time_limit=time_limit, compiled=use)
+                r = solve_fast(prog, None, tol=tol, time_limit=time_limit, compiled=use,
+                               n_threads=threads)
                 if solver == "fast":
                     row["solver"] = "fast (Numba kernels)" if use else "fast (NumPy)"
                 row.update(vars=r.info["n_variables"], gap=r.gap, objective=r.objective,
@@ -102,9 +104,9 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
                 from softmaps.solvers.fast import solve_fast
 
                 fs = float(solver.split(":")[1])
-                a = solve_fast(prog, None, tol=1e-2, time_limit=time_limit)
+                a = solve_fast(prog, None, tol=1e-2, time_limit=time_limit, n_threads=threads)
                 _, lam_star, _ = map_from_solution(prog, a, None)
-                r = solve_fast(prog, fs * lam_star, tol=tol,
+                r = solve_fast(prog, fs * lam_star, tol=tol, n_threads=threads,
                                time_limit=max(time_limit - a.seconds, 1.0))
                 row.update(vars=r.info["n_variables"], gap=r.gap, objective=r.objective,
                            status=r.status, iterations=r.iterations, seconds_fixed=r.seconds,
@@ -170,6 +172,8 @@ def main(argv=None) -> None:
                     help="largest N given to the reference (it needs minutes at 40)")
     ap.add_argument("--fixed-scale", type=float, default=None, metavar="S",
                     help="also time auto (tol 1e-2) + fixed at S x lambda* (fast solver)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="n_threads of the fast solver's compiled kernels (default 1)")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
     ap.add_argument("--numpy", action="store_true",
                     help="also time the fast solver without the Numba kernels (side by side)")
@@ -196,7 +200,8 @@ def main(argv=None) -> None:
         print("(ortools not installed: PDLP column skipped)", file=sys.stderr)
     cache = Path(tempfile.mkdtemp(prefix="softmaps_bench_"))
     # POT imports PyTorch when it is installed (+290 MB resident): not the solver's memory
-    env = dict(os.environ, POT_BACKEND_DISABLE_PYTORCH="1")
+    env = dict(os.environ, POT_BACKEND_DISABLE_PYTORCH="1",
+               SOFTMAPS_BENCH_THREADS=str(args.threads))
     rows = []
     print("| pair | N | solver | variables | seconds | iterations | peak MB | gap | objective "
           "| status |")

@@ -572,7 +572,7 @@ def solve_fast(
     backend: str = "numpy",
     device=None,
     compiled: bool | None = None,
-    n_threads: int | None = None,
+    n_threads: int | None = 1,
 ) -> SolverResult:
     """Solve the automatic (``lam=None``) or fixed-lambda soft-map program to a certified gap.
 
@@ -688,10 +688,13 @@ def solve_fast(
         installed. Same iterates as the NumPy code up to rounding (2-2.5x faster at N = 40-80,
         measured in the README). Both start each projection from the previous iteration's
         thresholds.
-    n_threads : int, optional
+    n_threads : int or None
         Threads of the compiled kernels (their rows are independent: the result does not
-        depend on the count). None: Numba's default (``NUMBA_NUM_THREADS``, all cores).
-        Process-wide while the solve runs, restored afterwards.
+        depend on the count). Default 1: two threads gained nothing at N = 80 and 13% at
+        N = 160 here, while processes that each use all cores (a collection's workers) slow
+        down 3x (4.1 instead of 12.6 pairs/min). None: Numba's default
+        (``NUMBA_NUM_THREADS``, all cores). Process-wide while the solve runs, restored
+        afterwards.
 
     Returns
     -------
