@@ -22,7 +22,7 @@ import os
 
 import numpy as np
 
-__all__ = ["available", "edge_ends", "edge_update", "n_threads", "proj_l1_rows", "split_sum",
+__all__ = ["available", "edge_ends", "edge_step", "edge_update", "n_threads", "proj_l1_rows", "split_sum",
            "threads"]
 
 _compiled = None
@@ -47,7 +47,8 @@ def _load():
         _failed = True
         return None
     _compiled = dict(proj_rows=_numba_kernels.proj_rows, split_sum=_numba_kernels.split_sum,
-                     edge_update=_numba_kernels.edge_update)
+                     edge_update=_numba_kernels.edge_update,
+                     edge_step=_numba_kernels.edge_step)
     return _compiled
 
 
@@ -169,6 +170,46 @@ def edge_update(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, end
                           tau0 if warm else tau, warm, om, bool(want_ux), Zn, Wn, G, Ux, tau,
                           res, int(n_chunks))
     return G, tau, float(res.sum()), (Ux if want_ux else None)
+
+
+def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
+              relax: float, w: np.ndarray, t0: np.ndarray, cone: bool,
+              tau0: np.ndarray | None, om: np.ndarray, want_x: bool, n_chunks: int = 1):
+    """:func:`edge_update` in place, fused with the :func:`split_sum` of the next step.
+
+    ``(Z, W)`` are overwritten by the new iterate ``(Zn, Wn)``. Same arithmetic as
+    :func:`edge_update` then :func:`split_sum` on the new iterate, with a third of the
+    memory traffic (the blocks are read and written once).
+
+    Parameters
+    ----------
+    Z, W : (R, Ee + ne) float64, C-contiguous
+        Split variable and scaled multiplier; updated in place.
+    Yp, R, ends, relax, w, t0, cone, tau0, om, n_chunks
+        As in :func:`edge_update`.
+    want_x : bool
+        Also return the flows ``G`` and ``Ux`` (for the bounds; skipped otherwise).
+
+    Returns
+    -------
+    G : (R, Ee) float64 or None
+    tau : (R,) float64
+    res : float
+    Ux : (R, ne) float64 or None
+    Ynext : (R, ne) float64
+        ``Q + P C`` of the new iterate.
+    """
+    n_rows, n_e, n_v = Z.shape[0], len(ends[0]), R.shape[1]
+    G = np.empty((n_rows, n_e)) if want_x else np.empty((1, 1))
+    Ux = np.empty((n_rows, n_v)) if want_x else np.empty((1, 1))
+    tau = np.empty(n_rows)
+    res = np.empty(n_rows)
+    Ynext = np.empty((n_rows, n_v))
+    warm = tau0 is not None
+    _get()["edge_step"](Z, W, Yp, R, *ends, float(relax), w, t0, bool(cone),
+                        tau0 if warm else tau, warm, om, bool(want_x), G, Ux, tau, res, Ynext,
+                        int(n_chunks))
+    return (G if want_x else None), tau, float(res.sum()), (Ux if want_x else None), Ynext
 
 
 def _get():

@@ -17,9 +17,10 @@ _pjit = numba.njit(cache=True, nogil=True, error_model="numpy",
 
 
 @_njit
-def proj_row(x, w, ww, t0, cone, tau0, warm, z, wa, q):  # pragma: no cover - compiled
+def proj_row(x, w, ww, iw, t0, cone, tau0, warm, z, wa, q):  # pragma: no cover - compiled
     """Project ``x`` on the weighted l1 ball of radius ``t0`` (or the cone, ``t = t0 + tau``)
-    into ``z``; returns the threshold ``tau``. ``ww = w * w``; ``wa``, ``q`` are buffers."""
+    into ``z``; returns the threshold ``tau``. ``ww = w * w``, ``iw = 1 / w`` (a product
+    instead of a division per entry); ``wa``, ``q`` are buffers."""
     n = x.shape[0]
     extra = 1.0 if cone else 0.0
     s1 = 0.0
@@ -28,7 +29,7 @@ def proj_row(x, w, ww, t0, cone, tau0, warm, z, wa, q):  # pragma: no cover - co
     for j in range(n):
         a = abs(x[j])
         wa[j] = w[j] * a
-        q[j] = a / w[j]
+        q[j] = a * iw[j]
         s1 += wa[j]
         ww_all += ww[j]
         qmax = max(qmax, q[j])
@@ -76,10 +77,11 @@ def proj_row(x, w, ww, t0, cone, tau0, warm, z, wa, q):  # pragma: no cover - co
 def proj_rows(X, w, t0, cone, tau0, warm, Z, tau_out):  # pragma: no cover - compiled
     n = w.shape[0]
     ww = w * w
+    iw = 1.0 / w
     wa = np.empty(n)
     q = np.empty(n)
     for i in range(X.shape[0]):
-        tau_out[i] = proj_row(X[i], w, ww, t0[i], cone, tau0[i], warm, Z[i], wa, q)
+        tau_out[i] = proj_row(X[i], w, ww, iw, t0[i], cone, tau0[i], warm, Z[i], wa, q)
 
 
 @_pjit
@@ -114,6 +116,7 @@ def edge_update(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om,
     n_v = R.shape[1]
     n = n_e + n_v
     ww = w * w
+    iw = 1.0 / w
     c = 1.0 - relax
     for ch in prange(n_chunks):
         wa = np.empty(n)
@@ -136,7 +139,7 @@ def edge_update(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om,
                 if want_ux:
                     Ux[i, k] = h[k] - Z[i, j] + W[i, j]
                 v[j] = relax * h[k] + c * Z[i, j] + W[i, j]
-            tau_out[i] = proj_row(v, w, ww, t0[i], cone, tau0[i], warm, Zn[i], wa, q)
+            tau_out[i] = proj_row(v, w, ww, iw, t0[i], cone, tau0[i], warm, Zn[i], wa, q)
             r = 0.0
             for j in range(n):
                 wn = v[j] - Zn[i, j]
@@ -145,3 +148,63 @@ def edge_update(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om,
                 dw = wn - W[i, j]
                 r += dz * dz + dw * dw
             res[i] = om[i] * r
+
+
+@_pjit
+def edge_step(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x,
+              G, Ux, tau_out, res, Ynext, n_chunks):  # pragma: no cover - compiled
+    """:func:`edge_update` in place: ``(Z, W)`` become ``(Zn, Wn)``; the flows ``G`` and
+    ``Ux`` are written only when ``want_x``, and ``Ynext = Q + P C`` of the new state (the
+    :func:`split_sum` of the next step) is formed while its row is in cache. Each row is read
+    completely before it is written, so the result equals :func:`edge_update` followed by
+    :func:`split_sum` (same operations in the same order); the state is touched once per
+    step instead of four times (the edge blocks are most of the memory traffic)."""
+    n_rows, n_v = R.shape
+    n_e = ia.shape[0]
+    n = n_e + n_v
+    ww = w * w
+    iw = 1.0 / w
+    c = 1.0 - relax
+    for ch in prange(n_chunks):
+        wa = np.empty(n)
+        q = np.empty(n)
+        v = np.empty(n)
+        zb = np.empty(n)
+        gb = np.empty(n_e)
+        h = np.empty(n_v)
+        for i in range(ch * n_rows // n_chunks, (ch + 1) * n_rows // n_chunks):
+            for k in range(n_v):
+                h[k] = R[i, k]
+            for e in range(n_e):
+                g = Z[i, e] - W[i, e] + ca[e] * Yp[i, ia[e]] + cb[e] * Yp[i, ib[e]]
+                gb[e] = g
+                v[e] = relax * g + c * Z[i, e] + W[i, e]
+            for e in range(n_e):
+                g = gb[e]
+                h[ia[e]] -= ca[e] * g
+                h[ib[e]] -= cb[e] * g
+            for k in range(n_v):
+                j = n_e + k
+                if want_x:
+                    Ux[i, k] = h[k] - Z[i, j] + W[i, j]
+                v[j] = relax * h[k] + c * Z[i, j] + W[i, j]
+            if want_x:
+                for e in range(n_e):
+                    G[i, e] = gb[e]
+            tau_out[i] = proj_row(v, w, ww, iw, t0[i], cone, tau0[i], warm, zb, wa, q)
+            r = 0.0
+            for j in range(n):
+                wn = v[j] - zb[j]
+                dz = zb[j] - Z[i, j]
+                dw = wn - W[i, j]
+                r += dz * dz + dw * dw
+                Z[i, j] = zb[j]
+                W[i, j] = wn
+                v[j] = zb[j] - wn
+            res[i] = om[i] * r
+            for k in range(n_v):
+                Ynext[i, k] = v[n_e + k]
+            for e in range(n_e):
+                d = v[e]
+                Ynext[i, ia[e]] += ca[e] * d
+                Ynext[i, ib[e]] += cb[e] * d

@@ -641,14 +641,14 @@ def solve_fast(
         old default 20 max|Phi - mean Phi| -> 60 lam: FAUST 000-005 N = 40: 3590 -> 2650,
         TOSCA cat0-cat1 N = 40: 1990 -> 920 (at 0.03 / 0.3 / 1 lambda*: 1660 -> 730,
         2670 -> 1690, 4110 -> 2640), FAUST N = 80: 8970 -> 2470, cat N = 80: 4350 -> 3790.
-        Automatic form: default 2 below ``n = sqrt(N1 N2) = 30``, 20 up to ``n = 80`` and
-        ``20 (n / 80)^3`` above (N = 160: 160; measured iterations to 1e-4 with 20 / 80 /
-        180: FAUST 000-005 N = 160: 26760 / 8060 / 7880, TOSCA cat0-cat1 N = 160:
-        11250 / 13470 / 12250; at N = 80, 10 / 20 / 40 / 80: FAUST 8590 / 3420 / 2630 / 4200,
-        cat 4870 / 4770 / 6580 / 5070). Measured iterations (2 -> 20): FAUST 000-005
-        N = 20: 1810 -> 2950, 40: 3110 -> 2110, 80: 8900 -> 4760; TOSCA cat0-cat1 N = 20:
-        3290 -> 4030, 40: 6200 -> 5240, 80: 6220 -> 5530 (the optimal penalty grows with the
-        size of the objective; residual balancing alone gets there slowly).
+        Automatic form: default 2 below ``n = sqrt(N1 N2) = 30``, ``30 max(1, n / 80)^3``
+        above (N = 160: 240). Measured iterations to 1e-4 (FAUST 000-005 / TOSCA cat0-cat1,
+        with residual balancing): N = 40, 20 / 30: 1930 / 2430, 4480 / 3440; N = 80,
+        20 / 30 / 40 / 60 / 80: FAUST 3420 / 2680 / 2630 / 3550 / 4200, cat 6570 / 5180 /
+        6580 / 4900 / 5070; N = 160, 160 / 240 / 320 / 640: FAUST 6980 / 6000 / - / -, cat
+        13380 / 11770 / 11440 / 17230. Below 30 patches (2 -> 20): FAUST N = 20: 1810 ->
+        2950, TOSCA N = 20: 3290 -> 4030 (the optimal penalty grows with the size of the
+        objective; residual balancing alone gets there slowly).
     nonneg_weight : float
         Penalty of the ``A >= 0`` block relative to ``rho`` (kept through balancing).
         Default 0.1: measured iterations to gap 1e-4 (beta = 1e-3), weight 1 -> 0.1:
@@ -809,7 +809,7 @@ def solve_fast(
             else:
                 if rho_scale is None:
                     # the best penalty grows with the size (see the docstring)
-                    rho_scale = 2.0 if n_eff < 30 else 20.0 * max(1.0, n_eff / 80.0) ** 3
+                    rho_scale = 2.0 if n_eff < 30 else 30.0 * max(1.0, n_eff / 80.0) ** 3
                 rho = rho_scale * scale
         rho0 = nonneg_weight * rho if nonneg_block else 0.0
         if warm_start is not None:
@@ -853,6 +853,8 @@ def solve_fast(
 
         dg, dg_finite = diag_of(rho, rho0)
         X = {}
+        # the plain iteration needs no old iterate: the kernels overwrite it
+        in_place = anderson == 0 and not halpern
 
         def numpy_edge_update(Z1, W1, Z2, W2, P1, P2, Y1, Y2, R1, R2, t01, t02, want_ux,
                               Z1n, W1n, Z2n, W2n):
@@ -885,8 +887,13 @@ def solve_fast(
             Z1, W1, Z2, W2 = (view(u, k) for k in ("Z1", "W1", "Z2", "W2"))
             P1 = P2 = None
             if compiled:
-                Y1 = _kernels.split_sum(Z1, W1, ends1, N2, n_chunks)
-                Y2 = _kernels.split_sum(Z2, W2, ends2, N1, n_chunks)
+                cached = X.get("Ynext")
+                if cached is not None and cached[0] is u:
+                    # formed by the previous step's kernels while its rows were in cache
+                    Y1, Y2 = cached[1], cached[2]
+                else:
+                    Y1 = _kernels.split_sum(Z1, W1, ends1, N2, n_chunks)
+                    Y2 = _kernels.split_sum(Z2, W2, ends2, N1, n_chunks)
             else:
                 P1 = Z1[:, : b1.Ee] - W1[:, : b1.Ee]
                 Q1 = Z1[:, b1.Ee:] - W1[:, b1.Ee:]
@@ -906,7 +913,13 @@ def solve_fast(
             A = S.from_eig(H)
             R1 = b1.kappa * S.R1(A)
             R2 = b2.kappa * S.R2(A)
-            un = xp.empty_like(u)
+            if compiled:
+                # the kernels update the edge blocks in place (on a copy when the
+                # accelerated variants still need the old iterate)
+                un = u if in_place else u.copy()
+                tail_old = u[tail0:].copy()
+            else:
+                un = xp.empty_like(u)
             Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
             if fixed:
                 T1, WT1, T2, WT2 = (view(u, k) for k in ("T1", "WT1", "T2", "WT2"))
@@ -919,14 +932,15 @@ def solve_fast(
                 t01, t02 = ones1, ones2
             want_ux = bool(X.get("want_ux"))
             if compiled:
-                G1, tau1, res1, K1 = _kernels.edge_update(
-                    Z1, W1, (R1 - Y1) @ b1.M, R1, ends1, relax, b1.w, t01, fixed,
-                    tau_prev.get(1), b1.omega, want_ux, Z1n, W1n, n_chunks)
-                G2, tau2, res2, K2 = _kernels.edge_update(
-                    Z2, W2, (R2 - Y2) @ b2.M, R2, ends2, relax, b2.w, t02, fixed,
-                    tau_prev.get(2), b2.omega, want_ux, Z2n, W2n, n_chunks)
+                G1, tau1, res1, K1, Yn1 = _kernels.edge_step(
+                    Z1n, W1n, (R1 - Y1) @ b1.M, R1, ends1, relax, b1.w, t01, fixed,
+                    tau_prev.get(1), b1.omega, want_ux, n_chunks)
+                G2, tau2, res2, K2, Yn2 = _kernels.edge_step(
+                    Z2n, W2n, (R2 - Y2) @ b2.M, R2, ends2, relax, b2.w, t02, fixed,
+                    tau_prev.get(2), b2.omega, want_ux, n_chunks)
                 tau_prev[1], tau_prev[2] = tau1, tau2
                 X["res_edges"] = res1 + res2
+                X["Ynext"] = (un, Yn1, Yn2)
                 if want_ux:
                     # multipliers consistent with the x-step (exact stationarity in A and G)
                     X["Ux1"] = b1.kappa * rho * om1 * K1
@@ -935,7 +949,9 @@ def solve_fast(
                 G1, G2, tau1, tau2 = numpy_edge_update(
                     Z1, W1, Z2, W2, P1, P2, Y1, Y2, R1, R2, t01, t02, want_ux, Z1n, W1n,
                     Z2n, W2n)
-            X.update(A=A, G1=G1, G2=G2)
+            X["A"] = A
+            if G1 is not None:   # (the compiled path forms the flows for the bounds only)
+                X.update(G1=G1, G2=G2)
             if want_ux and nonneg_block:
                 X["M0x"] = rho0 * (A - view(u, "Z0") + view(u, "W0"))
             if fixed:
@@ -948,6 +964,8 @@ def solve_fast(
                 Z0n = proj_simplex(V0) if fixed else bk.relu(V0)
                 view(un, "Z0")[...] = Z0n
                 view(un, "W0")[...] = V0 - Z0n
+            if compiled:
+                X["res_tail"] = float(bk.norm((un[tail0:] - tail_old) * sw[tail0:]) ** 2)
             return un
 
         ones1 = bk.asarray(np.ones(b1.Er))
@@ -1079,8 +1097,7 @@ def solve_fast(
             if compiled and anderson == 0:
                 # the kernels summed the edge blocks' part; the rest is small
                 f = None
-                fn = float(np.sqrt(X["res_edges"] + bk.norm((gu[tail0:] - u[tail0:])
-                                                            * sw[tail0:]) ** 2))
+                fn = float(np.sqrt(X["res_edges"] + X["res_tail"]))
             else:
                 f = (gu - u) * sw
                 # no BLAS here: a threaded ddot stalls on busy cores
@@ -1211,10 +1228,12 @@ def solve_fast(
                             last_fac = fac
                             rho *= fac
                             rho0 *= fac
-                            for k in ("W1", "W2", "W0", "WT1", "WT2"):
-                                if k in offsets:
-                                    view(u, k)[...] /= fac
-                                    view(u_plain, k)[...] /= fac
+                            # (u and u_plain are often the same array: scale it once)
+                            for arr in {id(u): u, id(u_plain): u_plain}.values():
+                                for k in ("W1", "W2", "W0", "WT1", "WT2"):
+                                    if k in offsets:
+                                        view(arr, k)[...] /= fac
+                            X.pop("Ynext", None)
                             dg, dg_finite = diag_of(rho, rho0)
                             mem_dF.clear()
                             mem_dG.clear()
