@@ -364,37 +364,47 @@ def test_compiled_solver_matches_numpy(case, lp, qp):
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
 @pytest.mark.parametrize("cone", [False, True])
-def test_fused_edge_step_equals_update_then_split_sum(cone):
-    """The in-place kernel = the out-of-place one followed by the next step's Q + P C."""
+def test_fused_edge_step_matches_numpy(cone):
+    """The in-place kernel against the step written out in NumPy: flows ``G = P + Yp C^T``,
+    ``V = relax [G, R - G C] + (1 - relax) Z + W`` projected by rows, the new multiplier, the
+    residual, and the next step's ``Q + P C``."""
     import scipy.sparse as sp
 
     from softmaps.solvers import _kernels
 
     rng = np.random.default_rng(7)
-    n_rows, n_v = 23, 9
+    n_rows, n_v, relax = 23, 9, 1.8
     edges = np.array([(i, (i + 1) % n_v) for i in range(n_v)] + [(0, 4), (2, 7), (3, 8)])
     n_e = len(edges)
     C = sp.csr_matrix((np.r_[rng.uniform(1, 2, n_e), -rng.uniform(1, 2, n_e)],
                        (np.r_[np.arange(n_e), np.arange(n_e)], np.r_[edges[:, 0], edges[:, 1]])),
                       shape=(n_e, n_v))
-    ends = _kernels.edge_ends(C)
     Z, W = rng.normal(size=(2, n_rows, n_e + n_v))
     Yp, R = rng.normal(size=(2, n_rows, n_v))
     w = rng.uniform(0.5, 2.0, n_e + n_v)
     t0 = rng.uniform(-0.5, 2.0, n_rows) if cone else rng.uniform(0.1, 2.0, n_rows)
     tau0, om = rng.uniform(0, 1, n_rows), rng.uniform(0.5, 1.5, n_rows)
-    Zn, Wn = np.empty_like(Z), np.empty_like(W)
-    G, tau, res, Ux = _kernels.edge_update(Z, W, Yp, R, ends, 1.8, w, t0, cone, tau0, om, True,
-                                           Zn, Wn)
-    Y = _kernels.split_sum(Zn, Wn, ends, n_v)
+
+    G = (Z - W)[:, :n_e] + Yp @ C.T.toarray()
+    H = R - G @ C.toarray()
+    V = relax * np.hstack([G, H]) + (1 - relax) * Z + W
+    Zn, tau = _proj_l1_rows(V, w, t0, cone)
+    Wn = V - Zn
+    res = float(om @ ((Zn - Z) ** 2 + (Wn - W) ** 2).sum(axis=1))
+    Ux = H - Z[:, n_e:] + W[:, n_e:]
+    Ynext = (Zn - Wn)[:, n_e:] + (Zn - Wn)[:, :n_e] @ C.toarray()
+
+    ends = _kernels.edge_ends(C)
     Zi, Wi = Z.copy(), W.copy()
-    Gi, taui, resi, Uxi, Yi = _kernels.edge_step(Zi, Wi, Yp, R, ends, 1.8, w, t0, cone, tau0, om,
-                                                 True)
-    for a, b in ((Zi, Zn), (Wi, Wn), (Gi, G), (taui, tau), (Uxi, Ux), (Yi, Y)):
+    Gi, taui, resi, Uxi, Yi = _kernels.edge_step(Zi, Wi, Yp, R, ends, relax, w, t0, cone, tau0,
+                                                 om, True)
+    for a, b in ((Zi, Zn), (Wi, Wn), (Gi, G), (taui, tau), (Uxi, Ux), (Yi, Ynext)):
         assert np.allclose(a, b, rtol=0, atol=1e-12)
     assert abs(resi - res) <= 1e-12 * res
+    assert np.allclose(_kernels.split_sum(Zi, Wi, ends, n_v), Ynext, rtol=0, atol=1e-12)
     Zj, Wj = Z.copy(), W.copy()
-    Gj, _, _, Uxj, Yj = _kernels.edge_step(Zj, Wj, Yp, R, ends, 1.8, w, t0, cone, tau0, om, False)
+    Gj, _, _, Uxj, Yj = _kernels.edge_step(Zj, Wj, Yp, R, ends, relax, w, t0, cone, tau0, om,
+                                           False)
     assert Gj is None and Uxj is None      # the flows are formed only when asked for
     assert np.array_equal(Zj, Zi) and np.array_equal(Yj, Yi)
 

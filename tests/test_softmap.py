@@ -114,7 +114,8 @@ def test_cli_parameter_errors(tmp_path, capsys):
     for extra in (["--lambda", "-1"], ["--beta", "-0.1"], ["--solver", "nope"],
                   ["--garbage-factor", "0.2"], ["-n", "1"], ["--lambda-scale", "2"],
                   ["--paper", "--phi", "energy"], ["--paper", "--lambda-scale", "0.5"],
-                  ["--lambda", "3", "--lambda-scale", "0.5"], ["--lambda", "3", "--paper"]):
+                  ["--lambda", "3", "--lambda-scale", "0.5"], ["--lambda", "3", "--paper"],
+                  ["--threads", "0"]):
         assert main(["map", a, b, "-q", "-o", str(tmp_path / "x.npz")] + extra) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("softmaps: error:")

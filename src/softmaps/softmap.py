@@ -333,6 +333,7 @@ def soft_map(
     phi_mode: str = DEFAULT_PHI_MODE,
     keep_largest: bool = False,
     time_limit: float = 600.0,
+    threads: int | None = 1,
     progress: ProgressLike = False,
     output: str | os.PathLike | None = None,
 ) -> SoftMap:
@@ -370,6 +371,10 @@ def soft_map(
         Passed to :func:`softmaps.preprocess.preprocess`.
     time_limit : float
         Solver time limit in seconds.
+    threads : int or None
+        Threads of the fast solver (``n_threads`` of
+        :func:`softmaps.solvers.fast.solve_fast`: it uses at most two; None: two when the
+        machine has two cores). Default 1, for callers that run several maps at once.
     progress : bool or callable
         Report stages on stderr (True) or to a callable taking a message.
     output : path, optional
@@ -383,6 +388,9 @@ def soft_map(
                                garbage_factor=garbage_factor, phi_mode=phi_mode,
                                lambda_scale=lambda_scale)
     lambda_scale = float(lambda_scale)
+    if threads is not None and not (isinstance(threads, (int, np.integer))
+                                    and not isinstance(threads, bool) and threads >= 1):
+        raise ParameterError(f"threads must be a positive integer, got {threads!r}")
     if output is not None:
         output = check_writable(output)
         if output.suffix != ".npz":
@@ -409,13 +417,16 @@ def soft_map(
     N1, N2 = program.shape
     via = (" (a QP for beta > 0: solved by Clarabel, as HiGHS's QP solver stalls on it)"
            if solver == "highs" and beta > 0 else "")
+    fast_opts = {"n_threads": threads} if solver == "fast" else {}
     lam_star = None
     mode = "fixed" if lam is not None else ("auto" if lambda_scale == 1.0 else "scaled")
     solve_time = 0.0
     if lam is None:
         report(f"solving the automatic-lambda program ({N1} x {N2} patches) with {solver}{via}"
                + ("" if mode == "auto" else " for lambda*"))
-        opts = {"tol": LAMBDA_STAR_TOL} if (solver == "fast" and mode == "scaled") else {}
+        opts = dict(fast_opts)
+        if solver == "fast" and mode == "scaled":
+            opts["tol"] = LAMBDA_STAR_TOL
         result = solve(program, None, solver=solver, time_limit=time_limit, **opts)
         solve_time += result.seconds
         _check_status(result, "automatic program")
@@ -433,7 +444,7 @@ def soft_map(
         if mode == "fixed":
             report(f"solving the fixed-lambda program ({N1} x {N2} patches) with {solver}{via}")
         result = solve(program, lam, solver=solver,
-                       time_limit=max(time_limit - solve_time, 1.0))
+                       time_limit=max(time_limit - solve_time, 1.0), **fast_opts)
         solve_time += result.seconds
         _check_status(result, "fixed program")
         t = time.perf_counter()

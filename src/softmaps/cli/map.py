@@ -16,6 +16,9 @@ def add_parser(sub) -> None:
                    help="also write the Figure-1 panel (.png/.svg/.pdf)")
     add_preprocess_args(p)
     add_program_args(p)
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="threads of the fast solver (it uses at most 2; default: 2 when the "
+                        "machine has two cores)")
     p.set_defaults(func=run)
 
 
@@ -38,7 +41,8 @@ def run(args) -> int:
                  solver=args.solver, seed=args.seed, garbage_factor=args.garbage_factor,
                  n_eigs=args.eigs,
                  keep_largest=args.keep_largest,
-                 time_limit=args.time_limit, progress=not args.quiet, output=args.output)
+                 time_limit=args.time_limit, threads=args.threads, progress=not args.quiet,
+                 output=args.output)
     print(m.summary())
     print(f"wrote {args.output}")
     if args.html:

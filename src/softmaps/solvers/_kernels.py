@@ -3,11 +3,13 @@
 In NumPy, most of an ADMM iteration is spent on the two edge blocks ``(E, E' + N')``: the
 flows of the x-step (a product with the scaled incidence ``C``), the over-relaxed point, the
 row-wise weighted-l1 projections (each Michelot-Newton step a handful of full passes with
-temporaries) and the multiplier update. :func:`edge_update` does all of it row by row with
-the row in cache, and :func:`split_sum` the ``Q + P C`` of the next x-step; each edge's two
-endpoints replace the sparse matrix, and the rows run in parallel chunks. Measured on one
+temporaries) and the multiplier update. :func:`edge_step` does all of it row by row with
+the row in cache, in place, and forms the ``Q + P C`` of the next x-step on the way
+(:func:`split_sum` does that alone, for a step that starts from a changed state); each
+edge's two endpoints replace the sparse matrix. The kernels release the GIL: the solver
+runs its two edge blocks in two threads (``solve_fast(..., n_threads=2)``). Measured on one
 ADMM call of FAUST 000-005 N = 80 (the 199 x 281 block, iteration 2000): NumPy projection
-1.3 ms, compiled 0.11 ms; fused block update 0.26 ms (the README has whole solves).
+1.3 ms, compiled 0.11 ms (the README has whole solves).
 
 Both paths compute the same exact projection (the same finite Newton iteration on the
 threshold, started from the caller's guess), so they agree to rounding.
@@ -22,8 +24,7 @@ import os
 
 import numpy as np
 
-__all__ = ["available", "edge_ends", "edge_step", "edge_update", "n_threads", "proj_l1_rows", "split_sum",
-           "threads"]
+__all__ = ["available", "edge_ends", "edge_step", "proj_l1_rows", "split_sum"]
 
 _compiled = None
 _failed = False
@@ -47,7 +48,6 @@ def _load():
         _failed = True
         return None
     _compiled = dict(proj_rows=_numba_kernels.proj_rows, split_sum=_numba_kernels.split_sum,
-                     edge_update=_numba_kernels.edge_update,
                      edge_step=_numba_kernels.edge_step)
     return _compiled
 
@@ -97,7 +97,7 @@ def edge_ends(C) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     return idx[0::2].copy(), idx[1::2].copy(), C.data[0::2].copy(), C.data[1::2].copy()
 
 
-def split_sum(Z: np.ndarray, W: np.ndarray, ends, n_v: int, n_chunks: int = 1) -> np.ndarray:
+def split_sum(Z: np.ndarray, W: np.ndarray, ends, n_v: int) -> np.ndarray:
     """``Q + P C`` for ``P, Q`` = the flow and disposal columns of ``Z - W``.
 
     Parameters
@@ -107,32 +107,31 @@ def split_sum(Z: np.ndarray, W: np.ndarray, ends, n_v: int, n_chunks: int = 1) -
         :func:`edge_ends` of ``C`` ``(Ee, ne)``.
     n_v : int
         ``ne``.
-    n_chunks : int
-        Row chunks run in parallel (Numba threads); the result does not depend on it.
 
     Returns
     -------
     Y : (R, ne) float64
     """
     Y = np.empty((Z.shape[0], n_v))
-    _get()["split_sum"](Z, W, *ends, Y, int(n_chunks))
+    _get()["split_sum"](Z, W, *ends, Y)
     return Y
 
 
-def edge_update(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
-                relax: float, w: np.ndarray, t0: np.ndarray, cone: bool,
-                tau0: np.ndarray | None, om: np.ndarray, want_ux: bool,
-                Zn: np.ndarray, Wn: np.ndarray, n_chunks: int = 1):
-    """Flows, over-relaxation, row projections and multiplier update of one edge block, fused.
+def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
+              relax: float, w: np.ndarray, t0: np.ndarray, cone: bool,
+              tau0: np.ndarray | None, om: np.ndarray, want_x: bool):
+    """Flows, over-relaxation, row projections and multiplier update of one edge block, in
+    place, fused with the :func:`split_sum` of the next step.
 
     ``G = P + Yp C^T`` with ``P = (Z - W)[:, :Ee]``, ``K = [G, R - G C]``,
-    ``V = relax K + (1 - relax) Z + W``; each row of ``V`` projected (as
-    :func:`proj_l1_rows`, warm-started at ``tau0``) into ``Zn`` and ``Wn = V - Zn``.
+    ``V = relax K + (1 - relax) Z + W``; each row of ``V`` is projected (as
+    :func:`proj_l1_rows`, warm-started at ``tau0``) into ``Z``, and ``W = V - Z``.
 
     Parameters
     ----------
-    Z, W : (R, Ee + ne) float64
-        Split variable and scaled multiplier of the previous iterate.
+    Z, W : (R, Ee + ne) float64, C-contiguous
+        Split variable and scaled multiplier of the previous iterate; overwritten by the new
+        one.
     Yp : (R, ne) float64
         ``(R - Y) M`` of the x-step.
     R : (R, ne) float64
@@ -144,57 +143,16 @@ def edge_update(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, end
         As in :func:`proj_l1_rows`.
     om : (R,) float64
         Row weights of the residual norm.
-    want_ux : bool
-        Also return ``(R - G C) - Z_h + W_h`` (the disposal multipliers of the x-step up to
-        the factor ``kappa rho omega``).
-    Zn, Wn : (R, Ee + ne) float64
-        Outputs (may be views).
-    n_chunks : int
-        Row chunks run in parallel (Numba threads); the result does not depend on it.
-
-    Returns
-    -------
-    G : (R, Ee) float64
-    tau : (R,) float64
-    res : float
-        ``sum_i om_i ||(Zn, Wn)_i - (Z, W)_i||^2``.
-    Ux : (R, ne) float64 or None
-    """
-    n_rows, n_e, n_v = Z.shape[0], len(ends[0]), R.shape[1]
-    G = np.empty((n_rows, n_e))
-    Ux = np.empty((n_rows, n_v)) if want_ux else np.empty((1, 1))
-    tau = np.empty(n_rows)
-    res = np.empty(n_rows)
-    warm = tau0 is not None
-    _get()["edge_update"](Z, W, Yp, R, *ends, float(relax), w, t0, bool(cone),
-                          tau0 if warm else tau, warm, om, bool(want_ux), Zn, Wn, G, Ux, tau,
-                          res, int(n_chunks))
-    return G, tau, float(res.sum()), (Ux if want_ux else None)
-
-
-def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
-              relax: float, w: np.ndarray, t0: np.ndarray, cone: bool,
-              tau0: np.ndarray | None, om: np.ndarray, want_x: bool, n_chunks: int = 1):
-    """:func:`edge_update` in place, fused with the :func:`split_sum` of the next step.
-
-    ``(Z, W)`` are overwritten by the new iterate ``(Zn, Wn)``. Same arithmetic as
-    :func:`edge_update` then :func:`split_sum` on the new iterate, with a third of the
-    memory traffic (the blocks are read and written once).
-
-    Parameters
-    ----------
-    Z, W : (R, Ee + ne) float64, C-contiguous
-        Split variable and scaled multiplier; updated in place.
-    Yp, R, ends, relax, w, t0, cone, tau0, om, n_chunks
-        As in :func:`edge_update`.
     want_x : bool
-        Also return the flows ``G`` and ``Ux`` (for the bounds; skipped otherwise).
+        Also return the flows ``G`` and ``Ux = (R - G C) - Z_h + W_h`` (the disposal
+        multipliers of the x-step up to the factor ``kappa rho omega``), for the bounds.
 
     Returns
     -------
     G : (R, Ee) float64 or None
     tau : (R,) float64
     res : float
+        ``sum_i om_i ||(Zn, Wn)_i - (Z, W)_i||^2``.
     Ux : (R, ne) float64 or None
     Ynext : (R, ne) float64
         ``Q + P C`` of the new iterate.
@@ -207,8 +165,7 @@ def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
     Ynext = np.empty((n_rows, n_v))
     warm = tau0 is not None
     _get()["edge_step"](Z, W, Yp, R, *ends, float(relax), w, t0, bool(cone),
-                        tau0 if warm else tau, warm, om, bool(want_x), G, Ux, tau, res, Ynext,
-                        int(n_chunks))
+                        tau0 if warm else tau, warm, om, bool(want_x), G, Ux, tau, res, Ynext)
     return (G if want_x else None), tau, float(res.sum()), (Ux if want_x else None), Ynext
 
 
@@ -217,32 +174,3 @@ def _get():
     if kernels is None:
         raise RuntimeError("compiled kernels unavailable (Numba not installed or disabled)")
     return kernels
-
-
-class threads:
-    """Context manager: Numba's thread count set to ``n`` (None: unchanged) while it runs."""
-
-    def __init__(self, n: int | None):
-        self.n = n
-        self.old = None
-
-    def __enter__(self):
-        if self.n is not None:
-            import numba
-            self.old = numba.get_num_threads()
-            numba.set_num_threads(max(1, min(int(self.n), numba.config.NUMBA_NUM_THREADS)))
-        return self
-
-    def __exit__(self, *exc):
-        if self.old is not None:
-            import numba
-            numba.set_num_threads(self.old)
-        return False
-
-
-def n_threads() -> int:
-    """Numba's current thread count (1 when the kernels are unavailable)."""
-    if _load() is None:
-        return 1
-    import numba
-    return int(numba.get_num_threads())

@@ -7,13 +7,10 @@ path by rounding only, and are the same from run to run).
 """
 import numba
 import numpy as np
-from numba import prange
 
 # error_model="numpy": NaN input gives NaN (caught by the solver), not an exception
 _njit = numba.njit(cache=True, nogil=True, error_model="numpy",
                    fastmath={"reassoc", "contract"})
-_pjit = numba.njit(cache=True, nogil=True, error_model="numpy",
-                   fastmath={"reassoc", "contract"}, parallel=True)
 
 
 @_njit
@@ -84,127 +81,79 @@ def proj_rows(X, w, t0, cone, tau0, warm, Z, tau_out):  # pragma: no cover - com
         tau_out[i] = proj_row(X[i], w, ww, iw, t0[i], cone, tau0[i], warm, Z[i], wa, q)
 
 
-@_pjit
-def split_sum(Z, W, ia, ib, ca, cb, Y, n_chunks):  # pragma: no cover - compiled
+@_njit
+def split_sum(Z, W, ia, ib, ca, cb, Y):  # pragma: no cover - compiled
     """``Y = Q + P C`` with ``P = (Z - W)[:, :Ee]``, ``Q = (Z - W)[:, Ee:]``; row ``e`` of
-    ``C`` is ``ca[e]`` at column ``ia[e]`` and ``cb[e]`` at ``ib[e]`` (an edge's endpoints).
-    Rows are split into ``n_chunks`` parallel chunks (the result does not depend on it)."""
+    ``C`` is ``ca[e]`` at column ``ia[e]`` and ``cb[e]`` at ``ib[e]`` (an edge's endpoints)."""
     n_rows, n_v = Y.shape
     n_e = ia.shape[0]
-    for ch in prange(n_chunks):
-        for i in range(ch * n_rows // n_chunks, (ch + 1) * n_rows // n_chunks):
-            for k in range(n_v):
-                Y[i, k] = Z[i, n_e + k] - W[i, n_e + k]
-            for e in range(n_e):
-                d = Z[i, e] - W[i, e]
-                Y[i, ia[e]] += ca[e] * d
-                Y[i, ib[e]] += cb[e] * d
+    for i in range(n_rows):
+        for k in range(n_v):
+            Y[i, k] = Z[i, n_e + k] - W[i, n_e + k]
+        for e in range(n_e):
+            d = Z[i, e] - W[i, e]
+            Y[i, ia[e]] += ca[e] * d
+            Y[i, ib[e]] += cb[e] * d
 
 
-@_pjit
-def edge_update(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_ux,
-                Zn, Wn, G, Ux, tau_out, res, n_chunks):  # pragma: no cover - compiled
-    """Second half of the ADMM step for one block of edge rows.
-
-    ``G = P + Yp C^T`` (the flows of the x-step), ``K = [G, R - G C]``,
-    ``V = relax K + (1 - relax) Z + W``; rows of ``V`` projected into ``Zn``, ``Wn = V - Zn``;
-    ``Ux = (R - G C) - Z_h + W_h`` when ``want_ux``; ``res[i] = om_i ||(Zn, Wn)_i -
-    (Z, W)_i||^2`` (summed by the caller, in a fixed order). Rows are independent: they are
-    split into ``n_chunks`` parallel chunks, and the result does not depend on it.
-    """
-    n_rows, n_e = G.shape
-    n_v = R.shape[1]
-    n = n_e + n_v
-    ww = w * w
-    iw = 1.0 / w
-    c = 1.0 - relax
-    for ch in prange(n_chunks):
-        wa = np.empty(n)
-        q = np.empty(n)
-        v = np.empty(n)
-        h = np.empty(n_v)
-        for i in range(ch * n_rows // n_chunks, (ch + 1) * n_rows // n_chunks):
-            for k in range(n_v):
-                h[k] = R[i, k]
-            for e in range(n_e):
-                g = Z[i, e] - W[i, e] + ca[e] * Yp[i, ia[e]] + cb[e] * Yp[i, ib[e]]
-                G[i, e] = g
-                v[e] = relax * g + c * Z[i, e] + W[i, e]
-            for e in range(n_e):
-                g = G[i, e]
-                h[ia[e]] -= ca[e] * g
-                h[ib[e]] -= cb[e] * g
-            for k in range(n_v):
-                j = n_e + k
-                if want_ux:
-                    Ux[i, k] = h[k] - Z[i, j] + W[i, j]
-                v[j] = relax * h[k] + c * Z[i, j] + W[i, j]
-            tau_out[i] = proj_row(v, w, ww, iw, t0[i], cone, tau0[i], warm, Zn[i], wa, q)
-            r = 0.0
-            for j in range(n):
-                wn = v[j] - Zn[i, j]
-                Wn[i, j] = wn
-                dz = Zn[i, j] - Z[i, j]
-                dw = wn - W[i, j]
-                r += dz * dz + dw * dw
-            res[i] = om[i] * r
-
-
-@_pjit
+@_njit
 def edge_step(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x,
-              G, Ux, tau_out, res, Ynext, n_chunks):  # pragma: no cover - compiled
-    """:func:`edge_update` in place: ``(Z, W)`` become ``(Zn, Wn)``; the flows ``G`` and
-    ``Ux`` are written only when ``want_x``, and ``Ynext = Q + P C`` of the new state (the
-    :func:`split_sum` of the next step) is formed while its row is in cache. Each row is read
-    completely before it is written, so the result equals :func:`edge_update` followed by
-    :func:`split_sum` (same operations in the same order); the state is touched once per
-    step instead of four times (the edge blocks are most of the memory traffic)."""
+              G, Ux, tau_out, res, Ynext):  # pragma: no cover - compiled
+    """Second half of the ADMM step for one block of edge rows, in place.
+
+    ``G = P + Yp C^T`` (the flows of the x-step, ``P = (Z - W)[:, :Ee]``), ``K = [G, R - G
+    C]``, ``V = relax K + (1 - relax) Z + W``; each row of ``V`` is projected into ``Z`` and
+    ``W = V - Z``. ``res[i] = om_i ||(Zn, Wn)_i - (Z, W)_i||^2`` (summed by the caller, in a
+    fixed order); ``G`` and ``Ux = (R - G C) - Z_h + W_h`` are written only when ``want_x``;
+    ``Ynext = Q + P C`` of the new state (the :func:`split_sum` of the next step) is formed
+    while its row is in cache. Each row is read completely before it is written; the state
+    is read and written once per step (the edge blocks are most of the memory traffic).
+    """
     n_rows, n_v = R.shape
     n_e = ia.shape[0]
     n = n_e + n_v
     ww = w * w
     iw = 1.0 / w
     c = 1.0 - relax
-    for ch in prange(n_chunks):
-        wa = np.empty(n)
-        q = np.empty(n)
-        v = np.empty(n)
-        zb = np.empty(n)
-        gb = np.empty(n_e)
-        h = np.empty(n_v)
-        for i in range(ch * n_rows // n_chunks, (ch + 1) * n_rows // n_chunks):
-            for k in range(n_v):
-                h[k] = R[i, k]
-            for e in range(n_e):
-                g = Z[i, e] - W[i, e] + ca[e] * Yp[i, ia[e]] + cb[e] * Yp[i, ib[e]]
-                gb[e] = g
-                v[e] = relax * g + c * Z[i, e] + W[i, e]
-            for e in range(n_e):
-                g = gb[e]
-                h[ia[e]] -= ca[e] * g
-                h[ib[e]] -= cb[e] * g
-            for k in range(n_v):
-                j = n_e + k
-                if want_x:
-                    Ux[i, k] = h[k] - Z[i, j] + W[i, j]
-                v[j] = relax * h[k] + c * Z[i, j] + W[i, j]
+    wa = np.empty(n)
+    q = np.empty(n)
+    v = np.empty(n)
+    zb = np.empty(n)
+    gb = np.empty(n_e)
+    h = np.empty(n_v)
+    for i in range(n_rows):
+        for k in range(n_v):
+            h[k] = R[i, k]
+        for e in range(n_e):
+            g = Z[i, e] - W[i, e] + ca[e] * Yp[i, ia[e]] + cb[e] * Yp[i, ib[e]]
+            gb[e] = g
+            v[e] = relax * g + c * Z[i, e] + W[i, e]
+        for e in range(n_e):
+            g = gb[e]
+            h[ia[e]] -= ca[e] * g
+            h[ib[e]] -= cb[e] * g
+        for k in range(n_v):
+            j = n_e + k
             if want_x:
-                for e in range(n_e):
-                    G[i, e] = gb[e]
-            tau_out[i] = proj_row(v, w, ww, iw, t0[i], cone, tau0[i], warm, zb, wa, q)
-            r = 0.0
-            for j in range(n):
-                wn = v[j] - zb[j]
-                dz = zb[j] - Z[i, j]
-                dw = wn - W[i, j]
-                r += dz * dz + dw * dw
-                Z[i, j] = zb[j]
-                W[i, j] = wn
-                v[j] = zb[j] - wn
-            res[i] = om[i] * r
-            for k in range(n_v):
-                Ynext[i, k] = v[n_e + k]
+                Ux[i, k] = h[k] - Z[i, j] + W[i, j]
+            v[j] = relax * h[k] + c * Z[i, j] + W[i, j]
+        if want_x:
             for e in range(n_e):
-                d = v[e]
-                Ynext[i, ia[e]] += ca[e] * d
-                Ynext[i, ib[e]] += cb[e] * d
+                G[i, e] = gb[e]
+        tau_out[i] = proj_row(v, w, ww, iw, t0[i], cone, tau0[i], warm, zb, wa, q)
+        r = 0.0
+        for j in range(n):
+            wn = v[j] - zb[j]
+            dz = zb[j] - Z[i, j]
+            dw = wn - W[i, j]
+            r += dz * dz + dw * dw
+            Z[i, j] = zb[j]
+            W[i, j] = wn
+            v[j] = zb[j] - wn
+        res[i] = om[i] * r
+        for k in range(n_v):
+            Ynext[i, k] = v[n_e + k]
+        for e in range(n_e):
+            d = v[e]
+            Ynext[i, ia[e]] += ca[e] * d
+            Ynext[i, ib[e]] += cb[e] * d

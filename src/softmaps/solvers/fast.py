@@ -118,8 +118,10 @@ References
 """
 from __future__ import annotations
 
+import os
 import time
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 
 import numpy as np
@@ -550,7 +552,7 @@ def solve_fast(
     max_iter: int = 1_000_000,
     rho: float | None = None,
     relax: float | None = None,
-    check_every: int = 10,
+    check_every: int = 20,
     flow_power: float = 0.0,
     kappa_factor: float = 1.0,
     nonneg_block: bool | None = None,
@@ -601,7 +603,9 @@ def solve_fast(
         N = 80: 280 -> 230, cat N = 40: 460 -> 420, N = 80: 750 -> 690; to 1e-4: FAUST
         N = 40: 2110 -> 2020, cat N = 40: 4930 -> 4440.
     check_every : int
-        Iterations between bound evaluations.
+        Iterations between bound evaluations (about 7% of an iteration's cost each time).
+        Default 20 (was 10; N = 80, FAUST 000-005: 2680 -> 2720 iterations, 3.9 -> 3.4 s;
+        TOSCA cat0-cat1: 5180 -> 5180, 8.5 -> 7.6 s).
     flow_power, kappa_factor : float
         Metric of the splitting: flows scaled by ``l^flow_power``, disposal by
         ``kappa_factor * d``.
@@ -689,12 +693,12 @@ def solve_fast(
         measured in the README). Both start each projection from the previous iteration's
         thresholds.
     n_threads : int or None
-        Threads of the compiled kernels (their rows are independent: the result does not
-        depend on the count). Default 1: two threads gained nothing at N = 80 and 13% at
-        N = 160 here, while processes that each use all cores (a collection's workers) slow
-        down 3x (4.1 instead of 12.6 pairs/min). None: Numba's default
-        (``NUMBA_NUM_THREADS``, all cores). Process-wide while the solve runs, restored
-        afterwards.
+        Threads of the compiled path: with 2 or more, the two edge blocks (their dense
+        products and kernels) and the two halves of the x-step's right-hand side run side by
+        side in two threads (more are not used). The result does not depend on it (the same
+        operations run in another thread). Default 1: processes that each use several
+        threads (a collection's workers) slow each other down. None: two when the machine
+        has two cores.
 
     Returns
     -------
@@ -721,10 +725,22 @@ def solve_fast(
         if n_threads is not None and not (isinstance(n_threads, (int, np.integer))
                                           and n_threads >= 1):
             raise ParameterError(f"n_threads must be a positive integer, got {n_threads!r}")
-        n_chunks = 1
-        if compiled:
-            stack.enter_context(_kernels.threads(n_threads))
-            n_chunks = _kernels.n_threads()
+        pool = None
+        if compiled and ((os.cpu_count() or 1) if n_threads is None else n_threads) >= 2:
+            # the two edge blocks are independent: their dense products (BLAS, one thread
+            # each) and kernels (GIL released) run side by side
+            pool = stack.enter_context(ThreadPoolExecutor(1, thread_name_prefix="softmaps"))
+
+        def both(f1, f2):
+            """``(f1(), f2())``, the second in the pool's thread when there is one."""
+            if pool is None:
+                return f1(), f2()
+            fut = pool.submit(f2)
+            try:
+                r1 = f1()
+            finally:
+                r2 = fut.result()
+            return r1, r2
         # thresholds of the previous projection of each block: the next one starts there
         tau_prev: dict = {}
         # (the compiled path projects inside _kernels.edge_update)
@@ -768,6 +784,8 @@ def solve_fast(
         b1, b2 = S.b1, S.b2
         if compiled:
             ends1, ends2 = _kernels.edge_ends(b1.C), _kernels.edge_ends(b2.C)
+            S.V1T, S.V2T = np.ascontiguousarray(S.V1.T), np.ascontiguousarray(S.V2.T)
+            h1 = N1 // 2
 
         # --- scale: work with phi normalised to unit std so that rho's default is data-free.
         scale = float(np.abs(phi0).max())
@@ -892,8 +910,8 @@ def solve_fast(
                     # formed by the previous step's kernels while its rows were in cache
                     Y1, Y2 = cached[1], cached[2]
                 else:
-                    Y1 = _kernels.split_sum(Z1, W1, ends1, N2, n_chunks)
-                    Y2 = _kernels.split_sum(Z2, W2, ends2, N1, n_chunks)
+                    Y1, Y2 = both(lambda: _kernels.split_sum(Z1, W1, ends1, N2),
+                                  lambda: _kernels.split_sum(Z2, W2, ends2, N1))
             else:
                 P1 = Z1[:, : b1.Ee] - W1[:, : b1.Ee]
                 Q1 = Z1[:, b1.Ee:] - W1[:, b1.Ee:]
@@ -901,18 +919,34 @@ def solve_fast(
                 Q2 = Z2[:, b2.Ee:] - W2[:, b2.Ee:]
                 Y1 = Q1 + b1.right(P1)          # (E1, N2)
                 Y2 = Q2 + b2.right(P2)          # (E2, N1)
+            rhs1, rhs2 = both(lambda: (S.D1T @ (om1 * Y1)) @ b1.M,
+                              lambda: (S.D2T @ (om2 * Y2)) @ b2.M)
             rhs = -(phi0)
-            rhs = rhs + rho * b1.kappa * (S.D1T @ (om1 * Y1)) @ b1.M
-            rhs = rhs + rho * b2.kappa * ((S.D2T @ (om2 * Y2)) @ b2.M).T
+            rhs = rhs + rho * b1.kappa * rhs1
+            rhs = rhs + rho * b2.kappa * rhs2.T
             if nonneg_block:
                 Z0, W0 = view(u, "Z0"), view(u, "W0")
                 rhs = rhs + rho0 * (Z0 - W0)
-            H = S.to_eig(rhs) / dg
-            if not dg_finite:
-                H[0, 0] = 0.0
-            A = S.from_eig(H)
-            R1 = b1.kappa * S.R1(A)
-            R2 = b2.kappa * S.R2(A)
+            if compiled:
+                # the eigenbasis transforms by halves of the rows: the same products whatever
+                # the thread count, the halves side by side when there are two threads
+                H = np.empty_like(rhs)
+                both(lambda: np.matmul(S.V1T[:h1] @ rhs, S.V2, out=H[:h1]),
+                     lambda: np.matmul(S.V1T[h1:] @ rhs, S.V2, out=H[h1:]))
+                H /= dg
+                if not dg_finite:
+                    H[0, 0] = 0.0
+                A = np.empty_like(H)
+                both(lambda: np.matmul(S.V1[:h1] @ H, S.V2T, out=A[:h1]),
+                     lambda: np.matmul(S.V1[h1:] @ H, S.V2T, out=A[h1:]))
+            else:
+                H = S.to_eig(rhs) / dg
+                if not dg_finite:
+                    H[0, 0] = 0.0
+                A = S.from_eig(H)
+            if not compiled:
+                R1 = b1.kappa * S.R1(A)
+                R2 = b2.kappa * S.R2(A)
             if compiled:
                 # the kernels update the edge blocks in place (on a copy when the
                 # accelerated variants still need the old iterate)
@@ -932,12 +966,13 @@ def solve_fast(
                 t01, t02 = ones1, ones2
             want_ux = bool(X.get("want_ux"))
             if compiled:
-                G1, tau1, res1, K1, Yn1 = _kernels.edge_step(
-                    Z1n, W1n, (R1 - Y1) @ b1.M, R1, ends1, relax, b1.w, t01, fixed,
-                    tau_prev.get(1), b1.omega, want_ux, n_chunks)
-                G2, tau2, res2, K2, Yn2 = _kernels.edge_step(
-                    Z2n, W2n, (R2 - Y2) @ b2.M, R2, ends2, relax, b2.w, t02, fixed,
-                    tau_prev.get(2), b2.omega, want_ux, n_chunks)
+                def half(b, Zn_, Wn_, R_, Y_, ends_, t0_, key):
+                    return _kernels.edge_step(Zn_, Wn_, (R_ - Y_) @ b.M, R_, ends_, relax, b.w,
+                                              t0_, fixed, tau_prev.get(key), b.omega, want_ux)
+
+                (G1, tau1, res1, K1, Yn1), (G2, tau2, res2, K2, Yn2) = both(
+                    lambda: half(b1, Z1n, W1n, b1.kappa * S.R1(A), Y1, ends1, t01, 1),
+                    lambda: half(b2, Z2n, W2n, b2.kappa * S.R2(A), Y2, ends2, t02, 2))
                 tau_prev[1], tau_prev[2] = tau1, tau2
                 X["res_edges"] = res1 + res2
                 X["Ynext"] = (un, Yn1, Yn2)
