@@ -173,7 +173,8 @@ def main(argv=None) -> None:
     ap.add_argument("--fixed-scale", type=float, default=None, metavar="S",
                     help="also time auto (tol 1e-2) + fixed at S x lambda* (fast solver)")
     ap.add_argument("--threads", type=int, default=1,
-                    help="n_threads of the fast solver's compiled kernels (default 1)")
+                    help="n_threads of the fast solver (default 1; 2 runs its two edge "
+                         "blocks side by side)")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
     ap.add_argument("--numpy", action="store_true",
                     help="also time the fast solver without the Numba kernels (side by side)")

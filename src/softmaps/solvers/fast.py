@@ -61,8 +61,11 @@ Compiled kernels
 ----------------
 With Numba installed (extra ``softmaps[fast]``), the NumPy backend runs the edge-block half
 of each step (flows, over-relaxation, projections warm-started at the previous thresholds,
-multiplier update, residual) in the kernels of :mod:`softmaps.solvers._kernels`, row chunks
-in parallel. Same iterates up to rounding; the README's solver table has the speed-ups.
+multiplier update, residual, and the next step's ``Q + P C``) in the kernels of
+:mod:`softmaps.solvers._kernels`, in place, one pass over each block per step. With
+``n_threads=2`` the two blocks (their dense products and kernels), the two halves of the
+right-hand side and the eigenbasis transforms (by halves of the rows) run in two threads.
+Same iterates as the NumPy code up to rounding; the README's solver table has the speed-ups.
 Residual balancing halves its frequency whenever ``rho`` reverses direction: on a small
 fixed-form QP at 0.1% of lambda* it cycled ``rho`` between two values for ever.
 
@@ -343,6 +346,8 @@ class _Structure:
         lam2 = np.maximum(lam2, 0.0)
         lam1[0] = lam2[0] = 0.0
         self.V1, self.V2, self.lam1, self.lam2 = V1, V2, lam1, lam2
+        # row-major transposes for the compiled path's transforms by row halves
+        self.V1T, self.V2T = np.ascontiguousarray(V1.T), np.ascontiguousarray(V2.T)
         # kappa: scaling of the disposal part; default balances it with the flows.
         k1 = kappa_factor * g1.garbage
         k2 = kappa_factor * g2.garbage
@@ -743,7 +748,7 @@ def solve_fast(
             return r1, r2
         # thresholds of the previous projection of each block: the next one starts there
         tau_prev: dict = {}
-        # (the compiled path projects inside _kernels.edge_update)
+        # (the compiled path projects inside _kernels.edge_step)
         if bk.is_numpy:
             def proj_l1(X_, w_, t_, cone_, out, key):
                 out[...], tau_ = _proj_l1_rows(X_, w_, t_, cone_, tau0=tau_prev.get(key))
@@ -784,7 +789,6 @@ def solve_fast(
         b1, b2 = S.b1, S.b2
         if compiled:
             ends1, ends2 = _kernels.edge_ends(b1.C), _kernels.edge_ends(b2.C)
-            S.V1T, S.V2T = np.ascontiguousarray(S.V1.T), np.ascontiguousarray(S.V2.T)
             h1 = N1 // 2
 
         # --- scale: work with phi normalised to unit std so that rho's default is data-free.
@@ -944,7 +948,6 @@ def solve_fast(
                 if not dg_finite:
                     H[0, 0] = 0.0
                 A = S.from_eig(H)
-            if not compiled:
                 R1 = b1.kappa * S.R1(A)
                 R2 = b2.kappa * S.R2(A)
             if compiled:
