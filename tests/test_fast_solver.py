@@ -430,7 +430,11 @@ def test_fixed_form_tiny_lambda_converges(qp):
 
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
-def test_compiled_threads_do_not_change_the_result(qp):
+def test_compiled_threads_do_not_change_the_result(qp, monkeypatch):
+    import softmaps.solvers.fast as fast
+
+    # two threads are used from 120 patches on; this program is smaller
+    monkeypatch.setattr(fast, "_MIN_PATCHES_THREADS", 1)
     one = solve_fast(qp, None, n_threads=1)
     two = solve_fast(qp, None, n_threads=2)
     assert one.iterations == two.iterations

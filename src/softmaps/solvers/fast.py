@@ -140,6 +140,10 @@ from .fast_blas import blas_threads
 __all__ = ["solve_fast"]
 
 _RHO_PER_LAM = 60.0
+# below this many patches (sqrt(N1 N2)) the hand-offs between two threads cost more than
+# they save (automatic form to 1e-4, FAUST 000-005, one / two threads: N = 40 1.0 / 1.9 s,
+# N = 80 3.5 / 3.8 s; TOSCA cat0-cat1 N = 160, 1500 iterations: 11.1 / 7.5 s)
+_MIN_PATCHES_THREADS = 120
 
 
 # ----------------------------------------------------------------------------- projections
@@ -698,12 +702,15 @@ def solve_fast(
         measured in the README). Both start each projection from the previous iteration's
         thresholds.
     n_threads : int or None
-        Threads of the compiled path: with 2 or more, the two edge blocks (their dense
-        products and kernels) and the two halves of the x-step's right-hand side run side by
-        side in two threads (more are not used). The result does not depend on it (the same
-        operations run in another thread). Default 1: processes that each use several
-        threads (a collection's workers) slow each other down. None: two when the machine
-        has two cores.
+        Threads of the compiled path: with 2 or more, and from ``sqrt(N1 N2) = 120``
+        patches on, the two edge blocks (their dense products and kernels), the two halves of
+        the x-step's right-hand side and the eigenbasis transforms run side by side in two
+        threads (more are not used; below 120 patches the hand-offs cost more than they save:
+        FAUST 000-005 N = 40, one / two threads: 1.0 / 1.9 s, N = 80: 3.5 / 3.8 s; TOSCA
+        cat0-cat1 N = 160, 1500 iterations: 11.1 / 7.5 s). The result does not depend on it
+        (the same operations run in another thread). Default 1: processes that each use
+        several threads (a collection's workers) slow each other down. None: two when the
+        machine has two cores.
 
     Returns
     -------
@@ -731,7 +738,9 @@ def solve_fast(
                                           and n_threads >= 1):
             raise ParameterError(f"n_threads must be a positive integer, got {n_threads!r}")
         pool = None
-        if compiled and ((os.cpu_count() or 1) if n_threads is None else n_threads) >= 2:
+        n1_, n2_ = program.shape
+        if (compiled and ((os.cpu_count() or 1) if n_threads is None else n_threads) >= 2
+                and n1_ * n2_ >= _MIN_PATCHES_THREADS ** 2):
             # the two edge blocks are independent: their dense products (BLAS, one thread
             # each) and kernels (GIL released) run side by side
             pool = stack.enter_context(ThreadPoolExecutor(1, thread_name_prefix="softmaps"))
