@@ -655,11 +655,14 @@ def solve_fast(
         TOSCA cat0-cat1 N = 40: 1990 -> 920 (at 0.03 / 0.3 / 1 lambda*: 1660 -> 730,
         2670 -> 1690, 4110 -> 2640), FAUST N = 80: 8970 -> 2470, cat N = 80: 4350 -> 3790.
         Automatic form: default 2 below ``n = sqrt(N1 N2) = 30``, ``30 max(1, n / 80)^3``
-        above (N = 160: 240). Measured iterations to 1e-4 (FAUST 000-005 / TOSCA cat0-cat1,
-        with residual balancing): N = 40, 20 / 30: 1930 / 2430, 4480 / 3440; N = 80,
-        20 / 30 / 40 / 60 / 80: FAUST 3420 / 2680 / 2630 / 3550 / 4200, cat 6570 / 5180 /
-        6580 / 4900 / 5070; N = 160, 160 / 240 / 320 / 640: FAUST 6980 / 6000 / - / -, cat
-        13380 / 11770 / 11440 / 17230. Below 30 patches (2 -> 20): FAUST N = 20: 1810 ->
+        up to 160 (N = 160: 240) and ``240 (n / 160)^2`` above (N = 320: 960). Measured
+        iterations to 1e-4 (FAUST 000-005 / TOSCA cat0-cat1, with residual balancing):
+        N = 40, 20 / 30: 1930 / 2430, 4480 / 3440; N = 80, 20 / 30 / 40 / 60 / 80: FAUST
+        3420 / 2680 / 2630 / 3550 / 4200, cat 6570 / 5180 / 6580 / 4900 / 5070; N = 160,
+        160 / 240 / 320 / 640: FAUST 6980 / 6000 / - / -, cat 13380 / 11770 / 11440 / 17230;
+        N = 320, cat, 1920 / 1000: not converged at 600 s (gap 2.3e-4, 26534 iterations) /
+        21660 iterations (495.8 s); gap after 6000 iterations 6.7e-3 / 3.8e-3. Below 30
+        patches (2 -> 20): FAUST N = 20: 1810 ->
         2950, TOSCA N = 20: 3290 -> 4030 (the optimal penalty grows with the size of the
         objective; residual balancing alone gets there slowly).
     nonneg_weight : float
@@ -698,7 +701,7 @@ def solve_fast(
         multiplier update, residual) in the compiled kernels of
         :mod:`softmaps.solvers._kernels` (Numba, optional extra ``softmaps[fast]``; NumPy
         backend only; True without Numba is a ParameterError). None (default): when Numba is
-        installed. Same iterates as the NumPy code up to rounding (2-2.5x faster at N = 40-80,
+        installed. Same iterates as the NumPy code up to rounding (1.8-2.7x faster at N = 40-80,
         measured in the README). Both start each projection from the previous iteration's
         thresholds.
     n_threads : int or None
@@ -840,7 +843,12 @@ def solve_fast(
             else:
                 if rho_scale is None:
                     # the best penalty grows with the size (see the docstring)
-                    rho_scale = 2.0 if n_eff < 30 else 30.0 * max(1.0, n_eff / 80.0) ** 3
+                    if n_eff < 30:
+                        rho_scale = 2.0
+                    elif n_eff <= 160:
+                        rho_scale = 30.0 * max(1.0, n_eff / 80.0) ** 3
+                    else:   # slower growth above 160 (measured at 320, see the docstring)
+                        rho_scale = 240.0 * (n_eff / 160.0) ** 2
                 rho = rho_scale * scale
         rho0 = nonneg_weight * rho if nonneg_block else 0.0
         if warm_start is not None:
