@@ -349,11 +349,17 @@ def test_compiled_projection_matches_numpy():
 
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
-@pytest.mark.parametrize("case", ["auto-lp", "auto-qp", "fixed-qp"])
+@pytest.mark.parametrize("case", ["auto-lp", "auto-qp", "fixed-qp", "auto-qp-balanced"])
 def test_compiled_solver_matches_numpy(case, lp, qp):
-    prog, lam = {"auto-lp": (lp, None), "auto-qp": (qp, None), "fixed-qp": (qp, 0.05)}[case]
-    ref = solve_fast(prog, lam, compiled=False)
-    res = solve_fast(prog, lam, compiled=True)
+    prog, lam = {"auto-lp": (lp, None), "auto-qp": (qp, None), "fixed-qp": (qp, 0.05),
+                 "auto-qp-balanced": (qp, None)}[case]
+    # frequent residual balancing: rho changes, and the compiled path's cached Q + P C of the
+    # next step must be dropped whenever the multipliers are rescaled
+    kw = dict(balance_every=20, rho_scale=0.2) if case.endswith("balanced") else {}
+    ref = solve_fast(prog, lam, compiled=False, **kw)
+    res = solve_fast(prog, lam, compiled=True, **kw)
+    if kw:
+        assert res.info["rho"] != 0.2 * np.abs(qp.phi - qp.phi.mean()).max()
     assert ref.status == res.status == "optimal"
     # the same iteration up to rounding (the kernels sum in another order)
     assert abs(res.iterations - ref.iterations) <= 20
@@ -444,6 +450,6 @@ def test_compiled_threads_do_not_change_the_result(qp, monkeypatch):
 def test_bad_thread_count_raises(lp):
     from softmaps.errors import ParameterError
 
-    for bad in (0, -1, 1.5, "2"):
+    for bad in (0, -1, 1.5, "2", True):
         with pytest.raises(ParameterError, match="n_threads"):
             solve_fast(lp, None, n_threads=bad)

@@ -374,7 +374,8 @@ def soft_map(
     threads : int or None
         Threads of the fast solver (``n_threads`` of
         :func:`softmaps.solvers.fast.solve_fast`: it uses at most two; None: two when the
-        machine has two cores). Default 1, for callers that run several maps at once.
+        process may use two cores or more). Default 1, for callers that run several maps at
+        once.
     progress : bool or callable
         Report stages on stderr (True) or to a callable taking a message.
     output : path, optional

@@ -18,7 +18,7 @@ def add_parser(sub) -> None:
     add_program_args(p)
     p.add_argument("--threads", type=int, default=None, metavar="N",
                    help="threads of the fast solver (it uses at most 2; default: 2 when the "
-                        "machine has two cores)")
+                        "machine has two cores or more)")
     p.set_defaults(func=run)
 
 

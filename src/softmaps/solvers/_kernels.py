@@ -56,7 +56,7 @@ def proj_l1_rows(X: np.ndarray, w: np.ndarray, t0: np.ndarray, cone: bool,
                  tau0: np.ndarray | None = None, out: np.ndarray | None = None):
     """Compiled :func:`softmaps.solvers.fast._proj_l1_rows` with a warm-start threshold.
 
-    The solver runs the same row projection inside :func:`edge_update`; this entry point
+    The solver runs the same row projection inside :func:`edge_step`; this entry point
     checks it on its own against the NumPy one (tests).
 
     Parameters

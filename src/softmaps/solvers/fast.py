@@ -713,7 +713,8 @@ def solve_fast(
         cat0-cat1 N = 160, 1500 iterations: 11.1 / 7.5 s). The result does not depend on it
         (the same operations run in another thread). Default 1: processes that each use
         several threads (a collection's workers) slow each other down. None: two when the
-        machine has two cores.
+        process may use two cores or more. Keep ``n_blas_threads=1`` with it (two threads
+        each calling multi-threaded BLAS oversubscribe the cores).
 
     Returns
     -------
@@ -738,14 +739,16 @@ def solve_fast(
         if compiled is None:
             compiled = bk.is_numpy and _kernels.available()
         if n_threads is not None and not (isinstance(n_threads, (int, np.integer))
+                                          and not isinstance(n_threads, bool)
                                           and n_threads >= 1):
             raise ParameterError(f"n_threads must be a positive integer, got {n_threads!r}")
         pool = None
         n1_, n2_ = program.shape
-        if (compiled and ((os.cpu_count() or 1) if n_threads is None else n_threads) >= 2
+        if (compiled and (_usable_cores() if n_threads is None else n_threads) >= 2
                 and n1_ * n2_ >= _MIN_PATCHES_THREADS ** 2):
             # the two edge blocks are independent: their dense products (BLAS, one thread
-            # each) and kernels (GIL released) run side by side
+            # each with the default n_blas_threads) and kernels (GIL released) run side by
+            # side
             pool = stack.enter_context(ThreadPoolExecutor(1, thread_name_prefix="softmaps"))
 
         def both(f1, f2):
@@ -755,9 +758,10 @@ def solve_fast(
             fut = pool.submit(f2)
             try:
                 r1 = f1()
-            finally:
-                r2 = fut.result()
-            return r1, r2
+            except BaseException:
+                fut.exception()     # wait for the other half; the caller's error wins
+                raise
+            return r1, fut.result()
         # thresholds of the previous projection of each block: the next one starts there
         tau_prev: dict = {}
         # (the compiled path projects inside _kernels.edge_step)
@@ -897,7 +901,7 @@ def solve_fast(
 
         def numpy_edge_update(Z1, W1, Z2, W2, P1, P2, Y1, Y2, R1, R2, t01, t02, want_ux,
                               Z1n, W1n, Z2n, W2n):
-            """NumPy form of :func:`softmaps.solvers._kernels.edge_update` for both blocks."""
+            """NumPy form of :func:`softmaps.solvers._kernels.edge_step` for both blocks."""
             G1 = P1 + b1.rightT((R1 - Y1) @ b1.M)
             G2 = P2 + b2.rightT((R2 - Y2) @ b2.M)
             # V = relax * Kx + (1 - relax) * Z + W, written into W-slots first
@@ -971,9 +975,10 @@ def solve_fast(
                 # the kernels update the edge blocks in place (on a copy when the
                 # accelerated variants still need the old iterate)
                 un = u if in_place else u.copy()
-                tail_old = u[tail0:].copy()
+                tail_old = u[tail0:].copy() if anderson == 0 else None
             else:
                 un = xp.empty_like(u)
+                tail_old = None
             Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
             if fixed:
                 T1, WT1, T2, WT2 = (view(u, k) for k in ("T1", "WT1", "T2", "WT2"))
@@ -1019,7 +1024,7 @@ def solve_fast(
                 Z0n = proj_simplex(V0) if fixed else bk.relu(V0)
                 view(un, "Z0")[...] = Z0n
                 view(un, "W0")[...] = V0 - Z0n
-            if compiled:
+            if tail_old is not None:   # (Anderson forms the whole residual itself)
                 X["res_tail"] = float(bk.norm((un[tail0:] - tail_old) * sw[tail0:]) ** 2)
             return un
 
@@ -1146,7 +1151,10 @@ def solve_fast(
         r_restart = r_prev = np.inf
         next_balance, it_balance, balance_stretch, last_fac = balance_every, 0, 1, None
         while True:
-            X["want_ux"] = (it + 1) % check_every == 0
+            # flows and x-step multipliers at bound checks, and for the last step before a
+            # time-limit stop (the final bounds then use flows of the same iterate)
+            X["want_ux"] = ((it + 1) % check_every == 0
+                            or time.perf_counter() - t_start >= time_limit)
             gu = step(u)
             it += 1
             if compiled and anderson == 0:
@@ -1296,7 +1304,8 @@ def solve_fast(
                             last_aa = False
                             anchor = None
                             X.pop("Zlast")
-            elif time.perf_counter() - t_start >= time_limit and best["A"] is not None:
+            elif (time.perf_counter() - t_start >= time_limit and best["A"] is not None
+                  and X["want_ux"]):   # (the step that formed the flows, see above)
                 stop = "time_limit"
                 break
 
@@ -1326,6 +1335,14 @@ def solve_fast(
         info["last_x"] = {k: bk.to_numpy(X[k]) for k in ("A", "G1", "G2")}
         return SolverResult(A=Aout, objective=float(best["upper"]), status=status, gap=float(gap),
                             seconds=seconds, iterations=it, solver="fast", info=info)
+
+
+def _usable_cores() -> int:
+    """Cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def _rel_gap(upper, lower):
