@@ -453,3 +453,5 @@ def test_bad_thread_count_raises(lp):
     for bad in (0, -1, 1.5, "2", True):
         with pytest.raises(ParameterError, match="n_threads"):
             solve_fast(lp, None, n_threads=bad)
+    with pytest.raises(ParameterError, match="Program"):
+        solve_fast(object(), None, n_threads=2)

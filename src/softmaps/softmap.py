@@ -25,7 +25,7 @@ from .errors import MapFileError, ParameterError
 from .gemd import DEFAULT_GARBAGE_FACTOR
 from .mesh import MeshLike
 from .patches import Patches
-from .preprocess import Shape, descriptor_distances, preprocess
+from .preprocess import Shape, check_int, descriptor_distances, preprocess
 from .program import DEFAULT_BETA, Program, check_lambda, make_graph
 from .solvers import SOLVERS, SolverResult, solve
 
@@ -389,9 +389,8 @@ def soft_map(
                                garbage_factor=garbage_factor, phi_mode=phi_mode,
                                lambda_scale=lambda_scale)
     lambda_scale = float(lambda_scale)
-    if threads is not None and not (isinstance(threads, (int, np.integer))
-                                    and not isinstance(threads, bool) and threads >= 1):
-        raise ParameterError(f"threads must be a positive integer, got {threads!r}")
+    if threads is not None:
+        threads = check_int("threads", threads, 1)
     if output is not None:
         output = check_writable(output)
         if output.suffix != ".npz":

@@ -132,6 +132,7 @@ import scipy.sparse as sp
 
 from ..errors import ParameterError, SolverError
 from ..gemd import incidence
+from ..preprocess import check_int
 from ..program import Program, check_lambda
 from . import SolverResult, _kernels
 from ._xp import Backend, get_backend
@@ -738,18 +739,9 @@ def solve_fast(
                                  "(pip install softmaps[fast])")
         if compiled is None:
             compiled = bk.is_numpy and _kernels.available()
-        if n_threads is not None and not (isinstance(n_threads, (int, np.integer))
-                                          and not isinstance(n_threads, bool)
-                                          and n_threads >= 1):
-            raise ParameterError(f"n_threads must be a positive integer, got {n_threads!r}")
-        pool = None
-        n1_, n2_ = program.shape
-        if (compiled and (_usable_cores() if n_threads is None else n_threads) >= 2
-                and n1_ * n2_ >= _MIN_PATCHES_THREADS ** 2):
-            # the two edge blocks are independent: their dense products (BLAS, one thread
-            # each with the default n_blas_threads) and kernels (GIL released) run side by
-            # side
-            pool = stack.enter_context(ThreadPoolExecutor(1, thread_name_prefix="softmaps"))
+        if n_threads is not None:
+            n_threads = check_int("n_threads", n_threads, 1)
+        pool = None     # set below, once the program's size is known
 
         def both(f1, f2):
             """``(f1(), f2())``, the second in the pool's thread when there is one."""
@@ -803,9 +795,17 @@ def solve_fast(
             nonneg_block = fixed or beta > 0
         S = _Structure(program, flow_power, kappa_factor, block_weight)
         b1, b2 = S.b1, S.b2
+        n_eff = np.sqrt(N1 * N2)
         if compiled:
             ends1, ends2 = _kernels.edge_ends(b1.C), _kernels.edge_ends(b2.C)
             h1 = N1 // 2
+            if ((_usable_cores() if n_threads is None else n_threads) >= 2
+                    and n_eff >= _MIN_PATCHES_THREADS):
+                # the two edge blocks are independent: their dense products (BLAS, one
+                # thread each with the default n_blas_threads) and kernels (GIL released)
+                # run side by side
+                pool = stack.enter_context(
+                    ThreadPoolExecutor(1, thread_name_prefix="softmaps"))
 
         # --- scale: work with phi normalised to unit std so that rho's default is data-free.
         scale = float(np.abs(phi0).max())
@@ -836,7 +836,6 @@ def solve_fast(
         u = np.zeros(n_state)
         if nonneg_block:
             view(u, "Z0")[:] = 1.0 / (N1 * N2) if fixed else 0.0
-        n_eff = np.sqrt(N1 * N2)
         if rho is None:
             if fixed and rho_scale is None:
                 # the multipliers scale with lam (sum of edge dual norms = lam), the map is a
@@ -964,6 +963,10 @@ def solve_fast(
                 A = np.empty_like(H)
                 both(lambda: np.matmul(S.V1[:h1] @ H, S.V2T, out=A[:h1]),
                      lambda: np.matmul(S.V1[h1:] @ H, S.V2T, out=A[h1:]))
+                # the kernels update the edge blocks in place (on a copy when the
+                # accelerated variants still need the old iterate)
+                un = u if in_place else u.copy()
+                tail_old = u[tail0:].copy() if anderson == 0 else None
             else:
                 H = S.to_eig(rhs) / dg
                 if not dg_finite:
@@ -971,12 +974,6 @@ def solve_fast(
                 A = S.from_eig(H)
                 R1 = b1.kappa * S.R1(A)
                 R2 = b2.kappa * S.R2(A)
-            if compiled:
-                # the kernels update the edge blocks in place (on a copy when the
-                # accelerated variants still need the old iterate)
-                un = u if in_place else u.copy()
-                tail_old = u[tail0:].copy() if anderson == 0 else None
-            else:
                 un = xp.empty_like(u)
                 tail_old = None
             Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
