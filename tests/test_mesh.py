@@ -5,6 +5,7 @@ import pytest
 
 from softmaps import MeshError, load_mesh, make_mesh
 from softmaps.cli.main import main
+from softmaps.mesh import face_areas, normalize_area, validate_mesh
 from conftest import icosphere
 
 
@@ -19,8 +20,6 @@ def test_formats_load_and_normalise(tmp_path, ext):
     assert m.n_vertices == len(V)  # STL corners are welded back together
     assert m.n_faces == len(F)
     assert m.area == pytest.approx(1.0, rel=1e-12)
-    from softmaps.mesh import face_areas
-
     # Some formats store float32 coordinates.
     assert m.scale == pytest.approx(1.0 / np.sqrt(face_areas(V * 3.0, F).sum()), rel=1e-6)
 
@@ -69,6 +68,8 @@ def test_bad_arrays():
     Fneg[1, 2] = -1
     _bad(V, Fneg, "out of range")
     _bad(V[:, :2], F, r"shape \(n, 3\)")
+    _bad(V, F + 0.5, "not integers")
+    _bad(np.zeros_like(V), F, "degenerate")
 
 
 def test_components_error_and_keep_largest():
@@ -92,6 +93,21 @@ def test_degenerate_and_unreferenced_are_removed_with_warning():
     msgs = " ".join(str(w.message) for w in rec)
     assert "1 degenerate faces" in msgs and "1 unreferenced vertices" in msgs
     assert m.n_vertices == len(V) and m.n_faces == len(F)
+
+
+def test_validate_and_normalise_results_are_named():
+    V, F = icosphere(1)
+    # Vertex 0 unreferenced: every later vertex moves down by one.
+    Vx = np.concatenate([[[7.0, 7.0, 7.0]], V])
+    with pytest.warns(UserWarning, match="unreferenced"):
+        res = validate_mesh(Vx, F + 1)
+    np.testing.assert_array_equal(res.kept, np.arange(1, len(V) + 1))
+    np.testing.assert_array_equal(res.F, F)
+    np.testing.assert_array_equal(res.V, V)
+    Vn, s = normalize_area(res.V * 2.0, res.F)
+    assert s == pytest.approx(0.5 / np.sqrt(face_areas(V, F).sum()))
+    assert face_areas(Vn, res.F).sum() == pytest.approx(1.0)
+    assert normalize_area(V, F).scale == pytest.approx(s * 2.0)
 
 
 def test_file_errors(tmp_path):

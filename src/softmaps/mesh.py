@@ -1,7 +1,7 @@
 """Loading, validating and normalising triangle meshes.
 
-Every input check of the package lives here, so that the rest of the pipeline can assume a
-clean, single-component triangle mesh of unit area (paper §3.1).
+Every check of mesh input lives here, so that the rest of the pipeline can assume a clean,
+single-component triangle mesh of unit area (paper §3.1).
 
 Files are read with :mod:`trimesh`: it reads OFF, OBJ, PLY and STL with one API, triangulates
 polygonal faces, and with ``process=False`` keeps the file's vertex order, which ground-truth
@@ -14,7 +14,7 @@ import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Union
+from typing import NamedTuple, Union
 
 import numpy as np
 import scipy.sparse as sp
@@ -22,8 +22,10 @@ from scipy.sparse.csgraph import connected_components
 
 from .errors import MeshError
 
+#: File suffixes :func:`load_mesh` reads.
 SUPPORTED_FORMATS = (".off", ".obj", ".ply", ".stl")
 
+#: What :func:`as_mesh` accepts: a :class:`Mesh`, a file path, or a ``(V, F)`` pair.
 MeshLike = Union["Mesh", str, os.PathLike, tuple]
 
 
@@ -57,40 +59,119 @@ class Mesh:
 
     @property
     def n_vertices(self) -> int:
+        """Number of vertices ``n``."""
         return int(self.V.shape[0])
 
     @property
     def n_faces(self) -> int:
+        """Number of triangles ``m``."""
         return int(self.F.shape[0])
 
     @property
     def area(self) -> float:
+        """Total surface area (1 up to rounding for a mesh made by :func:`make_mesh`)."""
         return float(face_areas(self.V, self.F).sum())
 
     def vertex_areas(self) -> np.ndarray:
-        """Barycentric (one third of the adjacent triangles) area of every vertex, ``(n,)``."""
+        """Barycentric area of every vertex (one third of its adjacent triangles).
+
+        Returns
+        -------
+        (n,) float64
+            Sums to :attr:`area`.
+        """
         return vertex_areas(self.V, self.F)
 
 
+class ValidatedMesh(NamedTuple):
+    """Result of :func:`validate_mesh`; unpacks as ``V, F, kept``.
+
+    Attributes
+    ----------
+    V : (n', 3) float64
+        Vertex positions of the kept vertices.
+    F : (m', 3) int64
+        Triangles, indexed into ``V``.
+    kept : (n',) int64
+        Index into the input vertices of every kept vertex.
+    """
+
+    V: np.ndarray
+    F: np.ndarray
+    kept: np.ndarray
+
+
+class AreaNormalized(NamedTuple):
+    """Result of :func:`normalize_area`; unpacks as ``V, scale``.
+
+    Attributes
+    ----------
+    V : (n, 3) float64
+        Rescaled vertex positions.
+    scale : float
+        Factor the input positions were multiplied by.
+    """
+
+    V: np.ndarray
+    scale: float
+
+
 def face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Area of every triangle, ``(m,)``."""
+    """Area of every triangle.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Vertex positions.
+    F : (m, 3) int64
+        Triangles.
+
+    Returns
+    -------
+    (m,) float64
+        Half the norm of the cross product of two edge vectors.
+    """
     e1 = V[F[:, 1]] - V[F[:, 0]]
     e2 = V[F[:, 2]] - V[F[:, 0]]
     return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
 
 
 def vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Barycentric vertex areas, ``(n,)``; they sum to the surface area."""
+    """Barycentric vertex areas: one third of the area of every adjacent triangle.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Vertex positions.
+    F : (m, 3) int64
+        Triangles.
+
+    Returns
+    -------
+    (n,) float64
+        Area of each vertex; they sum to the surface area.
+    """
     fa = face_areas(V, F) / 3.0
     return np.bincount(F.ravel(), weights=np.repeat(fa, 3), minlength=len(V))
 
 
 def mesh_edges(F: np.ndarray) -> np.ndarray:
-    """Unique undirected edges ``(k, 2)`` with ``i < j``."""
+    """Unique undirected edges of a triangle mesh.
+
+    Parameters
+    ----------
+    F : (m, 3) int64
+        Triangles.
+
+    Returns
+    -------
+    (k, 2) int64
+        Each edge once, as ``(i, j)`` with ``i < j``, sorted lexicographically.
+    """
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     e.sort(axis=1)
     n = int(F.max()) + 1
-    key = np.unique(e[:, 0] * n + e[:, 1])  # 1-d keys: much faster than unique(axis=0)
+    key = np.unique(e[:, 0] * n + e[:, 1])  # 1-d keys: cheaper than unique(axis=0)
     return np.stack([key // n, key % n], axis=1)
 
 
@@ -111,7 +192,7 @@ def _read_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
     except OSError as exc:
         raise MeshError(f"cannot read mesh file {path}: {exc.strerror or exc}") from None
 
-    import trimesh  # imported here: it costs ~0.3 s and only file input needs it
+    import trimesh  # imported here: only file input needs it, and its import is slow
 
     try:
         with warnings.catch_warnings():
@@ -145,24 +226,25 @@ def validate_mesh(
     *,
     keep_largest: bool = False,
     name: str = "mesh",
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> ValidatedMesh:
     """Check a mesh and clean what can be cleaned safely.
 
     Parameters
     ----------
     V : (n, 3) array_like of float
-    F : (m, k) array_like of int, ``k >= 3`` (polygons are fan-triangulated)
-    keep_largest : bool
+        Vertex positions.
+    F : (m, k) array_like of int
+        Faces with ``k >= 3`` corners; polygons are fan-triangulated.
+    keep_largest : bool, default False
         Keep only the largest connected component (by area) instead of failing on several.
-    name : str
+    name : str, default "mesh"
         Used in messages.
 
     Returns
     -------
-    V : (n', 3) float64
-    F : (m', 3) int64
-    kept : (n',) int64
-        Index into the input ``V`` of every kept vertex.
+    ValidatedMesh
+        ``(V, F, kept)``: ``V`` ``(n', 3) float64``, ``F`` ``(m', 3) int64`` and ``kept``
+        ``(n',) int64``, the index into the input ``V`` of every kept vertex.
 
     Raises
     ------
@@ -247,7 +329,7 @@ def validate_mesh(
         F = remap[F[keep_f]]
         V = V[keep_v]
         kept = kept[keep_v]
-    return V, F, kept
+    return ValidatedMesh(V, F, kept)
 
 
 def _components(n: int, F: np.ndarray) -> tuple[int, np.ndarray]:
@@ -256,22 +338,61 @@ def _components(n: int, F: np.ndarray) -> tuple[int, np.ndarray]:
     return connected_components(adj, directed=False)
 
 
-def normalize_area(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, float]:
-    """Rescale ``V`` about the origin so that the surface area is 1.
+def normalize_area(V: np.ndarray, F: np.ndarray) -> AreaNormalized:
+    """Rescale ``V`` about the origin so that the surface area is 1 (paper §3.1).
 
-    Returns the rescaled vertices and the factor applied.
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Vertex positions.
+    F : (m, 3) int64
+        Triangles.
+
+    Returns
+    -------
+    AreaNormalized
+        ``(V, scale)``: the rescaled ``(n, 3) float64`` vertices and the factor
+        ``1 / sqrt(area)`` applied.
+
+    Raises
+    ------
+    MeshError
+        The surface area is zero or not finite.
     """
     area = float(face_areas(V, F).sum())
     if not np.isfinite(area) or area <= 0:
         raise MeshError("mesh has zero surface area")
     s = 1.0 / np.sqrt(area)
-    return V * s, s
+    return AreaNormalized(V * s, s)
 
 
 def make_mesh(
     V: np.ndarray, F: np.ndarray, *, keep_largest: bool = False, name: str = "mesh"
 ) -> Mesh:
-    """Validate ``(V, F)`` and return a unit-area :class:`Mesh`."""
+    """Validate ``(V, F)`` and return a unit-area :class:`Mesh`.
+
+    Parameters
+    ----------
+    V : (n, 3) array_like of float
+        Vertex positions.
+    F : (m, k) array_like of int
+        Faces, ``k >= 3`` corners each.
+    keep_largest : bool, default False
+        Keep the largest connected component instead of failing on several.
+    name : str, default "mesh"
+        Name of the mesh, used in messages.
+
+    Returns
+    -------
+    Mesh
+        The cleaned mesh, rescaled to unit area; ``original_index`` maps its vertices back
+        to the rows of the input ``V``.
+
+    Raises
+    ------
+    MeshError
+        Any failure of :func:`validate_mesh` or :func:`normalize_area`.
+    """
     V, F, kept = validate_mesh(V, F, keep_largest=keep_largest, name=name)
     V, s = normalize_area(V, F)
     return Mesh(V=V, F=F, scale=s, original_index=kept, name=name)
@@ -279,6 +400,19 @@ def make_mesh(
 
 def load_mesh(path: str | os.PathLike, *, keep_largest: bool = False) -> Mesh:
     """Read an OFF, OBJ, PLY or STL file into a validated unit-area :class:`Mesh`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Mesh file; the format follows the suffix (:data:`SUPPORTED_FORMATS`).
+    keep_largest : bool, default False
+        Keep the largest connected component instead of failing on several.
+
+    Returns
+    -------
+    Mesh
+        Named after the file; vertex order is the file's (minus any dropped vertices,
+        see ``original_index``).
 
     Raises
     ------
@@ -291,7 +425,27 @@ def load_mesh(path: str | os.PathLike, *, keep_largest: bool = False) -> Mesh:
 
 
 def as_mesh(obj: MeshLike, *, keep_largest: bool = False, name: str = "mesh") -> Mesh:
-    """Accept a :class:`Mesh`, a file path, or a ``(V, F)`` pair."""
+    """Accept a :class:`Mesh`, a file path, or a ``(V, F)`` pair.
+
+    Parameters
+    ----------
+    obj : Mesh, str, os.PathLike or (V, F)
+        A mesh is returned as is; a path goes through :func:`load_mesh`, a pair through
+        :func:`make_mesh`.
+    keep_largest : bool, default False
+        Passed on to :func:`load_mesh` / :func:`make_mesh`.
+    name : str, default "mesh"
+        Name given to a mesh made from a ``(V, F)`` pair.
+
+    Returns
+    -------
+    Mesh
+
+    Raises
+    ------
+    MeshError
+        ``obj`` is none of the accepted kinds, or loading or validating it fails.
+    """
     if isinstance(obj, Mesh):
         return obj
     if isinstance(obj, (str, os.PathLike)):
