@@ -49,6 +49,18 @@ def test_patch_graph_connected_and_lengths_positive(mesh):
     assert p.lengths.max() < 1.0
 
 
+def test_patch_edges_are_the_touching_cells(mesh):
+    solver = GeodesicSolver(mesh)
+    samples = farthest_point_sampling(solver, 25, seed=4)
+    p = compute_patches(mesh, 25, seed=4, solver=solver)
+    np.testing.assert_array_equal(p.centers, samples.centers)
+    e = mesh_edges(mesh.F)
+    touching = {tuple(sorted(pair)) for pair in p.labels[e].tolist() if pair[0] != pair[1]}
+    assert [tuple(x) for x in p.edges.tolist()] == sorted(touching)
+    cd = samples.dists[:, samples.centers]
+    np.testing.assert_allclose(p.lengths, 0.5 * (cd + cd.T)[p.edges[:, 0], p.edges[:, 1]])
+
+
 def test_seeded_and_deterministic(mesh):
     a = compute_patches(mesh, 20, seed=5)
     b = compute_patches(mesh, 20, seed=5)
@@ -61,5 +73,7 @@ def test_seeded_and_deterministic(mesh):
 def test_patch_count_checked(mesh):
     with pytest.raises(ParameterError, match=">= 2"):
         compute_patches(mesh, 1)
+    with pytest.raises(ParameterError, match="integer"):
+        compute_patches(mesh, 10.5)
     with pytest.raises(ParameterError, match="exceeds the vertex count"):
         preprocess(mesh, mesh.n_vertices + 1)

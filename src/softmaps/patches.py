@@ -7,6 +7,7 @@ two back-substitutions.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -42,15 +43,57 @@ class Patches:
 
     @property
     def n_patches(self) -> int:
+        """Number of patches ``N``."""
         return int(len(self.centers))
 
     @property
     def n_edges(self) -> int:
+        """Number of patch-graph edges ``E``."""
         return int(len(self.edges))
 
 
+class Samples(NamedTuple):
+    """Result of :func:`farthest_point_sampling`; unpacks as ``centers, dists``.
+
+    Attributes
+    ----------
+    centers : (N,) int64
+        Vertex id of each sample, in the order they were picked.
+    dists : (N, n) float64
+        Geodesic distance from each sample to every vertex.
+    """
+
+    centers: np.ndarray
+    dists: np.ndarray
+
+
+class PatchGraph(NamedTuple):
+    """Result of :func:`patch_graph`; unpacks as ``edges, lengths``.
+
+    Attributes
+    ----------
+    edges : (E, 2) int64
+        Adjacent patch pairs ``(i, k)``, ``i < k``, sorted.
+    lengths : (E,) float64
+        Geodesic distance between the centres of each pair.
+    """
+
+    edges: np.ndarray
+    lengths: np.ndarray
+
+
 def is_edge_manifold(F: np.ndarray) -> bool:
-    """True when every edge has one or two incident triangles."""
+    """Whether every edge of a triangle mesh has one or two incident triangles.
+
+    Parameters
+    ----------
+    F : (m, 3) int64
+        Triangles.
+
+    Returns
+    -------
+    bool
+    """
     e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
     n = int(F.max()) + 1
     _, counts = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)
@@ -63,8 +106,15 @@ class GeodesicSolver:
     Parameters
     ----------
     mesh : Mesh
-    t_coef : float
-        Heat-method time step factor (potpourri3d's default 1).
+        The surface.
+    t_coef : float, default 1.0
+        Heat-method time step factor (potpourri3d's default).
+
+    Attributes
+    ----------
+    mesh : Mesh
+    robust : bool
+        Whether the intrinsic-Delaunay variant is used (the mesh is not edge-manifold).
     """
 
     def __init__(self, mesh: Mesh, t_coef: float = 1.0) -> None:
@@ -72,31 +122,56 @@ class GeodesicSolver:
 
         self.mesh = mesh
         # The intrinsic-Delaunay ("robust") variant is needed only on non-manifold input and
-        # costs about 1.5x per solve.
+        # is slower per solve.
         self.robust = not is_edge_manifold(mesh.F)
         self._solver = pp3d.MeshHeatMethodDistanceSolver(
             mesh.V, mesh.F, t_coef=t_coef, use_robust=self.robust
         )
 
     def distance(self, source: int) -> np.ndarray:
-        """Geodesic distance from vertex ``source`` to every vertex, ``(n,)``."""
+        """Geodesic distance from one vertex to every vertex.
+
+        Parameters
+        ----------
+        source : int
+            Vertex id, ``0 <= source < n``.
+
+        Returns
+        -------
+        (n,) float64
+            Non-negative distances (the heat method's small negative values clipped to 0).
+        """
         d = np.asarray(self._solver.compute_distance(int(source)), dtype=np.float64)
         return np.maximum(d, 0.0)
 
 
 def farthest_point_sampling(
     solver: GeodesicSolver, n: int, *, seed: int = 0
-) -> tuple[np.ndarray, np.ndarray]:
+) -> Samples:
     """Geodesic farthest-point samples.
 
     The first sample is the vertex farthest from a seeded random vertex; each further sample is
     the vertex farthest from all samples so far.
 
+    Parameters
+    ----------
+    solver : GeodesicSolver
+        Distances on the mesh to sample.
+    n : int
+        Number of samples, ``2 <= n <= n_vertices``.
+    seed : int, default 0
+        Seed of the random start vertex.
+
     Returns
     -------
-    centers : (n,) int64
-    dists : (n, n_vertices) float64
-        Geodesic distance from each centre to every vertex.
+    Samples
+        ``(centers, dists)``: ``centers`` ``(n,) int64`` and ``dists``
+        ``(n, n_vertices) float64``, the distance from each centre to every vertex.
+
+    Raises
+    ------
+    ParameterError
+        ``n`` is not an integer ``>= 2`` or exceeds the vertex count.
     """
     nv = solver.mesh.n_vertices
     if not isinstance(n, (int, np.integer)) or n < 2:
@@ -117,7 +192,7 @@ def farthest_point_sampling(
         centers[k] = c
         dists[k] = solver.distance(c)
         np.minimum(nearest, dists[k], out=nearest)
-    return centers, dists
+    return Samples(centers, dists)
 
 
 def _vertex_adjacency(n: int, edges: np.ndarray) -> sp.csr_matrix:
@@ -134,6 +209,20 @@ def voronoi_labels(
     Vertices go to their nearest centre. Heat-method distances are approximate, so a cell can
     have stray pieces cut off from its centre; those vertices are handed to an adjacent cell
     (the neighbour whose centre is nearest), which keeps the partition a set of connected cells.
+
+    Parameters
+    ----------
+    dists : (N, n) float64
+        Distance from each centre to every vertex.
+    centers : (N,) int64
+        Vertex id of each centre.
+    edges : (k, 2) int64
+        Mesh edges (:func:`softmaps.mesh.mesh_edges`).
+
+    Returns
+    -------
+    (n,) int64
+        Cell of every vertex; ``labels[centers[i]] == i`` and every cell is connected.
     """
     n_centers, nv = dists.shape
     labels = np.argmin(dists, axis=0)
@@ -163,24 +252,48 @@ def patch_graph(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Adjacent patch pairs and the geodesic distance between their centres.
 
+    Two patches are adjacent when some mesh edge joins them.
+
     Parameters
     ----------
-    labels : (n,) int
-    edges : (k, 2) int
+    labels : (n,) int64
+        Patch of every vertex.
+    edges : (k, 2) int64
         Mesh edges.
-    center_dists : (N, N) float
+    center_dists : (N, N) float64
         Geodesic distance between centres (symmetrised).
+
+    Returns
+    -------
+    PatchGraph
+        ``(edges, lengths)``: ``(E, 2) int64`` pairs ``i < k`` and ``(E,) float64`` lengths.
     """
     pe = np.sort(labels[edges], axis=1)
     pe = pe[pe[:, 0] != pe[:, 1]]
     n = len(center_dists)
     key = np.unique(pe[:, 0] * n + pe[:, 1])
     pe = np.stack([key // n, key % n], axis=1)
-    return pe.astype(np.int64), center_dists[pe[:, 0], pe[:, 1]]
+    return PatchGraph(pe.astype(np.int64), center_dists[pe[:, 0], pe[:, 1]])
 
 
 def patches_from_samples(mesh: Mesh, centers: np.ndarray, dists: np.ndarray) -> Patches:
-    """Voronoi cells and patch graph for given centres and their ``(N, n)`` distance fields."""
+    """Voronoi cells and patch graph for given centres and their distance fields.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        The surface.
+    centers : (N,) int64
+        Vertex id of each centre.
+    dists : (N, n) float64
+        Geodesic distance from each centre to every vertex.
+
+    Returns
+    -------
+    Patches
+        Patch areas come from the barycentric vertex areas; edge lengths are the symmetrised
+        centre-to-centre distances.
+    """
     edges = mesh_edges(mesh.F)
     labels = voronoi_labels(dists, centers, edges)
     cd = dists[:, centers]
@@ -199,12 +312,22 @@ def compute_patches(
     Parameters
     ----------
     mesh : Mesh
+        The surface.
     n_patches : int
         Number of patches ``N``, ``2 <= N <= n_vertices``.
-    seed : int
+    seed : int, default 0
         Seed of the first sample.
     solver : GeodesicSolver, optional
-        Reuse a factorised solver.
+        A factorised solver of ``mesh`` to reuse.
+
+    Returns
+    -------
+    Patches
+
+    Raises
+    ------
+    ParameterError
+        ``n_patches`` is not an integer in ``[2, n_vertices]``.
     """
     solver = solver or GeodesicSolver(mesh)
     centers, dists = farthest_point_sampling(solver, n_patches, seed=seed)
