@@ -13,8 +13,8 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from .errors import (MapFileError, MeshError, OutputError, ParameterError, SoftmapsError,
-                     SolverError)
+from .errors import (MapFileError, MeshError, OutputError, ParameterError, SchedulerError,
+                     SoftmapsError, SolverError, StoreError)
 from .examples import example_pair, example_shape
 from .mesh import Mesh, load_mesh, make_mesh
 from .patches import Patches, compute_patches
@@ -24,7 +24,7 @@ from .softmap import SoftMap, build_program, soft_map
 
 __all__ = [
     "__version__", "SoftmapsError", "MeshError", "ParameterError", "SolverError",
-    "MapFileError", "OutputError", "Mesh", "load_mesh", "make_mesh", "example_pair",
+    "MapFileError", "OutputError", "StoreError", "SchedulerError", "Mesh", "load_mesh", "make_mesh", "example_pair",
     "example_shape", "Patches", "compute_patches", "Shape", "preprocess",
     "descriptor_distances", "Program", "SoftMap", "build_program", "soft_map",
 ]

@@ -7,6 +7,9 @@ import scipy.sparse as sp
 from .errors import ParameterError
 from .spectral import Spectrum
 
+#: Point descriptors: wave and heat kernel signatures.
+DESCRIPTORS = ("wks", "hks")
+
 
 def _positive_spectrum(spec: Spectrum) -> tuple[np.ndarray, np.ndarray]:
     # The constant eigenvector carries no shape information and log(0) is undefined.

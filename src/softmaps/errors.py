@@ -28,3 +28,11 @@ class MapFileError(SoftmapsError, ValueError):
 
 class OutputError(SoftmapsError, OSError):
     """An output path cannot be written."""
+
+
+class StoreError(SoftmapsError, ValueError):
+    """A collection store is unusable: not a store, another format, or other parameters."""
+
+
+class SchedulerError(SoftmapsError, ConnectionError):
+    """The Dask scheduler cannot be reached, or has no workers."""

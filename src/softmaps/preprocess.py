@@ -6,14 +6,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .descriptors import (PHI_MODES, energy_distance_matrix, hks, patch_distance_matrix,
-                          patch_self_distances, wks)
+from .descriptors import (DESCRIPTORS, PHI_MODES, energy_distance_matrix, hks,
+                          patch_distance_matrix, patch_self_distances, wks)
 from .errors import ParameterError
 from .mesh import Mesh, MeshLike, as_mesh
 from .patches import GeodesicSolver, Patches, farthest_point_sampling, patches_from_samples
 from .spectral import Spectrum, spectrum
-
-DESCRIPTORS = ("wks", "hks")
+from .validate import check_int  # noqa: F401  (importable from here for one release)
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,13 +44,6 @@ class Shape:
     center_distances: np.ndarray
     params: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
-
-
-def check_int(name: str, value, low: int) -> int:
-    """``value`` as an int, or a :class:`ParameterError` unless it is an integer ``>= low``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ParameterError(f"{name} must be an integer >= {low}, got {value!r}")
-    return int(value)
 
 
 def preprocess(

@@ -1,0 +1,226 @@
+"""Every parameter of a soft map, its default and its check, in one dataclass.
+
+:class:`MapParams` is what :func:`softmaps.soft_map`, the command line and the collection
+runner validate their parameters through; constructing one is the validation.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from .descriptors import DESCRIPTORS, PHI_MODES
+from .errors import ParameterError
+from .gemd import DEFAULT_GARBAGE_FACTOR
+from .program import DEFAULT_BETA
+from .solvers import SOLVERS
+from .validate import (check_bool, check_choice, check_float, check_int, check_seed,
+                       check_threads, check_time_limit)
+
+__all__ = ["MapParams", "DEFAULT_PATCHES", "DEFAULT_SOLVER", "DEFAULT_LAMBDA_SCALE",
+           "DEFAULT_PHI_MODE", "PAPER_RECIPE", "MODES"]
+
+#: Patches per surface by default for each solver: the reference solvers are exact but slow
+#: and reach about 30-40 patches in reasonable time; the structured solver does the paper's 80.
+DEFAULT_PATCHES = {"highs": 30, "clarabel": 30, "fast": 80}
+DEFAULT_SOLVER = "fast"
+#: Default lambda as a multiple of lambda* (chosen in ``benchmarks/study_quality.py``; see
+#: docs/quality.md). 1 is the paper's automatic map.
+DEFAULT_LAMBDA_SCALE = 0.2
+#: Default descriptor distance (see :func:`softmaps.preprocess.descriptor_distances`).
+DEFAULT_PHI_MODE = "mean"
+#: The paper's recipe (§4 and Appendix A): lambda = lambda*, Phi the mean L1 WKS difference.
+PAPER_RECIPE = dict(lambda_scale=1.0, phi_mode="mean", descriptor="wks")
+#: How lambda is chosen: the automatic program's map, a multiple of lambda*, or given.
+MODES = ("auto", "scaled", "fixed")
+#: Descriptor size by default; left out of :meth:`MapParams.cache_key` at this value.
+DEFAULT_N_DESCRIPTOR = 100
+
+
+@dataclass(frozen=True)
+class MapParams:
+    """Parameters of one soft map (paper §4), validated on construction.
+
+    Parameters
+    ----------
+    n_patches : int or None
+        Farthest-point patches per surface, ``>= 2``. None: the solver's default
+        (:data:`DEFAULT_PATCHES`, see :meth:`resolved_patches`).
+    lam : float or None
+        Continuity weight of the fixed-lambda program, ``>= 0``. None: chosen from
+        ``lambda*`` of the automatic program (Appendix A) as ``lambda_scale * lambda*``.
+    lambda_scale : float
+        In ``(0, 1]``, used when ``lam`` is None. 1 is the automatic program's own map (the
+        paper's recipe); the default 0.2 solves the fixed program at a fifth of lambda*,
+        which gives markedly sharper maps with a lower expected geodesic error.
+    beta : float
+        Relative sharpness tie-breaker ``>= 0`` (see :mod:`softmaps.program`).
+    solver : {"fast", "highs", "clarabel"}
+        ``"fast"``: the structured first-order solver with a certified gap; ``"highs"`` (exact
+        reference) or ``"clarabel"``.
+    seed : int
+        Seed of the farthest-point sampling, ``>= 0`` (the pipeline's only randomness).
+    garbage_factor : float
+        Garbage cost as a multiple of the longest patch-graph edge, ``>= 1`` (paper: 10).
+    n_eigs : int
+        Laplace-Beltrami eigenpairs, ``>= 3``.
+    descriptor : {"wks", "hks"}
+        Point descriptor.
+    n_descriptor : int
+        Descriptor size (WKS energies or HKS times), ``>= 2``.
+    phi_mode : {"mean", "energy"}
+        Patch descriptor distance: the paper's mean L1 difference or the energy distance (see
+        :func:`softmaps.preprocess.descriptor_distances`).
+    keep_largest : bool
+        Keep the largest connected component of a multi-component mesh.
+    time_limit : float
+        Solver time limit in seconds, ``> 0``, shared by the solves of one map.
+    n_threads : int or None
+        Threads of the fast solver (``>= 1``; None: as many as it can use).
+    """
+
+    n_patches: int | None = None
+    lam: float | None = None
+    lambda_scale: float = DEFAULT_LAMBDA_SCALE
+    beta: float = DEFAULT_BETA
+    solver: str = DEFAULT_SOLVER
+    seed: int = 0
+    garbage_factor: float = DEFAULT_GARBAGE_FACTOR
+    n_eigs: int = 100
+    descriptor: str = "wks"
+    n_descriptor: int = DEFAULT_N_DESCRIPTOR
+    phi_mode: str = DEFAULT_PHI_MODE
+    keep_largest: bool = False
+    time_limit: float = 600.0
+    n_threads: int | None = 1
+
+    def __post_init__(self) -> None:
+        checked = dict(
+            n_patches=None if self.n_patches is None
+            else check_int("n_patches", self.n_patches, 2),
+            lam=None if self.lam is None else check_float("lambda", self.lam, low=0.0),
+            lambda_scale=check_float("lambda_scale", self.lambda_scale, low=0.0, high=1.0,
+                                     low_open=True),
+            beta=check_float("beta", self.beta, low=0.0),
+            solver=check_choice("solver", self.solver, SOLVERS),
+            seed=check_seed(self.seed),
+            garbage_factor=check_float("garbage_factor", self.garbage_factor, low=1.0),
+            n_eigs=check_int("n_eigs", self.n_eigs, 3),
+            descriptor=check_choice("descriptor", self.descriptor, DESCRIPTORS),
+            n_descriptor=check_int("n_descriptor", self.n_descriptor, 2),
+            phi_mode=check_choice("phi_mode", self.phi_mode, PHI_MODES),
+            keep_largest=check_bool("keep_largest", self.keep_largest),
+            time_limit=check_time_limit(self.time_limit),
+            n_threads=check_threads(self.n_threads),
+        )
+        # Store the canonical types (a NumPy integer becomes int, 1 becomes 1.0 ...).
+        for name, value in checked.items():
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> "MapParams":
+        """The paper's recipe (:data:`PAPER_RECIPE`) with other parameters as given.
+
+        Parameters
+        ----------
+        **overrides
+            Any field except ``lam``; a recipe field may only be given its recipe value.
+
+        Returns
+        -------
+        MapParams
+        """
+        if overrides.get("lam") is not None:
+            raise ParameterError("the paper's recipe chooses lambda = lambda*; lam cannot be set")
+        for name, value in PAPER_RECIPE.items():
+            if name in overrides and overrides[name] is not None and overrides[name] != value:
+                raise ParameterError(f"the paper's recipe uses {name} = {value!r}, "
+                                     f"not {overrides[name]!r}")
+        kwargs = {k: v for k, v in overrides.items() if k not in PAPER_RECIPE}
+        return cls(**kwargs, **PAPER_RECIPE)
+
+    @property
+    def mode(self) -> str:
+        """How lambda is chosen: ``"fixed"`` (``lam`` given), ``"auto"`` (``lambda_scale``
+        1: the automatic program's map) or ``"scaled"``."""
+        if self.lam is not None:
+            return "fixed"
+        return "auto" if self.lambda_scale == 1.0 else "scaled"
+
+    def resolved_patches(self) -> int:
+        """``n_patches``, or the solver's default (:data:`DEFAULT_PATCHES`) when None.
+
+        Returns
+        -------
+        int
+        """
+        return DEFAULT_PATCHES[self.solver] if self.n_patches is None else self.n_patches
+
+    def replace(self, **changes: Any) -> "MapParams":
+        """A copy with ``changes`` applied (and checked).
+
+        Returns
+        -------
+        MapParams
+        """
+        return dataclasses.replace(self, **changes)
+
+    def as_dict(self) -> dict:
+        """The fields as a plain dict (JSON-serialisable).
+
+        Returns
+        -------
+        dict
+        """
+        return dataclasses.asdict(self)
+
+    def preprocess_options(self) -> dict:
+        """Keywords of :func:`softmaps.preprocess.preprocess` besides ``n_patches``.
+
+        Returns
+        -------
+        dict
+        """
+        return dict(n_eigs=self.n_eigs, descriptor=self.descriptor,
+                    n_descriptor=self.n_descriptor, seed=self.seed,
+                    keep_largest=self.keep_largest)
+
+    def preprocess_key(self) -> dict:
+        """The parameters a preprocessed shape depends on, for cache keys.
+
+        ``n_descriptor`` is included only when it differs from its default, so that keys
+        made before it was a parameter stay valid.
+
+        Returns
+        -------
+        dict
+        """
+        key = dict(n_patches=self.resolved_patches(), n_eigs=self.n_eigs,
+                   descriptor=self.descriptor, seed=self.seed, keep_largest=self.keep_largest)
+        if self.n_descriptor != DEFAULT_N_DESCRIPTOR:
+            key["n_descriptor"] = self.n_descriptor
+        return key
+
+    def program_key(self) -> dict:
+        """The parameters a map depends on given its two preprocessed shapes.
+
+        ``time_limit`` and ``n_threads`` are left out: they change how long a solve may take,
+        not the optimum it converges to.
+
+        Returns
+        -------
+        dict
+        """
+        return dict(lam=self.lam, lambda_scale=None if self.lam is not None else self.lambda_scale,
+                    beta=self.beta, garbage_factor=self.garbage_factor, phi_mode=self.phi_mode,
+                    solver=self.solver)
+
+    def cache_key(self) -> dict:
+        """:meth:`preprocess_key` and :meth:`program_key` together: what a stored map of a
+        collection is keyed by.
+
+        Returns
+        -------
+        dict
+        """
+        return dict(self.preprocess_key(), **self.program_key())
