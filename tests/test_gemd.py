@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from softmaps.gemd import GEMD, garbage_cost, incidence
+from softmaps.gemd import GEMD, continuity_energies, garbage_cost, incidence
 from softmaps.errors import ParameterError
 
 
@@ -66,3 +66,26 @@ def test_gemd_garbage_handles_unequal_mass():
         g(np.array([-1.0, 0, 0]), np.zeros(3))
     with pytest.raises(ParameterError):
         garbage_cost(np.array([1.0]), 0.5)
+
+
+def test_continuity_energies_of_the_identity_on_a_path():
+    n = 5
+    edges = np.array([[k, k + 1] for k in range(n - 1)])
+    lengths = np.array([1.0, 2.0, 0.5, 1.5])
+    d = garbage_cost(lengths)
+    A = np.eye(n) / n
+    res = continuity_energies(A, (edges, lengths, d), (edges, lengths, d))
+    # Rows i and k of the identity map are point masses 1/n on adjacent nodes: one edge apart.
+    np.testing.assert_allclose(res.row_gemd, lengths / n, rtol=1e-12)
+    np.testing.assert_allclose(res.col_gemd, lengths / n, rtol=1e-12)
+    rows, cols = res
+    assert rows is res.row_gemd and cols is res.col_gemd
+
+
+def test_gemd_caps_the_ground_distance():
+    edges = np.array([[0, 1], [1, 2]])
+    g = GEMD(3, edges, np.array([1.0, 1.0]), 0.75)
+    # Two edges cost 2 > 2 d = 1.5: dispose at node 0 and create at node 2 instead.
+    assert g(np.array([1.0, 0, 0]), np.array([0, 0, 1.0])) == pytest.approx(1.5)
+    with pytest.raises(ParameterError, match="garbage cost must be positive"):
+        GEMD(3, edges, np.array([1.0, 1.0]), 0.0)

@@ -7,9 +7,11 @@ cost ``d``, GEMD is the transshipment problem with disposal
 
 (``B`` the node-by-edge incidence). It equals the bipartite EMD of (2) with the shortest-path
 ground distance capped at ``2 d`` and a garbage bin at cost ``d``. Evaluation here uses that
-bipartite form with POT's exact network simplex (:func:`ot.emd2`), about 0.3 ms per pair.
+bipartite form with POT's exact network simplex (:func:`ot.emd2`).
 """
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -17,11 +19,41 @@ from scipy.sparse.csgraph import dijkstra
 
 from .errors import ParameterError
 
+#: Garbage cost relative to the longest patch-graph edge (paper §4.3).
 DEFAULT_GARBAGE_FACTOR = 10.0
 
 
+class ContinuityEnergies(NamedTuple):
+    """Result of :func:`continuity_energies`; unpacks as ``row_gemd, col_gemd``.
+
+    Attributes
+    ----------
+    row_gemd : (E1,) float64
+        GEMD on the target graph between the rows of ``A`` at the two ends of each source edge.
+    col_gemd : (E2,) float64
+        GEMD on the source graph between the columns of ``A`` at the ends of each target edge.
+    """
+
+    row_gemd: np.ndarray
+    col_gemd: np.ndarray
+
+
 def incidence(n: int, edges: np.ndarray) -> sp.csr_matrix:
-    """Signed edge-by-node incidence ``D`` ``(E, n)``: row ``(i, k)`` is ``+1`` at i, ``-1`` at k."""
+    """Signed edge-by-node incidence matrix of a graph.
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes.
+    edges : (E, 2) int64
+        Edges ``(i, k)``.
+
+    Returns
+    -------
+    D : (E, n) scipy.sparse.csr_matrix
+        Row ``e = (i, k)`` is ``+1`` in column ``i`` and ``-1`` in column ``k``; ``D.T`` is the
+        node-by-edge incidence ``B`` of the transshipment constraint.
+    """
     E = len(edges)
     rows = np.repeat(np.arange(E), 2)
     cols = np.asarray(edges).ravel()
@@ -30,14 +62,52 @@ def incidence(n: int, edges: np.ndarray) -> sp.csr_matrix:
 
 
 def garbage_cost(lengths: np.ndarray, factor: float = DEFAULT_GARBAGE_FACTOR) -> float:
-    """Garbage-bin cost ``d = factor * max edge length`` (paper §4.3: factor 10)."""
+    """Garbage-bin cost ``d = factor * max(lengths)`` (paper §4.3 uses factor 10).
+
+    Parameters
+    ----------
+    lengths : (E,) float64
+        Edge lengths of the graph.
+    factor : float, default :data:`DEFAULT_GARBAGE_FACTOR`
+        Multiple of the longest edge, ``>= 1`` (below 1, disposing of mass would be cheaper
+        than moving it over one edge).
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    ParameterError
+        ``factor`` is not a finite number ``>= 1``.
+    """
     if not np.isfinite(factor) or factor < 1:
         raise ParameterError(f"garbage factor must be >= 1, got {factor}")
     return float(factor * np.max(lengths))
 
 
 def ground_distance(n: int, edges: np.ndarray, lengths: np.ndarray, garbage: float) -> np.ndarray:
-    """Shortest-path distances on the graph, capped at ``2 * garbage`` ``(n, n)``."""
+    """Shortest-path distances on a graph, capped at twice the garbage cost.
+
+    Beyond ``2 d`` it is cheaper to dispose of mass at one node and create it at the other,
+    which is what the cap expresses; disconnected pairs get the cap as well.
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes.
+    edges : (E, 2) int64
+        Undirected edges.
+    lengths : (E,) float64
+        Positive edge lengths.
+    garbage : float
+        Garbage cost ``d``.
+
+    Returns
+    -------
+    (n, n) float64
+        ``min(shortest path, 2 d)``.
+    """
     W = sp.coo_matrix((lengths, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
     D = dijkstra(W, directed=False)
     return np.minimum(D, 2.0 * garbage)
@@ -50,10 +120,23 @@ class GEMD:
     ----------
     n : int
         Number of nodes.
-    edges : (E, 2) int
-    lengths : (E,) float, positive
+    edges : (E, 2) int64
+        Undirected edges.
+    lengths : (E,) float64
+        Positive edge lengths.
     garbage : float
-        Disposal cost per unit mass.
+        Disposal cost ``d`` per unit mass, ``> 0``.
+
+    Raises
+    ------
+    ParameterError
+        ``garbage`` is not positive.
+
+    Notes
+    -----
+    The value is the bipartite EMD between ``(c, sum c')`` and ``(c', sum c)`` with ground
+    cost :func:`ground_distance` between nodes and ``d`` to the extra (garbage) node, solved
+    exactly with :func:`ot.emd2`.
     """
 
     def __init__(self, n: int, edges: np.ndarray, lengths: np.ndarray, garbage: float) -> None:
@@ -68,7 +151,23 @@ class GEMD:
         self._M[self.n, : self.n] = garbage
 
     def __call__(self, c: np.ndarray, c2: np.ndarray) -> float:
-        """GEMD between two non-negative vectors of length ``n``."""
+        """GEMD between two non-negative node vectors.
+
+        Parameters
+        ----------
+        c, c2 : (n,) float64
+            Non-negative masses; their totals may differ.
+
+        Returns
+        -------
+        float
+            ``GEMD(c, c2)``; 0 when both are zero.
+
+        Raises
+        ------
+        ParameterError
+            Wrong shape or a negative entry.
+        """
         import ot
 
         c = np.asarray(c, dtype=np.float64)
@@ -86,7 +185,20 @@ class GEMD:
         return float(ot.emd2(a, b, self._M, numItermax=10_000_000))
 
     def pairs(self, X: np.ndarray, pairs: np.ndarray) -> np.ndarray:
-        """GEMD between rows ``X[p]`` and ``X[q]`` for every ``(p, q)`` in ``pairs`` ``(P,)``."""
+        """GEMD between pairs of rows of a matrix.
+
+        Parameters
+        ----------
+        X : (m, n) float64
+            Non-negative rows.
+        pairs : (P, 2) int64
+            Row pairs ``(p, q)``.
+
+        Returns
+        -------
+        (P,) float64
+            ``GEMD(X[p], X[q])`` for every pair.
+        """
         return np.array([self(X[p], X[q]) for p, q in np.asarray(pairs)])
 
 
@@ -94,21 +206,28 @@ def continuity_energies(
     A: np.ndarray,
     source: tuple[np.ndarray, np.ndarray, float],
     target: tuple[np.ndarray, np.ndarray, float],
-) -> tuple[np.ndarray, np.ndarray]:
-    """GEMD of every source edge (rows of A, on the target graph) and target edge (columns).
+) -> ContinuityEnergies:
+    """Exact GEMD of every source edge and every target edge of a map (paper §4.1).
+
+    For a source edge ``(i, k)`` the rows ``A[i]`` and ``A[k]`` are compared on the target
+    graph; for a target edge ``(j, l)`` the columns ``A[:, j]`` and ``A[:, l]`` on the source
+    graph. ``E_cont`` of the paper is the largest of all these values.
 
     Parameters
     ----------
-    A : (N1, N2) non-negative
-    source, target : (edges, lengths, garbage) of each patch graph
+    A : (N1, N2) float64
+        The map; negative entries are read as 0.
+    source, target : (edges, lengths, garbage)
+        ``(E, 2) int64`` edges, ``(E,) float64`` lengths and the garbage cost of each patch
+        graph (:meth:`softmaps.program.Graph.as_tuple`).
 
     Returns
     -------
-    row_gemd : (E1,) float64
-    col_gemd : (E2,) float64
+    ContinuityEnergies
+        ``(row_gemd, col_gemd)``, ``(E1,)`` and ``(E2,) float64``.
     """
     A = np.maximum(np.asarray(A, dtype=np.float64), 0.0)
     N1, N2 = A.shape
     g2 = GEMD(N2, target[0], target[1], target[2])
     g1 = GEMD(N1, source[0], source[1], source[2])
-    return g2.pairs(A, source[0]), g1.pairs(A.T, target[0])
+    return ContinuityEnergies(g2.pairs(A, source[0]), g1.pairs(A.T, target[0]))
