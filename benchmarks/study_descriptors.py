@@ -1,13 +1,15 @@
-"""Which descriptor and Phi carry the most correspondence information (issue 8; cheap proxy).
+"""Which descriptor and Phi carry the most correspondence information (a cheap proxy).
 
 No program is solved: for each descriptor setting (WKS with 50/100/200 eigenpairs and band
 variance 3/6/12, HKS with 100/200 eigenpairs) and each Phi mode (the paper's mean L1 difference,
 the energy distance), the softmax of -Phi tuned to a fixed sharpness (10 x uniform, about what
 the soft maps of the default lambda reach at N = 40) is scored by the symmetry-aware expected
 geodesic error relative to the uniform map's. Means over the pairs of each set of ``table1.py``
-(FAUST: first 2, TOSCA within class: 5, gorilla/man/woman: first 2).
+(FAUST: first 2, TOSCA within class: 5, gorilla/man/woman: first 2). Writes the table to
+``--out`` (default ``benchmarks/results/study_descriptors.md``) and its rows, with the ratio of
+every pair, beside it (``.json``), each replaced atomically.
 
-    python benchmarks/study_descriptors.py [-n 40] [--sharpness 10] [--data DIR]
+    python benchmarks/study_descriptors.py [-n 40] [--sharpness 10] [--data DIR] [--out FILE.md]
 """
 from __future__ import annotations
 
@@ -26,7 +28,8 @@ from softmaps.descriptors import (energy_distance_matrix, hks, patch_distance_ma
                                   patch_self_distances, wks)
 from softmaps.evaluate import expected_geodesic_error  # noqa: E402
 from softmaps.spectral import spectrum  # noqa: E402
-from table1 import FAUST, NONISO, TOSCA, ground_truth, softmax_matched  # noqa: E402
+from table1 import (FAUST, NONISO, RESULTS, TOSCA, ground_truth, softmax_matched,  # noqa: E402
+                    write_results)
 
 SETTINGS = [("wks", 50, 6.0), ("wks", 100, 3.0), ("wks", 100, 6.0), ("wks", 100, 12.0),
             ("wks", 200, 6.0), ("hks", 100, None), ("hks", 200, None)]
@@ -34,13 +37,20 @@ SETTINGS = [("wks", 50, 6.0), ("wks", 100, 3.0), ("wks", 100, 6.0), ("wks", 100,
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default=os.environ.get("SOFTMAPS_DATA", HERE.parents[1] / "shared" / "data"))
+    ap.add_argument("--data", default=os.environ.get("SOFTMAPS_DATA", HERE.parents[1] / "shared" / "data"),
+                    help="folder with faust_r5k/ and tosca_r5k/ (default: $SOFTMAPS_DATA)")
     ap.add_argument("-n", "--patches", type=int, default=40)
     ap.add_argument("--sharpness", type=float, default=10.0)
+    ap.add_argument("--out", default=RESULTS / "study_descriptors.md",
+                    help="markdown table (default benchmarks/results/study_descriptors.md); the "
+                         "rows go to the same name with .json")
     args = ap.parse_args()
+    out = Path(args.out)
+    if out.suffix != ".md":
+        raise SystemExit(f"--out names the markdown table (.md), got {out}")
     data = Path(args.data)
     if not (data / "faust_r5k").is_dir():
-        print(f"no shared data under {data}", file=sys.stderr)
+        print(f"no data under {data}; set --data or SOFTMAPS_DATA", file=sys.stderr)
         return 1
     sets = [("FAUST", "faust_r5k", FAUST[:2]), ("TOSCA", "tosca_r5k", TOSCA),
             ("gorilla/man/woman", "tosca_r5k", NONISO[:2])]
@@ -66,12 +76,21 @@ def main() -> int:
                     name = f"{kind.upper()} {k} eigenpairs" + ("" if var is None else f", variance {var:g}")
                     ratios.setdefault((name, mode), {}).setdefault(set_name, []).append(r.ratio)
             print(f"done {a} -> {b}", file=sys.stderr, flush=True)
-    print(f"N = {args.patches}; softmax(-Phi) at sharpness {args.sharpness:g} x uniform; "
-          "symmetry-aware expected geodesic error / uniform map's (lower is better)\n")
-    print("| descriptor | Phi | " + " | ".join(s[0] for s in sets) + " |")
-    print("|---|---|" + "---|" * len(sets))
+    lines = [f"N = {args.patches}; softmax(-Phi) at sharpness {args.sharpness:g} x uniform; "
+             "symmetry-aware expected geodesic error / uniform map's (lower is better)", "",
+             "| descriptor | Phi | " + " | ".join(s[0] for s in sets) + " |",
+             "|---|---|" + "---|" * len(sets)]
+    rows = []
     for (name, mode), per in ratios.items():
-        print(f"| {name} | {mode} | " + " | ".join(f"{np.mean(per[s[0]]):.3f}" for s in sets) + " |")
+        lines.append(f"| {name} | {mode} | "
+                     + " | ".join(f"{np.mean(per[s[0]]):.3f}" for s in sets) + " |")
+        rows.append(dict(descriptor=name, phi=mode, n=args.patches, sharpness=args.sharpness,
+                         mean_ratio={s[0]: float(np.mean(per[s[0]])) for s in sets},
+                         ratios={s[0]: [float(r) for r in per[s[0]]] for s in sets}))
+    text = "\n".join(lines)
+    print(text)
+    for path in write_results(out, rows, text):
+        print(f"wrote {path}")
     return 0
 
 

@@ -1,15 +1,17 @@
-"""How soft-map quality depends on lambda / lambda*, Phi, the descriptor, beta and N (issue 8).
+"""How soft-map quality depends on lambda / lambda*, Phi, the descriptor, beta and N.
 
 For the pairs of ``table1.py`` (FAUST humans, TOSCA within-class pairs, gorilla/man/woman),
 solves the automatic program (lambda*) and the fixed-lambda program at fractions of lambda*,
 for each Phi variant, and records Eq. (5) E_av, sharpness relative to uniform, the
 symmetry-aware expected geodesic error and its ratio to the uniform map's, beside the softmax of
--Phi tuned to the same sharpness (the baseline to beat). Writes one JSON row per map and, with
-``--plot``, error and sharpness against lambda / lambda* per set.
+-Phi tuned to the same sharpness (the baseline to beat). Writes one JSON row per map to
+``--out`` (default ``benchmarks/results/study_quality.json``, rewritten atomically after each
+pair), the summary table beside it (``.md``) and, with ``--plot``, error and sharpness against
+lambda / lambda* per set (``.png``).
 
     python benchmarks/study_quality.py [-n 40] [--fractions 1 0.5 0.2 0.1] [--phi wks:mean wks:energy]
         [--beta 1e-3] [--quick] [--cache DIR] [--out benchmarks/results/study_quality.json] [--plot]
-    python benchmarks/study_quality.py --from-json run1.json run2.json --plot --out all.json
+    python benchmarks/study_quality.py --from-json run1.json run2.json --plot    # merge runs
 
 Phi variants are ``DESCRIPTOR:MODE[:rowcol]`` with DESCRIPTOR one of wks, hks, wks+hks (the two
 descriptors' Phi matrices, each divided by its standard deviation, summed), MODE ``mean``
@@ -37,8 +39,8 @@ from softmaps.descriptors import (energy_distance_matrix, hks, patch_distance_ma
 from softmaps.program import Program, make_graph  # noqa: E402
 from softmaps.softmap import map_from_solution  # noqa: E402
 from softmaps.solvers import solve  # noqa: E402
-from table1 import (FAUST, NONISO, TOSCA, ground_truth, metrics, select_sets,  # noqa: E402
-                    softmax_matched)
+from table1 import (FAUST, NONISO, RESULTS, TOSCA, ground_truth, metrics,  # noqa: E402
+                    select_sets, softmax_matched, write_results)
 
 SETS = [("FAUST humans", "faust_r5k", FAUST), ("TOSCA within class", "tosca_r5k", TOSCA),
         ("gorilla/man/woman", "tosca_r5k", NONISO)]
@@ -64,7 +66,8 @@ def descriptor_phi(S, T, descriptor: str, mode: str) -> np.ndarray:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default=os.environ.get("SOFTMAPS_DATA", HERE.parents[1] / "shared" / "data"))
+    ap.add_argument("--data", default=os.environ.get("SOFTMAPS_DATA", HERE.parents[1] / "shared" / "data"),
+                    help="folder with faust_r5k/ and tosca_r5k/ (default: $SOFTMAPS_DATA)")
     ap.add_argument("-n", "--patches", type=int, default=40)
     ap.add_argument("--fractions", type=float, nargs="+", default=[1.0, 0.5, 0.3, 0.2, 0.1, 0.05],
                     help="lambda / lambda* (1 = the automatic program's map)")
@@ -74,21 +77,21 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="one pair per set")
     ap.add_argument("--sets", nargs="+", default=None, help="keep only sets whose name or folder contains one of these words")
     ap.add_argument("--cache", default=None, help="folder for preprocessed shapes (pickles)")
-    ap.add_argument("--out", default=HERE / "results" / "study_quality.json")
+    ap.add_argument("--out", default=RESULTS / "study_quality.json",
+                    help="JSON rows (default benchmarks/results/study_quality.json); the summary "
+                         "goes to the same name with .md, the plot with .png")
     ap.add_argument("--plot", action="store_true")
     ap.add_argument("--from-json", nargs="+", default=None, metavar="FILE",
-                    help="only summarise (and with --plot, plot into --out's .png) earlier runs")
+                    help="only merge the rows of other runs into --out, summarise them and, "
+                         "with --plot, plot them")
     args = ap.parse_args()
     if args.from_json:
         rows = [r for f in args.from_json for r in json.loads(Path(f).read_text())]
-        summary(rows)
-        if args.plot:
-            plot(rows, Path(args.out).with_suffix(".png"))
-            print(f"wrote {Path(args.out).with_suffix('.png')}")
+        finish(rows, Path(args.out), args.plot)
         return 0
     data = Path(args.data)
     if not (data / "faust_r5k").is_dir():
-        print(f"no shared data under {data}", file=sys.stderr)
+        print(f"no data under {data}; set --data or SOFTMAPS_DATA", file=sys.stderr)
         return 1
     n = args.patches
 
@@ -104,7 +107,8 @@ def main() -> int:
 
     rows = []
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.suffix != ".json":
+        raise SystemExit(f"--out names the JSON rows (.json), got {out}")
     for set_name, folder, pairs in select_sets(SETS, args.sets):
         for a, b in pairs[:1] if args.quick else pairs:
             S, T = shape(folder, a), shape(folder, b)
@@ -144,26 +148,39 @@ def main() -> int:
                           f"sharp {sm['sharp']:6.2f} E_av {sm['E_av']:.3f} ratio {sm['ratio']:.3f} "
                           f"(softmax {sx['ratio']:.3f}, E_av {sx['E_av']:.3f}) {secs:5.1f} s",
                           flush=True)
-            out.write_text(json.dumps(rows, indent=1))
-    summary(rows)
-    print(f"wrote {out}")
-    if args.plot:
-        plot(rows, out.with_suffix(".png"))
-        print(f"wrote {out.with_suffix('.png')}")
+            write_results(out, rows)   # after each pair: a stopped run keeps what it did
+    finish(rows, out, args.plot)
     return 0
 
 
-def summary(rows: list) -> None:
-    """Means over the pairs of each set, per Phi variant and lambda fraction."""
-    keys = sorted({(r["set"], r["phi"], r["fraction"], r["method"]) for r in rows},
-                  key=lambda k: (k[0], k[1], -k[2], k[3]))
-    print("\n| set | Phi | lambda/lambda* | method | pairs | sharpness | E_av | ratio to uniform |")
-    print("|---|---|---|---|---|---|---|---|")
+def finish(rows: list, out: Path, with_plot: bool) -> None:
+    """Write the rows and their summary table beside ``out`` (and the plot)."""
+    text = summary(rows)
+    print("\n" + text)
+    for path in write_results(out, rows, text):
+        print(f"wrote {path}")
+    if with_plot:
+        plot(rows, out.with_suffix(".png"))
+        print(f"wrote {out.with_suffix('.png')}")
+
+
+def summary(rows: list) -> str:
+    """Means over the pairs of each set, per Phi variant, beta and lambda fraction (markdown)."""
+    keys = sorted({(r["set"], r["phi"], r["beta"], r["fraction"], r["method"]) for r in rows},
+                  key=lambda k: (k[0], k[1], k[2], -k[3], k[4]))
+    n = sorted({r["n"] for r in rows})
+    lines = [f"N = {', '.join(map(str, n))} patches; means over the pairs of each set; ratio = "
+             "symmetry-aware expected geodesic error / the uniform map's (lower is better)", "",
+             "| set | Phi | beta | lambda/lambda* | method | pairs | sharpness | E_av | "
+             "ratio to uniform |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for key in keys:
-        sel = [r for r in rows if (r["set"], r["phi"], r["fraction"], r["method"]) == key]
-        print(f"| {key[0]} | {key[1]} | {key[2]:g} | {key[3]} | {len(sel)} | "
-              f"{np.mean([r['sharp'] for r in sel]):.2f} | {np.mean([r['E_av'] for r in sel]):.3f} | "
-              f"{np.mean([r['ratio'] for r in sel]):.3f} |")
+        sel = [r for r in rows if (r["set"], r["phi"], r["beta"], r["fraction"], r["method"]) == key]
+        lines.append(f"| {key[0]} | {key[1]} | {key[2]:g} | {key[3]:g} | {key[4]} | {len(sel)} | "
+                     f"{np.mean([r['sharp'] for r in sel]):.2f} | "
+                     f"{np.mean([r['E_av'] for r in sel]):.3f} | "
+                     f"{np.mean([r['ratio'] for r in sel]):.3f} |")
+    return "\n".join(lines)
 
 
 def plot(rows: list, path: Path) -> None:

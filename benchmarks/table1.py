@@ -1,4 +1,4 @@
-"""Table 1 of the paper on the shared data, with baselines (run by hand; not a test).
+"""Table 1 of the paper on FAUST and TOSCA pairs, with baselines (run by hand; not a test).
 
 For pairs of FAUST humans, TOSCA within-class pairs and the non-isometric gorilla/man/woman
 group, computes soft maps with the package defaults and reports, for each method:
@@ -14,7 +14,12 @@ maps shipped with the data (gorilla/man/woman only) and functional maps refined 
 (pyfmaps, optional: `pip install pyfmaps`), both converted to soft maps by counting.
 
     python benchmarks/table1.py [--data DIR] [-n 80] [--solver fast] [--quick]
-        [--recipes defaults paper] [--out benchmarks/results/table1.md]
+        [--sets faust tosca gorilla] [--recipes defaults paper] [--out benchmarks/results/table1.md]
+    python benchmarks/table1.py --from-json run1.json run2.json    # merge runs into one table
+
+The data folder (``--data``, else ``$SOFTMAPS_DATA``) holds ``faust_r5k`` and ``tosca_r5k``, each
+with ``meshes/*.off`` and ``gt/*.vts``. Writes the table to ``--out`` (markdown, default
+``benchmarks/results/table1.md``) and its rows beside it (``.json``), each replaced atomically.
 """
 from __future__ import annotations
 
@@ -22,6 +27,7 @@ import argparse
 import json
 import os
 import sys
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -42,6 +48,35 @@ TOSCA = [("cat0", "cat1"), ("dog0", "dog1"), ("horse0", "horse5"), ("wolf0", "wo
 # Pairs with a shipped BIM map (gorilla vs. humans is the non-isometric case).
 NONISO = [("8_gorilla_01", "8_man_01"), ("8_woman_01", "8_gorilla_01"), ("8_gorilla_01", "8_woman_02"),
           ("8_woman_01", "8_woman_02")]
+
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def write_atomic(path: Path, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename, so
+    that an interrupted run never leaves a half-written result file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_results(stem: Path, rows, markdown: str | None = None) -> list[Path]:
+    """``stem.json`` (the rows) and, given a table, ``stem.md``, both replaced atomically."""
+    stem = Path(stem)
+    out = [write_atomic(stem.with_suffix(".json"), json.dumps(rows, indent=1) + "\n")]
+    if markdown is not None:
+        out.append(write_atomic(stem.with_suffix(".md"), markdown.rstrip("\n") + "\n"))
+    return out
 
 
 def ground_truth(gt: Path, a: str, b: str, S, T):
@@ -125,9 +160,11 @@ def metrics(A, S, T, pairs, sym_pairs, dist, dist_sym=None) -> dict:
 def main() -> int:
     here = Path(__file__).resolve().parents[1]
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default=os.environ.get("SOFTMAPS_DATA", here.parent / "shared" / "data"))
+    ap.add_argument("--data", default=os.environ.get("SOFTMAPS_DATA", here.parent / "shared" / "data"),
+                    help="folder with faust_r5k/ and tosca_r5k/ (default: $SOFTMAPS_DATA)")
     ap.add_argument("-n", "--patches", type=int, default=None)
-    ap.add_argument("--solver", default="highs", choices=SOLVERS)
+    ap.add_argument("--solver", default="fast", choices=SOLVERS,
+                    help="solver of the soft maps (default fast, the package default)")
     ap.add_argument("--gw-eps", type=float, default=2e-3)
     ap.add_argument("--beta", type=float, default=softmaps.program.DEFAULT_BETA,
                     help="beta of the soft maps (default: the package default)")
@@ -137,25 +174,34 @@ def main() -> int:
     ap.add_argument("--first-pair", type=int, default=0, metavar="I",
                     help="skip the first I pairs of each set")
     ap.add_argument("--from-json", nargs="+", default=None, metavar="FILE",
-                    help="only merge earlier runs' JSON rows into one table at --out")
+                    help="only merge the JSON rows of other runs into one table at --out")
     ap.add_argument("--sets", nargs="+", default=None,
                     help="keep only sets whose name or folder contains one of these words")
     ap.add_argument("--no-zoomout", action="store_true", help="skip the pyFM + ZoomOut baseline")
     ap.add_argument("--recipes", nargs="+", default=["defaults", "paper"],
                     choices=["defaults", "paper"],
                     help="soft maps to compute: package defaults and/or the paper's recipe")
-    ap.add_argument("--out", default=here / "benchmarks" / "results" / "table1.md")
+    ap.add_argument("--out", default=RESULTS / "table1.md",
+                    help="markdown table (default benchmarks/results/table1.md); the rows go "
+                         "to the same name with .json")
     args = ap.parse_args()
     if args.from_json:
         rows = [r for f in args.from_json for r in json.loads(Path(f).read_text())]
+        if args.patches:   # rows of runs that did not record their N and solver
+            for r in rows:
+                r.setdefault("n", args.patches)
+                r.setdefault("solver", args.solver)
         sets = [(r["set"],) for r in rows]
-        head = f"merged from {len(args.from_json)} runs" + (
-            f", N = {args.patches} patches, solver {args.solver}" if args.patches else "")
+        n = args.patches or _common(rows, "n")
+        solver = _common(rows, "solver") or (args.solver if args.patches else None)
+        k = len(args.from_json)
+        head = f"merged from {k} run{'s' if k > 1 else ''}" + (
+            f", N = {n} patches, solver {solver}" if n and solver else "")
         write_table(rows, sets, head, Path(args.out))
         return 0
     data = Path(args.data)
     if not (data / "faust_r5k").is_dir():
-        print(f"no shared data under {data}", file=sys.stderr)
+        print(f"no data under {data}; set --data or SOFTMAPS_DATA", file=sys.stderr)
         return 1
     n = args.patches or softmaps.softmap.DEFAULT_PATCHES.get(args.solver, 80)
     sets = [("FAUST humans", "faust_r5k", FAUST), ("TOSCA within class", "tosca_r5k", TOSCA),
@@ -205,7 +251,8 @@ def main() -> int:
                     S.patches.labels, T.patches.labels, forward=fwd, backward=bwd)
             for m, A in methods.items():
                 r = metrics(A, S, T, direct, sym, dist)
-                r.update(set=set_name, pair=f"{a} -> {b}", method=m, seconds=seconds.get(m))
+                r.update(set=set_name, pair=f"{a} -> {b}", method=m, seconds=seconds.get(m),
+                         n=n, solver=args.solver)
                 rows.append(r)
                 print(f"{set_name:20s} {a:>12s} -> {b:<12s} {m:32s} E_av {r['E_av']:.3f} "
                       f"E_max {r['E_max']:.3f} E_S {r['E_S']:.3f} sharp {r['sharp']:.2f} "
@@ -214,6 +261,12 @@ def main() -> int:
 
     write_table(rows, sets, f"N = {n} patches, solver {args.solver}", Path(args.out))
     return 0
+
+
+def _common(rows: list, key: str):
+    """The value of ``key`` shared by every row, else None."""
+    values = {r.get(key) for r in rows}
+    return values.pop() if len(values) == 1 else None
 
 
 def write_table(rows: list, sets: list, head: str, out: Path) -> None:
@@ -235,10 +288,10 @@ def write_table(rows: list, sets: list, head: str, out: Path) -> None:
                          f"{mean['point_err']:.3f} |")
     text = "\n".join(lines)
     print("\n" + text)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text + "\n")
-    out.with_suffix(".json").write_text(json.dumps(rows, indent=1))
-    print(f"\nwrote {out}")
+    if out.suffix != ".md":
+        raise SystemExit(f"--out names the markdown table (.md), got {out}")
+    for path in write_results(out, rows, text):
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":
