@@ -5,8 +5,7 @@ import softmaps
 from softmaps import ParameterError, SolverError, make_mesh, soft_map
 from softmaps.descriptors import patch_distance_matrix, wks
 from conftest import mirror_map as _mirror_map, symmetric_patches as _symmetric_patches
-from softmaps.program import Program, make_graph
-from softmaps.softmap import map_from_solution
+from softmaps.program import Energies, Program, make_graph
 from softmaps.solvers import solve
 
 
@@ -19,13 +18,26 @@ def _check_probability(A):
     assert A.sum() == pytest.approx(1.0, abs=1e-9)
 
 
+def _lambda_star(prog, A):
+    """lambda* of Appendix A read off a map: ``-<Phi - mean Phi, P> / E_cont(P)``."""
+    P = A / A.sum()
+    phit = prog.phi - prog.phi.mean()
+    return float(-(phit * P).sum() / prog.energies(P).E_cont)
+
+
 def test_auto_lambda_is_the_phase_transition(program10):
     auto = solve(program10, None)
-    P, lam_star, e = map_from_solution(program10, auto, None)
+    P = auto.A / auto.A.sum()
     _check_probability(P)
     assert auto.A.min() == 0.0  # sharpest member of the ray of optima
-    # The LP optimum is -lambda*, lambda* read from the exact GEMD of the map.
-    assert -auto.objective == pytest.approx(lam_star, rel=1e-6)
+    # The optimum is attained by the returned A, whose largest exact GEMD is the budget 1.
+    phit = program10.phi - program10.phi.mean()
+    assert auto.objective < 0
+    assert float((phit * auto.A).sum()) == pytest.approx(auto.objective, rel=1e-6)
+    assert program10.energies(auto.A).E_cont == pytest.approx(1.0, rel=1e-6)
+    # beta = 0: lambda*, read from the exact GEMD of the map, is minus the LP optimum.
+    lam_star = _lambda_star(program10, auto.A)
+    assert lam_star == pytest.approx(-auto.objective, rel=1e-6)
     below = solve(program10, 0.9 * lam_star)
     above = solve(program10, 1.1 * lam_star)
     _check_probability(below.A)
@@ -52,8 +64,8 @@ def test_beta_removes_the_offset(shapes10):
     res = solve(prog, None)
     # beta > 0 picks the member of the optimal ray with the smallest norm: min(A) = 0.
     assert res.A.min() <= 1e-6 * res.A.max()
-    P, lam, _ = map_from_solution(prog, res, None)
-    _check_probability(P)
+    _check_probability(res.A / res.A.sum())
+    lam = _lambda_star(prog, res.A)
     lp = solve(softmaps.build_program(*shapes10, beta=0.0), None)
     assert lam == pytest.approx(-lp.objective, rel=0.05)  # a tie-breaker, not a new problem
 
@@ -77,7 +89,8 @@ def test_map_to_mirror_image_is_symmetric(pair):
                         for i, k in edges])
     g = make_graph(N, edges, lengths)
     prog = Program(phi, g, g, beta=1e-3)
-    P, _, _ = map_from_solution(prog, solve(prog, None), None)
+    A = solve(prog, None).A
+    P = A / A.sum()
     _check_probability(P)
     assert not _is_uniform(P, 1e-2)
     np.testing.assert_allclose(P[perm][:, perm], P, atol=1e-5 * P.max())
@@ -110,8 +123,29 @@ def test_parameters_and_failures_are_reported(shapes10, program10):
             soft_map(s, t, **kw)
     with pytest.raises(SolverError, match="time limit"):
         solve(program10, None, time_limit=1e-6)
-    with pytest.raises(ParameterError):
+    with pytest.raises(ParameterError, match="NaN"):
         Program(np.full(program10.shape, np.nan), program10.source, program10.target)
+    with pytest.raises(ParameterError, match="shape"):
+        Program(program10.phi[:, :-1], program10.source, program10.target)
+    with pytest.raises(ParameterError, match="beta"):
+        Program(program10.phi, program10.source, program10.target, beta=np.inf)
+
+
+def test_energies_are_named_and_match_the_definitions(program10):
+    N1, N2 = program10.shape
+    P = np.full((N1, N2), 1.0 / (N1 * N2))
+    e = program10.energies(P)
+    assert isinstance(e, Energies)
+    assert e.E_phi == pytest.approx(program10.phi.mean())
+    assert e.E_s == pytest.approx(1.0 / (N1 * N2))
+    # The uniform map has identical rows and columns: no edge costs anything.
+    assert e.E_cont == pytest.approx(0.0, abs=1e-12)
+    assert e.row_gemd.shape == (program10.source.n_edges,)
+    assert e.col_gemd.shape == (program10.target.n_edges,)
+    with pytest.warns(DeprecationWarning, match="attribute"):
+        assert e["E_phi"] == e.E_phi
+    with pytest.raises(KeyError):
+        e["E_other"]
 
 
 def test_make_graph_rejects_bad_edges():
@@ -119,4 +153,11 @@ def test_make_graph_rejects_bad_edges():
         make_graph(3, [[0, 1], [1, 1], [1, 2]], [1.0, 1.0, 1.0])
     with pytest.raises(ParameterError, match="out of range"):
         make_graph(3, [[0, 3]], [1.0])
-    assert make_graph(3, [[0, 1], [1, 2]], [1.0, 2.0]).n_edges == 2
+    with pytest.raises(ParameterError, match="positive"):
+        make_graph(3, [[0, 1], [1, 2]], [1.0, 0.0])
+    with pytest.raises(ParameterError, match="no edges"):
+        make_graph(3, np.zeros((0, 2)), [])
+    with pytest.raises(ParameterError, match="garbage factor"):
+        make_graph(3, [[0, 1], [1, 2]], [1.0, 2.0], garbage_factor=0.5)
+    g = make_graph(3, [[0, 1], [1, 2]], [1.0, 2.0], garbage_factor=3.0)
+    assert g.n_edges == 2 and g.garbage == pytest.approx(6.0)

@@ -1,6 +1,6 @@
 """The soft-map convex program (paper §4, Appendix A) as data, and its sparse LP/QP form.
 
-Notation of ``DESIGN.md``: ``D1`` ``(E1, N1)`` signed incidence of the source patch graph,
+Notation of ``docs/method.md``: ``D1`` ``(E1, N1)`` signed incidence of the source patch graph,
 ``B2 = D2^T`` ``(N2, E2)`` node-by-edge incidence of the target graph, ``l1, l2`` edge lengths,
 ``d1, d2`` garbage costs. Continuity of all source edges at once (rows of A, measured on the
 target graph) and of all target edges (columns, on the source graph)::
@@ -21,20 +21,35 @@ of ``mean(l1) / N1`` and ``mean(l2) / N2``, the order of ``E_cont`` of a continu
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, fields
 
 import numpy as np
 import scipy.sparse as sp
 
 from .errors import ParameterError
 from .gemd import DEFAULT_GARBAGE_FACTOR, garbage_cost, incidence
+from .validate import check_float, check_int
 
+#: Default relative sharpness weight ``beta`` (see the module notes).
 DEFAULT_BETA = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
 class Graph:
-    """A patch graph: ``n`` nodes, ``edges`` ``(E, 2)``, positive ``lengths`` ``(E,)``, garbage cost."""
+    """A checked patch graph with its garbage cost (made by :func:`make_graph`).
+
+    Attributes
+    ----------
+    n : int
+        Number of nodes (patches).
+    edges : (E, 2) int64
+        Edges ``(i, k)`` between distinct nodes.
+    lengths : (E,) float64
+        Positive edge lengths.
+    garbage : float
+        Garbage cost ``d`` of the GEMD on this graph.
+    """
 
     n: int
     edges: np.ndarray
@@ -43,14 +58,40 @@ class Graph:
 
     @property
     def n_edges(self) -> int:
+        """Number of edges ``E``."""
         return int(len(self.edges))
 
     def as_tuple(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(edges, lengths, garbage)``, the graph argument of
+        :func:`softmaps.gemd.continuity_energies` and :class:`softmaps.gemd.GEMD`."""
         return self.edges, self.lengths, self.garbage
 
 
 def make_graph(n: int, edges, lengths, garbage_factor: float = DEFAULT_GARBAGE_FACTOR) -> Graph:
-    """Check a patch graph and attach its garbage cost ``factor * max(lengths)``."""
+    """Check a patch graph and attach its garbage cost ``garbage_factor * max(lengths)``.
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes, ``>= 1``.
+    edges : (E, 2) array_like of int
+        Edges between distinct nodes in ``[0, n)``; at least one.
+    lengths : (E,) array_like of float
+        Finite positive edge lengths.
+    garbage_factor : float, default :data:`softmaps.gemd.DEFAULT_GARBAGE_FACTOR`
+        See :func:`softmaps.gemd.garbage_cost`.
+
+    Returns
+    -------
+    Graph
+
+    Raises
+    ------
+    ParameterError
+        No edges, a length that is not finite and positive or a length per edge missing, a
+        node out of range, a self-loop, or a garbage factor below 1.
+    """
+    n = check_int("number of nodes", n, 1)
     edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
     lengths = np.asarray(lengths, dtype=np.float64)
     if len(edges) == 0:
@@ -61,7 +102,44 @@ def make_graph(n: int, edges, lengths, garbage_factor: float = DEFAULT_GARBAGE_F
         raise ParameterError("patch graph edge refers to a node out of range")
     if (edges[:, 0] == edges[:, 1]).any():
         raise ParameterError("patch graph edge joins a node to itself")
-    return Graph(int(n), edges, lengths, garbage_cost(lengths, garbage_factor))
+    return Graph(n, edges, lengths, garbage_cost(lengths, garbage_factor))
+
+
+@dataclass(frozen=True, eq=False)
+class Energies:
+    """The terms of the objective at a map (:meth:`Program.energies`).
+
+    Attributes
+    ----------
+    E_phi : float
+        Descriptor term ``<Phi, P>``.
+    E_cont : float
+        Continuity term: the largest exact GEMD over the edges of both patch graphs.
+    E_s : float
+        Sharpness ``||P||_F^2``.
+    row_gemd : (E1,) float64
+        GEMD of each source edge (rows of ``P`` on the target graph).
+    col_gemd : (E2,) float64
+        GEMD of each target edge (columns of ``P`` on the source graph).
+
+    Notes
+    -----
+    ``energies["E_phi"]`` (the former dict access) still works for one release and emits a
+    :class:`DeprecationWarning`; use the attributes.
+    """
+
+    E_phi: float
+    E_cont: float
+    E_s: float
+    row_gemd: np.ndarray
+    col_gemd: np.ndarray
+
+    def __getitem__(self, key: str):
+        if key not in {f.name for f in fields(self)}:
+            raise KeyError(key)
+        warnings.warn(f"energies[{key!r}] is deprecated; use the attribute .{key}",
+                      DeprecationWarning, stacklevel=2)
+        return getattr(self, key)
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,6 +154,12 @@ class Program:
         Patch graphs of the two surfaces.
     beta : float
         Relative sharpness weight (see the module notes), ``>= 0``.
+
+    Raises
+    ------
+    ParameterError
+        ``phi`` does not have shape ``(source.n, target.n)`` or has non-finite entries, or
+        ``beta`` is negative or not finite.
     """
 
     phi: np.ndarray
@@ -91,44 +175,74 @@ class Program:
             )
         if not np.all(np.isfinite(phi)):
             raise ParameterError("Phi has NaN or infinite entries")
-        if not np.isfinite(self.beta) or self.beta < 0:
-            raise ParameterError(f"beta must be >= 0, got {self.beta}")
+        check_float("beta", self.beta, low=0.0)
         object.__setattr__(self, "phi", phi)
 
     @property
     def shape(self) -> tuple[int, int]:
+        """``(N1, N2)``: source and target patch counts."""
         return self.phi.shape
 
     @property
     def beta_fixed(self) -> float:
-        """Coefficient of ``||A||_F^2`` in the fixed-lambda program."""
+        """Coefficient of ``||A||_F^2`` in the fixed-lambda program: ``beta std(Phi) N1 N2``."""
         N1, N2 = self.shape
         return float(self.beta * np.std(self.phi) * N1 * N2)
 
     @property
     def beta_auto(self) -> float:
-        """Coefficient of ``||A||_F^2`` in the automatic-lambda program."""
+        """Coefficient of ``||A||_F^2`` in the automatic-lambda program: ``beta_fixed e_ref``."""
         e_ref = 0.5 * (self.source.lengths.mean() / self.source.n
                        + self.target.lengths.mean() / self.target.n)
         return self.beta_fixed * float(e_ref)
 
-    def energies(self, P: np.ndarray) -> dict:
-        """``E_phi``, ``E_cont`` (exact GEMD, max over both graphs' edges) and ``E_s`` of a map."""
+    def energies(self, P: np.ndarray) -> Energies:
+        """The descriptor, continuity and sharpness terms at a map.
+
+        Parameters
+        ----------
+        P : (N1, N2) float64
+            A map (normally a probability matrix).
+
+        Returns
+        -------
+        Energies
+            ``E_phi = <Phi, P>``, ``E_cont`` = the largest exact GEMD over the edges of both
+            graphs (:func:`softmaps.gemd.continuity_energies`), ``E_s = ||P||_F^2``, and the
+            per-edge GEMDs.
+        """
         from .gemd import continuity_energies
 
         rows, cols = continuity_energies(P, self.source.as_tuple(), self.target.as_tuple())
-        return dict(E_phi=float((self.phi * P).sum()),
-                    E_cont=float(max(rows.max(), cols.max())),
-                    E_s=float((P**2).sum()),
-                    row_gemd=rows, col_gemd=cols)
+        return Energies(E_phi=float((self.phi * P).sum()),
+                        E_cont=float(max(rows.max(), cols.max())),
+                        E_s=float((P**2).sum()),
+                        row_gemd=rows, col_gemd=cols)
 
 
 @dataclass(frozen=True, eq=False)
 class LinearForm:
-    """``min c^T v + 1/2 v^T diag(q) v`` s.t. ``row_lower <= M v <= row_upper``, ``col bounds``.
+    """The program as one sparse LP/QP over a stacked variable vector ``v``.
 
-    ``a`` is the slice of ``v`` holding ``A`` in row-major order; ``y`` the index of the budget
-    variable (fixed lambda) or None.
+    ``min c^T v + 1/2 v^T diag(q) v`` s.t. ``row_lower <= M v <= row_upper`` and
+    ``col_lower <= v <= col_upper``.
+
+    Attributes
+    ----------
+    c : (n_var,) float64
+        Linear cost.
+    q : (n_var,) float64
+        Diagonal of the quadratic cost (non-zero on ``A``'s entries only).
+    M : (n_row, n_var) scipy.sparse.csc_matrix
+        Constraint matrix.
+    row_lower, row_upper : (n_row,) float64
+        Row bounds (``-inf`` where a row has none).
+    col_lower, col_upper : (n_var,) float64
+        Variable bounds.
+    a : slice
+        The part of ``v`` holding ``A`` in row-major order.
+    y : int or None
+        Index of the budget variable (fixed lambda), None for the automatic form.
     """
 
     c: np.ndarray
@@ -149,10 +263,22 @@ def _transpose_permutation(N1: int, N2: int) -> sp.csr_matrix:
 
 
 def linear_form(prog: Program, lam: float | None = None) -> LinearForm:
-    """The program as one sparse LP/QP; ``lam=None`` is the automatic-lambda form.
+    """The program as one sparse LP/QP (the form of the reference solvers).
 
-    Variables, in order: ``a`` (N1 N2), ``X1+, X1-`` (E1 E2 each), ``H1+, H1-`` (E1 N2 each),
-    ``X2+, X2-`` (E2 E1 each), ``H2+, H2-`` (E2 N1 each), then ``y`` for fixed lambda; all >= 0.
+    Parameters
+    ----------
+    prog : Program
+        The instance.
+    lam : float or None, default None
+        Continuity weight of the fixed-lambda program (4); None gives the automatic-lambda
+        form of Appendix A.
+
+    Returns
+    -------
+    LinearForm
+        Variables, in order: ``a`` (N1 N2), ``X1+, X1-`` (E1 E2 each), ``H1+, H1-`` (E1 N2
+        each), ``X2+, X2-`` (E2 E1 each), ``H2+, H2-`` (E2 N1 each), then ``y`` for fixed
+        lambda; all ``>= 0``.
     """
     N1, N2 = prog.shape
     E1, E2 = prog.source.n_edges, prog.target.n_edges
@@ -211,12 +337,19 @@ def linear_form(prog: Program, lam: float | None = None) -> LinearForm:
 
 
 def check_lambda(lam) -> float:
-    if lam is None:
-        raise ParameterError("lambda must be a number")
-    try:
-        lam = float(lam)
-    except (TypeError, ValueError):
-        raise ParameterError(f"lambda must be a number, got {lam!r}") from None
-    if not np.isfinite(lam) or lam < 0:
-        raise ParameterError(f"lambda must be finite and >= 0, got {lam}")
-    return lam
+    """A fixed continuity weight: a finite number ``>= 0``.
+
+    Parameters
+    ----------
+    lam : float
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    ParameterError
+        ``lam`` is None, not a number, not finite, or negative.
+    """
+    return check_float("lambda", lam, low=0.0)
