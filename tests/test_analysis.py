@@ -2,8 +2,9 @@ import numpy as np
 import pytest
 
 from softmaps import ParameterError
-from softmaps.analysis import (collection_bases, low_rank, low_rank_errors,
-                               map_bases, project, projection_errors, untangle)
+from softmaps.analysis import (collection_bases, low_rank, low_rank_errors, map_bases,
+                               normalise_rows, project, projection_errors, to_probability,
+                               untangle)
 
 
 @pytest.fixture
@@ -30,6 +31,10 @@ def test_full_basis_reproduces_and_errors_decrease(A):
     assert errs[-1] < 1e-12 and errs[0] > 0.1
     # k = 1 keeps only the uniform part: the uniform map with A's total mass.
     np.testing.assert_allclose(low_rank(A, 1), np.full(A.shape, A.sum() / A.size), atol=1e-15)
+    some = low_rank_errors(A, ks=[3, 5])
+    assert some.ks.tolist() == [3, 5]
+    assert some.errors[0] == pytest.approx(np.linalg.norm(A - low_rank(A, 3)) / np.linalg.norm(A))
+    np.testing.assert_allclose(some.errors, errs[[2, 4]])
 
 
 def test_k_larger_than_rank_is_an_error():
@@ -39,6 +44,19 @@ def test_k_larger_than_rank_is_an_error():
         b.source.first(b.source.size + 1)
     with pytest.raises(ParameterError, match="exceeds"):
         low_rank_errors(A, ks=[50])
+    with pytest.raises(ParameterError, match="integer"):
+        low_rank(A, 1.5)
+    with pytest.raises(ParameterError, match="k must be"):
+        untangle(b.source, 0)
+
+
+def test_normalise_and_clip():
+    A = np.array([[1.0, 3.0], [0.0, 0.0]])
+    np.testing.assert_allclose(normalise_rows(A), [[0.25, 0.75], [0.5, 0.5]])
+    np.testing.assert_allclose(to_probability(np.array([[-1.0, 1.0], [3.0, 0.0]])),
+                               [[0.0, 0.25], [0.75, 0.0]])
+    with pytest.raises(ParameterError, match="no positive mass"):
+        to_probability(-A)
 
 
 def test_untangled_basis_spans_the_same_space(A):
@@ -65,11 +83,17 @@ def test_collection_bases_and_errors():
     Va = bases["a"].vectors
     for t in ("b", "c"):
         np.testing.assert_allclose(Va @ (Va.T @ maps[("a", t)]), maps[("a", t)], atol=1e-12)
-    names, E = projection_errors({k: v for k, v in maps.items() if k[0] != k[1]}, bases)
-    assert names == ["a", "b", "c"]
+    res = projection_errors({k: v for k, v in maps.items() if k[0] != k[1]}, bases)
+    names, E = res
+    assert res.names == names == ["a", "b", "c"] and res.errors is E
+    assert np.isnan(np.diag(E)).all()  # no self maps given
     off = ~np.eye(3, dtype=bool)
     assert np.nanmax(E[off]) < 1e-10
     _, E3 = projection_errors(maps, bases, k=2)
     assert (E3[off] > 0.01).all()
+    # k = 2 keeps the uniform vector and the leading direction of each shape.
+    two = collection_bases(maps, k=2)
+    assert all(b.size == 2 and len(b.singular_values) == 1 for b in two.values())
+    np.testing.assert_allclose(two["a"].vectors, Va[:, :2])
     with pytest.raises(ParameterError, match="at least two"):
         collection_bases({("a", "a"): maps[("a", "a")]})
