@@ -87,5 +87,5 @@ def test_gemd_caps_the_ground_distance():
     g = GEMD(3, edges, np.array([1.0, 1.0]), 0.75)
     # Two edges cost 2 > 2 d = 1.5: dispose at node 0 and create at node 2 instead.
     assert g(np.array([1.0, 0, 0]), np.array([0, 0, 1.0])) == pytest.approx(1.5)
-    with pytest.raises(ParameterError, match="garbage cost must be positive"):
+    with pytest.raises(ParameterError, match="garbage cost must be > 0"):
         GEMD(3, edges, np.array([1.0, 1.0]), 0.0)

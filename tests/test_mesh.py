@@ -3,7 +3,7 @@ import warnings
 import numpy as np
 import pytest
 
-from softmaps import MeshError, load_mesh, make_mesh
+from softmaps import MeshError, ParameterError, load_mesh, make_mesh
 from softmaps.cli.main import main
 from softmaps.mesh import face_areas, normalize_area, validate_mesh
 from conftest import icosphere
@@ -77,6 +77,8 @@ def test_components_error_and_keep_largest():
     V2 = np.concatenate([V, V * 0.5 + 5.0])
     F2 = np.concatenate([F, F + len(V)])
     _bad(V2, F2, "2 connected components")
+    with pytest.raises(ParameterError, match="keep_largest"):
+        make_mesh(V2, F2, keep_largest="yes")
     with pytest.warns(UserWarning, match="largest of 2"):
         m = make_mesh(V2, F2, keep_largest=True)
     assert m.n_vertices == len(V)

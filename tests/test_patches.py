@@ -75,5 +75,7 @@ def test_patch_count_checked(mesh):
         compute_patches(mesh, 1)
     with pytest.raises(ParameterError, match="integer"):
         compute_patches(mesh, 10.5)
+    with pytest.raises(ParameterError, match="seed"):
+        compute_patches(mesh, 10, seed=-1)
     with pytest.raises(ParameterError, match="exceeds the vertex count"):
         preprocess(mesh, mesh.n_vertices + 1)

@@ -18,6 +18,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from .errors import ParameterError
+from .validate import check_float, check_positive
 
 #: Garbage cost relative to the longest patch-graph edge (paper §4.3).
 DEFAULT_GARBAGE_FACTOR = 10.0
@@ -81,8 +82,7 @@ def garbage_cost(lengths: np.ndarray, factor: float = DEFAULT_GARBAGE_FACTOR) ->
     ParameterError
         ``factor`` is not a finite number ``>= 1``.
     """
-    if not np.isfinite(factor) or factor < 1:
-        raise ParameterError(f"garbage factor must be >= 1, got {factor}")
+    factor = check_float("garbage factor", factor, low=1.0)
     return float(factor * np.max(lengths))
 
 
@@ -130,7 +130,7 @@ class GEMD:
     Raises
     ------
     ParameterError
-        ``garbage`` is not positive.
+        ``garbage`` is not a finite number ``> 0``.
 
     Notes
     -----
@@ -140,10 +140,9 @@ class GEMD:
     """
 
     def __init__(self, n: int, edges: np.ndarray, lengths: np.ndarray, garbage: float) -> None:
-        if garbage <= 0:
-            raise ParameterError(f"garbage cost must be positive, got {garbage}")
+        garbage = check_positive("garbage cost", garbage)
         self.n = int(n)
-        self.garbage = float(garbage)
+        self.garbage = garbage
         G = ground_distance(self.n, np.asarray(edges), np.asarray(lengths, dtype=float), garbage)
         self._M = np.zeros((self.n + 1, self.n + 1))
         self._M[: self.n, : self.n] = G

@@ -21,6 +21,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from .errors import MeshError
+from .validate import check_bool
 
 #: File suffixes :func:`load_mesh` reads.
 SUPPORTED_FORMATS = (".off", ".obj", ".ply", ".stl")
@@ -251,12 +252,15 @@ def validate_mesh(
     MeshError
         Empty mesh, wrong shapes, non-finite coordinates, indices out of range, faces with
         fewer than three corners, or more than one connected component.
+    ParameterError
+        ``keep_largest`` is not a boolean.
 
     Notes
     -----
     Degenerate faces (repeated corners or zero area) and unreferenced vertices are removed
     with a :class:`UserWarning`.
     """
+    keep_largest = check_bool("keep_largest", keep_largest)
     try:
         V = np.asarray(V, dtype=np.float64)
     except (TypeError, ValueError):

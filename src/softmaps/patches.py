@@ -15,6 +15,7 @@ from scipy.sparse.csgraph import connected_components
 
 from .errors import ParameterError
 from .mesh import Mesh, mesh_edges
+from .validate import check_int, check_positive, check_seed
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,6 +121,7 @@ class GeodesicSolver:
     def __init__(self, mesh: Mesh, t_coef: float = 1.0) -> None:
         import potpourri3d as pp3d
 
+        t_coef = check_positive("t_coef", t_coef)
         self.mesh = mesh
         # The intrinsic-Delaunay ("robust") variant is needed only on non-manifold input and
         # is slower per solve.
@@ -171,11 +173,12 @@ def farthest_point_sampling(
     Raises
     ------
     ParameterError
-        ``n`` is not an integer ``>= 2`` or exceeds the vertex count.
+        ``n`` is not an integer ``>= 2`` or exceeds the vertex count, or ``seed`` is not an
+        integer ``>= 0``.
     """
     nv = solver.mesh.n_vertices
-    if not isinstance(n, (int, np.integer)) or n < 2:
-        raise ParameterError(f"number of patches must be an integer >= 2, got {n!r}")
+    n = check_int("number of patches", n, 2)
+    seed = check_seed(seed)
     if n > nv:
         raise ParameterError(f"number of patches ({n}) exceeds the vertex count ({nv})")
     rng = np.random.default_rng(seed)
@@ -327,7 +330,7 @@ def compute_patches(
     Raises
     ------
     ParameterError
-        ``n_patches`` is not an integer in ``[2, n_vertices]``.
+        ``n_patches`` is not an integer in ``[2, n_vertices]``, or a bad ``seed``.
     """
     solver = solver or GeodesicSolver(mesh)
     centers, dists = farthest_point_sampling(solver, n_patches, seed=seed)
