@@ -47,7 +47,7 @@ def test_paper_recipe_and_scaled_map(shapes10, small_map):
 
 @pytest.mark.parametrize("scale", [0, -0.1, 1.5, float("nan"), "x"])
 def test_bad_lambda_scale(shapes10, scale):
-    with pytest.raises(softmaps.ParameterError, match="lambda scale"):
+    with pytest.raises(softmaps.ParameterError, match="lambda_scale"):
         soft_map(*shapes10, lambda_scale=scale)
 
 
@@ -77,6 +77,108 @@ def test_bad_map_files(tmp_path, small_map):
         SoftMap.load(tmp_path / "foreign.npz")
     with pytest.raises(MapFileError, match="not found"):
         SoftMap.load(tmp_path / "none.npz")
+
+
+def _rewrite(src, dst, **changes):
+    """Copy of the map file ``src`` with entries replaced (None: removed)."""
+    with np.load(src, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    for k, v in changes.items():
+        if v is None:
+            data.pop(k)
+        else:
+            data[k] = v
+    np.savez(dst, **data)
+    return dst
+
+
+def test_old_file_with_the_seed_twice_loads(small_map, tmp_path):
+    path = small_map.save(tmp_path / "m.npz")
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(str(z["metadata"]))
+    assert "seed" not in meta and meta["params"]["seed"] == 0  # stored once
+    meta["seed"] = 0
+    old = _rewrite(path, tmp_path / "old.npz", metadata=np.array(json.dumps(meta)))
+    back = SoftMap.load(old)
+    np.testing.assert_array_equal(back.A, small_map.A)
+    # Optional entries of early files may be missing.
+    minimal = _rewrite(path, tmp_path / "min.npz", phi=None, beta=None, source_areas=None,
+                       source_edges=None, source_lengths=None, lambda_star=None)
+    m = SoftMap.load(minimal)
+    assert np.isnan(m.beta) and m.lambda_star is None and m.source_patches.n_edges == 0
+
+
+@pytest.mark.parametrize("changes, why", [
+    (dict(A=np.zeros((10, 10), complex) + 0.01), "A is not"),
+    (dict(A=np.full(100, 0.01)), "A is not"),
+    (dict(A=np.full((10, 10), 0.02)), "probability"),
+    (dict(A=np.full((10, 10), np.nan)), "non-finite"),
+    (dict(lambda_=np.array([1.0, 2.0])), "lambda_ is not a real scalar"),
+    (dict(lambda_=np.array("x")), "lambda_ is not a real scalar"),
+    (dict(source_n_vertices=np.float64(3.0)), "source_n_vertices"),
+    (dict(source_n_faces=np.int64(-1)), "source_n_faces"),
+    (dict(source_labels=np.full(5, 99)), "labels do not match"),
+    (dict(target_centers=np.array([10**9] * 10)), "centres"),
+    (dict(source_areas=np.full(10, np.nan)), "non-finite"),
+    (dict(target_edges=np.array([[0, 50]])), "patch graph"),
+    (dict(phi=np.zeros((3, 3))), "phi does not match"),
+])
+def test_inconsistent_map_files(small_map, tmp_path, changes, why):
+    path = small_map.save(tmp_path / "m.npz")
+    if "source_labels" in changes:
+        changes["source_labels"] = np.full(small_map.source_n_vertices, 99)
+    bad = _rewrite(path, tmp_path / "bad.npz", **changes)
+    with pytest.raises(MapFileError, match=why) as info:
+        SoftMap.load(bad)
+    assert "\n" not in str(info.value)
+
+
+def test_bad_metadata_fields(small_map, tmp_path):
+    path = small_map.save(tmp_path / "m.npz")
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(str(z["metadata"]))
+    for key, value, why in (("mode", "best", "unknown mode"), ("gap", "small", "gap"),
+                            ("timings", [1], "timings"), ("status", 3, "strings"),
+                            ("format", "softmaps.softmap/9", "format")):
+        bad = _rewrite(path, tmp_path / "bad.npz",
+                       metadata=np.array(json.dumps(dict(meta, **{key: value}))))
+        with pytest.raises(MapFileError, match=why):
+            SoftMap.load(bad)
+
+
+def test_params_object_and_deprecated_threads(shapes10, small_map):
+    from softmaps import MapParams
+
+    m = soft_map(*shapes10, params=MapParams())
+    np.testing.assert_array_equal(m.A, small_map.A)
+    with pytest.raises(softmaps.ParameterError, match="not both.*beta"):
+        soft_map(*shapes10, params=MapParams(), beta=0.0)
+    with pytest.raises(softmaps.ParameterError, match="MapParams"):
+        soft_map(*shapes10, params=dict(beta=0.0))
+    with pytest.warns(DeprecationWarning, match="n_threads"):
+        again = soft_map(*shapes10, threads=1)
+    np.testing.assert_array_equal(again.A, small_map.A)
+
+
+def test_non_optimal_stop_warns_once(shapes10, monkeypatch):
+    import dataclasses
+    import warnings
+
+    import softmaps.pipeline as pipeline
+
+    real = pipeline.solve
+
+    def stopped(*args, **kwargs):  # both solves of a scaled map stop at their time limit
+        return dataclasses.replace(real(*args, **kwargs), status="time_limit", gap=0.5)
+
+    monkeypatch.setattr(pipeline, "solve", stopped)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        m = soft_map(*shapes10)
+    ours = [w for w in caught if "solver stopped with status" in str(w.message)]
+    assert m.status == "time_limit" and m.gap == 0.5
+    assert len(ours) == 1 and ours[0].filename == __file__
+    assert "automatic program (gap 5.00e-01) and time_limit on the fixed" in str(ours[0].message)
 
 
 def test_output_checked_before_computing(pair, tmp_path):

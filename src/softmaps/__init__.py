@@ -20,11 +20,13 @@ from .mesh import Mesh, load_mesh, make_mesh
 from .patches import Patches, compute_patches
 from .preprocess import Shape, descriptor_distances, preprocess
 from .program import Program
-from .softmap import SoftMap, build_program, soft_map
+from .params import MapParams
+from .pipeline import build_program, soft_map
+from .softmap import SoftMap
 
 __all__ = [
     "__version__", "SoftmapsError", "MeshError", "ParameterError", "SolverError",
     "MapFileError", "OutputError", "StoreError", "SchedulerError", "Mesh", "load_mesh", "make_mesh", "example_pair",
     "example_shape", "Patches", "compute_patches", "Shape", "preprocess",
-    "descriptor_distances", "Program", "SoftMap", "build_program", "soft_map",
+    "descriptor_distances", "Program", "MapParams", "SoftMap", "build_program", "soft_map",
 ]

@@ -13,7 +13,7 @@ import numpy as np
 from ._progress import Progress, ProgressLike
 from .errors import ParameterError
 from .program import Program
-from .softmap import map_from_solution
+from .pipeline import map_from_solution
 from .solvers import solve
 
 DEFAULT_FRACTIONS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 1.01, 1.05,

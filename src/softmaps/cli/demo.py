@@ -64,7 +64,7 @@ def run(args) -> int:
     try:
         t0 = time.perf_counter()
         source, target = example_pair()
-        sm = soft_map(source, target, args.patches, threads=None, progress=not args.quiet)
+        sm = soft_map(source, target, args.patches, n_threads=None, progress=not args.quiet)
         paths = [out / name for name in FILES]
         sm.save(paths[0])
         write_view_html(sm, source, target, paths[1],

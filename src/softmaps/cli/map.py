@@ -41,7 +41,7 @@ def run(args) -> int:
                  solver=args.solver, seed=args.seed, garbage_factor=args.garbage_factor,
                  n_eigs=args.eigs,
                  keep_largest=args.keep_largest,
-                 time_limit=args.time_limit, threads=args.threads, progress=not args.quiet,
+                 time_limit=args.time_limit, n_threads=args.threads, progress=not args.quiet,
                  output=args.output)
     print(m.summary())
     print(f"wrote {args.output}")

@@ -1,0 +1,374 @@
+"""From two surfaces to a :class:`~softmaps.softmap.SoftMap`: :func:`soft_map` (paper §4).
+
+The stages: preprocess each surface (:func:`softmaps.preprocess.preprocess`), build the program
+from the two shapes (:func:`build_program`), solve it (the automatic program for ``lambda*``,
+then the fixed-lambda program unless the automatic map is wanted), and collect the result.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ._io import check_writable
+from ._progress import Progress, ProgressLike
+from .errors import ParameterError
+from .gemd import DEFAULT_GARBAGE_FACTOR
+from .mesh import MeshLike
+from .params import DEFAULT_LAMBDA_SCALE, DEFAULT_PHI_MODE, DEFAULT_SOLVER, MapParams
+from .preprocess import Shape, descriptor_distances, preprocess
+from .program import DEFAULT_BETA, Program, make_graph
+from .softmap import SoftMap
+from .solvers import SolverResult, solve
+
+__all__ = ["soft_map", "build_program", "map_from_solution", "LAMBDA_STAR_TOL"]
+
+#: Relative gap to which lambda* is found before a scaled solve: the rule needs lambda* only
+#: to about a percent, and the automatic program's last digits are its slowest.
+LAMBDA_STAR_TOL = 1e-2
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(MapParams)}
+_UNSET = object()
+
+
+def build_program(source: Shape, target: Shape, *, beta: float = DEFAULT_BETA,
+                  garbage_factor: float = DEFAULT_GARBAGE_FACTOR,
+                  phi_mode: str = DEFAULT_PHI_MODE) -> Program:
+    """The soft-map program of two preprocessed shapes.
+
+    Parameters
+    ----------
+    source, target : Shape
+        Preprocessed surfaces with ``N1`` and ``N2`` patches.
+    beta : float
+        Relative sharpness weight, ``>= 0``.
+    garbage_factor : float
+        Garbage cost as a multiple of the longest patch-graph edge, ``>= 1``.
+    phi_mode : {"mean", "energy"}
+        Descriptor distance (see :func:`softmaps.preprocess.descriptor_distances`).
+
+    Returns
+    -------
+    Program
+        Descriptor distances ``(N1, N2)`` and the two patch graphs.
+    """
+    g1 = make_graph(source.patches.n_patches, source.patches.edges, source.patches.lengths,
+                    garbage_factor)
+    g2 = make_graph(target.patches.n_patches, target.patches.edges, target.patches.lengths,
+                    garbage_factor)
+    return Program(descriptor_distances(source, target, phi_mode), g1, g2, beta)
+
+
+def map_from_solution(program: Program, result: SolverResult,
+                      lam: float | None) -> tuple[np.ndarray, float, dict]:
+    """Normalised map, the lambda it stands for, and its energies.
+
+    For the automatic form, ``lambda* = -<Phi - mean Phi, A> / max GEMD(A)`` (equal to minus the
+    LP optimum when ``beta = 0``, and well defined for ``beta > 0``).
+
+    Parameters
+    ----------
+    program : Program
+    result : SolverResult
+        A solve of ``program``; its ``A`` is ``(N1, N2)``.
+    lam : float or None
+        The weight solved at, or None for the automatic form.
+
+    Returns
+    -------
+    P : (N1, N2) float64
+        Probability matrix (the uniform map when the solution has no mass).
+    lam : float
+        ``lam``, or ``lambda*`` for the automatic form.
+    energies : dict
+        ``E_phi``, ``E_cont`` and ``E_s`` of ``P`` (see :meth:`Program.energies`).
+    """
+    A = np.maximum(result.A, 0.0)
+    total = A.sum()
+    if not np.isfinite(total) or total <= 0:
+        # An all-zero sharpest solution means the uniform map is optimal (lambda* = 0).
+        P = np.full(program.shape, 1.0 / (program.shape[0] * program.shape[1]))
+        e = program.energies(P)
+        return P, 0.0 if lam is None else lam, e
+    P = A / total
+    e = program.energies(P)
+    if lam is None:
+        phit = program.phi - program.phi.mean()
+        lam = 0.0 if e["E_cont"] <= 0 else float(-(phit * P).sum() / e["E_cont"])
+    return P, lam, e
+
+
+def check_map_parameters(*, solver: str, lam, beta: float, garbage_factor: float,
+                         phi_mode: str, lambda_scale: float = 1.0) -> float | None:
+    """Validate program parameters through :class:`~softmaps.params.MapParams`.
+
+    Kept for callers written before :class:`~softmaps.params.MapParams`; construct one instead.
+
+    Returns
+    -------
+    float or None
+        ``lam`` as a float, or None for automatic lambda.
+    """
+    return MapParams(solver=solver, lam=lam, beta=beta, garbage_factor=garbage_factor,
+                     phi_mode=phi_mode, lambda_scale=lambda_scale).lam
+
+
+@dataclass(frozen=True)
+class _Solution:
+    """What :func:`_solve` hands back to :func:`soft_map`."""
+
+    P: np.ndarray
+    lam: float
+    lambda_star: float | None
+    mode: str
+    energies: dict
+    result: SolverResult
+    solve_seconds: float
+    energy_seconds: float
+
+
+def _resolve_params(params: MapParams | None, given: dict, threads) -> MapParams:
+    if threads is not _UNSET:
+        warnings.warn("soft_map(threads=...) is deprecated; use n_threads=...",
+                      DeprecationWarning, stacklevel=3)
+        if given["n_threads"] != _DEFAULTS["n_threads"] and given["n_threads"] != threads:
+            raise ParameterError("give n_threads or its deprecated alias threads, not both")
+        given = dict(given, n_threads=threads)
+    if params is None:
+        return MapParams(**given)
+    if not isinstance(params, MapParams):
+        raise ParameterError(f"params must be a MapParams, got {type(params).__name__}")
+    changed = [k for k, v in given.items() if not (v is _DEFAULTS[k] or v == _DEFAULTS[k])]
+    if changed:
+        raise ParameterError("give the map parameters as params= or as keywords, not both "
+                             f"({', '.join(changed)})")
+    return params
+
+
+def _preprocess_pair(source, target, params: MapParams,
+                     report: Progress) -> tuple[Shape, Shape, dict]:
+    """Both shapes (the given Shapes as they are) and the seconds spent preprocessing."""
+    n_patches = params.resolved_patches()
+    shapes, timings = [], {}
+    for side, obj in (("source", source), ("target", target)):
+        if isinstance(obj, Shape):
+            shapes.append(obj)
+            continue
+        report(f"preprocessing {side}: spectrum ({params.n_eigs} eigenpairs), "
+               f"{params.descriptor.upper()}, {n_patches} patches")
+        t = time.perf_counter()
+        shapes.append(preprocess(obj, n_patches, **params.preprocess_options()))
+        timings[f"preprocess_{side}"] = time.perf_counter() - t
+    return shapes[0], shapes[1], timings
+
+
+def _warn_stops(stops: list[tuple[str, SolverResult]]) -> None:
+    """One warning for every solve of a map that stopped short of its tolerance."""
+    if stops:
+        parts = [f"{r.status} on the {what}" + ("" if r.gap is None else f" (gap {r.gap:.2e})")
+                 for what, r in stops]
+        warnings.warn("solver stopped with status " + " and ".join(parts), RuntimeWarning,
+                      stacklevel=4)
+
+
+def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
+    """The automatic program for ``lambda*`` (modes auto, scaled), then the fixed program
+    (modes scaled, fixed), within one time limit."""
+    solver, mode, lam = params.solver, params.mode, params.lam
+    N1, N2 = program.shape
+    via = (" (a QP for beta > 0: solved by Clarabel, as HiGHS's QP solver stalls on it)"
+           if solver == "highs" and params.beta > 0 else "")
+    fast_opts = {"n_threads": params.n_threads} if solver == "fast" else {}
+    lam_star, solve_time, energy_time, stops = None, 0.0, 0.0, []
+    if lam is None:
+        report(f"solving the automatic-lambda program ({N1} x {N2} patches) with {solver}{via}"
+               + ("" if mode == "auto" else " for lambda*"))
+        opts = dict(fast_opts, tol=LAMBDA_STAR_TOL) if solver == "fast" and mode == "scaled" \
+            else fast_opts
+        result = solve(program, None, solver=solver, time_limit=params.time_limit, **opts)
+        solve_time += result.seconds
+        if result.status != "optimal":
+            stops.append(("automatic program", result))
+        t = time.perf_counter()
+        P, lam_star, e = map_from_solution(program, result, None)
+        energy_time = time.perf_counter() - t
+        if mode == "scaled" and lam_star <= 0:
+            report("lambda* = 0: the uniform map is optimal at every lambda; returning it")
+            mode = "auto"
+        if mode == "scaled":
+            lam = params.lambda_scale * lam_star
+            report(f"lambda* = {lam_star:.6g}; solving the fixed program at "
+                   f"{params.lambda_scale:g} x lambda* = {lam:.6g}")
+    if mode != "auto":
+        if mode == "fixed":
+            report(f"solving the fixed-lambda program ({N1} x {N2} patches) with {solver}{via}")
+        result = solve(program, lam, solver=solver,
+                       time_limit=max(params.time_limit - solve_time, 1.0), **fast_opts)
+        solve_time += result.seconds
+        if result.status != "optimal":
+            stops.append(("fixed program", result))
+        t = time.perf_counter()
+        P, _, e = map_from_solution(program, result, lam)
+        energy_time = time.perf_counter() - t
+    _warn_stops(stops)
+    return _Solution(P=P, lam=lam_star if mode == "auto" else lam, lambda_star=lam_star,
+                     mode=mode, energies=e, result=result, solve_seconds=solve_time,
+                     energy_seconds=energy_time)
+
+
+def _versions() -> dict:
+    import scipy
+
+    from . import __version__
+
+    return dict(softmaps=__version__, numpy=np.__version__, scipy=scipy.__version__,
+                python=platform.python_version())
+
+
+def _metadata(s1: Shape, s2: Shape, params: MapParams, sol: _Solution) -> dict:
+    """Parameters (the seed among them, once), versions, mesh names and solver extras."""
+    N1, N2 = sol.P.shape
+    fixed = sol.mode == "fixed"
+    used = dict(n_patches=[N1, N2], lam=sol.lam if fixed else None,
+                lambda_scale=None if fixed else params.lambda_scale, beta=params.beta,
+                solver=params.solver, seed=s1.params.get("seed", params.seed),
+                garbage_factor=params.garbage_factor, n_eigs=s1.params.get("n_eigs"),
+                descriptor=s1.params.get("descriptor"),
+                n_descriptor=s1.params.get("n_descriptor"), phi_mode=params.phi_mode)
+    info = {k: v for k, v in sol.result.info.items()
+            if isinstance(v, (int, float, str, type(None)))}
+    return dict(params=used, versions=_versions(), source=s1.mesh.name, target=s2.mesh.name,
+                solver_info=info)
+
+
+def _check_output(output) -> Path | None:
+    if output is None:
+        return None
+    output = check_writable(output)
+    if output.suffix != ".npz":
+        raise ParameterError(f"soft-map files end in .npz, got {output.name}")
+    return output
+
+
+def soft_map(
+    source: MeshLike | Shape,
+    target: MeshLike | Shape,
+    n_patches: int | None = None,
+    *,
+    lam: float | None = None,
+    lambda_scale: float = DEFAULT_LAMBDA_SCALE,
+    beta: float = DEFAULT_BETA,
+    solver: str = DEFAULT_SOLVER,
+    seed: int = 0,
+    garbage_factor: float = DEFAULT_GARBAGE_FACTOR,
+    n_eigs: int = 100,
+    descriptor: str = "wks",
+    n_descriptor: int = 100,
+    phi_mode: str = DEFAULT_PHI_MODE,
+    keep_largest: bool = False,
+    time_limit: float = 600.0,
+    n_threads: int | None = 1,
+    params: MapParams | None = None,
+    progress: ProgressLike = False,
+    output: str | os.PathLike | None = None,
+    threads=_UNSET,
+) -> SoftMap:
+    """Compute the soft map from ``source`` to ``target`` (paper §4).
+
+    The map parameters are those of :class:`~softmaps.params.MapParams`, given either as
+    keywords or as one ``params`` object.
+
+    Parameters
+    ----------
+    source, target : Mesh, path, (V, F) pair, or preprocessed Shape
+        Rows of the result are source patches. Shapes are used as they are (their patches,
+        eigenpairs and descriptors), the preprocessing parameters then do not apply.
+    n_patches : int, optional
+        Patches per surface (default: the solver's, see
+        :data:`softmaps.params.DEFAULT_PATCHES`).
+    lam : float, optional
+        Continuity weight of program (4). None (default): chosen from ``lambda*``, the largest
+        weight before the map turns uniform, found by the automatic program (Appendix A):
+        ``lam = lambda_scale * lambda*``.
+    lambda_scale : float
+        In ``(0, 1]``, used when ``lam`` is None. 1 returns the automatic program's map (the
+        paper's recipe, :data:`softmaps.params.PAPER_RECIPE`); the default 0.2 solves the
+        fixed program at a fifth of lambda*, which gives sharper maps with a lower expected
+        geodesic error (see docs/quality.md).
+    beta : float
+        Relative sharpness tie-breaker, ``>= 0`` (see :mod:`softmaps.program`).
+    solver : {"fast", "highs", "clarabel"}
+        ``"fast"`` (default: structured first-order solver with a certified gap),
+        ``"highs"`` (reference, exact) or ``"clarabel"``.
+    seed : int
+        Seed of the farthest-point sampling (the only randomness).
+    garbage_factor : float
+        Garbage cost as a multiple of the longest patch-graph edge, ``>= 1`` (paper: 10).
+    n_eigs, descriptor, n_descriptor, keep_largest
+        Passed to :func:`softmaps.preprocess.preprocess`.
+    phi_mode : {"mean", "energy"}
+        Descriptor distance: the paper's mean L1 difference, or the energy distance (see
+        :func:`softmaps.preprocess.descriptor_distances`).
+    time_limit : float
+        Solver time limit in seconds, shared by the solves of the map.
+    n_threads : int or None
+        Threads of the fast solver (None: as many as it can use). Default 1, for callers
+        that run several maps at once.
+    params : MapParams, optional
+        All of the above in one object; the keywords must then be left at their defaults.
+    progress : bool or callable
+        Report stages on stderr (True) or to a callable taking a message.
+    output : path, optional
+        Also save the result there (checked for writability before any computation).
+    threads : int or None
+        Deprecated alias of ``n_threads``.
+
+    Returns
+    -------
+    SoftMap
+        ``A`` is ``(N1, N2)``, source patches by target patches.
+
+    Raises
+    ------
+    ParameterError
+        A parameter out of range (see :class:`~softmaps.params.MapParams`).
+    OutputError
+        ``output`` cannot be written.
+
+    Warns
+    -----
+    RuntimeWarning
+        Once, when a solve stops before its tolerance (time limit, iteration limit); the
+        map's ``status`` says so too.
+    """
+    given = dict(n_patches=n_patches, lam=lam, lambda_scale=lambda_scale, beta=beta,
+                 solver=solver, seed=seed, garbage_factor=garbage_factor, n_eigs=n_eigs,
+                 descriptor=descriptor, n_descriptor=n_descriptor, phi_mode=phi_mode,
+                 keep_largest=keep_largest, time_limit=time_limit, n_threads=n_threads)
+    params = _resolve_params(params, given, threads)
+    output = _check_output(output)
+    report = Progress(progress)
+    s1, s2, timings = _preprocess_pair(source, target, params, report)
+    t = time.perf_counter()
+    program = build_program(s1, s2, beta=params.beta, garbage_factor=params.garbage_factor,
+                            phi_mode=params.phi_mode)
+    timings["phi"] = time.perf_counter() - t
+    sol = _solve(program, params, report)
+    timings.update(energies=sol.energy_seconds, solve=sol.solve_seconds)
+    e, res = sol.energies, sol.result
+    sm = SoftMap(A=sol.P, lambda_=float(sol.lam), mode=sol.mode, lambda_star=sol.lambda_star,
+                 beta=params.beta, E_phi=e["E_phi"], E_cont=e["E_cont"], E_s=e["E_s"],
+                 source_patches=s1.patches, target_patches=s2.patches, phi=program.phi,
+                 source_n_vertices=s1.mesh.n_vertices, source_n_faces=s1.mesh.n_faces,
+                 target_n_vertices=s2.mesh.n_vertices, target_n_faces=s2.mesh.n_faces,
+                 solver=res.solver, status=str(res.status), gap=res.gap, timings=timings,
+                 metadata=_metadata(s1, s2, params, sol))
+    if output is not None:
+        sm.save(output)
+        report(f"wrote {output}")
+    return sm
