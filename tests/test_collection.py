@@ -24,10 +24,9 @@ pytest.importorskip("distributed")
 import softmaps
 from softmaps.cli.example import write_off
 from softmaps.cli.main import main
-from softmaps.collection import (SchedulerError, StoreError, compute_collection,
-                                 load_collection_maps, read_pairs)
-from softmaps.collection_store import Store
-from softmaps.errors import ParameterError
+from softmaps.collection import (Store, compute_collection, load_bases, load_collection_maps,
+                                 read_pairs)
+from softmaps.errors import ParameterError, SchedulerError, StoreError
 from softmaps.softmap import SoftMap
 
 N = 8
@@ -306,7 +305,7 @@ def test_claims_are_exclusive_and_die_with_their_process(tmp_path):
     fd = st.claim("a", "b")
     assert fd is not None
     Store.release(fd)
-    code = ("import sys, time; from softmaps.collection_store import Store; "
+    code = ("import sys, time; from softmaps.collection import Store; "
             f"s = Store({str(st.root)!r}); assert s.claim('a', 'b') is not None; "
             "print('held', flush=True); time.sleep(60)")
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, env=ENV)

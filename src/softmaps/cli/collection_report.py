@@ -25,7 +25,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..collection_report import collection_report
+    from ..collection import collection_report
     from ..errors import ParameterError
 
     try:

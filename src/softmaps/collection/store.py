@@ -15,10 +15,9 @@ Layout of a store folder ``DIR``::
 
 Every file is written to a temporary name in its folder and renamed into place, so a reader
 sees either the old or the new file, never a partial one; killing a run loses at most the pairs
-in flight. The files of the maps are the truth: each carries a *key*, a hash of everything its
-result depends on (the two input files' SHA-256, the preprocessing and program parameters and the
-store format), and a file whose key differs from the one the current inputs give is stale and is
-recomputed, never reused. The manifest is rebuilt from them under a lock.
+in flight. The files of the maps are the truth: each carries a *key*
+(:mod:`softmaps.collection.keys`), and a file whose key differs from the one the current inputs
+give is stale and is recomputed, never reused. The manifest is rebuilt from them under a lock.
 
 Concurrent runs on one store coordinate with ``flock`` locks held by the process that computes a
 pair (the kernel drops them if that process dies, even by SIGKILL); a run skips a pair locked by
@@ -26,9 +25,9 @@ another and takes it over if that run goes away without writing it.
 """
 from __future__ import annotations
 
+import dataclasses
 import errno
 import fcntl
-import hashlib
 import json
 import os
 import re
@@ -37,39 +36,41 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-import numpy as np
+from .. import __version__
+from .._io import atomic_path
+from ..errors import MapFileError, OutputError, StoreError
+from ..npz import read_npz, write_npz
+from .keys import BASES_FORMAT, SHAPE_FORMAT, STORE_FORMAT
+from .shapes import SHAPE_ARRAYS, shape_arrays, shape_from_arrays
 
-from . import __version__
-from ._io import atomic_path
-from .errors import MapFileError, OutputError, SoftmapsError
+__all__ = ["Store", "check_name", "STALE_TMP_SECONDS"]
 
-#: Version of the store layout and of its keys; a store of another format is refused.
-STORE_FORMAT = "softmaps.collection/1"
-SHAPE_FORMAT = "softmaps.collection.shape/1"
 #: Leftover temporary files (of a killed run) older than this are removed on open.
 STALE_TMP_SECONDS = 15 * 60
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
 
 
-class StoreError(SoftmapsError, ValueError):
-    """A store folder cannot be used: not a store, another format, or other parameters."""
-
-
 def check_name(name: str) -> str:
-    """Shape names become file names: letters, digits and ``._+-``, not starting with a dot."""
+    """A shape name that can be a file name in a store.
+
+    Parameters
+    ----------
+    name : str
+        Letters, digits and ``._+-``, not starting with a dot, at most 200 characters.
+
+    Returns
+    -------
+    str
+        ``name``.
+
+    Raises
+    ------
+    StoreError
+    """
     if not isinstance(name, str) or not _NAME.match(name) or len(name) > 200:
         raise StoreError(f"shape name {name!r} cannot be used in a store (use letters, digits "
                          "and ._+- only; rename the file)")
     return name
-
-
-def digest(obj) -> str:
-    """SHA-256 of a JSON-serialisable object (keys sorted), hex."""
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
-
-
-def file_sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
 
 
 def _write_json(path: Path, obj) -> None:
@@ -79,61 +80,21 @@ def _write_json(path: Path, obj) -> None:
 
 
 def _read_json(path: Path):
+    """The parsed file, or None when it is absent, unreadable or not JSON."""
     try:
         return json.loads(path.read_text())
-    except FileNotFoundError:
+    except (OSError, ValueError):  # ValueError: bad JSON or bad UTF-8
         return None
-    except (OSError, ValueError):
-        return None
-
-
-# -- compact shapes -------------------------------------------------------------------------
-def compact_shape(shape):
-    """The parts of a :class:`~softmaps.preprocess.Shape` the soft-map program needs.
-
-    The eigenvectors ``(n, k)`` and the centre distances ``(N, n)`` are dropped (replaced by
-    empty arrays): they are several MB per shape and no pair computation reads them, so what
-    is cached and shipped to the workers stays small.
-    """
-    from .preprocess import Shape
-    from .spectral import Spectrum
-
-    n, N = shape.mesh.n_vertices, shape.patches.n_patches
-    spec = Spectrum(evals=shape.spectrum.evals, evecs=np.zeros((n, 0)), mass=shape.spectrum.mass)
-    return Shape(mesh=shape.mesh, spectrum=spec, descriptor=shape.descriptor,
-                 patches=shape.patches, center_distances=np.zeros((N, 0)),
-                 params=dict(shape.params), timings=dict(shape.timings))
-
-
-def _shape_arrays(shape) -> dict:
-    m, p = shape.mesh, shape.patches
-    return dict(V=m.V, F=m.F, scale=np.float64(m.scale), original_index=m.original_index,
-                evals=shape.spectrum.evals, mass=shape.spectrum.mass,
-                descriptor=shape.descriptor, labels=p.labels, centers=p.centers,
-                areas=p.areas, edges=p.edges, lengths=p.lengths)
-
-
-def _shape_from_arrays(a: dict, meta: dict):
-    from .mesh import Mesh
-    from .patches import Patches
-    from .preprocess import Shape
-    from .spectral import Spectrum
-
-    mesh = Mesh(V=a["V"], F=a["F"].astype(np.int64), scale=float(a["scale"]),
-                original_index=a["original_index"].astype(np.int64), name=meta["mesh_name"])
-    n = mesh.n_vertices
-    patches = Patches(labels=a["labels"].astype(np.int64), centers=a["centers"].astype(np.int64),
-                      areas=a["areas"], edges=a["edges"].astype(np.int64), lengths=a["lengths"])
-    if a["descriptor"].shape[0] != n or patches.labels.shape != (n,):
-        raise ValueError("inconsistent shape arrays")
-    spec = Spectrum(evals=a["evals"], evecs=np.zeros((n, 0)), mass=a["mass"])
-    return Shape(mesh=mesh, spectrum=spec, descriptor=a["descriptor"], patches=patches,
-                 center_distances=np.zeros((patches.n_patches, 0)),
-                 params=dict(meta.get("params", {})), timings=dict(meta.get("timings", {})))
 
 
 class Store:
-    """A collection store folder (see the module notes for its layout)."""
+    """A collection store folder (see the module notes for its layout).
+
+    Parameters
+    ----------
+    root : path-like
+        The folder; nothing is read or created until a method needs it.
+    """
 
     def __init__(self, root: str | os.PathLike) -> None:
         self.root = Path(root)
@@ -141,38 +102,55 @@ class Store:
     # -- paths ---------------------------------------------------------------------------
     @property
     def meta_path(self) -> Path:
+        """``store.json``."""
         return self.root / "store.json"
 
     @property
     def index_path(self) -> Path:
+        """``index.json``, the manifest."""
         return self.root / "index.json"
 
     @property
     def bases_path(self) -> Path:
+        """``bases.npz``, the collection bases."""
         return self.root / "bases.npz"
 
     def shape_path(self, name: str) -> Path:
+        """File of the cached shape ``name``."""
         return self.root / "shapes" / f"{name}.npz"
 
     def map_path(self, source: str, target: str) -> Path:
+        """File of the map ``source -> target``."""
         return self.root / "maps" / source / f"{target}.npz"
 
     def shape_failure_path(self, name: str) -> Path:
+        """Failure record of the shape ``name``."""
         return self.root / "failures" / "shapes" / f"{name}.json"
 
     def map_failure_path(self, source: str, target: str) -> Path:
+        """Failure record of the pair ``source -> target``."""
         return self.root / "failures" / "maps" / source / f"{target}.json"
 
     # -- opening -------------------------------------------------------------------------
     def read_meta(self) -> dict | None:
-        """``store.json`` or None for a folder that is absent or empty; raises for a foreign
-        folder or an unreadable store description."""
+        """The store description.
+
+        Returns
+        -------
+        dict or None
+            ``store.json``; None for a folder that is absent or empty.
+
+        Raises
+        ------
+        StoreError
+            A path that is not a folder, a non-empty folder without ``store.json``, or an
+            unreadable ``store.json``.
+        """
         if not self.root.exists():
             return None
         if not self.root.is_dir():
             raise StoreError(f"store path is not a folder: {self.root}")
-        meta_exists = self.meta_path.exists()
-        if not meta_exists:
+        if not self.meta_path.exists():
             visible = [p for p in self.root.iterdir() if not p.name.startswith(".")]
             if not visible:
                 return None
@@ -185,18 +163,31 @@ class Store:
         return meta
 
     def check_compatible(self, params: dict, recompute: bool = False) -> dict | None:
-        """Refuse a store of another format or with other parameters (unless ``recompute``).
+        """Refuse a store of another format or with other parameters. Writes nothing.
 
-        Returns the current ``store.json`` (None for a new store). Writes nothing.
+        Parameters
+        ----------
+        params : dict
+            The run's parameters (``store.json``'s ``params``).
+        recompute : bool
+            Accept another format or other parameters (never a folder that is not a store).
+
+        Returns
+        -------
+        dict or None
+            The current ``store.json`` (``{}`` for an unreadable one taken over with
+            ``recompute``; None for a new store).
+
+        Raises
+        ------
+        StoreError
         """
         try:
             meta = self.read_meta()
         except StoreError:
-            if recompute and self.root.is_dir() and not self.meta_path.exists():
-                raise  # never take over a foreign folder, even with --recompute
-            if recompute:
-                return {}
-            raise
+            if recompute and self.root.is_dir() and self.meta_path.exists():
+                return {}  # an unreadable store.json, started afresh
+            raise  # never take over a foreign folder, even with --recompute
         if meta is None or recompute:
             return meta
         fmt = meta.get("format")
@@ -218,7 +209,18 @@ class Store:
         return meta
 
     def initialise(self, params: dict) -> None:
-        """Create the folders and (re)write ``store.json`` with ``params``."""
+        """Create the folders and (re)write ``store.json`` with ``params``.
+
+        Parameters
+        ----------
+        params : dict
+            The run's parameters.
+
+        Raises
+        ------
+        OutputError
+            The folder cannot be created or written.
+        """
         try:
             self.root.mkdir(parents=True, exist_ok=True)
             for sub in ("shapes", "maps", "failures", "claims"):
@@ -239,8 +241,18 @@ class Store:
         self.clean_temporaries()
 
     def clean_temporaries(self, older_than: float = STALE_TMP_SECONDS) -> int:
-        """Remove temporary files left by killed runs (only old ones: a live concurrent run
-        may be writing a fresh one). Returns how many were removed."""
+        """Remove the temporary files left by killed runs.
+
+        Parameters
+        ----------
+        older_than : float
+            Age in seconds; younger files are kept (a live concurrent run may be writing one).
+
+        Returns
+        -------
+        int
+            How many were removed.
+        """
         now, removed = time.time(), 0
         for path in self.root.rglob(".*"):
             if not path.is_file() or path.name == ".lock":
@@ -249,8 +261,8 @@ class Store:
                 if now - path.stat().st_mtime > older_than:
                     path.unlink()
                     removed += 1
-            except OSError:
-                pass
+            except OSError:  # renamed or removed by another run, or not ours: only litter
+                continue
         return removed
 
     # -- locks ---------------------------------------------------------------------------
@@ -265,8 +277,18 @@ class Store:
             os.close(fd)
 
     def claim(self, source: str, target: str) -> int | None:
-        """Take the pair's lock without waiting: a file descriptor to pass to :meth:`release`,
-        or None when another live process holds it."""
+        """Take the lock of a pair without waiting.
+
+        Parameters
+        ----------
+        source, target : str
+
+        Returns
+        -------
+        int or None
+            A file descriptor to pass to :meth:`release`, or None when another live process
+            holds the lock.
+        """
         path = self.root / "claims" / source / f"{target}.lock"
         path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -277,7 +299,7 @@ class Store:
             if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
                 return None
             raise
-        try:  # who holds it, for people looking at the folder
+        try:  # who holds it, for people looking at the folder; the lock alone counts
             os.ftruncate(fd, 0)
             os.write(fd, f"{socket.gethostname()} {os.getpid()} {time.time():.0f}\n".encode())
         except OSError:
@@ -286,55 +308,80 @@ class Store:
 
     @staticmethod
     def release(fd: int | None) -> None:
+        """Drop a lock taken by :meth:`claim` (None is ignored)."""
         if fd is not None:
             os.close(fd)  # closing the last descriptor drops the flock
 
     # -- shapes --------------------------------------------------------------------------
     def load_shape(self, name: str, key: str):
-        """The cached shape ``name`` if its key is ``key``, else None."""
-        path = self.shape_path(name)
+        """The cached shape ``name``.
+
+        Parameters
+        ----------
+        name, key : str
+            The shape and the key it must have.
+
+        Returns
+        -------
+        Shape or None
+            None when absent, unreadable, foreign or of another key (it is then recomputed).
+        """
         try:
-            with np.load(path, allow_pickle=False) as z:
-                a = {k: z[k] for k in z.files}
-            meta = json.loads(str(a.pop("metadata")))
-            if meta.get("format") != SHAPE_FORMAT or meta.get("key") != key:
-                return None
-            return _shape_from_arrays(a, meta)
-        except FileNotFoundError:
+            arrays, meta = read_npz(self.shape_path(name), format=SHAPE_FORMAT,
+                                    required=SHAPE_ARRAYS, error=StoreError,
+                                    what="cached shape")
+        except StoreError:
             return None
-        except Exception:  # corrupt or foreign file: recompute it
+        if meta.get("key") != key:
+            return None
+        try:
+            return shape_from_arrays(arrays, meta)
+        except (KeyError, TypeError, ValueError):  # arrays that do not fit together
             return None
 
     def save_shape(self, name: str, shape, key: str, info: dict) -> Path:
+        """Write a (compact) shape with its key and provenance ``info``, atomically.
+
+        Returns
+        -------
+        Path
+            The shape's file.
+        """
         path = self.shape_path(name)
-        meta = dict(info, format=SHAPE_FORMAT, key=key, name=name, mesh_name=shape.mesh.name,
+        meta = dict(info, key=key, name=name, mesh_name=shape.mesh.name,
                     params=shape.params, timings=shape.timings, saved=time.time())
-        arrays = _shape_arrays(shape)
-        arrays["metadata"] = np.array(json.dumps(meta, default=str))
         path.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_path(path, suffix=".npz") as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **arrays)
-        return path
+        return write_npz(path, shape_arrays(shape), meta, format=SHAPE_FORMAT)
 
     def shape_info(self, name: str) -> dict | None:
-        """Metadata of the cached shape ``name`` (without loading its arrays)."""
+        """Metadata of the cached shape ``name`` (None when absent or unreadable)."""
         try:
-            with np.load(self.shape_path(name), allow_pickle=False) as z:
-                return json.loads(str(z["metadata"]))
-        except Exception:
+            return read_npz(self.shape_path(name), format=SHAPE_FORMAT, error=StoreError)[1]
+        except StoreError:
             return None
 
     def shape_names(self) -> list[str]:
+        """Names of the cached shapes, sorted."""
         d = self.root / "shapes"
         return sorted(p.stem for p in d.glob("*.npz") if not p.name.startswith(".")) \
             if d.is_dir() else []
 
     # -- maps ----------------------------------------------------------------------------
     def load_map(self, source: str, target: str, key: str | None = None):
-        """The stored map ``source -> target`` if present, valid and (given ``key``) current;
-        else None."""
-        from .softmap import SoftMap
+        """The stored map ``source -> target``.
+
+        Parameters
+        ----------
+        source, target : str
+        key : str, optional
+            The key it must have (any when None).
+
+        Returns
+        -------
+        SoftMap or None
+            None when absent, unreadable, not written by a store, or of another key.
+        """
+        from ..softmap import SoftMap
 
         path = self.map_path(source, target)
         if not path.is_file():
@@ -351,9 +398,13 @@ class Store:
         return sm
 
     def save_map(self, source: str, target: str, sm, key: str, info: dict) -> Path:
-        """Write the map with its key and provenance, atomically; clear its failure record."""
-        import dataclasses
+        """Write a map with its key and provenance ``info``, atomically; clear its failure.
 
+        Returns
+        -------
+        Path
+            The map's file.
+        """
         path = self.map_path(source, target)
         path.parent.mkdir(parents=True, exist_ok=True)
         meta = dict(sm.metadata)
@@ -365,6 +416,7 @@ class Store:
         return path
 
     def stored_pairs(self) -> list[tuple[str, str]]:
+        """``(source, target)`` of every map file, sorted."""
         d = self.root / "maps"
         if not d.is_dir():
             return []
@@ -373,44 +425,48 @@ class Store:
 
     # -- failures ------------------------------------------------------------------------
     def record_shape_failure(self, name: str, info: dict) -> None:
+        """Write why the shape ``name`` failed."""
         _write_json(self.shape_failure_path(name), dict(info, name=name, time=time.time()))
 
     def clear_shape_failure(self, name: str) -> None:
-        try:
-            self.shape_failure_path(name).unlink()
-        except FileNotFoundError:
-            pass
+        """Remove the failure record of the shape ``name``, if any."""
+        self.shape_failure_path(name).unlink(missing_ok=True)
 
     def record_map_failure(self, source: str, target: str, info: dict) -> None:
+        """Write why the pair ``source -> target`` failed."""
         _write_json(self.map_failure_path(source, target),
                     dict(info, source=source, target=target, time=time.time()))
 
     def clear_map_failure(self, source: str, target: str) -> None:
-        try:
-            self.map_failure_path(source, target).unlink()
-        except FileNotFoundError:
-            pass
+        """Remove the failure record of the pair, if any."""
+        self.map_failure_path(source, target).unlink(missing_ok=True)
 
     def failures(self) -> dict:
-        """``{"shapes": {name: record}, "maps": {(s, t): record}}`` of the recorded failures."""
-        out: dict = {"shapes": {}, "maps": {}}
+        """The recorded failures.
+
+        Returns
+        -------
+        dict
+            ``{"shapes": {name: record}, "maps": {(source, target): record}}``.
+        """
         d = self.root / "failures"
-        for p in sorted((d / "shapes").glob("*.json")):
-            if not p.name.startswith("."):
-                rec = _read_json(p)
+        records = {"shapes": {}, "maps": {}}
+        for kind, pattern in (("shapes", "*.json"), ("maps", "*/*.json")):
+            for p in sorted((d / kind).glob(pattern)):
+                rec = None if p.name.startswith(".") else _read_json(p)
                 if rec is not None:
-                    out["shapes"][p.stem] = rec
-        for p in sorted((d / "maps").glob("*/*.json")):
-            if not p.name.startswith("."):
-                rec = _read_json(p)
-                if rec is not None:
-                    out["maps"][(p.parent.name, p.stem)] = rec
-        return out
+                    records[kind][p.stem if kind == "shapes" else (p.parent.name, p.stem)] = rec
+        return records
 
     # -- manifest ------------------------------------------------------------------------
     def update_index(self, entries: dict[tuple[str, str], dict]) -> None:
-        """Merge summary ``entries`` into ``index.json`` (under the store lock), dropping
-        entries whose map file is gone."""
+        """Merge summary entries into ``index.json`` under the store lock.
+
+        Parameters
+        ----------
+        entries : dict
+            ``{(source, target): summary}``; entries whose map file is gone are dropped.
+        """
         with self.lock():
             index = _read_json(self.index_path)
             if not isinstance(index, dict) or index.get("format") != STORE_FORMAT:
@@ -426,7 +482,34 @@ class Store:
             _write_json(self.index_path, index)
 
     def read_index(self) -> dict:
+        """The manifest's entries, ``{(source, target): summary}``."""
         index = _read_json(self.index_path)
         if not isinstance(index, dict):
             return {}
         return {tuple(k.split("/", 1)): v for k, v in index.get("maps", {}).items()}
+
+    # -- bases ---------------------------------------------------------------------------
+    def save_bases(self, bases: dict, metadata: dict) -> Path:
+        """Write collection bases into ``bases.npz``, atomically.
+
+        Parameters
+        ----------
+        bases : dict
+            ``{name: Basis}``; a basis has ``vectors`` ``(N, r) float64`` and
+            ``singular_values`` ``(r - 1,) float64``.
+        metadata : dict
+            Provenance (which maps, which parameters); the names are added.
+
+        Returns
+        -------
+        Path
+            :attr:`bases_path`.
+        """
+        names = sorted(bases)
+        arrays = {}
+        for i, n in enumerate(names):
+            arrays[f"vectors_{i}"] = bases[n].vectors
+            arrays[f"singular_values_{i}"] = bases[n].singular_values
+        return write_npz(self.bases_path, arrays, dict(metadata, names=names),
+                         format=BASES_FORMAT)
+
