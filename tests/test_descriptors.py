@@ -88,9 +88,30 @@ def test_phi_diagonal_for_rigid_copy(pair):
 
 def test_descriptor_parameters_checked(pair):
     spec = spectrum(pair[0].V, pair[0].F, 20)
-    with pytest.raises(ParameterError):
-        wks(spec, n_energies=1)
-    with pytest.raises(ParameterError):
-        wks(spec, variance=0)
-    with pytest.raises(ParameterError):
-        hks(spec, n_times=1)
+    for call, name in ((lambda: wks(spec, 1), "n_descriptor"),
+                       (lambda: wks(spec, 2.5), "n_descriptor"),
+                       (lambda: wks(spec, variance=0), "variance"),
+                       (lambda: hks(spec, True), "n_descriptor")):
+        with pytest.raises(ParameterError, match=name):
+            call()
+
+
+def test_deprecated_descriptor_keywords(pair, shapes10):
+    from softmaps.preprocess import descriptor_distances
+
+    spec = spectrum(pair[0].V, pair[0].F, 20)
+    with pytest.warns(DeprecationWarning, match=r"wks\(n_energies=\.\.\.\) is deprecated"):
+        old = wks(spec, n_energies=7)
+    np.testing.assert_array_equal(old, wks(spec, n_descriptor=7))
+    assert old.shape == (pair[0].n_vertices, 7)
+    with pytest.warns(DeprecationWarning, match="n_times"):
+        np.testing.assert_array_equal(hks(spec, n_times=5), hks(spec, 5))
+    with pytest.raises(ParameterError, match="not both"), pytest.warns(DeprecationWarning):
+        wks(spec, 8, n_energies=7)
+    s, t = shapes10
+    with pytest.warns(DeprecationWarning, match="phi_mode"):
+        e = descriptor_distances(s, t, mode="energy")
+    np.testing.assert_array_equal(e, descriptor_distances(s, t, phi_mode="energy"))
+    assert not np.array_equal(e, descriptor_distances(s, t))
+    with pytest.raises(ParameterError, match="unknown phi_mode"):
+        descriptor_distances(s, t, "max")

@@ -27,3 +27,16 @@ def test_eigenvectors_are_mass_orthonormal_and_deterministic():
     G = a.evecs.T @ (a.mass[:, None] * a.evecs)
     np.testing.assert_allclose(G, np.eye(20), atol=1e-8)
     np.testing.assert_array_equal(a.evecs, b.evecs)
+
+
+def test_n_eigs_checked_and_deprecated_k():
+    from softmaps import ParameterError
+
+    m = make_mesh(*icosphere(2))
+    with pytest.warns(DeprecationWarning, match=r"spectrum\(k=\.\.\.\)"):
+        old = spectrum(m.V, m.F, k=8)
+    np.testing.assert_array_equal(old.evals, spectrum(m.V, m.F, n_eigs=8).evals)
+    assert old.evecs.shape == (m.n_vertices, 8)
+    for bad in (0, 2.0, True, m.n_vertices - 1):
+        with pytest.raises(ParameterError, match="n_eigs"):
+            spectrum(m.V, m.F, bad)

@@ -6,9 +6,12 @@ import scipy.sparse as sp
 
 from .errors import ParameterError
 from .spectral import Spectrum
+from .validate import check_int, check_positive, renamed
 
 #: Point descriptors: wave and heat kernel signatures.
 DESCRIPTORS = ("wks", "hks")
+#: Patch descriptor distances: the paper's mean L1 difference, or the energy distance.
+PHI_MODES = ("mean", "energy")
 
 
 def _positive_spectrum(spec: Spectrum) -> tuple[np.ndarray, np.ndarray]:
@@ -19,7 +22,8 @@ def _positive_spectrum(spec: Spectrum) -> tuple[np.ndarray, np.ndarray]:
     return spec.evals[keep], spec.evecs[:, keep]
 
 
-def wks(spec: Spectrum, n_energies: int = 100, variance: float = 6.0) -> np.ndarray:
+def wks(spec: Spectrum, n_descriptor: int = 100, variance: float = 6.0, *,
+        n_energies: int | None = None) -> np.ndarray:
     """Wave kernel signature (Aubry, Schlickewei, Cremers 2011).
 
     ``WKS(x, e) = sum_k phi_k(x)^2 exp(-(e - log lambda_k)^2 / (2 sigma^2)) / C_e`` with the
@@ -30,41 +34,53 @@ def wks(spec: Spectrum, n_energies: int = 100, variance: float = 6.0) -> np.ndar
     Parameters
     ----------
     spec : Spectrum
-    n_energies : int
-        Number of log-energy samples (descriptor dimension).
+        Eigenpairs of the surface, ``evecs`` ``(n, k)``; at least two non-zero eigenvalues.
+    n_descriptor : int
+        Number of log-energy samples ``E`` (the descriptor dimension), ``>= 2``.
     variance : float
-        Width of the energy bands in units of the sampling step (6 in the original code).
+        Width of the energy bands in units of the sampling step (6 in the original code),
+        ``> 0``.
+    n_energies : int, optional
+        Deprecated alias of ``n_descriptor``.
 
     Returns
     -------
-    (n, n_energies) float64
+    (n, E) float64
     """
-    if n_energies < 2:
-        raise ParameterError(f"WKS needs at least 2 energies, got {n_energies}")
-    if variance <= 0:
-        raise ParameterError(f"WKS variance must be positive, got {variance}")
+    n_descriptor = renamed("wks", "n_descriptor", n_descriptor, "n_energies", n_energies, 100)
+    n_descriptor = check_int("n_descriptor", n_descriptor, 2)
+    variance = check_positive("variance", variance)
     lam, phi = _positive_spectrum(spec)
     log_l = np.log(lam)
-    e = np.linspace(log_l[0], log_l[-1] / 1.02, n_energies)
+    e = np.linspace(log_l[0], log_l[-1] / 1.02, n_descriptor)
     sigma = (e[1] - e[0]) * variance
     weights = np.exp(-((e[None, :] - log_l[:, None]) ** 2) / (2.0 * sigma**2))  # (k, E)
     return (phi**2 @ weights) / weights.sum(axis=0)
 
 
-def hks(spec: Spectrum, n_times: int = 100) -> np.ndarray:
+def hks(spec: Spectrum, n_descriptor: int = 100, *, n_times: int | None = None) -> np.ndarray:
     """Scaled heat kernel signature (Sun, Ovsjanikov, Guibas 2009).
 
-    ``HKS(x, t) = sum_k exp(-lambda_k t) phi_k(x)^2 / sum_k exp(-lambda_k t)`` at ``n_times``
-    times log-spaced on ``[4 ln 10 / lambda_max, 4 ln 10 / lambda_1]``.
+    ``HKS(x, t) = sum_k exp(-lambda_k t) phi_k(x)^2 / sum_k exp(-lambda_k t)`` at
+    ``n_descriptor`` times log-spaced on ``[4 ln 10 / lambda_max, 4 ln 10 / lambda_1]``.
+
+    Parameters
+    ----------
+    spec : Spectrum
+        Eigenpairs of the surface, ``evecs`` ``(n, k)``; at least two non-zero eigenvalues.
+    n_descriptor : int
+        Number of times ``T`` (the descriptor dimension), ``>= 2``.
+    n_times : int, optional
+        Deprecated alias of ``n_descriptor``.
 
     Returns
     -------
-    (n, n_times) float64
+    (n, T) float64
     """
-    if n_times < 2:
-        raise ParameterError(f"HKS needs at least 2 times, got {n_times}")
+    n_descriptor = renamed("hks", "n_descriptor", n_descriptor, "n_times", n_times, 100)
+    n_descriptor = check_int("n_descriptor", n_descriptor, 2)
     lam, phi = _positive_spectrum(spec)
-    t = np.geomspace(4 * np.log(10) / lam[-1], 4 * np.log(10) / lam[0], n_times)
+    t = np.geomspace(4 * np.log(10) / lam[-1], 4 * np.log(10) / lam[0], n_descriptor)
     weights = np.exp(-lam[:, None] * t[None, :])
     return (phi**2 @ weights) / weights.sum(axis=0)
 
@@ -139,10 +155,21 @@ def patch_distance_matrix(
 
 
 def patch_self_distances(desc: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """Mean L1 descriptor difference within each patch, ``(N,)``: the diagonal of
+    """Mean L1 descriptor difference within each patch: the diagonal of
     :func:`patch_distance_matrix` of a descriptor with itself.
 
     Uses ``sum_{x, x'} |a_x - a_x'| = 2 sum_k (2k - m + 1) a_(k)`` over sorted values.
+
+    Parameters
+    ----------
+    desc : (n, K) float
+        Per-vertex descriptor.
+    labels : (n,) int in ``[0, N)``
+        Patch of each vertex; every patch non-empty.
+
+    Returns
+    -------
+    (N,) float64
     """
     desc = np.asarray(desc, dtype=np.float64)
     N = int(labels.max()) + 1
@@ -157,9 +184,6 @@ def patch_self_distances(desc: np.ndarray, labels: np.ndarray) -> np.ndarray:
     return out
 
 
-PHI_MODES = ("mean", "energy")
-
-
 def energy_distance_matrix(phi: np.ndarray, self1: np.ndarray, self2: np.ndarray) -> np.ndarray:
     """``Phi_ij - (s1_i + s2_j) / 2``: the energy distance between the two patches' descriptor
     distributions (Szekely & Rizzo), zero for identical distributions and non-negative.
@@ -167,5 +191,19 @@ def energy_distance_matrix(phi: np.ndarray, self1: np.ndarray, self2: np.ndarray
     The paper's mean L1 difference ``Phi`` includes each patch's own spread, so a patch can be
     nearer (in ``Phi``) to a neighbour with less spread than to an identical copy of itself;
     subtracting the within-patch terms removes that bias.
+
+    Parameters
+    ----------
+    phi : (N1, N2) float
+        Mean L1 differences (:func:`patch_distance_matrix`).
+    self1 : (N1,) float
+        Within-patch mean differences of the source patches (:func:`patch_self_distances`).
+    self2 : (N2,) float
+        Same for the target patches.
+
+    Returns
+    -------
+    (N1, N2) float64
+        Clipped at 0 against rounding.
     """
     return np.maximum(phi - 0.5 * (self1[:, None] + self2[None, :]), 0.0)

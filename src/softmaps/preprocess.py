@@ -12,7 +12,7 @@ from .errors import ParameterError
 from .mesh import Mesh, MeshLike, as_mesh
 from .patches import GeodesicSolver, Patches, farthest_point_sampling, patches_from_samples
 from .spectral import Spectrum, spectrum
-from .validate import check_int  # noqa: F401  (importable from here for one release)
+from .validate import check_bool, check_choice, check_int, check_seed, renamed
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,26 +62,33 @@ def preprocess(
     Parameters
     ----------
     mesh : Mesh, path, or (V, F)
+        The surface; rescaled to unit area.
     n_patches : int
-        Number of farthest-point patches ``N``.
+        Number of farthest-point patches ``N``, ``>= 2`` and at most the vertex count.
     n_eigs : int
-        Number of Laplace-Beltrami eigenpairs (paper: WKS from the low spectrum; default 100).
+        Number of Laplace-Beltrami eigenpairs, ``>= 3``.
     descriptor : {"wks", "hks"}
+        Point descriptor.
     n_descriptor : int
-        Number of energies (WKS) or times (HKS).
+        Number of energies (WKS) or times (HKS), ``>= 2``.
     wks_variance : float
-        WKS band width in sampling steps.
+        WKS band width in sampling steps, ``> 0``.
     seed : int
-        Seed of the farthest-point sampling.
+        Seed of the farthest-point sampling, ``>= 0``.
     keep_largest : bool
         Keep the largest connected component of a multi-component mesh.
+
+    Returns
+    -------
+    Shape
+        ``descriptor`` ``(n, n_descriptor)``, ``center_distances`` ``(N, n)``.
     """
-    if descriptor not in DESCRIPTORS:
-        raise ParameterError(f"unknown descriptor {descriptor!r}; choose from {DESCRIPTORS}")
-    n_patches = check_int("number of patches", n_patches, 2)
-    n_eigs = check_int("number of eigenpairs", n_eigs, 3)
-    n_descriptor = check_int("descriptor size", n_descriptor, 2)
-    mesh = as_mesh(mesh, keep_largest=keep_largest)
+    check_choice("descriptor", descriptor, DESCRIPTORS)
+    n_patches = check_int("n_patches", n_patches, 2)
+    n_eigs = check_int("n_eigs", n_eigs, 3)
+    n_descriptor = check_int("n_descriptor", n_descriptor, 2)
+    seed = check_seed(seed)
+    mesh = as_mesh(mesh, keep_largest=check_bool("keep_largest", keep_largest))
     if n_patches > mesh.n_vertices:
         raise ParameterError(
             f"number of patches ({n_patches}) exceeds the vertex count of {mesh.name} "
@@ -108,19 +115,31 @@ def preprocess(
                  center_distances=dists, params=params, timings=timings)
 
 
-def descriptor_distances(source: Shape, target: Shape, mode: str = "mean") -> np.ndarray:
-    """``Phi`` ``(N1, N2)`` between source and target patches.
+def descriptor_distances(source: Shape, target: Shape, phi_mode: str = "mean", *,
+                         mode: str | None = None) -> np.ndarray:
+    """Descriptor distances ``Phi`` between the patches of two shapes.
 
-    ``mode="mean"`` (the paper's): mean L1 descriptor difference over all vertex pairs.
-    ``mode="energy"``: that minus half of each patch's own mean difference (energy distance),
-    which is zero between identical patches (see
-    :func:`softmaps.descriptors.energy_distance_matrix`).
+    Parameters
+    ----------
+    source, target : Shape
+        Preprocessed shapes with ``N1`` and ``N2`` patches and descriptors of one kind.
+    phi_mode : {"mean", "energy"}
+        ``"mean"`` (the paper's): mean L1 descriptor difference over all vertex pairs
+        (:func:`softmaps.descriptors.patch_distance_matrix`). ``"energy"``: that minus half
+        of each patch's own mean difference (the energy distance,
+        :func:`softmaps.descriptors.energy_distance_matrix`), zero between identical patches.
+    mode : str, optional
+        Deprecated alias of ``phi_mode``.
+
+    Returns
+    -------
+    (N1, N2) float64
     """
-    if mode not in PHI_MODES:
-        raise ParameterError(f"unknown Phi mode {mode!r}; choose from {PHI_MODES}")
+    phi_mode = renamed("descriptor_distances", "phi_mode", phi_mode, "mode", mode, "mean")
+    check_choice("phi_mode", phi_mode, PHI_MODES)
     phi = patch_distance_matrix(source.descriptor, source.patches.labels,
                                 target.descriptor, target.patches.labels)
-    if mode == "energy":
+    if phi_mode == "energy":
         phi = energy_distance_matrix(
             phi, patch_self_distances(source.descriptor, source.patches.labels),
             patch_self_distances(target.descriptor, target.patches.labels))

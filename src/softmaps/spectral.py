@@ -13,6 +13,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from .errors import ParameterError, SoftmapsError
+from .validate import check_int, renamed
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,12 +36,21 @@ class Spectrum:
 
 
 def laplacian(V: np.ndarray, F: np.ndarray) -> tuple[sp.csr_matrix, sp.dia_matrix]:
-    """Cotangent Laplacian ``L`` (positive semi-definite, ``(n, n)``) and lumped mass ``M``.
+    """Cotangent Laplacian and lumped mass matrix of a triangle mesh.
 
     Parameters
     ----------
     V : (n, 3) float64
+        Vertex positions.
     F : (m, 3) int
+        Triangles.
+
+    Returns
+    -------
+    L : (n, n) scipy.sparse.csr_matrix
+        Stiffness matrix, positive semi-definite.
+    M : (n, n) scipy.sparse.dia_matrix
+        Diagonal lumped mass matrix (vertex areas).
     """
     import robust_laplacian
 
@@ -48,41 +58,76 @@ def laplacian(V: np.ndarray, F: np.ndarray) -> tuple[sp.csr_matrix, sp.dia_matri
     return sp.csr_matrix(L), sp.dia_matrix(M)
 
 
-def eigenpairs(
-    L: sp.spmatrix, M: sp.spmatrix, k: int = 100, *, sigma: float = -1e-6
-) -> Spectrum:
-    """The ``k`` smallest generalised eigenpairs by shift-invert Lanczos.
+def eigenpairs(L: sp.spmatrix, M: sp.spmatrix, n_eigs: int = 100, *, sigma: float = -1e-6,
+               k: int | None = None) -> Spectrum:
+    """The ``n_eigs`` smallest generalised eigenpairs ``L phi = lambda M phi``.
+
+    Shift-invert Lanczos (ARPACK) from a fixed start vector, so the result is deterministic;
+    each eigenvector's sign is fixed (largest-magnitude entry positive).
 
     Parameters
     ----------
     L, M : (n, n) sparse
         Stiffness (positive semi-definite) and diagonal mass matrix.
-    k : int
-        Number of eigenpairs, ``1 <= k < n``.
+    n_eigs : int
+        Number of eigenpairs ``k``, ``1 <= k < n - 1``.
     sigma : float
         Shift; slightly negative so that ``L - sigma M`` is positive definite.
+    k : int, optional
+        Deprecated alias of ``n_eigs``.
+
+    Returns
+    -------
+    Spectrum
+        ``evals`` ``(k,)``, ``evecs`` ``(n, k)``, ``mass`` ``(n,)``.
+
+    Raises
+    ------
+    ParameterError
+        ``n_eigs`` out of range.
+    SoftmapsError
+        ARPACK did not converge.
     """
+    n_eigs = renamed("eigenpairs", "n_eigs", n_eigs, "k", k, 100)
     n = L.shape[0]
-    if not isinstance(k, (int, np.integer)) or k < 1:
-        raise ParameterError(f"number of eigenpairs must be a positive integer, got {k!r}")
-    if k >= n - 1:
-        raise ParameterError(f"number of eigenpairs ({k}) must be below the vertex count - 1 ({n - 1})")
+    n_eigs = check_int("n_eigs", n_eigs, 1)
+    if n_eigs >= n - 1:
+        raise ParameterError(f"n_eigs ({n_eigs}) must be below the vertex count - 1 ({n - 1})")
     # A fixed start vector makes ARPACK (and so the whole pipeline) deterministic.
     v0 = np.ones(n) / np.sqrt(n)
     try:
-        evals, evecs = sla.eigsh(L.tocsc(), k=k, M=M.tocsc(), sigma=sigma, which="LM", v0=v0)
+        evals, evecs = sla.eigsh(L.tocsc(), k=n_eigs, M=M.tocsc(), sigma=sigma, which="LM",
+                                 v0=v0)
     except (sla.ArpackNoConvergence, RuntimeError) as exc:
         raise SoftmapsError(f"eigen-decomposition failed: {exc}") from None
     order = np.argsort(evals)
     evals = np.maximum(evals[order], 0.0)
     evecs = evecs[:, order]
-    # Fix each eigenvector's sign (largest-magnitude entry positive) for reproducibility.
     idx = np.argmax(np.abs(evecs), axis=0)
-    evecs = evecs * np.sign(evecs[idx, np.arange(k)])
+    evecs = evecs * np.sign(evecs[idx, np.arange(n_eigs)])
     return Spectrum(evals=evals, evecs=evecs, mass=np.asarray(M.diagonal()).copy())
 
 
-def spectrum(V: np.ndarray, F: np.ndarray, k: int = 100) -> Spectrum:
-    """Laplacian and its ``k`` smallest eigenpairs in one call."""
+def spectrum(V: np.ndarray, F: np.ndarray, n_eigs: int = 100, *,
+             k: int | None = None) -> Spectrum:
+    """Laplacian of a mesh and its ``n_eigs`` smallest eigenpairs in one call.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Vertex positions.
+    F : (m, 3) int
+        Triangles.
+    n_eigs : int
+        Number of eigenpairs ``k`` (see :func:`eigenpairs`).
+    k : int, optional
+        Deprecated alias of ``n_eigs``.
+
+    Returns
+    -------
+    Spectrum
+        ``evals`` ``(k,)``, ``evecs`` ``(n, k)``, ``mass`` ``(n,)``.
+    """
+    n_eigs = renamed("spectrum", "n_eigs", n_eigs, "k", k, 100)
     L, M = laplacian(V, F)
-    return eigenpairs(L, M, k)
+    return eigenpairs(L, M, n_eigs)

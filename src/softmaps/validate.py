@@ -8,6 +8,7 @@ never a meaningful patch count), and strings are refused everywhere a number is 
 from __future__ import annotations
 
 import math
+import warnings
 import numbers
 from collections.abc import Collection
 from typing import Any
@@ -17,7 +18,7 @@ import numpy as np
 from .errors import ParameterError
 
 __all__ = ["check_int", "check_float", "check_positive", "check_choice", "check_time_limit",
-           "check_seed", "check_bool", "check_threads"]
+           "check_seed", "check_bool", "check_threads", "renamed"]
 
 
 def _is_int(value: Any) -> bool:
@@ -187,3 +188,36 @@ def check_threads(value: Any) -> int | None:
     int or None
     """
     return None if value is None else check_int("n_threads", value, 1)
+
+
+def renamed(func: str, new: str, new_value: Any, old: str, old_value: Any, default: Any,
+            *, stacklevel: int = 3) -> Any:
+    """The value of a parameter that also goes by a deprecated ``old`` keyword.
+
+    ``old_value`` None means the old keyword was not given. Given, it emits a
+    :class:`DeprecationWarning` and is used, unless ``new`` was also given another value.
+
+    Parameters
+    ----------
+    func : str
+        Name of the function, for the messages.
+    new, old : str
+        Current and deprecated keyword names.
+    new_value, old_value : object
+        Their values in the call (``old_value`` None when not given).
+    default : object
+        Default value of ``new``.
+    stacklevel : int
+        Passed to :func:`warnings.warn` (3: the caller of ``func``).
+
+    Returns
+    -------
+    object
+    """
+    if old_value is None:
+        return new_value
+    warnings.warn(f"{func}({old}=...) is deprecated; use {new}=...", DeprecationWarning,
+                  stacklevel=stacklevel)
+    if not (new_value is default or new_value == default) and new_value != old_value:
+        raise ParameterError(f"give {new} or its deprecated alias {old}, not both")
+    return old_value
