@@ -239,10 +239,27 @@ def test_cli_map_on_faust_pair(shared_data, tmp_path, capsys):
 def test_lambda_sweep_shows_transition(program10, tmp_path):
     from softmaps.sweep import lambda_sweep
 
-    sw = lambda_sweep(program10, fractions=(0.5, 0.9, 1.1, 1.5))
+    sw = lambda_sweep(program10, fractions=(0.5, 0.9, 1.1, 1.5), solver="highs")
     assert sw.E_cont[0] > 0 and sw.E_cont[1] > 0
     assert sw.E_cont[2:].max() < 1e-6 * sw.E_cont[0]
     np.testing.assert_allclose(sw.E_phi[2:], program10.phi.mean(), rtol=1e-6)
     assert sw.E_phi[0] <= sw.E_phi[1] <= sw.E_phi[2] + 1e-9
     sw.plot(tmp_path / "sweep.png")
     assert (tmp_path / "sweep.png").stat().st_size > 1000
+
+
+def test_lambda_sweep_defaults_to_the_fast_solver(program10):
+    import inspect
+
+    from softmaps.sweep import lambda_sweep
+
+    assert inspect.signature(lambda_sweep).parameters["solver"].default == "fast"
+
+    exact = lambda_sweep(program10, fractions=(0.5, 1.5), solver="highs")
+    fast = lambda_sweep(program10, fractions=(0.5, 1.5))  # the package's default solver
+    # The fast solver's certified gap, not the exact solver's last digits.
+    assert fast.lambda_star == pytest.approx(exact.lambda_star, rel=1e-3)
+    assert fast.E_phi[0] == pytest.approx(exact.E_phi[0], rel=1e-3)
+    assert fast.E_cont[1] < 1e-3 * fast.E_cont[0]
+    with pytest.raises(softmaps.ParameterError, match="unknown solver"):
+        lambda_sweep(program10, solver="cplex")

@@ -12,9 +12,11 @@ import numpy as np
 
 from ._progress import Progress, ProgressLike
 from .errors import ParameterError
-from .program import Program
+from .params import DEFAULT_SOLVER
 from .pipeline import map_from_solution
-from .solvers import solve
+from .program import Program
+from .solvers import SOLVERS, solve
+from .validate import check_choice, check_time_limit
 
 DEFAULT_FRACTIONS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 1.01, 1.05,
                      1.2, 1.5)
@@ -43,8 +45,17 @@ class LambdaSweep:
     uniform_E_phi: float
 
     def plot(self, path):
-        """Draw Figure 4 into ``path`` (.png, .svg or .pdf); see
-        :func:`softmaps.viz.figures.plot_lambda_sweep`."""
+        """Draw Figure 4 (see :func:`softmaps.viz.figures.plot_lambda_sweep`).
+
+        Parameters
+        ----------
+        path : path-like
+            Output figure, ``.png``, ``.svg`` or ``.pdf``.
+
+        Returns
+        -------
+        Path
+        """
         from .viz.figures import plot_lambda_sweep
 
         return plot_lambda_sweep(self.lambdas, self.E_phi, self.E_cont, self.lambda_star, path)
@@ -55,7 +66,7 @@ def lambda_sweep(
     lambdas=None,
     *,
     fractions=DEFAULT_FRACTIONS,
-    solver: str = "highs",
+    solver: str = DEFAULT_SOLVER,
     time_limit: float = 600.0,
     progress: ProgressLike = False,
 ) -> LambdaSweep:
@@ -64,12 +75,24 @@ def lambda_sweep(
     Parameters
     ----------
     program : Program
-    lambdas : array_like, optional
-        Values to solve at; default ``fractions * lambda*``.
+        The soft-map program, ``Phi`` ``(N1, N2)``.
+    lambdas : (k,) array_like, optional
+        Values to solve at, finite and ``>= 0``; default ``fractions * lambda*``.
     fractions : sequence of float
         Multiples of ``lambda*`` used when ``lambdas`` is None.
-    solver : str
+    solver : {"fast", "highs", "clarabel"}
+        Solver of every solve.
+    time_limit : float
+        Time limit of each solve in seconds, ``> 0``.
+    progress : bool or callable
+        Report each solve on stderr (True) or to a callable taking a message.
+
+    Returns
+    -------
+    LambdaSweep
     """
+    check_choice("solver", solver, SOLVERS)
+    time_limit = check_time_limit(time_limit)
     report = Progress(progress)
     report("automatic program for lambda*")
     auto = solve(program, None, solver=solver, time_limit=time_limit)
