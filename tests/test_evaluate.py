@@ -4,8 +4,9 @@ import pytest
 import softmaps
 from softmaps import ParameterError, compute_patches
 from softmaps.evaluate import (PointDistances, argmax_point_map, error_curve,
-                               expected_geodesic_error, gt_pairs, pointmap_to_softmap,
-                               read_vts, scaled_sharpness, sharpness_ratio, validation_score,
+                               expected_geodesic_error, expected_point_map, gt_pairs,
+                               point_map_errors, pointmap_to_softmap, read_vts,
+                               scaled_sharpness, sharpness_ratio, validation_score,
                                validation_scores)
 from softmaps.softmap import SoftMap
 from softmaps.transfer import (transfer_patch_function, transfer_segmentation,
@@ -45,7 +46,18 @@ def test_validation_score_permutation_uniform_shuffled(patches, self_pairs):
     perm = np.random.default_rng(0).permutation(N)
     assert validation_score(ident[:, perm], lab, lab, self_pairs) < 0.2
     s = validation_scores(ident, lab, lab, [self_pairs, self_pairs[::-1]])
-    assert s["E_av"] == pytest.approx(1.0) and s["E_max"] == pytest.approx(1.0)
+    assert s.E_av == pytest.approx(1.0) and s.E_max == pytest.approx(1.0)
+    shuffled = validation_score(ident[:, perm], lab, lab, self_pairs)
+    s = validation_scores(ident[:, perm], lab, lab, [self_pairs, self_pairs])
+    assert s.scores == (shuffled, shuffled) and s.E_av == pytest.approx(shuffled)
+    mixed = validation_scores(ident, lab, lab, [self_pairs, np.stack([self_pairs[:, 0],
+                                                                       self_pairs[::-1, 1]], 1)])
+    assert mixed.E_max == pytest.approx(1.0) and mixed.E_av < 1.0
+    assert mixed.E_av == pytest.approx(np.mean(mixed.scores))
+    with pytest.warns(DeprecationWarning, match=r"\.E_av"):
+        assert s["E_av"] == s.E_av
+    with pytest.raises(ParameterError, match="at least one"):
+        validation_scores(ident, lab, lab, [])
     assert scaled_sharpness(ident) == pytest.approx(1.0)
     assert sharpness_ratio(np.full((N, N), 1 / N**2)) == pytest.approx(1.0)
 
@@ -81,13 +93,26 @@ def test_symmetric_variant_of_mirrored_map_equals_direct(mesh):
     assert plain.error > 3 * direct.error
 
 
-def test_pointmap_softmap_roundtrip(patches):
+def test_pointmap_softmap_roundtrip(mesh, patches, self_pairs):
     lab = patches.labels
     # Identity point map: counting gives the patch-diagonal map, whose argmax maps back home.
     A = pointmap_to_softmap(lab, lab, forward=np.arange(len(lab)), backward=np.arange(len(lab)))
     np.testing.assert_allclose(A, np.diag(np.bincount(lab) / len(lab)))
     back = argmax_point_map(A, lab, patches.centers)
-    assert (lab[back] == lab).all()
+    np.testing.assert_array_equal(back, patches.centers[lab])
+    # The Frechet mean of a point mass on one patch is that patch's centre (up to the
+    # heat method's error near the source).
+    solver = softmaps.patches.GeodesicSolver(mesh)
+    D = np.stack([solver.distance(int(c)) for c in patches.centers])
+    mean = expected_point_map(A, lab, D)
+    assert (mean == patches.centers[lab]).mean() > 0.9
+    assert D[lab, mean].max() < 0.02 * D.max()
+    # Errors of point maps: zero for the identity, d(y, centre of y's patch) for the argmax map.
+    assert (point_map_errors(np.arange(len(lab)), self_pairs, mesh) == 0).all()
+    want = [solver.distance(int(y))[back[x]] for x, y in self_pairs]
+    np.testing.assert_allclose(point_map_errors(back, self_pairs, mesh), want, rtol=1e-12)
+    with pytest.raises(ParameterError, match="forward or a backward"):
+        pointmap_to_softmap(lab, lab)
 
 
 def test_transfer(patches):
@@ -103,13 +128,24 @@ def test_transfer(patches):
     g = transfer_patch_function(sm, np.eye(N)[i])
     assert (g * A.sum(axis=0)).sum() == pytest.approx(A[i].sum())
     seg = (patches.labels % 3).astype(int)
-    lab, prob = transfer_segmentation(sm, seg)
+    res = transfer_segmentation(sm, seg, n_labels=4)
+    lab, prob = res
+    assert res.labels is lab and res.probabilities is prob and prob.shape == (len(seg), 4)
     np.testing.assert_allclose(prob.sum(axis=1), 1.0)
-    assert lab.shape == seg.shape and set(np.unique(lab)) <= {0, 1, 2}
+    np.testing.assert_array_equal(prob[:, 3], 0.0)  # a label nobody carries
+    np.testing.assert_array_equal(lab, np.argmax(prob, axis=1))
+    # Forward: the label shares of the source patches, averaged under each column of A.
+    share = np.stack([np.bincount(patches.labels, weights=seg == c, minlength=N)
+                      / np.bincount(patches.labels) for c in range(3)], axis=1)
+    np.testing.assert_allclose(prob[:, :3], (sm.backward @ share)[patches.labels], rtol=1e-12)
     ident = _softmap(np.eye(N) / N, patches, patches)
-    assert (transfer_segmentation(ident, seg)[0] == seg).all()
+    np.testing.assert_array_equal(transfer_segmentation(ident, seg).labels, seg)
     with pytest.raises(ParameterError):
         transfer_patch_function(sm, np.zeros(N + 1))
+    with pytest.raises(ParameterError, match="direction"):
+        transfer_vertex_function(sm, np.zeros(len(patches.labels)), direction="sideways")
+    with pytest.raises(ParameterError, match="n_labels"):
+        transfer_segmentation(sm, seg, n_labels=2)
 
 
 def test_ground_truth_errors(tmp_path):
@@ -129,6 +165,7 @@ def test_ground_truth_errors(tmp_path):
 
 
 @pytest.mark.data
+@pytest.mark.slow
 def test_cli_evaluate_on_faust(shared_data, tmp_path, capsys):
     from softmaps.cli.main import main
 

@@ -18,9 +18,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._legacy import KeyAccess
 from .analysis import normalise_rows
 from .errors import ParameterError
+from .validate import check_int
 
+#: Error thresholds (units of sqrt(area)) of the cumulative curves of Kim et al. 2011.
 THRESHOLDS = np.linspace(0.0, 0.25, 51)
 
 
@@ -28,11 +31,25 @@ THRESHOLDS = np.linspace(0.0, 0.25, 51)
 def read_vts(path: str | os.PathLike, n_vertices: int | None = None) -> np.ndarray:
     """Read a ``.vts`` file (one 1-based vertex index per line) as 0-based indices.
 
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file (SHREC / TOSCA / FAUST ground-truth convention).
+    n_vertices : int, optional
+        Vertex count of the mesh the file belongs to; indices above it are refused.
+
+    Returns
+    -------
+    (m,) int64
+        0-based vertex ids.
+
     Raises
     ------
     ParameterError
-        Missing file, non-integer lines, or an index outside ``[1, n_vertices]``.
+        Missing file, empty file, non-integer lines, or an index outside ``[1, n_vertices]``.
     """
+    if n_vertices is not None:
+        n_vertices = check_int("n_vertices", n_vertices, 1)
     try:
         with open(path) as fh:
             tokens = fh.read().split()
@@ -52,7 +69,27 @@ def read_vts(path: str | os.PathLike, n_vertices: int | None = None) -> np.ndarr
 
 
 def read_map(path: str | os.PathLike, n_source: int, n_target: int) -> np.ndarray:
-    """Read a point-to-point map file: line k holds the 0-based target vertex of source vertex k."""
+    """Read a point-to-point map file: line k holds the 0-based target vertex of source vertex k.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    n_source, n_target : int
+        Vertex counts of the source and target meshes.
+
+    Returns
+    -------
+    (n_source,) int64
+        Target vertex of every source vertex.
+
+    Raises
+    ------
+    ParameterError
+        Unreadable file, a line count other than ``n_source``, or a target out of range.
+    """
+    n_source = check_int("n_source", n_source, 1)
+    n_target = check_int("n_target", n_target, 1)
     try:
         idx = np.loadtxt(path, dtype=np.int64, ndmin=1)
     except (OSError, ValueError) as exc:
@@ -65,7 +102,23 @@ def read_map(path: str | os.PathLike, n_source: int, n_target: int) -> np.ndarra
 
 
 def gt_pairs(source_idx: np.ndarray, target_idx: np.ndarray) -> np.ndarray:
-    """Pair up two aligned index lists into an ``(m, 2)`` array."""
+    """Pair up two aligned index lists (e.g. two :func:`read_vts` results).
+
+    Parameters
+    ----------
+    source_idx, target_idx : (m,) int64
+        Entry ``i`` of both lists is one ground-truth correspondence.
+
+    Returns
+    -------
+    (m, 2) int64
+        Rows ``(source vertex, target vertex)``.
+
+    Raises
+    ------
+    ParameterError
+        The lists are not 1-d or differ in length.
+    """
     source_idx, target_idx = np.asarray(source_idx), np.asarray(target_idx)
     if source_idx.shape != target_idx.shape or source_idx.ndim != 1:
         raise ParameterError(
@@ -74,7 +127,21 @@ def gt_pairs(source_idx: np.ndarray, target_idx: np.ndarray) -> np.ndarray:
 
 
 def to_mesh_indices(pairs: np.ndarray, source_mesh, target_mesh) -> np.ndarray:
-    """Map file vertex ids to the ids of validated meshes (validation may drop vertices)."""
+    """Map file vertex ids to the ids of validated meshes (validation may drop vertices).
+
+    Parameters
+    ----------
+    pairs : (m, 2) int64
+        Ground-truth pairs in the vertex numbering of the files.
+    source_mesh, target_mesh : Mesh
+        The validated meshes (their ``original_index`` relates the two numberings).
+
+    Returns
+    -------
+    (m', 2) int64
+        The pairs whose both vertices were kept, in the meshes' numbering; a
+        :class:`UserWarning` says how many were dropped.
+    """
     out = []
     for col, mesh in ((0, source_mesh), (1, target_mesh)):
         inv = np.full(int(mesh.original_index.max()) + 1, -1, dtype=np.int64)
@@ -100,9 +167,60 @@ def _check_pairs(pairs, n1: int, n2: int) -> np.ndarray:
 
 
 # -- scores on A alone -------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class ValidationScores(KeyAccess):
+    """Eq. (5) over several ground-truth maps (:func:`validation_scores`).
+
+    Attributes
+    ----------
+    E_av : float
+        Mean of the scores.
+    E_max : float
+        Largest score.
+    scores : tuple of float
+        One score per ground-truth map, in the order given.
+
+    Notes
+    -----
+    ``scores["E_av"]`` (the former dict access) still works for one release and emits a
+    :class:`DeprecationWarning`; use the attributes.
+    """
+
+    E_av: float
+    E_max: float
+    scores: tuple[float, ...]
+
+
 def validation_score(A: np.ndarray, source_labels: np.ndarray, target_labels: np.ndarray,
                      pairs: np.ndarray) -> float:
-    """Eq. (5) of the paper for one ground-truth map, in ``[0, 1]``."""
+    """The validation score of Eq. (5) of the paper for one ground-truth map.
+
+    With ``k`` the source patch of ``x_m`` and ``l`` the target patch of ``y_m``::
+
+        E = mean_m 0.5 (A_kl / max_j A_kj + A_kl / max_i A_il)
+
+    Parameters
+    ----------
+    A : (N1, N2) float64
+        The soft map.
+    source_labels : (n1,) int64
+        Patch of every source vertex.
+    target_labels : (n2,) int64
+        Patch of every target vertex.
+    pairs : (m, 2) int64
+        Ground-truth pairs ``(x_m, y_m)``.
+
+    Returns
+    -------
+    float
+        In ``[0, 1]``, higher is better; the uniform map and any patch-to-patch permutation
+        that follows the ground truth both score 1, so read it beside the sharpness.
+
+    Raises
+    ------
+    ParameterError
+        ``pairs`` is not a non-empty ``(m, 2)`` array of vertices in range.
+    """
     A = np.asarray(A, dtype=np.float64)
     pairs = _check_pairs(pairs, len(source_labels), len(target_labels))
     k = source_labels[pairs[:, 0]]
@@ -114,20 +232,67 @@ def validation_score(A: np.ndarray, source_labels: np.ndarray, target_labels: np
     return float(np.nan_to_num(s).mean())
 
 
-def validation_scores(A, source_labels, target_labels, pairs_list) -> dict:
-    """``E_av`` and ``E_max``: mean and max of Eq. (5) over several ground-truth maps."""
+def validation_scores(A: np.ndarray, source_labels: np.ndarray, target_labels: np.ndarray,
+                      pairs_list) -> ValidationScores:
+    """``E_av`` and ``E_max`` of Table 1: mean and max of Eq. (5) over ground-truth maps.
+
+    Parameters
+    ----------
+    A : (N1, N2) float64
+        The soft map.
+    source_labels : (n1,) int64
+        Patch of every source vertex.
+    target_labels : (n2,) int64
+        Patch of every target vertex.
+    pairs_list : sequence of (m, 2) int64
+        Ground-truth maps, e.g. the direct one and its left-right symmetric twin.
+
+    Returns
+    -------
+    ValidationScores
+
+    Raises
+    ------
+    ParameterError
+        ``pairs_list`` is empty, or one of its maps is bad (see :func:`validation_score`).
+    """
     scores = [validation_score(A, source_labels, target_labels, p) for p in pairs_list]
-    return dict(E_av=float(np.mean(scores)), E_max=float(np.max(scores)), scores=scores)
+    if not scores:
+        raise ParameterError("give at least one ground-truth map")
+    return ValidationScores(E_av=float(np.mean(scores)), E_max=float(np.max(scores)),
+                            scores=tuple(scores))
 
 
 def scaled_sharpness(A: np.ndarray) -> float:
-    """``min(N1, N2) ||A||_F^2``: 1 for a patch-to-patch permutation map (Table 1's E_S)."""
+    """Scaled sharpness ``min(N1, N2) ||A||_F^2`` (Table 1's ``E_S``).
+
+    Parameters
+    ----------
+    A : (N1, N2) float64
+        A probability matrix.
+
+    Returns
+    -------
+    float
+        1 for a patch-to-patch permutation map, ``1 / max(N1, N2)`` for the uniform map.
+    """
     A = np.asarray(A, dtype=np.float64)
     return float(min(A.shape) * (A**2).sum())
 
 
 def sharpness_ratio(A: np.ndarray) -> float:
-    """``N1 N2 ||A||_F^2``: sharpness relative to the uniform map (1 = uniform)."""
+    """Sharpness relative to the uniform map, ``N1 N2 ||A||_F^2``.
+
+    Parameters
+    ----------
+    A : (N1, N2) float64
+        A probability matrix.
+
+    Returns
+    -------
+    float
+        1 for the uniform map, ``N`` for an ``N x N`` permutation map.
+    """
     A = np.asarray(A, dtype=np.float64)
     return float(A.size * (A**2).sum())
 
@@ -137,9 +302,29 @@ def pointmap_to_softmap(source_labels: np.ndarray, target_labels: np.ndarray,
                         backward: np.ndarray | None = None) -> np.ndarray:
     """Soft map of a point-to-point map by counting (the paper's conversion of [KLF11]).
 
-    ``forward[v]`` is the target vertex of source vertex v, ``backward[w]`` the source vertex of
-    target vertex w; counts of (source patch, target patch) pairs from both are added and
+    Counts of (source patch, target patch) pairs from both directions are added and
     normalised to sum 1.
+
+    Parameters
+    ----------
+    source_labels : (n1,) int64
+        Patch of every source vertex.
+    target_labels : (n2,) int64
+        Patch of every target vertex.
+    forward : (n1,) int64, optional
+        ``forward[v]``: the target vertex of source vertex ``v``.
+    backward : (n2,) int64, optional
+        ``backward[w]``: the source vertex of target vertex ``w``.
+
+    Returns
+    -------
+    (N1, N2) float64
+        Sums to 1; ``N1, N2`` are one more than the largest labels.
+
+    Raises
+    ------
+    ParameterError
+        Neither map is given, or one has the wrong length.
     """
     N1, N2 = int(source_labels.max()) + 1, int(target_labels.max()) + 1
     C = np.zeros((N1, N2))
@@ -162,11 +347,27 @@ def pointmap_to_softmap(source_labels: np.ndarray, target_labels: np.ndarray,
 class PointDistances:
     """Geodesic distances from a set of target vertices, computed once per unique vertex.
 
+    Parameters
+    ----------
+    mesh : Mesh
+        The target surface.
+    patches : Patches
+        Its patches.
+    points : (q,) int64
+        Target vertices (repeats are computed once).
+    extra : (e,) int64, optional
+        Further vertices at which every distance field is sampled.
+
     Attributes
     ----------
-    points : (p,) unique target vertex ids
-    patch_mean : (p, N2) area-weighted mean distance from each patch's vertices to each point
-    center : (p, N2) distance from each patch centre to each point
+    points : (p,) int64
+        Sorted unique target vertex ids.
+    patch_mean : (p, N2) float64
+        Area-weighted mean distance from each patch's vertices to each point.
+    center : (p, N2) float64
+        Distance from each patch centre to each point.
+    at_extra : (p, e) float64 or None
+        Distance from each point to each ``extra`` vertex.
     """
 
     def __init__(self, mesh, patches, points: np.ndarray, extra: np.ndarray | None = None) -> None:
@@ -191,6 +392,17 @@ class PointDistances:
                 self.at_extra[r] = d[self._extra]
 
     def rows(self, vertices: np.ndarray) -> np.ndarray:
+        """Row of each vertex in the distance tables.
+
+        Parameters
+        ----------
+        vertices : (q,) int64
+            Vertices among :attr:`points`.
+
+        Returns
+        -------
+        (q,) int64
+        """
         return np.searchsorted(self.points, vertices)
 
 
@@ -207,10 +419,12 @@ class GeodesicReport:
     ratio : float
         ``error / uniform_error`` (below 1 is better than knowing nothing).
     per_pair : (m,) float64
+        Expected error of each ground-truth pair.
     curve : (51,) float64
-        Fraction of pairs whose expected error is below each of ``THRESHOLDS``.
-    mass_within : dict
-        Mean probability mass on target patches whose centre lies within r of y, r = 0.05, 0.1.
+        Fraction of pairs whose expected error is at most each of ``THRESHOLDS``.
+    mass_within : dict of float to float
+        Mean probability mass on target patches whose centre lies within ``r`` of ``y``, for
+        ``r`` = 0.05 and 0.1.
     """
 
     error: float
@@ -230,6 +444,34 @@ def expected_geodesic_error(A: np.ndarray, source_labels: np.ndarray, target_mes
     ``d(V_j, y)`` is the area-weighted mean geodesic distance from V_j's vertices to y. With
     ``symmetric_targets`` (``y_sym`` aligned with ``pairs``), the distance is
     ``min(d(V_j, y), d(V_j, y_sym))``, so a map that follows either symmetric branch scores well.
+
+    Parameters
+    ----------
+    A : (N1, N2) float64
+        The soft map; a row without mass is read as uniform.
+    source_labels : (n1,) int64
+        Patch of every source vertex.
+    target_mesh : Mesh
+        The target surface.
+    target_patches : Patches
+        Its patches.
+    pairs : (m, 2) int64
+        Ground-truth pairs ``(x, y)``.
+    symmetric_targets : (m,) int64, optional
+        The symmetric twin ``y_sym`` of each ``y``.
+    distances : PointDistances, optional
+        Precomputed distances from every ``y`` (and ``y_sym``) to reuse.
+
+    Returns
+    -------
+    GeodesicReport
+        Distances in units of ``sqrt(area)``; lower is better, and ``ratio`` compares with
+        the uniform map.
+
+    Raises
+    ------
+    ParameterError
+        Bad ``pairs``, or ``symmetric_targets`` not aligned with them.
     """
     A = np.asarray(A, dtype=np.float64)
     pairs = _check_pairs(pairs, len(source_labels), target_mesh.n_vertices)
@@ -256,16 +498,47 @@ def expected_geodesic_error(A: np.ndarray, source_labels: np.ndarray, target_mes
 
 
 def argmax_point_map(A: np.ndarray, source_labels: np.ndarray, target_centers: np.ndarray) -> np.ndarray:
-    """Per source vertex, the centre vertex of the most probable target patch of its patch."""
+    """A point map from a soft map: each source vertex goes to the centre of the most probable
+    target patch of its patch.
+
+    Parameters
+    ----------
+    A : (N1, N2) float64
+        The soft map.
+    source_labels : (n1,) int64
+        Patch of every source vertex.
+    target_centers : (N2,) int64
+        Centre vertex of every target patch.
+
+    Returns
+    -------
+    (n1,) int64
+        Target vertex of every source vertex.
+    """
     return np.asarray(target_centers)[np.argmax(A, axis=1)][source_labels]
 
 
 def expected_point_map(A: np.ndarray, source_labels: np.ndarray,
                        target_center_distances: np.ndarray) -> np.ndarray:
-    """Per source vertex, the target vertex minimising the expected squared geodesic distance
-    to the centres of its forward distribution (a geodesic Frechet mean on the target).
+    """A point map from a soft map through geodesic Frechet means on the target.
 
-    ``target_center_distances`` is ``(N2, n2)``, as :attr:`softmaps.preprocess.Shape.center_distances`.
+    Each source vertex goes to the target vertex minimising the expected squared geodesic
+    distance to the patch centres under the forward distribution of its patch.
+
+    Parameters
+    ----------
+    A : (N1, N2) float64
+        The soft map.
+    source_labels : (n1,) int64
+        Patch of every source vertex.
+    target_center_distances : (N2, n2) float64
+        Distance from each target patch centre to every target vertex
+        (:attr:`softmaps.preprocess.Shape.center_distances`).
+
+    Returns
+    -------
+    (n1,) int64
+        Target vertex of every source vertex.
     """
     cost = normalise_rows(A) @ (np.asarray(target_center_distances) ** 2)  # (N1, n2)
     return np.argmin(cost, axis=1)[source_labels]
@@ -273,10 +546,32 @@ def expected_point_map(A: np.ndarray, source_labels: np.ndarray,
 
 def point_map_errors(mapped: np.ndarray, pairs: np.ndarray, target_mesh,
                      symmetric_targets: np.ndarray | None = None) -> np.ndarray:
-    """Geodesic error ``d(map(x), y)`` (or the min with ``y_sym``) of a point map on each pair."""
+    """Geodesic error of a point map on each ground-truth pair.
+
+    Parameters
+    ----------
+    mapped : (n1,) int64
+        Target vertex of every source vertex.
+    pairs : (m, 2) int64
+        Ground-truth pairs ``(x, y)``.
+    target_mesh : Mesh
+        The target surface.
+    symmetric_targets : (m,) int64, optional
+        The symmetric twin of each ``y``; the error is then the smaller of the two distances.
+
+    Returns
+    -------
+    (m,) float64
+        ``d(mapped[x], y)`` in units of ``sqrt(area)``.
+
+    Raises
+    ------
+    ParameterError
+        Bad ``pairs``.
+    """
     from .patches import GeodesicSolver
 
-    pairs = np.asarray(pairs)
+    pairs = _check_pairs(pairs, len(mapped), target_mesh.n_vertices)
     solver = GeodesicSolver(target_mesh)
     pred = np.asarray(mapped)[pairs[:, 0]]
     out = np.empty(len(pairs))
@@ -290,6 +585,18 @@ def point_map_errors(mapped: np.ndarray, pairs: np.ndarray, target_mesh,
 
 
 def error_curve(errors: np.ndarray, thresholds: np.ndarray = THRESHOLDS) -> np.ndarray:
-    """Fraction of errors at or below each threshold (Kim et al. 2011 curves)."""
+    """Fraction of errors at or below each threshold (the curves of Kim et al. 2011).
+
+    Parameters
+    ----------
+    errors : (m,) float64
+        E.g. :func:`point_map_errors` or ``GeodesicReport.per_pair``.
+    thresholds : (t,) float64, default :data:`THRESHOLDS`
+
+    Returns
+    -------
+    (t,) float64
+        Non-decreasing in the threshold.
+    """
     errors = np.asarray(errors)
     return (errors[None, :] <= np.asarray(thresholds)[:, None]).mean(axis=1)

@@ -21,12 +21,12 @@ of ``mean(l1) / N1`` and ``mean(l2) / N2``, the order of ``E_cont`` of a continu
 """
 from __future__ import annotations
 
-import warnings
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
+from ._legacy import KeyAccess
 from .errors import ParameterError
 from .gemd import DEFAULT_GARBAGE_FACTOR, garbage_cost, incidence
 from .validate import check_float, check_int
@@ -106,7 +106,7 @@ def make_graph(n: int, edges, lengths, garbage_factor: float = DEFAULT_GARBAGE_F
 
 
 @dataclass(frozen=True, eq=False)
-class Energies:
+class Energies(KeyAccess):
     """The terms of the objective at a map (:meth:`Program.energies`).
 
     Attributes
@@ -133,13 +133,6 @@ class Energies:
     E_s: float
     row_gemd: np.ndarray
     col_gemd: np.ndarray
-
-    def __getitem__(self, key: str):
-        if key not in {f.name for f in fields(self)}:
-            raise KeyError(key)
-        warnings.warn(f"energies[{key!r}] is deprecated; use the attribute .{key}",
-                      DeprecationWarning, stacklevel=2)
-        return getattr(self, key)
 
 
 @dataclass(frozen=True, eq=False)
