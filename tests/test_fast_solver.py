@@ -11,7 +11,8 @@ import pytest
 from softmaps.errors import SolverError
 from softmaps.program import Program, make_graph
 from softmaps.solvers import SOLVERS, solve
-from softmaps.solvers.fast import _proj_l1_rows, _proj_simplex, solve_fast
+from softmaps.solvers.admm import solve_fast
+from softmaps.solvers.admm.projections import proj_l1_rows, proj_simplex
 from softmaps.gemd import continuity_energies
 
 DATA = Path(os.environ.get("SOFTMAPS_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
@@ -88,8 +89,15 @@ def check_feasible(prog, res, lam):
     assert res.info["lower"] <= res.objective + 1e-9 * abs(res.objective)
 
 
-def test_registered():
-    assert "fast" in SOLVERS
+def test_registered(lp):
+    # the dispatcher reaches the ADMM solver by name, and refuses unknown names
+    res = solve(lp, None, solver="fast", tol=1e-2)
+    assert res.solver == "fast" and res.status == "optimal" and res.gap <= 1e-2
+    from softmaps.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="unknown solver"):
+        solve(lp, None, solver="simplex-by-hand")
+    assert set(SOLVERS) == {"highs", "clarabel", "fast"}
 
 
 def test_projections_exact():
@@ -97,7 +105,7 @@ def test_projections_exact():
     X = rng.standard_normal((50, 20))
     w = rng.uniform(0.5, 3.0, 20)
     t0 = rng.uniform(0.1, 2.0, 50)
-    Z, _ = _proj_l1_rows(X, w, t0, cone=False)
+    Z, _ = proj_l1_rows(X, w, t0, cone=False)
     norms = np.abs(Z) @ w
     inside = np.abs(X) @ w <= t0
     assert np.allclose(Z[inside], X[inside])
@@ -110,10 +118,10 @@ def test_projections_exact():
         assert np.allclose(ratio[nz], ratio[nz][0] * np.sign(Z[i][nz]) * np.sign(ratio[nz][0]))
     # cone: (z, t) with ||z||_w <= t and residual in the polar cone
     t0c = rng.uniform(-1.0, 1.0, 50)
-    Zc, tau = _proj_l1_rows(X, w, t0c, cone=True)
+    Zc, tau = proj_l1_rows(X, w, t0c, cone=True)
     assert np.all(np.abs(Zc) @ w <= t0c + tau + 1e-12)
     v = rng.random(30) - 0.3
-    s = _proj_simplex(v)
+    s = proj_simplex(v)
     assert s.min() >= 0 and abs(s.sum() - 1) < 1e-12
 
 
@@ -201,8 +209,17 @@ def test_nan_phi_raises(lp):
 
 
 def test_divergence_raises(lp):
-    with pytest.raises(SolverError, match="diverged|non-finite"):
+    from softmaps.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="rho"):
         solve_fast(lp, None, rho=float("nan"))
+    # a state that is not finite (here: a poisoned warm start) is a SolverError, not a map
+    from softmaps.solvers.admm import Solver
+
+    state = Solver(lp, max_iter=20).solve().info["state"]
+    bad = dict(state, u=np.full_like(state["u"], np.nan))
+    with pytest.raises(SolverError, match="diverged|non-finite"):
+        solve_fast(lp, None, warm_start=bad)
 
 
 @pytest.mark.skipif(not (DATA / "faust_r5k" / "meshes").is_dir(), reason="data folder absent")
@@ -226,7 +243,7 @@ def test_halpern_restarts_match_highs(lp):
 
 
 def test_exact_max_skips_edges_but_keeps_the_max(lp):
-    from softmaps.solvers.fast import _ExactMax
+    from softmaps.solvers.admm.certificate import ExactMax
 
     rng = np.random.default_rng(3)
     A = rng.random(lp.shape)
@@ -234,7 +251,7 @@ def test_exact_max_skips_edges_but_keeps_the_max(lp):
     # any upper bounds of the edge GEMDs: exact values inflated at random
     b1 = r * (1.0 + rng.uniform(0.0, 0.05, r.shape))
     b2 = c * (1.0 + rng.uniform(0.0, 0.05, c.shape))
-    em = _ExactMax(lp)
+    em = ExactMax(lp)
     got = float(em(A, b1, b2)[0])
     assert abs(got - max(r.max(), c.max())) <= 1e-12 * max(r.max(), c.max())
     assert em.evaluated < len(r) + len(c)
@@ -284,21 +301,20 @@ def test_array_backend_accelerations_and_warm_start(lp):
 
 
 def test_array_projections_match_numpy():
+    # the same projection code run by array_api_strict (standard only) and by NumPy
     _backend_available("array_api_strict")
     import array_api_strict as xp
-
-    from softmaps.solvers.fast import _proj_l1_rows_xp, _proj_simplex_xp
 
     rng = np.random.default_rng(3)
     X = rng.standard_normal((40, 15))
     w = rng.uniform(0.5, 3.0, 15)
     for cone, t0 in ((False, rng.uniform(0.1, 2.0, 40)), (True, rng.uniform(-1.0, 1.0, 40))):
-        Z, tau = _proj_l1_rows(X, w, t0, cone)
-        Zx, taux = _proj_l1_rows_xp(xp, xp.asarray(X), xp.asarray(w), xp.asarray(t0), cone)
+        Z, tau = proj_l1_rows(X, w, t0, cone)
+        Zx, taux = proj_l1_rows(xp.asarray(X), xp.asarray(w), xp.asarray(t0), cone, xp=xp)
         assert np.allclose(np.from_dlpack(Zx), Z, rtol=0, atol=1e-13)
         assert np.allclose(np.from_dlpack(taux), tau, rtol=0, atol=1e-13)
     v = rng.random((6, 5)) - 0.3
-    assert np.allclose(np.from_dlpack(_proj_simplex_xp(xp, xp.asarray(v))), _proj_simplex(v),
+    assert np.allclose(np.from_dlpack(proj_simplex(xp.asarray(v), xp=xp)), proj_simplex(v),
                        rtol=0, atol=1e-15)
 
 
@@ -321,11 +337,11 @@ def _projection_cases(seed=3):
 def test_projection_warm_start_is_exact():
     X, w, t_ball, t_cone, rng = _projection_cases()
     for cone, t0 in ((False, t_ball), (True, t_cone)):
-        Z, tau = _proj_l1_rows(X, w, t0, cone)
+        Z, tau = proj_l1_rows(X, w, t0, cone)
         # guesses left and right of the thresholds, zero, and far beyond every entry
         for guess in (tau * 0.5, tau * 1.7 + 0.1, np.zeros_like(tau), tau + 1e3,
                       rng.uniform(-1, 3, len(tau))):
-            Zg, taug = _proj_l1_rows(X, w, t0, cone, tau0=guess)
+            Zg, taug = proj_l1_rows(X, w, t0, cone, tau0=guess)
             assert np.abs(Zg - Z).max() <= 1e-12
             assert np.abs(taug - tau).max() <= 1e-12
 
@@ -341,7 +357,7 @@ def test_compiled_projection_matches_numpy():
 
     X, w, t_ball, t_cone, rng = _projection_cases(4)
     for cone, t0 in ((False, t_ball), (True, t_cone)):
-        Z, tau = _proj_l1_rows(X, w, t0, cone)
+        Z, tau = proj_l1_rows(X, w, t0, cone)
         for guess in (None, tau * 0.5, tau + 1e3, rng.uniform(-1, 3, len(tau))):
             Zc, tauc = _kernels.proj_l1_rows(X, w, t0, cone, tau0=guess)
             assert np.abs(Zc - Z).max() <= 1e-12
@@ -394,7 +410,7 @@ def test_fused_edge_step_matches_numpy(cone):
     G = (Z - W)[:, :n_e] + Yp @ C.T.toarray()
     H = R - G @ C.toarray()
     V = relax * np.hstack([G, H]) + (1 - relax) * Z + W
-    Zn, tau = _proj_l1_rows(V, w, t0, cone)
+    Zn, tau = proj_l1_rows(V, w, t0, cone)
     Wn = V - Zn
     res = float(om @ ((Zn - Z) ** 2 + (Wn - W) ** 2).sum(axis=1))
     Ux = H - Z[:, n_e:] + W[:, n_e:]
@@ -437,10 +453,10 @@ def test_fixed_form_tiny_lambda_converges(qp):
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
 def test_compiled_threads_do_not_change_the_result(qp, monkeypatch):
-    import softmaps.solvers.fast as fast
+    import softmaps.solvers.admm.solver as admm_solver
 
     # two threads are used from 120 patches on; this program is smaller
-    monkeypatch.setattr(fast, "_MIN_PATCHES_THREADS", 1)
+    monkeypatch.setattr(admm_solver, "MIN_PATCHES_THREADS", 1)
     one = solve_fast(qp, None, n_threads=1)
     two = solve_fast(qp, None, n_threads=2)
     assert one.iterations == two.iterations
@@ -455,3 +471,44 @@ def test_bad_thread_count_raises(lp):
             solve_fast(lp, None, n_threads=bad)
     with pytest.raises(ParameterError, match="Program"):
         solve_fast(object(), None, n_threads=2)
+
+
+def test_solver_object_serves_both_forms_like_separate_solves(qp):
+    # one set-up (eigenbases, exact-GEMD ground distances) for the automatic and the fixed
+    # solve gives exactly what two independent solves give
+    from softmaps.solvers.admm import Solver
+
+    solver = Solver(qp)
+    auto, fixed = solver.solve(), solver.solve(0.05)
+    assert np.array_equal(auto.A, solve_fast(qp, None).A)
+    assert np.array_equal(fixed.A, solve_fast(qp, 0.05).A)
+    assert auto.info["setup_seconds"] == fixed.info["setup_seconds"] > 0
+    check_feasible(qp, fixed, 0.05)
+
+
+def test_status_enum_and_no_warning_from_the_object(lp):
+    from softmaps.solvers import Status
+    from softmaps.solvers.admm import Solver
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = Solver(lp, max_iter=40).solve()
+    assert res.status is Status.MAX_ITER and res.status == "max_iter"
+    assert res.info["stop"] == "max_iter" and res.iterations == 40 and not res.optimal
+    assert f"{res.status}" == str(res.status) == "max_iter"
+    with pytest.warns(RuntimeWarning, match="max_iter"):
+        solve_fast(lp, None, max_iter=40)
+
+
+def test_settings_are_validated_in_one_place(lp):
+    from softmaps.errors import ParameterError
+    from softmaps.solvers.admm import Settings, Solver
+
+    for bad in (dict(tol=0), dict(time_limit=-1), dict(relax=2.0), dict(check_every=0),
+                dict(anderson=-1), dict(restart_beta=(0.2, 0.8)), dict(exact_share=2),
+                dict(compiled="yes"), dict(max_iter=1.5), dict(no_such_option=1)):
+        with pytest.raises(ParameterError):
+            Solver(lp, **bad)
+    assert Settings(halpern=True).relaxation == 1.9 and Settings().relaxation == 1.8
+    # a replaced variant takes its own default relaxation
+    assert Settings.from_options(None, halpern=True).relaxation == 1.9

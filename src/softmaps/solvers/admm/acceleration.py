@@ -1,0 +1,201 @@
+"""Acceleration of the ADMM fixed-point map: residual balancing, Anderson, Halpern.
+
+* Residual balancing [BPCPE11, §3.4.1] multiplies or divides ``rho`` by a factor when the
+  relative primal and dual residuals differ by more than a ratio; the interval between
+  checks doubles whenever ``rho`` reverses direction (limit cycles of ``rho`` between two
+  values were seen on small fixed-form QPs).
+* Anderson acceleration (type II, safeguarded): extrapolate from the last few fixed-point
+  residuals; an extrapolated point whose residual grows too much is rejected.
+* Halpern anchoring with adaptive restarts (as in r2HPDHG / PDLP):
+  ``u <- k/(k+1) T(u) + 1/(k+1) u_anchor``, the anchor restarting when the residual has
+  dropped enough, stalls, or after a share of the iterations.
+
+References
+----------
+.. [BPCPE11] S. Boyd, N. Parikh, E. Chu, B. Peleato, J. Eckstein, "Distributed optimization
+   and statistical learning via the alternating direction method of multipliers",
+   Foundations and Trends in Machine Learning 3(1), 2011.
+.. [WN11] H. F. Walker, P. Ni, "Anderson acceleration for fixed-point iterations", SIAM J.
+   Numer. Anal. 49(4), 2011.
+.. [LY24] H. Lu, J. Yang, "Restarted Halpern PDHG for linear programming", 2024.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["ResidualBalancer", "Anderson", "Halpern"]
+
+
+class ResidualBalancer:
+    """Decides when and by how much ``rho`` changes.
+
+    Parameters
+    ----------
+    every : int
+        Iterations between checks (0: never).
+    ratio, factor : float
+        Change ``rho`` by ``factor`` when the relative residuals differ by more than ``ratio``.
+    """
+
+    def __init__(self, every: int, ratio: float, factor: float) -> None:
+        self.every, self.ratio, self.factor = every, ratio, factor
+        self.next, self.last_it, self.stretch, self.last_fac = every, 0, 1, None
+        self.z_last = self.swz = None
+
+    def due(self, it: int) -> bool:
+        return bool(self.every) and it >= self.next
+
+    def factor_for(self, it: int, S, A, G1, G2, Z1, W1, Z2, W2) -> float | None:
+        """The factor to multiply ``rho`` by at iteration ``it`` (None: keep it).
+
+        ``A, G1, G2`` are the x-iterate, ``Z, W`` the plain iterate's edge blocks.
+        """
+        xp, bk = S.xp, S.bk
+        b1, b2 = S.b1, S.b2
+        om1, om2 = b1.omega[:, None], b2.omega[:, None]
+        Kz1 = xp.concat([G1, b1.kappa * S.R1(A) - b1.right(G1)], axis=1)
+        Kz2 = xp.concat([G2, b2.kappa * S.R2(A) - b2.right(G2)], axis=1)
+        rp = float(xp.sqrt(xp.sum(om1 * (Kz1 - Z1) ** 2) + xp.sum(om2 * (Kz2 - Z2) ** 2)))
+        nz = float(xp.sqrt(xp.sum(om1 * Z1**2) + xp.sum(om2 * Z2**2))) + 1e-300
+        nw = float(xp.sqrt(xp.sum(om1 * W1**2) + xp.sum(om2 * W2**2))) + 1e-300
+        zcat = xp.concat([xp.reshape(Z1, (-1,)), xp.reshape(Z2, (-1,))])
+        # dual residual ~ rho * change of Z between plain steps
+        rd = None
+        if self.z_last is not None:
+            dz = (zcat - self.z_last) * self.swz
+            rd = (np.linalg.norm(dz) if bk.is_numpy
+                  else float(xp.linalg.vector_norm(dz))) / nz
+        self.z_last = zcat
+        span, self.last_it = it - self.last_it, it
+        self.next = it + self.every * self.stretch
+        self.swz = xp.concat(
+            [xp.reshape(xp.broadcast_to(xp.sqrt(om1), Z1.shape), (-1,)),
+             xp.reshape(xp.broadcast_to(xp.sqrt(om2), Z2.shape), (-1,))])
+        if rd is None:
+            return None
+        rp_rel = rp / nz
+        rd_rel = rd * nz / nw / span
+        fac = None
+        if rp_rel > self.ratio * rd_rel:
+            fac = self.factor
+        elif rd_rel > self.ratio * rp_rel:
+            fac = 1.0 / self.factor
+        if fac is not None:
+            if self.last_fac is not None and (fac > 1) != (self.last_fac > 1):
+                self.stretch *= 2     # rho went back: balance half as often
+                self.next = it + self.every * self.stretch
+            self.last_fac = fac
+            self.z_last = None        # the scaled state starts a new comparison
+        return fac
+
+
+class Anderson:
+    """Safeguarded Anderson acceleration of ``u -> g(u)`` with memory ``m`` (0: off).
+
+    Parameters
+    ----------
+    memory : int
+    safeguard : float
+        Reject an extrapolated point whose residual exceeds ``safeguard`` times the last
+        plain residual.
+    bk : Backend
+    """
+
+    def __init__(self, memory: int, safeguard: float, bk) -> None:
+        self.memory, self.safeguard, self.bk = memory, safeguard, bk
+        self.dF: list = []
+        self.dG: list = []
+        self.f_prev = self.g_prev = None
+        self.last = False      # the current iterate was extrapolated
+        self.steps = self.rejected = 0
+
+    def reset(self) -> None:
+        self.dF.clear()
+        self.dG.clear()
+        self.f_prev = self.g_prev = None
+        self.last = False
+
+    def rejects(self, res: float, res_plain: float) -> bool:
+        """True when the extrapolated iterate's residual ``res`` is refused (and count it)."""
+        if self.last and res > self.safeguard * res_plain:
+            self.rejected += 1
+            self.reset()
+            return True
+        return False
+
+    def push(self, f, gu) -> None:
+        """Record the residual ``f`` and image ``gu`` of the newest plain step."""
+        if self.f_prev is not None:
+            self.dF.append(f - self.f_prev)
+            self.dG.append(gu - self.g_prev)
+            if len(self.dF) > self.memory:
+                self.dF.pop(0)
+                self.dG.pop(0)
+        self.f_prev, self.g_prev = f, gu
+
+    def extrapolate(self, f, gu):
+        """The accelerated iterate, or ``gu`` when the memory is short or the fit fails."""
+        self.last = False
+        if len(self.dF) < 2:
+            return gu
+        bk = self.bk
+        if bk.is_numpy:
+            dF = np.array(self.dF)
+            gram, rhs = dF @ dF.T, dF @ f
+        else:   # small Gram system solved on the CPU
+            dF = bk.xp.stack(self.dF)
+            gram, rhs = bk.to_numpy(dF @ dF.T), bk.to_numpy(dF @ f)
+        reg = 1e-10 * np.trace(gram) + 1e-300
+        try:
+            gam = np.linalg.solve(gram + reg * np.eye(len(gram)), rhs)
+        except np.linalg.LinAlgError:
+            return gu
+        if not (np.all(np.isfinite(gam)) and np.abs(gam).max() < 1e4):
+            return gu
+        self.steps += 1
+        self.last = True
+        if bk.is_numpy:
+            return gu - np.array(self.dG).T @ gam
+        return gu - bk.xp.stack(self.dG).T @ bk.asarray(gam)
+
+
+class Halpern:
+    """Halpern anchoring with adaptive restarts.
+
+    Parameters
+    ----------
+    restart_beta : (float, float, float)
+        Restart when the residual drops below ``restart_beta[0]`` times its value at the last
+        restart, below ``restart_beta[1]`` times it while rising, or after ``restart_beta[2]``
+        times the total iteration count.
+    bk : Backend
+    """
+
+    def __init__(self, restart_beta, bk) -> None:
+        self.suff, self.nec, self.art = restart_beta
+        self.bk = bk
+        self.anchor = None
+        self.k = self.restarts = 0
+        self.r_restart = self.r_prev = np.inf
+
+    def reset(self) -> None:
+        """Drop the anchor (the next step restarts)."""
+        self.anchor = None
+
+    def __call__(self, gu, res: float, it: int):
+        """The anchored iterate after the plain step ``gu`` with residual ``res``."""
+        self.k += 1
+        if self.anchor is None:
+            self.r_restart = self.r_prev = res
+        if (self.anchor is None or res <= self.suff * self.r_restart
+                or (res <= self.nec * self.r_restart and res > self.r_prev)
+                or self.k >= self.art * it):
+            self.anchor = self.bk.copy(gu)
+            self.k = 0
+            self.r_restart = res
+            self.restarts += 1
+            u = gu
+        else:
+            u = (self.k / (self.k + 1.0)) * gu + (1.0 / (self.k + 1.0)) * self.anchor
+        self.r_prev = res
+        return u

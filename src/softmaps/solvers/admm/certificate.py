@@ -1,0 +1,301 @@
+"""The solver's certificate: a lower bound from edge potentials, an exactly feasible upper bound.
+
+*Lower bound.* For any edge potentials ``U1, U2`` (one row per edge), Lagrangian duality
+gives ``min_A <Phi + D1^T U1 + U2^T D2, A> + beta ||A||^2 - sum_e N^*(U_e)`` (automatic form)
+or the same minimum over the simplex with ``U`` scaled so that ``sum N^*(U_e) <= lambda``
+(fixed form). Each candidate ``U`` is tried as it is and after a Laplacian (Sylvester)
+correction that moves the reduced cost to its stationary value, which turns a near-optimal
+``U`` into a near-tight bound.
+
+*Upper bound.* The current map is made exactly feasible (automatic form: shifted to
+``min A = 0`` and scaled by its largest edge GEMD, with the optimal scale for ``beta > 0``;
+fixed form: projected on the simplex with ``y`` = its largest GEMD). Edge GEMDs are bounded
+by the iterate's own flows (cheap) and, near the end, evaluated exactly with POT on the edges
+whose flow bound can attain the maximum (:class:`ExactMax`).
+
+``docs/method.md`` derives both bounds.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .projections import proj_simplex, simplex_min
+
+__all__ = ["ExactMax", "Certificate", "rel_gap", "primal_auto", "primal_fixed",
+           "dual_auto", "dual_fixed"]
+
+
+def rel_gap(upper: float, lower: float) -> float:
+    """``(upper - lower) / max(|upper|, |lower|)``, clipped at 0; inf if a bound is not finite."""
+    if not np.isfinite(upper) or not np.isfinite(lower):
+        return np.inf
+    den = max(abs(upper), abs(lower), 1e-300)
+    return max(0.0, (upper - lower) / den)
+
+
+def exact_gemds(prog, A: np.ndarray):
+    """Exact GEMDs of every edge of both graphs for the map ``A`` (rows, columns)."""
+    from ...gemd import continuity_energies
+
+    return continuity_energies(np.maximum(A, 0.0), prog.source.as_tuple(),
+                               prog.target.as_tuple())
+
+
+class ExactMax:
+    """Exact largest edge GEMD of a map, evaluating only the edges that can attain it.
+
+    Every edge's GEMD is at most its flow bound, so edges are evaluated (POT, exact) in order
+    of decreasing bound until the next bound is below the largest exact value found: the
+    result is the exact maximum over all edges, usually after a fraction of them (the ones
+    whose constraints are nearly active).
+
+    Parameters
+    ----------
+    prog : Program
+    """
+
+    def __init__(self, prog) -> None:
+        from ...gemd import GEMD
+
+        self.src_edges, self.tgt_edges = prog.source.edges, prog.target.edges
+        self.g_tgt = GEMD(prog.target.n, *prog.target.as_tuple())   # rows of A
+        self.g_src = GEMD(prog.source.n, *prog.source.as_tuple())   # columns of A
+        self.evaluated = 0
+
+    def __call__(self, A: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+        """Largest exact edge GEMD of ``A`` ``(N1, N2)`` given flow bounds ``b1`` ``(E1,)``
+        (source edges) and ``b2`` ``(E2,)``, as a one-element array."""
+        A = np.maximum(A, 0.0)
+        AT = A.T
+        E1 = len(b1)
+        bounds = np.concatenate([b1, b2])
+        order = np.argsort(-bounds, kind="stable")
+        best = -np.inf
+        for k in order:
+            # exact <= bound; stop with a margin for rounding in the bound itself
+            if bounds[k] <= best * (1.0 - 1e-12) and best > 0:
+                break
+            if k < E1:
+                p, q = self.src_edges[k]
+                val = self.g_tgt(A[p], A[q])
+            else:
+                p, q = self.tgt_edges[k - E1]
+                val = self.g_src(AT[p], AT[q])
+            self.evaluated += 1
+            best = max(best, val)
+        return np.array([max(best, 0.0)])
+
+
+def primal_auto(phi0, beta: float, A, e1, e2, xp=np):
+    """Feasible automatic-form point from ``A`` (shifted, ``>= 0``) and edge GEMD bounds.
+
+    Returns the objective value, the rescaled map ``t A`` and the scale ``t``.
+    """
+    s = max(float(xp.max(e1)), float(xp.max(e2)))
+    lin = float(xp.sum(phi0 * A))
+    quad = beta * float(xp.sum(A * A))
+    if s <= 0:
+        return 0.0, xp.zeros_like(A), 0.0
+    tmax = 1.0 / s
+    if quad > 0:
+        t = min(tmax, max(0.0, -lin / (2.0 * quad)))
+    else:
+        t = tmax if lin < 0 else 0.0
+    return t * lin + t * t * quad, t * A, t
+
+
+def primal_fixed(phi, beta: float, lam: float, P, e1, e2, xp=np):
+    """Value of the fixed-form point ``(P, y = max GEMD bound)`` and ``y``."""
+    y = max(float(xp.max(e1)), float(xp.max(e2)))
+    return float(xp.sum(phi * P)) + lam * y + beta * float(xp.sum(P * P)), y
+
+
+def dual_auto(S, phi0, beta: float, U1, U2) -> float:
+    """Lower bound of the automatic form from edge potentials ``U1`` ``(E1, N2)``, ``U2``."""
+    xp = S.xp
+    G = phi0 + S.T(U1, U2)
+    n1, n2 = S.dual_norms(U1, U2)
+    pen = float(xp.sum(n1) + xp.sum(n2))
+    if beta > 0:
+        neg = S.bk.relu(-G)
+        return -float(xp.sum(neg * neg)) / (4.0 * beta) - pen
+    if bool(xp.any(G < -1e-12 * max(1.0, float(xp.max(xp.abs(phi0)))))):
+        return -np.inf
+    return -pen
+
+
+def dual_fixed(S, phi, beta: float, lam: float, U1, U2) -> float:
+    """Lower bound of the fixed form from edge potentials (scaled into the budget ``lam``)."""
+    xp = S.xp
+    n1, n2 = S.dual_norms(U1, U2)
+    pen = float(xp.sum(n1) + xp.sum(n2))
+    th = 1.0 if pen <= lam else lam / pen
+    G = phi + th * S.T(U1, U2)
+    return simplex_min(G, beta, xp=xp)
+
+
+class Certificate:
+    """Best bounds of one solve, updated at every bound check.
+
+    Parameters
+    ----------
+    program : Program
+    S : Structure
+        On the solve's backend.
+    exact_max : ExactMax
+    phi, phi0 : (N1, N2) arrays
+        ``Phi`` and ``Phi - mean Phi`` on the backend.
+    beta : float
+        Sharpness weight of the form solved.
+    lam : float or None
+        None for the automatic form.
+    nonneg_block : bool
+        Whether the state has an ``A >= 0`` block (its ``Z0`` is a second candidate map).
+    settings : Settings
+    """
+
+    def __init__(self, program, S, exact_max, phi, phi0, beta, lam, nonneg_block, settings):
+        self.program, self.S, self.exact_max = program, S, exact_max
+        self.bk, self.xp = S.bk, S.xp
+        self.phi, self.phi0, self.beta, self.lam = phi, phi0, beta, lam
+        self.fixed = lam is not None
+        self.nonneg_block = nonneg_block
+        self.tol, self.exact_check = settings.tol, settings.exact_check
+        self.exact_factor = settings.exact_factor
+        share = settings.exact_share
+        # extra exact evaluations are paced by bound checks, not by the clock: the same
+        # input gives the same map whatever the machine's load
+        self.exact_period = max(1, int(round(1.0 / share))) if share > 0 else 0
+        self.upper, self.lower = np.inf, -np.inf
+        self.A = self.y = self.dual = self.bounds = None
+        self.exact = False
+        self.n_exact = 0
+        self.n_near = 0        # bound checks within exact_factor * tol of the target gap
+        self.exact_seconds = 0.0
+
+    @property
+    def gap(self) -> float:
+        return rel_gap(self.upper, self.lower)
+
+    def _primal(self, P, e1, e2):
+        """Value, feasible map, budget ``y`` (fixed form) and scale of ``P`` whose edge GEMDs
+        are bounded by ``e1, e2``."""
+        if self.fixed:
+            val, yy = primal_fixed(self.phi, self.beta, self.lam, P, e1, e2, self.xp)
+            return val, P, yy, 1.0
+        val, Pf, ts = primal_auto(self.phi0, self.beta, P, e1, e2, self.xp)
+        return val, Pf, None, ts
+
+    def _dual(self, U1, U2):
+        if self.fixed:
+            return dual_fixed(self.S, self.phi, self.beta, self.lam, U1, U2)
+        return dual_auto(self.S, self.phi0, self.beta, U1, U2)
+
+    def _lower(self, A, duals):
+        """Best lower bound over the candidate potentials and their corrections."""
+        S, xp, beta = self.S, self.xp, self.beta
+        N1, N2 = A.shape
+        cost = self.phi if self.fixed else self.phi0
+        lbs = []
+        for U1, U2, M0 in duals:
+            lbs.append((self._dual(U1, U2), U1, U2))
+            # corrected potentials: reduced cost moved to its stationary value
+            Gc = cost + S.T(U1, U2)
+            if not self.fixed and beta == 0:
+                target = xp.zeros_like(A)
+            else:
+                target = -2.0 * beta * A
+                if self.nonneg_block:
+                    target = target - M0
+            target = target + (xp.sum(Gc) - xp.sum(target)) / (N1 * N2)
+            dU1, dU2 = S.correction(target - Gc)
+            lbs.append((self._dual(U1 + dU1, U2 + dU2), U1 + dU1, U2 + dU2))
+        return max(lbs, key=lambda t_: t_[0])
+
+    def _upper(self, A, G1, G2, Z0):
+        """Update the best flow-bounded upper bound; the newest candidate's value and data."""
+        xp, bk = self.xp, self.bk
+        if self.fixed:
+            cands = [proj_simplex(A, xp=xp)]
+            if self.nonneg_block:
+                cands.append(Z0)
+        else:
+            cands = [A - xp.min(A)]
+            if self.nonneg_block:
+                cands.append(Z0 - xp.min(Z0))
+        latest = None
+        for P in cands:
+            e1, e2 = self.S.flow_gemd_bounds(P, G1, G2)
+            val, Pf, yy, ts = self._primal(P, e1, e2)
+            if latest is None or val < latest[0]:
+                latest = (val, Pf, ts * e1, ts * e2)
+            if val < self.upper:
+                self.upper, self.A, self.y, self.exact = val, bk.copy(Pf), yy, False
+                self.bounds = (ts * e1, ts * e2)
+        return latest
+
+    def _exact_best(self) -> None:
+        """Exact GEMDs of the best map (tightens its upper bound to the true value)."""
+        bk = self.bk
+        cur = self.A
+        cur_np = bk.to_numpy(cur)
+        if self.bounds is not None:
+            e1 = bk.asarray(self.exact_max(cur_np, *map(bk.to_numpy, self.bounds)))
+            e2 = e1
+        else:
+            e1, e2 = map(bk.asarray, exact_gemds(self.program, cur_np))
+        self.n_exact += 1
+        val, Pf, yy, _ = self._primal(cur, e1, e2)
+        self.upper, self.exact = min(val, self.upper), True
+        if val <= self.upper:
+            self.A, self.y = Pf, yy
+
+    def _exact_latest(self, latest) -> None:
+        """Exact GEMDs of the newest map, whose flow bound is looser than the best's."""
+        bk = self.bk
+        _, cur, c1, c2 = latest
+        em = bk.asarray(self.exact_max(bk.to_numpy(cur), bk.to_numpy(c1), bk.to_numpy(c2)))
+        self.n_exact += 1
+        val, Pf, yy, _ = self._primal(cur, em, em)
+        if val < self.upper:
+            self.upper, self.A, self.y, self.exact = val, bk.copy(Pf), yy, True
+
+    def update(self, A, G1, G2, Z0, duals, force_exact: bool = False) -> float:
+        """Update both bounds at the iterate ``(A, G1, G2)``; return the relative gap.
+
+        Parameters
+        ----------
+        A : (N1, N2) array
+            x-iterate map.
+        G1, G2 : arrays
+            Its scaled flows.
+        Z0 : (N1, N2) array or None
+            The ``A >= 0`` block's split variable (a second candidate map).
+        duals : sequence of (U1, U2, M0)
+            Candidate edge potentials (and the multiplier of ``A >= 0``, or None).
+        force_exact : bool
+            Evaluate exact GEMDs whatever the gap (for the returned map).
+        """
+        lower, Ub1, Ub2 = self._lower(A, duals)
+        if lower > self.lower:
+            self.dual = (Ub1, Ub2)
+        latest = self._upper(A, G1, G2, Z0)
+        self.lower = max(self.lower, lower)
+        gap = self.gap
+        near = self.exact_check and gap <= self.exact_factor * self.tol
+        want = self.exact_check and (force_exact or near) and not self.exact
+        if want and np.isfinite(self.lower):
+            t0 = time.perf_counter()
+            self._exact_best()
+            self.exact_seconds += time.perf_counter() - t0
+        elif near and latest is not None and latest[0] > self.upper and self.exact_period:
+            # the newest map's flow bound is looser than the best exact bound, but its
+            # exact GEMDs may be tighter: evaluate them every exact_period such checks
+            self.n_near += 1
+            if self.n_near % self.exact_period == 0:
+                t0 = time.perf_counter()
+                self._exact_latest(latest)
+                self.exact_seconds += time.perf_counter() - t0
+        return self.gap

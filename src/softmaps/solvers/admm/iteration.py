@@ -1,0 +1,315 @@
+"""One over-relaxed ADMM step of the soft-map program, in NumPy or the compiled kernels.
+
+The state is one flat vector ``u = (Z1, W1, Z2, W2[, Z0, W0][, T1, WT1, T2, WT2])``: the split
+variables and scaled multipliers of the two edge blocks (rows = edges of one graph, columns
+= scaled flows on the other graph's edges, then scaled disposals), of the ``A >= 0`` block
+and of the fixed form's per-edge budgets. A step is
+
+1. the exact x-step: the flows eliminate in closed form and ``A`` solves a Sylvester-type
+   system diagonal in the eigenbases of the two weighted Laplacians;
+2. per edge block: flows, over-relaxation, the row-wise projection on a weighted l1 ball
+   (automatic form) or cone (fixed form), and the multiplier update;
+3. the ``A >= 0`` block (orthant, or simplex for the fixed form) and the budgets.
+
+With Numba (extra ``softmaps[fast]``) step 2 runs in :func:`softmaps.solvers._kernels.edge_step`,
+in place and fused with the next step's ``Q + P C``; with two threads the two edge blocks,
+the halves of the right-hand side and the eigenbasis transforms run side by side.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .. import _kernels
+from .projections import proj_l1_rows, proj_simplex
+
+__all__ = ["StateLayout", "Iteration"]
+
+
+class StateLayout:
+    """Names, shapes and offsets of the parts of the flat state vector.
+
+    Parameters
+    ----------
+    S : Structure
+    nonneg_block : bool
+        Whether the state holds the ``A >= 0`` block.
+    fixed : bool
+        Whether it holds the fixed form's budgets.
+    """
+
+    def __init__(self, S, nonneg_block: bool, fixed: bool) -> None:
+        b1, b2, N1, N2 = S.b1, S.b2, S.N1, S.N2
+        shapes = [("Z1", (b1.Er, b1.Ee + N2)), ("W1", (b1.Er, b1.Ee + N2)),
+                  ("Z2", (b2.Er, b2.Ee + N1)), ("W2", (b2.Er, b2.Ee + N1))]
+        if nonneg_block:
+            shapes += [("Z0", (N1, N2)), ("W0", (N1, N2))]
+        if fixed:
+            shapes += [("T1", (b1.Er,)), ("WT1", (b1.Er,)), ("T2", (b2.Er,)), ("WT2", (b2.Er,))]
+        self.offsets = {}
+        pos = 0
+        for name, shp in shapes:
+            size = int(np.prod(shp))
+            self.offsets[name] = (pos, pos + size, shp)
+            pos += size
+        self.size = pos
+        self.tail0 = self.offsets["W2"][1]    # entries after the edge blocks
+        self.xp = np
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.offsets
+
+    def view(self, u, name: str):
+        """The part ``name`` of ``u``, reshaped (a view)."""
+        a, b, shp = self.offsets[name]
+        part = u[a:b]
+        return part.reshape(shp) if isinstance(part, np.ndarray) else self.xp.reshape(part, shp)
+
+    def initial(self, fixed: bool) -> np.ndarray:
+        """The cold-start state: zero, the ``A >= 0`` block at the uniform map (fixed form)."""
+        u = np.zeros(self.size)
+        if "Z0" in self.offsets:
+            a, b, shp = self.offsets["Z0"]
+            u[a:b] = 1.0 / (shp[0] * shp[1]) if fixed else 0.0
+        return u
+
+    def residual_weights(self, S, rho: float, rho0: float) -> np.ndarray:
+        """Square roots of the penalty weights of the state entries (for residual norms)."""
+        wts = np.zeros(self.size)
+        om1, om2 = S.b1.omega_np[:, None], S.b2.omega_np[:, None]
+        for name, om in (("Z1", om1), ("W1", om1), ("Z2", om2), ("W2", om2)):
+            a, b_, shp = self.offsets[name]
+            wts[a:b_] = np.broadcast_to(om, shp).ravel()
+        for name in ("Z0", "W0"):
+            if name in self.offsets:
+                a, b_, _ = self.offsets[name]
+                wts[a:b_] = rho0 / rho if rho > 0 else 1.0
+        for name, om in (("T1", S.b1.omega_np), ("WT1", S.b1.omega_np),
+                         ("T2", S.b2.omega_np), ("WT2", S.b2.omega_np)):
+            if name in self.offsets:
+                a, b_, _ = self.offsets[name]
+                wts[a:b_] = om
+        return np.sqrt(wts)
+
+
+class Iteration:
+    """The step map ``u -> g(u)`` of one form of one program, with its penalty.
+
+    ``x`` holds the x-iterate of the last step: ``A``, the flows ``G1, G2`` (formed at bound
+    checks on the compiled path) and, when asked for, the x-step's multipliers ``Ux1, Ux2,
+    M0x`` (exactly stationary in ``A`` and the flows: the tighter dual candidates).
+
+    Parameters
+    ----------
+    S : Structure
+        On the solve's backend.
+    layout : StateLayout
+    phi0 : (N1, N2) array
+        ``Phi - mean Phi`` on the backend.
+    beta : float
+    lam : float or None
+    nonneg_block : bool
+    relax : float
+    compiled : bool
+    in_place : bool
+        The caller needs no old iterate (no Anderson, no Halpern): the kernels overwrite it.
+    kernel_residual : bool
+        The compiled path also forms the fixed-point residual (without Anderson, which
+        forms it itself).
+    both : callable
+        ``both(f1, f2) -> (f1(), f2())``, possibly side by side in two threads.
+    """
+
+    def __init__(self, S, layout, phi0, beta, lam, nonneg_block, relax, compiled, in_place,
+                 kernel_residual, both) -> None:
+        self.S, self.layout, self.phi0, self.beta, self.lam = S, layout, phi0, beta, lam
+        self.fixed = lam is not None
+        self.nonneg_block, self.relax, self.compiled = nonneg_block, relax, compiled
+        self.in_place, self.kernel_residual, self.both = in_place, kernel_residual, both
+        self.xp, self.bk = S.xp, S.bk
+        b1, b2 = S.b1, S.b2
+        self.om1, self.om2 = b1.omega[:, None], b2.omega[:, None]
+        self.omsum = float(b1.omega_np.sum() + b2.omega_np.sum())
+        self.ones1 = self.bk.asarray(np.ones(b1.Er))
+        self.ones2 = self.bk.asarray(np.ones(b2.Er))
+        if compiled:
+            self.ends1, self.ends2 = _kernels.edge_ends(b1.C), _kernels.edge_ends(b2.C)
+            self.h1 = S.N1 // 2
+        self.tau_prev: dict = {}   # thresholds of the previous projections: warm starts
+        self.x: dict = {}
+        self.rho = self.rho0 = None
+        self.dg, self.dg_finite = None, True
+        self.sw = None
+
+    def set_penalty(self, rho: float, rho0: float) -> None:
+        """Set ``rho`` (edge blocks) and ``rho0`` (``A >= 0`` block); refactor (diagonal)."""
+        self.rho, self.rho0 = rho, rho0
+        dg = 2.0 * self.beta + rho0 + rho * self.S.grid_np
+        if dg[0, 0] <= 0:
+            dg = dg.copy()
+            dg[0, 0] = np.inf   # shift mode of the automatic LP: keep A's mean at 0
+        self.dg, self.dg_finite = self.bk.asarray(dg), bool(np.isfinite(dg[0, 0]))
+        self.x.pop("Ynext", None)   # the cached Q + P C was formed with the old multipliers
+
+    # ------------------------------------------------------------------ x-step
+    def _edge_sums(self, u):
+        """``Y = Q + P C`` of both edge blocks (and ``P``, on the NumPy path)."""
+        S, view = self.S, self.layout.view
+        b1, b2 = S.b1, S.b2
+        Z1, W1, Z2, W2 = (view(u, k) for k in ("Z1", "W1", "Z2", "W2"))
+        if self.compiled:
+            cached = self.x.get("Ynext")
+            if cached is not None and cached[0] is u:
+                # formed by the previous step's kernels while its rows were in cache
+                return cached[1], cached[2], None, None
+            Y1, Y2 = self.both(lambda: _kernels.split_sum(Z1, W1, self.ends1, S.N2),
+                               lambda: _kernels.split_sum(Z2, W2, self.ends2, S.N1))
+            return Y1, Y2, None, None
+        P1 = Z1[:, : b1.Ee] - W1[:, : b1.Ee]
+        Q1 = Z1[:, b1.Ee:] - W1[:, b1.Ee:]
+        P2 = Z2[:, : b2.Ee] - W2[:, : b2.Ee]
+        Q2 = Z2[:, b2.Ee:] - W2[:, b2.Ee:]
+        return Q1 + b1.right(P1), Q2 + b2.right(P2), P1, P2
+
+    def _solve_A(self, u, Y1, Y2):
+        """The map of the x-step from the edge sums (the Sylvester solve in eigenbases)."""
+        S, rho, view = self.S, self.rho, self.layout.view
+        b1, b2 = S.b1, S.b2
+        rhs1, rhs2 = self.both(lambda: (S.D1T @ (self.om1 * Y1)) @ b1.M,
+                               lambda: (S.D2T @ (self.om2 * Y2)) @ b2.M)
+        rhs = -(self.phi0)
+        rhs = rhs + rho * b1.kappa * rhs1
+        rhs = rhs + rho * b2.kappa * rhs2.T
+        if self.nonneg_block:
+            rhs = rhs + self.rho0 * (view(u, "Z0") - view(u, "W0"))
+        if not self.compiled:
+            H = S.to_eig(rhs) / self.dg
+            if not self.dg_finite:
+                H[0, 0] = 0.0
+            return S.from_eig(H)
+        # the eigenbasis transforms by halves of the rows: the same products whatever the
+        # thread count, the halves side by side when there are two threads
+        h1 = self.h1
+        H = np.empty_like(rhs)
+        self.both(lambda: np.matmul(S.V1T[:h1] @ rhs, S.V2, out=H[:h1]),
+                  lambda: np.matmul(S.V1T[h1:] @ rhs, S.V2, out=H[h1:]))
+        H /= self.dg
+        if not self.dg_finite:
+            H[0, 0] = 0.0
+        A = np.empty_like(H)
+        self.both(lambda: np.matmul(S.V1[:h1] @ H, S.V2T, out=A[:h1]),
+                  lambda: np.matmul(S.V1[h1:] @ H, S.V2T, out=A[h1:]))
+        return A
+
+    def _budgets(self, u):
+        """Ball radii (automatic form) or over-relaxed cone heights (fixed form)."""
+        if not self.fixed:
+            return self.ones1, self.ones2
+        xp, view, b1, b2, relax = self.xp, self.layout.view, self.S.b1, self.S.b2, self.relax
+        T1, WT1, T2, WT2 = (view(u, k) for k in ("T1", "WT1", "T2", "WT2"))
+        y = (float(xp.sum(b1.omega * (T1 - WT1)) + xp.sum(b2.omega * (T2 - WT2)))
+             - self.lam / self.rho) / self.omsum
+        self.x["y"] = y
+        return relax * y + (1 - relax) * T1 + WT1, relax * y + (1 - relax) * T2 + WT2
+
+    # ------------------------------------------------------------------ edge blocks
+    def _project(self, X, w, t0, out, key):
+        out[...], tau = proj_l1_rows(X, w, t0, self.fixed, tau0=self.tau_prev.get(key),
+                                     xp=self.xp)
+        self.tau_prev[key] = tau
+        return tau
+
+    def _edges_numpy(self, u, un, A, Y1, Y2, P1, P2, t01, t02, want_ux):
+        """Flows, over-relaxation, projections and multipliers of both blocks (array API)."""
+        S, view, rho, relax = self.S, self.layout.view, self.rho, self.relax
+        b1, b2 = S.b1, S.b2
+        Z1, W1, Z2, W2 = (view(u, k) for k in ("Z1", "W1", "Z2", "W2"))
+        Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
+        R1 = b1.kappa * S.R1(A)
+        R2 = b2.kappa * S.R2(A)
+        G1 = P1 + b1.rightT((R1 - Y1) @ b1.M)
+        G2 = P2 + b2.rightT((R2 - Y2) @ b2.M)
+        # V = relax * Kx + (1 - relax) * Z + W, written into W-slots first
+        W1n[:, : b1.Ee] = G1
+        W1n[:, b1.Ee:] = R1 - b1.right(G1)
+        W2n[:, : b2.Ee] = G2
+        W2n[:, b2.Ee:] = R2 - b2.right(G2)
+        if want_ux:
+            self.x["Ux1"] = b1.kappa * rho * self.om1 * (W1n[:, b1.Ee:] - Z1[:, b1.Ee:]
+                                                         + W1[:, b1.Ee:])
+            self.x["Ux2"] = b2.kappa * rho * self.om2 * (W2n[:, b2.Ee:] - Z2[:, b2.Ee:]
+                                                         + W2[:, b2.Ee:])
+        for Wn, Z, W in ((W1n, Z1, W1), (W2n, Z2, W2)):
+            Wn *= relax
+            Wn += (1.0 - relax) * Z
+            Wn += W
+        tau1 = self._project(W1n, b1.w, t01, Z1n, 1)
+        tau2 = self._project(W2n, b2.w, t02, Z2n, 2)
+        W1n -= Z1n
+        W2n -= Z2n
+        self.x.update(G1=G1, G2=G2)
+        return tau1, tau2
+
+    def _edges_compiled(self, u, un, A, Y1, Y2, t01, t02, want_ux):
+        """The same in the fused kernels, in place in ``un``; the residual of the blocks."""
+        S, view, rho = self.S, self.layout.view, self.rho
+        b1, b2 = S.b1, S.b2
+        Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
+
+        def half(b, Zn_, Wn_, R_, Y_, ends_, t0_, key):
+            return _kernels.edge_step(Zn_, Wn_, (R_ - Y_) @ b.M, R_, ends_, self.relax, b.w,
+                                      t0_, self.fixed, self.tau_prev.get(key), b.omega,
+                                      want_ux)
+
+        (G1, tau1, res1, K1, Yn1), (G2, tau2, res2, K2, Yn2) = self.both(
+            lambda: half(b1, Z1n, W1n, b1.kappa * S.R1(A), Y1, self.ends1, t01, 1),
+            lambda: half(b2, Z2n, W2n, b2.kappa * S.R2(A), Y2, self.ends2, t02, 2))
+        self.tau_prev[1], self.tau_prev[2] = tau1, tau2
+        self.x["res_edges"] = res1 + res2
+        self.x["Ynext"] = (un, Yn1, Yn2)
+        if want_ux:
+            self.x["Ux1"] = b1.kappa * rho * self.om1 * K1
+            self.x["Ux2"] = b2.kappa * rho * self.om2 * K2
+            self.x.update(G1=G1, G2=G2)
+        return tau1, tau2
+
+    # ------------------------------------------------------------------ the step
+    def step(self, u, want_ux: bool):
+        """One step ``u -> g(u)``; the x-iterate goes to :attr:`x`.
+
+        ``want_ux``: also form the flows and the x-step multipliers (for a bound check).
+        """
+        xp, view, relax = self.xp, self.layout.view, self.relax
+        tail0 = self.layout.tail0
+        Y1, Y2, P1, P2 = self._edge_sums(u)
+        A = self._solve_A(u, Y1, Y2)
+        if self.compiled:
+            # the kernels update the edge blocks in place (on a copy when the accelerated
+            # variants still need the old iterate)
+            un = u if self.in_place else u.copy()
+            tail_old = u[tail0:].copy() if self.kernel_residual else None
+        else:
+            un = xp.empty_like(u)
+            tail_old = None
+        t01, t02 = self._budgets(u)
+        if self.compiled:
+            tau1, tau2 = self._edges_compiled(u, un, A, Y1, Y2, t01, t02, want_ux)
+        else:
+            tau1, tau2 = self._edges_numpy(u, un, A, Y1, Y2, P1, P2, t01, t02, want_ux)
+        self.x["A"] = A
+        if want_ux and self.nonneg_block:
+            self.x["M0x"] = self.rho0 * (A - view(u, "Z0") + view(u, "W0"))
+        if self.fixed:
+            view(un, "T1")[...] = t01 + tau1
+            view(un, "T2")[...] = t02 + tau2
+            view(un, "WT1")[...] = -tau1
+            view(un, "WT2")[...] = -tau2
+        if self.nonneg_block:
+            Z0, W0 = view(u, "Z0"), view(u, "W0")
+            V0 = relax * A + (1 - relax) * Z0 + W0
+            Z0n = proj_simplex(V0, xp=xp) if self.fixed else self.bk.relu(V0)
+            view(un, "Z0")[...] = Z0n
+            view(un, "W0")[...] = V0 - Z0n
+        if tail_old is not None:   # (Anderson forms the whole residual itself)
+            self.x["res_tail"] = float(self.bk.norm((un[tail0:] - tail_old) * self.sw[tail0:])
+                                       ** 2)
+        return un

@@ -1,0 +1,246 @@
+"""Settings of the ADMM solver and its penalty rule, validated in one place."""
+from __future__ import annotations
+
+import numpy as np
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+from ...errors import ParameterError
+from ...validate import (check_bool, check_choice, check_float, check_int, check_positive,
+                         check_threads, check_time_limit)
+
+__all__ = ["Settings", "initial_rho", "auto_rho_scale", "MIN_PATCHES_THREADS"]
+
+#: Penalty per unit of lambda of the fixed form (its edge multipliers' dual norms sum to lambda).
+RHO_PER_LAM = 60.0
+#: Below this many patches (``sqrt(N1 N2)``) two threads cost more in hand-offs than they save.
+MIN_PATCHES_THREADS = 120
+BACKENDS = ("numpy", "torch", "cupy", "array_api_strict")
+
+
+def auto_rho_scale(n_eff: float) -> float:
+    """Initial penalty of the automatic form per unit of ``max |Phi - mean Phi|``.
+
+    The penalty that residual balancing settles at grows with the size of the program; the
+    rule follows the best values found by scanning it on FAUST and TOSCA pairs
+    (``docs/performance.md``): 2 below ``n = sqrt(N1 N2) = 30`` patches,
+    ``30 max(1, n / 80)^3`` up to 160 and ``240 (n / 160)^2`` above.
+
+    Parameters
+    ----------
+    n_eff : float
+        ``sqrt(N1 N2)``.
+
+    Returns
+    -------
+    float
+    """
+    if n_eff < 30:
+        return 2.0
+    if n_eff <= 160:
+        return 30.0 * max(1.0, n_eff / 80.0) ** 3
+    return 240.0 * (n_eff / 160.0) ** 2
+
+
+def initial_rho(scale: float, n_eff: float, lam: float | None = None,
+                rho_scale: float | None = None) -> float:
+    """Initial ADMM penalty ``rho`` (residual balancing adapts it afterwards).
+
+    Automatic form (``lam`` None), or any form with ``rho_scale`` given:
+    ``rho = rho_scale * scale`` with :func:`auto_rho_scale` as the default scale. Fixed form:
+    ``rho = max(60 lam, 20 scale) * 3^max(0, log2(n / 80))``: its edge multipliers have dual
+    norms summing to ``lam`` while the map sums to one, so the penalty follows ``lam``, and it
+    grows with the size as in the automatic form.
+
+    Parameters
+    ----------
+    scale : float
+        ``max |Phi - mean Phi|`` (1 when that is zero).
+    n_eff : float
+        ``sqrt(N1 N2)``.
+    lam : float, optional
+        Continuity weight of the fixed form; None for the automatic form.
+    rho_scale : float, optional
+        Explicit penalty per unit of ``scale``.
+
+    Returns
+    -------
+    float
+    """
+    if lam is not None and rho_scale is None:
+        return (max(RHO_PER_LAM * lam, 20.0 * scale)
+                * 3.0 ** max(0.0, np.log2(n_eff / 80.0)))
+    if rho_scale is None:
+        rho_scale = auto_rho_scale(n_eff)
+    return rho_scale * scale
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Every option of the ADMM solver, with its default; checked on construction.
+
+    Attributes
+    ----------
+    tol : float
+        Relative optimality gap ``(upper - lower) / max(|upper|, |lower|)`` to stop at.
+    time_limit : float
+        Seconds of iterations; on expiry the best feasible map is returned with status
+        ``time_limit`` and its certified gap.
+    max_iter : int
+        Iteration cap (status ``max_iter``).
+    verbose : bool
+        Print iteration, bounds, gap and penalty at every bound check.
+    rho : float, optional
+        Initial penalty; default :func:`initial_rho`.
+    rho_scale : float, optional
+        Penalty per unit of ``max |Phi - mean Phi|`` (see :func:`initial_rho`).
+    relax : float, optional
+        Over-relaxation factor in ``(0, 2)``; default 1.9 with ``halpern``, else 1.8.
+    check_every : int
+        Iterations between bound evaluations (each costs a fraction of an iteration).
+    flow_power, kappa_factor : float
+        Metric of the splitting: flows scaled by ``l^flow_power``, disposal by
+        ``kappa_factor * d``.
+    block_weight : float
+        Penalty of the source-edge block relative to the target-edge block.
+    nonneg_block : bool, optional
+        Split ``A >= 0`` off as its own block (always for ``beta > 0`` and the fixed form;
+        for the automatic LP the constraint is redundant and dropped by default).
+    nonneg_weight : float
+        Penalty of the ``A >= 0`` block relative to ``rho`` (kept through balancing).
+    exact_check : bool
+        Evaluate exact edge GEMDs (POT) for the upper bound once the cheap bound is within
+        ``exact_factor * tol``, and for the returned map.
+    exact_factor : float
+        Gap, in units of ``tol``, below which exact GEMDs are evaluated.
+    exact_share : float
+        Near the end, the newest map's exact GEMDs are also evaluated at every
+        ``round(1 / exact_share)``-th bound check when its flow bound is not the best (0:
+        never). Paced by checks, not by time, so that the result does not depend on load.
+    anderson : int
+        Memory of Anderson acceleration of the fixed-point map (0: off).
+    safeguard : float
+        Anderson: reject an accelerated point whose residual exceeds ``safeguard`` times
+        the last plain residual, and restart from the plain iterate.
+    halpern : bool
+        Halpern (anchored) iterations with adaptive restarts (replaces Anderson when on).
+    restart_beta : (float, float, float)
+        Sufficient, necessary and artificial restart factors of ``halpern``.
+    balance_every : int
+        Iterations between residual-balancing checks of ``rho`` (0: never balance); the
+        interval doubles whenever ``rho`` reverses direction.
+    balance_ratio, balance_factor : float
+        ``rho`` is multiplied / divided by ``balance_factor`` when the relative primal and
+        dual residuals differ by more than ``balance_ratio``.
+    n_blas_threads : int or None
+        BLAS threads (and PyTorch CPU threads) during the solve, restored afterwards; None:
+        leave the setting alone. The dense products are small: threaded BLAS costs more in
+        synchronisation than it saves, most of all on a busy machine.
+    n_threads : int or None
+        Threads of the compiled path (at most two are used, from ``sqrt(N1 N2) = 120``
+        patches on: the two edge blocks side by side). The result does not depend on it.
+        None: two when the process may use two cores or more.
+    compiled : bool, optional
+        Use the compiled Numba kernels for the edge blocks (NumPy backend only); None: when
+        Numba is installed. Same iterates as the NumPy code up to rounding.
+    backend : {"numpy", "torch", "cupy", "array_api_strict"}
+        Array library of the iterations (the setup and the exact GEMDs stay on NumPy).
+    device : str, optional
+        Device of a non-NumPy backend (e.g. ``"cuda"``).
+    """
+
+    tol: float = 1e-4
+    time_limit: float = 600.0
+    max_iter: int = 1_000_000
+    verbose: bool = False
+    rho: float | None = None
+    rho_scale: float | None = None
+    relax: float | None = None
+    check_every: int = 20
+    flow_power: float = 0.0
+    kappa_factor: float = 1.0
+    block_weight: float = 1.0
+    nonneg_block: bool | None = None
+    nonneg_weight: float = 0.1
+    exact_check: bool = True
+    exact_factor: float = 20.0
+    exact_share: float = 0.2
+    anderson: int = 0
+    safeguard: float = 2.0
+    halpern: bool = False
+    restart_beta: tuple = (0.2, 0.8, 0.36)
+    balance_every: int = 50
+    balance_ratio: float = 10.0
+    balance_factor: float = 2.0
+    n_blas_threads: int | None = 1
+    n_threads: int | None = 1
+    compiled: bool | None = None
+    backend: str = "numpy"
+    device: Any = None
+
+    def __post_init__(self) -> None:
+        check = object.__setattr__
+        check(self, "tol", check_positive("tol", self.tol))
+        check(self, "time_limit", check_time_limit(self.time_limit))
+        check(self, "max_iter", check_int("max_iter", self.max_iter, 1))
+        check(self, "verbose", check_bool("verbose", self.verbose))
+        for name in ("rho", "rho_scale"):
+            if getattr(self, name) is not None:
+                check(self, name, check_positive(name, getattr(self, name)))
+        if self.relax is not None:
+            check(self, "relax", check_float("relax", self.relax, low=0.0, high=2.0,
+                                             low_open=True, high_open=True))
+        check(self, "check_every", check_int("check_every", self.check_every, 1))
+        check(self, "flow_power", check_float("flow_power", self.flow_power))
+        for name in ("kappa_factor", "block_weight", "nonneg_weight", "exact_factor",
+                     "safeguard", "balance_ratio"):
+            check(self, name, check_positive(name, getattr(self, name)))
+        check(self, "balance_factor", check_float("balance_factor", self.balance_factor,
+                                                  low=1.0, low_open=True))
+        check(self, "exact_share", check_float("exact_share", self.exact_share, low=0.0,
+                                               high=1.0))
+        for name in ("exact_check", "halpern"):
+            check(self, name, check_bool(name, getattr(self, name)))
+        for name in ("nonneg_block", "compiled"):
+            if getattr(self, name) is not None:
+                check(self, name, check_bool(name, getattr(self, name)))
+        check(self, "anderson", check_int("anderson", self.anderson, 0))
+        check(self, "balance_every", check_int("balance_every", self.balance_every, 0))
+        rb = tuple(self.restart_beta)
+        if len(rb) != 3:
+            raise ParameterError(f"restart_beta must be three numbers, got {self.restart_beta!r}")
+        check(self, "restart_beta", tuple(check_positive("restart_beta", b) for b in rb))
+        if self.n_blas_threads is not None:
+            check(self, "n_blas_threads", check_int("n_blas_threads", self.n_blas_threads, 1))
+        check(self, "n_threads", check_threads(self.n_threads))
+        check_choice("array backend", self.backend, BACKENDS)
+
+    @classmethod
+    def from_options(cls, settings: "Settings | None" = None, **options: Any) -> "Settings":
+        """``settings`` (default: the defaults) with ``options`` replaced.
+
+        Raises
+        ------
+        ParameterError
+            An unknown option name, or a bad value.
+        """
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise ParameterError(f"unknown fast-solver option(s) {', '.join(unknown)}; "
+                                 f"known: {', '.join(sorted(known))}")
+        base = settings if settings is not None else cls()
+        if not isinstance(base, cls):
+            raise ParameterError(f"settings must be a {cls.__name__}, got {type(base).__name__}")
+        return replace(base, **options) if options else base
+
+    @property
+    def relaxation(self) -> float:
+        """The over-relaxation factor used: ``relax``, or its default for the variant."""
+        if self.relax is not None:
+            return self.relax
+        return 1.9 if self.halpern else 1.8
+
+    def as_dict(self) -> dict:
+        """The settings as a plain dict."""
+        return asdict(self)

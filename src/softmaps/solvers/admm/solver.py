@@ -1,0 +1,343 @@
+"""The ADMM solver object: set up once per program, solve either form, certify the answer.
+
+``Solver(program).solve(lam)`` solves the automatic-lambda program (``lam=None``, the
+paper's Appendix A) or the fixed-lambda program (4) to a certified relative gap: ADMM on the
+splitting of :mod:`.iteration` [BPCPE11], with the bounds of :mod:`.certificate` every
+``check_every`` iterations. The structure (eigendecompositions of the two weighted
+Laplacians, exact-GEMD ground distances) is built once and serves every solve; ``docs/method.md``
+gives the mathematics.
+"""
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack
+
+import numpy as np
+
+from ...errors import ParameterError, SolverError
+from ...program import Program, check_lambda
+from .. import _kernels
+from .._xp import get_backend
+from ..fast_blas import blas_threads
+from ..result import SolverResult, Status
+from .acceleration import Anderson, Halpern, ResidualBalancer
+from .certificate import Certificate, ExactMax
+from .iteration import Iteration, StateLayout
+from .settings import MIN_PATCHES_THREADS, Settings, initial_rho
+from .structure import Structure
+
+__all__ = ["Solver", "usable_cores"]
+
+_W_PARTS = ("W1", "W2", "W0", "WT1", "WT2")
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+class Solver:
+    """Structured first-order solver of one soft-map program, set up once.
+
+    Parameters
+    ----------
+    program : Program
+        The instance: ``phi`` ``(N1, N2)``, the two patch graphs, ``beta``.
+    settings : Settings, optional
+        All options (default: :class:`Settings` ``()``).
+    **options
+        Individual :class:`Settings` fields, replacing those of ``settings``.
+
+    Raises
+    ------
+    ParameterError
+        Not a Program, an unknown option or a bad value.
+    SolverError
+        ``Phi`` has NaN or infinite entries.
+
+    Examples
+    --------
+    >>> import softmaps
+    >>> from softmaps.solvers.admm import Solver
+    >>> S, T = (softmaps.preprocess(m, 10) for m in softmaps.example_pair())
+    >>> solver = Solver(softmaps.build_program(S, T))
+    >>> auto = solver.solve()                      # lambda* program
+    >>> fixed = solver.solve(0.2 * 1000.0)         # fixed lambda, same set-up
+    >>> bool(abs(fixed.A.sum() - 1) < 1e-9)
+    True
+    """
+
+    def __init__(self, program: Program, settings: Settings | None = None, **options) -> None:
+        if not isinstance(program, Program):
+            raise ParameterError("the fast solver needs a softmaps.program.Program, got "
+                                 f"{type(program).__name__}")
+        s = self.settings = Settings.from_options(settings, **options)
+        self.program = program
+        bk = self.backend = get_backend(s.backend, s.device)
+        if s.compiled and not (bk.is_numpy and _kernels.available()):
+            raise ParameterError("compiled=True needs the NumPy backend and Numba "
+                                 "(pip install softmaps[fast])")
+        self.compiled = (bk.is_numpy and _kernels.available()) if s.compiled is None \
+            else s.compiled
+        phi = np.asarray(program.phi, dtype=np.float64)
+        if not np.all(np.isfinite(phi)):
+            raise SolverError("Phi has NaN or infinite entries")
+        t0 = time.perf_counter()
+        with blas_threads(s.n_blas_threads), bk.cpu_threads(s.n_blas_threads):
+            self.structure = Structure(program, s.flow_power, s.kappa_factor, s.block_weight)
+            self.structure.to_backend(bk)
+        self.exact_max = ExactMax(program)
+        phi0 = phi - phi.mean()
+        scale = float(np.abs(phi0).max())
+        # Phi's scale sets the penalty's (a data-free default for rho)
+        self.scale = scale if scale > 0 and np.isfinite(scale) else 1.0
+        self.phi, self.phi0 = bk.asarray(phi), bk.asarray(phi0)
+        N1, N2 = program.shape
+        self.n_eff = np.sqrt(N1 * N2)
+        self.setup_seconds = time.perf_counter() - t0
+
+    def _threads(self) -> int:
+        """Threads of the compiled path for this program (1 or 2)."""
+        n = self.settings.n_threads
+        if not self.compiled or self.n_eff < MIN_PATCHES_THREADS:
+            return 1
+        return 2 if (usable_cores() if n is None else n) >= 2 else 1
+
+    def solve(self, lam: float | None = None, *, warm_start: dict | None = None
+              ) -> SolverResult:
+        """Solve the automatic (``lam=None``) or fixed-lambda program.
+
+        Parameters
+        ----------
+        lam : float, optional
+            Continuity weight of program (4); None for the automatic-lambda program.
+        warm_start : dict, optional
+            ``result.info["state"]`` of an earlier solve of the same form of this program.
+
+        Returns
+        -------
+        SolverResult
+            ``A`` ``(N1, N2)`` (automatic form: unnormalised, ``min A = 0``; fixed form: a
+            probability matrix), ``objective`` = the exactly feasible upper bound attained by
+            ``A``, ``gap`` = the certified relative gap, ``status`` ``optimal``,
+            ``time_limit`` or ``max_iter``; ``info`` with ``lower``, ``upper``, ``y`` (fixed
+            form: the largest edge GEMD), ``stop``, ``history`` (iteration, seconds, upper,
+            lower, gap, rho at each bound check), ``state`` (for a warm start) and counts.
+            Never warns: the caller decides what a non-optimal stop means.
+
+        Raises
+        ------
+        SolverError
+            Non-finite iterates (divergence).
+        ParameterError
+            A bad ``lam`` or a warm start of another program or form.
+        """
+        if lam is not None:
+            lam = check_lambda(lam)
+        s, bk = self.settings, self.backend
+        with blas_threads(s.n_blas_threads), bk.cpu_threads(s.n_blas_threads), \
+                ExitStack() as stack:
+            t_start = time.perf_counter()
+            pool = None
+            if self._threads() == 2:
+                # the two edge blocks are independent: their dense products and kernels
+                # (GIL released) run side by side
+                pool = stack.enter_context(ThreadPoolExecutor(1, thread_name_prefix="softmaps"))
+
+            def both(f1, f2):
+                """``(f1(), f2())``, the second in the pool's thread when there is one."""
+                if pool is None:
+                    return f1(), f2()
+                fut = pool.submit(f2)
+                try:
+                    r1 = f1()
+                except BaseException:
+                    fut.exception()     # wait for the other half; the caller's error wins
+                    raise
+                return r1, fut.result()
+
+            run = _Run(self, lam, warm_start, both, t_start)
+            return run.loop()
+
+
+class _Run:
+    """The state of one solve (one form, one start): the loop and the result."""
+
+    def __init__(self, solver: Solver, lam, warm_start, both, t_start) -> None:
+        s = self.settings = solver.settings
+        self.solver, self.lam, self.t_start = solver, lam, t_start
+        self.fixed = fixed = lam is not None
+        S, bk, program = solver.structure, solver.backend, solver.program
+        self.S, self.bk, self.xp = S, bk, bk.xp
+        beta = self.beta = program.beta_fixed if fixed else program.beta_auto
+        nonneg = self.nonneg_block = (fixed or beta > 0) if s.nonneg_block is None \
+            else s.nonneg_block
+        layout = self.layout = StateLayout(S, nonneg, fixed)
+        layout.xp = bk.xp
+        u = layout.initial(fixed)
+        rho = s.rho if s.rho is not None else initial_rho(solver.scale, solver.n_eff, lam,
+                                                          s.rho_scale)
+        rho0 = s.nonneg_weight * rho if nonneg else 0.0
+        if warm_start is not None:
+            if warm_start.get("n_state") != layout.size:
+                raise ParameterError("warm start state does not match this program/form")
+            u = np.array(warm_start["u"], dtype=np.float64)
+            rho, rho0 = float(warm_start["rho"]), float(warm_start["rho0"])
+        self.rho, self.rho0 = rho, rho0
+        self.sw = bk.asarray(layout.residual_weights(S, rho, rho0))
+        self.u = bk.asarray(u)
+        self.it_ = Iteration(S, layout, solver.phi0, beta, lam, nonneg, s.relaxation,
+                             solver.compiled, in_place=s.anderson == 0 and not s.halpern,
+                             kernel_residual=s.anderson == 0, both=both)
+        self.it_.sw = self.sw
+        self.it_.set_penalty(rho, rho0)
+        self.cert = Certificate(program, S, solver.exact_max, solver.phi, solver.phi0, beta,
+                                lam, nonneg, s)
+        self.anderson = Anderson(s.anderson, s.safeguard, bk)
+        self.halpern = Halpern(s.restart_beta, bk) if s.halpern else None
+        self.balancer = ResidualBalancer(s.balance_every, s.balance_ratio, s.balance_factor)
+        self.exact_start = solver.exact_max.evaluated
+        self.history: list = []
+
+    def _elapsed(self) -> float:
+        return time.perf_counter() - self.t_start
+
+    def _own_duals(self, u):
+        """The edge potentials held by the state ``u`` (and the ``A >= 0`` multiplier)."""
+        view, b1, b2, rho = self.layout.view, self.S.b1, self.S.b2, self.rho
+        W1, W2 = view(u, "W1"), view(u, "W2")
+        return (b1.kappa * rho * b1.omega[:, None] * W1[:, b1.Ee:],
+                b2.kappa * rho * b2.omega[:, None] * W2[:, b2.Ee:],
+                self.rho0 * view(u, "W0") if self.nonneg_block else None)
+
+    def _certify(self, u, extra=(), force_exact=False) -> float:
+        x = self.it_.x
+        Z0 = self.layout.view(u, "Z0") if self.nonneg_block else None
+        return self.cert.update(x["A"], x["G1"], x["G2"], Z0,
+                                (self._own_duals(u),) + tuple(extra), force_exact)
+
+    def _residual(self, u, gu):
+        """The fixed-point residual ``(g(u) - u)`` (weighted) and its norm."""
+        if self.solver.compiled and self.settings.anderson == 0:
+            x = self.it_.x   # the kernels summed the edge blocks' part; the rest is small
+            return None, float(np.sqrt(x["res_edges"] + x["res_tail"]))
+        f = (gu - u) * self.sw
+        return f, self.bk.norm(f)   # no BLAS here: a threaded ddot stalls on busy cores
+
+    def _accelerate(self, u_plain, f, fn, it):
+        if self.halpern is not None:
+            u = self.halpern(u_plain, fn, it)
+        if self.settings.anderson > 0:
+            self.anderson.push(f, u_plain)
+        if self.halpern is None:
+            u = (self.anderson.extrapolate(f, u_plain) if self.settings.anderson > 0
+                 else u_plain)
+        return u
+
+    def _rebalance(self, it, u, u_plain) -> None:
+        """Residual balancing of ``rho`` at a bound check."""
+        view, x = self.layout.view, self.it_.x
+        fac = self.balancer.factor_for(it, self.S, x["A"], x["G1"], x["G2"],
+                                       *(view(u_plain, k) for k in ("Z1", "W1", "Z2", "W2")))
+        if fac is None:
+            return
+        self.rho *= fac
+        self.rho0 *= fac
+        # the scaled multipliers follow rho (u and u_plain are often the same array)
+        for arr in {id(u): u, id(u_plain): u_plain}.values():
+            for k in _W_PARTS:
+                if k in self.layout:
+                    view(arr, k)[...] /= fac
+        self.it_.set_penalty(self.rho, self.rho0)
+        self.anderson.reset()
+        if self.halpern is not None:
+            self.halpern.reset()
+
+    def _check(self, it, u, gu, fn) -> str | None:
+        """Bound check at iteration ``it``: the stop reason, or None to go on."""
+        s, xp, x = self.settings, self.xp, self.it_.x
+        if not (bool(xp.all(xp.isfinite(x["A"]))) and bool(xp.all(xp.isfinite(u)))):
+            raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
+        gap = self._certify(gu, extra=[(x["Ux1"], x["Ux2"], x.get("M0x"))])
+        elapsed = self._elapsed()
+        cert = self.cert
+        self.history.append((it, elapsed, cert.upper, cert.lower, gap, self.rho))
+        if s.verbose:
+            print(f"[fast] it {it:6d} t {elapsed:7.2f}s  up {cert.upper:.8e} "
+                  f"lo {cert.lower:.8e} gap {gap:.2e} rho {self.rho:.3e} res {fn:.2e} "
+                  f"aa {self.anderson.steps} rej {self.anderson.rejected}", flush=True)
+        if gap <= s.tol:
+            return "tolerance"
+        if elapsed >= s.time_limit:
+            return "time_limit"
+        if it >= s.max_iter:
+            return "max_iter"
+        return None
+
+    def loop(self) -> SolverResult:
+        s = self.settings
+        u, u_plain, res_plain = self.u, None, np.inf
+        it, stop = 0, None
+        while True:
+            # flows and x-step multipliers at bound checks, and for the last step before a
+            # time-limit stop (the final bounds then use flows of the same iterate)
+            want_ux = (it + 1) % s.check_every == 0 or self._elapsed() >= s.time_limit
+            gu = self.it_.step(u, want_ux)
+            it += 1
+            f, fn = self._residual(u, gu)
+            if not np.isfinite(fn):
+                raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
+            if u_plain is not None and self.anderson.rejects(fn, res_plain):
+                u = u_plain      # the accelerated point made things worse: back to plain
+                continue
+            res_plain, u_plain = fn, gu
+            u = self._accelerate(gu, f, fn, it)
+            if it % s.check_every == 0:
+                stop = self._check(it, u, gu, fn)
+                if stop is not None:
+                    break
+                if self.balancer.due(it):
+                    self._rebalance(it, u, u_plain)
+            elif self._elapsed() >= s.time_limit and self.cert.A is not None and want_ux:
+                stop = "time_limit"   # (the step that formed the flows, see above)
+                break
+        if not self.cert.exact:
+            self._certify(u_plain, force_exact=s.exact_check)
+        return self._result(it, stop, u_plain)
+
+    def _result(self, it, stop, u_plain) -> SolverResult:
+        s, bk, cert, solver = self.settings, self.bk, self.cert, self.solver
+        gap = cert.gap
+        if gap <= s.tol:
+            status = Status.OPTIMAL
+        else:
+            status = Status.MAX_ITER if stop == "max_iter" else Status.TIME_LIMIT
+        Aout = np.array(bk.to_numpy(cert.A), dtype=np.float64)
+        if self.fixed:
+            Aout = np.maximum(Aout, 0.0)
+            Aout /= Aout.sum()
+        else:
+            Aout = Aout - Aout.min()
+        b1, b2 = self.S.b1, self.S.b2
+        N1, N2 = solver.program.shape
+        x = self.it_.x
+        info = dict(
+            lower=cert.lower, upper=cert.upper, stop=stop, exact_bound=cert.exact,
+            rho=self.rho, n_exact=cert.n_exact, exact_seconds=cert.exact_seconds,
+            exact_edges=solver.exact_max.evaluated - self.exact_start, history=self.history,
+            n_variables=int(N1 * N2 + b1.Er * b1.Ee + b2.Er * b2.Ee + (1 if self.fixed else 0)),
+            anderson_steps=self.anderson.steps, anderson_rejected=self.anderson.rejected,
+            restarts=0 if self.halpern is None else self.halpern.restarts,
+            y=cert.y, backend=bk.name, setup_seconds=solver.setup_seconds,
+            dual=None if cert.dual is None else tuple(bk.to_numpy(d) for d in cert.dual),
+            state=dict(u=bk.to_numpy(u_plain), rho=self.rho, rho0=self.rho0,
+                       n_state=self.layout.size),
+            last_x={k: bk.to_numpy(x[k]) for k in ("A", "G1", "G2")})
+        return SolverResult(A=Aout, objective=float(cert.upper), status=status,
+                            gap=float(gap), seconds=self._elapsed(), iterations=it,
+                            solver="fast", info=info)

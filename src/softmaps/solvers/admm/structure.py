@@ -1,0 +1,190 @@
+"""The operator structure of the splitting: incidences, scalings, eigenbases.
+
+Built once per :class:`~softmaps.program.Program` (the eigendecompositions of the two
+weighted patch-graph Laplacians are the setup's main cost) and shared by every solve of it,
+automatic or fixed form. ``docs/method.md`` derives the splitting.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ...gemd import incidence
+from ...program import Program
+from .._xp import Backend, get_backend
+
+__all__ = ["EdgeBlock", "Structure", "laplacian"]
+
+
+class EdgeBlock:
+    """One family of constraints: rows = edges of graph ``r``, entries on graph ``e``.
+
+    Block 1: rows are source edges, ``R = D1 A`` ``(E1, N2)``, flows on target edges.
+    Block 2: rows are target edges, ``R = D2 A^T`` ``(E2, N1)``, flows on source edges.
+    """
+
+    def __init__(self, Drow, omega, Be, le, de, sigma_e, kappa, Me):
+        self.Drow = Drow                      # (Er, nr) sparse
+        self.DrowT = Drow.T.tocsr()
+        self.omega = omega                    # (Er,) row penalty weights
+        self.omega_np = omega                 # (stays on NumPy for the host-side setup)
+        self.kappa = float(kappa)
+        self.sigma = sigma_e                  # (Ee,) flow scaling
+        self.Be = Be                          # (ne, Ee) sparse
+        self.le, self.de = le, float(de)
+        # C = kappa diag(1/sigma) Be^T  (Ee, ne)
+        self.C = sp.diags(self.kappa / sigma_e) @ Be.T.tocsr()
+        self.C = sp.csr_matrix(self.C)
+        self.CT = self.C.T.tocsr()
+        self.M = Me                           # (ne, ne) = (I + kappa^2 L_w,e)^{-1}
+        self.wf = le / sigma_e                # ball weights of f'
+        self.wh = np.full(Be.shape[0], de / self.kappa)  # ball weights of h'
+        self.w = np.concatenate([self.wf, self.wh])
+        self.Ee = Be.shape[1]
+        self.Er = Drow.shape[0]
+
+    _ARRAYS = ("Drow", "DrowT", "omega", "sigma", "Be", "le", "C", "CT", "M", "wf", "wh", "w")
+
+    def to_backend(self, bk: Backend):
+        """Move the arrays to ``bk`` (sparse matrices become dense there)."""
+        for name in self._ARRAYS:
+            setattr(self, name, bk.asarray(getattr(self, name)))
+
+    def right(self, G):
+        """``G @ C`` for dense ``G`` ``(Er, Ee)``."""
+        return (self.CT @ G.T).T
+
+    def rightT(self, Y):
+        """``Y @ C^T`` for dense ``Y`` ``(Er, ne)``."""
+        return (self.C @ Y.T).T
+
+
+def laplacian(n, edges, weights):
+    """Dense weighted graph Laplacian ``D^T diag(weights) D`` ``(n, n)`` and the incidence ``D``."""
+    D = incidence(n, edges)
+    return (D.T @ sp.diags(weights) @ D).toarray(), D
+
+
+class Structure:
+    """Everything of the splitting that depends on the program's graphs only.
+
+    Flows are scaled by ``sigma = l^flow_power``, rows weighted by ``omega = c / sigma^2`` so
+    that the x-step's Laplacians commute with the eigenbases ``V1, V2``; ``grid`` holds the
+    eigenvalues of the x-step's Sylvester operator (without ``rho`` and the diagonal part),
+    ``corr_grid`` those of the Laplacian pair of the dual correction.
+    """
+
+    def __init__(self, prog: Program, flow_power: float, kappa_factor: float,
+                 block_weight: float = 1.0):
+        N1, N2 = prog.shape
+        g1, g2 = prog.source, prog.target
+        l1, l2 = g1.lengths, g2.lengths
+        self.N1, self.N2 = N1, N2
+        # Flow scaling sigma = l^p (normalised), row weights omega = c / sigma^2 (commuting).
+        s1 = (l1 / l1.mean()) ** flow_power
+        s2 = (l2 / l2.mean()) ** flow_power
+        s1 = s1 * l1.mean()
+        s2 = s2 * l2.mean()
+        # block_weight: relative penalty of block 1 (source edges) over block 2
+        gw1, gw2 = np.sqrt(block_weight), 1.0 / np.sqrt(block_weight)
+        om1 = gw1 * (l1.mean() / s1) ** 2
+        om2 = gw2 * (l2.mean() / s2) ** 2
+        c1 = gw1 * l1.mean() ** 2
+        c2 = gw2 * l2.mean() ** 2
+        Lw1, D1 = laplacian(N1, g1.edges, 1.0 / s1**2)
+        Lw2, D2 = laplacian(N2, g2.edges, 1.0 / s2**2)
+        lam1, V1 = np.linalg.eigh(Lw1)
+        lam2, V2 = np.linalg.eigh(Lw2)
+        lam1 = np.maximum(lam1, 0.0)
+        lam2 = np.maximum(lam2, 0.0)
+        lam1[0] = lam2[0] = 0.0
+        self.V1, self.V2, self.lam1, self.lam2 = V1, V2, lam1, lam2
+        # row-major transposes for the compiled path's transforms by row halves
+        self.V1T, self.V2T = np.ascontiguousarray(V1.T), np.ascontiguousarray(V2.T)
+        # kappa: scaling of the disposal part; default balances it with the flows.
+        k1 = kappa_factor * g1.garbage
+        k2 = kappa_factor * g2.garbage
+        M1 = (V1 / (1.0 + k1**2 * lam1)) @ V1.T
+        M2 = (V2 / (1.0 + k2**2 * lam2)) @ V2.T
+        self.b1 = EdgeBlock(D1, om1, D2.T.tocsr(), l2, g2.garbage, s2, k2, M2)
+        self.b2 = EdgeBlock(D2, om2, D1.T.tocsr(), l1, g1.garbage, s1, k1, M1)
+        # Eigenvalue grid of the A-system (without rho and the diagonal part).
+        self.grid = (k2**2 * c1 * lam1[:, None] / (1.0 + k2**2 * lam2[None, :])
+                     + k1**2 * c2 * lam2[None, :] / (1.0 + k1**2 * lam1[:, None]))
+        # Unweighted-or-weighted Laplacian pair for dual corrections: D^T Omega D = c Lw.
+        self.corr_grid = c1 * lam1[:, None] + c2 * lam2[None, :]
+        self.c1, self.c2 = c1, c2
+        self.D1, self.D2 = D1, D2
+        self.D1T, self.D2T = D1.T.tocsr(), D2.T.tocsr()
+        self.B1, self.B2 = D1.T.tocsr(), D2.T.tocsr()
+        self.l1, self.l2 = l1, l2
+        self.d1, self.d2 = g1.garbage, g2.garbage
+        self.grid_np = self.grid
+        self.xp = np
+        self.bk = get_backend("numpy")
+
+    _ARRAYS = ("V1", "V2", "grid", "corr_grid", "D1", "D2", "D1T", "D2T", "B1", "B2",
+               "l1", "l2")
+
+    def to_backend(self, bk: Backend):
+        """Move the arrays of the ADMM loop to ``bk`` (no-op for NumPy)."""
+        if bk.is_numpy:
+            return
+        for name in self._ARRAYS:
+            setattr(self, name, bk.asarray(getattr(self, name)))
+        self.b1.to_backend(bk)
+        self.b2.to_backend(bk)
+        self.xp, self.bk = bk.xp, bk
+
+    # --- eigenbasis transforms
+    def to_eig(self, X):
+        return self.V1.T @ X @ self.V2
+
+    def from_eig(self, X):
+        return self.V1 @ X @ self.V2.T
+
+    # --- operator pieces
+    def R1(self, A):
+        return self.D1 @ A
+
+    def R2(self, A):
+        return self.D2 @ A.T
+
+    def T(self, U1, U2):
+        """``D1^T U1 + U2^T D2`` (N1, N2)."""
+        return self.D1T @ U1 + (self.D2T @ U2).T
+
+    def dual_norms(self, U1, U2):
+        """``N_2^*`` of the rows of ``U1`` and ``N_1^*`` of the rows of ``U2``."""
+        xp = self.xp
+        n1 = xp.maximum(xp.max(xp.abs(U1), axis=1) / self.d2,
+                        xp.max(xp.abs((self.D2 @ U1.T).T / self.l2), axis=1))
+        n2 = xp.maximum(xp.max(xp.abs(U2), axis=1) / self.d1,
+                        xp.max(xp.abs((self.D1 @ U2.T).T / self.l1), axis=1))
+        return n1, n2
+
+    def correction(self, Delta):
+        """``(dU1, dU2)`` with ``T(dU1, dU2) = Delta`` (``Delta`` must sum to zero).
+
+        ``dU1 = Omega1 D1 X``, ``dU2 = Omega2 D2 X^T`` with
+        ``c1 Lw1 X + X c2 Lw2 = Delta`` solved in the eigenbases.
+        """
+        H = self.to_eig(Delta)
+        g = self.bk.copy(self.corr_grid)
+        g[0, 0] = 1.0
+        H = H / g
+        H[0, 0] = 0.0
+        X = self.from_eig(H)
+        dU1 = self.b1.omega[:, None] * (self.D1 @ X) * 1.0
+        dU2 = self.b2.omega[:, None] * (self.D2 @ X.T)
+        # omega = c / sigma^2 and Lw = D^T diag(1/sigma^2) D: T(dU) = c1 Lw1 X + X c2 Lw2.
+        return dU1, dU2
+
+    def flow_gemd_bounds(self, A, G1, G2):
+        """Upper bounds of every edge GEMD of ``A`` from the flows ``G`` (scaled)."""
+        out = []
+        for b, R, G in ((self.b1, self.R1(A), G1), (self.b2, self.R2(A), G2)):
+            f = G / b.sigma
+            h = R - (b.Be @ f.T).T
+            out.append(self.xp.abs(f) @ b.le + b.de * self.xp.sum(self.xp.abs(h), axis=1))
+        return out
