@@ -512,3 +512,13 @@ def test_settings_are_validated_in_one_place(lp):
     assert Settings(halpern=True).relaxation == 1.9 and Settings().relaxation == 1.8
     # a replaced variant takes its own default relaxation
     assert Settings.from_options(None, halpern=True).relaxation == 1.9
+
+
+def test_per_solve_tolerance_and_reference_objects(lp):
+    from softmaps.solvers import make_solver
+
+    solver = make_solver(lp, "fast")
+    coarse, fine = solver.solve(tol=1e-2), solver.solve()
+    assert coarse.gap <= 1e-2 and fine.gap <= 1e-4 and coarse.iterations < fine.iterations
+    ref = make_solver(lp, "highs")
+    assert rel(fine.objective, ref.solve().objective) <= 2e-4

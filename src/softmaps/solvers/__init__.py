@@ -1,30 +1,102 @@
-"""Solver backends of the soft-map program, one interface.
+"""Solvers of the soft-map program, one interface.
 
-``solve(program, lam=None, solver="highs", ...)`` returns a :class:`SolverResult` holding the
-raw optimiser ``A`` of :func:`softmaps.program.linear_form`'s form (``lam=None``: automatic
-lambda, unnormalised; else a probability matrix).
+* ``"fast"`` (default): the structured ADMM solver of :mod:`softmaps.solvers.admm`, with a
+  certified relative gap; the paper's 80 patches in seconds.
+* ``"highs"``: the sparse LP of :func:`softmaps.program.linear_form` solved exactly by HiGHS
+  (a QP, ``beta > 0``, goes to Clarabel, and the result says so); the tests' oracle.
+* ``"clarabel"``: the same sparse program on Clarabel's interior point.
+
+:func:`make_solver` builds a solver object once per program (``.solve(lam)`` for either
+form); :func:`solve` is the one-call form. Both return :class:`SolverResult`: the raw
+optimiser ``A`` of the form solved (``lam=None``: automatic lambda, unnormalised with
+``min A = 0``; else a probability matrix).
 """
 from __future__ import annotations
 
 from ..errors import ParameterError
 from .result import SolverResult, Status
 
+__all__ = ["SOLVERS", "SolverResult", "Status", "make_solver", "solve"]
 
 SOLVERS = ("highs", "clarabel", "fast")
 
 
-def solve(program, lam=None, solver: str = "highs", **options) -> SolverResult:
-    """Solve ``program`` with the named backend (``lam=None``: automatic lambda)."""
-    if solver == "highs":
-        from .highs import solve_highs
+class _Reference:
+    """A reference solver (HiGHS or Clarabel) behind the solver-object interface."""
 
-        return solve_highs(program, lam, **options)
-    if solver == "clarabel":
+    def __init__(self, program, name: str, **options) -> None:
+        self.program, self.name, self.options = program, name, options
+
+    def solve(self, lam: float | None = None, *, warm_start=None) -> SolverResult:
+        if warm_start is not None:
+            raise ParameterError(f"the {self.name} solver takes no warm start")
+        if self.name == "highs":
+            from .highs import solve_highs
+
+            return solve_highs(self.program, lam, **self.options)
         from .clarabel import solve_clarabel
 
-        return solve_clarabel(program, lam, **options)
+        return solve_clarabel(self.program, lam, **self.options)
+
+
+def make_solver(program, solver: str = "fast", **options):
+    """A solver object for ``program``: ``.solve(lam=None, *, warm_start=None)``.
+
+    The fast solver does its set-up (eigendecompositions, ground distances) here, once for
+    every later solve; the reference solvers build their sparse model per solve.
+
+    Parameters
+    ----------
+    program : Program
+    solver : {"fast", "highs", "clarabel"}
+    **options
+        Options of that solver (:class:`softmaps.solvers.admm.Settings` fields for
+        ``"fast"``; ``time_limit``, ``method``, ``verbose`` for HiGHS; ``time_limit``,
+        ``tol``, ``verbose`` for Clarabel).
+
+    Returns
+    -------
+    object with ``solve(lam=None, *, warm_start=None) -> SolverResult``
+
+    Raises
+    ------
+    ParameterError
+        Unknown solver name or option.
+    """
+    if solver == "fast":
+        from .admm import Solver
+
+        return Solver(program, **options)
+    if solver in ("highs", "clarabel"):
+        return _Reference(program, solver, **options)
+    raise ParameterError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
+
+
+def solve(program, lam: float | None = None, solver: str = "highs", **options) -> SolverResult:
+    """Solve ``program`` with the named solver (``lam=None``: automatic lambda).
+
+    Parameters
+    ----------
+    program : Program
+    lam : float, optional
+    solver : {"highs", "fast", "clarabel"}
+        Default: the exact reference (this is the oracle the tests compare against; the
+        pipeline, :func:`softmaps.soft_map`, defaults to ``"fast"``).
+    **options
+        See :func:`make_solver`.
+
+    Returns
+    -------
+    SolverResult
+
+    Warns
+    -----
+    RuntimeWarning
+        The fast solver stopped before its tolerance (see
+        :func:`softmaps.solvers.admm.solve_fast`).
+    """
     if solver == "fast":
         from .admm import solve_fast
 
         return solve_fast(program, lam, **options)
-    raise ParameterError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
+    return make_solver(program, solver, **options).solve(lam)

@@ -11,9 +11,10 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import ParameterError, SolverError
+from ..errors import SolverError
 from ..program import Program, check_lambda, linear_form
-from . import SolverResult
+from ..validate import check_positive, check_time_limit
+from .result import SolverResult, Status, solver_error
 
 
 def solve_clarabel(
@@ -21,7 +22,7 @@ def solve_clarabel(
     lam: float | None = None,
     *,
     time_limit: float = 600.0,
-    tolerance: float = 1e-9,
+    tol: float = 1e-9,
     verbose: bool = False,
 ) -> SolverResult:
     """Solve the automatic (``lam=None``) or fixed-lambda program with Clarabel.
@@ -35,8 +36,8 @@ def solve_clarabel(
 
     if lam is not None:
         lam = check_lambda(lam)
-    if not (time_limit > 0):
-        raise ParameterError(f"time limit must be positive, got {time_limit}")
+    time_limit = check_time_limit(time_limit)
+    tol = check_positive("tol", tol)
     t0 = time.perf_counter()
     f = linear_form(program, lam)
     n = f.M.shape[1]
@@ -52,29 +53,34 @@ def solve_clarabel(
     st = clarabel.DefaultSettings()
     st.verbose = bool(verbose)
     st.time_limit = float(time_limit)
-    st.tol_gap_abs = tolerance
-    st.tol_gap_rel = tolerance
-    st.tol_feas = tolerance
+    st.tol_gap_abs = tol
+    st.tol_gap_rel = tol
+    st.tol_feas = tol
     solver = clarabel.DefaultSolver(sp.diags(f.q).tocsc(), f.c, A, b, cones, st)
     sol = solver.solve()
     seconds = time.perf_counter() - t0
     status = str(sol.status)
     if "MaxTime" in status:
-        raise SolverError(
-            f"Clarabel reached its time limit ({time_limit:g} s); use fewer patches or more time"
-        )
+        raise solver_error(
+            f"Clarabel reached its time limit ({time_limit:g} s); use fewer patches or more time",
+            Status.TIME_LIMIT)
+    if "Infeasible" in status:
+        raise solver_error(f"Clarabel found the program infeasible: {status}", Status.INFEASIBLE)
     if status not in ("Solved", "AlmostSolved"):
-        raise SolverError(f"Clarabel did not solve the program: {status}")
+        raise solver_error(f"Clarabel did not solve the program: {status}",
+                           Status.NUMERICAL_ERROR)
     x = np.asarray(sol.x)
     if not np.all(np.isfinite(x)):
-        raise SolverError("Clarabel returned non-finite values")
+        raise solver_error("Clarabel returned non-finite values", Status.NUMERICAL_ERROR)
     N1, N2 = program.shape
     Amat = np.maximum(x[f.a].reshape(N1, N2), 0.0)
     if lam is None:
         Amat -= Amat.min()
     else:
         Amat /= Amat.sum()
-    return SolverResult(A=Amat, objective=float(sol.obj_val), status="optimal",
+    # AlmostSolved: converged to Clarabel's reduced accuracy only
+    return SolverResult(A=Amat, objective=float(sol.obj_val),
+                        status=Status.OPTIMAL if status == "Solved" else Status.INACCURATE,
                         gap=None, seconds=seconds, iterations=int(sol.iterations),
                         solver="clarabel",
                         info=dict(n_variables=n, clarabel_status=status,

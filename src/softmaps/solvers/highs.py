@@ -15,11 +15,14 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import ParameterError, SolverError
 from ..program import LinearForm, Program, check_lambda, linear_form
-from . import SolverResult
+from ..validate import check_choice, check_time_limit
+from .result import SolverResult, Status, solver_error
 
 METHODS = ("choose", "simplex", "ipm")
+#: Why a QP asked of HiGHS comes back from Clarabel (``info["delegated"]``).
+DELEGATED = ("a QP (beta > 0): solved by Clarabel's interior point, as HiGHS's active-set QP "
+             "solver stalls on this program")
 
 
 @contextlib.contextmanager
@@ -101,17 +104,18 @@ def solve_highs(
     """
     import highspy
 
-    if method not in METHODS:
-        raise ParameterError(f"unknown HiGHS method {method!r}; choose from {METHODS}")
+    check_choice("HiGHS method", method, METHODS)
     if lam is not None:
         lam = check_lambda(lam)
-    if not (time_limit > 0):
-        raise ParameterError(f"time limit must be positive, got {time_limit}")
+    time_limit = check_time_limit(time_limit)
     if program.beta > 0 and np.std(program.phi) > 0:
-        # HiGHS's active-set QP stalls on this program: solve the QP by interior point.
+        # HiGHS's active-set QP stalls on this program: solve the QP by interior point, and
+        # say so in the result
         from .clarabel import solve_clarabel
 
-        return solve_clarabel(program, lam, time_limit=time_limit, verbose=verbose)
+        res = solve_clarabel(program, lam, time_limit=time_limit, verbose=verbose)
+        res.info.update(requested="highs", delegated=DELEGATED)
+        return res
     t0 = time.perf_counter()
     form = linear_form(program, lam)
     with _stdout_silenced():  # HiGHS prints a banner from its C++ constructor
@@ -127,15 +131,17 @@ def solve_highs(
     status = h.getModelStatus()
     seconds = time.perf_counter() - t0
     if status == highspy.HighsModelStatus.kTimeLimit:
-        raise SolverError(
+        raise solver_error(
             f"HiGHS reached its time limit ({time_limit:g} s) before optimality; use fewer "
-            "patches or a larger time limit"
-        )
+            "patches or a larger time limit", Status.TIME_LIMIT)
+    if status == highspy.HighsModelStatus.kInfeasible:
+        raise solver_error("HiGHS found the program infeasible", Status.INFEASIBLE)
     if status != highspy.HighsModelStatus.kOptimal:
-        raise SolverError(f"HiGHS did not solve the program: {h.modelStatusToString(status)}")
+        raise solver_error(f"HiGHS did not solve the program: {h.modelStatusToString(status)}",
+                           Status.NUMERICAL_ERROR)
     v = np.asarray(h.getSolution().col_value)
     if not np.all(np.isfinite(v)):
-        raise SolverError("HiGHS returned non-finite values")
+        raise solver_error("HiGHS returned non-finite values", Status.NUMERICAL_ERROR)
     N1, N2 = program.shape
     A = v[form.a].reshape(N1, N2).copy()
     info = h.getInfo()
@@ -146,8 +152,8 @@ def solve_highs(
     else:
         A = np.maximum(A, 0.0)
         A /= A.sum()
-    return SolverResult(A=A, objective=float(info.objective_function_value), status="optimal",
-                        gap=0.0, seconds=seconds, iterations=iters, solver="highs",
+    return SolverResult(A=A, objective=float(info.objective_function_value),
+                        status=Status.OPTIMAL, gap=0.0, seconds=seconds, iterations=iters, solver="highs",
                         info=dict(build_seconds=t_build, method=method,
                                   n_variables=form.M.shape[1], n_rows=form.M.shape[0],
                                   y=None if form.y is None else float(v[form.y])))

@@ -35,6 +35,15 @@ class Status(str, Enum):
         return format(self.value, spec)
 
 
+def solver_error(message: str, status: Status):
+    """A :class:`~softmaps.errors.SolverError` carrying the :class:`Status` it ended with."""
+    from ..errors import SolverError
+
+    err = SolverError(message)
+    err.status = status
+    return err
+
+
 @dataclass(frozen=True, eq=False)
 class SolverResult:
     """Outcome of one solve of a :class:`~softmaps.program.Program`.

@@ -13,6 +13,7 @@ import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
+from dataclasses import replace
 
 import numpy as np
 
@@ -108,8 +109,8 @@ class Solver:
             return 1
         return 2 if (usable_cores() if n is None else n) >= 2 else 1
 
-    def solve(self, lam: float | None = None, *, warm_start: dict | None = None
-              ) -> SolverResult:
+    def solve(self, lam: float | None = None, *, warm_start: dict | None = None,
+              tol: float | None = None, time_limit: float | None = None) -> SolverResult:
         """Solve the automatic (``lam=None``) or fixed-lambda program.
 
         Parameters
@@ -118,6 +119,9 @@ class Solver:
             Continuity weight of program (4); None for the automatic-lambda program.
         warm_start : dict, optional
             ``result.info["state"]`` of an earlier solve of the same form of this program.
+        tol, time_limit : float, optional
+            This solve's gap and time limit, in place of the settings' (e.g. a coarse
+            ``lambda*`` before a fixed solve).
 
         Returns
         -------
@@ -140,6 +144,9 @@ class Solver:
         if lam is not None:
             lam = check_lambda(lam)
         s, bk = self.settings, self.backend
+        changes = {k: v for k, v in (("tol", tol), ("time_limit", time_limit)) if v is not None}
+        if changes:
+            s = replace(s, **changes)     # validated again
         with blas_threads(s.n_blas_threads), bk.cpu_threads(s.n_blas_threads), \
                 ExitStack() as stack:
             t_start = time.perf_counter()
@@ -161,15 +168,16 @@ class Solver:
                     raise
                 return r1, fut.result()
 
-            run = _Run(self, lam, warm_start, both, t_start)
+            run = _Run(self, s, lam, warm_start, both, t_start)
             return run.loop()
 
 
 class _Run:
     """The state of one solve (one form, one start): the loop and the result."""
 
-    def __init__(self, solver: Solver, lam, warm_start, both, t_start) -> None:
-        s = self.settings = solver.settings
+    def __init__(self, solver: Solver, settings: Settings, lam, warm_start, both,
+                 t_start) -> None:
+        s = self.settings = settings
         self.solver, self.lam, self.t_start = solver, lam, t_start
         self.fixed = fixed = lam is not None
         S, bk, program = solver.structure, solver.backend, solver.program
