@@ -13,31 +13,35 @@ reference "highs" (practical only up to about 30 patches). Data: ``$SOFTMAPS_DAT
 
 Timings: ``wall`` is the whole run (cluster start included); ``pre`` and ``pair`` are the summed
 task seconds on the workers; ``solve`` sums the solver's own time inside the pair tasks.
+
+The table and the numbers replace ``benchmarks/results/bench_collection.md`` and ``.json``
+(``--out`` to write elsewhere).
 """
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import sys
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
 
-REPO = Path(__file__).resolve().parents[1]
+from table1 import RESULTS, write_results  # noqa: E402
 
 
 def data_dir() -> Path | None:
     env = os.environ.get("SOFTMAPS_DATA")
-    path = Path(env) if env else REPO.parent / "shared" / "data"
+    path = Path(env) if env else HERE.parents[1] / "shared" / "data"
     path = path / "faust_r5k" / "meshes"
     return path if path.is_dir() else None
 
 
-def main(argv=None) -> int:
-    from softmaps.collection import compute_collection
+def parse_args(argv):
     from softmaps.solvers import SOLVERS
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -48,13 +52,67 @@ def main(argv=None) -> int:
     ap.add_argument("--solver", default="fast" if "fast" in SOLVERS else "highs")
     ap.add_argument("--workers", type=int, default=None, help="local workers (one per CPU)")
     ap.add_argument("--scheduler", default=None, help="existing Dask scheduler instead")
-    ap.add_argument("--eigs", type=int, default=100)
+    ap.add_argument("--n-eigs", "--eigs", dest="n_eigs", type=int, default=100)
     ap.add_argument("--time-limit", type=float, default=600.0)
     ap.add_argument("--store", default=None,
                     help="store folder prefix (default: a temporary folder, removed)")
-    ap.add_argument("--json", default=None, help="also write the results as JSON here")
-    args = ap.parse_args(argv)
+    ap.add_argument("--out", default=RESULTS / "bench_collection.md",
+                    help="markdown table (default benchmarks/results/bench_collection.md); the "
+                         "numbers go to the same name with .json")
+    return ap.parse_args(argv)
 
+
+def run_one(files, pairs, N: int, store: Path, args) -> dict:
+    """One collection on a fresh store; its row of the table."""
+    from softmaps.collection import compute_collection, load_collection_maps
+
+    t = time.perf_counter()
+    res = compute_collection(files, store, N, pairs=pairs, solver=args.solver,
+                             n_eigs=args.n_eigs, n_workers=args.workers,
+                             scheduler=args.scheduler, time_limit=args.time_limit,
+                             progress=True)
+    wall = time.perf_counter() - t
+    maps = load_collection_maps(store)[0]
+    solve = sum(float(m.timings.get("solve", 0.0)) for m in maps.values())
+    n = len(res.computed)
+    work = wall - res.timings["startup"]
+    return dict(N=N, shapes=len(files), pairs=n, wall_s=wall, startup_s=res.timings["startup"],
+                pairs_per_min=n / wall * 60 if wall > 0 else float("nan"),
+                pairs_per_min_after_startup=n / work * 60 if work > 0 else float("nan"),
+                preprocess_task_s=res.timings["preprocess"], pair_task_s=res.timings["solve"],
+                solve_s=solve, solver=args.solver, cluster=res.cluster,
+                status=dict(Counter(m.status for m in maps.values())),
+                failed=len(res.failed_pairs) + len(res.failed_shapes))
+
+
+def describe(row: dict) -> str:
+    """The paragraph printed after each run."""
+    n, total = row["pairs"], row["preprocess_task_s"] + row["pair_task_s"]
+    share = (lambda x: 100 * x / max(total, 1e-9))
+    return (f"\nN = {row['N']}: {n} pairs in {row['wall_s']:.1f} s = "
+            f"{row['pairs_per_min']:.1f} pairs/min ({row['pairs_per_min_after_startup']:.1f} "
+            f"after the {row['startup_s']:.1f} s cluster start)\n  task time: preprocessing "
+            f"{row['preprocess_task_s']:.1f} s ({share(row['preprocess_task_s']):.0f} %), pairs "
+            f"{row['pair_task_s']:.1f} s ({share(row['pair_task_s']):.0f} %; solver alone "
+            f"{row['solve_s']:.1f} s); per pair {row['pair_task_s'] / max(n, 1):.2f} s, per "
+            f"shape {row['preprocess_task_s'] / row['shapes']:.2f} s; status {row['status']}\n")
+
+
+def table(rows: list) -> str:
+    lines = ["| N | shapes | pairs | wall s | pairs/min | pre s | pair s | solve s |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines += [f"| {r['N']} | {r['shapes']} | {r['pairs']} | {r['wall_s']:.1f} | "
+              f"{r['pairs_per_min']:.1f} | {r['preprocess_task_s']:.1f} | "
+              f"{r['pair_task_s']:.1f} | {r['solve_s']:.1f} |" for r in rows]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    out = Path(args.out)
+    if out.suffix != ".md":
+        print(f"--out must end in .md, got {out}", file=sys.stderr)
+        return 2
     meshes = data_dir()
     if meshes is None:
         print("FAUST data not found ($SOFTMAPS_DATA or ../shared/data/faust_r5k); skipped")
@@ -62,62 +120,29 @@ def main(argv=None) -> int:
     files = sorted(meshes.glob("*.off"))[: args.shapes]
     names = [f.stem for f in files]
     pairs = [(s, t) for s in names for t in names if s != t][: args.max_pairs]
-    tmp = None
-    if args.store is None:
-        tmp = tempfile.mkdtemp(prefix="bench-collection-")
     print(f"{len(files)} shapes, {len(pairs)} ordered pairs, solver {args.solver}, "
-          f"{args.workers or os.cpu_count()} local workers" if args.scheduler is None else
-          f"scheduler {args.scheduler}", flush=True)
-    results = []
+          + (f"{args.workers or os.cpu_count()} local workers" if args.scheduler is None
+             else f"scheduler {args.scheduler}"), flush=True)
+    tmp = tempfile.mkdtemp(prefix="bench-collection-") if args.store is None else None
+    rows = []
     try:
         for N in args.patches:
             store = Path(args.store or tmp) / f"N{N}"
             if store.exists() and args.store is None:
                 shutil.rmtree(store)
-            t = time.perf_counter()
-            res = compute_collection(files, store, N, pairs=pairs, solver=args.solver,
-                                     n_eigs=args.eigs, n_workers=args.workers,
-                                     scheduler=args.scheduler, time_limit=args.time_limit,
-                                     progress=True)
-            wall = time.perf_counter() - t
-            from softmaps.collection import load_collection_maps
-
-            maps = load_collection_maps(store)[0]
-            solve = sum(float(m.timings.get("solve", 0.0)) for m in maps.values())
-            status = {}
-            for m in maps.values():
-                status[m.status] = status.get(m.status, 0) + 1
-            n = len(res.computed)
-            work = wall - res.timings["startup"]
-            row = dict(N=N, shapes=len(files), pairs=n, wall_s=wall,
-                       startup_s=res.timings["startup"],
-                       pairs_per_min=n / wall * 60 if wall > 0 else float("nan"),
-                       pairs_per_min_after_startup=n / work * 60 if work > 0 else float("nan"),
-                       preprocess_task_s=res.timings["preprocess"],
-                       pair_task_s=res.timings["solve"], solve_s=solve,
-                       solver=args.solver, status=status,
-                       failed=len(res.failed_pairs) + len(res.failed_shapes))
-            results.append(row)
-            total = row["preprocess_task_s"] + row["pair_task_s"]
-            print(f"\nN = {N}: {n} pairs in {wall:.1f} s = {row['pairs_per_min']:.1f} pairs/min "
-                  f"({row['pairs_per_min_after_startup']:.1f} after the {row['startup_s']:.1f} s "
-                  f"cluster start)\n  task time: preprocessing {row['preprocess_task_s']:.1f} s "
-                  f"({100 * row['preprocess_task_s'] / max(total, 1e-9):.0f} %), pairs "
-                  f"{row['pair_task_s']:.1f} s ({100 * row['pair_task_s'] / max(total, 1e-9):.0f}"
-                  f" %; solver alone {solve:.1f} s); per pair {row['pair_task_s'] / max(n, 1):.2f}"
-                  f" s, per shape {row['preprocess_task_s'] / len(files):.2f} s; status "
-                  f"{status}\n", flush=True)
+            rows.append(run_one(files, pairs, N, store, args))
+            print(describe(rows[-1]), flush=True)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
-    print(f"{'N':>4} {'shapes':>6} {'pairs':>5} {'wall s':>8} {'pairs/min':>9} "
-          f"{'pre s':>7} {'pair s':>8} {'solve s':>8}")
-    for r in results:
-        print(f"{r['N']:>4} {r['shapes']:>6} {r['pairs']:>5} {r['wall_s']:>8.1f} "
-              f"{r['pairs_per_min']:>9.1f} {r['preprocess_task_s']:>7.1f} "
-              f"{r['pair_task_s']:>8.1f} {r['solve_s']:>8.1f}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=1))
+    text = table(rows)
+    print(text)
+    command = "python benchmarks/bench_collection.py " + " ".join(sys.argv[1:] if argv is None
+                                                                  else argv)
+    numbers = dict(command=command.strip(), n_eigs=args.n_eigs, time_limit=args.time_limit,
+                   cpus=os.cpu_count(), rows=rows)
+    for path in write_results(out, numbers, f"`{command.strip()}`\n\n{text}"):
+        print(f"wrote {path}")
     return 0
 
 

@@ -1,11 +1,12 @@
-"""Collections on Dask: remote scheduler, kill-and-resume, bad input, the report.
+"""Collections: inputs, keys, the store (fast), and runs on Dask (slow).
 
-Small on purpose (three procedural shapes plus a broken one, 8 patches, 30 eigenpairs) so the
-module runs in about a minute on two cores. Every cluster process started here is killed in a
-``finally``.
+The runs are small on purpose (three procedural shapes plus a broken one, 8 patches, 30
+eigenpairs): a remote scheduler, kill-and-resume, staleness, refusals and the report. Every
+cluster process started here is killed in a ``finally``.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -19,14 +20,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("distributed")
-
 import softmaps
 from softmaps.cli.example import write_off
 from softmaps.cli.main import main
-from softmaps.collection import (Store, compute_collection, load_bases, load_collection_maps,
-                                 read_pairs)
+from softmaps.collection import (CollectionResult, Store, compute_collection, load_bases,
+                                 load_collection_maps, read_pairs)
+from softmaps.collection.cluster import total_threads
+from softmaps.collection.inputs import read_inputs
+from softmaps.collection.keys import cache_params, digest, pair_key, shape_key
+from softmaps.collection.shapes import compact_shape
 from softmaps.errors import ParameterError, SchedulerError, StoreError
+from softmaps.params import MapParams
 from softmaps.softmap import SoftMap
 
 N = 8
@@ -70,6 +74,7 @@ def _args(files, store, *extra) -> list[str]:
 @pytest.fixture(scope="module")
 def reference(shape_files, tmp_path_factory):
     """An uninterrupted run on the embedded local cluster (the broken shape included)."""
+    pytest.importorskip("distributed")
     store = tmp_path_factory.mktemp("ref") / "store"
     res = compute_collection(shape_files, store, N, n_eigs=EIGS, n_workers=2)
     return store, res
@@ -84,30 +89,306 @@ def _files(store) -> dict:
     return {(p.parent.name, p.stem): p for p in d.glob("*/*.npz") if not p.name.startswith(".")}
 
 
-# -- the local run, bad shape ---------------------------------------------------------------
+def _one_line_error(capsys, argv) -> str:
+    rc = main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    return err[0]
+
+
+# -- keys (fast) ------------------------------------------------------------------------------
+# Digests of the default parameters as written by earlier versions: existing stores stay valid
+# only while these do not change.
+DEFAULT_PARAMS_DIGEST = "a26fc55cad494dce80d190cc600569a202be577587666058dba1142c037af84c"
+DEFAULT_SHAPE_KEY = "df7d029746886eae8f66bbe590c81c98c7cfb82e931866e8e48b7358432e61f3"
+DEFAULT_PAIR_KEY = "e73bf65860ae60c02c1cdc61df6f9c9ae8ce3cec275a21ad50d1af03edcf7c51"
+FIXED_PARAMS_DIGEST = "e9a30779e9c405f550cf8558e74ee641b18b7960407d7a697646e1e56bc54472"
+FIXED_PAIR_KEY = "19ffc990bd7b1938266558f8c24668310e5d8e4db045470621f6cbc2c7eec705"
+
+
+def test_cache_keys_of_the_default_parameters_are_stable():
+    params = MapParams()
+    pre, prog = cache_params(params.replace(n_patches=params.resolved_patches()))
+    assert pre == dict(n_patches=80, n_eigs=100, descriptor="wks", seed=0, keep_largest=False)
+    assert prog == dict(lam=None, lambda_scale=0.2, beta=0.001, garbage_factor=10.0,
+                        phi_mode="mean", solver="fast")
+    assert digest(dict(pre, **prog)) == DEFAULT_PARAMS_DIGEST
+    sk = shape_key("0" * 64, "x/a.off", pre)
+    assert sk == DEFAULT_SHAPE_KEY
+    assert pair_key(sk, shape_key("1" * 64, "b.OBJ", pre), prog) == DEFAULT_PAIR_KEY
+
+
+def test_cache_keys_of_a_fixed_lambda_are_stable_and_ignore_the_time_limit():
+    params = MapParams(n_patches=30, solver="highs", seed=3, lam=0.5, beta=0.0,
+                       garbage_factor=4.0, n_eigs=50, descriptor="hks", keep_largest=True)
+    pre, prog = cache_params(params)
+    assert prog["lambda_scale"] is None and prog["lam"] == 0.5
+    assert digest(dict(pre, **prog)) == FIXED_PARAMS_DIGEST
+    sk = shape_key("0" * 64, "<mesh>", pre)
+    assert pair_key(sk, sk, prog) == FIXED_PAIR_KEY
+    assert cache_params(params.replace(time_limit=5.0)) == (pre, prog)
+    assert cache_params(params.replace(seed=4))[0] != pre
+    assert cache_params(params.replace(beta=1e-3))[1] != prog
+    # The key depends on the input's suffix (it selects the reader), not on its folder.
+    assert shape_key("0" * 64, "a/x.off", pre) == shape_key("0" * 64, "b/y.OFF", pre)
+    assert shape_key("0" * 64, "a/x.off", pre) != shape_key("0" * 64, "a/x.obj", pre)
+
+
+# -- inputs (fast) ----------------------------------------------------------------------------
+def test_pairs_file_and_names(shape_files, tmp_path):
+    names = list(GOOD)
+    assert read_pairs("all", names) == PAIRS
+    assert len(read_pairs("all", names, include_self=True)) == 9
+    assert read_pairs([("figure_b", "figure_a")], names) == [("figure_b", "figure_a")]
+    f = tmp_path / "pairs.txt"
+    f.write_text("# two pairs\nfigure_a figure_b\nfigure_b.off, figure_c  # comment\n\n"
+                 "figure_a figure_b\n")
+    assert read_pairs(f, names) == [("figure_a", "figure_b"), ("figure_b", "figure_c")]
+    f.write_text("figure_a nobody\n")
+    with pytest.raises(ParameterError, match="unknown shape 'nobody'"):
+        read_pairs(f, names)
+    f.write_text("figure_a\n")
+    with pytest.raises(ParameterError, match=r"pairs.txt:1: expected 'source target'"):
+        read_pairs(f, names)
+    f.write_text("# nothing\n")
+    with pytest.raises(ParameterError, match="no pairs to compute"):
+        read_pairs(f, names)
+    with pytest.raises(ParameterError, match="cannot read the pairs file"):
+        read_pairs(tmp_path / "absent.txt", names)
+    with pytest.raises(ParameterError, match="two shapes are named"):
+        compute_collection([shape_files[0], shape_files[0]], tmp_path / "s", N, dry_run=True)
+
+
+def test_inputs_folders_meshes_and_unreadable_files(shape_files, tmp_path):
+    folder = shape_files[0].parent
+    inputs = read_inputs([folder])
+    assert [i.name for i in inputs] == sorted(GOOD + ("broken",))
+    assert all(i.error is None and len(i.sha256) == 64 for i in inputs)
+    assert inputs[1].payload[1] == shape_files[0].read_bytes()  # figure_a, sorted after broken
+    missing = read_inputs([tmp_path / "gone.off"])[0]
+    assert missing.error.startswith("cannot read") and missing.sha256 is None
+    mesh = softmaps.example_shape("a")
+    m = read_inputs([mesh])[0]
+    assert m.source == "<mesh>" and m.payload is mesh
+    assert m.sha256 == read_inputs([dataclasses.replace(mesh)])[0].sha256
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ParameterError, match="no mesh files"):
+        read_inputs([tmp_path / "empty"])
+    with pytest.raises(ParameterError, match="a shape is a mesh file path or a Mesh"):
+        read_inputs([42])
+    with pytest.raises(ParameterError, match="no shapes given"):
+        read_inputs([])
+    with pytest.raises(StoreError, match="cannot be used in a store"):
+        read_inputs([tmp_path / "bad name!.off"])
+
+
+@pytest.mark.parametrize("extra, message", [
+    (("--connect-timeout", "nan"), "connect_timeout must be finite"),
+    (("--connect-timeout", "-1"), "connect_timeout must be > 0"),
+    (("--time-limit", "0"), "time_limit must be > 0"),
+    (("--workers", "0"), "n_workers must be an integer >= 1"),
+    (("--solver", "nope"), "unknown solver 'nope'"),
+])
+def test_bad_parameters_are_one_line_before_any_work(shape_files, tmp_path, capsys, extra,
+                                                     message):
+    store = tmp_path / "store"
+    err = _one_line_error(capsys, _args(shape_files, store, *extra))
+    assert message in err
+    assert not store.exists()
+
+
+def test_result_is_frozen():
+    res = CollectionResult(store=Path("s"), pairs=[("a", "b")], reused=[("a", "b")])
+    assert res.complete and not res.dry_run
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        res.elapsed = 1.0
+
+
+def test_cluster_size_falls_back_when_the_scheduler_does_not_answer():
+    class Gone:
+        def nthreads(self):
+            raise OSError("connection closed")
+
+    class Two:
+        def nthreads(self):
+            return {"w0": 1, "w1": 1}
+
+    assert total_threads(Gone(), 5) == 5
+    assert total_threads(Two(), 5) == 2
+
+
+def test_importing_the_package_loads_no_dask_or_matplotlib():
+    code = ("import sys, softmaps.collection; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('dask', 'distributed', 'matplotlib')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=ENV, check=True).stdout
+    assert out.strip() == "[]"
+
+
+# -- the store (fast) -------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def small_shape():
+    return compact_shape(softmaps.preprocess(softmaps.example_shape("a"), N, n_eigs=EIGS))
+
+
+def test_cached_shape_round_trip_key_and_damage(small_shape, tmp_path):
+    st = Store(tmp_path / "store")
+    st.initialise({"x": 1})
+    assert small_shape.spectrum.evecs.shape == (small_shape.mesh.n_vertices, 0)
+    st.save_shape("a", small_shape, "k1", dict(input="a.off"))
+    back = st.load_shape("a", "k1")
+    np.testing.assert_array_equal(back.mesh.V, small_shape.mesh.V)
+    np.testing.assert_array_equal(back.patches.labels, small_shape.patches.labels)
+    np.testing.assert_array_equal(back.descriptor, small_shape.descriptor)
+    assert back.patches.n_patches == N and back.mesh.name == small_shape.mesh.name
+    assert st.shape_info("a")["input"] == "a.off" and st.shape_names() == ["a"]
+    assert st.load_shape("a", "k2") is None  # another key: stale
+    assert st.load_shape("b", "k1") is None  # absent
+    st.shape_path("a").write_bytes(b"not a zip")
+    assert st.load_shape("a", "k1") is None and st.shape_info("a") is None
+
+
+def test_bases_round_trip_and_damage(tmp_path):
+    from softmaps.analysis import Basis
+
+    st = Store(tmp_path / "store")
+    st.initialise({"x": 1})
+    rng = np.random.default_rng(0)
+    bases = {n: Basis(vectors=np.linalg.qr(rng.normal(size=(6, 3)))[0],
+                      singular_values=np.array([2.0, 1.0])) for n in ("b", "a")}
+    path = st.save_bases(bases, dict(pairs=["a/b", "b/a"]))
+    back, meta = load_bases(path)
+    assert sorted(back) == ["a", "b"] and meta["names"] == ["a", "b"]
+    np.testing.assert_array_equal(back["b"].vectors, bases["b"].vectors)
+    path.write_bytes(b"garbage")
+    with pytest.raises(StoreError, match="not a readable .npz"):
+        load_bases(path)
+
+
+def test_store_refusals_are_store_errors(tmp_path):
+    st = Store(tmp_path / "store")
+    assert st.read_meta() is None and st.check_compatible({"n_patches": 8}) is None
+    st.initialise({"n_patches": 8, "solver": "fast"})
+    assert st.check_compatible({"n_patches": 8, "solver": "fast"})["params"]["n_patches"] == 8
+    with pytest.raises(StoreError, match=r"other parameters \(n_patches 8 -> 10\)"):
+        st.check_compatible({"n_patches": 10, "solver": "fast"})
+    with pytest.raises(StoreError, match="solver 'fast' -> \\(unset\\)"):
+        st.check_compatible({"n_patches": 8})
+    assert st.check_compatible({"n_patches": 10}, recompute=True) is not None
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    for recompute in (False, True):
+        with pytest.raises(StoreError, match="not a collection store"):
+            Store(foreign).check_compatible({}, recompute=recompute)
+    st.meta_path.write_text("{broken")
+    with pytest.raises(StoreError, match="unreadable"):
+        st.check_compatible({"n_patches": 8})
+    assert st.check_compatible({"n_patches": 8}, recompute=True) == {}
+
+
+def test_failure_records_and_index(tmp_path):
+    st = Store(tmp_path / "store")
+    st.initialise({"x": 1})
+    st.record_shape_failure("a", dict(error="bad mesh"))
+    st.record_map_failure("b", "c", dict(error="stalled"))
+    fails = st.failures()
+    assert fails["shapes"]["a"]["error"] == "bad mesh"
+    assert fails["maps"][("b", "c")]["error"] == "stalled"
+    st.clear_shape_failure("a")
+    st.clear_map_failure("b", "c")
+    st.clear_map_failure("b", "c")  # twice: nothing to remove
+    assert st.failures() == {"shapes": {}, "maps": {}}
+    st.map_path("b", "c").parent.mkdir(parents=True)
+    st.map_path("b", "c").write_bytes(b"")
+    st.update_index({("b", "c"): dict(status="optimal"), ("x", "y"): dict(status="optimal")})
+    assert st.read_index() == {("b", "c"): dict(status="optimal")}  # x/y has no file
+
+
+def test_old_temporaries_are_cleaned(tmp_path):
+    st = Store(tmp_path / "store")
+    st.initialise({"x": 1})
+    old, fresh = st.root / "maps" / ".a.npz.tmp1", st.root / "maps" / ".b.npz.tmp2"
+    old.write_bytes(b"x")
+    fresh.write_bytes(b"x")
+    os.utime(old, (time.time() - 3600, time.time() - 3600))
+    assert st.clean_temporaries() == 1
+    assert not old.exists() and fresh.exists() and (st.root / ".lock").exists()
+
+
+def test_claims_are_exclusive_and_die_with_their_process(tmp_path):
+    st = Store(tmp_path / "store")
+    st.initialise({"x": 1})
+    fd = st.claim("a", "b")
+    assert fd is not None and st.claim("a", "b") is None
+    assert st.claim("b", "a") is not None
+    Store.release(fd)
+    fd = st.claim("a", "b")
+    assert fd is not None
+    Store.release(fd)
+    code = ("import sys, time; from softmaps.collection import Store; "
+            f"s = Store({str(st.root)!r}); assert s.claim('a', 'b') is not None; "
+            "print('held', flush=True); time.sleep(60)")
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, env=ENV)
+    try:
+        assert p.stdout.readline().strip() == b"held"
+        assert st.claim("a", "b") is None
+        p.kill()
+        p.wait(10)
+        fd = st.claim("a", "b")
+        assert fd is not None
+        Store.release(fd)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(10)
+
+
+def test_unreachable_scheduler_is_one_line_before_any_work(shape_files, tmp_path, capsys):
+    pytest.importorskip("distributed")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    store = tmp_path / "store"
+    t = time.perf_counter()
+    err = _one_line_error(capsys, _args(shape_files, store, "--scheduler",
+                                        f"tcp://127.0.0.1:{port}", "--connect-timeout", "1"))
+    assert time.perf_counter() - t < 20 and "cannot reach the Dask scheduler" in err
+    assert not store.exists()
+    with pytest.raises(SchedulerError):
+        compute_collection(shape_files[:2], store, N, n_eigs=EIGS,
+                           scheduler=f"tcp://127.0.0.1:{port}", connect_timeout=0.5)
+
+
+# -- the local run, bad shape (slow) ----------------------------------------------------------
+@pytest.mark.slow
 def test_local_run_skips_and_records_the_bad_shape(reference):
     store, res = reference
     assert sorted(res.computed) == sorted(PAIRS) and not res.failed_pairs
-    assert set(res.failed_shapes) == {"broken"} and "connected components" in res.failed_shapes["broken"]
+    assert set(res.failed_shapes) == {"broken"}
+    assert "connected components" in res.failed_shapes["broken"]
     assert len(res.skipped_pairs) == 6 and all("broken" in p for p in res.skipped_pairs)
     assert not res.complete  # the broken shape's pairs are missing
+    assert res.shapes == list(GOOD) and res.timings["solve"] > 0
     rec = json.loads((store / "failures" / "shapes" / "broken.json").read_text())
     assert "connected components" in rec["error"] and rec["sha256"]
     assert sorted(_files(store)) == sorted(PAIRS)
     for (s, t), A in _maps(store).items():
         assert A.shape == (N, N) and abs(A.sum() - 1) < 1e-9 and (A >= 0).all()
     # Bases of the three good shapes, uniform vector first.
-    from softmaps.collection import load_bases
-
     bases, meta = load_bases(res.bases)
-    assert sorted(bases) == list(GOOD)
+    assert sorted(bases) == list(GOOD) and meta["pairs"] == [f"{s}/{t}" for s, t in PAIRS]
     v = bases["figure_a"].vectors
     assert np.allclose(v.T @ v, np.eye(v.shape[1]), atol=1e-10)
     assert np.allclose(v[:, 0], 1 / np.sqrt(N))
     index = json.loads((store / "index.json").read_text())
     assert sorted(index["maps"]) == sorted(f"{s}/{t}" for s, t in PAIRS)
+    assert "figure_a -> figure_b" not in res.summary() and "failed      shape broken" in \
+        res.summary()
 
 
+@pytest.mark.slow
 def test_rerun_computes_nothing_and_starts_no_cluster(reference, shape_files):
     store, _ = reference
     before = {k: p.stat().st_mtime_ns for k, p in _files(store).items()}
@@ -117,7 +398,7 @@ def test_rerun_computes_nothing_and_starts_no_cluster(reference, shape_files):
     assert {k: p.stat().st_mtime_ns for k, p in _files(store).items()} == before
 
 
-# -- a real scheduler and two workers as separate processes --------------------------------
+# -- a real scheduler and two workers as separate processes (slow) ----------------------------
 def _kill(procs) -> None:
     for p in procs:
         if p.poll() is None:
@@ -131,6 +412,7 @@ def _kill(procs) -> None:
             p.wait(5)
 
 
+@pytest.mark.slow
 def test_remote_scheduler_matches_local_run(reference, shape_files, tmp_path):
     ref_store, _ = reference
     sched_file = tmp_path / "scheduler.json"
@@ -164,11 +446,13 @@ def test_remote_scheduler_matches_local_run(reference, shape_files, tmp_path):
         _kill(procs[:1])
 
 
-# -- SIGKILL part way, then resume ----------------------------------------------------------
+# -- SIGKILL part way, then resume (slow) -----------------------------------------------------
+@pytest.mark.slow
 def test_killed_run_resumes_without_recomputing(reference, shape_files, tmp_path):
     ref_store, _ = reference
     store = tmp_path / "store"
-    cmd = [sys.executable, "-m", "softmaps.cli.main", *_args(shape_files[:3], store, "--workers", "1")]
+    cmd = [sys.executable, "-m", "softmaps.cli.main",
+           *_args(shape_files[:3], store, "--workers", "1")]
     log = tmp_path / "killed.log"
     with open(log, "wb") as fh:
         proc = subprocess.Popen(cmd, stdout=fh, stderr=fh, env=ENV, start_new_session=True)
@@ -204,24 +488,8 @@ def test_killed_run_resumes_without_recomputing(reference, shape_files, tmp_path
     assert sorted(index["maps"]) == sorted(f"{s}/{t}" for s, t in PAIRS)
 
 
-# -- refusals and staleness -----------------------------------------------------------------
-def test_unreachable_scheduler_is_one_line_before_any_work(shape_files, tmp_path, capsys):
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    store = tmp_path / "store"
-    t = time.perf_counter()
-    rc = main(_args(shape_files, store, "--scheduler", f"tcp://127.0.0.1:{port}",
-                    "--connect-timeout", "1"))
-    err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and time.perf_counter() - t < 20
-    assert len(err) == 1 and "cannot reach the Dask scheduler" in err[0]
-    assert not store.exists()
-    with pytest.raises(SchedulerError):
-        compute_collection(shape_files[:2], store, N, n_eigs=EIGS,
-                           scheduler=f"tcp://127.0.0.1:{port}", connect_timeout=0.5)
-
-
+# -- refusals and staleness of a computed store (slow: they use the reference run) ------------
+@pytest.mark.slow
 def test_other_parameters_are_refused(reference, shape_files, capsys):
     store, _ = reference
     meta = (store / "store.json").read_bytes()
@@ -237,10 +505,12 @@ def test_other_parameters_are_refused(reference, shape_files, capsys):
     # With --recompute the dry run accepts it and plans every pair afresh.
     res = compute_collection(shape_files[:3], store, 10, n_eigs=EIGS, recompute=True,
                              dry_run=True)
-    assert sorted(res.pending) == sorted(PAIRS)
+    assert sorted(res.pending) == sorted(PAIRS) and res.dry_run
+    assert "to compute  figure_a -> figure_b" in res.summary()
     assert (store / "store.json").read_bytes() == meta  # a dry run writes nothing
 
 
+@pytest.mark.slow
 def test_incompatible_or_foreign_store_is_refused(reference, shape_files, tmp_path):
     store, _ = reference
     old = tmp_path / "old"
@@ -250,6 +520,8 @@ def test_incompatible_or_foreign_store_is_refused(reference, shape_files, tmp_pa
     (old / "store.json").write_text(json.dumps(meta))
     with pytest.raises(StoreError, match="format.*another --store.*--recompute"):
         compute_collection(shape_files[:3], old, N, n_eigs=EIGS, dry_run=True)
+    with pytest.raises(StoreError, match="format 'softmaps.collection/0'"):
+        load_collection_maps(old)
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("mine")
@@ -258,6 +530,7 @@ def test_incompatible_or_foreign_store_is_refused(reference, shape_files, tmp_pa
                            dry_run=True)
 
 
+@pytest.mark.slow
 def test_changed_input_file_makes_its_maps_stale(reference, shape_files, tmp_path):
     store, _ = reference
     copy = tmp_path / "store"
@@ -277,53 +550,45 @@ def test_changed_input_file_makes_its_maps_stale(reference, shape_files, tmp_pat
     assert sorted(res.reused) == [("figure_a", "figure_c"), ("figure_c", "figure_a")]
 
 
-def test_pairs_file_and_names(shape_files, tmp_path):
-    names = list(GOOD)
-    assert read_pairs("all", names) == PAIRS
-    assert len(read_pairs("all", names, include_self=True)) == 9
-    f = tmp_path / "pairs.txt"
-    f.write_text("# two pairs\nfigure_a figure_b\nfigure_b.off, figure_c  # comment\n\n"
-                 "figure_a figure_b\n")
-    assert read_pairs(f, names) == [("figure_a", "figure_b"), ("figure_b", "figure_c")]
-    f.write_text("figure_a nobody\n")
-    with pytest.raises(ParameterError, match="unknown shape 'nobody'"):
-        read_pairs(f, names)
-    f.write_text("figure_a\n")
-    with pytest.raises(ParameterError, match="expected 'source target'"):
-        read_pairs(f, names)
-    with pytest.raises(ParameterError, match="two shapes are named"):
-        compute_collection([shape_files[0], shape_files[0]], tmp_path / "s", N, dry_run=True)
+# -- the report ---------------------------------------------------------------------------------
+def _png(path: Path):
+    """The decoded PNG (rows, columns, channels) of a figure file."""
+    from PIL import Image
+
+    with Image.open(path) as im:
+        assert im.format == "PNG"
+        return np.asarray(im.convert("RGB"))
 
 
-def test_claims_are_exclusive_and_die_with_their_process(tmp_path):
-    st = Store(tmp_path / "store")
-    st.initialise({"x": 1})
-    fd = st.claim("a", "b")
-    assert fd is not None and st.claim("a", "b") is None
-    assert st.claim("b", "a") is not None
-    Store.release(fd)
-    fd = st.claim("a", "b")
-    assert fd is not None
-    Store.release(fd)
-    code = ("import sys, time; from softmaps.collection import Store; "
-            f"s = Store({str(st.root)!r}); assert s.claim('a', 'b') is not None; "
-            "print('held', flush=True); time.sleep(60)")
-    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, env=ENV)
-    try:
-        assert p.stdout.readline().strip() == b"held"
-        assert st.claim("a", "b") is None
-        p.kill()
-        p.wait(10)
-        fd = st.claim("a", "b")
-        assert fd is not None
-        Store.release(fd)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait(10)
+def _drawn(img) -> float:
+    """Fraction of pixels that are not the white background."""
+    return float((img < 250).any(axis=2).mean())
 
 
-# -- the report -----------------------------------------------------------------------------
+def test_report_figures_have_their_size_and_content(tmp_path):
+    pytest.importorskip("matplotlib")
+    from softmaps.viz.report import plot_basis_errors, plot_score_boxes
+
+    rng = np.random.default_rng(1)
+    box = {"maps": {"E_av": rng.uniform(0.2, 0.6, 6), "E_s": rng.uniform(0.1, 0.5, 6)},
+           "k=5": {"E_av": rng.uniform(0.3, 0.7, 6), "E_s": rng.uniform(0.0, 0.2, 6)}}
+    img = _png(plot_score_boxes(box, tmp_path / "boxes.png", "title"))
+    assert img.shape[:2] == (462, 1100) and 0.01 < _drawn(img) < 0.5
+    no_gt = {lb: dict(d, E_av=np.array([])) for lb, d in box.items()}
+    assert _png(plot_score_boxes(no_gt, tmp_path / "one.png")).shape[:2] == (462, 605)
+    E = np.array([[np.nan, 0.1, 0.2], [0.05, np.nan, 0.3], [0.2, 0.25, np.nan]])
+    img = _png(plot_basis_errors(["a", "b", "c"], E, 4, tmp_path / "errors.png"))
+    assert img.shape[:2] == (446, 578)
+    # Each cell is a block of its error's colour (0.1 of the 0-25 % scale: viridis(0.4)).
+    from matplotlib import colormaps
+
+    cell = np.array(colormaps["viridis"](0.1 / 0.25)[:3]) * 255
+    assert (np.abs(img - cell).sum(axis=2) < 12).sum() > 2000
+    with pytest.raises(ParameterError, match="figure files end in"):
+        plot_score_boxes(box, tmp_path / "boxes.txt")
+
+
+@pytest.mark.slow
 def test_report_with_ground_truth(reference, shape_files, tmp_path, capsys):
     pytest.importorskip("matplotlib")
     store, _ = reference
@@ -334,20 +599,23 @@ def test_report_with_ground_truth(reference, shape_files, tmp_path, capsys):
     text = capsys.readouterr().out
     assert rc == 0 and "figure_a" in text and "E_av" in text
     assert "shape broken failed" in text
-    for name in ("pairs.csv", "summary.txt", "basis_errors.csv", "basis_errors.png",
-                 "scores_boxplot.png"):
-        assert (out / name).is_file() and (out / name).stat().st_size > 0
-    assert (out / "basis_errors.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "summary.txt").read_text().startswith(text.splitlines()[0])
+    boxes = _png(out / "scores_boxplot.png")
+    assert boxes.shape[:2] == (462, 1100) and _drawn(boxes) > 0.01  # with ground truth: 2 panels
+    errors = _png(out / "basis_errors.png")
+    assert errors.shape[:2] == (446, 578) and _drawn(errors) > 0.05
     import csv
 
-    rows = list(csv.DictReader((out / "pairs.csv").open()))
+    rows = list(csv.DictReader((out / "pairs.csv").read_text().splitlines()))
     assert len(rows) == 6
     scored = {(r["source"], r["target"]): r for r in rows if r["E_av"] != "nan"}
     assert sorted(scored) == [("figure_a", "figure_c"), ("figure_c", "figure_a")]
     for r in scored.values():
         assert 0 < float(r["E_av"]) <= 1
-    E = list(csv.reader((out / "basis_errors.csv").open()))
+    E = list(csv.reader((out / "basis_errors.csv").read_text().splitlines()))
     assert E[0][1:] == list(GOOD) and len(E) == 4
     off = [float(E[i][j]) for i in range(1, 4) for j in range(1, 4) if i != j]
     assert all(0 <= e < 1 for e in off)
     assert E[1][1] == ""  # no self maps computed
+    err = _one_line_error(capsys, ["collection-report", "--store", str(store), "-k", "0"])
+    assert "k must be an integer >= 1" in err
