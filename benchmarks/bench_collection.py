@@ -14,8 +14,8 @@ reference "highs" (practical only up to about 30 patches). Data: ``$SOFTMAPS_DAT
 Timings: ``wall`` is the whole run (cluster start included); ``pre`` and ``pair`` are the summed
 task seconds on the workers; ``solve`` sums the solver's own time inside the pair tasks.
 
-The table and the numbers replace ``benchmarks/results/bench_collection.md`` and ``.json``
-(``--out`` to write elsewhere).
+The numbers (with the command that produced them) replace
+``benchmarks/results/bench_collection.json`` (``--out`` to write elsewhere).
 """
 from __future__ import annotations
 
@@ -56,9 +56,8 @@ def parse_args(argv):
     ap.add_argument("--time-limit", type=float, default=600.0)
     ap.add_argument("--store", default=None,
                     help="store folder prefix (default: a temporary folder, removed)")
-    ap.add_argument("--out", default=RESULTS / "bench_collection.md",
-                    help="markdown table (default benchmarks/results/bench_collection.md); the "
-                         "numbers go to the same name with .json")
+    ap.add_argument("--out", default=RESULTS / "bench_collection.json",
+                    help="result file (default benchmarks/results/bench_collection.json)")
     return ap.parse_args(argv)
 
 
@@ -110,8 +109,8 @@ def table(rows: list) -> str:
 def main(argv=None) -> int:
     args = parse_args(argv)
     out = Path(args.out)
-    if out.suffix != ".md":
-        print(f"--out must end in .md, got {out}", file=sys.stderr)
+    if out.suffix != ".json":
+        print(f"--out must end in .json, got {out}", file=sys.stderr)
         return 2
     meshes = data_dir()
     if meshes is None:
@@ -141,7 +140,7 @@ def main(argv=None) -> int:
                                                                   else argv)
     numbers = dict(command=command.strip(), n_eigs=args.n_eigs, time_limit=args.time_limit,
                    cpus=os.cpu_count(), rows=rows)
-    for path in write_results(out, numbers, f"`{command.strip()}`\n\n{text}"):
+    for path in write_results(out, numbers):
         print(f"wrote {path}")
     return 0
 
