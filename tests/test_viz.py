@@ -18,9 +18,9 @@ from softmaps.errors import MapFileError, OutputError, ParameterError  # noqa: E
 from softmaps.examples import example_shape  # noqa: E402
 from softmaps.mesh import load_mesh  # noqa: E402
 from softmaps.softmap import SoftMap, soft_map  # noqa: E402
-from softmaps.viz import (plot_basis, plot_lambda_sweep, plot_panel,  # noqa: E402
-                          plot_singular_values, superpose, view_html, write_view_html)
-from softmaps.viz._common import PALETTE, boundary_segments, hex_to_rgb  # noqa: E402
+from softmaps.viz import (PALETTE, boundary_segments, hex_to_rgb, plot_basis,  # noqa: E402
+                          plot_lambda_sweep, plot_panel, plot_singular_values, superpose,
+                          view_html, write_view_html)
 
 N_PATCHES = 10
 
@@ -50,6 +50,27 @@ def _read_png(path):
     return (img[..., :3] * 255).round().astype(np.int64)
 
 
+def _svg(path):
+    """Root element of an SVG file, its size in points and every fill/stroke colour used."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(path).getroot()
+    assert root.tag == "{http://www.w3.org/2000/svg}svg"
+    size = tuple(float(root.get(k).removesuffix("pt")) for k in ("width", "height"))
+    text = path.read_text()
+    colours = set(re.findall(r"(?:fill|stroke):\s*(#[0-9a-f]{6})", text))
+    return root, size, colours
+
+
+def _pdf_page_size(path):
+    """``(width, height)`` in points of the single page of a PDF file."""
+    data = path.read_bytes()
+    assert data.startswith(b"%PDF-") and data.rstrip().endswith(b"%%EOF")
+    boxes = re.findall(rb"/MediaBox\s*\[\s*0\s+0\s+([\d.]+)\s+([\d.]+)\s*\]", data)
+    assert len(boxes) == 1
+    return tuple(float(x) for x in boxes[0])
+
+
 def _hue_pixels(img, colour, tol=0.04):
     """Pixels whose colour is ``colour`` up to shading (a common factor)."""
     c = hex_to_rgb(colour) * 255
@@ -77,11 +98,16 @@ def test_panel_png_size_and_patch_colours(case, tmp_path):
 
 def test_panel_svg_pdf_and_views(case, tmp_path):
     sm, s, t = case["sm"], case["source"], case["target"]
-    svg = plot_panel(sm, s, t, tmp_path / "p.svg", views=("back",), separate=False)
-    assert svg.read_text()[:200].lstrip().startswith("<?xml")
+    svg = plot_panel(sm, s, t, tmp_path / "p.svg", patches=[1, 4], views=("back",),
+                     separate=False, size=(800, 600))
+    root, size, colours = _svg(svg)
+    assert size == pytest.approx((800 * 0.72, 600 * 0.72))  # 100 dpi, 72 points per inch
+    # Two surfaces of many triangles each, and the legend swatches in the first two colours.
+    assert len(root.findall(".//{http://www.w3.org/2000/svg}path")) > 1000
+    assert {PALETTE[0], PALETTE[1]} <= colours and PALETTE[2] not in colours
     pdf = plot_panel(sm, s, t, tmp_path / "p.pdf", views=[(30, 10)], separate=False,
-                     title="a title")
-    assert pdf.read_bytes()[:4] == b"%PDF"
+                     title="a title", size=(1000, 700), dpi=50)
+    assert _pdf_page_size(pdf) == pytest.approx((1000 / 50 * 72, 700 / 50 * 72))
     with pytest.raises(ParameterError):
         plot_panel(sm, s, t, tmp_path / "p.jpg")
     with pytest.raises(ParameterError):
@@ -90,6 +116,10 @@ def test_panel_svg_pdf_and_views(case, tmp_path):
         plot_panel(sm, s, t, tmp_path / "p.png", views=["sideways"])
     with pytest.raises(MapFileError):
         plot_panel(sm, t, s, tmp_path / "p.png")
+    with pytest.raises(ParameterError, match="figure width"):
+        plot_panel(sm, s, t, tmp_path / "p.png", size=(100, None))
+    with pytest.raises(ParameterError, match="separate"):
+        plot_panel(sm, s, t, tmp_path / "p.png", separate="no")
     assert not (tmp_path / "p.png").exists()
 
 
@@ -97,7 +127,10 @@ def test_sweep_singular_values_basis(case, tmp_path):
     lam = np.logspace(0, 3, 9)
     out = plot_lambda_sweep(lam, 1 / (1 + lam), np.minimum(1, 30 / lam), 30.0,
                             tmp_path / "sweep.png", size=(640, 400))
-    assert _read_png(out).shape == (400, 640, 3)
+    img = _read_png(out)
+    assert img.shape == (400, 640, 3)
+    for colour in ("#1f77b4", "#d62728"):  # the E_phi and E_cont curves
+        assert _hue_pixels(img, colour) > 200, colour
     with pytest.raises(ParameterError):
         plot_lambda_sweep(lam, lam[:-1], lam, None, tmp_path / "bad.png")
     with pytest.raises(ParameterError):
@@ -105,13 +138,19 @@ def test_sweep_singular_values_basis(case, tmp_path):
     sm = case["sm"]
     U, s, _ = np.linalg.svd(sm.A - sm.A.mean())
     out = plot_singular_values(s, tmp_path / "sv.svg")
-    assert out.stat().st_size > 1000
+    _, size, colours = _svg(out)
+    assert size == pytest.approx((800 * 0.72, 500 * 0.72)) and "#1f77b4" in colours
     with pytest.raises(ParameterError):
         plot_singular_values(-s, tmp_path / "bad.png")
     src = case["source"]
     out = plot_basis(src.V, src.F, sm.source_patches.labels, U, tmp_path / "basis.png",
                      n_show=4, values=s, ncols=2)
-    assert _read_png(out).std() > 20
+    img = _read_png(out)
+    assert img.shape == (330 * 2 + 110, 260 * 2, 3)  # a 2 x 2 grid and the colour bar
+    # Both ends of the diverging colour map appear (every vector has both signs).
+    reds = (img[..., 0] > img[..., 2] + 60).sum()
+    blues = (img[..., 2] > img[..., 0] + 60).sum()
+    assert reds > 1000 and blues > 1000
     with pytest.raises(ParameterError):
         plot_basis(src.V, src.F, sm.source_patches.labels[:-1], U, tmp_path / "bad.png")
     assert not (tmp_path / "bad.png").exists()
@@ -183,7 +222,12 @@ def test_cli_view(case, tmp_path, capsys):
     rc = main(["view", str(case["map"]), str(case["source_path"]), str(case["target_path"]),
                "-o", str(out), "--png", str(png), "--show", "1", "2"])
     assert rc == 0
-    assert out.stat().st_size > 3e6 and png.stat().st_size > 1e4
+    data = _payload(out.read_text(encoding="utf-8"))
+    assert (data["N1"], data["N2"]) == case["sm"].A.shape
+    img = _read_png(png)
+    assert img.shape[1] == 1200  # the panel's default width
+    assert _hue_pixels(img, PALETTE[0]) > 100 and _hue_pixels(img, PALETTE[1]) > 100
+    assert _hue_pixels(img, PALETTE[2]) < 20  # two patches shown, two colours
     assert "wrote" in capsys.readouterr().out
 
 
@@ -226,6 +270,7 @@ def test_cli_view_bad_input(case, tmp_path, capsys):
         "badlabels.npz", "corrupt.npz", "foreign.npz", "other.off"]
 
 
+@pytest.mark.slow
 def test_demo_end_to_end(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--patches", "8", "-q"]) == 0
@@ -233,7 +278,12 @@ def test_demo_end_to_end(tmp_path, capsys):
     assert names == ["panel.png", "softmap.npz", "view.html"]
     sm = SoftMap.load(out / "softmap.npz")
     assert sm.A.shape == (8, 8)
-    assert _read_png(out / "panel.png").std() > 20
+    np.testing.assert_allclose(sm.A.sum(), 1.0)
+    img = _read_png(out / "panel.png")
+    assert _hue_pixels(img, PALETTE[0]) > 100  # at least one patch drawn in its colour
+    data = _payload((out / "view.html").read_text(encoding="utf-8"))
+    A = np.frombuffer(base64.b64decode(data["A"]), "<f8").reshape(data["N1"], data["N2"])
+    np.testing.assert_array_equal(A, sm.A)
     text = capsys.readouterr().out
     assert "view.html" in text and "open" in text
 

@@ -5,6 +5,8 @@ check that a soft-map file belongs to the meshes it is shown on.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from ..errors import MapFileError, ParameterError
@@ -22,14 +24,51 @@ DENSITY_SCALE = (
 )
 
 
+class ViewFrame(NamedTuple):
+    """Result of :func:`view_frame`; unpacks as ``eye, up``.
+
+    Attributes
+    ----------
+    eye : (3,) float64
+        Unit vector from the shape towards the camera.
+    up : (3,) float64
+        Unit vector pointing up in the picture.
+    """
+
+    eye: np.ndarray
+    up: np.ndarray
+
+
 def hex_to_rgb(c: str) -> np.ndarray:
-    """``"#rrggbb"`` to floats in [0, 1], shape ``(3,)``."""
+    """Colour ``"#rrggbb"`` as RGB floats.
+
+    Parameters
+    ----------
+    c : str
+        Hexadecimal colour, with or without the ``#``.
+
+    Returns
+    -------
+    (3,) float64
+        Red, green, blue in ``[0, 1]``.
+    """
     c = c.lstrip("#")
     return np.array([int(c[k:k + 2], 16) for k in (0, 2, 4)], dtype=np.float64) / 255.0
 
 
 def palette_rgb(k: int) -> np.ndarray:
-    """The ``k``-th superposition colour, ``(3,)`` floats."""
+    """The ``k``-th superposition colour of :data:`PALETTE` (cycled).
+
+    Parameters
+    ----------
+    k : int
+        Colour index, ``>= 0``.
+
+    Returns
+    -------
+    (3,) float64
+        RGB in ``[0, 1]``.
+    """
     return hex_to_rgb(PALETTE[k % len(PALETTE)])
 
 
@@ -38,18 +77,18 @@ def superpose(distributions: np.ndarray, labels: np.ndarray, colours=None) -> np
 
     Parameters
     ----------
-    distributions : (k, N) float
+    distributions : (k, N) float64
         Row ``s`` is a distribution over the N patches of the surface shown, drawn in
         ``palette_rgb(s)``.
-    labels : (n,) int
+    labels : (n,) int64
         Patch of every vertex of that surface.
     colours : sequence of int, optional
         Palette index of each distribution (default ``0 .. k-1``).
 
     Returns
     -------
-    (n, 3) float in [0, 1]
-        Each distribution is scaled to its own maximum (weight ``w_s`` in [0, 1] per patch);
+    (n, 3) float64
+        RGB in ``[0, 1]``. Each distribution is scaled to its own maximum (weight ``w_s`` in [0, 1] per patch);
         a vertex takes the colour of the distribution with the largest weight there, blended
         over the neutral grey by that weight. (Averaging the colours instead turns the
         symmetric ambiguities that soft maps exist to show into an unreadable grey.) The
@@ -71,16 +110,44 @@ def superpose(distributions: np.ndarray, labels: np.ndarray, colours=None) -> np
 
 
 def boundary_faces(F: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """Boolean ``(m,)``: triangles whose corners lie in more than one patch."""
+    """Triangles whose corners lie in more than one patch.
+
+    Parameters
+    ----------
+    F : (m, 3) int64
+        Triangles.
+    labels : (n,) int64
+        Patch of every vertex.
+
+    Returns
+    -------
+    (m,) bool
+    """
     L = labels[F]
     return (L[:, 0] != L[:, 1]) | (L[:, 1] != L[:, 2])
 
 
 def boundary_segments(V: np.ndarray, F: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """Line segments tracing the patch boundaries across the triangles, ``(s, 2, 3)``.
+    """Line segments tracing the patch boundaries across the triangles.
 
     In a triangle with two patches the segment joins the midpoints of its two cut edges; with
     three patches, each cut edge's midpoint is joined to the centroid.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Vertex positions.
+    F : (m, 3) int64
+        Triangles.
+    labels : (n,) int64
+        Patch of every vertex.
+
+    Returns
+    -------
+    (s, 2, 3) float64
+        End points of every segment: first one per two-patch triangle (in the order of ``F``),
+        then three per three-patch triangle (all first segments, then all second, then all
+        third).
     """
     F = np.asarray(F)
     L = labels[F]
@@ -108,15 +175,21 @@ def boundary_segments(V: np.ndarray, F: np.ndarray, labels: np.ndarray) -> np.nd
     return np.concatenate(segs) if segs else np.zeros((0, 2, 3))
 
 
-def view_frame(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def view_frame(V: np.ndarray) -> ViewFrame:
     """A camera direction and up vector that suit most standing shapes.
 
     The eye looks along the axis of least extent (the front of a standing figure whose depth
     is smallest, from the positive side), with the axis of largest extent up.
 
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Vertex positions.
+
     Returns
     -------
-    eye, up : (3,) unit vectors in the mesh's coordinates
+    ViewFrame
+        ``(eye, up)``, two ``(3,)`` coordinate axes of the mesh.
     """
     ext = V.max(axis=0) - V.min(axis=0)
     order = np.argsort(ext)
@@ -124,7 +197,7 @@ def view_frame(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     eye[order[0]] = 1.0
     up = np.zeros(3)
     up[order[2]] = 1.0
-    return eye, up
+    return ViewFrame(eye, up)
 
 
 def spread_patches(centers_xyz: np.ndarray, k: int) -> list[int]:
@@ -132,6 +205,18 @@ def spread_patches(centers_xyz: np.ndarray, k: int) -> list[int]:
 
     Starts from the centre farthest from the centroid, which is deterministic and usually a
     limb tip, the most telling place to show a soft map.
+
+    Parameters
+    ----------
+    centers_xyz : (N, 3) float64
+        Positions of the patch centres.
+    k : int
+        Number of patches wanted (clipped to ``[1, N]``).
+
+    Returns
+    -------
+    list of int
+        Patch ids in the order chosen.
     """
     n = len(centers_xyz)
     k = max(1, min(int(k), n))
@@ -146,7 +231,24 @@ def spread_patches(centers_xyz: np.ndarray, k: int) -> list[int]:
 
 
 def check_patches_arg(patches, n: int) -> list[int]:
-    """Validate a list of source patch ids."""
+    """Check a non-empty list of patch ids.
+
+    Parameters
+    ----------
+    patches : sequence of int
+        Patch ids.
+    n : int
+        Number of patches; ids must lie in ``[0, n)``.
+
+    Returns
+    -------
+    list of int
+
+    Raises
+    ------
+    ParameterError
+        Not integers, empty, or an id out of range.
+    """
     try:
         out = [int(p) for p in patches]
     except (TypeError, ValueError):
@@ -164,6 +266,20 @@ def check_map_matches(sm, source, target, source_name: str = "source mesh",
     Compares vertex and face counts and the length of the stored per-vertex patch labels with
     the meshes given (after the same validation that :func:`softmaps.mesh.load_mesh` applies),
     and says when source and target look swapped.
+
+    Parameters
+    ----------
+    sm : SoftMap
+        The map.
+    source, target : Mesh
+        The meshes to check it against.
+    source_name, target_name : str
+        How the meshes are named in the message.
+
+    Raises
+    ------
+    MapFileError
+        The counts differ (the message says which side, or that the two look swapped).
     """
     def fits(nv, nf, labels, mesh):
         return nv == mesh.n_vertices and nf == mesh.n_faces and len(labels) == mesh.n_vertices

@@ -6,10 +6,8 @@
 - :func:`plot_singular_values`: Figure 7, singular values of a map (or collection) basis.
 - :func:`plot_basis`: Figure 6, basis vectors (functions on patches) drawn on a surface.
 
-Surfaces are drawn by a small orthographic renderer (painter's algorithm over the triangles,
-two-sided Lambert shading) on a 2-D ``PolyCollection``; that is much faster than mplot3d and
-gives the same picture for every run. The output format follows the file suffix: ``.png``,
-``.svg`` or ``.pdf``. Every file is written atomically.
+Surfaces are drawn by :func:`softmaps.viz.render.draw_surface`. The output format follows the
+file suffix: ``.png``, ``.svg`` or ``.pdf``. Every file is written atomically.
 """
 from __future__ import annotations
 
@@ -20,11 +18,30 @@ import numpy as np
 
 from .._io import atomic_path, check_writable
 from ..errors import ParameterError
+from ..validate import check_bool, check_int
 from ._common import (BASE, PALETTE, boundary_faces, check_map_matches, check_patches_arg,
-                      hex_to_rgb, spread_patches, superpose, view_frame)
+                      hex_to_rgb, spread_patches, superpose)
+from .render import VIEWS, draw_surface
 
+__all__ = ["FORMATS", "VIEWS", "check_figure_path", "draw_surface", "panel_colours",
+           "plot_panel", "plot_lambda_sweep", "plot_singular_values", "plot_basis"]
+
+#: Figure file suffixes and the matplotlib format of each.
 FORMATS = {".png": "png", ".svg": "svg", ".pdf": "pdf"}
-VIEWS = ("front", "back", "left", "right", "top")
+#: Smallest figure side in pixels.
+MIN_PIXELS = 200
+
+
+def _check_size(size, *, auto_height: bool = False) -> tuple[int, int | None]:
+    """``(width, height)`` in pixels, each ``>= MIN_PIXELS``; a None height if allowed."""
+    try:
+        width, height = size
+    except (TypeError, ValueError):
+        raise ParameterError(f"size is (width, height) in pixels, got {size!r}") from None
+    width = check_int("figure width", width, MIN_PIXELS)
+    if height is None and auto_height:
+        return width, None
+    return width, check_int("figure height", height, MIN_PIXELS)
 
 
 def _figure(width_px: int, height_px: int, dpi: int):
@@ -47,7 +64,24 @@ def _check_output(path) -> tuple[Path, str]:
 
 
 def check_figure_path(path: str | os.PathLike) -> Path:
-    """Fail early (ParameterError / OutputError) unless ``path`` is a writable figure file."""
+    """Check that a figure can be written to ``path`` before any work is done.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A ``.png``, ``.svg`` or ``.pdf`` file in an existing, writable folder.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ParameterError
+        Unknown suffix.
+    OutputError
+        The file cannot be written there.
+    """
     return _check_output(path)[0]
 
 
@@ -57,77 +91,25 @@ def _save(fig, path: Path, fmt: str) -> Path:
     return path
 
 
-def _camera(V: np.ndarray, view) -> tuple[np.ndarray, np.ndarray]:
-    """Eye direction and up vector for a named view (relative to :func:`view_frame`)."""
-    eye, up = view_frame(V)
-    right = np.cross(up, eye)
-    if isinstance(view, str):
-        if view not in VIEWS:
-            raise ParameterError(f"unknown view {view!r}; choose from {', '.join(VIEWS)}")
-        e = {"front": eye, "back": -eye, "left": -right, "right": right, "top": up}[view]
-        u = up if view != "top" else -eye
-        return e, u
-    try:
-        azim, elev = (float(t) for t in view)
-    except (TypeError, ValueError):
-        raise ParameterError(f"a view is a name or (azimuth, elevation) in degrees, "
-                             f"got {view!r}") from None
-    a, b = np.radians(azim), np.radians(elev)
-    e = np.cos(b) * (np.cos(a) * eye + np.sin(a) * right) + np.sin(b) * up
-    u = up - (up @ e) * e
-    return e / np.linalg.norm(e), u / np.linalg.norm(u)
-
-
-def draw_surface(ax, V: np.ndarray, F: np.ndarray, vertex_rgb: np.ndarray, view="front",
-                 *, dark_faces: np.ndarray | None = None) -> None:
-    """Draw a shaded mesh on a 2-D matplotlib axes from a fixed orthographic camera.
+def panel_colours(sm, source, target, patches) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex colours of the Figure-1 panel.
 
     Parameters
     ----------
-    V, F : mesh arrays
-    vertex_rgb : (n, 3) floats in [0, 1]
-        Colour of every vertex; a face takes the mean of its corners.
-    view : str or (azimuth, elevation)
-        "front" looks along the mesh's thinnest axis with its longest axis up; the others are
-        relative to it.
-    dark_faces : (m,) bool, optional
-        Faces drawn dark (patch boundaries).
+    sm : SoftMap
+        The map.
+    source, target : Mesh
+        Its meshes.
+    patches : sequence of int
+        Source patches shown, in palette order.
+
+    Returns
+    -------
+    source_rgb : (n1, 3) float64
+        The shown source patches in their palette colours, the rest grey.
+    target_rgb : (n2, 3) float64
+        Their forward soft maps superposed (:func:`softmaps.viz._common.superpose`).
     """
-    from matplotlib.collections import PolyCollection
-
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    eye, up = _camera(V, view)
-    right = np.cross(up, eye)
-    up = np.cross(eye, right)
-    c = (V.max(axis=0) + V.min(axis=0)) / 2
-    P = V - c
-    xy = np.stack([P @ right, P @ up], axis=1)
-    depth = (P @ eye)[F].mean(axis=1)
-    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    light = eye + 0.6 * up - 0.4 * right
-    light /= np.linalg.norm(light)
-    shade = 0.45 + 0.55 * np.abs(n @ light)
-    col = np.asarray(vertex_rgb, dtype=np.float64)[F].mean(axis=1)
-    if dark_faces is not None:
-        col[dark_faces] *= 0.55
-    col = np.clip(col * shade[:, None], 0, 1)
-    order = np.argsort(depth, kind="stable")  # far to near
-    polys = xy[F[order]]
-    pc = PolyCollection(polys, facecolors=col[order], edgecolors=col[order], linewidths=0.25,
-                        antialiaseds=False)
-    ax.add_collection(pc)
-    lo, hi = xy.min(axis=0), xy.max(axis=0)
-    pad = 0.03 * (hi - lo).max()
-    ax.set_xlim(lo[0] - pad, hi[0] + pad)
-    ax.set_ylim(lo[1] - pad, hi[1] + pad)
-    ax.set_aspect("equal")
-    ax.set_axis_off()
-
-
-def panel_colours(sm, source, target, patches) -> tuple[np.ndarray, np.ndarray]:
-    """Vertex colours of the Figure-1 panel: source patches, superposed forward maps."""
     labels1 = np.asarray(sm.source_patches.labels)
     labels2 = np.asarray(sm.target_patches.labels)
     src = np.tile(hex_to_rgb(BASE), (len(labels1), 1))
@@ -150,43 +132,57 @@ def plot_panel(sm, source, target, path: str | os.PathLike, *, patches=None, n_s
         normalised), each in the colour of its source patch and scaled to its own maximum.
     source, target : Mesh
         The meshes the map was computed on (checked).
-    path : path
+    path : str or os.PathLike
         ``.png``, ``.svg`` or ``.pdf``.
-    patches : list of int, optional
+    patches : sequence of int, optional
         Source patches to show (default: ``n_show`` patches spread over the surface).
-    views : sequence
+    n_show : int, default 4
+        Number of patches chosen when ``patches`` is None.
+    views : sequence, default ("front",)
         One row per view: "front", "back", "left", "right", "top" or (azimuth, elevation).
-    separate : bool
+    separate : bool, default True
         Add a row with one small copy of the target per patch (as the paper does when maps
         overlap too much to superpose), drawn from the first view.
-    size : (width, height)
-        Figure size in pixels (at ``dpi``); a height of None follows from the rows:
-        ``width * (0.6 * len(views) + 0.3 * separate)`` plus a header for the legend.
-    boundaries : bool
+    size : (int, int or None), default (1200, None)
+        Figure size in pixels (at ``dpi``), each side ``>= 200``; a height of None follows
+        from the rows: ``width * (0.6 * len(views) + 0.3 * separate)`` plus a header for the
+        legend.
+    dpi : int, default 100
+        Resolution; the pixel size stays ``size``.
+    title : str, optional
+        Title over the legend.
+    boundaries : bool, default True
         Darken the triangles along patch boundaries.
+
+    Returns
+    -------
+    Path
+        ``path``, written atomically.
 
     Raises
     ------
     MapFileError
         ``sm`` does not belong to these meshes (nothing is written).
-    ParameterError, OutputError
+    ParameterError
+        Bad suffix, patches, views, size or flags.
+    OutputError
+        ``path`` cannot be written.
     """
     from matplotlib.patches import Patch
 
     path, fmt = _check_output(path)
     check_map_matches(sm, source, target)
     N1, N2 = sm.A.shape
+    separate = check_bool("separate", separate)
+    boundaries = check_bool("boundaries", boundaries)
+    dpi = check_int("dpi", dpi, 1)
     if patches is None:
-        patches = spread_patches(np.asarray(source.V)[sm.source_patches.centers], n_show)
+        patches = spread_patches(np.asarray(source.V)[sm.source_patches.centers],
+                                 check_int("n_show", n_show, 1))
     patches = check_patches_arg(patches, N1)
     views = list(views) or ["front"]
     src, tgt = panel_colours(sm, source, target, patches)
-    try:
-        width, height = int(size[0]), (None if size[1] is None else int(size[1]))
-    except (TypeError, ValueError, IndexError):
-        raise ParameterError(f"size is (width, height) in pixels, got {size!r}") from None
-    if width < 200 or (height is not None and height < 200):
-        raise ParameterError(f"the figure must be at least 200 x 200 pixels, got {size}")
+    width, height = _check_size(size, auto_height=True)
     ncol = 2 if len(patches) > 2 else len(patches)
     legend_px = 22 * int(np.ceil(len(patches) / ncol)) + 8
     title_px = 34 if title else 6
@@ -251,13 +247,34 @@ def plot_lambda_sweep(lambdas, E_phi, E_cont, lambda_star, path: str | os.PathLi
 
     Parameters
     ----------
-    lambdas, E_phi, E_cont : (k,) arrays
+    lambdas, E_phi, E_cont : (k,) float64
         Continuity weights and the two terms of program (4) at the optimum for each.
     lambda_star : float or None
         The automatic weight (Appendix A), marked by a vertical line.
-    path : ``.png``, ``.svg`` or ``.pdf``
+    path : str or os.PathLike
+        ``.png``, ``.svg`` or ``.pdf``.
+    size : (int, int), default (900, 560)
+        Figure size in pixels, each side ``>= 200``.
+    dpi : int, default 100
+        Resolution.
+    title : str, optional
+        Axes title.
+
+    Returns
+    -------
+    Path
+        ``path``, written atomically.
+
+    Raises
+    ------
+    ParameterError
+        Arrays that are empty, not finite or of different lengths; bad suffix or size.
+    OutputError
+        ``path`` cannot be written.
     """
     path, fmt = _check_output(path)
+    size = _check_size(size)
+    dpi = check_int("dpi", dpi, 1)
     lam = _as_1d("lambdas", lambdas)
     e1 = _as_1d("E_phi", E_phi, lam.size)
     e2 = _as_1d("E_cont", E_cont, lam.size)
@@ -296,19 +313,43 @@ def plot_singular_values(values, path: str | os.PathLike, *, n_show: int | None 
 
     Parameters
     ----------
-    values : (k,) array, >= 0
+    values : (k,) float64
+        Non-negative singular values, in any order (they are sorted).
+    path : str or os.PathLike
+        ``.png``, ``.svg`` or ``.pdf``.
     n_show : int, optional
-        Show only the first ``n_show`` values.
-    log : bool
+        Show only the first ``n_show`` values (``>= 1``).
+    log : bool, default True
         Logarithmic value axis (zeros are left out of it).
+    size : (int, int), default (800, 500)
+        Figure size in pixels, each side ``>= 200``.
+    dpi : int, default 100
+        Resolution.
+    title : str, optional
+        Axes title.
+
+    Returns
+    -------
+    Path
+        ``path``, written atomically.
+
+    Raises
+    ------
+    ParameterError
+        Values that are empty, not finite or negative; bad suffix, size or ``n_show``.
+    OutputError
+        ``path`` cannot be written.
     """
     path, fmt = _check_output(path)
+    size = _check_size(size)
+    dpi = check_int("dpi", dpi, 1)
+    log = check_bool("log", log)
     s = _as_1d("singular values", values)
     if (s < 0).any():
         raise ParameterError("singular values must be >= 0")
     s = np.sort(s)[::-1]
     if n_show is not None:
-        s = s[:max(1, int(n_show))]
+        s = s[:check_int("n_show", n_show, 1)]
     fig = _figure(size[0], size[1], dpi)
     ax = fig.add_subplot(111)
     k = np.arange(1, s.size + 1)
@@ -336,21 +377,52 @@ def plot_basis(V, F, labels, basis, path: str | os.PathLike, *, n_show: int = 8,
 
     Parameters
     ----------
-    V, F : mesh arrays
-    labels : (n,) int
+    V : (n, 3) float64
+        Vertex positions.
+    F : (m, 3) int64
+        Triangles.
+    labels : (n,) int64
         Patch of every vertex.
-    basis : (N, k) array
+    basis : (N,) or (N, k) float64
         Column ``c`` is a function on the N patches (e.g. a left singular vector of ``A``).
-    n_show : int
-        Number of columns drawn (the first ones).
-    values : (k,) array, optional
+    path : str or os.PathLike
+        ``.png``, ``.svg`` or ``.pdf``.
+    n_show : int, default 8
+        Number of columns drawn (the first ones; at most ``k``).
+    values : (k,) float64, optional
         Singular values, printed over each vector.
-    cmap : str
+    view : str or (azimuth, elevation), default "front"
+        See :func:`draw_surface`.
+    ncols : int, default 4
+        Vectors per row.
+    cmap : str, default "RdBu_r"
         A diverging matplotlib colour map; each vector is scaled to +-(its largest |value|).
+    size : (int, int), optional
+        Figure size in pixels (default: from the grid of vectors).
+    dpi : int, default 100
+        Resolution.
+    title : str, optional
+        Figure title.
+
+    Returns
+    -------
+    Path
+        ``path``, written atomically.
+
+    Raises
+    ------
+    ParameterError
+        A basis that is not a finite 2-d array, labels that do not give a patch per vertex,
+        an unknown colour map, or bad counts, size or suffix.
+    OutputError
+        ``path`` cannot be written.
     """
     import matplotlib
 
     path, fmt = _check_output(path)
+    n_show = check_int("n_show", n_show, 1)
+    ncols = check_int("ncols", ncols, 1)
+    dpi = check_int("dpi", dpi, 1)
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     labels = np.asarray(labels, dtype=np.int64)
@@ -362,11 +434,12 @@ def plot_basis(V, F, labels, basis, path: str | os.PathLike, *, n_show: int = 8,
     if labels.shape != (len(V),) or labels.min() < 0 or labels.max() >= B.shape[0]:
         raise ParameterError(f"labels must give a patch in [0, {B.shape[0] - 1}] for each of "
                              f"the {len(V)} vertices")
-    k = max(1, min(int(n_show), B.shape[1]))
-    ncols = max(1, min(int(ncols), k))
+    k = min(n_show, B.shape[1])
+    ncols = min(ncols, k)
     nrows = int(np.ceil(k / ncols))
     if size is None:
         size = (260 * ncols, 330 * nrows + 110 + (30 if title else 0))
+    size = _check_size(size)
     try:
         cm = matplotlib.colormaps[cmap]
     except KeyError:
