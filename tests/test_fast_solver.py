@@ -222,6 +222,7 @@ def test_divergence_raises(lp):
         solve_fast(lp, None, warm_start=bad)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (DATA / "faust_r5k" / "meshes").is_dir(), reason="data folder absent")
 def test_real_mesh_pair():
     import softmaps
@@ -268,7 +269,8 @@ def _backend_available(name):
         pytest.importorskip(name)
 
 
-# array_api_strict (the standard only, slow: ~30 s per case) on one case; torch on both
+# array_api_strict (the standard only, slow) on one case; torch on both
+@pytest.mark.slow
 @pytest.mark.parametrize("backend, case", [("torch", "lp"), ("torch", "qp"),
                                            ("array_api_strict", "lp")])
 def test_array_backend_matches_numpy(backend, case, lp, qp):
@@ -287,6 +289,7 @@ def test_array_backend_matches_numpy(backend, case, lp, qp):
         assert res.iterations == ref.iterations
 
 
+@pytest.mark.slow
 def test_array_backend_accelerations_and_warm_start(lp):
     backend = "torch"
     _backend_available(backend)
