@@ -7,15 +7,13 @@ temporaries) and the multiplier update. :func:`edge_step` does all of it row by 
 the row in cache, in place, and forms the ``Q + P C`` of the next x-step on the way
 (:func:`split_sum` does that alone, for a step that starts from a changed state); each
 edge's two endpoints replace the sparse matrix. The kernels release the GIL: the solver
-runs its two edge blocks in two threads (``solve_fast(..., n_threads=2)``). Measured on one
-ADMM call of FAUST 000-005 N = 80 (the 199 x 281 block, iteration 2000): NumPy projection
-1.3 ms, compiled 0.11 ms (the README has whole solves).
+runs its two edge blocks in two threads (``Solver(program, n_threads=2)``).
 
 Both paths compute the same exact projection (the same finite Newton iteration on the
 threshold, started from the caller's guess), so they agree to rounding.
 
 Install with ``pip install softmaps[fast]``; ``SOFTMAPS_NO_NUMBA=1`` forces the NumPy path
-(as does ``solve_fast(..., compiled=False)``). The first use compiles the kernels (a few
+(as does ``Solver(program, compiled=False)``). The first use compiles the kernels (a few
 seconds) and caches them on disk.
 """
 from __future__ import annotations
@@ -54,7 +52,7 @@ def _load():
 
 def proj_l1_rows(X: np.ndarray, w: np.ndarray, t0: np.ndarray, cone: bool,
                  tau0: np.ndarray | None = None, out: np.ndarray | None = None):
-    """Compiled :func:`softmaps.solvers.fast._proj_l1_rows` with a warm-start threshold.
+    """Compiled :func:`softmaps.solvers.admm.projections.proj_l1_rows` with a warm start.
 
     The solver runs the same row projection inside :func:`edge_step`; this entry point
     checks it on its own against the NumPy one (tests).

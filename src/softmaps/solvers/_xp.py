@@ -34,9 +34,9 @@ class Backend:
     @contextlib.contextmanager
     def cpu_threads(self, n: int | None):
         """Limit PyTorch's intra-op CPU threads to ``n`` for the body (like
-        :func:`~softmaps.solvers.fast_blas.blas_threads` for OpenBLAS; measured on a busy
-        2-core machine, FAUST 000-005 N = 40, automatic plus fixed solve, 4630 iterations:
-        269 s with the default threads, 15 s with one). A no-op for the other backends and for ``n = None``."""
+        :func:`~softmaps.solvers.fast_blas.blas_threads` for OpenBLAS: the loop's products
+        are small, and many threads on a busy machine cost more than they save). A no-op
+        for the other backends and for ``n = None``."""
         if n is None or self.name != "torch":
             yield
             return

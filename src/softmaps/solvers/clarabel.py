@@ -1,7 +1,7 @@
 """Interior-point solver for the QP form (beta > 0): the sparse program on Clarabel.
 
-HiGHS's QP solver is an active-set method and stalls on this program (measured: no progress
-in 358k iterations at 10 patches), so the reference backend hands QPs to Clarabel, an
+HiGHS's QP solver is an active-set method and stalls on this program (no progress after
+hundreds of thousands of iterations at 10 patches), so the reference backend hands QPs to Clarabel, an
 interior-point conic solver, with the same sparse matrices as the LP.
 """
 from __future__ import annotations

@@ -2,10 +2,9 @@
 
 The fast solver's dense products are small (``(E, N) @ (N, N)`` with N <= a few hundred). A
 threaded OpenBLAS wakes its worker threads for each of them; on a machine whose cores are busy
-that synchronisation dominates: measured on a loaded 2-core machine, ``(199, 80) @ (80, 80)``
-took 8.1 ms with the default threads and 0.07 ms with one thread (a threaded ``ddot`` of 10k
-entries: 4 ms). :func:`blas_threads` limits the BLAS pools with :mod:`threadpoolctl` and
-restores them on exit.
+that synchronisation costs far more than the product (``docs/performance.md``).
+:func:`blas_threads` limits the BLAS pools with :mod:`threadpoolctl` and restores them on
+exit.
 
 The setting is process-wide: other threads of the process that call BLAS during the solve see
 it too.

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 from ...errors import ParameterError
+from .._xp import BACKENDS
 from ...validate import (check_bool, check_choice, check_float, check_int, check_positive,
                          check_threads, check_time_limit)
 
@@ -15,7 +16,6 @@ __all__ = ["Settings", "initial_rho", "auto_rho_scale", "MIN_PATCHES_THREADS"]
 RHO_PER_LAM = 60.0
 #: Below this many patches (``sqrt(N1 N2)``) two threads cost more in hand-offs than they save.
 MIN_PATCHES_THREADS = 120
-BACKENDS = ("numpy", "torch", "cupy", "array_api_strict")
 
 
 def auto_rho_scale(n_eff: float) -> float:
