@@ -37,7 +37,7 @@ import softmaps  # noqa: E402
 from softmaps.descriptors import (energy_distance_matrix, hks, patch_distance_matrix,  # noqa: E402
                                   patch_self_distances)
 from softmaps.program import Program, make_graph  # noqa: E402
-from softmaps.softmap import map_from_solution  # noqa: E402
+from softmaps.pipeline import map_from_solution  # noqa: E402
 from softmaps.solvers import solve  # noqa: E402
 from table1 import (FAUST, NONISO, RESULTS, TOSCA, ground_truth, metrics,  # noqa: E402
                     select_sets, softmax_matched, write_results)

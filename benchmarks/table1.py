@@ -39,6 +39,7 @@ from softmaps.evaluate import (PointDistances, argmax_point_map, expected_geodes
                                point_map_errors, pointmap_to_softmap, read_map, read_vts,
                                scaled_sharpness, sharpness_ratio, to_mesh_indices,
                                validation_scores)
+from softmaps.params import DEFAULT_LAMBDA_SCALE, DEFAULT_PATCHES, PAPER_RECIPE
 from softmaps.solvers import SOLVERS
 
 FAUST = [("tr_reg_000", "tr_reg_005"), ("tr_reg_010", "tr_reg_015"), ("tr_reg_000", "tr_reg_020"),
@@ -203,7 +204,7 @@ def main() -> int:
     if not (data / "faust_r5k").is_dir():
         print(f"no data under {data}; set --data or SOFTMAPS_DATA", file=sys.stderr)
         return 1
-    n = args.patches or softmaps.softmap.DEFAULT_PATCHES.get(args.solver, 80)
+    n = args.patches or DEFAULT_PATCHES.get(args.solver, 80)
     sets = [("FAUST humans", "faust_r5k", FAUST), ("TOSCA within class", "tosca_r5k", TOSCA),
             ("gorilla/man/woman", "tosca_r5k", NONISO)]
     cache: dict = {}
@@ -223,7 +224,7 @@ def main() -> int:
             direct, sym, dist = ground_truth(data / folder / "gt", a, b, S, T)
             methods, seconds = {}, {}
             for recipe in args.recipes:
-                kw = softmaps.softmap.PAPER_RECIPE if recipe == "paper" else {}
+                kw = PAPER_RECIPE if recipe == "paper" else {}
                 kw = {k: v for k, v in kw.items() if k != "descriptor"}  # shapes carry it
                 t = time.perf_counter()
                 sm = softmaps.soft_map(S, T, solver=args.solver, beta=args.beta, **kw)
@@ -272,7 +273,7 @@ def _common(rows: list, key: str):
 def write_table(rows: list, sets: list, head: str, out: Path) -> None:
     """Means over pairs per set and method, as markdown (``out``) and JSON rows (``out.json``)."""
     lines = [f"{head}; means over pairs. Soft map (defaults): lambda = "
-             f"{softmaps.softmap.DEFAULT_LAMBDA_SCALE:g} x lambda*; (paper recipe): lambda = "
+             f"{DEFAULT_LAMBDA_SCALE:g} x lambda*; (paper recipe): lambda = "
              "lambda* (Appendix A).", "",
              "| set | method | pairs | E_av | E_max | E_S (perm. = 1) | sharpness / uniform | "
              "sym. expected geodesic error | ratio to uniform | mass within 0.1 | argmax point error |",
