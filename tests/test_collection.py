@@ -28,6 +28,7 @@ from softmaps.collection import (CollectionResult, Store, compute_collection, lo
 from softmaps.collection.cluster import total_threads
 from softmaps.collection.inputs import read_inputs
 from softmaps.collection.keys import cache_params, digest, pair_key, shape_key
+from softmaps.collection.results import save_bases
 from softmaps.collection.shapes import compact_shape
 from softmaps.errors import ParameterError, SchedulerError, StoreError
 from softmaps.params import MapParams
@@ -257,7 +258,7 @@ def test_bases_round_trip_and_damage(tmp_path):
     rng = np.random.default_rng(0)
     bases = {n: Basis(vectors=np.linalg.qr(rng.normal(size=(6, 3)))[0],
                       singular_values=np.array([2.0, 1.0])) for n in ("b", "a")}
-    path = st.save_bases(bases, dict(pairs=["a/b", "b/a"]))
+    path = save_bases(st, bases, dict(pairs=["a/b", "b/a"]))
     back, meta = load_bases(path)
     assert sorted(back) == ["a", "b"] and meta["names"] == ["a", "b"]
     np.testing.assert_array_equal(back["b"].vectors, bases["b"].vectors)

@@ -1,14 +1,74 @@
-"""Reading the results of a collection store: its current maps and its collection bases."""
+"""The results of a collection store: its current maps, and its collection-bases file."""
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
-from ..errors import StoreError
-from ..npz import read_npz
-from .keys import BASES_FORMAT, STORE_FORMAT, pair_key, program_params
+from ..errors import SoftmapsError, StoreError
+from ..npz import read_npz, write_npz
+from .keys import BASES_FORMAT, STORE_FORMAT, maps_digest, pair_key, program_params
 from .store import Store
 
-__all__ = ["load_bases", "load_collection_maps"]
+__all__ = ["save_bases", "compute_bases", "load_bases", "load_collection_maps"]
+
+
+def save_bases(store: Store, bases: dict, metadata: dict) -> Path:
+    """Write collection bases into the store's ``bases.npz``, atomically.
+
+    Parameters
+    ----------
+    store : Store
+    bases : dict
+        ``{name: Basis}``; a basis has ``vectors`` ``(N, r) float64`` and
+        ``singular_values`` ``(r - 1,) float64``.
+    metadata : dict
+        Provenance (which maps, which parameters); the sorted names are added.
+
+    Returns
+    -------
+    Path
+        :attr:`Store.bases_path`.
+    """
+    names = sorted(bases)
+    arrays = {}
+    for i, n in enumerate(names):
+        arrays[f"vectors_{i}"] = bases[n].vectors
+        arrays[f"singular_values_{i}"] = bases[n].singular_values
+    return write_npz(store.bases_path, arrays, dict(metadata, names=names), format=BASES_FORMAT)
+
+def compute_bases(st: Store, current: dict, params: dict, report) -> Path | None:
+    """Collection bases (paper §5.2) of a run's current maps, into ``bases.npz``.
+
+    Parameters
+    ----------
+    st : Store
+    current : dict
+        ``{(source, target): A}``, ``A`` ``(N1, N2)``; self maps are left out.
+    params : dict
+        The store's parameters, recorded with the bases.
+    report : callable
+        Takes one progress line.
+
+    Returns
+    -------
+    Path or None
+        The file; None when there are no maps or the bases cannot be computed from them
+        (reported).
+    """
+    from ..analysis import collection_bases
+
+    maps = {k: A for k, A in sorted(current.items()) if k[0] != k[1]}
+    if not maps:
+        return None
+    try:
+        bases = collection_bases(maps, skip_missing=True)
+    except SoftmapsError as exc:
+        report(f"collection bases skipped: {exc}")
+        return None
+    path = save_bases(st, bases, dict(pairs=[f"{s}/{t}" for s, t in sorted(maps)],
+                                      maps_digest=maps_digest(maps), params=params))
+    report(f"collection bases of {len(bases)} shapes from {len(maps)} maps -> {path}")
+    return path
 
 
 def load_bases(path: str | os.PathLike) -> tuple[dict, dict]:

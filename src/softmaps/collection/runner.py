@@ -12,7 +12,6 @@ from __future__ import annotations
 import os
 import time
 import uuid
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -26,12 +25,13 @@ from ..program import DEFAULT_BETA
 from ..validate import check_bool, check_int, check_positive
 from .cluster import connect, import_distributed, total_threads
 from .inputs import read_inputs, read_pairs
-from .keys import cache_params, maps_digest, pair_key, shape_key
+from .keys import cache_params, pair_key, shape_key
 from .result import CollectionResult
+from .results import compute_bases
 from .store import Store
 from .tasks import pair_task, preprocess_task
 
-__all__ = ["compute_collection", "Run", "format_seconds", "first_line"]
+__all__ = ["compute_collection"]
 
 #: Seconds between two looks at the cluster's size (workers may come and go).
 _RESIZE_EVERY = 10.0
@@ -39,7 +39,7 @@ _RESIZE_EVERY = 10.0
 _DEFERRED_POLL = 0.5
 
 
-def format_seconds(s: float) -> str:
+def _format_seconds(s: float) -> str:
     """``"1h02m"``, ``"3m05s"``, ``"42s"``, or ``"?"`` when not finite."""
     if not np.isfinite(s):
         return "?"
@@ -48,14 +48,14 @@ def format_seconds(s: float) -> str:
         f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s")
 
 
-def first_line(exc: BaseException) -> str:
+def _first_line(exc: BaseException) -> str:
     """One-line message of a task's error (prefixed by its type unless it is the package's)."""
     msg = str(exc).strip().splitlines()
     text = msg[0] if msg else ""
     return text if isinstance(exc, SoftmapsError) else f"{type(exc).__name__}: {text}"
 
 
-class Run:
+class _Run:
     """One collection run, driver side: its bookkeeping and its event loop.
 
     Parameters
@@ -135,10 +135,12 @@ class Run:
 
     # -- bookkeeping -----------------------------------------------------------------------
     def reuse(self, s: str, t: str, sm) -> None:
+        """Count ``s -> t`` as current, with its stored map."""
         self.reused.append((s, t))
         self.maps[(s, t)] = sm.A
 
     def fail_shape(self, name: str, msg: str) -> None:
+        """Record and report the failure of a shape (its pairs are skipped)."""
         self.failed[name] = msg
         inp = self.inputs[name]
         self.st.record_shape_failure(name, dict(error=msg, input=inp.source,
@@ -146,10 +148,12 @@ class Run:
         self.report(f"shape {name} FAILED and is skipped: {msg}")
 
     def skip(self, s: str, t: str) -> None:
+        """Leave out a pair one of whose shapes failed."""
         bad = s if s in self.failed else t
         self.skipped_pairs[(s, t)] = f"shape {bad} failed"
 
     def in_flight(self) -> int:
+        """Pairs submitted and not yet done."""
         return sum(1 for w in self.tasks.values() if w[0] == "pair")
 
     def window(self) -> int:
@@ -160,6 +164,7 @@ class Run:
         return 2 * self.nthreads + 1
 
     def track(self, fut, what) -> None:
+        """Wait for ``fut``, a shape's or a pair's task."""
         self.tasks[fut.key] = what
         self.futures[fut.key] = fut
         self.ac.add(fut)
@@ -228,6 +233,7 @@ class Run:
         self.pending = keep
 
     def submit_pair(self, s: str, t: str) -> None:
+        """Claim ``s -> t`` and submit its task, unless another run holds or finished it."""
         fd = self.st.claim(s, t)
         if fd is None:
             self.deferred.append((s, t))
@@ -246,6 +252,7 @@ class Run:
         self.track(fut, ("pair", s, t))
 
     def retry_deferred(self) -> None:
+        """Put the pairs held by other runs back in the queue (their claims may be free)."""
         self.pending.extend(self.deferred)
         self.deferred = []
 
@@ -275,10 +282,11 @@ class Run:
             self.retry_deferred()
 
     def shape_done(self, name: str, fut) -> None:
+        """Cache a preprocessed shape (or record its failure); its pairs may go."""
         if fut.status != "finished":
             exc = fut.exception()
             fut.release()
-            self.fail_shape(name, first_line(exc))
+            self.fail_shape(name, _first_line(exc))
             return
         shape = fut.result()
         inp = self.inputs[name]
@@ -293,10 +301,11 @@ class Run:
                     f"{shape.patches.n_patches} patches, {secs:.1f} s)")
 
     def pair_done(self, s: str, t: str, fut) -> None:
+        """Store a computed map and its index entry (or record its failure); drop the claim."""
         fd = self.claims.pop((s, t), None)
         try:
             if fut.status != "finished":
-                msg = first_line(fut.exception())
+                msg = _first_line(fut.exception())
                 self.failed_pairs[(s, t)] = msg
                 self.st.record_map_failure(s, t, dict(error=msg, key=self.pkey(s, t),
                                                       params=self.prog))
@@ -319,7 +328,7 @@ class Run:
 
     def provenance(self, s: str, t: str) -> dict:
         """What a stored map records of its inputs and parameters."""
-        def side(name):
+        def side(name):  # the input a shape was read from
             inp = self.inputs[name]
             return dict(path=inp.source, sha256=inp.sha256, key=self.keys[name])
 
@@ -327,13 +336,14 @@ class Run:
                     source_input=side(s), target_input=side(t))
 
     def report_pair(self, s: str, t: str, task: float, status: str) -> None:
+        """The progress line of a finished pair: count, rate, time left."""
         done = len(self.computed)
         elapsed = time.perf_counter() - (self.t_pairs or time.perf_counter())
         rate = done / elapsed if elapsed > 0 else float("nan")
         left = max(self.n_todo - done - len(self.failed_pairs), 0)
         note = "" if status == "optimal" else f", {status}"
         self.report(f"pair {s} -> {t} done ({task:.1f} s{note}) | {done}/{self.n_todo} "
-                    f"pairs, {rate * 60:.1f} pairs/min, ~{format_seconds(left / rate)} left")
+                    f"pairs, {rate * 60:.1f} pairs/min, ~{_format_seconds(left / rate)} left")
 
 
 # -- the whole run ----------------------------------------------------------------------------
@@ -354,6 +364,7 @@ def compute_collection(
     garbage_factor: float = DEFAULT_GARBAGE_FACTOR,
     n_eigs: int = 100,
     descriptor: str = "wks",
+    n_descriptor: int = 100,
     phi_mode: str | None = None,
     keep_largest: bool = False,
     time_limit: float = 600.0,
@@ -388,9 +399,10 @@ def compute_collection(
         local cluster of ``n_workers`` single-threaded worker processes.
     n_workers : int, optional
         Workers of the local cluster, ``>= 1`` (default: one per CPU).
-    solver, seed, lam, lambda_scale, beta, garbage_factor, n_eigs, descriptor, phi_mode,
-    keep_largest, time_limit
-        As in :class:`softmaps.params.MapParams` (None: its defaults).
+    solver, seed, lam, lambda_scale, beta, garbage_factor, n_eigs, descriptor, n_descriptor,
+    phi_mode, keep_largest, time_limit
+        As in :class:`softmaps.params.MapParams` (None: its defaults). The pair tasks run the
+        fast solver on one thread each.
     recompute : bool
         Accept a store made with other parameters (or another format): its results are
         recomputed with the new ones, file by file.
@@ -421,8 +433,8 @@ def compute_collection(
     report = Progress(progress)
     params = _map_params(n_patches=n_patches, solver=solver, seed=seed, lam=lam,
                          lambda_scale=lambda_scale, beta=beta, garbage_factor=garbage_factor,
-                         n_eigs=n_eigs, descriptor=descriptor, phi_mode=phi_mode,
-                         keep_largest=keep_largest, time_limit=time_limit)
+                         n_eigs=n_eigs, descriptor=descriptor, n_descriptor=n_descriptor,
+                         phi_mode=phi_mode, keep_largest=keep_largest, time_limit=time_limit)
     if n_workers is not None:
         n_workers = check_int("n_workers", n_workers, 1)
     connect_timeout = check_positive("connect_timeout", connect_timeout)
@@ -437,7 +449,7 @@ def compute_collection(
     wanted = read_pairs(pairs, names, include_self)
     st = Store(store)
     st.check_compatible(key, recompute=recompute)  # refuse before any work
-    run = Run(st, inputs, wanted, params, pre, prog, report)
+    run = _Run(st, inputs, wanted, params, pre, prog, report)
     run.prepare()  # what is current, what is missing (no cluster needed)
     pending = list(run.pending)
     startup, cluster, bases_path = 0.0, "none (dry run)", None
@@ -452,7 +464,7 @@ def compute_collection(
         st.initialise(key)
         run.record_failures()
     if bases and not dry_run:
-        bases_path = _save_bases(st, run.maps, key, report)
+        bases_path = compute_bases(st, run.maps, key, report)
     return CollectionResult(
         store=st.root, shapes=[n for n in names if n not in run.failed],
         failed_shapes=dict(run.failed), pairs=wanted, computed=run.computed,
@@ -468,26 +480,4 @@ def _map_params(*, lambda_scale, phi_mode, **kwargs) -> MapParams:
         lambda_scale=defaults.lambda_scale if lambda_scale is None else lambda_scale,
         phi_mode=defaults.phi_mode if phi_mode is None else phi_mode, **kwargs)
     return params.replace(n_patches=params.resolved_patches())
-
-
-def _save_bases(st: Store, current: dict, key: dict, report) -> Path | None:
-    """Collection bases (paper §5.2) of the run's current maps into ``bases.npz``.
-
-    ``current`` is ``{(s, t): A}``; self maps are left out. Returns the file, or None when
-    there are no maps or the bases cannot be computed from them (reported).
-    """
-    from ..analysis import collection_bases
-
-    maps = {k: A for k, A in sorted(current.items()) if k[0] != k[1]}
-    if not maps:
-        return None
-    try:
-        bases = collection_bases(maps, skip_missing=True)
-    except SoftmapsError as exc:
-        report(f"collection bases skipped: {exc}")
-        return None
-    path = st.save_bases(bases, dict(pairs=[f"{s}/{t}" for s, t in sorted(maps)],
-                                     maps_digest=maps_digest(maps), params=key))
-    report(f"collection bases of {len(bases)} shapes from {len(maps)} maps -> {path}")
-    return path
 

@@ -40,7 +40,7 @@ from .. import __version__
 from .._io import atomic_path
 from ..errors import MapFileError, OutputError, StoreError
 from ..npz import read_npz, write_npz
-from .keys import BASES_FORMAT, SHAPE_FORMAT, STORE_FORMAT
+from .keys import SHAPE_FORMAT, STORE_FORMAT
 from .shapes import SHAPE_ARRAYS, shape_arrays, shape_from_arrays
 
 __all__ = ["Store", "check_name", "STALE_TMP_SECONDS"]
@@ -487,29 +487,3 @@ class Store:
         if not isinstance(index, dict):
             return {}
         return {tuple(k.split("/", 1)): v for k, v in index.get("maps", {}).items()}
-
-    # -- bases ---------------------------------------------------------------------------
-    def save_bases(self, bases: dict, metadata: dict) -> Path:
-        """Write collection bases into ``bases.npz``, atomically.
-
-        Parameters
-        ----------
-        bases : dict
-            ``{name: Basis}``; a basis has ``vectors`` ``(N, r) float64`` and
-            ``singular_values`` ``(r - 1,) float64``.
-        metadata : dict
-            Provenance (which maps, which parameters); the names are added.
-
-        Returns
-        -------
-        Path
-            :attr:`bases_path`.
-        """
-        names = sorted(bases)
-        arrays = {}
-        for i, n in enumerate(names):
-            arrays[f"vectors_{i}"] = bases[n].vectors
-            arrays[f"singular_values_{i}"] = bases[n].singular_values
-        return write_npz(self.bases_path, arrays, dict(metadata, names=names),
-                         format=BASES_FORMAT)
-

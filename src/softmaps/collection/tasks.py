@@ -55,7 +55,8 @@ def pair_task(source, target, params):
     source, target : Shape
         Compact shapes.
     params : MapParams
-        Its program parameters, seed and time limit are used.
+        Its program parameters, time limit and threads are used (the shapes carry their
+        preprocessing).
 
     Returns
     -------
@@ -63,13 +64,10 @@ def pair_task(source, target, params):
         ``A`` is ``(N1, N2)``, source patches as rows; the task's seconds are
         ``timings["task"]``. Solver warnings are silenced: the status travels in the map.
     """
-    from .. import soft_map
+    from ..pipeline import soft_map
 
     t = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sm = soft_map(source, target, lam=params.lam, lambda_scale=params.lambda_scale,
-                      beta=params.beta, solver=params.solver, seed=params.seed,
-                      garbage_factor=params.garbage_factor, phi_mode=params.phi_mode,
-                      time_limit=params.time_limit)
+        sm = soft_map(source, target, params=params)
     return dataclasses.replace(sm, timings=dict(sm.timings, task=time.perf_counter() - t))
