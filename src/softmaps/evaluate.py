@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import warnings
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
@@ -22,6 +23,10 @@ from ._legacy import KeyAccess
 from .analysis import normalise_rows
 from .errors import ParameterError
 from .validate import check_int
+
+if TYPE_CHECKING:
+    from .mesh import Mesh
+    from .patches import Patches
 
 #: Error thresholds (units of sqrt(area)) of the cumulative curves of Kim et al. 2011.
 THRESHOLDS = np.linspace(0.0, 0.25, 51)
@@ -126,7 +131,7 @@ def gt_pairs(source_idx: np.ndarray, target_idx: np.ndarray) -> np.ndarray:
     return np.stack([source_idx, target_idx], axis=1)
 
 
-def to_mesh_indices(pairs: np.ndarray, source_mesh, target_mesh) -> np.ndarray:
+def to_mesh_indices(pairs: np.ndarray, source_mesh: Mesh, target_mesh: Mesh) -> np.ndarray:
     """Map file vertex ids to the ids of validated meshes (validation may drop vertices).
 
     Parameters
@@ -233,7 +238,7 @@ def validation_score(A: np.ndarray, source_labels: np.ndarray, target_labels: np
 
 
 def validation_scores(A: np.ndarray, source_labels: np.ndarray, target_labels: np.ndarray,
-                      pairs_list) -> ValidationScores:
+                      pairs_list: Sequence[np.ndarray]) -> ValidationScores:
     """``E_av`` and ``E_max`` of Table 1: mean and max of Eq. (5) over ground-truth maps.
 
     Parameters
@@ -370,7 +375,8 @@ class PointDistances:
         Distance from each point to each ``extra`` vertex.
     """
 
-    def __init__(self, mesh, patches, points: np.ndarray, extra: np.ndarray | None = None) -> None:
+    def __init__(self, mesh: Mesh, patches: Patches, points: np.ndarray,
+                 extra: np.ndarray | None = None) -> None:
         from .patches import GeodesicSolver
 
         self.points = np.unique(points)
@@ -435,7 +441,8 @@ class GeodesicReport:
     mass_within: dict = field(default_factory=dict)
 
 
-def expected_geodesic_error(A: np.ndarray, source_labels: np.ndarray, target_mesh, target_patches,
+def expected_geodesic_error(A: np.ndarray, source_labels: np.ndarray, target_mesh: Mesh,
+                            target_patches: Patches,
                             pairs: np.ndarray, symmetric_targets: np.ndarray | None = None,
                             distances: PointDistances | None = None) -> GeodesicReport:
     """Expected geodesic error of the forward soft map against ground truth.
@@ -497,7 +504,8 @@ def expected_geodesic_error(A: np.ndarray, source_labels: np.ndarray, target_mes
                           per_pair=per_pair, curve=curve, mass_within=within)
 
 
-def argmax_point_map(A: np.ndarray, source_labels: np.ndarray, target_centers: np.ndarray) -> np.ndarray:
+def argmax_point_map(A: np.ndarray, source_labels: np.ndarray,
+                     target_centers: np.ndarray) -> np.ndarray:
     """A point map from a soft map: each source vertex goes to the centre of the most probable
     target patch of its patch.
 
@@ -544,7 +552,7 @@ def expected_point_map(A: np.ndarray, source_labels: np.ndarray,
     return np.argmin(cost, axis=1)[source_labels]
 
 
-def point_map_errors(mapped: np.ndarray, pairs: np.ndarray, target_mesh,
+def point_map_errors(mapped: np.ndarray, pairs: np.ndarray, target_mesh: Mesh,
                      symmetric_targets: np.ndarray | None = None) -> np.ndarray:
     """Geodesic error of a point map on each ground-truth pair.
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from ._legacy import KeyAccess
 from .errors import ParameterError
@@ -62,12 +63,19 @@ class Graph:
         return int(len(self.edges))
 
     def as_tuple(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """``(edges, lengths, garbage)``, the graph argument of
-        :func:`softmaps.gemd.continuity_energies` and :class:`softmaps.gemd.GEMD`."""
+        """The graph in the form :func:`softmaps.gemd.continuity_energies` takes.
+
+        Returns
+        -------
+        edges : (E, 2) int64
+        lengths : (E,) float64
+        garbage : float
+        """
         return self.edges, self.lengths, self.garbage
 
 
-def make_graph(n: int, edges, lengths, garbage_factor: float = DEFAULT_GARBAGE_FACTOR) -> Graph:
+def make_graph(n: int, edges: ArrayLike, lengths: ArrayLike,
+               garbage_factor: float = DEFAULT_GARBAGE_FACTOR) -> Graph:
     """Check a patch graph and attach its garbage cost ``garbage_factor * max(lengths)``.
 
     Parameters
@@ -329,7 +337,7 @@ def linear_form(prog: Program, lam: float | None = None) -> LinearForm:
                       col_upper=np.full(nvar, np.inf), a=slice(0, N1 * N2), y=y)
 
 
-def check_lambda(lam) -> float:
+def check_lambda(lam: float) -> float:
     """A fixed continuity weight: a finite number ``>= 0``.
 
     Parameters

@@ -82,7 +82,8 @@ def transfer_patch_function(sm: SoftMap, values: np.ndarray,
     return C @ values
 
 
-def patch_means(values: np.ndarray, labels: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+def patch_means(values: np.ndarray, labels: np.ndarray,
+                weights: np.ndarray | None = None) -> np.ndarray:
     """(Weighted) mean of a per-vertex function over each patch.
 
     Parameters

@@ -5,11 +5,15 @@ check that a soft-map file belongs to the meshes it is shown on.
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple, Sequence
 
 import numpy as np
 
 from ..errors import MapFileError, ParameterError
+
+if TYPE_CHECKING:
+    from ..mesh import Mesh
+    from ..softmap import SoftMap
 
 #: Distinct colours for superposed patches (Figure 1 style); cycled beyond ten.
 PALETTE = ("#e41a1c", "#377eb8", "#4daf4a", "#984ea3", "#ff7f00",
@@ -72,7 +76,8 @@ def palette_rgb(k: int) -> np.ndarray:
     return hex_to_rgb(PALETTE[k % len(PALETTE)])
 
 
-def superpose(distributions: np.ndarray, labels: np.ndarray, colours=None) -> np.ndarray:
+def superpose(distributions: np.ndarray, labels: np.ndarray,
+              colours: Sequence[int] | None = None) -> np.ndarray:
     """Per-vertex colours of several distributions drawn at once (Figure 1).
 
     Parameters
@@ -88,9 +93,9 @@ def superpose(distributions: np.ndarray, labels: np.ndarray, colours=None) -> np
     Returns
     -------
     (n, 3) float64
-        RGB in ``[0, 1]``. Each distribution is scaled to its own maximum (weight ``w_s`` in [0, 1] per patch);
-        a vertex takes the colour of the distribution with the largest weight there, blended
-        over the neutral grey by that weight. (Averaging the colours instead turns the
+        RGB in ``[0, 1]``. Each distribution is scaled to its own maximum (weight ``w_s``
+        in [0, 1] per patch); a vertex takes the colour of the distribution with the largest
+        weight there, blended over the neutral grey by that weight. (Averaging the colours instead turns the
         symmetric ambiguities that soft maps exist to show into an unreadable grey.) The
         JavaScript viewer uses the same rule.
     """
@@ -230,7 +235,7 @@ def spread_patches(centers_xyz: np.ndarray, k: int) -> list[int]:
     return chosen
 
 
-def check_patches_arg(patches, n: int) -> list[int]:
+def check_patches_arg(patches: Sequence[int], n: int) -> list[int]:
     """Check a non-empty list of patch ids.
 
     Parameters
@@ -259,7 +264,8 @@ def check_patches_arg(patches, n: int) -> list[int]:
     return out
 
 
-def check_map_matches(sm, source, target, source_name: str = "source mesh",
+def check_map_matches(sm: SoftMap, source: Mesh, target: Mesh,
+                      source_name: str = "source mesh",
                       target_name: str = "target mesh") -> None:
     """Raise :class:`MapFileError` unless ``sm`` was computed on these two meshes.
 

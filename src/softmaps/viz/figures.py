@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
@@ -21,7 +22,11 @@ from ..errors import ParameterError
 from ..validate import check_bool, check_int
 from ._common import (BASE, PALETTE, boundary_faces, check_map_matches, check_patches_arg,
                       hex_to_rgb, spread_patches, superpose)
-from .render import VIEWS, draw_surface
+from .render import VIEWS, View, draw_surface
+
+if TYPE_CHECKING:
+    from ..mesh import Mesh
+    from ..softmap import SoftMap
 
 __all__ = ["FORMATS", "VIEWS", "check_figure_path", "draw_surface", "panel_colours",
            "plot_panel", "plot_lambda_sweep", "plot_singular_values", "plot_basis"]
@@ -91,7 +96,8 @@ def _save(fig, path: Path, fmt: str) -> Path:
     return path
 
 
-def panel_colours(sm, source, target, patches) -> tuple[np.ndarray, np.ndarray]:
+def panel_colours(sm: SoftMap, source: Mesh, target: Mesh,
+                  patches: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
     """Vertex colours of the Figure-1 panel.
 
     Parameters
@@ -119,8 +125,9 @@ def panel_colours(sm, source, target, patches) -> tuple[np.ndarray, np.ndarray]:
     return src, tgt
 
 
-def plot_panel(sm, source, target, path: str | os.PathLike, *, patches=None, n_show: int = 4,
-               views=("front",), separate: bool = True,
+def plot_panel(sm: SoftMap, source: Mesh, target: Mesh, path: str | os.PathLike, *,
+               patches: Sequence[int] | None = None, n_show: int = 4,
+               views: Sequence[View] = ("front",), separate: bool = True,
                size: tuple[int, int | None] = (1200, None), dpi: int = 100,
                title: str | None = None, boundaries: bool = True) -> Path:
     """Figure-1 style panel of soft map ``sm``: source patches and their superposed soft maps.
@@ -240,7 +247,8 @@ def _as_1d(name: str, a, n: int | None = None) -> np.ndarray:
     return a
 
 
-def plot_lambda_sweep(lambdas, E_phi, E_cont, lambda_star, path: str | os.PathLike, *,
+def plot_lambda_sweep(lambdas: np.ndarray, E_phi: np.ndarray, E_cont: np.ndarray,
+                      lambda_star: float | None, path: str | os.PathLike, *,
                       size: tuple[int, int] = (900, 560), dpi: int = 100,
                       title: str | None = None) -> Path:
     """Figure 4: descriptor energy ``E_phi`` and continuity ``E_cont`` against lambda.
@@ -306,7 +314,8 @@ def plot_lambda_sweep(lambdas, E_phi, E_cont, lambda_star, path: str | os.PathLi
     return _save(fig, path, fmt)
 
 
-def plot_singular_values(values, path: str | os.PathLike, *, n_show: int | None = None,
+def plot_singular_values(values: np.ndarray, path: str | os.PathLike, *,
+                         n_show: int | None = None,
                          log: bool = True, size: tuple[int, int] = (800, 500), dpi: int = 100,
                          title: str | None = None) -> Path:
     """Figure 7: singular values (descending) of a soft map's basis.
@@ -369,8 +378,9 @@ def plot_singular_values(values, path: str | os.PathLike, *, n_show: int | None 
     return _save(fig, path, fmt)
 
 
-def plot_basis(V, F, labels, basis, path: str | os.PathLike, *, n_show: int = 8,
-               values=None, view="front", ncols: int = 4, cmap: str = "RdBu_r",
+def plot_basis(V: np.ndarray, F: np.ndarray, labels: np.ndarray, basis: np.ndarray,
+               path: str | os.PathLike, *, n_show: int = 8, values: np.ndarray | None = None,
+               view: View = "front", ncols: int = 4, cmap: str = "RdBu_r",
                size: tuple[int, int] | None = None, dpi: int = 100,
                title: str | None = None) -> Path:
     """Figure 6: basis vectors (functions on patches) drawn on a surface.

@@ -19,6 +19,7 @@ import html as _html
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,6 +28,10 @@ from ..errors import ParameterError
 from ._common import (BASE, DENSITY_SCALE, PALETTE, boundary_faces, boundary_segments,
                       check_map_matches, view_frame)
 from ._page import APP_JS, TEMPLATE
+
+if TYPE_CHECKING:
+    from ..mesh import Mesh
+    from ..softmap import SoftMap
 
 #: What the page's ``window.softmapsState`` holds (tests and scripts read it).
 STATE_DOC = """window.softmapsState:
@@ -95,7 +100,7 @@ def _plotly_js() -> str:
     return get_plotlyjs()
 
 
-def view_html(sm, source, target, *, title: str | None = None,
+def view_html(sm: SoftMap, source: Mesh, target: Mesh, *, title: str | None = None,
               source_name: str | None = None, target_name: str | None = None) -> str:
     """The viewer page of soft map ``sm`` between meshes ``source`` and ``target``, as text.
 
@@ -148,7 +153,8 @@ def view_html(sm, source, target, *, title: str | None = None,
     return page.replace("@@PLOTLYJS@@", _plotly_js())
 
 
-def write_view_html(sm, source, target, path: str | os.PathLike, **kwargs) -> Path:
+def write_view_html(sm: SoftMap, source: Mesh, target: Mesh, path: str | os.PathLike,
+                    **kwargs) -> Path:
     """Write :func:`view_html` to a file atomically.
 
     Parameters

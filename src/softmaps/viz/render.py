@@ -6,19 +6,26 @@ gives the same picture on every run.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Union
+
 import numpy as np
 
 from ..errors import ParameterError
 from ..validate import check_choice
 from ._common import view_frame
 
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+
 __all__ = ["VIEWS", "draw_surface"]
 
 #: Named camera views, relative to :func:`softmaps.viz._common.view_frame`.
 VIEWS = ("front", "back", "left", "right", "top")
+#: A view: one of :data:`VIEWS` or ``(azimuth, elevation)`` in degrees.
+View = Union[str, tuple[float, float]]
 
 
-def _camera(V: np.ndarray, view) -> tuple[np.ndarray, np.ndarray]:
+def _camera(V: np.ndarray, view: View) -> tuple[np.ndarray, np.ndarray]:
     """Eye direction and up vector for a named view (relative to :func:`view_frame`)."""
     eye, up = view_frame(V)
     right = np.cross(up, eye)
@@ -38,7 +45,8 @@ def _camera(V: np.ndarray, view) -> tuple[np.ndarray, np.ndarray]:
     return e / np.linalg.norm(e), u / np.linalg.norm(u)
 
 
-def draw_surface(ax, V: np.ndarray, F: np.ndarray, vertex_rgb: np.ndarray, view="front",
+def draw_surface(ax: Axes, V: np.ndarray, F: np.ndarray, vertex_rgb: np.ndarray,
+                 view: View = "front",
                  *, dark_faces: np.ndarray | None = None) -> None:
     """Draw a shaded mesh on a 2-D matplotlib axes from a fixed orthographic camera.
 
