@@ -2,16 +2,41 @@
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
 
-from ..errors import ParameterError
+from ..errors import ParameterError, StoreError
 from ..mesh import SUPPORTED_FORMATS, Mesh
 from .keys import bytes_sha256, mesh_sha256
-from .store import check_name
 
-__all__ = ["ShapeInput", "expand_shapes", "read_inputs", "read_pairs"]
+__all__ = ["ShapeInput", "check_name", "expand_shapes", "read_inputs", "read_pairs"]
+
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
+
+
+def check_name(name: str) -> str:
+    """A shape name that can be a file name in a store.
+
+    Parameters
+    ----------
+    name : str
+        Letters, digits and ``._+-``, not starting with a dot, at most 200 characters.
+
+    Returns
+    -------
+    str
+        ``name``.
+
+    Raises
+    ------
+    StoreError
+    """
+    if not isinstance(name, str) or not _NAME.match(name) or len(name) > 200:
+        raise StoreError(f"shape name {name!r} cannot be used in a store (use letters, digits "
+                         "and ._+- only; rename the file)")
+    return name
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,6 @@ import errno
 import fcntl
 import json
 import os
-import re
 import socket
 import time
 from contextlib import contextmanager
@@ -43,34 +42,10 @@ from ..npz import read_npz, write_npz
 from .keys import SHAPE_FORMAT, STORE_FORMAT
 from .shapes import SHAPE_ARRAYS, shape_arrays, shape_from_arrays
 
-__all__ = ["Store", "check_name", "STALE_TMP_SECONDS"]
+__all__ = ["Store", "STALE_TMP_SECONDS"]
 
 #: Leftover temporary files (of a killed run) older than this are removed on open.
 STALE_TMP_SECONDS = 15 * 60
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
-
-
-def check_name(name: str) -> str:
-    """A shape name that can be a file name in a store.
-
-    Parameters
-    ----------
-    name : str
-        Letters, digits and ``._+-``, not starting with a dot, at most 200 characters.
-
-    Returns
-    -------
-    str
-        ``name``.
-
-    Raises
-    ------
-    StoreError
-    """
-    if not isinstance(name, str) or not _NAME.match(name) or len(name) > 200:
-        raise StoreError(f"shape name {name!r} cannot be used in a store (use letters, digits "
-                         "and ._+- only; rename the file)")
-    return name
 
 
 def _write_json(path: Path, obj) -> None:
@@ -268,7 +243,13 @@ class Store:
     # -- locks ---------------------------------------------------------------------------
     @contextmanager
     def lock(self):
-        """Exclusive store-wide lock for short read-modify-write steps (the manifest)."""
+        """Exclusive store-wide lock for short read-modify-write steps (the manifest).
+
+        Yields
+        ------
+        None
+            The lock is held inside the ``with`` block.
+        """
         fd = os.open(self.root / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX)
@@ -340,7 +321,17 @@ class Store:
             return None
 
     def save_shape(self, name: str, shape, key: str, info: dict) -> Path:
-        """Write a (compact) shape with its key and provenance ``info``, atomically.
+        """Write a (compact) shape with its key and provenance, atomically.
+
+        Parameters
+        ----------
+        name : str
+        shape : Shape
+            See :func:`softmaps.collection.shapes.compact_shape`.
+        key : str
+            Its key (see :func:`softmaps.collection.keys.shape_key`).
+        info : dict
+            Provenance (input path and hash, versions), JSON-serialisable.
 
         Returns
         -------
@@ -398,7 +389,16 @@ class Store:
         return sm
 
     def save_map(self, source: str, target: str, sm, key: str, info: dict) -> Path:
-        """Write a map with its key and provenance ``info``, atomically; clear its failure.
+        """Write a map with its key and provenance, atomically; clear its failure record.
+
+        Parameters
+        ----------
+        source, target : str
+        sm : SoftMap
+        key : str
+            Its key (see :func:`softmaps.collection.keys.pair_key`).
+        info : dict
+            Provenance (parameters, inputs), stored in ``metadata["collection"]``.
 
         Returns
         -------
