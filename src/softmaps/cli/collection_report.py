@@ -1,8 +1,17 @@
 """``softmaps collection-report --store DIR``: table, scores and figures of a collection store."""
 from __future__ import annotations
 
+import argparse
+
 
 def add_parser(sub) -> None:
+    """Register the ``collection-report`` subcommand.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The subparsers of the ``softmaps`` parser.
+    """
     p = sub.add_parser(
         "collection-report", help="summarise a collection store (table, Figures 13 and 9d)",
         description="Per-pair table (lambda*, sharpness, times), validation scores against "
@@ -24,7 +33,19 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Write the report of a store and print its summary and files.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options.
+
+    Returns
+    -------
+    int
+        0 (errors raise).
+    """
     from ..collection import collection_report
     from ..errors import ParameterError
 
