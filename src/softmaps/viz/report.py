@@ -52,7 +52,7 @@ def plot_score_boxes(box: dict, path: str | os.PathLike, title: str = "") -> Pat
     path, fmt = _check_output(path)
     labels = list(box)
     has_v = any(len(b["E_av"]) for b in box.values())
-    fig = _figure(int(round((10 if has_v else 5.5) * DPI)), int(round(4.2 * DPI)), DPI)
+    fig = _figure(int((10 if has_v else 5.5) * DPI), int(4.2 * DPI), DPI)
     axes = fig.subplots(1, 2 if has_v else 1, squeeze=False)[0]
     if has_v:
         ax = axes[0]
@@ -90,13 +90,13 @@ def plot_basis_errors(names, errors: np.ndarray, k: int, path: str | os.PathLike
     Returns
     -------
     Path
-        ``path``; the figure is ``(4.2 + 0.35 n) x (3 + 0.35 n)`` inches at 110 dpi (at
-        most 13.2 x 12).
+        ``path``; the figure is ``(4.2 + 0.35 n) x (3 + 0.35 n)`` inches (at most
+        13.2 x 12) at 110 dpi, the pixel sizes rounded down.
     """
     path, fmt = _check_output(path)
     n = len(names)
     size = min(12.0, 3.0 + 0.35 * n)
-    fig = _figure(int(round((size + 1.2) * DPI)), int(round(size * DPI)), DPI)
+    fig = _figure(int((size + 1.2) * DPI), int(size * DPI), DPI)
     ax = fig.subplots()
     im = ax.imshow(np.ma.masked_invalid(errors), vmin=0.0, vmax=vmax, cmap="viridis")
     ax.set_xticks(range(n))
