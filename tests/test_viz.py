@@ -169,8 +169,13 @@ def test_superpose_rule():
 
 def test_boundary_segments_lie_between_patches(case):
     src, sm = case["source"], case["sm"]
-    seg = boundary_segments(src.V, src.F, sm.source_patches.labels)
-    assert seg.shape[1:] == (2, 3) and len(seg) > 50
+    labels = sm.source_patches.labels
+    seg = boundary_segments(src.V, src.F, labels)
+    L = labels[src.F]
+    n_patches_in_face = 1 + (L[:, 0] != L[:, 1]) + ((L[:, 2] != L[:, 0]) & (L[:, 2] != L[:, 1]))
+    # One segment per triangle cut by two patches, three per triangle where three meet.
+    assert len(seg) == (n_patches_in_face == 2).sum() + 3 * (n_patches_in_face == 3).sum() > 50
+    assert seg.shape[1:] == (2, 3)
     assert (np.linalg.norm(seg[:, 0] - seg[:, 1], axis=1) > 0).all()
     lo, hi = src.V.min(axis=0), src.V.max(axis=0)
     assert ((seg >= lo - 1e-12) & (seg <= hi + 1e-12)).all()
