@@ -23,7 +23,7 @@ from .gemd import DEFAULT_GARBAGE_FACTOR
 from .mesh import MeshLike
 from .params import DEFAULT_LAMBDA_SCALE, DEFAULT_PHI_MODE, DEFAULT_SOLVER, MapParams
 from .preprocess import Shape, descriptor_distances, preprocess
-from .program import DEFAULT_BETA, Program, make_graph
+from .program import DEFAULT_BETA, Energies, Program, make_graph
 from .softmap import SoftMap
 from .solvers import SolverResult, solve
 
@@ -65,7 +65,7 @@ def build_program(source: Shape, target: Shape, *, beta: float = DEFAULT_BETA,
 
 
 def map_from_solution(program: Program, result: SolverResult,
-                      lam: float | None) -> tuple[np.ndarray, float, dict]:
+                      lam: float | None) -> tuple[np.ndarray, float, Energies]:
     """Normalised map, the lambda it stands for, and its energies.
 
     For the automatic form, ``lambda* = -<Phi - mean Phi, A> / max GEMD(A)`` (equal to minus the
@@ -85,7 +85,7 @@ def map_from_solution(program: Program, result: SolverResult,
         Probability matrix (the uniform map when the solution has no mass).
     lam : float
         ``lam``, or ``lambda*`` for the automatic form.
-    energies : dict
+    energies : Energies
         ``E_phi``, ``E_cont`` and ``E_s`` of ``P`` (see :meth:`Program.energies`).
     """
     A = np.maximum(result.A, 0.0)
@@ -99,7 +99,7 @@ def map_from_solution(program: Program, result: SolverResult,
     e = program.energies(P)
     if lam is None:
         phit = program.phi - program.phi.mean()
-        lam = 0.0 if e["E_cont"] <= 0 else float(-(phit * P).sum() / e["E_cont"])
+        lam = 0.0 if e.E_cont <= 0 else float(-(phit * P).sum() / e.E_cont)
     return P, lam, e
 
 
@@ -126,7 +126,7 @@ class _Solution:
     lam: float
     lambda_star: float | None
     mode: str
-    energies: dict
+    energies: Energies
     result: SolverResult
     solve_seconds: float
     energy_seconds: float
@@ -362,7 +362,7 @@ def soft_map(
     timings.update(energies=sol.energy_seconds, solve=sol.solve_seconds)
     e, res = sol.energies, sol.result
     sm = SoftMap(A=sol.P, lambda_=float(sol.lam), mode=sol.mode, lambda_star=sol.lambda_star,
-                 beta=params.beta, E_phi=e["E_phi"], E_cont=e["E_cont"], E_s=e["E_s"],
+                 beta=params.beta, E_phi=e.E_phi, E_cont=e.E_cont, E_s=e.E_s,
                  source_patches=s1.patches, target_patches=s2.patches, phi=program.phi,
                  source_n_vertices=s1.mesh.n_vertices, source_n_faces=s1.mesh.n_faces,
                  target_n_vertices=s2.mesh.n_vertices, target_n_faces=s2.mesh.n_faces,

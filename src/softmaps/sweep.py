@@ -107,6 +107,6 @@ def lambda_sweep(
         report(f"lambda {lam:.4g} ({k + 1}/{len(lambdas)})")
         res = solve(program, float(lam), solver=solver, time_limit=time_limit)
         _, _, e = map_from_solution(program, res, float(lam))
-        out[k] = e["E_phi"], e["E_cont"], e["E_s"]
+        out[k] = e.E_phi, e.E_cont, e.E_s
     return LambdaSweep(lambdas=lambdas, E_phi=out[:, 0], E_cont=out[:, 1], E_s=out[:, 2],
                        lambda_star=float(lam_star), uniform_E_phi=float(program.phi.mean()))

@@ -1,24 +1,41 @@
-"""Arguments shared by several subcommands."""
+"""Options shared by several subcommands, and the :class:`~softmaps.params.MapParams` they make.
+
+Option names follow the library's keywords (``--n-eigs`` for ``n_eigs``, ``--phi-mode`` for
+``phi_mode``...); each option's ``dest`` is the keyword itself, so :func:`map_params` can pass
+them on. Values are checked by :class:`~softmaps.params.MapParams`, not by argparse, so that a
+bad value is reported in one line like every other error of the package.
+"""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
-from ..gemd import DEFAULT_GARBAGE_FACTOR
-from ..program import DEFAULT_BETA
-from ..softmap import DEFAULT_LAMBDA_SCALE, DEFAULT_PHI_MODE, PAPER_RECIPE
+from ..descriptors import DESCRIPTORS, PHI_MODES
+from ..errors import ParameterError
+from ..params import DEFAULT_LAMBDA_SCALE, DEFAULT_PATCHES, DEFAULT_PHI_MODE, MapParams
 from ..solvers import SOLVERS
+
+_FIELDS = tuple(f.name for f in dataclasses.fields(MapParams))
+_DEFAULTS = MapParams()
 
 
 def add_preprocess_args(p: argparse.ArgumentParser, *, patches: bool = True) -> None:
+    """Options of the preprocessing: patches, seed, eigenpairs, descriptor, Phi."""
     if patches:
-        p.add_argument("-n", "--patches", type=int, default=None, metavar="N",
-                       help="patches per surface (default: 80 with the fast solver, 30 with "
-                            "the reference solvers)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the farthest-point sampling")
-    p.add_argument("--eigs", type=int, default=100, help="Laplace-Beltrami eigenpairs (100)")
-    p.add_argument("--descriptor", choices=("wks", "hks"), default=None,
-                   help="point descriptor (default wks)")
-    p.add_argument("--phi", dest="phi_mode", choices=("mean", "energy"), default=None,
+        p.add_argument("-n", "--patches", dest="n_patches", type=int, default=None, metavar="N",
+                       help="patches per surface (default: "
+                            + ", ".join(f"{n} with {s}" for s, n in DEFAULT_PATCHES.items())
+                            + ")")
+    p.add_argument("--seed", type=int, default=_DEFAULTS.seed,
+                   help="seed of the farthest-point sampling (0)")
+    p.add_argument("--n-eigs", "--eigs", dest="n_eigs", type=int, default=_DEFAULTS.n_eigs,
+                   metavar="K", help=f"Laplace-Beltrami eigenpairs ({_DEFAULTS.n_eigs})")
+    p.add_argument("--descriptor", default=None, metavar="|".join(DESCRIPTORS),
+                   help=f"point descriptor (default {_DEFAULTS.descriptor})")
+    p.add_argument("--n-descriptor", type=int, default=_DEFAULTS.n_descriptor, metavar="D",
+                   help=f"descriptor size: WKS energies or HKS times ({_DEFAULTS.n_descriptor})")
+    p.add_argument("--phi-mode", "--phi", dest="phi_mode", default=None,
+                   metavar="|".join(PHI_MODES),
                    help="descriptor distance: the paper's mean L1 difference (mean) or the "
                         f"energy distance (energy); default {DEFAULT_PHI_MODE}")
     p.add_argument("--keep-largest", action="store_true",
@@ -26,48 +43,78 @@ def add_preprocess_args(p: argparse.ArgumentParser, *, patches: bool = True) -> 
 
 
 def add_program_args(p: argparse.ArgumentParser, *, choose_lambda: bool = True) -> None:
+    """Options of the program and its solver: lambda, beta, garbage factor, solver, limit."""
     if choose_lambda:
         g = p.add_mutually_exclusive_group()
         g.add_argument("--lambda", dest="lam", type=float, default=None, metavar="L",
                        help="fixed continuity weight")
         g.add_argument("--auto", action="store_true",
-                       help="lambda from lambda* of the automatic program (Appendix A): "
-                            "--lambda-scale x lambda* (the default)")
+                       help="the automatic program's map: lambda = lambda* (Appendix A), the "
+                            "same as --lambda-scale 1")
         p.add_argument("--lambda-scale", type=float, default=None, metavar="S",
                        help=f"without --lambda: solve at S x lambda*, 0 < S <= 1 (default "
                             f"{DEFAULT_LAMBDA_SCALE:g}; 1 = the automatic program's map)")
         p.add_argument("--paper", action="store_true",
                        help="the paper's recipe: lambda = lambda*, Phi = mean L1 WKS "
-                            "difference (--lambda-scale 1 --phi mean --descriptor wks)")
-    p.add_argument("--beta", type=float, default=DEFAULT_BETA,
-                   help=f"relative sharpness tie-breaker (default {DEFAULT_BETA:g})")
-    p.add_argument("--garbage-factor", type=float, default=DEFAULT_GARBAGE_FACTOR,
-                   help="garbage cost as a multiple of the longest patch edge (10)")
-    p.add_argument("--solver", default="fast", metavar="NAME",
-                   help=f"solver backend: {', '.join(SOLVERS)} (default fast; highs is the "
-                        "exact reference)")
-    p.add_argument("--time-limit", type=float, default=600.0, metavar="S",
-                   help="solver time limit in seconds (600)")
+                            "difference (--lambda-scale 1 --phi-mode mean --descriptor wks)")
+    p.add_argument("--beta", type=float, default=_DEFAULTS.beta,
+                   help=f"relative sharpness tie-breaker (default {_DEFAULTS.beta:g})")
+    p.add_argument("--garbage-factor", type=float, default=_DEFAULTS.garbage_factor,
+                   help="garbage cost as a multiple of the longest patch edge "
+                        f"({_DEFAULTS.garbage_factor:g})")
+    p.add_argument("--solver", default=_DEFAULTS.solver, metavar="NAME",
+                   help=f"solver backend: {', '.join(SOLVERS)} (default {_DEFAULTS.solver}; "
+                        "highs is the exact reference)")
+    p.add_argument("--time-limit", type=float, default=_DEFAULTS.time_limit, metavar="S",
+                   help=f"solver time limit in seconds ({_DEFAULTS.time_limit:g})")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress display")
 
 
-def recipe_args(args) -> dict:
-    """``lambda_scale``, ``phi_mode`` and ``descriptor`` from the options (``--paper`` applied);
-    an explicit option that contradicts ``--paper`` is a :class:`ParameterError`."""
-    from ..errors import ParameterError
+def add_threads_arg(p: argparse.ArgumentParser) -> None:
+    """``--threads`` / ``--n-threads``: threads of the fast solver."""
+    p.add_argument("--threads", "--n-threads", dest="n_threads", type=int, default=None,
+                   metavar="N",
+                   help="threads of the fast solver (default: as many as it can use)")
 
-    out = dict(lambda_scale=getattr(args, "lambda_scale", None), phi_mode=args.phi_mode,
-               descriptor=args.descriptor)
-    if getattr(args, "lam", None) is not None and (out["lambda_scale"] is not None
-                                                   or getattr(args, "paper", False)):
+
+def map_params(args: argparse.Namespace) -> MapParams:
+    """The :class:`~softmaps.params.MapParams` of the parsed options.
+
+    ``--paper`` applies :meth:`MapParams.paper`, ``--auto`` sets ``lambda_scale = 1``; options
+    left out keep the library's defaults.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Options added by the functions of this module (any subset).
+
+    Returns
+    -------
+    MapParams
+
+    Raises
+    ------
+    ParameterError
+        A bad value, or options that contradict each other.
+    """
+    given = {k: getattr(args, k) for k in _FIELDS if getattr(args, k, None) is not None}
+    if hasattr(args, "n_threads"):  # None is a value here: as many threads as useful
+        given["n_threads"] = args.n_threads
+    auto, paper = getattr(args, "auto", False), getattr(args, "paper", False)
+    if "lam" in given and ("lambda_scale" in given or paper):
         raise ParameterError("--lambda fixes lambda; it cannot be combined with "
                              "--lambda-scale or --paper")
-    if getattr(args, "paper", False):
-        for k, v in PAPER_RECIPE.items():
-            if out[k] is not None and out[k] != v:
-                raise ParameterError(f"--paper uses {k.replace('_', '-')} {v}, not {out[k]}")
-            out[k] = v
-    out["lambda_scale"] = DEFAULT_LAMBDA_SCALE if out["lambda_scale"] is None else out["lambda_scale"]
-    out["phi_mode"] = DEFAULT_PHI_MODE if out["phi_mode"] is None else out["phi_mode"]
-    out["descriptor"] = "wks" if out["descriptor"] is None else out["descriptor"]
-    return out
+    if auto:
+        if given.get("lambda_scale", 1.0) != 1.0:
+            raise ParameterError("--auto is lambda = lambda*; it cannot be combined with "
+                                 "--lambda-scale other than 1")
+        given["lambda_scale"] = 1.0
+    return MapParams.paper(**given) if paper else MapParams(**given)
+
+
+def recipe_args(args: argparse.Namespace) -> dict:
+    """``lambda_scale``, ``phi_mode`` and ``descriptor`` of the options (see
+    :func:`map_params`), for subcommands that pass them on one by one."""
+    params = map_params(args)
+    return dict(lambda_scale=params.lambda_scale, phi_mode=params.phi_mode,
+                descriptor=params.descriptor)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-#: Patches per surface of the demo: the exact reference solver finishes in about 10 s here.
+#: Patches per surface of the demo: few enough for the whole demo to take seconds.
 DEMO_PATCHES = 25
 FILES = ("softmap.npz", "view.html", "panel.png")
 
@@ -18,7 +18,8 @@ def add_parser(sub) -> None:
                     "(Figure-1 style) into DIR.")
     p.add_argument("--out", default="softmaps-demo", metavar="DIR",
                    help="output folder, created if missing (softmaps-demo)")
-    p.add_argument("-n", "--patches", type=int, default=DEMO_PATCHES, metavar="N",
+    p.add_argument("-n", "--patches", dest="n_patches", type=int, default=DEMO_PATCHES,
+                   metavar="N",
                    help=f"patches per surface ({DEMO_PATCHES})")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=run)
@@ -51,20 +52,19 @@ def _prepare(out: Path) -> bool:
 
 
 def run(args) -> int:
-    from ..errors import ParameterError
     from ..examples import example_pair
-    from ..softmap import soft_map
+    from ..params import MapParams
+    from ..pipeline import soft_map
     from ..viz.figures import plot_panel
     from ..viz.html import write_view_html
 
-    if args.patches < 2:
-        raise ParameterError(f"patches must be at least 2, got {args.patches}")
+    params = MapParams(n_patches=args.n_patches, n_threads=None)
     out = Path(args.out)
     created = _prepare(out)
     try:
         t0 = time.perf_counter()
         source, target = example_pair()
-        sm = soft_map(source, target, args.patches, n_threads=None, progress=not args.quiet)
+        sm = soft_map(source, target, params=params, progress=not args.quiet)
         paths = [out / name for name in FILES]
         sm.save(paths[0])
         write_view_html(sm, source, target, paths[1],

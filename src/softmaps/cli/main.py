@@ -21,6 +21,12 @@ COMMANDS = ("map", "preprocess", "example", "sweep", "evaluate", "view", "demo",
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``softmaps`` parser with every subcommand.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
     parser = argparse.ArgumentParser(
         prog="softmaps",
         description="Soft maps between surfaces (Solomon et al., SGP 2012).",
@@ -28,24 +34,40 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"softmaps {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        try:
-            mod = importlib.import_module(f".{name}", __package__)
-        except ModuleNotFoundError as exc:
-            if exc.name and exc.name.endswith(f"cli.{name}"):
-                continue  # a subcommand not built yet
-            raise
-        mod.add_parser(sub)  # module collection_report registers "collection-report"
+        # module collection_report registers "collection-report"
+        importlib.import_module(f".{name}", __package__).add_parser(sub)
     return parser
 
 
-class _UsageError(Exception):
-    pass
+class _Args(argparse.Namespace):
+    """Parsed options, also under the names they had before they followed the library's
+    keywords (``patches``, ``eigs``), for subcommand modules that still read those."""
+
+    @property
+    def patches(self):
+        return self.n_patches
+
+    @property
+    def eigs(self):
+        return self.n_eigs
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit code (0 success, 2 bad input or failure)."""
+    """Run the command line.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments after the program name (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit code: 0 success, 1 partial failure (reported), 2 bad input or failure, 130
+        interrupted.
+    """
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(argv, namespace=_Args())
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

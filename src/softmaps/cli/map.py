@@ -1,7 +1,7 @@
 """``softmaps map SOURCE TARGET``: compute a soft map and save it as ``.npz``."""
 from __future__ import annotations
 
-from ._common import add_preprocess_args, add_program_args, recipe_args
+from ._common import add_preprocess_args, add_program_args, add_threads_arg, map_params
 
 
 def add_parser(sub) -> None:
@@ -16,16 +16,14 @@ def add_parser(sub) -> None:
                    help="also write the Figure-1 panel (.png/.svg/.pdf)")
     add_preprocess_args(p)
     add_program_args(p)
-    p.add_argument("--threads", type=int, default=None, metavar="N",
-                   help="threads of the fast solver (it uses at most 2; default: 2 when the "
-                        "machine has two cores or more)")
+    add_threads_arg(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from .._io import check_writable
     from ..mesh import load_mesh
-    from ..softmap import soft_map
+    from ..pipeline import soft_map
 
     # Check every output before the long computation.
     if args.html:
@@ -34,15 +32,10 @@ def run(args) -> int:
         from ..viz.figures import check_figure_path
 
         check_figure_path(args.png)
-    recipe = recipe_args(args)
-    src = load_mesh(args.source, keep_largest=args.keep_largest)
-    tgt = load_mesh(args.target, keep_largest=args.keep_largest)
-    m = soft_map(src, tgt, args.patches, lam=args.lam, beta=args.beta, **recipe,
-                 solver=args.solver, seed=args.seed, garbage_factor=args.garbage_factor,
-                 n_eigs=args.eigs,
-                 keep_largest=args.keep_largest,
-                 time_limit=args.time_limit, n_threads=args.threads, progress=not args.quiet,
-                 output=args.output)
+    params = map_params(args)
+    src = load_mesh(args.source, keep_largest=params.keep_largest)
+    tgt = load_mesh(args.target, keep_largest=params.keep_largest)
+    m = soft_map(src, tgt, params=params, progress=not args.quiet, output=args.output)
     print(m.summary())
     print(f"wrote {args.output}")
     if args.html:

@@ -1,7 +1,7 @@
 """``softmaps preprocess MESH``: validate a mesh and report its patches (a dry run)."""
 from __future__ import annotations
 
-from ._common import add_preprocess_args
+from ._common import add_preprocess_args, map_params
 
 
 def add_parser(sub) -> None:
@@ -18,8 +18,8 @@ def run(args) -> int:
 
     from ..preprocess import preprocess
 
-    s = preprocess(args.mesh, args.patches or 80, n_eigs=args.eigs, descriptor=args.descriptor or "wks",
-                   seed=args.seed, keep_largest=args.keep_largest)
+    params = map_params(args)
+    s = preprocess(args.mesh, params.resolved_patches(), **params.preprocess_options())
     p = s.patches
     print(f"mesh        {s.mesh.name}: {s.mesh.n_vertices} vertices, {s.mesh.n_faces} faces "
           f"(rescaled by {s.mesh.scale:.4g} to unit area)")

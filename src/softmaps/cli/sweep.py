@@ -1,7 +1,7 @@
 """``softmaps sweep SOURCE TARGET``: the lambda sweep of Figure 4, as a table and a plot."""
 from __future__ import annotations
 
-from ._common import add_preprocess_args, add_program_args, recipe_args
+from ._common import add_preprocess_args, add_program_args, map_params
 
 
 def add_parser(sub) -> None:
@@ -21,20 +21,19 @@ def run(args) -> int:
     import numpy as np
 
     from .._io import atomic_path, check_writable
+    from ..pipeline import build_program
     from ..preprocess import preprocess
-    from ..softmap import DEFAULT_PATCHES, build_program
     from ..sweep import lambda_sweep
 
+    params = map_params(args)
     for path in (args.png, args.csv):
         if path:
             check_writable(path)
-    recipe = recipe_args(args)
-    n = args.patches or DEFAULT_PATCHES.get(args.solver, 80)
-    shapes = [preprocess(m, n, n_eigs=args.eigs, descriptor=recipe["descriptor"], seed=args.seed,
-                         keep_largest=args.keep_largest) for m in (args.source, args.target)]
-    prog = build_program(*shapes, beta=args.beta, garbage_factor=args.garbage_factor,
-                         phi_mode=recipe["phi_mode"])
-    sw = lambda_sweep(prog, solver=args.solver, time_limit=args.time_limit,
+    shapes = [preprocess(m, params.resolved_patches(), **params.preprocess_options())
+              for m in (args.source, args.target)]
+    prog = build_program(*shapes, beta=params.beta, garbage_factor=params.garbage_factor,
+                         phi_mode=params.phi_mode)
+    sw = lambda_sweep(prog, solver=params.solver, time_limit=params.time_limit,
                       progress=not args.quiet)
     print(f"lambda* = {sw.lambda_star:.6g}   mean(Phi) = {sw.uniform_E_phi:.6g}")
     print(f"{'lambda':>12} {'lambda/l*':>9} {'E_phi':>12} {'E_cont':>12} {'sharpness':>10}")

@@ -23,25 +23,11 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def load_map(path):
-    """:meth:`SoftMap.load`, refusing a file that is not a zip archive before numpy opens it
-    (numpy leaves its file handle open on such a file, which prints a second warning line)."""
-    import zipfile
-    from pathlib import Path
-
-    from ..errors import MapFileError
-    from ..softmap import SoftMap
-
-    path = Path(path)
-    if path.is_file() and not zipfile.is_zipfile(path):
-        raise MapFileError(f"{path} is not a readable .npz file (not a zip archive)")
-    return SoftMap.load(path)
-
-
 def run(args) -> int:
     from .._io import check_writable
     from ..errors import ParameterError
     from ..mesh import load_mesh
+    from ..softmap import SoftMap
     from ..viz._common import check_map_matches, check_patches_arg
 
     out = check_writable(args.output)
@@ -52,7 +38,7 @@ def run(args) -> int:
         from ..viz.figures import check_figure_path
 
         png = check_figure_path(args.png)
-    sm = load_map(args.map)
+    sm = SoftMap.load(args.map)
     source = load_mesh(args.source, keep_largest=args.keep_largest)
     target = load_mesh(args.target, keep_largest=args.keep_largest)
     check_map_matches(sm, source, target, args.source, args.target)

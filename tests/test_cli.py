@@ -1,0 +1,113 @@
+"""The command line: options, their aliases, validation through MapParams, subcommands."""
+import argparse
+
+import numpy as np
+import pytest
+
+import softmaps.cli.main as cli_main
+from softmaps import MapParams, ParameterError
+from softmaps.cli._common import map_params
+from softmaps.cli.main import build_parser, main
+
+
+def parse(*argv):
+    return build_parser().parse_args(["map", "a.off", "b.off", *argv],
+                                      namespace=cli_main._Args())
+
+
+def test_every_subcommand_is_registered(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    for name in ("map", "preprocess", "example", "sweep", "evaluate", "view", "demo",
+                 "collection", "collection-report"):
+        assert name in out
+
+
+def test_a_subcommand_that_fails_to_import_is_not_skipped(monkeypatch):
+    monkeypatch.setattr(cli_main, "COMMANDS", cli_main.COMMANDS + ("no_such_command",))
+    with pytest.raises(ModuleNotFoundError, match="no_such_command"):
+        build_parser()
+
+
+def test_defaults_are_the_library_defaults():
+    p = map_params(parse())
+    assert p == MapParams(n_threads=None)  # the command line lets the solver use its threads
+    assert map_params(parse("--threads", "1")) == MapParams()
+    sweep = build_parser().parse_args(["sweep", "a.off", "b.off"], namespace=cli_main._Args())
+    assert sweep.solver == "fast" and map_params(sweep).solver == "fast"
+
+
+@pytest.mark.parametrize("old, new, field, value", [
+    ("--eigs", "--n-eigs", "n_eigs", 50), ("--phi", "--phi-mode", "phi_mode", "energy"),
+    ("--threads", "--n-threads", "n_threads", 2), ("-n", "--patches", "n_patches", 12),
+])
+def test_option_aliases(old, new, field, value):
+    a, b = map_params(parse(old, str(value))), map_params(parse(new, str(value)))
+    assert getattr(a, field) == getattr(b, field) == value
+    assert a == b
+
+
+def test_old_attribute_names_still_read():
+    args = parse("-n", "12", "--eigs", "40")
+    assert args.patches == 12 and args.eigs == 40
+
+
+def test_auto_and_paper():
+    auto = map_params(parse("--auto"))
+    assert auto.mode == "auto" and auto.lambda_scale == 1.0 and auto.phi_mode == "mean"
+    assert map_params(parse("--auto", "--lambda-scale", "1")).mode == "auto"
+    assert map_params(parse("--lambda-scale", "0.5")).mode == "scaled"
+    assert map_params(parse("--lambda", "3")).lam == 3.0
+    paper = map_params(parse("--paper", "--descriptor", "wks", "-n", "12"))
+    assert paper == MapParams.paper(n_patches=12, n_threads=None)
+    for extra in (["--auto", "--lambda-scale", "0.5"], ["--paper", "--phi-mode", "energy"],
+                  ["--paper", "--lambda-scale", "0.5"], ["--lambda", "3", "--paper"],
+                  ["--lambda", "3", "--lambda-scale", "0.5"], ["--paper", "--descriptor", "hks"]):
+        with pytest.raises(ParameterError):
+            map_params(parse(*extra))
+
+
+@pytest.fixture(scope="module")
+def example_files(tmp_path_factory):
+    out = tmp_path_factory.mktemp("example")
+    assert main(["example", "--out", str(out)]) == 0
+    return str(out / "figure_a.off"), str(out / "figure_b.off")
+
+
+@pytest.mark.parametrize("argv", [
+    ["preprocess", "{a}", "-n", "1"], ["preprocess", "{a}", "--n-eigs", "2"],
+    ["preprocess", "{a}", "--descriptor", "sift"], ["preprocess", "{a}", "--n-descriptor", "1"],
+    ["preprocess", "{a}", "--seed", "-1"], ["preprocess", "{a}", "--phi", "max"],
+    ["sweep", "{a}", "{b}", "--solver", "nope"], ["sweep", "{a}", "{b}", "--time-limit", "0"],
+    ["sweep", "{a}", "{b}", "--beta", "nan"], ["map", "{a}", "{b}", "--n-threads", "0"],
+    ["map", "{a}", "{b}", "--auto", "--lambda-scale", "0.3"],
+    ["map", "{a}", "{b}", "--time-limit", "inf"], ["demo", "-n", "1", "--out", "{out}"],
+])
+def test_bad_values_one_line_exit_2(example_files, tmp_path, capsys, argv):
+    a, b = example_files
+    argv = [x.format(a=a, b=b, out=tmp_path / "demo") for x in argv]
+    assert main(argv + (["-o", str(tmp_path / "x.npz")] if argv[0] == "map" else [])) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("softmaps: error:")
+    assert not list(tmp_path.iterdir())  # nothing written, not even the demo folder
+
+
+def test_preprocess_reports(example_files, capsys):
+    assert main(["preprocess", example_files[0], "-n", "6", "--eigs", "20",
+                 "--descriptor", "hks", "--n-descriptor", "8"]) == 0
+    out = capsys.readouterr().out
+    assert "patches     6," in out and "20 eigenvalues" in out
+
+
+def test_sweep_writes_table(example_files, tmp_path, capsys):
+    csv = tmp_path / "s.csv"
+    assert main(["sweep", *example_files, "-n", "6", "-q", "--solver", "highs",
+                 "--csv", str(csv)]) == 0
+    table = np.loadtxt(csv, delimiter=",", skiprows=1)
+    assert table.shape[1] == 4 and (np.diff(table[:, 0]) > 0).all()
+    assert "lambda* =" in capsys.readouterr().out
+
+
+def test_namespace_is_an_argparse_namespace():
+    assert isinstance(parse(), argparse.Namespace)
