@@ -1,6 +1,4 @@
 """The command line: options, their aliases, validation through MapParams, subcommands."""
-import argparse
-
 import numpy as np
 import pytest
 
@@ -11,8 +9,7 @@ from softmaps.cli.main import build_parser, main
 
 
 def parse(*argv):
-    return build_parser().parse_args(["map", "a.off", "b.off", *argv],
-                                      namespace=cli_main._Args())
+    return build_parser().parse_args(["map", "a.off", "b.off", *argv])
 
 
 def test_every_subcommand_is_registered(capsys):
@@ -34,7 +31,7 @@ def test_defaults_are_the_library_defaults():
     p = map_params(parse())
     assert p == MapParams(n_threads=None)  # the command line lets the solver use its threads
     assert map_params(parse("--threads", "1")) == MapParams()
-    sweep = build_parser().parse_args(["sweep", "a.off", "b.off"], namespace=cli_main._Args())
+    sweep = build_parser().parse_args(["sweep", "a.off", "b.off"])
     assert sweep.solver == "fast" and map_params(sweep).solver == "fast"
 
 
@@ -46,11 +43,6 @@ def test_option_aliases(old, new, field, value):
     a, b = map_params(parse(old, str(value))), map_params(parse(new, str(value)))
     assert getattr(a, field) == getattr(b, field) == value
     assert a == b
-
-
-def test_old_attribute_names_still_read():
-    args = parse("-n", "12", "--eigs", "40")
-    assert args.patches == 12 and args.eigs == 40
 
 
 def test_auto_and_paper():
@@ -108,6 +100,3 @@ def test_sweep_writes_table(example_files, tmp_path, capsys):
     assert table.shape[1] == 4 and (np.diff(table[:, 0]) > 0).all()
     assert "lambda* =" in capsys.readouterr().out
 
-
-def test_namespace_is_an_argparse_namespace():
-    assert isinstance(parse(), argparse.Namespace)

@@ -1,6 +1,7 @@
 """``softmaps demo [--out DIR]``: compute a soft map of the built-in pair and show it."""
 from __future__ import annotations
 
+import argparse
 import time
 from pathlib import Path
 
@@ -10,6 +11,13 @@ FILES = ("softmap.npz", "view.html", "panel.png")
 
 
 def add_parser(sub) -> None:
+    """Register the ``demo`` subcommand.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The subparsers of the ``softmaps`` parser.
+    """
     p = sub.add_parser(
         "demo", help="soft map of the built-in example pair, with viewer and figure",
         description="Compute the soft map between the built-in procedural figure in two poses "
@@ -51,7 +59,19 @@ def _prepare(out: Path) -> bool:
     return created
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Compute the demo map and write its three files.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options.
+
+    Returns
+    -------
+    int
+        Exit code: 0.
+    """
     from ..examples import example_pair
     from ..params import MapParams
     from ..pipeline import soft_map

@@ -1,8 +1,17 @@
 """``softmaps evaluate MAP.npz --source-gt F --target-gt F``: scores against ground truth."""
 from __future__ import annotations
 
+import argparse
+
 
 def add_parser(sub) -> None:
+    """Register the ``evaluate`` subcommand.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The subparsers of the ``softmaps`` parser.
+    """
     p = sub.add_parser("evaluate", help="score a soft map against ground-truth correspondences",
                        description="Eq. (5) validation scores (E_av, E_max over the direct and "
                                    "symmetric ground truth), sharpness, and, given the meshes, "
@@ -16,7 +25,19 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Print the scores of the map against the ground truth.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options.
+
+    Returns
+    -------
+    int
+        Exit code: 0.
+    """
     from ..errors import MapFileError, ParameterError
     from ..evaluate import (expected_geodesic_error, gt_pairs, read_vts, scaled_sharpness,
                             sharpness_ratio, to_mesh_indices, validation_scores)

@@ -39,19 +39,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-class _Args(argparse.Namespace):
-    """Parsed options, also under the names they had before they followed the library's
-    keywords (``patches``, ``eigs``), for subcommand modules that still read those."""
-
-    @property
-    def patches(self):
-        return self.n_patches
-
-    @property
-    def eigs(self):
-        return self.n_eigs
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line.
 
@@ -67,7 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         interrupted.
     """
     parser = build_parser()
-    args = parser.parse_args(argv, namespace=_Args())
+    args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -1,10 +1,19 @@
 """``softmaps map SOURCE TARGET``: compute a soft map and save it as ``.npz``."""
 from __future__ import annotations
 
+import argparse
+
 from ._common import add_preprocess_args, add_program_args, add_threads_arg, map_params
 
 
 def add_parser(sub) -> None:
+    """Register the ``map`` subcommand.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The subparsers of the ``softmaps`` parser.
+    """
     p = sub.add_parser("map", help="compute the soft map between two meshes",
                        description="Compute the soft map from SOURCE to TARGET (rows = source "
                                    "patches) and save it as a .npz file.")
@@ -20,7 +29,19 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Compute the map, save it, and write the viewer and panel asked for.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options.
+
+    Returns
+    -------
+    int
+        Exit code: 0 (errors are raised as SoftmapsError).
+    """
     from .._io import check_writable
     from ..mesh import load_mesh
     from ..pipeline import soft_map

@@ -1,10 +1,19 @@
 """``softmaps preprocess MESH``: validate a mesh and report its patches (a dry run)."""
 from __future__ import annotations
 
+import argparse
+
 from ._common import add_preprocess_args, map_params
 
 
 def add_parser(sub) -> None:
+    """Register the ``preprocess`` subcommand.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The subparsers of the ``softmaps`` parser.
+    """
     p = sub.add_parser("preprocess", help="validate a mesh and report spectrum and patches",
                        description="Load and validate MESH, compute its spectrum, descriptor "
                                    "and patches, and print a summary.")
@@ -13,7 +22,19 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Preprocess the mesh and print its summary.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options.
+
+    Returns
+    -------
+    int
+        Exit code: 0, or 2 when the descriptor has non-finite values.
+    """
     import numpy as np
 
     from ..preprocess import preprocess

@@ -1,10 +1,19 @@
 """``softmaps sweep SOURCE TARGET``: the lambda sweep of Figure 4, as a table and a plot."""
 from __future__ import annotations
 
+import argparse
+
 from ._common import add_preprocess_args, add_program_args, map_params
 
 
 def add_parser(sub) -> None:
+    """Register the ``sweep`` subcommand.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The subparsers of the ``softmaps`` parser.
+    """
     p = sub.add_parser("sweep", help="energies against lambda (paper Figure 4)",
                        description="Solve the fixed-lambda program at multiples of lambda* and "
                                    "print E_phi and E_cont; optionally plot them.")
@@ -17,7 +26,19 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Solve the sweep, print its table, and write the CSV and plot asked for.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options.
+
+    Returns
+    -------
+    int
+        Exit code: 0.
+    """
     import numpy as np
 
     from .._io import atomic_path, check_writable

@@ -1,8 +1,17 @@
 """``softmaps view MAP.npz SOURCE TARGET -o view.html``: the interactive viewer of a soft map."""
 from __future__ import annotations
 
+import argparse
+
 
 def add_parser(sub) -> None:
+    """Register the ``view`` subcommand.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The subparsers of the ``softmaps`` parser.
+    """
     p = sub.add_parser(
         "view", help="write an interactive HTML viewer (and optionally a PNG panel) of a map",
         description="Write one self-contained HTML file (opens offline in any browser) showing "
@@ -23,7 +32,19 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Write the viewer (and the panel asked for) of a saved map.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options.
+
+    Returns
+    -------
+    int
+        Exit code: 0.
+    """
     from .._io import check_writable
     from ..errors import ParameterError
     from ..mesh import load_mesh
