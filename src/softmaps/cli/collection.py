@@ -1,10 +1,19 @@
 """``softmaps collection SHAPES... --store DIR``: soft maps of all pairs of a collection on Dask."""
 from __future__ import annotations
 
-from ._common import add_preprocess_args, add_program_args, recipe_args
+import argparse
+
+from ._common import add_preprocess_args, add_program_args, map_params
 
 
 def add_parser(sub) -> None:
+    """Register the ``collection`` subcommand.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The subparsers of the ``softmaps`` parser.
+    """
     p = sub.add_parser(
         "collection", help="soft maps between all pairs of a shape collection (on Dask)",
         description="Preprocess every shape once, compute the soft map of every requested "
@@ -24,8 +33,9 @@ def add_parser(sub) -> None:
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="address of a running Dask scheduler (tcp://host:port); default: a "
                         "local cluster on this machine")
-    p.add_argument("--workers", type=int, default=None, metavar="K",
-                   help="worker processes of the local cluster (default: one per CPU)")
+    p.add_argument("--workers", "--n-workers", dest="n_workers", type=int, default=None,
+                   metavar="K", help="worker processes of the local cluster (default: one per "
+                                     "CPU)")
     p.add_argument("--connect-timeout", type=float, default=5.0, metavar="S",
                    help="seconds to wait for the scheduler and its first worker (5)")
     p.add_argument("--recompute", action="store_true",
@@ -40,19 +50,31 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Run a collection and print its summary.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options.
+
+    Returns
+    -------
+    int
+        0 when every requested pair is in the store (and for a dry run), 1 when some shapes
+        or pairs failed (listed in the summary).
+    """
     from ..collection import compute_collection
 
+    mp = map_params(args)
     res = compute_collection(
-        args.shapes, args.store, args.patches, pairs=args.pairs,
-        include_self=args.include_self, scheduler=args.scheduler, n_workers=args.workers,
-        solver=args.solver, seed=args.seed, lam=args.lam, beta=args.beta,
-        garbage_factor=args.garbage_factor, n_eigs=args.eigs, **recipe_args(args),
-        keep_largest=args.keep_largest, time_limit=args.time_limit,
-        recompute=args.recompute, connect_timeout=args.connect_timeout, bases=args.bases,
-        dry_run=args.dry_run, progress=not args.quiet)
+        args.shapes, args.store, mp.n_patches, pairs=args.pairs,
+        include_self=args.include_self, scheduler=args.scheduler, n_workers=args.n_workers,
+        solver=mp.solver, seed=mp.seed, lam=mp.lam, lambda_scale=mp.lambda_scale, beta=mp.beta,
+        garbage_factor=mp.garbage_factor, n_eigs=mp.n_eigs, descriptor=mp.descriptor,
+        n_descriptor=mp.n_descriptor, phi_mode=mp.phi_mode, keep_largest=mp.keep_largest,
+        time_limit=mp.time_limit, recompute=args.recompute,
+        connect_timeout=args.connect_timeout, bases=args.bases, dry_run=args.dry_run,
+        progress=not args.quiet)
     print(res.summary())
-    if args.dry_run:
-        return 0
-    # 0: every requested pair is in the store; 1: some shapes or pairs failed (see above).
-    return 0 if res.complete else 1
+    return 0 if args.dry_run or res.complete else 1
