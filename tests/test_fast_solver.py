@@ -130,8 +130,8 @@ def test_auto_lp_matches_highs(lp):
     res = solve(lp, None, solver="fast")
     assert res.status == "optimal" and res.solver == "fast"
     assert rel(res.objective, ref.objective) <= 1e-4
-    # beta = 0: lambda* = -optimum
-    assert rel(-res.objective, -ref.objective) <= 1e-4
+    # beta = 0: lambda*, read from the fast map's exact GEMDs, is minus the exact optimum
+    assert rel(lambda_star(lp, res.A), -ref.objective) <= 1e-4
     check_feasible(lp, res, None)
 
 
