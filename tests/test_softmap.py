@@ -263,3 +263,21 @@ def test_lambda_sweep_defaults_to_the_fast_solver(program10):
     assert fast.E_cont[1] < 1e-3 * fast.E_cont[0]
     with pytest.raises(softmaps.ParameterError, match="unknown solver"):
         lambda_sweep(program10, solver="cplex")
+
+
+def test_package_attributes_are_lazy():
+    import subprocess
+    import sys
+
+    code = ("import sys, softmaps\n"
+            "heavy = ('matplotlib', 'plotly', 'dask', 'distributed', 'numba', 'ot',\n"
+            "         'softmaps.evaluate', 'softmaps.transfer', 'softmaps.viz',\n"
+            "         'softmaps.collection')\n"
+            "print(sorted(m for m in heavy if m in sys.modules))\n"
+            "names = ('analysis', 'evaluate', 'transfer', 'viz', 'collection', 'MapParams')\n"
+            "print(all(hasattr(softmaps, n) and n in dir(softmaps) for n in names))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["[]", "True"]
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        softmaps.nope

@@ -8,6 +8,11 @@ Mover's Distance. Quick start::
     src, tgt = softmaps.example_pair()
     m = softmaps.soft_map(src, tgt, n_patches=20)
     print(m.summary())
+
+The pipeline's stages have a module each (``mesh``, ``spectral``, ``descriptors``,
+``patches``, ``preprocess``, ``program``, ``solvers``, ``pipeline``); ``params`` holds every
+parameter of a map (:class:`MapParams`). ``softmaps.analysis``, ``evaluate``, ``transfer``,
+``viz``, ``collection`` and ``sweep`` are attributes of the package, imported on first use.
 """
 from __future__ import annotations
 
@@ -24,9 +29,27 @@ from .params import MapParams
 from .pipeline import build_program, soft_map
 from .softmap import SoftMap
 
+#: Submodules reachable as attributes of the package, imported on first use: they pull in
+#: plotting, POT or Dask, which ``import softmaps`` does not need.
+_LAZY_SUBMODULES = ("analysis", "evaluate", "transfer", "viz", "collection", "sweep",
+                    "solvers", "params", "pipeline", "validate", "npz")
+
 __all__ = [
     "__version__", "SoftmapsError", "MeshError", "ParameterError", "SolverError",
-    "MapFileError", "OutputError", "StoreError", "SchedulerError", "Mesh", "load_mesh", "make_mesh", "example_pair",
-    "example_shape", "Patches", "compute_patches", "Shape", "preprocess",
-    "descriptor_distances", "Program", "MapParams", "SoftMap", "build_program", "soft_map",
+    "MapFileError", "OutputError", "StoreError", "SchedulerError", "Mesh", "load_mesh",
+    "make_mesh", "example_pair", "example_shape", "Patches", "compute_patches", "Shape",
+    "preprocess", "descriptor_distances", "Program", "MapParams", "SoftMap", "build_program",
+    "soft_map",
 ]
+
+
+def __getattr__(name: str):
+    if name in _LAZY_SUBMODULES:
+        import importlib
+
+        return importlib.import_module(f".{name}", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY_SUBMODULES))

@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from .analysis import normalise_rows
 from .errors import MapFileError
 from .npz import read_npz, write_npz
 from .params import (DEFAULT_LAMBDA_SCALE, DEFAULT_PATCHES, DEFAULT_PHI_MODE,  # noqa: F401
@@ -105,12 +104,16 @@ class SoftMap:
     def forward(self) -> np.ndarray:
         """Row-normalised ``A``, ``(N1, N2)``: row i is the distribution over target patches
         of ``U_i``."""
+        from .analysis import normalise_rows
+
         return normalise_rows(self.A)
 
     @property
     def backward(self) -> np.ndarray:
         """Column-normalised ``A``, transposed, ``(N2, N1)``: row j is the distribution over
         source patches of ``V_j``."""
+        from .analysis import normalise_rows
+
         return normalise_rows(self.A.T)
 
     @property
