@@ -58,7 +58,6 @@ def proj_l1_rows(X, w, t0, cone: bool, tau0=None, *, xp=np, maxit: int = 200):
     ww = w * w
     extra = 1.0 if cone else 0.0
     s1 = xp.sum(wa, axis=1)
-    zero = xp.zeros_like(s1)
     outside = s1 > t0
     # largest threshold ratio: for the polar test and to keep a warm start below it
     qmax = xp.max(a / w, axis=1) if (cone or tau0 is not None) else None
@@ -69,22 +68,36 @@ def proj_l1_rows(X, w, t0, cone: bool, tau0=None, *, xp=np, maxit: int = 200):
     warm = tau0 is not None
     if warm:
         start = xp.where(tau0 < qmax, tau0, start)   # some entry stays active
-    tau = xp.where(outside, start, zero)
-    active = outside
+    # Newton steps on the rows still moving only (boolean row masks, in the standard); the
+    # thresholds of finished rows are collected with their row numbers and put back in order
+    # at the end (the standard has no scatter)
+    idx = xp.arange(X.shape[0])
+    done_rows, done_tau = [], []
+    tr, a_r, wa_r, t0_r = start, a, wa, t0
+    if not bool(xp.all(outside)):
+        done_rows.append(idx[~outside])
+        done_tau.append(xp.zeros_like(s1[~outside]))
+        idx, tr, a_r, wa_r, t0_r = idx[outside], tr[outside], a[outside], wa[outside], t0[outside]
     for _ in range(maxit):
-        if not bool(xp.any(active)):
+        if idx.shape[0] == 0:
             break
-        m = xp.astype(a > tau[:, None] * w, X.dtype)
+        m = xp.astype(a_r > tr[:, None] * w, X.dtype)
         den = m @ ww + extra
-        new = (xp.sum(wa * m, axis=1) - t0) / xp.where(den > 0, den, zero + 1.0)
+        new = (xp.sum(wa_r * m, axis=1) - t0_r) / xp.where(den > 0, den, xp.ones_like(den))
         if warm:
-            moved = active & (new != tau)
-            tau = xp.where(active, new, tau)
+            moved = new != tr
+            tr = new
             warm = False
         else:
-            moved = active & (new > tau + 1e-15 * xp.abs(tau))
-            tau = xp.where(active & (new > tau), new, tau)
-        active = moved
+            moved = new > tr + 1e-15 * xp.abs(tr)
+            tr = xp.where(new > tr, new, tr)
+        if not bool(xp.all(moved)):
+            done_rows.append(idx[~moved])
+            done_tau.append(tr[~moved])
+            idx, tr, a_r, wa_r, t0_r = idx[moved], tr[moved], a_r[moved], wa_r[moved], t0_r[moved]
+    done_rows.append(idx)
+    done_tau.append(tr)
+    tau = xp.take(xp.concat(done_tau), xp.argsort(xp.concat(done_rows)))
     Z = xp.sign(X) * xp.clip(a - tau[:, None] * w, min=0.0)
     if cone:
         tau = xp.where(polar, -t0, tau)
