@@ -28,6 +28,8 @@ from softmaps.collection import (CollectionResult, Store, compute_collection, lo
 from softmaps.collection.cluster import total_threads
 from softmaps.collection.inputs import read_inputs
 from softmaps.collection.keys import cache_params, digest, pair_key, shape_key
+from softmaps.collection.records import (clear_failure, failures, read_index, record_failure,
+                                         update_index)
 from softmaps.collection.results import save_bases
 from softmaps.collection.shapes import compact_shape
 from softmaps.errors import ParameterError, SchedulerError, StoreError
@@ -246,7 +248,7 @@ def test_cached_shape_round_trip_key_and_damage(small_shape, tmp_path):
     assert st.shape_info("a")["input"] == "a.off" and st.shape_names() == ["a"]
     assert st.load_shape("a", "k2") is None  # another key: stale
     assert st.load_shape("b", "k1") is None  # absent
-    st.shape_path("a").write_bytes(b"not a zip")
+    (st.root / "shapes" / "a.npz").write_bytes(b"not a zip")
     assert st.load_shape("a", "k1") is None and st.shape_info("a") is None
 
 
@@ -292,19 +294,20 @@ def test_store_refusals_are_store_errors(tmp_path):
 def test_failure_records_and_index(tmp_path):
     st = Store(tmp_path / "store")
     st.initialise({"x": 1})
-    st.record_shape_failure("a", dict(error="bad mesh"))
-    st.record_map_failure("b", "c", dict(error="stalled"))
-    fails = st.failures()
+    record_failure(st, "a", dict(error="bad mesh"))
+    record_failure(st, ("b", "c"), dict(error="stalled"))
+    fails = failures(st)
     assert fails["shapes"]["a"]["error"] == "bad mesh"
     assert fails["maps"][("b", "c")]["error"] == "stalled"
-    st.clear_shape_failure("a")
-    st.clear_map_failure("b", "c")
-    st.clear_map_failure("b", "c")  # twice: nothing to remove
-    assert st.failures() == {"shapes": {}, "maps": {}}
-    st.map_path("b", "c").parent.mkdir(parents=True)
-    st.map_path("b", "c").write_bytes(b"")
-    st.update_index({("b", "c"): dict(status="optimal"), ("x", "y"): dict(status="optimal")})
-    assert st.read_index() == {("b", "c"): dict(status="optimal")}  # x/y has no file
+    assert fails["maps"][("b", "c")]["source"] == "b" and fails["shapes"]["a"]["name"] == "a"
+    clear_failure(st, "a")
+    clear_failure(st, ("b", "c"))
+    clear_failure(st, ("b", "c"))  # twice: nothing to remove
+    assert failures(st) == {"shapes": {}, "maps": {}}
+    (st.root / "maps" / "b").mkdir(parents=True)
+    (st.root / "maps" / "b" / "c.npz").write_bytes(b"")
+    update_index(st, {("b", "c"): dict(status="optimal"), ("x", "y"): dict(status="optimal")})
+    assert read_index(st) == {("b", "c"): dict(status="optimal")}  # x/y has no file
 
 
 def test_old_temporaries_are_cleaned(tmp_path):

@@ -16,9 +16,10 @@ missing or stale, and concurrent runs on one store split the pairs between them 
 per-pair locks. Direction: the map of pair ``(s, t)`` has the source ``s``'s patches as rows.
 
 Modules: :mod:`~.inputs` (shapes and pairs), :mod:`~.keys` (what a result depends on),
-:mod:`~.store` (the folder: layout, locks, atomic files), :mod:`~.shapes` (what is cached of a
-shape), :mod:`~.cluster` (Dask), :mod:`~.tasks` (what the workers run), :mod:`~.runner` (the
-run), :mod:`~.result`, :mod:`~.results` (reading a store) and :mod:`~.report`.
+:mod:`~.store` (the folder: layout, locks, atomic files), :mod:`~.records` (failure records,
+the manifest), :mod:`~.shapes` (what is cached of a shape), :mod:`~.cluster` (Dask),
+:mod:`~.tasks` (what the workers run), :mod:`~.runner` (the run), :mod:`~.result` (its
+outcome), :mod:`~.results` (the maps and bases of a store) and :mod:`~.report`.
 """
 from __future__ import annotations
 

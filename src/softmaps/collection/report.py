@@ -36,6 +36,7 @@ from .._io import atomic_path
 from ..errors import OutputError, ParameterError, StoreError
 from ..validate import check_int
 from .keys import maps_digest
+from .records import failures
 from .results import load_bases, load_collection_maps
 from .store import Store
 
@@ -162,7 +163,7 @@ def _store_notes(st: Store, stale: dict) -> list:
     if stale:
         notes.append(f"{len(stale)} stored maps are stale (other inputs or parameters) "
                      "and left out")
-    fails = st.failures()
+    fails = failures(st)
     notes += [f"shape {n} failed: {r.get('error')}" for n, r in fails["shapes"].items()]
     notes += [f"pair {s} -> {t} failed: {r.get('error')}" for (s, t), r in fails["maps"].items()]
     return notes

@@ -26,6 +26,7 @@ from ..validate import check_bool, check_int, check_positive
 from .cluster import connect, import_distributed, total_threads
 from .inputs import read_inputs, read_pairs
 from .keys import cache_params, pair_key, shape_key
+from .records import clear_failure, record_failure, update_index
 from .result import CollectionResult
 from .results import compute_bases
 from .store import Store
@@ -143,8 +144,8 @@ class _Run:
         """Record and report the failure of a shape (its pairs are skipped)."""
         self.failed[name] = msg
         inp = self.inputs[name]
-        self.st.record_shape_failure(name, dict(error=msg, input=inp.source,
-                                                sha256=inp.sha256, params=self.pre))
+        record_failure(self.st, name, dict(error=msg, input=inp.source, sha256=inp.sha256,
+                                           params=self.pre))
         self.report(f"shape {name} FAILED and is skipped: {msg}")
 
     def skip(self, s: str, t: str) -> None:
@@ -185,7 +186,7 @@ class _Run:
         for s, t in self.pending + self.deferred:  # cannot happen; never lose a pair silently
             self.failed_pairs[(s, t)] = "not computed (its shapes never became ready)"
         if self.computed:
-            self.st.update_index({})  # drop entries of vanished files
+            update_index(self.st, {})  # drop entries of vanished files
 
     def start_shapes(self) -> None:
         """Scatter the cached shapes the pending pairs need; submit the others' preprocessing."""
@@ -196,7 +197,7 @@ class _Run:
             if shape is not None:
                 self.shape_futs[name] = self.client.scatter(shape, hash=False)
                 self.ready.add(name)
-                self.st.clear_shape_failure(name)
+                clear_failure(self.st, name)
                 cached += 1
             else:
                 fut = self.client.submit(preprocess_task, self.inputs[name].payload,
@@ -292,7 +293,7 @@ class _Run:
         inp = self.inputs[name]
         self.st.save_shape(name, shape, self.keys[name],
                            dict(input=inp.source, sha256=inp.sha256, softmaps=__version__))
-        self.st.clear_shape_failure(name)
+        clear_failure(self.st, name)
         self.shape_futs[name] = fut  # stays on the cluster as the input of its pairs
         self.ready.add(name)
         secs = float(shape.timings.get("total", 0.0))
@@ -307,8 +308,8 @@ class _Run:
             if fut.status != "finished":
                 msg = _first_line(fut.exception())
                 self.failed_pairs[(s, t)] = msg
-                self.st.record_map_failure(s, t, dict(error=msg, key=self.pkey(s, t),
-                                                      params=self.prog))
+                record_failure(self.st, (s, t), dict(error=msg, key=self.pkey(s, t),
+                                                     params=self.prog))
                 self.report(f"pair {s} -> {t} FAILED: {msg}")
                 return
             sm = fut.result()
@@ -320,7 +321,7 @@ class _Run:
         solve = float(sm.timings.get("solve", 0.0))
         task = float(sm.timings.get("task", solve))
         self.timings["solve"] += task
-        self.st.update_index({(s, t): dict(
+        update_index(self.st, {(s, t): dict(
             file=str(path.relative_to(self.st.root)), key=self.pkey(s, t), lambda_=sm.lambda_,
             E_s=sm.E_s, sharpness_ratio=sm.sharpness_ratio, status=sm.status,
             solver=sm.solver, solve_s=solve, time=time.time())})

@@ -28,7 +28,6 @@ from __future__ import annotations
 import dataclasses
 import errno
 import fcntl
-import json
 import os
 import socket
 import time
@@ -36,30 +35,16 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from .. import __version__
-from .._io import atomic_path
 from ..errors import MapFileError, OutputError, StoreError
 from ..npz import read_npz, write_npz
 from .keys import SHAPE_FORMAT, STORE_FORMAT
+from .records import clear_failure, read_json, write_json
 from .shapes import SHAPE_ARRAYS, shape_arrays, shape_from_arrays
 
 __all__ = ["Store", "STALE_TMP_SECONDS"]
 
 #: Leftover temporary files (of a killed run) older than this are removed on open.
 STALE_TMP_SECONDS = 15 * 60
-
-
-def _write_json(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path, suffix=".json") as tmp:
-        tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, default=str) + "\n")
-
-
-def _read_json(path: Path):
-    """The parsed file, or None when it is absent, unreadable or not JSON."""
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):  # ValueError: bad JSON or bad UTF-8
-        return None
 
 
 class Store:
@@ -91,20 +76,33 @@ class Store:
         return self.root / "bases.npz"
 
     def shape_path(self, name: str) -> Path:
-        """File of the cached shape ``name``."""
+        """File of a cached shape.
+
+        Parameters
+        ----------
+        name : str
+
+        Returns
+        -------
+        Path
+            ``shapes/<name>.npz``.
+        """
         return self.root / "shapes" / f"{name}.npz"
 
     def map_path(self, source: str, target: str) -> Path:
-        """File of the map ``source -> target``."""
+        """File of a map.
+
+        Parameters
+        ----------
+        source, target : str
+
+        Returns
+        -------
+        Path
+            ``maps/<source>/<target>.npz``.
+        """
         return self.root / "maps" / source / f"{target}.npz"
 
-    def shape_failure_path(self, name: str) -> Path:
-        """Failure record of the shape ``name``."""
-        return self.root / "failures" / "shapes" / f"{name}.json"
-
-    def map_failure_path(self, source: str, target: str) -> Path:
-        """Failure record of the pair ``source -> target``."""
-        return self.root / "failures" / "maps" / source / f"{target}.json"
 
     # -- opening -------------------------------------------------------------------------
     def read_meta(self) -> dict | None:
@@ -131,7 +129,7 @@ class Store:
                 return None
             raise StoreError(f"{self.root} is not a collection store (no store.json) and is not "
                              "empty; use another --store")
-        meta = _read_json(self.meta_path)
+        meta = read_json(self.meta_path)
         if not isinstance(meta, dict):
             raise StoreError(f"{self.meta_path} is unreadable; use another --store, or "
                              "--recompute to start this store afresh")
@@ -205,12 +203,12 @@ class Store:
         if not os.access(self.root, os.W_OK | os.X_OK):
             raise OutputError(f"store folder is not writable: {self.root}")
         with self.lock():
-            meta = _read_json(self.meta_path)
+            meta = read_json(self.meta_path)
             if (isinstance(meta, dict) and meta.get("format") == STORE_FORMAT
                     and meta.get("params") == params):
                 return
             created = meta.get("created") if isinstance(meta, dict) else None
-            _write_json(self.meta_path, dict(
+            write_json(self.meta_path, dict(
                 format=STORE_FORMAT, params=params, created=created or time.time(),
                 updated=time.time(), versions=dict(softmaps=__version__)))
         self.clean_temporaries()
@@ -289,7 +287,13 @@ class Store:
 
     @staticmethod
     def release(fd: int | None) -> None:
-        """Drop a lock taken by :meth:`claim` (None is ignored)."""
+        """Drop a lock taken by :meth:`claim`.
+
+        Parameters
+        ----------
+        fd : int or None
+            What :meth:`claim` returned (None is ignored).
+        """
         if fd is not None:
             os.close(fd)  # closing the last descriptor drops the flock
 
@@ -345,14 +349,30 @@ class Store:
         return write_npz(path, shape_arrays(shape), meta, format=SHAPE_FORMAT)
 
     def shape_info(self, name: str) -> dict | None:
-        """Metadata of the cached shape ``name`` (None when absent or unreadable)."""
+        """Metadata of a cached shape, without its arrays.
+
+        Parameters
+        ----------
+        name : str
+
+        Returns
+        -------
+        dict or None
+            None when absent or unreadable.
+        """
         try:
             return read_npz(self.shape_path(name), format=SHAPE_FORMAT, error=StoreError)[1]
         except StoreError:
             return None
 
     def shape_names(self) -> list[str]:
-        """Names of the cached shapes, sorted."""
+        """The cached shapes.
+
+        Returns
+        -------
+        list of str
+            Sorted names.
+        """
         d = self.root / "shapes"
         return sorted(p.stem for p in d.glob("*.npz") if not p.name.startswith(".")) \
             if d.is_dir() else []
@@ -412,78 +432,19 @@ class Store:
                                   target=target, saved=time.time(),
                                   host=socket.gethostname())
         dataclasses.replace(sm, metadata=meta).save(path)
-        self.clear_map_failure(source, target)
+        clear_failure(self, (source, target))
         return path
 
     def stored_pairs(self) -> list[tuple[str, str]]:
-        """``(source, target)`` of every map file, sorted."""
+        """The pairs that have a map file (current or not).
+
+        Returns
+        -------
+        list of (str, str)
+            Sorted ``(source, target)``.
+        """
         d = self.root / "maps"
         if not d.is_dir():
             return []
         return sorted((p.parent.name, p.stem) for p in d.glob("*/*.npz")
                       if not p.name.startswith("."))
-
-    # -- failures ------------------------------------------------------------------------
-    def record_shape_failure(self, name: str, info: dict) -> None:
-        """Write why the shape ``name`` failed."""
-        _write_json(self.shape_failure_path(name), dict(info, name=name, time=time.time()))
-
-    def clear_shape_failure(self, name: str) -> None:
-        """Remove the failure record of the shape ``name``, if any."""
-        self.shape_failure_path(name).unlink(missing_ok=True)
-
-    def record_map_failure(self, source: str, target: str, info: dict) -> None:
-        """Write why the pair ``source -> target`` failed."""
-        _write_json(self.map_failure_path(source, target),
-                    dict(info, source=source, target=target, time=time.time()))
-
-    def clear_map_failure(self, source: str, target: str) -> None:
-        """Remove the failure record of the pair, if any."""
-        self.map_failure_path(source, target).unlink(missing_ok=True)
-
-    def failures(self) -> dict:
-        """The recorded failures.
-
-        Returns
-        -------
-        dict
-            ``{"shapes": {name: record}, "maps": {(source, target): record}}``.
-        """
-        d = self.root / "failures"
-        records = {"shapes": {}, "maps": {}}
-        for kind, pattern in (("shapes", "*.json"), ("maps", "*/*.json")):
-            for p in sorted((d / kind).glob(pattern)):
-                rec = None if p.name.startswith(".") else _read_json(p)
-                if rec is not None:
-                    records[kind][p.stem if kind == "shapes" else (p.parent.name, p.stem)] = rec
-        return records
-
-    # -- manifest ------------------------------------------------------------------------
-    def update_index(self, entries: dict[tuple[str, str], dict]) -> None:
-        """Merge summary entries into ``index.json`` under the store lock.
-
-        Parameters
-        ----------
-        entries : dict
-            ``{(source, target): summary}``; entries whose map file is gone are dropped.
-        """
-        with self.lock():
-            index = _read_json(self.index_path)
-            if not isinstance(index, dict) or index.get("format") != STORE_FORMAT:
-                index = dict(format=STORE_FORMAT, maps={})
-            maps = index.setdefault("maps", {})
-            for (s, t), e in entries.items():
-                maps[f"{s}/{t}"] = e
-            for k in list(maps):
-                s, _, t = k.partition("/")
-                if not self.map_path(s, t).is_file():
-                    del maps[k]
-            index["updated"] = time.time()
-            _write_json(self.index_path, index)
-
-    def read_index(self) -> dict:
-        """The manifest's entries, ``{(source, target): summary}``."""
-        index = _read_json(self.index_path)
-        if not isinstance(index, dict):
-            return {}
-        return {tuple(k.split("/", 1)): v for k, v in index.get("maps", {}).items()}
