@@ -18,7 +18,17 @@ __all__ = ["import_distributed", "Connection", "connect", "total_threads"]
 
 
 def import_distributed():
-    """The ``distributed`` module, or a :class:`ParameterError` saying how to install it."""
+    """The ``distributed`` module.
+
+    Returns
+    -------
+    module
+
+    Raises
+    ------
+    ParameterError
+        Dask is not installed (the message says how to install it).
+    """
     try:
         import distributed
     except ImportError:

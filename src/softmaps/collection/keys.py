@@ -45,7 +45,17 @@ def digest(obj) -> str:
 
 
 def bytes_sha256(data: bytes) -> str:
-    """SHA-256 of ``data``, 64 hexadecimal digits."""
+    """SHA-256 of bytes.
+
+    Parameters
+    ----------
+    data : bytes
+
+    Returns
+    -------
+    str
+        64 hexadecimal digits.
+    """
     return hashlib.sha256(data).hexdigest()
 
 

@@ -18,14 +18,31 @@ __all__ = ["record_failure", "clear_failure", "failures", "update_index", "read_
 
 
 def write_json(path: Path, obj) -> None:
-    """Write ``obj`` as indented JSON with sorted keys, atomically (folders created)."""
+    """Write JSON atomically (its folder is created).
+
+    Parameters
+    ----------
+    path : Path
+    obj : object
+        Written indented, keys sorted (``str`` for values JSON does not know).
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path, suffix=".json") as tmp:
         tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, default=str) + "\n")
 
 
 def read_json(path: Path):
-    """The parsed file, or None when it is absent, unreadable or not JSON."""
+    """A JSON file's contents.
+
+    Parameters
+    ----------
+    path : Path
+
+    Returns
+    -------
+    object or None
+        None when the file is absent, unreadable or not JSON.
+    """
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError):  # ValueError: bad JSON or bad UTF-8
