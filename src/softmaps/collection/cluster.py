@@ -56,8 +56,6 @@ class Connection:
 
 def _local(distributed, n_workers: int | None):
     n = n_workers or os.cpu_count() or 1
-    if n < 1:
-        raise ParameterError(f"number of workers must be >= 1, got {n}")
     cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                        dashboard_address=":0",  # no fixed port
                                        silence_logs=logging.ERROR)
@@ -93,7 +91,7 @@ def connect(scheduler, n_workers: int | None, timeout: float) -> Iterator[Connec
         address (``tcp://host:port``): connect to that scheduler; a client: use it (it is
         left open).
     n_workers : int or None
-        Workers of a local cluster (None: one per CPU).
+        Workers of a local cluster, ``>= 1`` (None: one per CPU).
     timeout : float
         Seconds to wait for the scheduler and for its first worker.
 
