@@ -62,9 +62,15 @@ def test_auto_and_paper():
 
 @pytest.fixture(scope="module")
 def example_files(tmp_path_factory):
+    from softmaps import example_pair
+    from softmaps.cli.example import write_off
+
     out = tmp_path_factory.mktemp("example")
-    assert main(["example", "--out", str(out)]) == 0
-    return str(out / "figure_a.off"), str(out / "figure_b.off")
+    paths = []
+    for m in example_pair(resolution=0.08):  # coarse: the commands run in a second
+        paths.append(str(out / f"{m.name}.off"))
+        write_off(out / f"{m.name}.off", m.V, m.F)
+    return tuple(paths)
 
 
 @pytest.mark.parametrize("argv", [

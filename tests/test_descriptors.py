@@ -24,6 +24,7 @@ def test_wks_invariant_to_rigid_motion_and_scale(pair):
     np.testing.assert_allclose(h2, h1, rtol=1e-6, atol=1e-9 * np.abs(h1).max())
 
 
+@pytest.mark.slow
 def test_wks_stable_under_remeshing():
     coarse = softmaps.example_shape("a", resolution=0.045)
     fine = softmaps.example_shape("a", resolution=0.03)

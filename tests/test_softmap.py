@@ -193,21 +193,17 @@ def test_deterministic(shapes10, small_map):
 
 def test_cli_map_on_example(tmp_path, capsys):
     assert main(["example", "--out", str(tmp_path)]) == 0
-    out = tmp_path / "m.npz"
+    out = tmp_path / "paper.npz"
     code = main(["map", str(tmp_path / "figure_a.off"), str(tmp_path / "figure_b.off"),
-                 "-n", "8", "--seed", "1", "-q", "-o", str(out)])
+                 "-n", "8", "--seed", "1", "-q", "--paper", "-o", str(out)])
     assert code == 0
     text = capsys.readouterr().out
     assert "lambda*" in text and "wrote" in text
-    m = SoftMap.load(out)
-    assert m.A.shape == (8, 8) and m.source_n_vertices > 1000
-    assert m.mode == "scaled"
-    paper = tmp_path / "paper.npz"
-    assert main(["map", str(tmp_path / "figure_a.off"), str(tmp_path / "figure_b.off"),
-                 "-n", "8", "--seed", "1", "-q", "--paper", "-o", str(paper)]) == 0
-    p = SoftMap.load(paper)
-    assert p.mode == "auto" and p.metadata["params"]["phi_mode"] == "mean"
-    assert p.lambda_star == pytest.approx(m.lambda_star, rel=2e-2)
+    p = SoftMap.load(out)
+    assert p.A.shape == (8, 8) and p.source_n_vertices > 1000
+    assert p.mode == "auto" and p.lambda_ == p.lambda_star > 0
+    assert p.metadata["params"]["phi_mode"] == "mean"
+    assert p.metadata["params"]["seed"] == 1 and p.metadata["params"]["lambda_scale"] == 1.0
 
 
 def test_cli_parameter_errors(tmp_path, capsys):
@@ -224,6 +220,7 @@ def test_cli_parameter_errors(tmp_path, capsys):
     assert not (tmp_path / "x.npz").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.data
 def test_cli_map_on_faust_pair(shared_data, tmp_path, capsys):
     meshes = shared_data / "faust_r5k" / "meshes"

@@ -10,7 +10,22 @@ from .errors import OutputError
 
 
 def check_writable(path: str | os.PathLike) -> Path:
-    """Fail early, before any long computation, if ``path`` cannot be written."""
+    """Fail early, before any long computation, if ``path`` cannot be written.
+
+    Parameters
+    ----------
+    path : path-like
+        A file to be written; its folder must exist and be writable.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    OutputError
+        Missing or read-only folder, or ``path`` is a folder.
+    """
     path = Path(path)
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.exists():
@@ -29,6 +44,18 @@ def atomic_path(path: str | os.PathLike, suffix: str = ""):
     """Yield a temporary path in the target's folder; rename it onto ``path`` on success.
 
     On any exception the temporary file is removed and ``path`` is left untouched.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write (checked by :func:`check_writable`).
+    suffix : str
+        Suffix of the temporary file (some writers insist on one, e.g. ``".npz"``).
+
+    Yields
+    ------
+    Path
+        The temporary file to write.
     """
     path = check_writable(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or ".tmp", dir=path.parent)

@@ -9,7 +9,15 @@ ProgressLike = Union[bool, Callable[[str], None], None]
 
 
 class Progress:
-    """Call with a message to report a stage; silent when disabled."""
+    """Call with a message to report a stage; silent when disabled.
+
+    Each message is prefixed with the seconds elapsed since construction.
+
+    Parameters
+    ----------
+    target : bool or callable
+        True: print to stderr; a callable: called with each message; False or None: silent.
+    """
 
     def __init__(self, target: ProgressLike = False) -> None:
         self._t0 = time.perf_counter()

@@ -11,8 +11,8 @@ import warnings
 
 import numpy as np
 
-from .errors import ParameterError
 from .mesh import Mesh, make_mesh
+from .validate import check_choice, check_float
 
 # Joint angles (degrees) of the two poses: arm abduction, elbow bend, leg abduction, knee bend.
 POSES = {
@@ -43,16 +43,29 @@ def _limb(root: np.ndarray, side: float, abduct: float, bend: float, l1: float, 
     if down:
         d2 = np.array([d1[0] * np.cos(b), np.sin(b), d1[2] * np.cos(b)])
     else:
-        rot = np.array([[np.cos(b), 0, -side * np.sin(b)], [0, 1, 0], [side * np.sin(b), 0, np.cos(b)]])
+        rot = np.array([[np.cos(b), 0, -side * np.sin(b)], [0, 1, 0],
+                        [side * np.sin(b), 0, np.cos(b)]])
         d2 = rot @ d1
     j1 = root + l1 * d1
     return root, j1, j1 + l2 * d2 / np.linalg.norm(d2)
 
 
 def figure_sdf(points: np.ndarray, pose: str = "a") -> np.ndarray:
-    """Signed distance (approximately) of the figure in ``pose`` at ``points`` ``(k, 3)``."""
-    if pose not in POSES:
-        raise ParameterError(f"unknown pose {pose!r}; choose from {sorted(POSES)}")
+    """Signed distance (approximately) of the figure in ``pose``.
+
+    Parameters
+    ----------
+    points : (k, 3) float
+        Query points.
+    pose : {"a", "b"}
+        Pose of the figure (see :data:`POSES`).
+
+    Returns
+    -------
+    (k,) float64
+        Negative inside the figure, positive outside.
+    """
+    check_choice("pose", pose, tuple(POSES))
     q = POSES[pose]
     k = 0.06
     # Evaluating at (|x|, y, z) with the right-hand limbs only makes the field exactly
@@ -64,10 +77,12 @@ def figure_sdf(points: np.ndarray, pose: str = "a") -> np.ndarray:
     d = _smooth_union(d, np.linalg.norm(points - np.array([0, 0, 0.78]), axis=1) - 0.17, k)
     d = _smooth_union(d, np.linalg.norm(points - np.array([0, 0.17, 0.78]), axis=1) - 0.05, 0.03)
     for side in (1.0,):
-        s, e, h = _limb(np.array([side * 0.24, 0, 0.38]), side, q["arm"], q["elbow"], 0.38, 0.34, True)
+        s, e, h = _limb(np.array([side * 0.24, 0, 0.38]), side, q["arm"], q["elbow"],
+                        0.38, 0.34, True)
         d = _smooth_union(d, _capsule(points, s, e, 0.075), k)
         d = _smooth_union(d, _capsule(points, e, h, 0.065), k)
-        hip, kn, ft = _limb(np.array([side * 0.12, 0, -0.35]), side, q["leg"], -q["knee"], 0.45, 0.42, True)
+        hip, kn, ft = _limb(np.array([side * 0.12, 0, -0.35]), side, q["leg"], -q["knee"],
+                            0.45, 0.42, True)
         d = _smooth_union(d, _capsule(points, hip, kn, 0.095), k)
         d = _smooth_union(d, _capsule(points, kn, ft, 0.08), k)
         d = _smooth_union(d, _capsule(points, ft, ft + np.array([0, 0.14, 0]), 0.06), 0.04)
@@ -82,12 +97,17 @@ def example_shape(pose: str = "a", resolution: float = 0.04) -> Mesh:
     pose : {"a", "b"}
         Arms low and legs straight ("a"), or arms raised and knees bent ("b").
     resolution : float
-        Marching-cubes voxel size in the figure's units (0.04 gives about 3-4k vertices).
+        Marching-cubes voxel size in the figure's units, in ``[0.005, 0.2]`` (0.04 gives
+        about 3-4k vertices).
+
+    Returns
+    -------
+    Mesh
+        Closed, left-right mirror-symmetric in ``x`` (every vertex has a distinct twin).
     """
     from skimage.measure import marching_cubes
 
-    if not (0.005 <= resolution <= 0.2):
-        raise ParameterError(f"resolution must be in [0.005, 0.2], got {resolution}")
+    resolution = check_float("resolution", resolution, low=0.005, high=0.2)
     half = np.array([1.5, 0.6, 1.8])
     # Even sample counts centred on 0 keep the grid, and so the mesh, mirror-symmetric in x,
     # with no vertex on the symmetry plane (every vertex has a distinct mirror twin).
@@ -106,5 +126,15 @@ def example_shape(pose: str = "a", resolution: float = 0.04) -> Mesh:
 
 
 def example_pair(resolution: float = 0.04) -> tuple[Mesh, Mesh]:
-    """The built-in source/target pair: the figure in pose "a" and in pose "b"."""
+    """The built-in source/target pair: the figure in pose "a" and in pose "b".
+
+    Parameters
+    ----------
+    resolution : float
+        Marching-cubes voxel size (see :func:`example_shape`).
+
+    Returns
+    -------
+    (Mesh, Mesh)
+    """
     return example_shape("a", resolution), example_shape("b", resolution)

@@ -21,7 +21,7 @@ __all__ = ["MapParams", "DEFAULT_PATCHES", "DEFAULT_SOLVER", "DEFAULT_LAMBDA_SCA
            "DEFAULT_PHI_MODE", "PAPER_RECIPE", "MODES"]
 
 #: Patches per surface by default for each solver: the reference solvers are exact but slow
-#: and reach about 30-40 patches in reasonable time; the structured solver does the paper's 80.
+#: (see docs/performance.md); the structured solver does the paper's 80.
 DEFAULT_PATCHES = {"highs": 30, "clarabel": 30, "fast": 80}
 DEFAULT_SOLVER = "fast"
 #: Default lambda as a multiple of lambda* (chosen in ``benchmarks/study_quality.py``; see
@@ -188,8 +188,8 @@ class MapParams:
     def preprocess_key(self) -> dict:
         """The parameters a preprocessed shape depends on, for cache keys.
 
-        ``n_descriptor`` is included only when it differs from its default, so that keys
-        made before it was a parameter stay valid.
+        ``n_descriptor`` is included only when it differs from its default, so that a map of
+        the default descriptor size has the key of store format ``softmaps.collection/1``.
 
         Returns
         -------

@@ -103,21 +103,6 @@ def map_from_solution(program: Program, result: SolverResult,
     return P, lam, e
 
 
-def check_map_parameters(*, solver: str, lam, beta: float, garbage_factor: float,
-                         phi_mode: str, lambda_scale: float = 1.0) -> float | None:
-    """Validate program parameters through :class:`~softmaps.params.MapParams`.
-
-    Kept for callers written before :class:`~softmaps.params.MapParams`; construct one instead.
-
-    Returns
-    -------
-    float or None
-        ``lam`` as a float, or None for automatic lambda.
-    """
-    return MapParams(solver=solver, lam=lam, beta=beta, garbage_factor=garbage_factor,
-                     phi_mode=phi_mode, lambda_scale=lambda_scale).lam
-
-
 @dataclass(frozen=True)
 class _Solution:
     """What :func:`_solve` hands back to :func:`soft_map`."""

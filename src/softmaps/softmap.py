@@ -30,8 +30,7 @@ _REQUIRED = ("A", "source_labels", "target_labels", "source_centers", "target_ce
              "lambda_", "source_n_vertices", "source_n_faces", "target_n_vertices",
              "target_n_faces")
 #: Names of :mod:`softmaps.pipeline` importable from this module.
-_PIPELINE = ("soft_map", "build_program", "map_from_solution", "check_map_parameters",
-             "LAMBDA_STAR_TOL")
+_PIPELINE = ("soft_map", "build_program", "map_from_solution", "LAMBDA_STAR_TOL")
 
 
 @dataclass(frozen=True, eq=False)

@@ -100,7 +100,8 @@ def lambda_sweep(
     if lambdas is None:
         lambdas = np.asarray(fractions, dtype=float) * lam_star
     lambdas = np.asarray(lambdas, dtype=float)
-    if lambdas.ndim != 1 or len(lambdas) == 0 or (lambdas < 0).any() or not np.isfinite(lambdas).all():
+    if (lambdas.ndim != 1 or len(lambdas) == 0 or (lambdas < 0).any()
+            or not np.isfinite(lambdas).all()):
         raise ParameterError("lambdas must be a non-empty list of finite values >= 0")
     out = np.zeros((len(lambdas), 3))
     for k, lam in enumerate(lambdas):

@@ -20,7 +20,15 @@ _DEFAULTS = MapParams()
 
 
 def add_preprocess_args(p: argparse.ArgumentParser, *, patches: bool = True) -> None:
-    """Options of the preprocessing: patches, seed, eigenpairs, descriptor, Phi."""
+    """Options of the preprocessing: patches, seed, eigenpairs, descriptor, Phi.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The subcommand's parser.
+    patches : bool
+        Include ``-n/--patches`` (a subcommand may define its own).
+    """
     if patches:
         p.add_argument("-n", "--patches", dest="n_patches", type=int, default=None, metavar="N",
                        help="patches per surface (default: "
@@ -43,7 +51,15 @@ def add_preprocess_args(p: argparse.ArgumentParser, *, patches: bool = True) -> 
 
 
 def add_program_args(p: argparse.ArgumentParser, *, choose_lambda: bool = True) -> None:
-    """Options of the program and its solver: lambda, beta, garbage factor, solver, limit."""
+    """Options of the program and its solver: lambda, beta, garbage factor, solver, limit.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The subcommand's parser.
+    choose_lambda : bool
+        Include ``--lambda``, ``--auto``, ``--lambda-scale`` and ``--paper``.
+    """
     if choose_lambda:
         g = p.add_mutually_exclusive_group()
         g.add_argument("--lambda", dest="lam", type=float, default=None, metavar="L",
@@ -71,7 +87,13 @@ def add_program_args(p: argparse.ArgumentParser, *, choose_lambda: bool = True) 
 
 
 def add_threads_arg(p: argparse.ArgumentParser) -> None:
-    """``--threads`` / ``--n-threads``: threads of the fast solver."""
+    """``--threads`` / ``--n-threads``: threads of the fast solver.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The subcommand's parser.
+    """
     p.add_argument("--threads", "--n-threads", dest="n_threads", type=int, default=None,
                    metavar="N",
                    help="threads of the fast solver (default: as many as it can use)")
@@ -110,11 +132,3 @@ def map_params(args: argparse.Namespace) -> MapParams:
                                  "--lambda-scale other than 1")
         given["lambda_scale"] = 1.0
     return MapParams.paper(**given) if paper else MapParams(**given)
-
-
-def recipe_args(args: argparse.Namespace) -> dict:
-    """``lambda_scale``, ``phi_mode`` and ``descriptor`` of the options (see
-    :func:`map_params`), for subcommands that pass them on one by one."""
-    params = map_params(args)
-    return dict(lambda_scale=params.lambda_scale, phi_mode=params.phi_mode,
-                descriptor=params.descriptor)
