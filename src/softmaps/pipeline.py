@@ -173,8 +173,9 @@ def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
     if lam is None:
         report(f"solving the automatic-lambda program ({N1} x {N2} patches) with {solver}{via}"
                + ("" if mode == "auto" else " for lambda*"))
-        opts = dict(fast_opts, tol=LAMBDA_STAR_TOL) if solver == "fast" and mode == "scaled" \
-            else fast_opts
+        opts = dict(fast_opts)
+        if solver == "fast" and mode == "scaled":
+            opts["tol"] = LAMBDA_STAR_TOL
         result = solve(program, None, solver=solver, time_limit=params.time_limit, **opts)
         solve_time += result.seconds
         if result.status != "optimal":
