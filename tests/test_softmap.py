@@ -166,12 +166,17 @@ def test_non_optimal_stop_warns_once(shapes10, monkeypatch):
 
     import softmaps.pipeline as pipeline
 
-    real = pipeline.solve
+    real = pipeline.make_solver
 
-    def stopped(*args, **kwargs):  # both solves of a scaled map stop at their time limit
-        return dataclasses.replace(real(*args, **kwargs), status="time_limit", gap=0.5)
+    class Stopped:  # both solves of a scaled map stop at their time limit
+        def __init__(self, *args, **kwargs):
+            self.solver = real(*args, **kwargs)
 
-    monkeypatch.setattr(pipeline, "solve", stopped)
+        def solve(self, *args, **kwargs):
+            res = self.solver.solve(*args, **kwargs)
+            return dataclasses.replace(res, status="time_limit", gap=0.5)
+
+    monkeypatch.setattr(pipeline, "make_solver", Stopped)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         m = soft_map(*shapes10)
@@ -278,3 +283,19 @@ def test_package_attributes_are_lazy():
     assert out == ["[]", "True"]
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         softmaps.nope
+
+
+def test_both_solves_share_one_solver_setup(shapes10, monkeypatch):
+    # a scaled map solves the automatic and the fixed program with one solver object
+    import softmaps.pipeline as pipeline
+
+    built = []
+    real = pipeline.make_solver
+
+    def counting(*args, **kwargs):
+        built.append(args[1])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "make_solver", counting)
+    m = soft_map(*shapes10)
+    assert built == ["fast"] and m.mode == "scaled" and m.status == "optimal"

@@ -25,7 +25,7 @@ from .params import DEFAULT_LAMBDA_SCALE, DEFAULT_PHI_MODE, DEFAULT_SOLVER, MapP
 from .preprocess import Shape, descriptor_distances, preprocess
 from .program import DEFAULT_BETA, Energies, Program, make_graph
 from .softmap import SoftMap
-from .solvers import SolverResult, solve
+from .solvers import SolverResult, make_solver
 
 __all__ = ["soft_map", "build_program", "map_from_solution", "LAMBDA_STAR_TOL"]
 
@@ -163,20 +163,22 @@ def _warn_stops(stops: list[tuple[str, SolverResult]]) -> None:
 
 def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
     """The automatic program for ``lambda*`` (modes auto, scaled), then the fixed program
-    (modes scaled, fixed), within one time limit."""
-    solver, mode, lam = params.solver, params.mode, params.lam
+    (modes scaled, fixed), within one time limit, by one solver object (set up once)."""
+    name, mode, lam = params.solver, params.mode, params.lam
     N1, N2 = program.shape
     via = (" (a QP for beta > 0: solved by Clarabel, as HiGHS's QP solver stalls on it)"
-           if solver == "highs" and params.beta > 0 else "")
-    fast_opts = {"n_threads": params.n_threads} if solver == "fast" else {}
-    lam_star, solve_time, energy_time, stops = None, 0.0, 0.0, []
+           if name == "highs" and params.beta > 0 else "")
+    options = {"n_threads": params.n_threads} if name == "fast" else {}
+    t = time.perf_counter()
+    solver = make_solver(program, name, time_limit=params.time_limit, **options)
+    setup_time = time.perf_counter() - t
+    lam_star, solve_time, energy_time, stops = None, setup_time, 0.0, []
     if lam is None:
-        report(f"solving the automatic-lambda program ({N1} x {N2} patches) with {solver}{via}"
+        report(f"solving the automatic-lambda program ({N1} x {N2} patches) with {name}{via}"
                + ("" if mode == "auto" else " for lambda*"))
-        opts = dict(fast_opts)
-        if solver == "fast" and mode == "scaled":
-            opts["tol"] = LAMBDA_STAR_TOL
-        result = solve(program, None, solver=solver, time_limit=params.time_limit, **opts)
+        # lambda* is needed to about a percent only before a scaled solve
+        coarse = {"tol": LAMBDA_STAR_TOL} if name == "fast" and mode == "scaled" else {}
+        result = solver.solve(None, **coarse)
         solve_time += result.seconds
         if result.status != "optimal":
             stops.append(("automatic program", result))
@@ -192,9 +194,8 @@ def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
                    f"{params.lambda_scale:g} x lambda* = {lam:.6g}")
     if mode != "auto":
         if mode == "fixed":
-            report(f"solving the fixed-lambda program ({N1} x {N2} patches) with {solver}{via}")
-        result = solve(program, lam, solver=solver,
-                       time_limit=max(params.time_limit - solve_time, 1.0), **fast_opts)
+            report(f"solving the fixed-lambda program ({N1} x {N2} patches) with {name}{via}")
+        result = solver.solve(lam, time_limit=max(params.time_limit - solve_time, 1.0))
         solve_time += result.seconds
         if result.status != "optimal":
             stops.append(("fixed program", result))

@@ -27,16 +27,21 @@ class _Reference:
     def __init__(self, program, name: str, **options) -> None:
         self.program, self.name, self.options = program, name, options
 
-    def solve(self, lam: float | None = None, *, warm_start=None) -> SolverResult:
+    def solve(self, lam: float | None = None, *, warm_start=None,
+              time_limit: float | None = None) -> SolverResult:
+        """Solve either form (``time_limit``: this solve's, in place of the options')."""
         if warm_start is not None:
             raise ParameterError(f"the {self.name} solver takes no warm start")
+        options = dict(self.options)
+        if time_limit is not None:
+            options["time_limit"] = time_limit
         if self.name == "highs":
             from .highs import solve_highs
 
-            return solve_highs(self.program, lam, **self.options)
+            return solve_highs(self.program, lam, **options)
         from .clarabel import solve_clarabel
 
-        return solve_clarabel(self.program, lam, **self.options)
+        return solve_clarabel(self.program, lam, **options)
 
 
 def make_solver(program, solver: str = "fast", **options):
