@@ -26,7 +26,9 @@ with ``POT_BACKEND_DISABLE_PYTORCH=1`` so that an installed PyTorch does not cou
 memory.
 
 Prints a markdown table: pair, N, variables (of the fast solver's split / of the sparse LP),
-seconds, iterations, peak memory, certified relative gap, objective, and status.
+seconds, iterations, peak memory, certified relative gap, objective, and status, and writes it
+with the command line to ``benchmarks/results/bench_solver.md`` (the rows also to
+``bench_solver.json``), replacing the previous run's (``--out DIR`` for another folder).
 """
 from __future__ import annotations
 
@@ -44,6 +46,7 @@ from pathlib import Path
 
 DATA = Path(os.environ.get("SOFTMAPS_DATA",
                            Path(__file__).resolve().parents[2] / "shared" / "data"))
+RESULTS = Path(__file__).resolve().parent / "results"
 PAIRS = {
     "FAUST 000-005": ("faust_r5k/meshes/tr_reg_000.off", "faust_r5k/meshes/tr_reg_005.off"),
     "TOSCA cat0-cat1": ("tosca_r5k/meshes/cat0.off", "tosca_r5k/meshes/cat1.off"),
@@ -90,24 +93,25 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             if solver in ("fast", "fast-numpy"):
-                from softmaps.solvers.fast import solve_fast
+                from softmaps.solvers.admm import Solver
 
                 use = compiled and solver == "fast"
-                r = solve_fast(prog, None, tol=tol, time_limit=time_limit, compiled=use,
-                               n_threads=threads)
+                r = Solver(prog, tol=tol, time_limit=time_limit, compiled=use,
+                           n_threads=threads).solve()
                 if solver == "fast":
                     row["solver"] = "fast (Numba kernels)" if use else "fast (NumPy)"
                 row.update(vars=r.info["n_variables"], gap=r.gap, objective=r.objective,
                            status=r.status, iterations=r.iterations)
             elif solver.startswith("fixed:"):
-                from softmaps.softmap import map_from_solution
-                from softmaps.solvers.fast import solve_fast
+                from softmaps.pipeline import map_from_solution
+                from softmaps.solvers.admm import Solver
 
                 fs = float(solver.split(":")[1])
-                a = solve_fast(prog, None, tol=1e-2, time_limit=time_limit, n_threads=threads)
+                # one set-up for both solves, as soft_map does
+                solver_obj = Solver(prog, tol=tol, time_limit=time_limit, n_threads=threads)
+                a = solver_obj.solve(tol=1e-2)
                 _, lam_star, _ = map_from_solution(prog, a, None)
-                r = solve_fast(prog, fs * lam_star, tol=tol, n_threads=threads,
-                               time_limit=max(time_limit - a.seconds, 1.0))
+                r = solver_obj.solve(fs * lam_star, time_limit=max(time_limit - a.seconds, 1.0))
                 row.update(vars=r.info["n_variables"], gap=r.gap, objective=r.objective,
                            status=r.status, iterations=r.iterations, seconds_fixed=r.seconds,
                            solver=f"fast fixed {fs:g} x lambda*", lambda_star=lam_star,
@@ -176,6 +180,8 @@ def main(argv=None) -> None:
                     help="n_threads of the fast solver (default 1; 2 runs its two edge "
                          "blocks side by side)")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    ap.add_argument("--out", type=Path, default=RESULTS,
+                    help="folder of bench_solver.md / .json (default: benchmarks/results)")
     ap.add_argument("--numpy", action="store_true",
                     help="also time the fast solver without the Numba kernels (side by side)")
     ap.add_argument("--one", nargs=4, metavar=("PATH", "SOLVER", "TOL", "TLIM"),
@@ -203,10 +209,15 @@ def main(argv=None) -> None:
     # POT imports PyTorch when it is installed (+290 MB resident): not the solver's memory
     env = dict(os.environ, POT_BACKEND_DISABLE_PYTORCH="1",
                SOFTMAPS_BENCH_THREADS=str(args.threads))
-    rows = []
-    print("| pair | N | solver | variables | seconds | iterations | peak MB | gap | objective "
-          "| status |")
-    print("|---|---|---|---|---|---|---|---|---|---|", flush=True)
+    rows, lines = [], []
+
+    def emit(line):
+        print(line, flush=True)
+        lines.append(line)
+
+    emit("| pair | N | solver | variables | seconds | iterations | peak MB | gap | objective "
+         "| status |")
+    emit("|---|---|---|---|---|---|---|---|---|---|")
     for pair in args.pairs:
         for n in sizes:
             path = build(pair, n, args.beta, cache)
@@ -223,20 +234,33 @@ def main(argv=None) -> None:
                 rows.append(row)
                 if "auto" in row:
                     a = row["auto"]
-                    print(f"| {pair} | {n} | fast auto 1e-2 | - | {a['seconds']:.1f} | "
-                          f"{a['iterations']} | - | {a['gap']:.1e} | - | lambda* = "
-                          f"{row.get('lambda_star', float('nan')):.6g} |", flush=True)
+                    emit(f"| {pair} | {n} | fast auto 1e-2 | - | {a['seconds']:.1f} | "
+                         f"{a['iterations']} | - | {a['gap']:.1e} | - | lambda* = "
+                         f"{row.get('lambda_star', float('nan')):.6g} |")
                 gap = row.get("gap")
                 gap_s = "-" if gap is None else f"{gap:.1e}"
                 obj = row.get("objective")
-                print(f"| {pair} | {n} | {row.get('solver')} | {row.get('vars', '-')} | "
-                      f"{row.get('seconds_fixed', row.get('seconds', float('nan'))):.1f} | "
-                      f"{row.get('iterations', '-')} | "
-                      f"{row.get('peak_mb', float('nan')):.0f} | {gap_s} | "
-                      f"{'-' if obj is None else f'{obj:.6g}'} | {row.get('status')} |",
-                      flush=True)
+                emit(f"| {pair} | {n} | {row.get('solver')} | {row.get('vars', '-')} | "
+                     f"{row.get('seconds_fixed', row.get('seconds', float('nan'))):.1f} | "
+                     f"{row.get('iterations', '-')} | "
+                     f"{row.get('peak_mb', float('nan')):.0f} | {gap_s} | "
+                     f"{'-' if obj is None else f'{obj:.6g}'} | {row.get('status')} |")
+    command = "python benchmarks/bench_solver.py " + " ".join(argv if argv is not None
+                                                               else sys.argv[1:])
+    text = (f"# bench_solver.py\n\n`{command.strip()}` ({os.cpu_count()} cores, one solve "
+            "at a time)\n\n" + "\n".join(lines) + "\n")
+    args.out.mkdir(parents=True, exist_ok=True)
+    _write(args.out / "bench_solver.md", text)
+    _write(args.out / "bench_solver.json", json.dumps(rows, indent=1))
     if args.json is not None:
-        args.json.write_text(json.dumps(rows, indent=1))
+        _write(args.json, json.dumps(rows, indent=1))
+
+
+def _write(path: Path, text: str) -> None:
+    """Replace ``path`` atomically (a killed run leaves the previous file)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":
