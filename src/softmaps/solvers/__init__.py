@@ -1,7 +1,7 @@
 """Solvers of the soft-map program, one interface.
 
 * ``"fast"`` (default): the structured ADMM solver of :mod:`softmaps.solvers.admm`, with a
-  certified relative gap; the paper's 80 patches in seconds.
+  certified relative gap (timings in ``docs/performance.md``).
 * ``"highs"``: the sparse LP of :func:`softmaps.program.linear_form` solved exactly by HiGHS
   (a QP, ``beta > 0``, goes to Clarabel, and the result says so); the tests' oracle.
 * ``"clarabel"``: the same sparse program on Clarabel's interior point.
@@ -22,14 +22,46 @@ SOLVERS = ("highs", "clarabel", "fast")
 
 
 class _Reference:
-    """A reference solver (HiGHS or Clarabel) behind the solver-object interface."""
+    """A reference solver (HiGHS or Clarabel) behind the solver-object interface.
+
+    Parameters
+    ----------
+    program : Program
+        The instance solved.
+    name : {"highs", "clarabel"}
+        The reference solver.
+    **options
+        Keyword options of :func:`~softmaps.solvers.highs.solve_highs` or
+        :func:`~softmaps.solvers.clarabel.solve_clarabel`.
+    """
 
     def __init__(self, program, name: str, **options) -> None:
         self.program, self.name, self.options = program, name, options
 
     def solve(self, lam: float | None = None, *, warm_start=None,
               time_limit: float | None = None) -> SolverResult:
-        """Solve either form (``time_limit``: this solve's, in place of the options')."""
+        """Solve either form (``time_limit``: this solve's, in place of the options').
+
+        Parameters
+        ----------
+        lam : float, optional
+            Continuity weight; None for the automatic-lambda program.
+        warm_start : None
+            Not supported: anything else raises.
+        time_limit : float, optional
+            This solve's time limit in seconds.
+
+        Returns
+        -------
+        SolverResult
+
+        Raises
+        ------
+        ParameterError
+            A warm start, or a bad option.
+        SolverError
+            The reference solver did not reach optimality.
+        """
         if warm_start is not None:
             raise ParameterError(f"the {self.name} solver takes no warm start")
         options = dict(self.options)
@@ -53,7 +85,9 @@ def make_solver(program, solver: str = "fast", **options):
     Parameters
     ----------
     program : Program
+        The instance: ``phi`` ``(N1, N2)``, the two patch graphs, ``beta``.
     solver : {"fast", "highs", "clarabel"}
+        Which solver.
     **options
         Options of that solver (:class:`softmaps.solvers.admm.Settings` fields for
         ``"fast"``; ``time_limit``, ``method``, ``verbose`` for HiGHS; ``time_limit``,
@@ -66,7 +100,9 @@ def make_solver(program, solver: str = "fast", **options):
     Raises
     ------
     ParameterError
-        Unknown solver name or option.
+        Unknown solver name, or (fast solver) an unknown option or bad value.
+    SolverError
+        Fast solver: ``Phi`` has non-finite entries.
     """
     if solver == "fast":
         from .admm import Solver
@@ -83,7 +119,9 @@ def solve(program, lam: float | None = None, solver: str = "highs", **options) -
     Parameters
     ----------
     program : Program
+        The instance: ``phi`` ``(N1, N2)``, the two patch graphs, ``beta``.
     lam : float, optional
+        Continuity weight of program (4); None for the automatic-lambda program.
     solver : {"highs", "fast", "clarabel"}
         Default: the exact reference (this is the oracle the tests compare against; the
         pipeline, :func:`softmaps.soft_map`, defaults to ``"fast"``).
@@ -93,6 +131,13 @@ def solve(program, lam: float | None = None, solver: str = "highs", **options) -
     Returns
     -------
     SolverResult
+
+    Raises
+    ------
+    ParameterError
+        Unknown solver name or option, or a bad value.
+    SolverError
+        The solver failed (reference solvers: no proven optimum; fast solver: divergence).
 
     Warns
     -----

@@ -13,8 +13,8 @@ Both paths compute the same exact projection (the same finite Newton iteration o
 threshold, started from the caller's guess), so they agree to rounding.
 
 Install with ``pip install softmaps[fast]``; ``SOFTMAPS_NO_NUMBA=1`` forces the NumPy path
-(as does ``Solver(program, compiled=False)``). The first use compiles the kernels (a few
-seconds) and caches them on disk.
+(as does ``Solver(program, compiled=False)``). The first use compiles the kernels and
+caches them on disk.
 """
 from __future__ import annotations
 
@@ -29,7 +29,12 @@ _failed = False
 
 
 def available() -> bool:
-    """True when the compiled kernels can be used (Numba importable, not disabled)."""
+    """Whether the compiled kernels can be used (Numba importable, not disabled).
+
+    Returns
+    -------
+    bool
+    """
     return _load() is not None
 
 
@@ -59,20 +64,31 @@ def proj_l1_rows(X: np.ndarray, w: np.ndarray, t0: np.ndarray, cone: bool,
 
     Parameters
     ----------
-    X : (R, n) float64
-    w : (n,) float64, positive weights
-    t0 : (R,) float64, radii (ball) or cone heights
+    X : (R, n) float64 array
+        Rows to project.
+    w : (n,) float64 array
+        Positive weights.
+    t0 : (R,) float64 array
+        Radii (ball) or cone heights.
     cone : bool
-    tau0 : (R,) float64, optional
+        Project on the cone ``{(z, t) : ||z||_w <= t}`` instead of the balls.
+    tau0 : (R,) float64 array, optional
         Thresholds of a nearby problem (the previous iteration): a guess only, the result is
         exact whatever it is.
-    out : (R, n) float64, optional
+    out : (R, n) float64 array, optional
         Array to write the projection into (may be a view).
 
     Returns
     -------
-    Z : (R, n) float64
-    tau : (R,) float64
+    Z : (R, n) float64 array
+        The projection of each row (``out`` when given).
+    tau : (R,) float64 array
+        The thresholds.
+
+    Raises
+    ------
+    RuntimeError
+        The compiled kernels are unavailable (see :func:`available`).
     """
     kernels = _get()
     Z = np.empty_like(X) if out is None else out
@@ -83,8 +99,25 @@ def proj_l1_rows(X: np.ndarray, w: np.ndarray, t0: np.ndarray, cone: bool,
 
 
 def edge_ends(C) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The two entries of each row of a scaled incidence ``C`` ``(Ee, ne)``: columns
-    ``ia, ib`` and values ``ca, cb`` (the kernels' form of ``C``)."""
+    """The two entries of each row of a scaled incidence ``C`` (the kernels' form of ``C``).
+
+    Parameters
+    ----------
+    C : (Ee, ne) scipy.sparse matrix
+        One row per edge, two nonzero entries (its endpoints).
+
+    Returns
+    -------
+    ia, ib : (Ee,) int64 arrays
+        Columns of the two entries of each row.
+    ca, cb : (Ee,) float64 arrays
+        Their values.
+
+    Raises
+    ------
+    ValueError
+        A row without exactly two distinct entries.
+    """
     C = C.tocsr(copy=True)
     C.sum_duplicates()
     C.sort_indices()
@@ -100,7 +133,8 @@ def split_sum(Z: np.ndarray, W: np.ndarray, ends, n_v: int) -> np.ndarray:
 
     Parameters
     ----------
-    Z, W : (R, Ee + ne) float64
+    Z, W : (R, Ee + ne) float64 arrays
+        Split variable and scaled multiplier of one edge block.
     ends : tuple
         :func:`edge_ends` of ``C`` ``(Ee, ne)``.
     n_v : int
@@ -108,7 +142,12 @@ def split_sum(Z: np.ndarray, W: np.ndarray, ends, n_v: int) -> np.ndarray:
 
     Returns
     -------
-    Y : (R, ne) float64
+    Y : (R, ne) float64 array
+
+    Raises
+    ------
+    RuntimeError
+        The compiled kernels are unavailable (see :func:`available`).
     """
     Y = np.empty((Z.shape[0], n_v))
     _get()["split_sum"](Z, W, *ends, Y)
@@ -127,19 +166,20 @@ def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
 
     Parameters
     ----------
-    Z, W : (R, Ee + ne) float64, C-contiguous
+    Z, W : (R, Ee + ne) float64 arrays, C-contiguous
         Split variable and scaled multiplier of the previous iterate; overwritten by the new
         one.
-    Yp : (R, ne) float64
+    Yp : (R, ne) float64 array
         ``(R - Y) M`` of the x-step.
-    R : (R, ne) float64
+    R : (R, ne) float64 array
         Scaled differences ``kappa D A`` of the x-step.
     ends : tuple
         :func:`edge_ends` of ``C`` ``(Ee, ne)``.
     relax : float
+        Over-relaxation factor.
     w, t0, cone, tau0
         As in :func:`proj_l1_rows`.
-    om : (R,) float64
+    om : (R,) float64 array
         Row weights of the residual norm.
     want_x : bool
         Also return the flows ``G`` and ``Ux = (R - G C) - Z_h + W_h`` (the disposal
@@ -147,13 +187,21 @@ def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
 
     Returns
     -------
-    G : (R, Ee) float64 or None
-    tau : (R,) float64
+    G : (R, Ee) float64 array or None
+        The flows (``want_x`` only).
+    tau : (R,) float64 array
+        The projection thresholds.
     res : float
         ``sum_i om_i ||(Zn, Wn)_i - (Z, W)_i||^2``.
-    Ux : (R, ne) float64 or None
-    Ynext : (R, ne) float64
+    Ux : (R, ne) float64 array or None
+        The x-step's disposal multipliers, unscaled (``want_x`` only).
+    Ynext : (R, ne) float64 array
         ``Q + P C`` of the new iterate.
+
+    Raises
+    ------
+    RuntimeError
+        The compiled kernels are unavailable (see :func:`available`).
     """
     n_rows, n_e, n_v = Z.shape[0], len(ends[0]), R.shape[1]
     G = np.empty((n_rows, n_e)) if want_x else np.empty((1, 1))

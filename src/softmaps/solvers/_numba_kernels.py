@@ -15,9 +15,33 @@ _njit = numba.njit(cache=True, nogil=True, error_model="numpy",
 
 @_njit
 def proj_row(x, w, ww, iw, t0, cone, tau0, warm, z, wa, q):  # pragma: no cover - compiled
-    """Project ``x`` on the weighted l1 ball of radius ``t0`` (or the cone, ``t = t0 + tau``)
-    into ``z``; returns the threshold ``tau``. ``ww = w * w``, ``iw = 1 / w`` (a product
-    instead of a division per entry); ``wa``, ``q`` are buffers."""
+    """Project ``x`` on the weighted l1 ball of radius ``t0`` (or the cone) into ``z``.
+
+    Parameters
+    ----------
+    x : (n,) float64 array
+        The row to project.
+    w, ww, iw : (n,) float64 arrays
+        Positive weights, ``w * w`` and ``1 / w`` (a product instead of a division per
+        entry).
+    t0 : float
+        Radius (ball) or cone height.
+    cone : bool
+        Project ``(x, t0)`` on the cone ``{(z, t) : ||z||_w <= t}``; then ``t = t0 + tau``.
+    tau0 : float
+        Starting threshold, used when ``warm``.
+    warm : bool
+        Start from ``tau0`` (a guess only: the result is the same).
+    z : (n,) float64 array
+        Output: the projection.
+    wa, q : (n,) float64 arrays
+        Buffers.
+
+    Returns
+    -------
+    float
+        The threshold ``tau`` (``z = sign(x) max(|x| - tau w, 0)``).
+    """
     n = x.shape[0]
     extra = 1.0 if cone else 0.0
     s1 = 0.0
@@ -72,6 +96,27 @@ def proj_row(x, w, ww, iw, t0, cone, tau0, warm, z, wa, q):  # pragma: no cover 
 
 @_njit
 def proj_rows(X, w, t0, cone, tau0, warm, Z, tau_out):  # pragma: no cover - compiled
+    """:func:`proj_row` of every row of ``X``, in place in ``Z`` and ``tau_out``.
+
+    Parameters
+    ----------
+    X : (R, n) float64 array
+        Rows to project.
+    w : (n,) float64 array
+        Positive weights.
+    t0 : (R,) float64 array
+        Radii (ball) or cone heights.
+    cone : bool
+        Cone instead of balls.
+    tau0 : (R,) float64 array
+        Starting thresholds, used when ``warm``.
+    warm : bool
+        Start from ``tau0``.
+    Z : (R, n) float64 array
+        Output: the projections.
+    tau_out : (R,) float64 array
+        Output: the thresholds.
+    """
     n = w.shape[0]
     ww = w * w
     iw = 1.0 / w
@@ -83,8 +128,20 @@ def proj_rows(X, w, t0, cone, tau0, warm, Z, tau_out):  # pragma: no cover - com
 
 @_njit
 def split_sum(Z, W, ia, ib, ca, cb, Y):  # pragma: no cover - compiled
-    """``Y = Q + P C`` with ``P = (Z - W)[:, :Ee]``, ``Q = (Z - W)[:, Ee:]``; row ``e`` of
-    ``C`` is ``ca[e]`` at column ``ia[e]`` and ``cb[e]`` at ``ib[e]`` (an edge's endpoints)."""
+    """``Y = Q + P C`` with ``P = (Z - W)[:, :Ee]``, ``Q = (Z - W)[:, Ee:]``, in place.
+
+    Parameters
+    ----------
+    Z, W : (R, Ee + ne) float64 arrays
+        Split variable and scaled multiplier of one edge block.
+    ia, ib : (Ee,) int64 arrays
+        Row ``e`` of ``C`` is ``ca[e]`` at column ``ia[e]`` and ``cb[e]`` at ``ib[e]`` (an
+        edge's endpoints).
+    ca, cb : (Ee,) float64 arrays
+        The values of those entries.
+    Y : (R, ne) float64 array
+        Output.
+    """
     n_rows, n_v = Y.shape
     n_e = ia.shape[0]
     for i in range(n_rows):
@@ -108,6 +165,35 @@ def edge_step(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, w
     ``Ynext = Q + P C`` of the new state (the :func:`split_sum` of the next step) is formed
     while its row is in cache. Each row is read completely before it is written; the state
     is read and written once per step (the edge blocks are most of the memory traffic).
+
+    Parameters
+    ----------
+    Z, W : (R, Ee + ne) float64 arrays
+        Split variable and scaled multiplier; overwritten by the new ones.
+    Yp : (R, ne) float64 array
+        ``(R - Y) M`` of the x-step.
+    R : (R, ne) float64 array
+        Scaled differences ``kappa D A`` of the x-step.
+    ia, ib, ca, cb : (Ee,) arrays
+        ``C`` as in :func:`split_sum`.
+    relax : float
+        Over-relaxation factor.
+    w, t0, cone, tau0, warm
+        As in :func:`proj_rows`.
+    om : (R,) float64 array
+        Row weights of the residual.
+    want_x : bool
+        Also write ``G`` and ``Ux``.
+    G : (R, Ee) float64 array
+        Output: the flows (``want_x``).
+    Ux : (R, ne) float64 array
+        Output: the x-step's disposal multipliers, unscaled (``want_x``).
+    tau_out : (R,) float64 array
+        Output: the thresholds.
+    res : (R,) float64 array
+        Output: the weighted residual of each row.
+    Ynext : (R, ne) float64 array
+        Output: ``Q + P C`` of the new state.
     """
     n_rows, n_v = R.shape
     n_e = ia.shape[0]

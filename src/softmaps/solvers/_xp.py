@@ -23,7 +23,17 @@ BACKENDS = ("numpy", "torch", "cupy", "array_api_strict")
 
 
 class Backend:
-    """Array namespace, device and CPU conversions of one solve."""
+    """Array namespace, device and CPU conversions of one solve.
+
+    Parameters
+    ----------
+    name : str
+        Backend name (one of ``BACKENDS``).
+    xp : module
+        Array namespace (``numpy`` itself for the NumPy backend).
+    device : object, optional
+        Device of the arrays (None: the library's default).
+    """
 
     def __init__(self, name: str, xp, device=None):
         self.name = name
@@ -33,10 +43,21 @@ class Backend:
 
     @contextlib.contextmanager
     def cpu_threads(self, n: int | None):
-        """Limit PyTorch's intra-op CPU threads to ``n`` for the body (like
-        :func:`~softmaps.solvers.fast_blas.blas_threads` for OpenBLAS: the loop's products
-        are small, and many threads on a busy machine cost more than they save). A no-op
-        for the other backends and for ``n = None``."""
+        """Limit PyTorch's intra-op CPU threads to ``n`` for the body.
+
+        Like :func:`~softmaps.solvers.fast_blas.blas_threads` for OpenBLAS: the loop's
+        products are small, and many threads on a busy machine cost more than they save. A
+        no-op for the other backends and for ``n = None``.
+
+        Parameters
+        ----------
+        n : int or None
+            Largest number of threads in the body.
+
+        Yields
+        ------
+        None
+        """
         if n is None or self.name != "torch":
             yield
             return
@@ -51,7 +72,18 @@ class Backend:
 
     # --- conversions at the CPU boundary
     def asarray(self, x):
-        """NumPy array (or SciPy sparse matrix, made dense) -> backend array (float64)."""
+        """NumPy array (or SciPy sparse matrix, made dense) -> backend array (float64).
+
+        Parameters
+        ----------
+        x : numpy.ndarray or scipy.sparse matrix
+            Host data.
+
+        Returns
+        -------
+        array
+            ``x`` itself on the NumPy backend, else a float64 copy on the device.
+        """
         if self.is_numpy:
             return x
         if sp.issparse(x):
@@ -62,7 +94,17 @@ class Backend:
         return self.xp.asarray(x, dtype=self.xp.float64, device=self.device)
 
     def to_numpy(self, x):
-        """Backend array -> NumPy array (``None`` and NumPy arrays pass through)."""
+        """Backend array -> NumPy array (``None`` and NumPy arrays pass through).
+
+        Parameters
+        ----------
+        x : array or None
+            Backend data.
+
+        Returns
+        -------
+        numpy.ndarray or None
+        """
         if x is None or self.is_numpy or isinstance(x, np.ndarray):
             return x
         if self.name == "torch":
@@ -73,26 +115,71 @@ class Backend:
 
     # --- helpers whose NumPy form must stay the original expression
     def copy(self, x):
+        """A copy of the backend array ``x``.
+
+        Parameters
+        ----------
+        x : array
+
+        Returns
+        -------
+        array
+        """
         if self.is_numpy:
             return x.copy()
         return self.xp.asarray(x, copy=True)
 
     def relu(self, x):
-        """``max(x, 0)`` elementwise."""
+        """``max(x, 0)`` elementwise.
+
+        Parameters
+        ----------
+        x : array
+
+        Returns
+        -------
+        array, shaped like ``x``
+        """
         if self.is_numpy:
             return np.maximum(x, 0.0)
         return self.xp.clip(x, min=0.0)
 
     def norm(self, x):
-        """Euclidean norm of a vector, as a Python float (no BLAS on NumPy)."""
+        """Euclidean norm of a vector, as a Python float (no BLAS on NumPy).
+
+        Parameters
+        ----------
+        x : (n,) array
+
+        Returns
+        -------
+        float
+        """
         if self.is_numpy:
             return float(np.sqrt(np.einsum("i,i->", x, x)))
         return float(self.xp.sqrt(self.xp.sum(x * x)))
 
 
 def get_backend(backend: str = "numpy", device=None) -> Backend:
-    """The :class:`Backend` named ``backend`` (``"numpy"``, ``"torch"``, ``"cupy"`` or
-    ``"array_api_strict"``) on ``device`` (e.g. ``"cuda"``; None: the library's default)."""
+    """The :class:`Backend` named ``backend`` on ``device``.
+
+    Parameters
+    ----------
+    backend : {"numpy", "torch", "cupy", "array_api_strict"}
+        Array library (None: NumPy).
+    device : str, optional
+        Device, e.g. ``"cuda"``; None: the library's default (NumPy: only ``"cpu"``).
+
+    Returns
+    -------
+    Backend
+
+    Raises
+    ------
+    ParameterError
+        An unknown backend, a device other than the CPU for NumPy, or a backend whose
+        optional packages are not installed.
+    """
     if backend is None or backend == "numpy":
         if device not in (None, "cpu"):
             raise ParameterError(f"the numpy backend runs on the CPU, not on {device!r}")

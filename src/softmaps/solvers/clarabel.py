@@ -1,8 +1,8 @@
 """Interior-point solver for the QP form (beta > 0): the sparse program on Clarabel.
 
-HiGHS's QP solver is an active-set method and stalls on this program (no progress after
-hundreds of thousands of iterations at 10 patches), so the reference backend hands QPs to Clarabel, an
-interior-point conic solver, with the same sparse matrices as the LP.
+HiGHS's QP solver is an active-set method and stalls on this program, so the reference
+backend hands QPs to Clarabel, an interior-point conic solver, with the same sparse matrices
+as the LP.
 """
 from __future__ import annotations
 
@@ -27,10 +27,33 @@ def solve_clarabel(
 ) -> SolverResult:
     """Solve the automatic (``lam=None``) or fixed-lambda program with Clarabel.
 
+    Parameters
+    ----------
+    program : Program
+        The instance: ``phi`` ``(N1, N2)``, the two patch graphs, ``beta``.
+    lam : float or None
+        Continuity weight; None for the automatic-lambda program of Appendix A.
+    time_limit : float
+        Seconds; running out is a :class:`~softmaps.errors.SolverError`.
+    tol : float
+        Clarabel's absolute and relative gap and feasibility tolerances.
+    verbose : bool
+        Print Clarabel's log.
+
+    Returns
+    -------
+    SolverResult
+        ``A`` ``(N1, N2)`` (automatic form: ``min A = 0``; fixed form: a probability
+        matrix), ``status`` ``OPTIMAL`` or ``INACCURATE`` (Clarabel's ``AlmostSolved``),
+        ``gap`` None; ``info`` with ``n_variables``, ``clarabel_status`` and ``y`` (fixed
+        form: the budget variable).
+
     Raises
     ------
+    ParameterError
+        A bad ``lam``, ``time_limit`` or ``tol``.
     SolverError
-        Time limit, infeasibility or numerical failure.
+        Time limit, infeasibility or numerical failure (its ``status`` says which).
     """
     import clarabel
 

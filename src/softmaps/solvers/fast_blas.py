@@ -16,7 +16,17 @@ import contextlib
 
 @contextlib.contextmanager
 def blas_threads(n: int | None):
-    """Run the body with at most ``n`` BLAS threads (``None``: leave the setting alone)."""
+    """Run the body with at most ``n`` BLAS threads (``None``: leave the setting alone).
+
+    Parameters
+    ----------
+    n : int or None
+        Largest number of BLAS threads in the body.
+
+    Yields
+    ------
+    None
+    """
     if n is None:
         yield
         return

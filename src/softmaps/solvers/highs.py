@@ -1,9 +1,10 @@
 """Reference solver: the sparse LP/QP of :func:`softmaps.program.linear_form` on HiGHS.
 
 Exact (simplex or interior point with crossover) for the LP (beta = 0); a QP (beta > 0) goes to
-the Clarabel interior-point solver instead (see :mod:`.clarabel`). Slow beyond about 40 patches per surface:
-the product structure of the two patch graphs makes its factorisations fill in. It is the oracle
-the tests compare the other solvers against.
+the Clarabel interior-point solver instead (see :mod:`.clarabel`). It scales poorly with the
+number of patches, as the product structure of the two patch graphs makes its factorisations
+fill in (``docs/performance.md``). It is the oracle the tests compare the other solvers
+against.
 """
 from __future__ import annotations
 
@@ -88,6 +89,7 @@ def solve_highs(
     Parameters
     ----------
     program : Program
+        The instance: ``phi`` ``(N1, N2)``, the two patch graphs, ``beta``.
     lam : float or None
         Continuity weight; None for the automatic-lambda program of Appendix A.
     time_limit : float
@@ -97,10 +99,22 @@ def solve_highs(
     verbose : bool
         Print HiGHS's log.
 
+    Returns
+    -------
+    SolverResult
+        ``A`` ``(N1, N2)`` (automatic form: ``min A = 0``; fixed form: a probability
+        matrix), ``status`` ``OPTIMAL``, ``gap`` 0; ``info`` with ``build_seconds``,
+        ``method``, ``n_variables``, ``n_rows`` and ``y`` (fixed form: the budget variable).
+        For ``beta > 0`` the result of :func:`~softmaps.solvers.clarabel.solve_clarabel`,
+        with ``info["requested"]`` and ``info["delegated"]`` saying so.
+
     Raises
     ------
+    ParameterError
+        A bad ``lam``, ``time_limit`` or ``method``.
     SolverError
-        Not optimal: time limit, infeasible, unbounded, numerical trouble.
+        Not optimal: time limit, infeasible, unbounded, numerical trouble (its ``status``
+        says which).
     """
     import highspy
 

@@ -36,7 +36,20 @@ class Status(str, Enum):
 
 
 def solver_error(message: str, status: Status):
-    """A :class:`~softmaps.errors.SolverError` carrying the :class:`Status` it ended with."""
+    """A :class:`~softmaps.errors.SolverError` carrying the :class:`Status` it ended with.
+
+    Parameters
+    ----------
+    message : str
+        The error message.
+    status : Status
+        How the solve ended, set as the error's ``status`` attribute.
+
+    Returns
+    -------
+    SolverError
+        The error, to be raised by the caller.
+    """
     from ..errors import SolverError
 
     err = SolverError(message)
@@ -57,12 +70,14 @@ class SolverResult:
         Objective value attained by ``A`` in the form solved (the fast solver: its
         exactly feasible upper bound).
     status : Status
+        How the solve ended.
     gap : float or None
         Certified relative optimality gap ``(upper - lower) / max(|upper|, |lower|)``, where
         the solver gives one (0 for a proven optimum, None when unknown).
     seconds : float
         Wall-clock time of the solve.
     iterations : int
+        Iterations of the solver (ADMM steps, or simplex / interior-point iterations).
     solver : str
         Name of the solver that produced ``A`` (``"fast"``, ``"highs"``, ``"clarabel"``).
     info : dict

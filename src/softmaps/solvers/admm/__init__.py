@@ -32,6 +32,7 @@ def solve_fast(program, lam: float | None = None, *, warm_start: dict | None = N
     Parameters
     ----------
     program : Program
+        The instance: ``phi`` ``(N1, N2)``, the two patch graphs, ``beta``.
     lam : float, optional
         Continuity weight of program (4); None for the automatic-lambda program (Appendix A).
     warm_start : dict, optional
@@ -43,6 +44,13 @@ def solve_fast(program, lam: float | None = None, *, warm_start: dict | None = N
     -------
     SolverResult
         See :meth:`Solver.solve`.
+
+    Raises
+    ------
+    ParameterError
+        Not a Program, an unknown option, a bad value or a mismatched warm start.
+    SolverError
+        ``Phi`` has non-finite entries, or the iterates diverged.
 
     Warns
     -----

@@ -2,8 +2,8 @@
 
 * Residual balancing [BPCPE11, §3.4.1] multiplies or divides ``rho`` by a factor when the
   relative primal and dual residuals differ by more than a ratio; the interval between
-  checks doubles whenever ``rho`` reverses direction (limit cycles of ``rho`` between two
-  values were seen on small fixed-form QPs).
+  checks doubles whenever ``rho`` reverses direction (this stops ``rho`` from cycling
+  between two values).
 * Anderson acceleration (type II, safeguarded): extrapolate from the last few fixed-point
   residuals; an extrapolated point whose residual grows too much is rejected.
 * Halpern anchoring with adaptive restarts (as in r2HPDHG / PDLP):
@@ -43,12 +43,47 @@ class ResidualBalancer:
         self.z_last = self.swz = None
 
     def due(self, it: int) -> bool:
+        """Whether a balancing check is due at iteration ``it``.
+
+        Parameters
+        ----------
+        it : int
+            Iteration count.
+
+        Returns
+        -------
+        bool
+        """
         return bool(self.every) and it >= self.next
 
     def factor_for(self, it: int, S, A, G1, G2, Z1, W1, Z2, W2) -> float | None:
         """The factor to multiply ``rho`` by at iteration ``it`` (None: keep it).
 
-        ``A, G1, G2`` are the x-iterate, ``Z, W`` the plain iterate's edge blocks.
+        The dual residual is measured from the change of ``Z`` since the previous check, so
+        the first check (and the first after a change) only records ``Z``.
+
+        Parameters
+        ----------
+        it : int
+            Iteration count.
+        S : Structure
+            The splitting's structure.
+        A : (N1, N2) array
+            Map of the x-iterate.
+        G1 : (E1, E2) array
+            Scaled flows of the x-iterate, block 1 (source-edge rows).
+        G2 : (E2, E1) array
+            Scaled flows of the x-iterate, block 2 (target-edge rows).
+        Z1, W1 : (E1, E2 + N2) arrays
+            Split variable and scaled multiplier of block 1 (plain iterate).
+        Z2, W2 : (E2, E1 + N1) arrays
+            The same of block 2.
+
+        Returns
+        -------
+        float or None
+            ``factor`` (primal residual too large), ``1 / factor`` (dual residual too
+            large) or None.
         """
         xp, bk = S.xp, S.bk
         b1, b2 = S.b1, S.b2
@@ -95,10 +130,12 @@ class Anderson:
     Parameters
     ----------
     memory : int
+        Number of residual differences kept (0: no acceleration).
     safeguard : float
         Reject an extrapolated point whose residual exceeds ``safeguard`` times the last
         plain residual.
     bk : Backend
+        Array backend of the state vectors.
     """
 
     def __init__(self, memory: int, safeguard: float, bk) -> None:
@@ -110,13 +147,28 @@ class Anderson:
         self.steps = self.rejected = 0
 
     def reset(self) -> None:
+        """Forget the memory (after a rejection or a change of ``rho``)."""
         self.dF.clear()
         self.dG.clear()
         self.f_prev = self.g_prev = None
         self.last = False
 
     def rejects(self, res: float, res_plain: float) -> bool:
-        """True when the extrapolated iterate's residual ``res`` is refused (and count it)."""
+        """Whether the extrapolated iterate is refused; a refusal is counted and resets.
+
+        Parameters
+        ----------
+        res : float
+            Fixed-point residual at the current iterate.
+        res_plain : float
+            Residual of the last plain (not extrapolated) iterate.
+
+        Returns
+        -------
+        bool
+            True when the current iterate was extrapolated and
+            ``res > safeguard * res_plain``.
+        """
         if self.last and res > self.safeguard * res_plain:
             self.rejected += 1
             self.reset()
@@ -124,7 +176,15 @@ class Anderson:
         return False
 
     def push(self, f, gu) -> None:
-        """Record the residual ``f`` and image ``gu`` of the newest plain step."""
+        """Record the residual ``f`` and image ``gu`` of the newest plain step.
+
+        Parameters
+        ----------
+        f : (n_state,) array
+            Weighted fixed-point residual ``(g(u) - u) * weights``.
+        gu : (n_state,) array
+            The step's image ``g(u)``.
+        """
         if self.f_prev is not None:
             self.dF.append(f - self.f_prev)
             self.dG.append(gu - self.g_prev)
@@ -134,7 +194,21 @@ class Anderson:
         self.f_prev, self.g_prev = f, gu
 
     def extrapolate(self, f, gu):
-        """The accelerated iterate, or ``gu`` when the memory is short or the fit fails."""
+        """The accelerated iterate, or ``gu`` when the memory is short or the fit fails.
+
+        Parameters
+        ----------
+        f : (n_state,) array
+            Weighted fixed-point residual of the newest step.
+        gu : (n_state,) array
+            The newest step's image ``g(u)``.
+
+        Returns
+        -------
+        (n_state,) array
+            ``gu - dG gamma`` with ``gamma`` the regularised least-squares fit of ``f`` by
+            the residual differences, or ``gu`` itself.
+        """
         self.last = False
         if len(self.dF) < 2:
             return gu
@@ -169,6 +243,7 @@ class Halpern:
         restart, below ``restart_beta[1]`` times it while rising, or after ``restart_beta[2]``
         times the total iteration count.
     bk : Backend
+        Array backend of the state vectors.
     """
 
     def __init__(self, restart_beta, bk) -> None:
@@ -183,7 +258,23 @@ class Halpern:
         self.anchor = None
 
     def __call__(self, gu, res: float, it: int):
-        """The anchored iterate after the plain step ``gu`` with residual ``res``."""
+        """The anchored iterate after the plain step ``gu`` with residual ``res``.
+
+        Parameters
+        ----------
+        gu : (n_state,) array
+            The plain step's image ``g(u)``.
+        res : float
+            Its fixed-point residual.
+        it : int
+            Iteration count (for the artificial restart).
+
+        Returns
+        -------
+        (n_state,) array
+            ``gu`` at a restart (which becomes the anchor), else
+            ``k/(k+1) gu + 1/(k+1) anchor``.
+        """
         self.k += 1
         if self.anchor is None:
             self.r_restart = self.r_prev = res

@@ -28,7 +28,18 @@ __all__ = ["ExactMax", "Certificate", "rel_gap", "primal_auto", "primal_fixed",
 
 
 def rel_gap(upper: float, lower: float) -> float:
-    """``(upper - lower) / max(|upper|, |lower|)``, clipped at 0; inf if a bound is not finite."""
+    """Relative gap ``(upper - lower) / max(|upper|, |lower|)``, clipped at 0.
+
+    Parameters
+    ----------
+    upper, lower : float
+        Upper and lower bound of the optimal value.
+
+    Returns
+    -------
+    float
+        The gap, ``inf`` when a bound is not finite.
+    """
     if not np.isfinite(upper) or not np.isfinite(lower):
         return np.inf
     den = max(abs(upper), abs(lower), 1e-300)
@@ -36,7 +47,21 @@ def rel_gap(upper: float, lower: float) -> float:
 
 
 def exact_gemds(prog, A: np.ndarray):
-    """Exact GEMDs of every edge of both graphs for the map ``A`` (rows, columns)."""
+    """Exact GEMDs of every edge of both graphs for the map ``A`` (POT).
+
+    Parameters
+    ----------
+    prog : Program
+        The program whose patch graphs the GEMDs are measured on.
+    A : (N1, N2) float64 array
+        The map; negative entries are read as 0.
+
+    Returns
+    -------
+    ContinuityEnergies
+        ``(row_gemd, col_gemd)``: ``(E1,)`` GEMDs of the source edges (rows of ``A``
+        compared on the target graph) and ``(E2,)`` of the target edges.
+    """
     from ...gemd import continuity_energies
 
     return continuity_energies(np.maximum(A, 0.0), prog.source.as_tuple(),
@@ -54,6 +79,7 @@ class ExactMax:
     Parameters
     ----------
     prog : Program
+        The program whose patch graphs the GEMDs are measured on.
     """
 
     def __init__(self, prog) -> None:
@@ -65,8 +91,22 @@ class ExactMax:
         self.evaluated = 0
 
     def __call__(self, A: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
-        """Largest exact edge GEMD of ``A`` ``(N1, N2)`` given flow bounds ``b1`` ``(E1,)``
-        (source edges) and ``b2`` ``(E2,)``, as a one-element array."""
+        """Largest exact edge GEMD of ``A`` given upper bounds of every edge's GEMD.
+
+        Parameters
+        ----------
+        A : (N1, N2) float64 array
+            The map; negative entries are read as 0.
+        b1 : (E1,) float64 array
+            Upper bounds of the source edges' GEMDs (e.g. from the flows).
+        b2 : (E2,) float64 array
+            Upper bounds of the target edges' GEMDs.
+
+        Returns
+        -------
+        (1,) float64 array
+            The largest exact edge GEMD (at least 0).
+        """
         A = np.maximum(A, 0.0)
         AT = A.T
         E1 = len(b1)
@@ -91,7 +131,32 @@ class ExactMax:
 def primal_auto(phi0, beta: float, A, e1, e2, xp=np):
     """Feasible automatic-form point from ``A`` (shifted, ``>= 0``) and edge GEMD bounds.
 
-    Returns the objective value, the rescaled map ``t A`` and the scale ``t``.
+    ``t A`` is feasible for every ``0 <= t <= 1 / max(e1, e2)``; ``t`` minimises
+    ``t <phi0, A> + t^2 beta ||A||^2`` on that interval.
+
+    Parameters
+    ----------
+    phi0 : (N1, N2) array
+        ``Phi - mean Phi``.
+    beta : float
+        Sharpness weight of the automatic form.
+    A : (N1, N2) array
+        Candidate map, ``>= 0``.
+    e1 : (E1,) array
+        Upper bounds of the source edges' GEMDs of ``A``.
+    e2 : (E2,) array
+        Upper bounds of the target edges' GEMDs of ``A``.
+    xp : module
+        Array namespace of the inputs.
+
+    Returns
+    -------
+    value : float
+        Objective value at ``t A``.
+    tA : (N1, N2) array
+        The rescaled map.
+    t : float
+        The scale.
     """
     s = max(float(xp.max(e1)), float(xp.max(e2)))
     lin = float(xp.sum(phi0 * A))
@@ -107,13 +172,58 @@ def primal_auto(phi0, beta: float, A, e1, e2, xp=np):
 
 
 def primal_fixed(phi, beta: float, lam: float, P, e1, e2, xp=np):
-    """Value of the fixed-form point ``(P, y = max GEMD bound)`` and ``y``."""
+    """Value of the fixed-form point ``(P, y = max GEMD bound)`` and ``y``.
+
+    Parameters
+    ----------
+    phi : (N1, N2) array
+        ``Phi``.
+    beta : float
+        Sharpness weight of the fixed form.
+    lam : float
+        Continuity weight.
+    P : (N1, N2) array
+        Candidate map on the simplex.
+    e1 : (E1,) array
+        Upper bounds of the source edges' GEMDs of ``P``.
+    e2 : (E2,) array
+        Upper bounds of the target edges' GEMDs of ``P``.
+    xp : module
+        Array namespace of the inputs.
+
+    Returns
+    -------
+    value : float
+        ``<phi, P> + lam y + beta ||P||^2``.
+    y : float
+        The largest edge GEMD bound.
+    """
     y = max(float(xp.max(e1)), float(xp.max(e2)))
     return float(xp.sum(phi * P)) + lam * y + beta * float(xp.sum(P * P)), y
 
 
 def dual_auto(S, phi0, beta: float, U1, U2) -> float:
-    """Lower bound of the automatic form from edge potentials ``U1`` ``(E1, N2)``, ``U2``."""
+    """Lower bound of the automatic form from edge potentials ``U1, U2``.
+
+    Parameters
+    ----------
+    S : Structure
+        The splitting's structure, on the backend of the arrays.
+    phi0 : (N1, N2) array
+        ``Phi - mean Phi``.
+    beta : float
+        Sharpness weight of the automatic form.
+    U1 : (E1, N2) array
+        Potentials of the source edges.
+    U2 : (E2, N1) array
+        Potentials of the target edges.
+
+    Returns
+    -------
+    float
+        The Lagrangian dual value (``-inf`` for ``beta = 0`` when the reduced cost
+        ``phi0 + T(U1, U2)`` has a negative entry).
+    """
     xp = S.xp
     G = phi0 + S.T(U1, U2)
     n1, n2 = S.dual_norms(U1, U2)
@@ -127,7 +237,29 @@ def dual_auto(S, phi0, beta: float, U1, U2) -> float:
 
 
 def dual_fixed(S, phi, beta: float, lam: float, U1, U2) -> float:
-    """Lower bound of the fixed form from edge potentials (scaled into the budget ``lam``)."""
+    """Lower bound of the fixed form from edge potentials (scaled into the budget ``lam``).
+
+    Parameters
+    ----------
+    S : Structure
+        The splitting's structure, on the backend of the arrays.
+    phi : (N1, N2) array
+        ``Phi``.
+    beta : float
+        Sharpness weight of the fixed form.
+    lam : float
+        Continuity weight: the budget of the sum of the potentials' dual norms.
+    U1 : (E1, N2) array
+        Potentials of the source edges.
+    U2 : (E2, N1) array
+        Potentials of the target edges.
+
+    Returns
+    -------
+    float
+        ``min`` over the simplex of ``<phi + theta T(U1, U2), A> + beta ||A||^2``, ``theta``
+        the largest scale ``<= 1`` within the budget.
+    """
     xp = S.xp
     n1, n2 = S.dual_norms(U1, U2)
     pen = float(xp.sum(n1) + xp.sum(n2))
@@ -142,9 +274,11 @@ class Certificate:
     Parameters
     ----------
     program : Program
+        The program solved.
     S : Structure
         On the solve's backend.
     exact_max : ExactMax
+        Exact largest edge GEMD, shared by the solves of the program.
     phi, phi0 : (N1, N2) arrays
         ``Phi`` and ``Phi - mean Phi`` on the backend.
     beta : float
@@ -154,6 +288,7 @@ class Certificate:
     nonneg_block : bool
         Whether the state has an ``A >= 0`` block (its ``Z0`` is a second candidate map).
     settings : Settings
+        The solve's settings (``tol``, ``exact_check``, ``exact_factor``, ``exact_share``).
     """
 
     def __init__(self, program, S, exact_max, phi, phi0, beta, lam, nonneg_block, settings):
@@ -177,6 +312,7 @@ class Certificate:
 
     @property
     def gap(self) -> float:
+        """Relative gap of the best bounds so far (:func:`rel_gap`)."""
         return rel_gap(self.upper, self.lower)
 
     def _primal(self, P, e1, e2):
@@ -269,14 +405,22 @@ class Certificate:
         ----------
         A : (N1, N2) array
             x-iterate map.
-        G1, G2 : arrays
-            Its scaled flows.
+        G1 : (E1, E2) array
+            Its scaled flows of block 1 (source-edge rows).
+        G2 : (E2, E1) array
+            Its scaled flows of block 2 (target-edge rows).
         Z0 : (N1, N2) array or None
             The ``A >= 0`` block's split variable (a second candidate map).
         duals : sequence of (U1, U2, M0)
-            Candidate edge potentials (and the multiplier of ``A >= 0``, or None).
+            Candidate edge potentials, ``U1`` ``(E1, N2)`` and ``U2`` ``(E2, N1)``, and the
+            ``(N1, N2)`` multiplier of ``A >= 0`` (or None).
         force_exact : bool
             Evaluate exact GEMDs whatever the gap (for the returned map).
+
+        Returns
+        -------
+        float
+            The relative gap of the best bounds after the update.
         """
         lower, Ub1, Ub2 = self._lower(A, duals)
         if lower > self.lower:

@@ -28,9 +28,14 @@ __all__ = ["StateLayout", "Iteration"]
 class StateLayout:
     """Names, shapes and offsets of the parts of the flat state vector.
 
+    Block 1 parts (``Z1, W1``) are ``(E1, E2 + N2)``, block 2 parts (``Z2, W2``)
+    ``(E2, E1 + N1)``, ``Z0, W0`` ``(N1, N2)``, the budgets ``T1, WT1`` ``(E1,)`` and
+    ``T2, WT2`` ``(E2,)``.
+
     Parameters
     ----------
     S : Structure
+        The splitting's structure (sizes of the two edge blocks).
     nonneg_block : bool
         Whether the state holds the ``A >= 0`` block.
     fixed : bool
@@ -59,13 +64,36 @@ class StateLayout:
         return name in self.offsets
 
     def view(self, u, name: str):
-        """The part ``name`` of ``u``, reshaped (a view)."""
+        """The part ``name`` of ``u``, reshaped (a view).
+
+        Parameters
+        ----------
+        u : (size,) array
+            A state vector.
+        name : str
+            One of the parts, e.g. ``"Z1"`` or ``"W0"``.
+
+        Returns
+        -------
+        array
+            The part, shaped as listed above; writing to it writes to ``u``.
+        """
         a, b, shp = self.offsets[name]
         part = u[a:b]
         return part.reshape(shp) if isinstance(part, np.ndarray) else self.xp.reshape(part, shp)
 
     def initial(self, fixed: bool) -> np.ndarray:
-        """The cold-start state: zero, the ``A >= 0`` block at the uniform map (fixed form)."""
+        """The cold-start state: zero, the ``A >= 0`` block at the uniform map (fixed form).
+
+        Parameters
+        ----------
+        fixed : bool
+            Whether the state is of the fixed form.
+
+        Returns
+        -------
+        (size,) float64 array
+        """
         u = np.zeros(self.size)
         if "Z0" in self.offsets:
             a, b, shp = self.offsets["Z0"]
@@ -73,7 +101,21 @@ class StateLayout:
         return u
 
     def residual_weights(self, S, rho: float, rho0: float) -> np.ndarray:
-        """Square roots of the penalty weights of the state entries (for residual norms)."""
+        """Square roots of the penalty weights of the state entries (for residual norms).
+
+        Parameters
+        ----------
+        S : Structure
+            The splitting's structure (its row weights ``omega``).
+        rho : float
+            Penalty of the edge blocks.
+        rho0 : float
+            Penalty of the ``A >= 0`` block.
+
+        Returns
+        -------
+        (size,) float64 array
+        """
         wts = np.zeros(self.size)
         om1, om2 = S.b1.omega_np[:, None], S.b2.omega_np[:, None]
         for name, om in (("Z1", om1), ("W1", om1), ("Z2", om2), ("W2", om2)):
@@ -103,13 +145,19 @@ class Iteration:
     S : Structure
         On the solve's backend.
     layout : StateLayout
+        Parts of the state vector.
     phi0 : (N1, N2) array
         ``Phi - mean Phi`` on the backend.
     beta : float
+        Sharpness weight of the form solved.
     lam : float or None
+        Continuity weight of the fixed form; None for the automatic form.
     nonneg_block : bool
+        Whether the state holds the ``A >= 0`` block.
     relax : float
+        Over-relaxation factor in ``(0, 2)``.
     compiled : bool
+        Run the edge blocks in the compiled kernels (:mod:`softmaps.solvers._kernels`).
     in_place : bool
         The caller needs no old iterate (no Anderson, no Halpern): the kernels overwrite it.
     kernel_residual : bool
@@ -141,7 +189,15 @@ class Iteration:
         self.sw = None
 
     def set_penalty(self, rho: float, rho0: float) -> None:
-        """Set ``rho`` (edge blocks) and ``rho0`` (``A >= 0`` block); refactor (diagonal)."""
+        """Set ``rho`` (edge blocks) and ``rho0`` (``A >= 0`` block); refactor (diagonal).
+
+        Parameters
+        ----------
+        rho : float
+            Penalty of the edge blocks.
+        rho0 : float
+            Penalty of the ``A >= 0`` block (0 without it).
+        """
         self.rho, self.rho0 = rho, rho0
         dg = 2.0 * self.beta + rho0 + rho * self.S.grid_np
         if dg[0, 0] <= 0:
@@ -276,7 +332,17 @@ class Iteration:
     def step(self, u, want_ux: bool):
         """One step ``u -> g(u)``; the x-iterate goes to :attr:`x`.
 
-        ``want_ux``: also form the flows and the x-step multipliers (for a bound check).
+        Parameters
+        ----------
+        u : (size,) array
+            The state; overwritten on the compiled path when ``in_place``.
+        want_ux : bool
+            Also form the flows and the x-step multipliers (for a bound check).
+
+        Returns
+        -------
+        (size,) array
+            The new state ``g(u)`` (``u`` itself when updated in place).
         """
         xp, view, relax = self.xp, self.layout.view, self.relax
         tail0 = self.layout.tail0

@@ -33,11 +33,13 @@ def proj_l1_rows(X, w, t0, cone: bool, tau0=None, *, xp=np, maxit: int = 200):
     Parameters
     ----------
     X : (R, n) float64 array
+        Rows to project.
     w : (n,) float64 array
         Positive weights.
     t0 : (R,) float64 array
         Radii (ball) or cone heights.
     cone : bool
+        Project on the cone ``{(z, t) : ||z||_w <= t}`` instead of the balls.
     tau0 : (R,) float64 array, optional
         Starting thresholds.
     xp : module
@@ -111,7 +113,9 @@ def proj_simplex(v, total: float = 1.0, *, xp=np):
     Parameters
     ----------
     v : array
+        Point to project (all entries are one vector).
     total : float
+        Sum of the simplex.
     xp : module
         Array namespace of ``v``.
 
@@ -138,9 +142,11 @@ def simplex_min(G, beta: float, *, xp=np) -> float:
     Parameters
     ----------
     G : (N1, N2) array
+        Linear cost.
     beta : float
         ``>= 0``; 0 gives ``min G``.
     xp : module
+        Array namespace of ``G``.
 
     Returns
     -------

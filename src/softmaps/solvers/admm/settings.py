@@ -147,6 +147,11 @@ class Settings:
         Array library of the iterations (the setup and the exact GEMDs stay on NumPy).
     device : str, optional
         Device of a non-NumPy backend (e.g. ``"cuda"``).
+
+    Raises
+    ------
+    ParameterError
+        A value out of its range or of the wrong type, or an unknown backend.
     """
 
     tol: float = 1e-4
@@ -219,6 +224,18 @@ class Settings:
     def from_options(cls, settings: "Settings | None" = None, **options: Any) -> "Settings":
         """``settings`` (default: the defaults) with ``options`` replaced.
 
+        Parameters
+        ----------
+        settings : Settings, optional
+            The base settings; None: the defaults.
+        **options
+            Fields to replace, by name.
+
+        Returns
+        -------
+        Settings
+            A new, validated instance (``settings`` itself when no option is given).
+
         Raises
         ------
         ParameterError
@@ -242,5 +259,11 @@ class Settings:
         return 1.9 if self.halpern else 1.8
 
     def as_dict(self) -> dict:
-        """The settings as a plain dict."""
+        """The settings as a plain dict.
+
+        Returns
+        -------
+        dict
+            Field name -> value.
+        """
         return asdict(self)

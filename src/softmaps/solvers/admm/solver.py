@@ -35,7 +35,13 @@ _W_PARTS = ("W1", "W2", "W0", "WT1", "WT2")
 
 
 def usable_cores() -> int:
-    """Cores this process may run on (its affinity mask where the OS has one)."""
+    """Cores this process may run on (its affinity mask where the OS has one).
+
+    Returns
+    -------
+    int
+        At least 1.
+    """
     try:
         return len(os.sched_getaffinity(0))
     except (AttributeError, OSError):

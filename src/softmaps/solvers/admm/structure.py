@@ -19,8 +19,29 @@ __all__ = ["EdgeBlock", "Structure", "laplacian"]
 class EdgeBlock:
     """One family of constraints: rows = edges of graph ``r``, entries on graph ``e``.
 
-    Block 1: rows are source edges, ``R = D1 A`` ``(E1, N2)``, flows on target edges.
-    Block 2: rows are target edges, ``R = D2 A^T`` ``(E2, N1)``, flows on source edges.
+    Block 1: rows are source edges, ``R = D1 A`` ``(E1, N2)``, flows on target edges
+    (``Er, Ee, ne = E1, E2, N2``). Block 2: rows are target edges, ``R = D2 A^T``
+    ``(E2, N1)``, flows on source edges (``Er, Ee, ne = E2, E1, N1``). A row of the block's
+    state is ``(Ee,)`` scaled flows followed by ``(ne,)`` scaled disposals.
+
+    Parameters
+    ----------
+    Drow : (Er, nr) scipy.sparse matrix
+        Incidence of the row graph (``D1`` ``(E1, N1)`` for block 1).
+    omega : (Er,) float64 array
+        Penalty weights of the rows.
+    Be : (ne, Ee) scipy.sparse matrix
+        Node-by-edge incidence of the other graph (``D2^T`` ``(N2, E2)`` for block 1).
+    le : (Ee,) float64 array
+        Edge lengths of the other graph.
+    de : float
+        Garbage (disposal) cost of the other graph.
+    sigma_e : (Ee,) float64 array
+        Flow scaling of the other graph's edges.
+    kappa : float
+        Scaling of the disposal part.
+    Me : (ne, ne) float64 array
+        ``(I + kappa^2 L_w,e)^{-1}``, ``L_w,e`` the other graph's weighted Laplacian.
     """
 
     def __init__(self, Drow, omega, Be, le, de, sigma_e, kappa, Me):
@@ -46,21 +67,63 @@ class EdgeBlock:
     _ARRAYS = ("Drow", "DrowT", "omega", "sigma", "Be", "le", "C", "CT", "M", "wf", "wh", "w")
 
     def to_backend(self, bk: Backend):
-        """Move the arrays to ``bk`` (sparse matrices become dense there)."""
+        """Move the arrays to ``bk`` (sparse matrices become dense there), in place.
+
+        Parameters
+        ----------
+        bk : Backend
+            Target array backend.
+        """
         for name in self._ARRAYS:
             setattr(self, name, bk.asarray(getattr(self, name)))
 
     def right(self, G):
-        """``G @ C`` for dense ``G`` ``(Er, Ee)``."""
+        """``G @ C``, the disposals moved by the flows ``G``.
+
+        Parameters
+        ----------
+        G : (Er, Ee) array
+            Scaled flows, one row per edge of the row graph.
+
+        Returns
+        -------
+        (Er, ne) array
+        """
         return (self.CT @ G.T).T
 
     def rightT(self, Y):
-        """``Y @ C^T`` for dense ``Y`` ``(Er, ne)``."""
+        """``Y @ C^T``, the adjoint of :meth:`right`.
+
+        Parameters
+        ----------
+        Y : (Er, ne) array
+
+        Returns
+        -------
+        (Er, Ee) array
+        """
         return (self.C @ Y.T).T
 
 
 def laplacian(n, edges, weights):
-    """Dense weighted graph Laplacian ``D^T diag(weights) D`` ``(n, n)`` and the incidence ``D``."""
+    """Dense weighted graph Laplacian ``D^T diag(weights) D`` and the incidence ``D``.
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes.
+    edges : (E, 2) int64 array
+        Edges ``(i, k)``.
+    weights : (E,) float64 array
+        Edge weights.
+
+    Returns
+    -------
+    L : (n, n) float64 array
+        The weighted Laplacian.
+    D : (E, n) scipy.sparse.csr_matrix
+        The signed edge-by-node incidence (:func:`softmaps.gemd.incidence`).
+    """
     D = incidence(n, edges)
     return (D.T @ sp.diags(weights) @ D).toarray(), D
 
@@ -71,7 +134,19 @@ class Structure:
     Flows are scaled by ``sigma = l^flow_power``, rows weighted by ``omega = c / sigma^2`` so
     that the x-step's Laplacians commute with the eigenbases ``V1, V2``; ``grid`` holds the
     eigenvalues of the x-step's Sylvester operator (without ``rho`` and the diagonal part),
-    ``corr_grid`` those of the Laplacian pair of the dual correction.
+    ``corr_grid`` those of the Laplacian pair of the dual correction, both ``(N1, N2)``.
+    ``b1`` and ``b2`` are the two :class:`EdgeBlock` (source-edge rows, target-edge rows).
+
+    Parameters
+    ----------
+    prog : Program
+        The program with ``N1`` source and ``N2`` target patches.
+    flow_power : float
+        Flows are scaled by ``sigma = l^flow_power`` (0: unscaled).
+    kappa_factor : float
+        Disposal scaling ``kappa = kappa_factor * d`` of each block.
+    block_weight : float
+        Penalty of the source-edge block relative to the target-edge block.
     """
 
     def __init__(self, prog: Program, flow_power: float, kappa_factor: float,
@@ -127,7 +202,13 @@ class Structure:
                "l1", "l2")
 
     def to_backend(self, bk: Backend):
-        """Move the arrays of the ADMM loop to ``bk`` (no-op for NumPy)."""
+        """Move the arrays of the ADMM loop to ``bk``, in place (no-op for NumPy).
+
+        Parameters
+        ----------
+        bk : Backend
+            Target array backend.
+        """
         if bk.is_numpy:
             return
         for name in self._ARRAYS:
@@ -138,24 +219,90 @@ class Structure:
 
     # --- eigenbasis transforms
     def to_eig(self, X):
+        """``V1^T X V2``: a map into the eigenbases of the two weighted Laplacians.
+
+        Parameters
+        ----------
+        X : (N1, N2) array
+
+        Returns
+        -------
+        (N1, N2) array
+        """
         return self.V1.T @ X @ self.V2
 
     def from_eig(self, X):
+        """``V1 X V2^T``, the inverse of :meth:`to_eig`.
+
+        Parameters
+        ----------
+        X : (N1, N2) array
+
+        Returns
+        -------
+        (N1, N2) array
+        """
         return self.V1 @ X @ self.V2.T
 
     # --- operator pieces
     def R1(self, A):
+        """``D1 A``: differences of the rows of ``A`` along the source edges.
+
+        Parameters
+        ----------
+        A : (N1, N2) array
+
+        Returns
+        -------
+        (E1, N2) array
+        """
         return self.D1 @ A
 
     def R2(self, A):
+        """``D2 A^T``: differences of the columns of ``A`` along the target edges.
+
+        Parameters
+        ----------
+        A : (N1, N2) array
+
+        Returns
+        -------
+        (E2, N1) array
+        """
         return self.D2 @ A.T
 
     def T(self, U1, U2):
-        """``D1^T U1 + U2^T D2`` (N1, N2)."""
+        """``D1^T U1 + U2^T D2``, the adjoint of ``A -> (R1(A), R2(A))``.
+
+        Parameters
+        ----------
+        U1 : (E1, N2) array
+            Potentials of the source edges.
+        U2 : (E2, N1) array
+            Potentials of the target edges.
+
+        Returns
+        -------
+        (N1, N2) array
+        """
         return self.D1T @ U1 + (self.D2T @ U2).T
 
     def dual_norms(self, U1, U2):
-        """``N_2^*`` of the rows of ``U1`` and ``N_1^*`` of the rows of ``U2``."""
+        """``N_2^*`` of the rows of ``U1`` and ``N_1^*`` of the rows of ``U2``.
+
+        ``N_g^*(u) = max(max_j |u_j| / d_g, max_{(p, q)} |u_p - u_q| / l_pq)`` is the dual
+        norm of the GEMD of graph ``g``.
+
+        Parameters
+        ----------
+        U1 : (E1, N2) array
+        U2 : (E2, N1) array
+
+        Returns
+        -------
+        n1 : (E1,) array
+        n2 : (E2,) array
+        """
         xp = self.xp
         n1 = xp.maximum(xp.max(xp.abs(U1), axis=1) / self.d2,
                         xp.max(xp.abs((self.D2 @ U1.T).T / self.l2), axis=1))
@@ -168,6 +315,16 @@ class Structure:
 
         ``dU1 = Omega1 D1 X``, ``dU2 = Omega2 D2 X^T`` with
         ``c1 Lw1 X + X c2 Lw2 = Delta`` solved in the eigenbases.
+
+        Parameters
+        ----------
+        Delta : (N1, N2) array
+            Change of the reduced cost, summing to zero.
+
+        Returns
+        -------
+        dU1 : (E1, N2) array
+        dU2 : (E2, N1) array
         """
         H = self.to_eig(Delta)
         g = self.bk.copy(self.corr_grid)
@@ -181,7 +338,24 @@ class Structure:
         return dU1, dU2
 
     def flow_gemd_bounds(self, A, G1, G2):
-        """Upper bounds of every edge GEMD of ``A`` from the flows ``G`` (scaled)."""
+        """Upper bounds of every edge GEMD of ``A`` from the scaled flows ``G1, G2``.
+
+        Each bound is the GEMD objective of the flows (unscaled) with the disposal that
+        closes the balance exactly, so it is at least the edge's exact GEMD.
+
+        Parameters
+        ----------
+        A : (N1, N2) array
+        G1 : (E1, E2) array
+            Scaled flows on the target edges, one row per source edge.
+        G2 : (E2, E1) array
+            Scaled flows on the source edges, one row per target edge.
+
+        Returns
+        -------
+        list of two arrays
+            ``[e1, e2]``: ``(E1,)`` bounds of the source edges, ``(E2,)`` of the target edges.
+        """
         out = []
         for b, R, G in ((self.b1, self.R1(A), G1), (self.b2, self.R2(A), G2)):
             f = G / b.sigma
