@@ -153,7 +153,7 @@ def metrics(A, S, T, pairs, sym_pairs, dist, dist_sym=None) -> dict:
                                   symmetric_targets=sym_pairs[:, 1], distances=dist)
     pm = argmax_point_map(A, sl, T.patches.centers)
     pe = point_map_errors(pm, pairs, T.mesh, symmetric_targets=sym_pairs[:, 1])
-    return dict(E_av=v["E_av"], E_max=v["E_max"], E_S=scaled_sharpness(A),
+    return dict(E_av=v.E_av, E_max=v.E_max, E_S=scaled_sharpness(A),
                 sharp=sharpness_ratio(A), err=rep.error, ratio=rep.ratio,
                 mass01=rep.mass_within[0.1], point_err=float(pe.mean()))
 
