@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         maps = [to_mesh_indices(p, src, tgt) for p in maps]
     sl, tl = sm.source_patches.labels, sm.target_patches.labels
     v = validation_scores(sm.A, sl, tl, maps)
-    print(f"validation (Eq. 5)  E_av {v['E_av']:.3f}   E_max {v['E_max']:.3f}   "
+    print(f"validation (Eq. 5)  E_av {v.E_av:.3f}   E_max {v.E_max:.3f}   "
           f"(uniform map: 1.000)")
     print(f"sharpness           E_S scaled {scaled_sharpness(sm.A):.4f}   "
           f"{sharpness_ratio(sm.A):.2f} x uniform")

@@ -198,7 +198,7 @@ def _row(s: str, t: str, sm, basis_error: float, gt_lists: list) -> dict:
                basis_error=basis_error)
     if gt_lists:
         v = validation_scores(A, sm.source_patches.labels, sm.target_patches.labels, gt_lists)
-        row["E_av"], row["E_max"] = v["E_av"], v["E_max"]
+        row["E_av"], row["E_max"] = v.E_av, v.E_max
     return row
 
 
@@ -236,7 +236,7 @@ def _rows_and_boxes(maps, gt, meshes, bases, names, E, ks) -> tuple[list, dict]:
         for label, M in _variants(sm.A, bases.get(s), bases.get(t), ks):
             box[label]["E_s"].append(scaled_sharpness(M))
             if gt_lists:
-                box[label]["E_av"].append(validation_scores(M, sl, tl, gt_lists)["E_av"])
+                box[label]["E_av"].append(validation_scores(M, sl, tl, gt_lists).E_av)
     box = {lb: {m: np.asarray(v) for m, v in d.items()} for lb, d in box.items() if d["E_s"]}
     return rows, box
 
