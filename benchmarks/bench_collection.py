@@ -9,7 +9,7 @@ Reports pairs per minute and how the time divides between preprocessing and the 
 
 The solver defaults to "fast" when it is available (``softmaps.solvers.SOLVERS``), else the
 reference "highs" (practical only up to about 30 patches). Data: ``$SOFTMAPS_DATA`` or
-``../shared/data`` beside the checkout (``faust_r5k/meshes``), read in place.
+the development data folder (``$SOFTMAPS_DATA``, with ``faust_r5k/meshes``), read in place.
 
 Timings: ``wall`` is the whole run (cluster start included); ``pre`` and ``pair`` are the summed
 task seconds on the workers; ``solve`` sums the solver's own time inside the pair tasks.
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
         return 2
     meshes = data_dir()
     if meshes is None:
-        print("FAUST data not found ($SOFTMAPS_DATA or ../shared/data/faust_r5k); skipped")
+        print("FAUST data not found (set SOFTMAPS_DATA to the folder holding faust_r5k/); skipped")
         return 0
     files = sorted(meshes.glob("*.off"))[: args.shapes]
     names = [f.stem for f in files]

@@ -18,7 +18,7 @@ automatic program to a gap of 1e-2 for lambda*, then the fixed program at ``S * 
 ``--tol`` (rows ``fast auto 1e-2`` and ``fast fixed S x lambda*``).
 
 ``--numpy`` adds the fast solver without its Numba kernels (``compiled=False``) as its own rows,
-run in the same session for a side-by-side speed-up.
+run in the same invocation for a side-by-side speed-up.
 
 Seconds are the solve's own: each child process first imports POT and loads the compiled
 kernels (one-time costs of a process, 1-3 s; reported in ``import_s`` of ``--json``), and runs

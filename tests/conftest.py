@@ -10,7 +10,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def data_dir() -> Path | None:
-    """The shared development data: $SOFTMAPS_DATA, else ../shared/data beside the checkout."""
+    """The FAUST/TOSCA development data: $SOFTMAPS_DATA, else the data folder beside the checkout."""
     env = os.environ.get("SOFTMAPS_DATA")
     path = Path(env) if env else REPO.parent / "shared" / "data"
     return path if (path / "faust_r5k" / "meshes").is_dir() else None
@@ -20,7 +20,7 @@ def data_dir() -> Path | None:
 def shared_data() -> Path:
     path = data_dir()
     if path is None:
-        pytest.skip("shared data (../shared/data or $SOFTMAPS_DATA) is not available")
+        pytest.skip("the FAUST/TOSCA development data ($SOFTMAPS_DATA) is not available")
     return path
 
 

@@ -1,7 +1,6 @@
 """The structured first-order solver against the exact references (HiGHS LP, Clarabel QP)."""
 from __future__ import annotations
 
-import os
 import warnings
 from pathlib import Path
 
@@ -15,7 +14,9 @@ from softmaps.solvers.admm import solve_fast
 from softmaps.solvers.admm.projections import proj_l1_rows, proj_simplex
 from softmaps.gemd import continuity_energies
 
-DATA = Path(os.environ.get("SOFTMAPS_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+from conftest import data_dir  # noqa: E402
+
+DATA = data_dir() or Path("/nonexistent")
 
 
 def grid_graph(rows, cols, rng):
