@@ -18,7 +18,8 @@ from .validate import (check_bool, check_choice, check_float, check_int, check_s
                        check_threads, check_time_limit)
 
 __all__ = ["MapParams", "DEFAULT_PATCHES", "DEFAULT_SOLVER", "DEFAULT_LAMBDA_SCALE",
-           "DEFAULT_PHI_MODE", "PAPER_RECIPE", "MODES"]
+           "DEFAULT_PHI_MODE", "DEFAULT_N_DESCRIPTOR", "DEFAULT_N_EIGS", "DEFAULT_TIME_LIMIT",
+           "PAPER_RECIPE", "MODES"]
 
 #: Patches per surface by default for each solver: the reference solvers are exact but slow
 #: (see docs/performance.md); the structured solver does the paper's 80.
@@ -35,6 +36,10 @@ PAPER_RECIPE = dict(lambda_scale=1.0, phi_mode="mean", descriptor="wks")
 MODES = ("auto", "scaled", "fixed")
 #: Descriptor size by default; left out of :meth:`MapParams.cache_key` at this value.
 DEFAULT_N_DESCRIPTOR = 100
+#: Laplace-Beltrami eigenpairs by default.
+DEFAULT_N_EIGS = 100
+#: Solver time limit in seconds by default, shared by the solves of one map.
+DEFAULT_TIME_LIMIT = 600.0
 
 
 @dataclass(frozen=True)
@@ -86,12 +91,12 @@ class MapParams:
     solver: str = DEFAULT_SOLVER
     seed: int = 0
     garbage_factor: float = DEFAULT_GARBAGE_FACTOR
-    n_eigs: int = 100
+    n_eigs: int = DEFAULT_N_EIGS
     descriptor: str = "wks"
     n_descriptor: int = DEFAULT_N_DESCRIPTOR
     phi_mode: str = DEFAULT_PHI_MODE
     keep_largest: bool = False
-    time_limit: float = 600.0
+    time_limit: float = DEFAULT_TIME_LIMIT
     n_threads: int | None = 1
 
     def __post_init__(self) -> None:
