@@ -83,7 +83,7 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
     # the solve time and reported on their own.
     t_imp = time.perf_counter()
     importlib.import_module("ot")   # the exact GEMDs
-    from softmaps.solvers import _kernels
+    from softmaps.solvers.admm import _kernels
     compiled = _kernels.available()
     import_s = time.perf_counter() - t_imp
     threads = int(os.environ.get("SOFTMAPS_BENCH_THREADS", "1"))   # set by --threads

@@ -98,7 +98,10 @@ def test_registered(lp):
 
     with pytest.raises(ParameterError, match="unknown solver"):
         solve(lp, None, solver="simplex-by-hand")
-    assert set(SOLVERS) == {"highs", "clarabel", "fast"}
+    # every registered name builds a solver object
+    from softmaps.solvers import make_solver
+
+    assert all(hasattr(make_solver(lp, name), "solve") for name in SOLVERS)
 
 
 def test_projections_exact():
@@ -351,13 +354,13 @@ def test_projection_warm_start_is_exact():
 
 
 def _compiled():
-    from softmaps.solvers import _kernels
+    from softmaps.solvers.admm import _kernels
     return _kernels.available()
 
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
 def test_compiled_projection_matches_numpy():
-    from softmaps.solvers import _kernels
+    from softmaps.solvers.admm import _kernels
 
     X, w, t_ball, t_cone, rng = _projection_cases(4)
     for cone, t0 in ((False, t_ball), (True, t_cone)):
@@ -396,7 +399,7 @@ def test_fused_edge_step_matches_numpy(cone):
     residual, and the next step's ``Q + P C``."""
     import scipy.sparse as sp
 
-    from softmaps.solvers import _kernels
+    from softmaps.solvers.admm import _kernels
 
     rng = np.random.default_rng(7)
     n_rows, n_v, relax = 23, 9, 1.8
@@ -437,7 +440,7 @@ def test_fused_edge_step_matches_numpy(cone):
 
 def test_compiled_required_but_unavailable(lp, monkeypatch):
     from softmaps.errors import ParameterError
-    from softmaps.solvers import _kernels
+    from softmaps.solvers.admm import _kernels
 
     monkeypatch.setattr(_kernels, "_load", lambda: None)
     with pytest.raises(ParameterError, match="Numba"):
@@ -499,6 +502,9 @@ def test_status_enum_and_no_warning_from_the_object(lp):
         res = Solver(lp, max_iter=40).solve()
     assert res.status is Status.MAX_ITER and res.status == "max_iter"
     assert res.info["stop"] == "max_iter" and res.iterations == 40 and not res.optimal
+    # a cap between two bound checks stops there, certified
+    odd = Solver(lp, max_iter=45).solve()
+    assert odd.iterations == 45 and odd.status is Status.MAX_ITER and np.isfinite(odd.gap)
     assert f"{res.status}" == str(res.status) == "max_iter"
     with pytest.warns(RuntimeWarning, match="max_iter"):
         solve_fast(lp, None, max_iter=40)
@@ -526,3 +532,36 @@ def test_per_solve_tolerance_and_reference_objects(lp):
     assert coarse.gap <= 1e-2 and fine.gap <= 1e-4 and coarse.iterations < fine.iterations
     ref = make_solver(lp, "highs")
     assert rel(fine.objective, ref.solve().objective) <= 2e-4
+
+
+def test_highs_says_when_clarabel_solved_the_qp(qp):
+    from softmaps.solvers import Status, make_solver
+    from softmaps.solvers.highs import DELEGATED
+
+    res = make_solver(qp, "highs").solve()
+    assert res.solver == "clarabel" and res.status is Status.OPTIMAL
+    assert res.info["requested"] == "highs" and res.info["delegated"] == DELEGATED
+
+
+def test_clarabel_reduced_accuracy_is_not_optimal(lp, monkeypatch):
+    import clarabel
+
+    from softmaps.solvers import Status, solve
+
+    real = clarabel.DefaultSolver
+
+    class Almost:   # Clarabel's answer, reported as converged to reduced accuracy only
+        def __init__(self, *args):
+            self.inner = real(*args)
+
+        def solve(self):
+            sol = self.inner.solve()
+
+            class Sol:
+                status, x, obj_val, iterations = "AlmostSolved", sol.x, sol.obj_val, 1
+            return Sol
+
+    monkeypatch.setattr(clarabel, "DefaultSolver", Almost)
+    res = solve(lp, None, solver="clarabel")
+    assert res.status is Status.INACCURATE and not res.optimal
+    assert res.info["clarabel_status"] == "AlmostSolved"

@@ -26,7 +26,7 @@ def _lambda_star(prog, A):
 
 
 def test_auto_lambda_is_the_phase_transition(program10):
-    auto = solve(program10, None)
+    auto = solve(program10, None, solver="highs")
     P = auto.A / auto.A.sum()
     _check_probability(P)
     assert auto.A.min() == 0.0  # sharpest member of the ray of optima
@@ -38,8 +38,8 @@ def test_auto_lambda_is_the_phase_transition(program10):
     # beta = 0: lambda*, read from the exact GEMD of the map, is minus the LP optimum.
     lam_star = _lambda_star(program10, auto.A)
     assert lam_star == pytest.approx(-auto.objective, rel=1e-6)
-    below = solve(program10, 0.9 * lam_star)
-    above = solve(program10, 1.1 * lam_star)
+    below = solve(program10, 0.9 * lam_star, solver="highs")
+    above = solve(program10, 1.1 * lam_star, solver="highs")
     _check_probability(below.A)
     _check_probability(above.A)
     assert not _is_uniform(below.A, 1e-2)
@@ -47,12 +47,12 @@ def test_auto_lambda_is_the_phase_transition(program10):
 
 
 def test_lambda_star_agrees_with_bisection(program10):
-    lam_star = -solve(program10, None).objective
+    lam_star = -solve(program10, None, solver="highs").objective
     lo, hi = 0.0, 2.0 * lam_star
-    assert _is_uniform(solve(program10, hi).A)
+    assert _is_uniform(solve(program10, hi, solver="highs").A)
     while hi - lo > 1e-5 * lam_star:
         mid = 0.5 * (lo + hi)
-        if _is_uniform(solve(program10, mid).A):
+        if _is_uniform(solve(program10, mid, solver="highs").A):
             hi = mid
         else:
             lo = mid
@@ -61,12 +61,12 @@ def test_lambda_star_agrees_with_bisection(program10):
 
 def test_beta_removes_the_offset(shapes10):
     prog = softmaps.build_program(*shapes10, beta=1e-3)
-    res = solve(prog, None)
+    res = solve(prog, None, solver="highs")
     # beta > 0 picks the member of the optimal ray with the smallest norm: min(A) = 0.
     assert res.A.min() <= 1e-6 * res.A.max()
     _check_probability(res.A / res.A.sum())
     lam = _lambda_star(prog, res.A)
-    lp = solve(softmaps.build_program(*shapes10, beta=0.0), None)
+    lp = solve(softmaps.build_program(*shapes10, beta=0.0), None, solver="highs")
     assert lam == pytest.approx(-lp.objective, rel=0.05)  # a tie-breaker, not a new problem
 
 
@@ -89,7 +89,7 @@ def test_map_to_mirror_image_is_symmetric(pair):
                         for i, k in edges])
     g = make_graph(N, edges, lengths)
     prog = Program(phi, g, g, beta=1e-3)
-    A = solve(prog, None).A
+    A = solve(prog, None, solver="highs").A
     P = A / A.sum()
     _check_probability(P)
     assert not _is_uniform(P, 1e-2)
@@ -122,7 +122,7 @@ def test_parameters_and_failures_are_reported(shapes10, program10):
         with pytest.raises(ParameterError, match=msg):
             soft_map(s, t, **kw)
     with pytest.raises(SolverError, match="time limit"):
-        solve(program10, None, time_limit=1e-6)
+        solve(program10, None, time_limit=1e-6, solver="highs")
     with pytest.raises(ParameterError, match="NaN"):
         Program(np.full(program10.shape, np.nan), program10.source, program10.target)
     with pytest.raises(ParameterError, match="shape"):

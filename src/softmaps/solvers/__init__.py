@@ -16,9 +16,11 @@ from __future__ import annotations
 from ..errors import ParameterError
 from .result import SolverResult, Status
 
-__all__ = ["SOLVERS", "SolverResult", "Status", "make_solver", "solve"]
+__all__ = ["SOLVERS", "DEFAULT_SOLVER", "SolverResult", "Status", "make_solver", "solve"]
 
 SOLVERS = ("highs", "clarabel", "fast")
+#: The solver of every entry point (soft_map, the CLI, collections, sweeps).
+DEFAULT_SOLVER = "fast"
 
 
 class _Reference:
@@ -76,7 +78,7 @@ class _Reference:
         return solve_clarabel(self.program, lam, **options)
 
 
-def make_solver(program, solver: str = "fast", **options):
+def make_solver(program, solver: str = DEFAULT_SOLVER, **options):
     """A solver object for ``program``: ``.solve(lam=None, *, warm_start=None)``.
 
     The fast solver does its set-up (eigendecompositions, ground distances) here, once for
@@ -113,7 +115,8 @@ def make_solver(program, solver: str = "fast", **options):
     raise ParameterError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
 
 
-def solve(program, lam: float | None = None, solver: str = "highs", **options) -> SolverResult:
+def solve(program, lam: float | None = None, solver: str = DEFAULT_SOLVER,
+          **options) -> SolverResult:
     """Solve ``program`` with the named solver (``lam=None``: automatic lambda).
 
     Parameters
@@ -122,9 +125,7 @@ def solve(program, lam: float | None = None, solver: str = "highs", **options) -
         The instance: ``phi`` ``(N1, N2)``, the two patch graphs, ``beta``.
     lam : float, optional
         Continuity weight of program (4); None for the automatic-lambda program.
-    solver : {"highs", "fast", "clarabel"}
-        Default: the exact reference (this is the oracle the tests compare against; the
-        pipeline, :func:`softmaps.soft_map`, defaults to ``"fast"``).
+    solver : {"fast", "highs", "clarabel"}
     **options
         See :func:`make_solver`.
 

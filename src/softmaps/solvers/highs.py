@@ -9,6 +9,7 @@ against.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import sys
 import time
@@ -128,8 +129,8 @@ def solve_highs(
         from .clarabel import solve_clarabel
 
         res = solve_clarabel(program, lam, time_limit=time_limit, verbose=verbose)
-        res.info.update(requested="highs", delegated=DELEGATED)
-        return res
+        return dataclasses.replace(res, info=dict(res.info, requested="highs",
+                                                  delegated=DELEGATED))
     t0 = time.perf_counter()
     form = linear_form(program, lam)
     with _stdout_silenced():  # HiGHS prints a banner from its C++ constructor

@@ -9,7 +9,11 @@ The solver works on the matrix form of the program without assembling the sparse
 * :mod:`.iteration` - one over-relaxed ADMM step (NumPy or the compiled kernels);
 * :mod:`.acceleration` - residual balancing, Anderson, Halpern;
 * :mod:`.certificate` - the dual lower bound and the exactly feasible upper bound;
-* :mod:`.solver` - :class:`Solver`, set up once, ``solve(lam)`` for either form.
+* :mod:`.solver` - :class:`Solver`, set up once, ``solve(lam)`` for either form;
+* :mod:`._kernels` / :mod:`._numba_kernels` - the compiled edge-block kernels (Numba,
+  optional extra ``softmaps[fast]``);
+* :mod:`.backends` - the array backends (NumPy; PyTorch, CuPy through the array API);
+* :mod:`.blas` - the BLAS thread limit during a solve.
 
 ``docs/method.md`` derives the splitting, the x-step and the certificate.
 """

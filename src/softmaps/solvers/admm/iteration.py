@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import _kernels
+from . import _kernels
 from .projections import proj_l1_rows, proj_simplex
 
 __all__ = ["StateLayout", "Iteration"]
@@ -157,7 +157,7 @@ class Iteration:
     relax : float
         Over-relaxation factor in ``(0, 2)``.
     compiled : bool
-        Run the edge blocks in the compiled kernels (:mod:`softmaps.solvers._kernels`).
+        Run the edge blocks in the compiled kernels (:mod:`softmaps.solvers.admm._kernels`).
     in_place : bool
         The caller needs no old iterate (no Anderson, no Halpern): the kernels overwrite it.
     kernel_residual : bool

@@ -1,7 +1,7 @@
 """Euclidean projections of the ADMM solver, written once against the array API.
 
 ``xp`` is the array namespace (``numpy`` itself for the NumPy backend). The compiled kernels
-(:mod:`softmaps.solvers._kernels`) run the same row projection with the row in cache; both
+(:mod:`softmaps.solvers.admm._kernels`) run the same row projection with the row in cache; both
 compute the exact projection, so they agree to rounding.
 
 References

@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 from ...errors import ParameterError
-from .._xp import BACKENDS
+from .backends import BACKENDS
 from ...validate import (check_bool, check_choice, check_float, check_int, check_positive,
                          check_threads, check_time_limit)
 

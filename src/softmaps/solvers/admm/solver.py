@@ -19,9 +19,9 @@ import numpy as np
 
 from ...errors import ParameterError, SolverError
 from ...program import Program, check_lambda
-from .. import _kernels
-from .._xp import get_backend
-from ..fast_blas import blas_threads
+from . import _kernels
+from .backends import get_backend
+from .blas import blas_threads
 from ..result import SolverResult, Status
 from .acceleration import Anderson, Halpern, ResidualBalancer
 from .certificate import Certificate, ExactMax
@@ -300,7 +300,8 @@ class _Run:
         while True:
             # flows and x-step multipliers at bound checks, and for the last step before a
             # time-limit stop (the final bounds then use flows of the same iterate)
-            want_ux = (it + 1) % s.check_every == 0 or self._elapsed() >= s.time_limit
+            want_ux = ((it + 1) % s.check_every == 0 or it + 1 >= s.max_iter
+                       or self._elapsed() >= s.time_limit)
             gu = self.it_.step(u, want_ux)
             it += 1
             f, fn = self._residual(u, gu)
@@ -311,7 +312,7 @@ class _Run:
                 continue
             res_plain, u_plain = fn, gu
             u = self._accelerate(gu, f, fn, it)
-            if it % s.check_every == 0:
+            if it % s.check_every == 0 or it >= s.max_iter:
                 stop = self._check(it, u, gu, fn)
                 if stop is not None:
                     break

@@ -11,7 +11,7 @@ import scipy.sparse as sp
 
 from ...gemd import incidence
 from ...program import Program
-from .._xp import Backend, get_backend
+from .backends import Backend, get_backend
 
 __all__ = ["EdgeBlock", "Structure", "laplacian"]
 

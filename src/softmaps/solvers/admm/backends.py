@@ -17,7 +17,7 @@ import contextlib
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import ParameterError
+from ...errors import ParameterError
 
 BACKENDS = ("numpy", "torch", "cupy", "array_api_strict")
 
@@ -45,7 +45,7 @@ class Backend:
     def cpu_threads(self, n: int | None):
         """Limit PyTorch's intra-op CPU threads to ``n`` for the body.
 
-        Like :func:`~softmaps.solvers.fast_blas.blas_threads` for OpenBLAS: the loop's
+        Like :func:`~softmaps.solvers.admm.blas.blas_threads` for OpenBLAS: the loop's
         products are small, and many threads on a busy machine cost more than they save. A
         no-op for the other backends and for ``n = None``.
 

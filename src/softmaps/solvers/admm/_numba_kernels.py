@@ -1,5 +1,5 @@
 """Numba-compiled kernels of the fast solver (imported only when Numba is installed and
-the kernels are used; see :mod:`softmaps.solvers._kernels`).
+the kernels are used; see :mod:`softmaps.solvers.admm._kernels`).
 
 The inner loops are written without branches on the data (selects instead) so that LLVM
 vectorises them; ``reassoc`` lets it reorder the sums (the results differ from the NumPy
