@@ -13,7 +13,7 @@ from .descriptors import DESCRIPTORS, PHI_MODES
 from .errors import ParameterError
 from .gemd import DEFAULT_GARBAGE_FACTOR
 from .program import DEFAULT_BETA
-from .solvers import SOLVERS
+from .solvers import DEFAULT_SOLVER, SOLVERS
 from .validate import (check_bool, check_choice, check_float, check_int, check_seed,
                        check_threads, check_time_limit)
 
@@ -24,7 +24,6 @@ __all__ = ["MapParams", "DEFAULT_PATCHES", "DEFAULT_SOLVER", "DEFAULT_LAMBDA_SCA
 #: Patches per surface by default for each solver: the reference solvers are exact but slow
 #: (see docs/performance.md); the structured solver does the paper's 80.
 DEFAULT_PATCHES = {"highs": 30, "clarabel": 30, "fast": 80}
-DEFAULT_SOLVER = "fast"
 #: Default lambda as a multiple of lambda* (chosen in ``benchmarks/study_quality.py``; see
 #: docs/quality.md). 1 is the paper's automatic map.
 DEFAULT_LAMBDA_SCALE = 0.2

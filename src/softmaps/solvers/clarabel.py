@@ -13,6 +13,7 @@ import scipy.sparse as sp
 
 from ..errors import SolverError
 from ..program import Program, check_lambda, linear_form
+from ..params import DEFAULT_TIME_LIMIT
 from ..validate import check_positive, check_time_limit
 from .result import SolverResult, Status, solver_error
 
@@ -21,7 +22,7 @@ def solve_clarabel(
     program: Program,
     lam: float | None = None,
     *,
-    time_limit: float = 600.0,
+    time_limit: float = DEFAULT_TIME_LIMIT,
     tol: float = 1e-9,
     verbose: bool = False,
 ) -> SolverResult:

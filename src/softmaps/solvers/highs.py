@@ -18,6 +18,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..program import LinearForm, Program, check_lambda, linear_form
+from ..params import DEFAULT_TIME_LIMIT
 from ..validate import check_choice, check_time_limit
 from .result import SolverResult, Status, solver_error
 
@@ -81,7 +82,7 @@ def solve_highs(
     program: Program,
     lam: float | None = None,
     *,
-    time_limit: float = 600.0,
+    time_limit: float = DEFAULT_TIME_LIMIT,
     method: str = "choose",
     verbose: bool = False,
 ) -> SolverResult:

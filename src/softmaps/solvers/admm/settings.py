@@ -7,6 +7,7 @@ from typing import Any
 
 from ...errors import ParameterError
 from .backends import BACKENDS
+from ...params import DEFAULT_TIME_LIMIT
 from ...validate import (check_bool, check_choice, check_float, check_int, check_positive,
                          check_threads, check_time_limit)
 
@@ -155,7 +156,7 @@ class Settings:
     """
 
     tol: float = 1e-4
-    time_limit: float = 600.0
+    time_limit: float = DEFAULT_TIME_LIMIT
     max_iter: int = 1_000_000
     verbose: bool = False
     rho: float | None = None
