@@ -186,6 +186,48 @@ def test_non_optimal_stop_warns_once(shapes10, monkeypatch):
     assert "automatic program (gap 5.00e-01) and time_limit on the fixed" in str(ours[0].message)
 
 
+def test_lambda_star_stop_reported_in_map(shapes10, monkeypatch, tmp_path):
+    import dataclasses
+    import warnings
+
+    import softmaps.pipeline as pipeline
+
+    real = pipeline.make_solver
+
+    class FirstStopped:  # only the automatic (lambda*) solve stops at its time limit
+        def __init__(self, *args, **kwargs):
+            self.solver, self.calls = real(*args, **kwargs), 0
+
+        def solve(self, *args, **kwargs):
+            res = self.solver.solve(*args, **kwargs)
+            self.calls += 1
+            return dataclasses.replace(res, status="time_limit", gap=0.3) \
+                if self.calls == 1 else res
+
+    monkeypatch.setattr(pipeline, "make_solver", FirstStopped)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        m = soft_map(*shapes10)
+    # the fixed solve ended optimal, yet the map says the lambda* solve did not
+    assert m.status == "time_limit" and m.gap == 0.3
+    solves = m.metadata["solves"]
+    assert [s["form"] for s in solves] == ["automatic", "fixed"]
+    assert [s["status"] for s in solves] == ["time_limit", "optimal"]
+    assert type(solves[0]["status"]) is str and solves[0]["gap"] == 0.3
+    assert 0 <= solves[1]["gap"] < 0.3 and all(s["iterations"] > 0 for s in solves)
+    json.dumps(solves)
+    m.save(tmp_path / "m.npz")
+    back = SoftMap.load(tmp_path / "m.npz")
+    assert back.status == "time_limit" and back.gap == 0.3
+    assert back.metadata["solves"] == solves
+
+
+def test_reference_solver_gap_stays_none(shapes10):
+    m = soft_map(*shapes10, solver="clarabel")  # an interior point: no certified gap
+    assert m.status == "optimal" and m.gap is None
+    assert [s["gap"] for s in m.metadata["solves"]] == [None, None]
+
+
 def test_output_checked_before_computing(pair, tmp_path):
     with pytest.raises(OutputError, match="does not exist"):
         soft_map(*pair, n_patches=8, output=tmp_path / "missing" / "m.npz")

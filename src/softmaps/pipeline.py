@@ -26,6 +26,7 @@ from .preprocess import Shape, descriptor_distances, preprocess
 from .program import DEFAULT_BETA, Energies, Program, make_graph
 from .softmap import SoftMap
 from .solvers import SolverResult, make_solver
+from .solvers.highs import DELEGATED
 
 __all__ = ["soft_map", "build_program", "map_from_solution", "LAMBDA_STAR_TOL"]
 
@@ -113,8 +114,20 @@ class _Solution:
     mode: str
     energies: Energies
     result: SolverResult
+    solves: list[dict]
     solve_seconds: float
     energy_seconds: float
+
+    @property
+    def status(self) -> str:
+        """The first status short of optimal among the solves, else ``"optimal"``."""
+        return next((s["status"] for s in self.solves if s["status"] != "optimal"), "optimal")
+
+    @property
+    def gap(self) -> float | None:
+        """The largest certified gap among the solves (None: no solve certified one)."""
+        gaps = [s["gap"] for s in self.solves if s["gap"] is not None]
+        return max(gaps) if gaps else None
 
 
 def _resolve_params(params: MapParams | None, given: dict, threads) -> MapParams:
@@ -161,18 +174,26 @@ def _warn_stops(stops: list[tuple[str, SolverResult]]) -> None:
                       stacklevel=4)
 
 
+def _solve_record(form: str, result: SolverResult) -> dict:
+    """One solve of a map as JSON-serialisable metadata."""
+    return dict(form=form, status=str(result.status),
+                gap=None if result.gap is None else float(result.gap),
+                iterations=int(result.iterations), seconds=float(result.seconds))
+
+
 def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
     """The automatic program for ``lambda*`` (modes auto, scaled), then the fixed program
     (modes scaled, fixed), within one time limit, by one solver object (set up once)."""
     name, mode, lam = params.solver, params.mode, params.lam
     N1, N2 = program.shape
-    via = (" (a QP for beta > 0: solved by Clarabel, as HiGHS's QP solver stalls on it)"
-           if name == "highs" and params.beta > 0 else "")
+    # the condition on which solve_highs hands the program to Clarabel
+    delegated = name == "highs" and params.beta > 0 and np.std(program.phi) > 0
+    via = f" ({DELEGATED})" if delegated else ""
     options = {"n_threads": params.n_threads} if name == "fast" else {}
     t = time.perf_counter()
     solver = make_solver(program, name, time_limit=params.time_limit, **options)
     setup_time = time.perf_counter() - t
-    lam_star, solve_time, energy_time, stops = None, setup_time, 0.0, []
+    lam_star, solve_time, energy_time, stops, solves = None, setup_time, 0.0, [], []
     if lam is None:
         report(f"solving the automatic-lambda program ({N1} x {N2} patches) with {name}{via}"
                + ("" if mode == "auto" else " for lambda*"))
@@ -180,6 +201,7 @@ def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
         coarse = {"tol": LAMBDA_STAR_TOL} if name == "fast" and mode == "scaled" else {}
         result = solver.solve(None, **coarse)
         solve_time += result.seconds
+        solves.append(_solve_record("automatic", result))
         if result.status != "optimal":
             stops.append(("automatic program", result))
         t = time.perf_counter()
@@ -195,8 +217,10 @@ def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
     if mode != "auto":
         if mode == "fixed":
             report(f"solving the fixed-lambda program ({N1} x {N2} patches) with {name}{via}")
+        # at least a second, even when the automatic solve used up the time limit
         result = solver.solve(lam, time_limit=max(params.time_limit - solve_time, 1.0))
         solve_time += result.seconds
+        solves.append(_solve_record("fixed", result))
         if result.status != "optimal":
             stops.append(("fixed program", result))
         t = time.perf_counter()
@@ -204,7 +228,8 @@ def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
         energy_time = time.perf_counter() - t
     _warn_stops(stops)
     return _Solution(P=P, lam=lam_star if mode == "auto" else lam, lambda_star=lam_star,
-                     mode=mode, energies=e, result=result, solve_seconds=solve_time,
+                     mode=mode, energies=e, result=result, solves=solves,
+                     solve_seconds=solve_time,
                      energy_seconds=energy_time)
 
 
@@ -230,7 +255,7 @@ def _metadata(s1: Shape, s2: Shape, params: MapParams, sol: _Solution) -> dict:
     info = {k: v for k, v in sol.result.info.items()
             if isinstance(v, (int, float, str, type(None)))}
     return dict(params=used, versions=_versions(), source=s1.mesh.name, target=s2.mesh.name,
-                solver_info=info)
+                solver_info=info, solves=sol.solves)
 
 
 def _check_output(output) -> Path | None:
@@ -302,7 +327,9 @@ def soft_map(
         Descriptor distance: the paper's mean L1 difference, or the energy distance (see
         :func:`softmaps.preprocess.descriptor_distances`).
     time_limit : float
-        Solver time limit in seconds, shared by the solves of the map.
+        Solver time limit in seconds, shared by the solves of the map: the fixed-lambda
+        solve gets what the automatic solve left, but at least one second, so a map may
+        take up to a second longer than the limit.
     n_threads : int or None
         Threads of the fast solver (None: as many as it can use). Default 1, for callers
         that run several maps at once.
@@ -318,7 +345,10 @@ def soft_map(
     Returns
     -------
     SoftMap
-        ``A`` is ``(N1, N2)``, source patches by target patches.
+        ``A`` is ``(N1, N2)``, source patches by target patches. Its ``status`` and ``gap``
+        cover every solve of the map (the first status short of optimal, the largest
+        certified gap); ``metadata["solves"]`` holds each solve's form, status, gap,
+        iterations and seconds.
 
     Raises
     ------
@@ -353,7 +383,7 @@ def soft_map(
                  source_patches=s1.patches, target_patches=s2.patches, phi=program.phi,
                  source_n_vertices=s1.mesh.n_vertices, source_n_faces=s1.mesh.n_faces,
                  target_n_vertices=s2.mesh.n_vertices, target_n_faces=s2.mesh.n_faces,
-                 solver=res.solver, status=str(res.status), gap=res.gap, timings=timings,
+                 solver=res.solver, status=sol.status, gap=sol.gap, timings=timings,
                  metadata=_metadata(s1, s2, params, sol))
     if output is not None:
         sm.save(output)
