@@ -12,15 +12,18 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .errors import MapFileError
+from .errors import MapFileError, ParameterError
 from .npz import read_npz, write_npz
 from .params import (DEFAULT_LAMBDA_SCALE, DEFAULT_PATCHES, DEFAULT_PHI_MODE,  # noqa: F401
                      DEFAULT_SOLVER, MODES, PAPER_RECIPE)
 from .patches import Patches
+
+if TYPE_CHECKING:
+    from .mesh import MeshLike
 
 __all__ = ["SoftMap", "FORMAT"]
 
@@ -114,6 +117,65 @@ class SoftMap:
         from .analysis import normalise_rows
 
         return normalise_rows(self.A.T)
+
+    def point_map(self, direction: str = "forward", method: str = "argmax",
+                  mesh: "MeshLike | None" = None) -> np.ndarray:
+        """A vertex-to-vertex map read off the soft map.
+
+        ``"argmax"``: every vertex goes to the centre of the most probable patch of its
+        patch's distribution. ``"frechet"``: to the vertex minimising the expected squared
+        geodesic distance to the patch centres under that distribution (a geodesic Frechet
+        mean: it lands between the candidates when the map hesitates between neighbours,
+        and on one of them when it hesitates between far-apart places such as the two sides
+        of a symmetric shape).
+
+        Parameters
+        ----------
+        direction : {"forward", "backward"}
+            ``"forward"``: a target vertex for every source vertex; ``"backward"``: a source
+            vertex for every target vertex.
+        method : {"argmax", "frechet"}
+        mesh : Mesh, path or (V, F), optional
+            The surface mapped onto (the target for ``"forward"``), the one the map was
+            computed on; needed by ``"frechet"`` for its geodesic distances.
+
+        Returns
+        -------
+        (n,) int64
+            0-based vertex ids on the other surface, one per vertex of this side.
+
+        Raises
+        ------
+        ParameterError
+            Unknown direction or method, ``"frechet"`` without a mesh.
+        MapFileError
+            ``mesh`` does not match the map's vertex count.
+        """
+        from .evaluate.pointmaps import argmax_point_map, expected_point_map
+        from .validate import check_choice
+
+        check_choice("direction", direction, ("forward", "backward"))
+        check_choice("point-map method", method, ("argmax", "frechet"))
+        fwd = direction == "forward"
+        A = self.A if fwd else self.A.T
+        here, there = ((self.source_patches, self.target_patches) if fwd
+                       else (self.target_patches, self.source_patches))
+        if method == "argmax":
+            return argmax_point_map(A, here.labels, there.centers)
+        if mesh is None:
+            raise ParameterError("the 'frechet' point map needs the mesh mapped onto "
+                                 f"(the {'target' if fwd else 'source'})")
+        from .mesh import as_mesh
+        from .patches import GeodesicSolver
+
+        m = as_mesh(mesh)
+        n = self.target_n_vertices if fwd else self.source_n_vertices
+        if m.n_vertices != n:
+            raise MapFileError(f"{m.name} has {m.n_vertices} vertices; the map's "
+                               f"{'target' if fwd else 'source'} has {n}")
+        solver = GeodesicSolver(m)
+        dists = np.stack([solver.distance(int(c)) for c in there.centers])
+        return expected_point_map(A, here.labels, dists)
 
     @property
     def sharpness_ratio(self) -> float:
