@@ -6,16 +6,17 @@ zero and ``E_phi`` jumps to ``mean(Phi)``.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from ._progress import Progress, ProgressLike
 from .errors import ParameterError
-from .params import DEFAULT_SOLVER
+from .params import DEFAULT_SOLVER, DEFAULT_TIME_LIMIT
 from .pipeline import map_from_solution
 from .program import Program
-from .solvers import SOLVERS, solve
+from .solvers import SOLVERS, make_solver
 from .validate import check_choice, check_time_limit
 
 DEFAULT_FRACTIONS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 1.01, 1.05,
@@ -67,7 +68,7 @@ def lambda_sweep(
     *,
     fractions=DEFAULT_FRACTIONS,
     solver: str = DEFAULT_SOLVER,
-    time_limit: float = 600.0,
+    time_limit: float = DEFAULT_TIME_LIMIT,
     progress: ProgressLike = False,
 ) -> LambdaSweep:
     """Solve the fixed-lambda program over a range of lambda (Figure 4).
@@ -90,12 +91,25 @@ def lambda_sweep(
     Returns
     -------
     LambdaSweep
+
+    Raises
+    ------
+    ParameterError
+        Unknown solver, a bad time limit, or ``lambdas`` not finite and ``>= 0``.
+
+    Warns
+    -----
+    RuntimeWarning
+        Once, when some solves stopped before their tolerance (time or iteration limit).
     """
     check_choice("solver", solver, SOLVERS)
     time_limit = check_time_limit(time_limit)
     report = Progress(progress)
+    # one solver object for every solve: the fast solver's set-up is done once
+    engine = make_solver(program, solver, time_limit=time_limit)
     report("automatic program for lambda*")
-    auto = solve(program, None, solver=solver, time_limit=time_limit)
+    auto = engine.solve(None)
+    stops = [] if auto.status == "optimal" else [f"{auto.status} on the automatic program"]
     _, lam_star, _ = map_from_solution(program, auto, None)
     if lambdas is None:
         lambdas = np.asarray(fractions, dtype=float) * lam_star
@@ -106,8 +120,13 @@ def lambda_sweep(
     out = np.zeros((len(lambdas), 3))
     for k, lam in enumerate(lambdas):
         report(f"lambda {lam:.4g} ({k + 1}/{len(lambdas)})")
-        res = solve(program, float(lam), solver=solver, time_limit=time_limit)
+        res = engine.solve(float(lam))
+        if res.status != "optimal":
+            stops.append(f"{res.status} at lambda {lam:.4g}")
         _, _, e = map_from_solution(program, res, float(lam))
         out[k] = e.E_phi, e.E_cont, e.E_s
+    if stops:
+        warnings.warn("sweep solves stopped short: " + ", ".join(stops), RuntimeWarning,
+                      stacklevel=2)
     return LambdaSweep(lambdas=lambdas, E_phi=out[:, 0], E_cont=out[:, 1], E_s=out[:, 2],
                        lambda_star=float(lam_star), uniform_E_phi=float(program.phi.mean()))
