@@ -515,6 +515,28 @@ def test_other_parameters_are_refused(reference, shape_files, capsys):
 
 
 @pytest.mark.slow
+def test_params_object_is_the_keywords(reference, shape_files):
+    store, _ = reference
+    # the same parameters as one object: every pair is current
+    res = compute_collection(shape_files[:3], store, params=MapParams(n_patches=N, n_eigs=EIGS),
+                             dry_run=True)
+    assert not res.pending and sorted(res.reused) == sorted(PAIRS)
+    with pytest.raises(StoreError, match="beta"):
+        compute_collection(shape_files[:3], store, dry_run=True,
+                           params=MapParams(n_patches=N, n_eigs=EIGS, beta=0.0))
+
+
+def test_params_object_or_keywords_not_both(shape_files, tmp_path):
+    store = tmp_path / "store"
+    with pytest.raises(ParameterError, match=r"not both \(n_eigs\)"):
+        compute_collection(shape_files[:3], store, params=MapParams(), n_eigs=EIGS,
+                           dry_run=True)
+    with pytest.raises(ParameterError, match="params must be a MapParams"):
+        compute_collection(shape_files[:3], store, params=dict(n_eigs=EIGS), dry_run=True)
+    assert not store.exists()
+
+
+@pytest.mark.slow
 def test_incompatible_or_foreign_store_is_refused(reference, shape_files, tmp_path):
     store, _ = reference
     old = tmp_path / "old"

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from softmaps import ParameterError
-from softmaps.params import DEFAULT_PATCHES, PAPER_RECIPE, MapParams
+from softmaps.params import DEFAULT_PATCHES, PAPER_RECIPE, MapParams, resolve_params
 from softmaps.validate import (check_bool, check_choice, check_float, check_int,
                                check_positive, check_seed, check_threads, check_time_limit)
 
@@ -129,3 +129,28 @@ def test_cache_key():
     # Time limit and threads do not change the optimum; the descriptor size does.
     assert MapParams(time_limit=5, n_threads=None).cache_key() == MapParams().cache_key()
     assert MapParams(n_descriptor=50).cache_key()["n_descriptor"] == 50
+
+
+@pytest.mark.parametrize("func", ["softmaps.pipeline.soft_map",
+                                  "softmaps.collection.compute_collection"])
+def test_keyword_defaults_are_those_of_map_params(func):
+    import importlib
+    import inspect
+
+    module, name = func.rsplit(".", 1)
+    sig = inspect.signature(getattr(importlib.import_module(module), name))
+    default = MapParams()
+    fields = [f.name for f in dataclasses.fields(MapParams) if f.name in sig.parameters]
+    assert len(fields) >= 13  # every map parameter (n_threads: soft_map only)
+    assert {k: sig.parameters[k].default for k in fields} == \
+        {k: getattr(default, k) for k in fields}
+
+
+def test_resolve_params():
+    p = MapParams(beta=0.0)
+    assert resolve_params(p, dict(beta=1e-3, n_eigs=100)) is p  # keywords at the defaults
+    assert resolve_params(None, dict(beta=0.0)) == p
+    with pytest.raises(ParameterError, match=r"not both \(n_eigs, seed\)"):
+        resolve_params(p, dict(n_eigs=50, seed=1, beta=1e-3))
+    with pytest.raises(ParameterError, match="params must be a MapParams, got dict"):
+        resolve_params(dict(beta=0.0), {})

@@ -5,13 +5,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import ParameterError
+# the choices are checked by MapParams: defined there, importable from here too
+from .params import DEFAULT_N_DESCRIPTOR, DESCRIPTORS, PHI_MODES
 from .spectral import Spectrum
 from .validate import check_int, check_positive, renamed
-
-#: Point descriptors: wave and heat kernel signatures.
-DESCRIPTORS = ("wks", "hks")
-#: Patch descriptor distances: the paper's mean L1 difference, or the energy distance.
-PHI_MODES = ("mean", "energy")
 
 
 def _positive_spectrum(spec: Spectrum) -> tuple[np.ndarray, np.ndarray]:
@@ -22,7 +19,7 @@ def _positive_spectrum(spec: Spectrum) -> tuple[np.ndarray, np.ndarray]:
     return spec.evals[keep], spec.evecs[:, keep]
 
 
-def wks(spec: Spectrum, n_descriptor: int = 100, variance: float = 6.0, *,
+def wks(spec: Spectrum, n_descriptor: int = DEFAULT_N_DESCRIPTOR, variance: float = 6.0, *,
         n_energies: int | None = None) -> np.ndarray:
     """Wave kernel signature (Aubry, Schlickewei, Cremers 2011).
 
@@ -47,7 +44,8 @@ def wks(spec: Spectrum, n_descriptor: int = 100, variance: float = 6.0, *,
     -------
     (n, E) float64
     """
-    n_descriptor = renamed("wks", "n_descriptor", n_descriptor, "n_energies", n_energies, 100)
+    n_descriptor = renamed("wks", "n_descriptor", n_descriptor, "n_energies", n_energies,
+                           DEFAULT_N_DESCRIPTOR)
     n_descriptor = check_int("n_descriptor", n_descriptor, 2)
     variance = check_positive("variance", variance)
     lam, phi = _positive_spectrum(spec)
@@ -58,7 +56,8 @@ def wks(spec: Spectrum, n_descriptor: int = 100, variance: float = 6.0, *,
     return (phi**2 @ weights) / weights.sum(axis=0)
 
 
-def hks(spec: Spectrum, n_descriptor: int = 100, *, n_times: int | None = None) -> np.ndarray:
+def hks(spec: Spectrum, n_descriptor: int = DEFAULT_N_DESCRIPTOR, *,
+        n_times: int | None = None) -> np.ndarray:
     """Scaled heat kernel signature (Sun, Ovsjanikov, Guibas 2009).
 
     ``HKS(x, t) = sum_k exp(-lambda_k t) phi_k(x)^2 / sum_k exp(-lambda_k t)`` at
@@ -77,7 +76,8 @@ def hks(spec: Spectrum, n_descriptor: int = 100, *, n_times: int | None = None) 
     -------
     (n, T) float64
     """
-    n_descriptor = renamed("hks", "n_descriptor", n_descriptor, "n_times", n_times, 100)
+    n_descriptor = renamed("hks", "n_descriptor", n_descriptor, "n_times", n_times,
+                           DEFAULT_N_DESCRIPTOR)
     n_descriptor = check_int("n_descriptor", n_descriptor, 2)
     lam, phi = _positive_spectrum(spec)
     t = np.geomspace(4 * np.log(10) / lam[-1], 4 * np.log(10) / lam[0], n_descriptor)

@@ -9,7 +9,6 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from .descriptors import DESCRIPTORS, PHI_MODES
 from .errors import ParameterError
 from .gemd import DEFAULT_GARBAGE_FACTOR
 from .program import DEFAULT_BETA
@@ -17,8 +16,8 @@ from .solvers import DEFAULT_SOLVER, SOLVERS
 from .validate import (check_bool, check_choice, check_float, check_int, check_seed,
                        check_threads, check_time_limit)
 
-__all__ = ["MapParams", "DEFAULT_PATCHES", "DEFAULT_SOLVER", "DEFAULT_LAMBDA_SCALE",
-           "DEFAULT_PHI_MODE", "DEFAULT_N_DESCRIPTOR", "DEFAULT_N_EIGS", "DEFAULT_TIME_LIMIT",
+__all__ = ["MapParams", "resolve_params", "DEFAULT_PATCHES", "DEFAULT_SOLVER", "DEFAULT_LAMBDA_SCALE",
+           "DEFAULT_PHI_MODE", "DEFAULT_N_DESCRIPTOR", "DESCRIPTORS", "PHI_MODES", "DEFAULT_N_EIGS", "DEFAULT_TIME_LIMIT",
            "PAPER_RECIPE", "MODES"]
 
 #: Patches per surface by default for each solver: the reference solvers are exact but slow
@@ -33,6 +32,10 @@ DEFAULT_PHI_MODE = "mean"
 PAPER_RECIPE = dict(lambda_scale=1.0, phi_mode="mean", descriptor="wks")
 #: How lambda is chosen: the automatic program's map, a multiple of lambda*, or given.
 MODES = ("auto", "scaled", "fixed")
+#: Point descriptors: wave and heat kernel signatures.
+DESCRIPTORS = ("wks", "hks")
+#: Patch descriptor distances: the paper's mean L1 difference, or the energy distance.
+PHI_MODES = ("mean", "energy")
 #: Descriptor size by default; left out of :meth:`MapParams.cache_key` at this value.
 DEFAULT_N_DESCRIPTOR = 100
 #: Laplace-Beltrami eigenpairs by default.
@@ -228,3 +231,37 @@ class MapParams:
         dict
         """
         return dict(self.preprocess_key(), **self.program_key())
+
+
+def resolve_params(params: MapParams | None, keywords: dict) -> MapParams:
+    """The parameters of a call that takes them as keywords or as one ``params`` object.
+
+    Parameters
+    ----------
+    params : MapParams or None
+        The object, or None when the keywords are the parameters.
+    keywords : dict
+        The call's keyword values by :class:`MapParams` field name; with ``params`` given,
+        each must be at the :class:`MapParams` default.
+
+    Returns
+    -------
+    MapParams
+
+    Raises
+    ------
+    ParameterError
+        A bad value, ``params`` not a MapParams, or both ``params`` and a keyword away from
+        its default.
+    """
+    if params is None:
+        return MapParams(**keywords)
+    if not isinstance(params, MapParams):
+        raise ParameterError(f"params must be a MapParams, got {type(params).__name__}")
+    default = MapParams()
+    changed = [k for k, v in keywords.items()
+               if not (v is getattr(default, k) or v == getattr(default, k))]
+    if changed:
+        raise ParameterError("give the map parameters as params= or as keywords, not both "
+                             f"({', '.join(changed)})")
+    return params

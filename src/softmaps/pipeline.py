@@ -6,7 +6,6 @@ then the fixed-lambda program unless the automatic map is wanted), and collect t
 """
 from __future__ import annotations
 
-import dataclasses
 import os
 import platform
 import time
@@ -21,7 +20,9 @@ from ._progress import Progress, ProgressLike
 from .errors import ParameterError
 from .gemd import DEFAULT_GARBAGE_FACTOR
 from .mesh import MeshLike
-from .params import DEFAULT_LAMBDA_SCALE, DEFAULT_PHI_MODE, DEFAULT_SOLVER, MapParams
+from .params import (DEFAULT_LAMBDA_SCALE, DEFAULT_N_DESCRIPTOR, DEFAULT_N_EIGS,
+                     DEFAULT_PHI_MODE, DEFAULT_SOLVER, DEFAULT_TIME_LIMIT, MapParams,
+                     resolve_params)
 from .preprocess import Shape, descriptor_distances, preprocess
 from .program import DEFAULT_BETA, Energies, Program, make_graph
 from .softmap import SoftMap
@@ -33,7 +34,6 @@ __all__ = ["soft_map", "build_program", "map_from_solution", "LAMBDA_STAR_TOL"]
 #: Relative gap to which lambda* is found before a scaled solve: the rule needs lambda* only
 #: to about a percent, and the automatic program's last digits are its slowest.
 LAMBDA_STAR_TOL = 1e-2
-_DEFAULTS = {f.name: f.default for f in dataclasses.fields(MapParams)}
 _UNSET = object()
 
 
@@ -134,18 +134,10 @@ def _resolve_params(params: MapParams | None, given: dict, threads) -> MapParams
     if threads is not _UNSET:
         warnings.warn("soft_map(threads=...) is deprecated; use n_threads=...",
                       DeprecationWarning, stacklevel=3)
-        if given["n_threads"] != _DEFAULTS["n_threads"] and given["n_threads"] != threads:
+        if given["n_threads"] != MapParams().n_threads and given["n_threads"] != threads:
             raise ParameterError("give n_threads or its deprecated alias threads, not both")
         given = dict(given, n_threads=threads)
-    if params is None:
-        return MapParams(**given)
-    if not isinstance(params, MapParams):
-        raise ParameterError(f"params must be a MapParams, got {type(params).__name__}")
-    changed = [k for k, v in given.items() if not (v is _DEFAULTS[k] or v == _DEFAULTS[k])]
-    if changed:
-        raise ParameterError("give the map parameters as params= or as keywords, not both "
-                             f"({', '.join(changed)})")
-    return params
+    return resolve_params(params, given)
 
 
 def _preprocess_pair(source, target, params: MapParams,
@@ -278,12 +270,12 @@ def soft_map(
     solver: str = DEFAULT_SOLVER,
     seed: int = 0,
     garbage_factor: float = DEFAULT_GARBAGE_FACTOR,
-    n_eigs: int = 100,
+    n_eigs: int = DEFAULT_N_EIGS,
     descriptor: str = "wks",
-    n_descriptor: int = 100,
+    n_descriptor: int = DEFAULT_N_DESCRIPTOR,
     phi_mode: str = DEFAULT_PHI_MODE,
     keep_largest: bool = False,
-    time_limit: float = 600.0,
+    time_limit: float = DEFAULT_TIME_LIMIT,
     n_threads: int | None = 1,
     params: MapParams | None = None,
     progress: ProgressLike = False,

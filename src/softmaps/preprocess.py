@@ -10,6 +10,7 @@ from .descriptors import (DESCRIPTORS, PHI_MODES, energy_distance_matrix, hks,
                           patch_distance_matrix, patch_self_distances, wks)
 from .errors import ParameterError
 from .mesh import Mesh, MeshLike, as_mesh
+from .params import DEFAULT_N_DESCRIPTOR, DEFAULT_N_EIGS
 from .patches import GeodesicSolver, Patches, farthest_point_sampling, patches_from_samples
 from .spectral import Spectrum, spectrum
 from .validate import check_bool, check_choice, check_int, check_seed, renamed
@@ -50,9 +51,9 @@ def preprocess(
     mesh: MeshLike,
     n_patches: int = 80,
     *,
-    n_eigs: int = 100,
+    n_eigs: int = DEFAULT_N_EIGS,
     descriptor: str = "wks",
-    n_descriptor: int = 100,
+    n_descriptor: int = DEFAULT_N_DESCRIPTOR,
     wks_variance: float = 6.0,
     seed: int = 0,
     keep_largest: bool = False,

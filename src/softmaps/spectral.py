@@ -13,6 +13,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from .errors import ParameterError, SoftmapsError
+from .params import DEFAULT_N_EIGS
 from .validate import check_int, renamed
 
 
@@ -58,7 +59,7 @@ def laplacian(V: np.ndarray, F: np.ndarray) -> tuple[sp.csr_matrix, sp.dia_matri
     return sp.csr_matrix(L), sp.dia_matrix(M)
 
 
-def eigenpairs(L: sp.spmatrix, M: sp.spmatrix, n_eigs: int = 100, *, sigma: float = -1e-6,
+def eigenpairs(L: sp.spmatrix, M: sp.spmatrix, n_eigs: int = DEFAULT_N_EIGS, *, sigma: float = -1e-6,
                k: int | None = None) -> Spectrum:
     """The ``n_eigs`` smallest generalised eigenpairs ``L phi = lambda M phi``.
 
@@ -88,7 +89,7 @@ def eigenpairs(L: sp.spmatrix, M: sp.spmatrix, n_eigs: int = 100, *, sigma: floa
     SoftmapsError
         ARPACK did not converge.
     """
-    n_eigs = renamed("eigenpairs", "n_eigs", n_eigs, "k", k, 100)
+    n_eigs = renamed("eigenpairs", "n_eigs", n_eigs, "k", k, DEFAULT_N_EIGS)
     n = L.shape[0]
     n_eigs = check_int("n_eigs", n_eigs, 1)
     if n_eigs >= n - 1:
@@ -108,7 +109,7 @@ def eigenpairs(L: sp.spmatrix, M: sp.spmatrix, n_eigs: int = 100, *, sigma: floa
     return Spectrum(evals=evals, evecs=evecs, mass=np.asarray(M.diagonal()).copy())
 
 
-def spectrum(V: np.ndarray, F: np.ndarray, n_eigs: int = 100, *,
+def spectrum(V: np.ndarray, F: np.ndarray, n_eigs: int = DEFAULT_N_EIGS, *,
              k: int | None = None) -> Spectrum:
     """Laplacian of a mesh and its ``n_eigs`` smallest eigenpairs in one call.
 
@@ -128,6 +129,6 @@ def spectrum(V: np.ndarray, F: np.ndarray, n_eigs: int = 100, *,
     Spectrum
         ``evals`` ``(k,)``, ``evecs`` ``(n, k)``, ``mass`` ``(n,)``.
     """
-    n_eigs = renamed("spectrum", "n_eigs", n_eigs, "k", k, 100)
+    n_eigs = renamed("spectrum", "n_eigs", n_eigs, "k", k, DEFAULT_N_EIGS)
     L, M = laplacian(V, F)
     return eigenpairs(L, M, n_eigs)

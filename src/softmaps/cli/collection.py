@@ -66,15 +66,10 @@ def run(args: argparse.Namespace) -> int:
     """
     from ..collection import compute_collection
 
-    mp = map_params(args)
     res = compute_collection(
-        args.shapes, args.store, mp.n_patches, pairs=args.pairs,
+        args.shapes, args.store, params=map_params(args), pairs=args.pairs,
         include_self=args.include_self, scheduler=args.scheduler, n_workers=args.n_workers,
-        solver=mp.solver, seed=mp.seed, lam=mp.lam, lambda_scale=mp.lambda_scale, beta=mp.beta,
-        garbage_factor=mp.garbage_factor, n_eigs=mp.n_eigs, descriptor=mp.descriptor,
-        n_descriptor=mp.n_descriptor, phi_mode=mp.phi_mode, keep_largest=mp.keep_largest,
-        time_limit=mp.time_limit, recompute=args.recompute,
-        connect_timeout=args.connect_timeout, bases=args.bases, dry_run=args.dry_run,
-        progress=not args.quiet)
+        recompute=args.recompute, connect_timeout=args.connect_timeout, bases=args.bases,
+        dry_run=args.dry_run, progress=not args.quiet)
     print(res.summary())
     return 0 if args.dry_run or res.complete else 1

@@ -20,7 +20,9 @@ from .. import __version__
 from .._progress import Progress, ProgressLike
 from ..errors import SoftmapsError
 from ..gemd import DEFAULT_GARBAGE_FACTOR
-from ..params import DEFAULT_SOLVER, MapParams
+from ..params import (DEFAULT_LAMBDA_SCALE, DEFAULT_N_DESCRIPTOR, DEFAULT_N_EIGS,
+                      DEFAULT_PHI_MODE, DEFAULT_SOLVER, DEFAULT_TIME_LIMIT, MapParams,
+                      resolve_params)
 from ..program import DEFAULT_BETA
 from ..validate import check_bool, check_int, check_positive
 from .cluster import connect, import_distributed, total_threads
@@ -360,15 +362,16 @@ def compute_collection(
     solver: str = DEFAULT_SOLVER,
     seed: int = 0,
     lam: float | None = None,
-    lambda_scale: float | None = None,
+    lambda_scale: float = DEFAULT_LAMBDA_SCALE,
     beta: float = DEFAULT_BETA,
     garbage_factor: float = DEFAULT_GARBAGE_FACTOR,
-    n_eigs: int = 100,
+    n_eigs: int = DEFAULT_N_EIGS,
     descriptor: str = "wks",
-    n_descriptor: int = 100,
-    phi_mode: str | None = None,
+    n_descriptor: int = DEFAULT_N_DESCRIPTOR,
+    phi_mode: str = DEFAULT_PHI_MODE,
     keep_largest: bool = False,
-    time_limit: float = 600.0,
+    time_limit: float = DEFAULT_TIME_LIMIT,
+    params: MapParams | None = None,
     recompute: bool = False,
     connect_timeout: float = 5.0,
     bases: bool = True,
@@ -402,8 +405,11 @@ def compute_collection(
         Workers of the local cluster, ``>= 1`` (default: one per CPU).
     solver, seed, lam, lambda_scale, beta, garbage_factor, n_eigs, descriptor, n_descriptor,
     phi_mode, keep_largest, time_limit
-        As in :class:`softmaps.params.MapParams` (None: its defaults). The pair tasks run the
-        fast solver on one thread each.
+        As in :class:`softmaps.params.MapParams`.
+    params : MapParams, optional
+        All of the above (and ``n_patches``) in one object; the keywords must then be left at
+        their defaults. Its ``n_threads`` is not used: the pair tasks run the fast solver on
+        one thread each.
     recompute : bool
         Accept a store made with other parameters (or another format): its results are
         recomputed with the new ones, file by file.
@@ -428,14 +434,18 @@ def compute_collection(
     StoreError
         The store is foreign, of another format, or made with other parameters.
     ParameterError
-        Bad parameters, unknown solver, unknown shapes in ``pairs``.
+        Bad parameters, unknown solver, unknown shapes in ``pairs``, or both ``params`` and
+        a map keyword away from its default.
     """
     t_start = time.perf_counter()
     report = Progress(progress)
-    params = _map_params(n_patches=n_patches, solver=solver, seed=seed, lam=lam,
-                         lambda_scale=lambda_scale, beta=beta, garbage_factor=garbage_factor,
-                         n_eigs=n_eigs, descriptor=descriptor, n_descriptor=n_descriptor,
-                         phi_mode=phi_mode, keep_largest=keep_largest, time_limit=time_limit)
+    params = resolve_params(params, dict(
+        n_patches=n_patches, solver=solver, seed=seed, lam=lam, lambda_scale=lambda_scale,
+        beta=beta, garbage_factor=garbage_factor, n_eigs=n_eigs, descriptor=descriptor,
+        n_descriptor=n_descriptor, phi_mode=phi_mode, keep_largest=keep_largest,
+        time_limit=time_limit))
+    # one solver thread per task: the cluster's workers are its parallelism
+    params = params.replace(n_patches=params.resolved_patches(), n_threads=1)
     if n_workers is not None:
         n_workers = check_int("n_workers", n_workers, 1)
     connect_timeout = check_positive("connect_timeout", connect_timeout)
@@ -472,13 +482,3 @@ def compute_collection(
         reused=run.reused, failed_pairs=run.failed_pairs, skipped_pairs=run.skipped_pairs,
         elapsed=time.perf_counter() - t_start, timings=dict(run.timings, startup=startup),
         bases=bases_path, cluster=cluster, pending=pending)
-
-
-def _map_params(*, lambda_scale, phi_mode, **kwargs) -> MapParams:
-    """The validated parameters, ``n_patches`` resolved (None: the defaults of MapParams)."""
-    defaults = MapParams()
-    params = MapParams(
-        lambda_scale=defaults.lambda_scale if lambda_scale is None else lambda_scale,
-        phi_mode=defaults.phi_mode if phi_mode is None else phi_mode, **kwargs)
-    return params.replace(n_patches=params.resolved_patches())
-
