@@ -91,6 +91,22 @@ def test_bad_values_one_line_exit_2(example_files, tmp_path, capsys, argv):
     assert not list(tmp_path.iterdir())  # nothing written, not even the demo folder
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["map", "{a}", "{b}", "--threads", "0"], "--threads must be an integer >= 1, got 0"),
+    (["map", "{a}", "{b}", "-n", "1"], "-n/--patches must be an integer >= 2, got 1"),
+    (["sweep", "{a}", "{b}", "--phi-mode", "max"], "unknown --phi-mode 'max'"),
+    (["preprocess", "{a}", "--n-eigs", "2"], "--n-eigs must be an integer >= 3"),
+    (["demo", "-n", "1", "--out", "{out}"], "-n/--patches must be an integer >= 2"),
+])
+def test_errors_name_the_option(example_files, tmp_path, capsys, argv, message):
+    a, b = example_files
+    argv = [x.format(a=a, b=b, out=tmp_path / "demo") for x in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"softmaps: error: {message}")
+    assert "n_threads" not in err[0] and "n_patches" not in err[0] and "n_eigs" not in err[0]
+
+
 def test_preprocess_reports(example_files, capsys):
     assert main(["preprocess", example_files[0], "-n", "6", "--eigs", "20",
                  "--descriptor", "hks", "--n-descriptor", "8"]) == 0

@@ -186,10 +186,10 @@ def test_inputs_folders_meshes_and_unreadable_files(shape_files, tmp_path):
 
 
 @pytest.mark.parametrize("extra, message", [
-    (("--connect-timeout", "nan"), "connect_timeout must be finite"),
-    (("--connect-timeout", "-1"), "connect_timeout must be > 0"),
-    (("--time-limit", "0"), "time_limit must be > 0"),
-    (("--workers", "0"), "n_workers must be an integer >= 1"),
+    (("--connect-timeout", "nan"), "--connect-timeout must be finite"),
+    (("--connect-timeout", "-1"), "--connect-timeout must be > 0"),
+    (("--time-limit", "0"), "--time-limit must be > 0"),
+    (("--workers", "0"), "--workers must be an integer >= 1"),
     (("--solver", "nope"), "unknown solver 'nope'"),
 ])
 def test_bad_parameters_are_one_line_before_any_work(shape_files, tmp_path, capsys, extra,

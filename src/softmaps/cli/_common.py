@@ -8,7 +8,10 @@ bad value is reported in one line like every other error of the package.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import re
+from typing import Iterator
 
 from ..descriptors import DESCRIPTORS, PHI_MODES
 from ..errors import ParameterError
@@ -17,6 +20,42 @@ from ..solvers import SOLVERS
 
 _FIELDS = tuple(f.name for f in dataclasses.fields(MapParams))
 _DEFAULTS = MapParams()
+#: The option of each parameter whose name differs from it (``lambda``: the name
+#: MapParams' check gives ``lam``).
+OPTIONS = dict(n_threads="--threads", n_patches="-n/--patches", n_eigs="--n-eigs",
+               phi_mode="--phi-mode", lambda_scale="--lambda-scale", lam="--lambda",
+               time_limit="--time-limit", garbage_factor="--garbage-factor",
+               n_descriptor="--n-descriptor", keep_largest="--keep-largest")
+OPTIONS["lambda"] = OPTIONS["lam"]
+
+
+@contextlib.contextmanager
+def options_named(options: dict[str, str] = OPTIONS) -> Iterator[None]:
+    """Reword a :class:`ParameterError` raised inside to name the option, not the keyword.
+
+    A message that starts with a parameter's name (``"n_threads must be ..."``) or with
+    ``"unknown <name>"`` names its option instead (``"--threads must be ..."``).
+
+    Parameters
+    ----------
+    options : dict
+        Option of each keyword.
+
+    Raises
+    ------
+    ParameterError
+        The reworded error.
+    """
+    try:
+        yield
+    except ParameterError as exc:
+        names = "|".join(sorted(map(re.escape, options), key=len, reverse=True))
+        match = re.match(rf"(unknown )?({names})\b", str(exc))
+        if match is None:
+            raise
+        text = str(exc)
+        raise ParameterError(text[:match.start(2)] + options[match.group(2)]
+                             + text[match.end(2):]) from None
 
 
 def add_preprocess_args(p: argparse.ArgumentParser, *, patches: bool = True) -> None:
@@ -117,7 +156,7 @@ def map_params(args: argparse.Namespace) -> MapParams:
     Raises
     ------
     ParameterError
-        A bad value, or options that contradict each other.
+        A bad value (naming its option), or options that contradict each other.
     """
     given = {k: getattr(args, k) for k in _FIELDS if getattr(args, k, None) is not None}
     if hasattr(args, "n_threads"):  # None is a value here: as many threads as useful
@@ -131,4 +170,5 @@ def map_params(args: argparse.Namespace) -> MapParams:
             raise ParameterError("--auto is lambda = lambda*; it cannot be combined with "
                                  "--lambda-scale other than 1")
         given["lambda_scale"] = 1.0
-    return MapParams.paper(**given) if paper else MapParams(**given)
+    with options_named():
+        return MapParams.paper(**given) if paper else MapParams(**given)

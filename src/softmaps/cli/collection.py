@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_preprocess_args, add_program_args, map_params
+from ._common import OPTIONS, add_preprocess_args, add_program_args, map_params, options_named
 
 
 def add_parser(sub) -> None:
@@ -66,10 +66,14 @@ def run(args: argparse.Namespace) -> int:
     """
     from ..collection import compute_collection
 
-    res = compute_collection(
-        args.shapes, args.store, params=map_params(args), pairs=args.pairs,
-        include_self=args.include_self, scheduler=args.scheduler, n_workers=args.n_workers,
-        recompute=args.recompute, connect_timeout=args.connect_timeout, bases=args.bases,
-        dry_run=args.dry_run, progress=not args.quiet)
+    params = map_params(args)
+    with options_named(dict(OPTIONS, n_workers="--workers",
+                            connect_timeout="--connect-timeout")):
+        res = compute_collection(
+            args.shapes, args.store, params=params, pairs=args.pairs,
+            include_self=args.include_self, scheduler=args.scheduler,
+            n_workers=args.n_workers, recompute=args.recompute,
+            connect_timeout=args.connect_timeout, bases=args.bases, dry_run=args.dry_run,
+            progress=not args.quiet)
     print(res.summary())
     return 0 if args.dry_run or res.complete else 1

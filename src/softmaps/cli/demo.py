@@ -78,7 +78,10 @@ def run(args: argparse.Namespace) -> int:
     from ..viz.figures import plot_panel
     from ..viz.html import write_view_html
 
-    params = MapParams(n_patches=args.n_patches, n_threads=None)
+    from ._common import options_named
+
+    with options_named():
+        params = MapParams(n_patches=args.n_patches, n_threads=None)
     out = Path(args.out)
     created = _prepare(out)
     try:
