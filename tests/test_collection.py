@@ -30,7 +30,7 @@ from softmaps.collection.inputs import read_inputs
 from softmaps.collection.keys import cache_params, digest, pair_key, shape_key
 from softmaps.collection.records import (clear_failure, failures, read_index, record_failure,
                                          update_index)
-from softmaps.collection.results import save_bases
+from softmaps.collection.outputs import save_bases
 from softmaps.collection.shapes import compact_shape
 from softmaps.errors import ParameterError, SchedulerError, StoreError
 from softmaps.params import MapParams

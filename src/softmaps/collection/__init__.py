@@ -19,7 +19,7 @@ Modules: :mod:`~.inputs` (shapes and pairs), :mod:`~.keys` (what a result depend
 :mod:`~.store` (the folder: layout, locks, atomic files), :mod:`~.records` (failure records,
 the manifest), :mod:`~.shapes` (what is cached of a shape), :mod:`~.cluster` (Dask),
 :mod:`~.tasks` (what the workers run), :mod:`~.runner` (the run), :mod:`~.result` (its
-outcome), :mod:`~.results` (the maps and bases of a store) and :mod:`~.report`.
+outcome), :mod:`~.outputs` (what a store holds: its maps, the bases file) and :mod:`~.report`.
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from ..errors import SchedulerError, StoreError
 from .inputs import read_pairs
 from .report import CollectionReport, collection_report
 from .result import CollectionResult
-from .results import load_bases, load_collection_maps
+from .outputs import load_bases, load_collection_maps
 from .runner import compute_collection
 from .store import Store
 

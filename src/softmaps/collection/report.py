@@ -37,7 +37,7 @@ from ..errors import OutputError, ParameterError, StoreError
 from ..validate import check_int
 from .keys import maps_digest
 from .records import failures
-from .results import load_bases, load_collection_maps
+from .outputs import load_bases, load_collection_maps
 from .store import Store
 
 __all__ = ["collection_report", "CollectionReport", "read_ground_truth", "DEFAULT_KS"]

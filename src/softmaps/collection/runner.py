@@ -30,7 +30,7 @@ from .inputs import read_inputs, read_pairs
 from .keys import cache_params, pair_key, shape_key
 from .records import clear_failure, record_failure, update_index
 from .result import CollectionResult
-from .results import compute_bases
+from .outputs import compute_bases
 from .store import Store
 from .tasks import pair_task, preprocess_task
 

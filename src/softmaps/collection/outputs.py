@@ -1,4 +1,4 @@
-"""The results of a collection store: its current maps, and its collection-bases file."""
+"""What a collection store holds for its users: its current maps, and the collection-bases file."""
 from __future__ import annotations
 
 import os
