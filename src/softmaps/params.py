@@ -16,9 +16,9 @@ from .solvers import DEFAULT_SOLVER, SOLVERS
 from .validate import (check_bool, check_choice, check_float, check_int, check_seed,
                        check_threads, check_time_limit)
 
-__all__ = ["MapParams", "resolve_params", "DEFAULT_PATCHES", "DEFAULT_SOLVER", "DEFAULT_LAMBDA_SCALE",
-           "DEFAULT_PHI_MODE", "DEFAULT_N_DESCRIPTOR", "DESCRIPTORS", "PHI_MODES", "DEFAULT_N_EIGS", "DEFAULT_TIME_LIMIT",
-           "PAPER_RECIPE", "MODES"]
+__all__ = ["MapParams", "resolve_params", "DEFAULT_PATCHES", "DEFAULT_SOLVER",
+           "DEFAULT_LAMBDA_SCALE", "DEFAULT_PHI_MODE", "DEFAULT_N_DESCRIPTOR", "DEFAULT_N_EIGS",
+           "DEFAULT_TIME_LIMIT", "DESCRIPTORS", "PHI_MODES", "PAPER_RECIPE", "MODES"]
 
 #: Patches per surface by default for each solver: the reference solvers are exact but slow
 #: (see docs/performance.md); the structured solver does the paper's 80.

@@ -59,8 +59,8 @@ def laplacian(V: np.ndarray, F: np.ndarray) -> tuple[sp.csr_matrix, sp.dia_matri
     return sp.csr_matrix(L), sp.dia_matrix(M)
 
 
-def eigenpairs(L: sp.spmatrix, M: sp.spmatrix, n_eigs: int = DEFAULT_N_EIGS, *, sigma: float = -1e-6,
-               k: int | None = None) -> Spectrum:
+def eigenpairs(L: sp.spmatrix, M: sp.spmatrix, n_eigs: int = DEFAULT_N_EIGS, *,
+               sigma: float = -1e-6, k: int | None = None) -> Spectrum:
     """The ``n_eigs`` smallest generalised eigenpairs ``L phi = lambda M phi``.
 
     Shift-invert Lanczos (ARPACK) from a fixed start vector, so the result is deterministic;
