@@ -288,8 +288,12 @@ def test_lambda_sweep_shows_transition(program10, tmp_path):
     assert sw.E_cont[2:].max() < 1e-6 * sw.E_cont[0]
     np.testing.assert_allclose(sw.E_phi[2:], program10.phi.mean(), rtol=1e-6)
     assert sw.E_phi[0] <= sw.E_phi[1] <= sw.E_phi[2] + 1e-9
-    sw.plot(tmp_path / "sweep.png")
-    assert (tmp_path / "sweep.png").stat().st_size > 1000
+    import matplotlib.image
+
+    img = matplotlib.image.imread(sw.plot(tmp_path / "sweep.png"))
+    assert img.shape[:2] == (560, 900)  # the default size, rows by columns
+    drawn = (img[..., :3] < 0.98).any(axis=2).mean()  # share of non-white pixels
+    assert 0.02 < drawn < 0.9
 
 
 def test_lambda_sweep_defaults_to_the_fast_solver(program10):
