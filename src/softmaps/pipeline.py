@@ -125,9 +125,11 @@ class _Solution:
 
     @property
     def gap(self) -> float | None:
-        """The largest certified gap among the solves (None: no solve certified one)."""
-        gaps = [s["gap"] for s in self.solves if s["gap"] is not None]
-        return max(gaps) if gaps else None
+        """The certified gap of the first solve short of optimal, else of the last solve
+        (the program whose optimiser is the map; the coarse lambda* solve of a scaled map
+        is deliberately stopped early and reports its gap in ``metadata["solves"]``)."""
+        short = [s for s in self.solves if s["status"] != "optimal"]
+        return (short or self.solves)[-1 if not short else 0]["gap"]
 
 
 def _resolve_params(params: MapParams | None, given: dict, threads) -> MapParams:
@@ -338,9 +340,10 @@ def soft_map(
     -------
     SoftMap
         ``A`` is ``(N1, N2)``, source patches by target patches. Its ``status`` and ``gap``
-        cover every solve of the map (the first status short of optimal, the largest
-        certified gap); ``metadata["solves"]`` holds each solve's form, status, gap,
-        iterations and seconds.
+        cover every solve of the map: the first solve short of optimal, if any, gives both;
+        else ``"optimal"`` and the gap of the last solve (the program the map solves);
+        ``metadata["solves"]`` holds each solve's form, status, gap, iterations and
+        seconds.
 
     Raises
     ------
