@@ -122,3 +122,119 @@ def test_sweep_writes_table(example_files, tmp_path, capsys):
     assert table.shape[1] == 4 and (np.diff(table[:, 0]) > 0).all()
     assert "lambda* =" in capsys.readouterr().out
 
+
+
+def _stderr_lines(capsys):
+    return capsys.readouterr().err.strip().splitlines()
+
+
+@pytest.fixture
+def failing_preprocess(monkeypatch):
+    """Make ``softmaps preprocess`` raise the exception given to the returned setter."""
+    import softmaps.cli.preprocess as module
+
+    def arm(exc):
+        def run(args):
+            raise exc
+        monkeypatch.setattr(module, "run", run)
+    return arm
+
+
+def test_an_internal_error_is_one_line_and_exit_1(failing_preprocess, capsys):
+    failing_preprocess(OSError("boom\n  second line"))
+    assert main(["preprocess", "x.off"]) == 1
+    assert _stderr_lines(capsys) == [
+        "softmaps: internal error: OSError: boom / second line "
+        "(rerun with -v for the traceback)"]
+    failing_preprocess(ValueError())
+    assert main(["preprocess", "x.off"]) == 1
+    assert _stderr_lines(capsys) == [
+        "softmaps: internal error: ValueError (rerun with -v for the traceback)"]
+    failing_preprocess(RuntimeError("x" * 1000))
+    assert main(["preprocess", "x.off"]) == 1
+    (line,) = _stderr_lines(capsys)
+    assert len(line) < 400 and "..." in line
+
+
+@pytest.mark.parametrize("where", ["before", "after"])
+def test_verbose_shows_the_traceback(failing_preprocess, capsys, where):
+    failing_preprocess(ZeroDivisionError("boom"))
+    argv = ["-v", "preprocess", "x.off"] if where == "before" else ["preprocess", "x.off", "-v"]
+    assert main(argv) == 1
+    err = _stderr_lines(capsys)
+    assert err[0] == "Traceback (most recent call last):" and "in run" in "\n".join(err)
+    assert err[-1] == "softmaps: internal error: ZeroDivisionError: boom"
+    failing_preprocess(softmaps_error := ParameterError("bad value"))
+    assert main(argv) == 2
+    err = _stderr_lines(capsys)
+    assert err[0].startswith("Traceback") and err[-1] == "softmaps: error: bad value"
+    assert str(softmaps_error) == "bad value"
+
+
+def test_verbose_before_the_subcommand_is_kept():
+    assert build_parser().parse_args(["-v", "map", "a", "b"]).verbose is True
+    assert build_parser().parse_args(["map", "a", "b", "--verbose"]).verbose is True
+    assert build_parser().parse_args(["map", "a", "b"]).verbose is False
+
+
+def test_package_errors_exit_2_and_interrupts_130(failing_preprocess, capsys):
+    failing_preprocess(ParameterError("first\nsecond"))
+    assert main(["preprocess", "x.off"]) == 2
+    assert _stderr_lines(capsys) == ["softmaps: error: first / second"]
+    failing_preprocess(KeyboardInterrupt())
+    assert main(["preprocess", "x.off"]) == 130
+    assert _stderr_lines(capsys) == ["softmaps: interrupted"]
+
+
+def test_usage_errors_stay_argparse(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["map", "a.off", "b.off", "-n", "ten"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: softmaps map") and "invalid int value: 'ten'" in err
+
+
+def test_warnings_are_one_line_and_restored_after_main(monkeypatch, capsys):
+    import warnings
+
+    import softmaps.cli.preprocess as module
+
+    def run(args):
+        warnings.warn("first\nsecond", RuntimeWarning)
+        return 0
+    monkeypatch.setattr(module, "run", run)
+    before = warnings.showwarning
+    assert main(["preprocess", "x.off"]) == 0
+    assert _stderr_lines(capsys) == ["warning: first / second"]
+    assert warnings.showwarning is before
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["-n", "0"], "-n/--patches must be an integer >= 2, got 0"),
+    (["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
+    (["--beta", "2"], "--beta must be in [0, 1], got 2"),
+    (["--beta", "1e308"], "--beta must be in [0, 1]"),
+    (["--beta", "-0.5"], "--beta must be in [0, 1]"),
+    (["--lambda", "-1"], "--lambda must be >= 0"),
+    (["--lambda", "nan"], "--lambda must be finite"),
+    (["--lambda", "inf"], "--lambda must be finite"),
+    (["--lambda-scale", "0"], "--lambda-scale must be in (0, 1]"),
+    (["--lambda-scale", "1.5"], "--lambda-scale must be in (0, 1]"),
+    (["--time-limit", "-1"], "--time-limit must be > 0"),
+    (["--time-limit", "nan"], "--time-limit must be finite"),
+    (["--threads", "0"], "--threads must be an integer >= 1, got 0"),
+])
+def test_no_value_silently_becomes_a_default(example_files, tmp_path, capsys, argv, message):
+    out = tmp_path / "m.npz"
+    assert main(["map", *example_files, "-o", str(out), *argv]) == 2
+    err = _stderr_lines(capsys)
+    assert err == [f"softmaps: error: {message}"] or (
+        len(err) == 1 and err[0].startswith(f"softmaps: error: {message}"))
+    assert not list(tmp_path.iterdir())
+
+
+def test_beta_help_states_its_bound(capsys):
+    with pytest.raises(SystemExit):
+        main(["map", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "0 <= B <= 1" in out and "close to uniform" in out

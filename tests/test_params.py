@@ -83,6 +83,7 @@ def test_canonical_types_and_immutability():
     (dict(lam=-1.0), "lambda"), (dict(lam=float("nan")), "lambda"),
     (dict(lambda_scale=0), "lambda_scale"), (dict(lambda_scale=1.5), "lambda_scale"),
     (dict(lambda_scale="x"), "lambda_scale"), (dict(beta=-1e-3), "beta"),
+    (dict(beta=1.5), "beta"), (dict(beta=1e308), "beta"), (dict(lam=float("inf")), "lambda"),
     (dict(solver="cplex"), "solver"), (dict(seed=-1), "seed"), (dict(seed=1.0), "seed"),
     (dict(garbage_factor=0.5), "garbage_factor"), (dict(n_eigs=2), "n_eigs"),
     (dict(descriptor="sift"), "descriptor"), (dict(n_descriptor=1), "n_descriptor"),
@@ -94,6 +95,14 @@ def test_bad_values_name_the_parameter(kw, name):
     with pytest.raises(ParameterError, match=name) as info:
         MapParams(**kw)
     assert "\n" not in str(info.value)
+
+
+def test_beta_bound():
+    from softmaps.params import MAX_BETA
+
+    assert MapParams(beta=MAX_BETA).beta == MAX_BETA == 1.0 and MapParams(beta=0).beta == 0.0
+    with pytest.raises(ParameterError, match=r"^beta must be in \[0, 1\], got 1\.5$"):
+        MapParams(beta=1.5)
 
 
 def test_replace_revalidates():

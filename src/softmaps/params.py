@@ -18,7 +18,7 @@ from .validate import (check_bool, check_choice, check_float, check_int, check_s
 
 __all__ = ["MapParams", "resolve_params", "DEFAULT_PATCHES", "DEFAULT_SOLVER",
            "DEFAULT_LAMBDA_SCALE", "DEFAULT_PHI_MODE", "DEFAULT_N_DESCRIPTOR", "DEFAULT_N_EIGS",
-           "DEFAULT_TIME_LIMIT", "DESCRIPTORS", "PHI_MODES", "PAPER_RECIPE", "MODES"]
+           "DEFAULT_TIME_LIMIT", "DESCRIPTORS", "PHI_MODES", "PAPER_RECIPE", "MODES", "MAX_BETA"]
 
 #: Patches per surface by default for each solver: the reference solvers are exact but slow
 #: (see docs/performance.md); the structured solver does the paper's 80.
@@ -42,6 +42,11 @@ DEFAULT_N_DESCRIPTOR = 100
 DEFAULT_N_EIGS = 100
 #: Solver time limit in seconds by default, shared by the solves of one map.
 DEFAULT_TIME_LIMIT = 600.0
+#: Largest sharpness weight ``beta``. Its term is ``beta * std(Phi)`` times the sharpness
+#: relative to the uniform map, so at ``beta`` = 1 it outweighs the descriptor term and the map
+#: is already close to uniform (docs/quality.md studies 1e-4 to 1e-1); larger values would
+#: only flatten it further.
+MAX_BETA = 1.0
 
 
 @dataclass(frozen=True)
@@ -61,7 +66,9 @@ class MapParams:
         paper's recipe); the default 0.2 solves the fixed program at a fifth of lambda*,
         which gives markedly sharper maps with a lower expected geodesic error.
     beta : float
-        Relative sharpness tie-breaker ``>= 0`` (see :mod:`softmaps.program`).
+        Relative sharpness tie-breaker in ``[0, MAX_BETA]`` = ``[0, 1]`` (see
+        :mod:`softmaps.program`). The map spreads out as ``beta`` grows: 0.1 spreads it over
+        several patches, and near 1 it is close to the uniform map.
     solver : {"fast", "highs", "clarabel"}
         ``"fast"``: the structured first-order solver with a certified gap; ``"highs"`` (exact
         reference) or ``"clarabel"``.
@@ -108,7 +115,7 @@ class MapParams:
             lam=None if self.lam is None else check_float("lambda", self.lam, low=0.0),
             lambda_scale=check_float("lambda_scale", self.lambda_scale, low=0.0, high=1.0,
                                      low_open=True),
-            beta=check_float("beta", self.beta, low=0.0),
+            beta=check_float("beta", self.beta, low=0.0, high=MAX_BETA),
             solver=check_choice("solver", self.solver, SOLVERS),
             seed=check_seed(self.seed),
             garbage_factor=check_float("garbage_factor", self.garbage_factor, low=1.0),

@@ -10,12 +10,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import os
 import re
 from typing import Iterator
 
 from ..descriptors import DESCRIPTORS, PHI_MODES
-from ..errors import ParameterError
-from ..params import DEFAULT_LAMBDA_SCALE, DEFAULT_PATCHES, DEFAULT_PHI_MODE, MapParams
+from ..errors import OutputError, ParameterError
+from ..params import (DEFAULT_LAMBDA_SCALE, DEFAULT_PATCHES, DEFAULT_PHI_MODE, MAX_BETA,
+                      MapParams)
 from ..solvers import SOLVERS
 
 _FIELDS = tuple(f.name for f in dataclasses.fields(MapParams))
@@ -25,7 +27,8 @@ _DEFAULTS = MapParams()
 OPTIONS = dict(n_threads="--threads", n_patches="-n/--patches", n_eigs="--n-eigs",
                phi_mode="--phi-mode", lambda_scale="--lambda-scale", lam="--lambda",
                time_limit="--time-limit", garbage_factor="--garbage-factor",
-               n_descriptor="--n-descriptor", keep_largest="--keep-largest")
+               n_descriptor="--n-descriptor", keep_largest="--keep-largest", beta="--beta",
+               seed="--seed")
 OPTIONS["lambda"] = OPTIONS["lam"]
 
 
@@ -74,7 +77,7 @@ def add_preprocess_args(p: argparse.ArgumentParser, *, patches: bool = True) -> 
                             + ", ".join(f"{n} with {s}" for s, n in DEFAULT_PATCHES.items())
                             + ")")
     p.add_argument("--seed", type=int, default=_DEFAULTS.seed,
-                   help="seed of the farthest-point sampling (0)")
+                   help="seed of the farthest-point sampling, >= 0 (0)")
     p.add_argument("--n-eigs", "--eigs", dest="n_eigs", type=int, default=_DEFAULTS.n_eigs,
                    metavar="K", help=f"Laplace-Beltrami eigenpairs ({_DEFAULTS.n_eigs})")
     p.add_argument("--descriptor", default=None, metavar="|".join(DESCRIPTORS),
@@ -102,7 +105,7 @@ def add_program_args(p: argparse.ArgumentParser, *, choose_lambda: bool = True) 
     if choose_lambda:
         g = p.add_mutually_exclusive_group()
         g.add_argument("--lambda", dest="lam", type=float, default=None, metavar="L",
-                       help="fixed continuity weight")
+                       help="fixed continuity weight, finite and >= 0")
         g.add_argument("--auto", action="store_true",
                        help="the automatic program's map: lambda = lambda* (Appendix A), the "
                             "same as --lambda-scale 1")
@@ -112,8 +115,10 @@ def add_program_args(p: argparse.ArgumentParser, *, choose_lambda: bool = True) 
         p.add_argument("--paper", action="store_true",
                        help="the paper's recipe: lambda = lambda*, Phi = mean L1 WKS "
                             "difference (--lambda-scale 1 --phi-mode mean --descriptor wks)")
-    p.add_argument("--beta", type=float, default=_DEFAULTS.beta,
-                   help=f"relative sharpness tie-breaker (default {_DEFAULTS.beta:g})")
+    p.add_argument("--beta", type=float, default=_DEFAULTS.beta, metavar="B",
+                   help=f"relative sharpness tie-breaker, 0 <= B <= {MAX_BETA:g} (default "
+                        f"{_DEFAULTS.beta:g}); larger B spreads the map: at 0.1 over several "
+                        f"patches, near {MAX_BETA:g} it is close to uniform")
     p.add_argument("--garbage-factor", type=float, default=_DEFAULTS.garbage_factor,
                    help="garbage cost as a multiple of the longest patch edge "
                         f"({_DEFAULTS.garbage_factor:g})")
@@ -121,7 +126,8 @@ def add_program_args(p: argparse.ArgumentParser, *, choose_lambda: bool = True) 
                    help=f"solver backend: {', '.join(SOLVERS)} (default {_DEFAULTS.solver}; "
                         "highs is the exact reference)")
     p.add_argument("--time-limit", type=float, default=_DEFAULTS.time_limit, metavar="S",
-                   help=f"solver time limit in seconds ({_DEFAULTS.time_limit:g})")
+                   help=f"solver time limit in seconds, finite and > 0 "
+                        f"({_DEFAULTS.time_limit:g})")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress display")
 
 
@@ -136,6 +142,41 @@ def add_threads_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", "--n-threads", dest="n_threads", type=int, default=None,
                    metavar="N",
                    help="threads of the fast solver (default: as many as it can use)")
+
+
+def check_distinct_paths(outputs: dict[str, str | None],
+                         inputs: dict[str, str | None] | None = None) -> None:
+    """Refuse an output that is the same file as another output or as an input.
+
+    Paths are compared after resolving symbolic links and ``..``, and by device and inode
+    where both files exist (hard links), so that no output can overwrite another or an input.
+
+    Parameters
+    ----------
+    outputs : dict
+        Path of each output by the option that names it (None: not asked for).
+    inputs : dict, optional
+        Path of each input by its option or argument name.
+
+    Raises
+    ------
+    OutputError
+        Two of the paths are the same file.
+    """
+    seen: list[tuple[str, str, str]] = []  # (name, path as given, resolved path)
+    for role, paths in (("input", inputs or {}), ("output", outputs)):
+        for name, path in paths.items():
+            if path is None:
+                continue
+            real = os.path.realpath(path)
+            for other, other_path, other_real in seen:
+                same = real == other_real
+                if not same and os.path.exists(real) and os.path.exists(other_real):
+                    same = os.path.samefile(real, other_real)
+                if same and role == "output":
+                    raise OutputError(f"{name} would overwrite {other} ({other_path}); give "
+                                      "it another file name")
+            seen.append((name, path, real))
 
 
 def map_params(args: argparse.Namespace) -> MapParams:
