@@ -7,12 +7,27 @@ entry ``"metadata"``: a 0-d string array holding a JSON object whose ``"format"`
 layout (for example ``"softmaps.softmap/1"``).
 
 Reading never unpickles and never lets a damaged or foreign file surface as anything but the
-caller's error type with a one-line message.
+caller's error type with a one-line message. Only regular files are opened (a folder, FIFO or
+device is refused without reading), and sizes are checked before any data is read:
+
+- every entry must be a stored or deflated ``.npy`` member whose header (at most
+  :data:`MAX_HEADER` characters) describes a plain array (booleans, integers, reals, complex
+  numbers or text; no objects, no structured dtypes) whose byte count is exactly what the member
+  holds after its header;
+- the zip directory may not claim a compression ratio above :data:`MAX_RATIO` (more than
+  deflate can reach), and a file holds at most :data:`MAX_ENTRIES` entries;
+- all entries together may take at most :data:`MAX_EXPANSION` times the file's size once read,
+  or :data:`MIN_BUDGET` bytes where that is more, which bounds the memory a small hostile file
+  (a "zip bomb") can claim.
 """
 from __future__ import annotations
 
+import errno
 import json
+import math
 import os
+import stat
+import struct
 import zipfile
 import zlib
 from collections.abc import Mapping, Sequence
@@ -23,13 +38,27 @@ import numpy as np
 from ._io import atomic_path
 from .errors import MapFileError, ParameterError, SoftmapsError
 
-__all__ = ["write_npz", "read_npz", "METADATA"]
+__all__ = ["write_npz", "read_npz", "METADATA", "MAX_ENTRIES", "MAX_HEADER", "MAX_RATIO",
+           "MAX_EXPANSION", "MIN_BUDGET"]
 
 #: Name of the JSON metadata entry.
 METADATA = "metadata"
 #: Deepest nesting of lists/objects accepted in the metadata (far above what the package
 #: writes; bounds the recursion of the JSON parser on a hostile file).
 MAX_DEPTH = 32
+#: Most entries one file may hold (the package's files hold about twenty).
+MAX_ENTRIES = 256
+#: Longest ``.npy`` header read, in characters (NumPy's own default limit).
+MAX_HEADER = 10_000
+#: Largest ratio of an entry's size to its compressed size that the zip directory may claim;
+#: deflate cannot exceed about 1032.
+MAX_RATIO = 1100
+#: Bytes the entries of a file may take once read, as a multiple of the file's size.
+MAX_EXPANSION = 100
+#: Bytes the entries of a file may take once read whatever its size (256 MiB).
+MIN_BUDGET = 256 * 2**20
+#: Kinds of NumPy dtypes an entry may have: booleans, integers, reals, complex, text.
+_KINDS = "biufcU"
 
 
 def write_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], metadata: Mapping,
@@ -82,6 +111,123 @@ def write_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], metadat
     return path
 
 
+
+def show_path(path: str | os.PathLike) -> str:
+    """``path`` printable on one line (control characters escaped)."""
+    text = str(path)
+    return text if text.isprintable() else text.encode("unicode_escape",
+                                                       "backslashreplace").decode("ascii")
+
+
+def _kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def _open_regular(path: Path, what: str, error: type[SoftmapsError]):
+    """``path`` opened for binary reading, refused unless it is a regular file.
+
+    The file is opened without blocking and checked on the open descriptor, so that neither a
+    FIFO nor a device swapped in after a first look can make the read wait or run forever.
+    """
+    shown = show_path(path)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0)
+    try:
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        raise error(f"{what} not found: {shown}") from None
+    except IsADirectoryError:
+        raise error(f"{what} {shown} is a folder, not a regular file") from None
+    except OSError as exc:
+        reason = "file name too long" if exc.errno == errno.ENAMETOOLONG else exc.strerror
+        raise error(f"cannot read {what} {shown}: {reason or type(exc).__name__}") from None
+    except (ValueError, TypeError) as exc:  # an embedded NUL, or not a path
+        raise error(f"cannot read {what} {shown}: {exc}") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise error(f"{what} {shown} is {_kind(mode)}, not a regular file")
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def _size(n: int) -> str:
+    """A byte count for people."""
+    for unit, k in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= k:
+            return f"{n / k:.1f} {unit}"
+    return f"{n} bytes"
+
+
+def _entry_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo, fail) -> int:
+    """Check one member's zip record and ``.npy`` header; the bytes its array takes."""
+    name = show_path(info.filename)[:80]
+    if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+        raise fail(f"entry {name} uses compression method {info.compress_type} (only stored "
+                   "and deflated entries are read)")
+    if info.file_size > MAX_RATIO * max(info.compress_size, 1):
+        raise fail(f"entry {name} claims {_size(info.file_size)} from "
+                   f"{_size(info.compress_size)} (a compression ratio above {MAX_RATIO})")
+    with zf.open(info) as fp:
+        version = np.lib.format.read_magic(fp)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(fp, max_header_size=MAX_HEADER)
+        elif version == (2, 0):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(fp, max_header_size=MAX_HEADER)
+        else:
+            raise fail(f"entry {name} has .npy version {version[0]}.{version[1]} "
+                       "(1.0 and 2.0 are read)")
+        start = fp.tell()
+    if dtype.hasobject:
+        raise fail(f"entry {name} holds Python objects (never unpickled)")
+    if dtype.names is not None or dtype.subdtype is not None or dtype.kind not in _KINDS:
+        raise fail(f"entry {name} has dtype {dtype} (not a plain numeric or text array)")
+    if any(d < 0 for d in shape):
+        raise fail(f"entry {name} has a negative dimension in its shape {shape}")
+    count = math.prod(shape)
+    nbytes = count * dtype.itemsize
+    held = info.file_size - start
+    if nbytes != held:
+        raise fail(f"entry {name} declares {count} elements of {dtype} ({_size(nbytes)}) "
+                   f"but holds {_size(max(held, 0))}")
+    return nbytes
+
+
+def _read_entries(fh, file_size: int, fail) -> dict[str, np.ndarray]:
+    """Every ``.npy`` member of the zip archive ``fh``, each checked before it is read."""
+    with zipfile.ZipFile(fh) as zf:
+        infos = zf.infolist()
+        if len(infos) > MAX_ENTRIES:
+            raise fail(f"{len(infos)} entries (at most {MAX_ENTRIES} are read)")
+        names = [i.filename for i in infos]
+        if len(set(names)) != len(names):
+            raise fail("an entry name occurs twice")
+        odd = next((n for n in names if not n.endswith(".npy")), None)
+        if odd is not None:
+            raise fail(f"entry {show_path(odd)[:80]} is not an .npy array")
+        total = sum(_entry_header(zf, info, fail) for info in infos)
+        budget = max(MIN_BUDGET, MAX_EXPANSION * file_size)
+        if total > budget:
+            raise fail(f"its entries would take {_size(total)} once read, more than the "
+                       f"{_size(budget)} allowed for a file of {_size(file_size)} "
+                       f"(softmaps.npz.MAX_EXPANSION)")
+        data = {}
+        for info in infos:
+            with zf.open(info) as fp:  # a CRC mismatch surfaces at the member's end
+                data[info.filename[:-4]] = np.lib.format.read_array(
+                    fp, allow_pickle=False, max_header_size=MAX_HEADER)
+        return data
+
+
 def _depth(obj, limit: int) -> int:
     """Nesting depth of a parsed JSON value, stopping once it exceeds ``limit``."""
     stack = [(obj, 1)]
@@ -98,7 +244,7 @@ def _depth(obj, limit: int) -> int:
     return deepest
 
 
-def _parse_metadata(entry: np.ndarray, path: Path, error: type[SoftmapsError]) -> dict:
+def _parse_metadata(entry: np.ndarray, path: str, error: type[SoftmapsError]) -> dict:
     if entry.ndim != 0 or entry.dtype.kind != "U":
         raise error(f"{path}: metadata is not a JSON string")
     try:
@@ -139,37 +285,45 @@ def read_npz(path: str | os.PathLike, *, format: str | tuple[str, ...],
     Raises
     ------
     error
-        Missing file, not a zip archive, damaged compression, an entry that is not a plain
-        array (pickled objects are never loaded), bad metadata JSON, another format, missing
-        entries.
+        Missing path, not a regular file, not a zip archive, damaged compression, an entry
+        that is not a plain array (pickled objects are never loaded) or whose sizes break the
+        limits of the module notes, bad metadata JSON, another format, missing entries. The
+        message is one line naming the file.
     """
     path = Path(path)
     formats = (format,) if isinstance(format, str) else tuple(format)
-    if not path.is_file():
-        raise error(f"{what} not found: {path}")
-    try:
-        with open(path, "rb") as fh:
-            # Checked first: numpy would try other file kinds on a non-zip.
+    shown = show_path(path)
+
+    def fail(why: str) -> SoftmapsError:
+        return error(f"{shown} is not a readable .npz file: {why}")
+
+    with _open_regular(path, what, error) as fh:
+        try:
+            file_size = os.fstat(fh.fileno()).st_size
+            # Checked first: a non-zip would otherwise be tried as other file kinds.
             if not zipfile.is_zipfile(fh):
-                raise error(f"{path} is not a readable .npz file (not a zip archive)")
+                raise error(f"{shown} is not a readable .npz file (not a zip archive)")
             fh.seek(0)
-            with np.load(fh, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-    except SoftmapsError:
-        raise
-    except MemoryError:  # a header announcing an absurd array
-        raise error(f"{path} is not a readable .npz file (an entry is too large)") from None
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error,
-            NotImplementedError, RuntimeError) as exc:
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise error(f"{path} is not a readable .npz file: {reason}") from None
+            data = _read_entries(fh, file_size, fail)
+        except SoftmapsError:
+            raise
+        except MemoryError:
+            raise fail("an entry is too large to read") from None
+        except RecursionError:
+            raise fail("an entry header is nested too deeply") from None
+        except (OSError, ValueError, EOFError, KeyError, IndexError, TypeError, OverflowError,
+                struct.error, zipfile.BadZipFile, zlib.error, NotImplementedError,
+                RuntimeError) as exc:
+            text = str(exc).strip()
+            reason = text.splitlines()[0][:200] if text else type(exc).__name__
+            raise fail(reason) from None
     missing = [k for k in (*required, METADATA) if k not in data]
     if missing:
-        raise error(f"{path} is not a {what} (missing {', '.join(dict.fromkeys(missing))})")
-    meta = _parse_metadata(data.pop(METADATA), path, error)
+        raise error(f"{shown} is not a {what} (missing {', '.join(dict.fromkeys(missing))})")
+    meta = _parse_metadata(data.pop(METADATA), shown, error)
     if meta.get("format") not in formats:
         found = meta.get("format")
-        shown = repr(found) if isinstance(found, str) and len(found) < 80 else "another"
-        raise error(f"{path}: {shown} is not a known {what} format (expected "
+        found_text = repr(found) if isinstance(found, str) and len(found) < 80 else "another"
+        raise error(f"{shown}: {found_text} is not a known {what} format (expected "
                     f"{', '.join(formats)})")
     return data, meta

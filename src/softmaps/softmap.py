@@ -9,6 +9,7 @@ too, as are the parameter defaults of :mod:`softmaps.params`.
 """
 from __future__ import annotations
 
+import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,15 +18,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import MapFileError, ParameterError
-from .npz import read_npz, write_npz
+from .npz import read_npz, show_path, write_npz
 from .params import (DEFAULT_LAMBDA_SCALE, DEFAULT_PATCHES, DEFAULT_PHI_MODE,  # noqa: F401
                      DEFAULT_SOLVER, MODES, PAPER_RECIPE)
 from .patches import Patches
 
 if TYPE_CHECKING:
-    from .mesh import MeshLike
+    from .mesh import Mesh, MeshLike
 
-__all__ = ["SoftMap", "FORMAT"]
+__all__ = ["SoftMap", "FORMAT", "mesh_digest"]
 
 #: Layout name stored in the metadata of every soft-map file.
 FORMAT = "softmaps.softmap/1"
@@ -34,6 +35,36 @@ _REQUIRED = ("A", "source_labels", "target_labels", "source_centers", "target_ce
              "target_n_faces")
 #: Names of :mod:`softmaps.pipeline` importable from this module.
 _PIPELINE = ("soft_map", "build_program", "map_from_solution", "LAMBDA_STAR_TOL")
+
+
+def mesh_digest(mesh: "MeshLike") -> str:
+    """SHA-256 digest of a mesh's content, as a map records it for each of its two meshes.
+
+    The digest covers the mesh as the pipeline uses it (validated, cleaned and normalised by
+    :func:`softmaps.mesh.load_mesh`): a line ``"softmaps.mesh/1 n m"`` with the vertex and
+    face counts, then the bytes of ``V`` as little-endian float64 and of ``F`` as
+    little-endian int64, both in C order. Two meshes with the same counts but other
+    coordinates or connectivity get different digests.
+
+    Parameters
+    ----------
+    mesh : Mesh, path or (V, F)
+        Turned into a :class:`~softmaps.mesh.Mesh` by :func:`softmaps.mesh.as_mesh` first.
+
+    Returns
+    -------
+    str
+        64 lowercase hexadecimal digits.
+    """
+    from .mesh import as_mesh
+
+    m = as_mesh(mesh)
+    V = np.ascontiguousarray(m.V, dtype="<f8")
+    F = np.ascontiguousarray(m.F, dtype="<i8")
+    h = hashlib.sha256(f"softmaps.mesh/1 {len(V)} {len(F)}\n".encode("ascii"))
+    h.update(V.tobytes())
+    h.update(F.tobytes())
+    return h.hexdigest()
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,7 +150,8 @@ class SoftMap:
         return normalise_rows(self.A.T)
 
     def point_map(self, direction: str = "forward", method: str = "argmax",
-                  mesh: "MeshLike | None" = None) -> np.ndarray:
+                  mesh: "MeshLike | None" = None, *,
+                  allow_other_mesh: bool = False) -> np.ndarray:
         """A vertex-to-vertex map read off the soft map.
 
         ``"argmax"``: every vertex goes to the centre of the most probable patch of its
@@ -137,7 +169,10 @@ class SoftMap:
         method : {"argmax", "frechet"}
         mesh : Mesh, path or (V, F), optional
             The surface mapped onto (the target for ``"forward"``), the one the map was
-            computed on; needed by ``"frechet"`` for its geodesic distances.
+            computed on; needed by ``"frechet"`` for its geodesic distances. Checked with
+            :meth:`check_meshes`.
+        allow_other_mesh : bool, default False
+            See :meth:`check_meshes`.
 
         Returns
         -------
@@ -149,7 +184,7 @@ class SoftMap:
         ParameterError
             Unknown direction or method, ``"frechet"`` without a mesh.
         MapFileError
-            ``mesh`` does not match the map's vertex count.
+            ``mesh`` is not the mesh the map was computed on (see :meth:`check_meshes`).
         """
         from .evaluate.pointmaps import argmax_point_map, expected_point_map
         from .validate import check_choice
@@ -169,10 +204,8 @@ class SoftMap:
         from .patches import GeodesicSolver
 
         m = as_mesh(mesh)
-        n = self.target_n_vertices if fwd else self.source_n_vertices
-        if m.n_vertices != n:
-            raise MapFileError(f"{m.name} has {m.n_vertices} vertices; the map's "
-                               f"{'target' if fwd else 'source'} has {n}")
+        side = "target" if fwd else "source"
+        self.check_meshes(**{side: m, f"{side}_name": m.name}, allow_other_mesh=allow_other_mesh)
         solver = GeodesicSolver(m)
         dists = np.stack([solver.distance(int(c)) for c in there.centers])
         return expected_point_map(A, here.labels, dists)
@@ -181,6 +214,80 @@ class SoftMap:
     def sharpness_ratio(self) -> float:
         """``N1 N2 ||A||^2``: sharpness relative to the uniform map (1 = uniform)."""
         return float(self.A.size * self.E_s)
+
+    @property
+    def source_digest(self) -> str | None:
+        """:func:`mesh_digest` of the source mesh the map was computed on (None in files
+        written before maps recorded it)."""
+        return self.metadata.get("source_digest")
+
+    @property
+    def target_digest(self) -> str | None:
+        """:func:`mesh_digest` of the target mesh (None in files written before maps
+        recorded it)."""
+        return self.metadata.get("target_digest")
+
+    @property
+    def notes(self) -> list[str]:
+        """What the pipeline found worth saying about the result (a uniform map, lambda* = 0,
+        a sharpness weight that flattens the map...); empty when nothing."""
+        return list(self.metadata.get("notes", []))
+
+    def check_meshes(self, source: "Mesh | None" = None, target: "Mesh | None" = None, *,
+                     source_name: str = "source mesh", target_name: str = "target mesh",
+                     allow_other_mesh: bool = False) -> None:
+        """Raise :class:`MapFileError` unless the meshes given are those the map was computed on.
+
+        A map records the :func:`mesh_digest` of both its meshes; a mesh whose digest differs
+        is refused even when its vertex and face counts are the same (another pose of the same
+        template, for instance). Maps without digests are checked by their counts only.
+
+        Parameters
+        ----------
+        source, target : Mesh, optional
+            The meshes to check (either may be left out).
+        source_name, target_name : str
+            How the meshes are named in the message.
+        allow_other_mesh : bool, default False
+            Skip the digest comparison, keeping the count check: the map is then used on a
+            mesh it was not computed on, and its patches, probabilities and any scores or
+            pictures made from them describe the other mesh's vertices only by their ids.
+
+        Raises
+        ------
+        MapFileError
+            A count or digest differs (the message says which side, or that source and target
+            look swapped).
+        """
+        given = {"source": source, "target": target}
+        names = {"source": source_name, "target": target_name}
+
+        def problem(side: str, mesh: "Mesh", as_side: str) -> str | None:
+            nv, nf = (getattr(self, f"{as_side}_n_vertices"), getattr(self, f"{as_side}_n_faces"))
+            labels = getattr(self, f"{as_side}_patches").labels
+            if (nv, nf, len(labels)) != (mesh.n_vertices, mesh.n_faces, mesh.n_vertices):
+                return (f"the soft map does not match the {side} mesh: it was computed on "
+                        f"{nv} vertices / {nf} faces, {names[side]} has {mesh.n_vertices} "
+                        f"vertices / {mesh.n_faces} faces")
+            stored = getattr(self, f"{as_side}_digest")
+            if stored is None or allow_other_mesh:
+                return None
+            digest = mesh_digest(mesh)
+            if digest != stored:
+                return (f"{names[side]} is not the {side} mesh the map was computed on (digest "
+                        f"{digest[:12]}, the map's {stored[:12]}); allow_other_mesh "
+                        "(--allow-other-mesh) uses it anyway")
+            return None
+
+        found = {side: problem(side, m, side) for side, m in given.items() if m is not None}
+        bad = [side for side, why in found.items() if why is not None]
+        if not bad:
+            return
+        if (source is not None and target is not None and problem("source", source, "target")
+                is None and problem("target", target, "source") is None):
+            raise MapFileError("the soft map does not match the meshes: source and target look "
+                               "swapped (give the source mesh first)")
+        raise MapFileError(found[bad[0]])
 
     def summary(self) -> str:
         """A few lines for people: sizes, lambda, energies, solver and times.
@@ -204,6 +311,7 @@ class SoftMap:
             f"E_s {self.E_s:.4g} ({self.sharpness_ratio:.2f} x uniform)",
             f"solver      {self.solver}: {self.status}{gap}",
             f"times       {t}",
+            *(f"note        {n}" for n in self.notes),
         ])
 
     # -- persistence -------------------------------------------------------------------
@@ -255,103 +363,16 @@ class SoftMap:
         Raises
         ------
         MapFileError
-            Missing, corrupt or foreign file, or inconsistent contents.
+            Missing path or not a regular file, corrupt or foreign file, entries too large for
+            the file (see :mod:`softmaps.npz`), or contents of the wrong dtype, shape or range
+            (labels, centres and graph edges within their patches and vertices, centres
+            distinct, areas and lengths finite and non-negative, scalars being scalars,
+            metadata fields of the right types). The message is one line naming the file.
         """
+        from ._mapfile import MapFileReader
+
         data, meta = read_npz(path, format=FORMAT, required=_REQUIRED, what="soft-map file")
-        return _Reader(Path(path), data, meta).soft_map()
-
-
-class _Reader:
-    """Checks the entries of a soft-map file while turning them into a :class:`SoftMap`."""
-
-    def __init__(self, path: Path, data: dict, meta: dict) -> None:
-        self.path, self.data, self.meta = path, data, meta
-
-    def fail(self, what: str) -> MapFileError:
-        return MapFileError(f"{self.path}: {what}")
-
-    def array(self, name: str, kinds: str, ndim: int, default=None) -> np.ndarray:
-        a = self.data.get(name, default)
-        if not isinstance(a, np.ndarray) or a.dtype.kind not in kinds or a.ndim != ndim:
-            raise self.fail(f"{name} is not a {ndim}-d {'integer' if kinds == 'iu' else 'real'}"
-                            " array")
-        if a.dtype.kind == "f" and not np.isfinite(a).all():
-            raise self.fail(f"{name} has non-finite values")
-        return a
-
-    def scalar(self, name: str, *, integer: bool = False, finite: bool = True):
-        a = self.data.get(name, np.array(np.nan))
-        kinds = "iu" if integer else "iuf"
-        if not isinstance(a, np.ndarray) or a.shape != () or a.dtype.kind not in kinds:
-            raise self.fail(f"{name} is not a {'integer' if integer else 'real'} scalar")
-        if integer:
-            if int(a) < 0:
-                raise self.fail(f"{name} must be >= 0, got {int(a)}")
-            return int(a)
-        if finite and not np.isfinite(a):
-            raise self.fail(f"{name} must be finite, got {float(a)}")
-        return float(a)
-
-    def probability_matrix(self) -> np.ndarray:
-        A = self.array("A", "f", 2).astype(np.float64)
-        if A.size == 0 or (A < 0).any() or abs(A.sum() - 1) > 1e-6:
-            raise self.fail("A is not a probability matrix")
-        return A
-
-    def patches(self, side: str, N: int, n: int) -> Patches:
-        labels = self.array(f"{side}_labels", "iu", 1).astype(np.int64)
-        centers = self.array(f"{side}_centers", "iu", 1).astype(np.int64)
-        if labels.shape != (n,) or centers.shape != (N,) or (
-                n and (labels.min() < 0 or labels.max() >= N)):
-            raise self.fail(f"{side} patch labels do not match A")
-        if N and (centers.min() < 0 or centers.max() >= n):
-            raise self.fail(f"{side} patch centres are not vertices of the mesh")
-        areas = self.array(f"{side}_areas", "iuf", 1, np.zeros(N)).astype(np.float64)
-        edges = self.array(f"{side}_edges", "iu", 2, np.zeros((0, 2), np.int64))
-        lengths = self.array(f"{side}_lengths", "iuf", 1, np.zeros(0)).astype(np.float64)
-        if areas.shape != (N,) or (areas < 0).any():
-            raise self.fail(f"{side} patch areas do not match A")
-        if edges.shape[1:] != (2,) or lengths.shape != (len(edges),) or (lengths < 0).any() or (
-                len(edges) and (edges.min() < 0 or edges.max() >= N)):
-            raise self.fail(f"{side} patch graph does not match A")
-        return Patches(labels=labels, centers=centers, areas=areas,
-                       edges=edges.astype(np.int64), lengths=lengths)
-
-    def metadata_fields(self) -> dict[str, Any]:
-        meta = self.meta
-        mode = meta.get("mode", "auto")
-        if mode not in MODES:
-            raise self.fail(f"unknown mode {mode!r}")
-        solver, status = meta.get("solver", "unknown"), meta.get("status", "unknown")
-        gap, timings = meta.get("gap"), meta.get("timings", {})
-        if not isinstance(solver, str) or not isinstance(status, str):
-            raise self.fail("solver and status must be strings")
-        if gap is not None and (isinstance(gap, bool) or not isinstance(gap, (int, float))):
-            raise self.fail("gap must be a number")
-        if not isinstance(timings, dict) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in timings.values()):
-            raise self.fail("timings must map steps to seconds")
-        return dict(mode=mode, solver=solver, status=status, gap=gap, timings=timings)
-
-    def soft_map(self) -> SoftMap:
-        A = self.probability_matrix()
-        n1 = self.scalar("source_n_vertices", integer=True)
-        n2 = self.scalar("target_n_vertices", integer=True)
-        phi = self.data.get("phi")
-        phi = np.full(A.shape, np.nan) if phi is None else self.array("phi", "f", 2)
-        if phi.shape != A.shape:
-            raise self.fail("phi does not match A")
-        lam_star = self.scalar("lambda_star", finite=False)
-        return SoftMap(
-            A=A, lambda_=self.scalar("lambda_"), beta=self.scalar("beta", finite=False),
-            E_phi=self.scalar("E_phi", finite=False), E_cont=self.scalar("E_cont", finite=False),
-            E_s=self.scalar("E_s", finite=False),
-            source_patches=self.patches("source", A.shape[0], n1),
-            target_patches=self.patches("target", A.shape[1], n2), phi=phi.astype(np.float64),
-            source_n_vertices=n1, source_n_faces=self.scalar("source_n_faces", integer=True),
-            target_n_vertices=n2, target_n_faces=self.scalar("target_n_faces", integer=True),
-            metadata=self.meta, lambda_star=None if not np.isfinite(lam_star) else lam_star,
-            **self.metadata_fields())
+        return cls(**MapFileReader(show_path(path), data, meta).fields())
 
 
 def __getattr__(name: str):

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, NamedTuple, Sequence
 
 import numpy as np
 
-from ..errors import MapFileError, ParameterError
+from ..errors import ParameterError
 
 if TYPE_CHECKING:
     from ..mesh import Mesh
@@ -266,12 +266,13 @@ def check_patches_arg(patches: Sequence[int], n: int) -> list[int]:
 
 def check_map_matches(sm: SoftMap, source: Mesh, target: Mesh,
                       source_name: str = "source mesh",
-                      target_name: str = "target mesh") -> None:
+                      target_name: str = "target mesh", *,
+                      allow_other_mesh: bool = False) -> None:
     """Raise :class:`MapFileError` unless ``sm`` was computed on these two meshes.
 
-    Compares vertex and face counts and the length of the stored per-vertex patch labels with
-    the meshes given (after the same validation that :func:`softmaps.mesh.load_mesh` applies),
-    and says when source and target look swapped.
+    Compares the mesh digests the map records with those of the meshes given, and the vertex
+    and face counts and the length of the stored per-vertex patch labels (see
+    :meth:`SoftMap.check_meshes`); says when source and target look swapped.
 
     Parameters
     ----------
@@ -281,29 +282,14 @@ def check_map_matches(sm: SoftMap, source: Mesh, target: Mesh,
         The meshes to check it against.
     source_name, target_name : str
         How the meshes are named in the message.
+    allow_other_mesh : bool, default False
+        Compare the counts only (see :meth:`SoftMap.check_meshes` for what that risks).
 
     Raises
     ------
     MapFileError
-        The counts differ (the message says which side, or that the two look swapped).
+        A digest or count differs (the message says which side, or that the two look
+        swapped).
     """
-    def fits(nv, nf, labels, mesh):
-        return nv == mesh.n_vertices and nf == mesh.n_faces and len(labels) == mesh.n_vertices
-
-    ok_s = fits(sm.source_n_vertices, sm.source_n_faces, sm.source_patches.labels, source)
-    ok_t = fits(sm.target_n_vertices, sm.target_n_faces, sm.target_patches.labels, target)
-    if ok_s and ok_t:
-        return
-    swapped = (fits(sm.source_n_vertices, sm.source_n_faces, sm.source_patches.labels, target)
-               and fits(sm.target_n_vertices, sm.target_n_faces, sm.target_patches.labels,
-                        source))
-    if swapped:
-        raise MapFileError("the soft map does not match the meshes: source and target look "
-                           "swapped (give the source mesh first)")
-    side, name, nv, nf, mesh = (("source", source_name, sm.source_n_vertices,
-                                 sm.source_n_faces, source) if not ok_s else
-                                ("target", target_name, sm.target_n_vertices,
-                                 sm.target_n_faces, target))
-    raise MapFileError(f"the soft map does not match the {side} mesh: it was computed on "
-                       f"{nv} vertices / {nf} faces, {name} has {mesh.n_vertices} vertices / "
-                       f"{mesh.n_faces} faces")
+    sm.check_meshes(source, target, source_name=source_name, target_name=target_name,
+                    allow_other_mesh=allow_other_mesh)
