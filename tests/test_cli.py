@@ -238,3 +238,72 @@ def test_beta_help_states_its_bound(capsys):
         main(["map", "--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "0 <= B <= 1" in out and "close to uniform" in out
+
+
+#: A map of the coarse example pair in about a second: the exact LP on 6 patches.
+QUICK_MAP = ["-n", "6", "-q", "--solver", "highs", "--beta", "0", "--n-eigs", "20",
+             "--n-descriptor", "10"]
+
+
+@pytest.mark.parametrize("outputs", [
+    ["-o", "{d}/same.npz", "--html", "{d}/same.npz"],
+    ["-o", "{d}/same.npz", "--png", "{d}/sub/../same.npz"],
+    ["-o", "{d}/m.npz", "--point-map", "{d}/./m.npz"],
+    ["-o", "{d}/m.npz", "--html", "{d}/v.html", "--point-map", "{d}/v.html"],
+    ["-o", "{a}"], ["-o", "{d}/m.npz", "--point-map", "{b}"],
+    ["-o", "{d}/link.npz"],  # a symbolic link to the source mesh
+])
+def test_an_output_never_overwrites_another_or_an_input(example_files, tmp_path, capsys,
+                                                        outputs):
+    a, b = example_files
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "link.npz").symlink_to(a)
+    before = {p: open(p, "rb").read() for p in example_files}
+    argv = [x.format(d=tmp_path, a=a, b=b) for x in outputs]
+    assert main(["map", a, b, *argv, *QUICK_MAP]) == 2
+    (err,) = _stderr_lines(capsys)
+    assert err.startswith("softmaps: error: ") and "would overwrite" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.npz", "sub"]
+    assert {p: open(p, "rb").read() for p in example_files} == before
+
+
+def test_sweep_outputs_are_distinct(example_files, tmp_path, capsys):
+    same = str(tmp_path / "s.png")
+    assert main(["sweep", *example_files, "--png", same, "--csv", same, "-n", "6"]) == 2
+    assert "--csv would overwrite --png" in _stderr_lines(capsys)[0]
+    assert not list(tmp_path.iterdir())
+
+
+def test_the_point_map_is_checked_before_the_computation(example_files, tmp_path, capsys):
+    bad = tmp_path / "missing" / "pm.txt"
+    assert main(["map", *example_files, "-o", str(tmp_path / "m.npz"), "--point-map",
+                 str(bad), *QUICK_MAP]) == 2
+    assert "output folder does not exist" in _stderr_lines(capsys)[0]
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("method", ["argmax", "frechet"])
+def test_point_map_file(example_files, tmp_path, capsys, method):
+    from softmaps import SoftMap, load_mesh
+
+    out, pm = tmp_path / "m.npz", tmp_path / "pm.txt"
+    assert main(["map", *example_files, "-o", str(out), "--point-map", str(pm),
+                 "--point-map-method", method, *QUICK_MAP]) == 0
+    assert f"wrote {pm} (704 source vertices, {method})" in capsys.readouterr().out
+    lines = pm.read_text().splitlines()
+    ids = np.array([int(s) for s in lines])  # one plain integer per line
+    sm = SoftMap.load(out)
+    assert len(ids) == sm.source_n_vertices == 704
+    assert ids.min() >= 0 and ids.max() < sm.target_n_vertices
+    target = load_mesh(example_files[1])
+    expected = sm.point_map("forward", method=method, mesh=target)
+    np.testing.assert_array_equal(ids, expected)
+    if method == "argmax":  # every vertex goes to one of the 6 target patch centres
+        assert set(ids) <= set(sm.target_patches.centers.tolist())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.npz", "pm.txt"]  # no temporaries
+
+
+def test_point_map_method_is_a_choice(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["map", "a.off", "b.off", "--point-map", "p.txt", "--point-map-method", "mean"])
+    assert info.value.code == 2 and "invalid choice: 'mean'" in capsys.readouterr().err

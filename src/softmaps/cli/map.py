@@ -2,8 +2,15 @@
 from __future__ import annotations
 
 import argparse
+import os
 
-from ._common import add_preprocess_args, add_program_args, add_threads_arg, map_params
+import numpy as np
+
+from ._common import (add_preprocess_args, add_program_args, add_threads_arg,
+                      check_distinct_paths, map_params)
+
+#: Ways of reading a point map off the soft map (see :meth:`softmaps.SoftMap.point_map`).
+POINT_MAP_METHODS = ("argmax", "frechet")
 
 
 def add_parser(sub) -> None:
@@ -23,14 +30,37 @@ def add_parser(sub) -> None:
     p.add_argument("--html", default=None, metavar="FILE", help="also write the interactive viewer")
     p.add_argument("--png", default=None, metavar="FILE",
                    help="also write the Figure-1 panel (.png/.svg/.pdf)")
+    p.add_argument("--point-map", default=None, metavar="FILE",
+                   help="also write a point map: for every source vertex, in order, the "
+                        "0-based id of its target vertex, one per line")
+    p.add_argument("--point-map-method", choices=POINT_MAP_METHODS, default="argmax",
+                   help="argmax: the centre of the most probable target patch; frechet: the "
+                        "target vertex nearest (geodesically) to the patch centres under the "
+                        "map's distribution (default argmax)")
     add_preprocess_args(p)
     add_program_args(p)
     add_threads_arg(p)
     p.set_defaults(func=run)
 
 
+def write_point_map(path: str | os.PathLike, ids: np.ndarray) -> None:
+    """Write a point map as text, atomically: one 0-based vertex id per line.
+
+    Parameters
+    ----------
+    path : path-like
+        Output file.
+    ids : (n,) int
+        Target vertex of each source vertex.
+    """
+    from .._io import atomic_path
+
+    with atomic_path(path) as tmp:
+        np.savetxt(tmp, np.asarray(ids, dtype=np.int64), fmt="%d")
+
+
 def run(args: argparse.Namespace) -> int:
-    """Compute the map, save it, and write the viewer and panel asked for.
+    """Compute the map, save it, and write the viewer, panel and point map asked for.
 
     Parameters
     ----------
@@ -46,19 +76,28 @@ def run(args: argparse.Namespace) -> int:
     from ..mesh import load_mesh
     from ..pipeline import soft_map
 
-    # Check every output before the long computation.
-    if args.html:
-        check_writable(args.html)
+    # Check every output before the long computation: none may overwrite another or an input.
+    check_distinct_paths(
+        {"-o/--output": args.output, "--html": args.html, "--png": args.png,
+         "--point-map": args.point_map},
+        {"SOURCE": args.source, "TARGET": args.target})
+    params = map_params(args)
+    for path in (args.html, args.point_map):
+        if path:
+            check_writable(path)
     if args.png:
         from ..viz.figures import check_figure_path
 
         check_figure_path(args.png)
-    params = map_params(args)
     src = load_mesh(args.source, keep_largest=params.keep_largest)
     tgt = load_mesh(args.target, keep_largest=params.keep_largest)
     m = soft_map(src, tgt, params=params, progress=not args.quiet, output=args.output)
     print(m.summary())
     print(f"wrote {args.output}")
+    if args.point_map:
+        ids = m.point_map("forward", method=args.point_map_method, mesh=tgt)
+        write_point_map(args.point_map, ids)
+        print(f"wrote {args.point_map} ({len(ids)} source vertices, {args.point_map_method})")
     if args.html:
         from ..viz import write_view_html
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import add_preprocess_args, add_program_args, map_params
+from ._common import add_preprocess_args, add_program_args, check_distinct_paths, map_params
 
 
 def add_parser(sub) -> None:
@@ -46,6 +46,8 @@ def run(args: argparse.Namespace) -> int:
     from ..preprocess import preprocess
     from ..sweep import lambda_sweep
 
+    check_distinct_paths({"--png": args.png, "--csv": args.csv},
+                         {"SOURCE": args.source, "TARGET": args.target})
     params = map_params(args)
     for path in (args.png, args.csv):
         if path:
