@@ -1,18 +1,18 @@
 """Loading, validating and normalising triangle meshes.
 
-Every check of mesh input lives here, so that the rest of the pipeline can assume a clean,
-single-component triangle mesh of unit area (paper §3.1).
+Every check of mesh input lives here (file structure in :mod:`softmaps.mesh_files`), so that
+the rest of the pipeline can assume a clean, single-component triangle mesh, centred on the
+origin and of unit area (paper §3.1).
 
-Files are read with :mod:`trimesh`: it reads OFF, OBJ, PLY and STL with one API, triangulates
-polygonal faces, and with ``process=False`` keeps the file's vertex order, which ground-truth
-correspondences (vertex indices) depend on. meshio was the alternative; trimesh also merges the
-duplicated corners of STL files, which meshio does not.
+Centring and scaling (:mod:`softmaps.geometry`) are done with exact operations where possible,
+so that a translated or power-of-two-scaled copy of a mesh gives the same vertex positions.
 """
 from __future__ import annotations
 
 import os
+import sys
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import NamedTuple, Union
 
@@ -20,32 +20,41 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from ._files import show_path
 from .errors import MeshError
+from .geometry import (AreaNormalized, Centered, center_vertices, conditioned, face_areas,
+                       mesh_edges, normalize_area, vertex_areas)
+from .mesh_files import SUPPORTED_FORMATS, fan_triangulate, read_mesh_file
 from .validate import check_bool
 
-#: File suffixes :func:`load_mesh` reads.
-SUPPORTED_FORMATS = (".off", ".obj", ".ply", ".stl")
+__all__ = ["Mesh", "MeshLike", "SUPPORTED_FORMATS", "ValidatedMesh", "Centered", "AreaNormalized",
+           "face_areas", "vertex_areas", "mesh_edges", "validate_mesh", "center_vertices",
+           "normalize_area", "make_mesh", "load_mesh", "as_mesh"]
 
-#: What :func:`as_mesh` accepts: a :class:`Mesh`, a file path, or a ``(V, F)`` pair.
-MeshLike = Union["Mesh", str, os.PathLike, tuple]
+#: What :func:`as_mesh` accepts: a :class:`Mesh`, a file path, a ``(V, F)`` pair, or a
+#: ``trimesh.Trimesh``.
+MeshLike = Union["Mesh", str, os.PathLike, tuple, "trimesh.Trimesh"]
 
 
 @dataclass(frozen=True, eq=False)
 class Mesh:
-    """A validated triangle mesh, rescaled to unit surface area.
+    """A validated triangle mesh, centred and rescaled to unit surface area.
 
     Attributes
     ----------
     V : (n, 3) float64
-        Vertex positions (after rescaling).
+        Vertex positions, ``(input - center) * scale``.
     F : (m, 3) int64
         Triangles, 0-based, consistently indexed into ``V``.
     scale : float
-        Factor the input coordinates were multiplied by (``1 / sqrt(input area)``).
+        Factor the centred input coordinates were multiplied by (``1 / sqrt(input area)``).
     original_index : (n,) int64
         Index of each vertex in the input (vertices can be dropped by validation).
     name : str
-        File stem or a user-given name.
+        File name or a user-given name.
+    center : (3,) float64
+        Point of the input subtracted before scaling (the centre of its bounding box);
+        zeros when unknown.
     """
 
     V: np.ndarray
@@ -53,10 +62,13 @@ class Mesh:
     scale: float = 1.0
     original_index: np.ndarray = field(default=None)  # type: ignore[assignment]
     name: str = "mesh"
+    center: np.ndarray = field(default=None)  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         if self.original_index is None:
             object.__setattr__(self, "original_index", np.arange(len(self.V), dtype=np.int64))
+        if self.center is None:
+            object.__setattr__(self, "center", np.zeros(3))
 
     @property
     def n_vertices(self) -> int:
@@ -102,123 +114,9 @@ class ValidatedMesh(NamedTuple):
     kept: np.ndarray
 
 
-class AreaNormalized(NamedTuple):
-    """Result of :func:`normalize_area`; unpacks as ``V, scale``.
-
-    Attributes
-    ----------
-    V : (n, 3) float64
-        Rescaled vertex positions.
-    scale : float
-        Factor the input positions were multiplied by.
-    """
-
-    V: np.ndarray
-    scale: float
-
-
-def face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Area of every triangle.
-
-    Parameters
-    ----------
-    V : (n, 3) float64
-        Vertex positions.
-    F : (m, 3) int64
-        Triangles.
-
-    Returns
-    -------
-    (m,) float64
-        Half the norm of the cross product of two edge vectors.
-    """
-    e1 = V[F[:, 1]] - V[F[:, 0]]
-    e2 = V[F[:, 2]] - V[F[:, 0]]
-    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
-
-
-def vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Barycentric vertex areas: one third of the area of every adjacent triangle.
-
-    Parameters
-    ----------
-    V : (n, 3) float64
-        Vertex positions.
-    F : (m, 3) int64
-        Triangles.
-
-    Returns
-    -------
-    (n,) float64
-        Area of each vertex; they sum to the surface area.
-    """
-    fa = face_areas(V, F) / 3.0
-    return np.bincount(F.ravel(), weights=np.repeat(fa, 3), minlength=len(V))
-
-
-def mesh_edges(F: np.ndarray) -> np.ndarray:
-    """Unique undirected edges of a triangle mesh.
-
-    Parameters
-    ----------
-    F : (m, 3) int64
-        Triangles.
-
-    Returns
-    -------
-    (k, 2) int64
-        Each edge once, as ``(i, j)`` with ``i < j``, sorted lexicographically.
-    """
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    e.sort(axis=1)
-    n = int(F.max()) + 1
-    key = np.unique(e[:, 0] * n + e[:, 1])  # 1-d keys: cheaper than unique(axis=0)
-    return np.stack([key // n, key % n], axis=1)
-
-
-def _read_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    if not path.exists():
-        raise MeshError(f"mesh file not found: {path}")
-    if path.is_dir():
-        raise MeshError(f"mesh path is a folder, not a file: {path}")
-    ext = path.suffix.lower()
-    if ext not in SUPPORTED_FORMATS:
-        raise MeshError(
-            f"unknown mesh format {ext or '(no extension)'!r} for {path}; "
-            f"supported: {', '.join(SUPPORTED_FORMATS)}"
-        )
-    try:
-        with open(path, "rb") as fh:
-            fh.read(1)
-    except OSError as exc:
-        raise MeshError(f"cannot read mesh file {path}: {exc.strerror or exc}") from None
-
-    import trimesh  # imported here: only file input needs it, and its import is slow
-
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            loaded = trimesh.load(str(path), file_type=ext[1:], process=False, force="mesh")
-    except Exception as exc:  # trimesh raises many types on malformed files
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise MeshError(f"cannot parse {path} as {ext[1:].upper()}: {msg}") from None
-    V = np.asarray(getattr(loaded, "vertices", np.empty((0, 3))), dtype=np.float64)
-    F = np.asarray(getattr(loaded, "faces", np.empty((0, 3))), dtype=np.int64)
-    if ext == ".stl" and len(V):
-        # STL stores every triangle's corners separately: weld them to recover connectivity.
-        loaded.merge_vertices(merge_tex=True, merge_norm=True)
-        V = np.asarray(loaded.vertices, dtype=np.float64)
-        F = np.asarray(loaded.faces, dtype=np.int64)
-    return V, F
-
-
 def _triangulate(F: np.ndarray) -> np.ndarray:
     """Fan-triangulate polygons given as an ``(m, k)`` array, ``k >= 3``."""
-    k = F.shape[1]
-    if k == 3:
-        return F
-    tris = [F[:, [0, i, i + 1]] for i in range(1, k - 1)]
-    return np.concatenate(tris, axis=0)
+    return fan_triangulate([(np.arange(len(F)), F)])
 
 
 def validate_mesh(
@@ -262,26 +160,28 @@ def validate_mesh(
     """
     keep_largest = check_bool("keep_largest", keep_largest)
     try:
-        V = np.asarray(V, dtype=np.float64)
+        V = np.asarray(V)
+        if V.dtype.kind not in "iuf":
+            raise TypeError
+        V = V.astype(np.float64)
+        F = np.asarray(F)
     except (TypeError, ValueError):
-        raise MeshError(f"{name}: vertex array is not numeric") from None
-    F = np.asarray(F)
+        raise MeshError(f"{name}: vertex array is not a real-valued numeric array") from None
     if V.ndim != 2 or V.shape[1] != 3:
         raise MeshError(f"{name}: vertices must have shape (n, 3), got {V.shape}")
     if V.shape[0] == 0:
         raise MeshError(f"{name}: mesh has no vertices")
     if F.size == 0:
-        raise MeshError(f"{name}: mesh has no faces")
+        raise MeshError(f"{name}: mesh has no faces (point clouds are not supported)")
     if F.ndim != 2:
         raise MeshError(f"{name}: faces must have shape (m, 3), got {F.shape}")
     if F.shape[1] < 3:
         raise MeshError(
             f"{name}: faces have {F.shape[1]} corners; at least 3 are needed to triangulate"
         )
-    if not np.issubdtype(F.dtype, np.integer):
-        if not np.all(np.isfinite(F)) or np.any(F != np.round(F)):
+    if F.dtype.kind not in "iu":
+        if F.dtype.kind != "f" or not np.all(np.isfinite(F)) or np.any(F != np.round(F)):
             raise MeshError(f"{name}: face indices are not integers")
-    F = F.astype(np.int64)
     if not np.all(np.isfinite(V)):
         bad = int((~np.isfinite(V)).any(axis=1).sum())
         raise MeshError(f"{name}: {bad} vertices have NaN or infinite coordinates")
@@ -290,9 +190,13 @@ def validate_mesh(
             f"{name}: face indices out of range [0, {len(V) - 1}] "
             f"(found {int(F.min())}..{int(F.max())})"
         )
-    F = _triangulate(F)
+    F = _triangulate(F.astype(np.int64))
 
-    areas = face_areas(V, F)
+    used = np.zeros(len(V), dtype=bool)
+    used[F.ravel()] = True
+    # Areas are compared, never used: measure them where they cannot overflow or underflow.
+    Vc = conditioned(V, used)
+    areas = face_areas(Vc, F)
     repeated = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
     tiny = areas <= 1e-12 * max(float(areas.max()), np.finfo(float).tiny)
     degenerate = repeated | tiny
@@ -301,9 +205,9 @@ def validate_mesh(
     if degenerate.any():
         warnings.warn(f"{name}: removed {int(degenerate.sum())} degenerate faces", stacklevel=2)
         F = F[~degenerate]
+        used[:] = False
+        used[F.ravel()] = True
 
-    used = np.zeros(len(V), dtype=bool)
-    used[F.ravel()] = True
     kept = np.flatnonzero(used)
     if len(kept) < len(V):
         warnings.warn(
@@ -311,7 +215,7 @@ def validate_mesh(
         )
     remap = np.full(len(V), -1, dtype=np.int64)
     remap[kept] = np.arange(len(kept))
-    V = V[kept]
+    V, Vc = V[kept], Vc[kept]
     F = remap[F]
 
     n_comp, comp = _components(len(V), F)
@@ -321,7 +225,7 @@ def validate_mesh(
                 f"{name}: mesh has {n_comp} connected components; soft maps need one "
                 "(use keep_largest=True / --keep-largest to keep the largest)"
             )
-        comp_area = np.bincount(comp, weights=vertex_areas(V, F), minlength=n_comp)
+        comp_area = np.bincount(comp, weights=vertex_areas(Vc, F), minlength=n_comp)
         big = int(np.argmax(comp_area))
         warnings.warn(
             f"{name}: kept the largest of {n_comp} connected components", stacklevel=2
@@ -340,34 +244,6 @@ def _components(n: int, F: np.ndarray) -> tuple[int, np.ndarray]:
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]]])
     adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
     return connected_components(adj, directed=False)
-
-
-def normalize_area(V: np.ndarray, F: np.ndarray) -> AreaNormalized:
-    """Rescale ``V`` about the origin so that the surface area is 1 (paper §3.1).
-
-    Parameters
-    ----------
-    V : (n, 3) float64
-        Vertex positions.
-    F : (m, 3) int64
-        Triangles.
-
-    Returns
-    -------
-    AreaNormalized
-        ``(V, scale)``: the rescaled ``(n, 3) float64`` vertices and the factor
-        ``1 / sqrt(area)`` applied.
-
-    Raises
-    ------
-    MeshError
-        The surface area is zero or not finite.
-    """
-    area = float(face_areas(V, F).sum())
-    if not np.isfinite(area) or area <= 0:
-        raise MeshError("mesh has zero surface area")
-    s = 1.0 / np.sqrt(area)
-    return AreaNormalized(V * s, s)
 
 
 def make_mesh(
@@ -398,8 +274,12 @@ def make_mesh(
         Any failure of :func:`validate_mesh` or :func:`normalize_area`.
     """
     V, F, kept = validate_mesh(V, F, keep_largest=keep_largest, name=name)
-    V, s = normalize_area(V, F)
-    return Mesh(V=V, F=F, scale=s, original_index=kept, name=name)
+    try:
+        V, center = center_vertices(V)
+        V, s = normalize_area(V, F)
+    except MeshError as exc:
+        raise MeshError(f"{name}: {exc}") from None
+    return Mesh(V=V, F=F, scale=s, original_index=kept, name=name, center=center)
 
 
 def load_mesh(path: str | os.PathLike, *, keep_largest: bool = False) -> Mesh:
@@ -421,25 +301,28 @@ def load_mesh(path: str | os.PathLike, *, keep_largest: bool = False) -> Mesh:
     Raises
     ------
     MeshError
-        Missing or unreadable file, unknown format, or any failure of :func:`validate_mesh`.
+        Missing or unreadable file, not a regular file, unknown format, a file that breaks
+        the rules of its format (:mod:`softmaps.mesh_files`), or any failure of
+        :func:`make_mesh`; messages name the file's path.
     """
-    path = Path(path)
-    V, F = _read_file(path)
-    return make_mesh(V, F, keep_largest=keep_largest, name=path.name)
+    V, F = read_mesh_file(path)
+    mesh = make_mesh(V, F, keep_largest=keep_largest, name=show_path(path))
+    return replace(mesh, name=Path(path).name)
 
 
 def as_mesh(obj: MeshLike, *, keep_largest: bool = False, name: str = "mesh") -> Mesh:
-    """Accept a :class:`Mesh`, a file path, or a ``(V, F)`` pair.
+    """Accept a :class:`Mesh`, a file path, a ``(V, F)`` pair or a ``trimesh.Trimesh``.
 
     Parameters
     ----------
-    obj : Mesh, str, os.PathLike or (V, F)
-        A mesh is returned as is; a path goes through :func:`load_mesh`, a pair through
+    obj : Mesh, str, os.PathLike, (V, F) or trimesh.Trimesh
+        A mesh is returned as is; a path goes through :func:`load_mesh`; a pair, or the
+        ``vertices`` and ``faces`` of a trimesh object (in its own vertex order), through
         :func:`make_mesh`.
     keep_largest : bool, default False
         Passed on to :func:`load_mesh` / :func:`make_mesh`.
     name : str, default "mesh"
-        Name given to a mesh made from a ``(V, F)`` pair.
+        Name given to a mesh made from a ``(V, F)`` pair or a trimesh object.
 
     Returns
     -------
@@ -456,6 +339,18 @@ def as_mesh(obj: MeshLike, *, keep_largest: bool = False, name: str = "mesh") ->
         return load_mesh(obj, keep_largest=keep_largest)
     if isinstance(obj, (tuple, list)) and len(obj) == 2:
         return make_mesh(obj[0], obj[1], keep_largest=keep_largest, name=name)
+    trimesh = sys.modules.get("trimesh")  # a trimesh object implies trimesh is imported
+    if trimesh is not None:
+        if isinstance(obj, trimesh.Trimesh):
+            return make_mesh(np.asarray(obj.vertices), np.asarray(obj.faces),
+                             keep_largest=keep_largest, name=name)
+        if isinstance(obj, trimesh.Scene):
+            raise MeshError(f"{name}: a trimesh.Scene holds several geometries; pass one "
+                            "trimesh.Trimesh (e.g. scene.to_mesh())")
+        if isinstance(obj, trimesh.PointCloud):
+            raise MeshError(f"{name}: a trimesh.PointCloud has no faces (point clouds are "
+                            "not supported)")
     raise MeshError(
-        f"expected a Mesh, a file path or a (V, F) pair, got {type(obj).__name__}"
+        f"expected a Mesh, a file path, a (V, F) pair or a trimesh.Trimesh, "
+        f"got {type(obj).__name__}"
     )

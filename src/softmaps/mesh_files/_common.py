@@ -1,0 +1,154 @@
+"""What the mesh file readers share: tokenised lines, checked numbers, gathered faces."""
+from __future__ import annotations
+
+import math
+import re
+from collections import defaultdict
+
+import numpy as np
+
+from ..errors import MeshError
+
+
+def fan_triangulate(groups: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Fan-triangulate polygons given in groups of equal corner count, keeping face order.
+
+    Parameters
+    ----------
+    groups : list of ((m_k,) int64, (m_k, k) int64)
+        For each corner count ``k >= 3``: the position of every polygon in the face list, and
+        its corners.
+
+    Returns
+    -------
+    (sum(m_k * (k - 2)), 3) int64
+        Polygon ``(i_0, ..., i_{k-1})`` becomes ``(i_0, i_j, i_{j+1})`` for ``j = 1..k-2``;
+        triangles appear in the order of their polygons.
+    """
+    if len(groups) == 1 and groups[0][1].shape[1] == 3:
+        order, P = groups[0]
+        return P[np.argsort(order, kind="stable")].astype(np.int64, copy=False)
+    keys, tris = [], []
+    for order, P in groups:
+        for j in range(1, P.shape[1] - 1):
+            tris.append(P[:, [0, j, j + 1]])
+            keys.append(order)
+    if not tris:
+        return np.zeros((0, 3), dtype=np.int64)
+    idx = np.argsort(np.concatenate(keys), kind="stable")  # stable: j order within a polygon
+    return np.concatenate(tris).astype(np.int64, copy=False)[idx]
+
+
+
+def fail(where: str, msg: str, at: str | None = None) -> MeshError:
+    return MeshError(f"{where}, {at}: {msg}" if at else f"{where}: {msg}")
+
+
+def show_token(t: str) -> str:
+    return repr(t if len(t) <= 24 else t[:24] + "...")
+
+
+_CONTROL = re.compile(r"[\x00-\x08\x0e-\x1f\x7f]")
+
+
+def data_lines(text: str, where: str, comment: str | None = "#",
+                first: int = 1) -> list[tuple[int, list[str]]]:
+    """``(line number, tokens)`` of every line holding data (comments and blanks dropped).
+
+    Control characters other than whitespace are refused: Python would split on some of them
+    (``\x1c`` to ``\x1f``), which no text mesh format allows.
+    """
+    bad = _CONTROL.search(text)
+    if bad:
+        no = text.count("\n", 0, bad.start()) + first
+        raise fail(where, f"control character {bad.group()!r} (not a text file?)", f"line {no}")
+    out = []
+    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    for no, line in enumerate(lines, first):
+        if comment is not None and comment in line:
+            line = line[:line.index(comment)]
+        tok = line.split()
+        if tok:
+            out.append((no, tok))
+    return out
+
+
+def floats(rows: list[list[str]], lines: list[int], where: str, what: str,
+            finite: bool = True) -> np.ndarray:
+    """Rows of number tokens as an ``(n, k)`` float64 array; the first bad token is reported."""
+    try:
+        out = np.array(rows, dtype=np.float64)
+    except (ValueError, OverflowError):
+        out = None
+    if out is not None and (not finite or np.isfinite(out).all()):
+        return out
+    for row, no in zip(rows, lines):
+        for t in row:
+            try:
+                x = float(t)
+            except ValueError:
+                raise fail(where, f"{what} value {show_token(t)} is not a number", f"line {no}") from None
+            if finite and not math.isfinite(x):
+                raise fail(where, f"{what} value {show_token(t)} is not finite", f"line {no}")
+    return np.array([[float(t) for t in row] for row in rows], dtype=np.float64)
+
+
+def to_int(t: str, where: str, at: str, what: str) -> int:
+    try:
+        return int(t)
+    except ValueError:
+        raise fail(where, f"{what} {show_token(t)} is not an integer", at) from None
+
+
+class Faces:
+    """Polygons gathered by corner count, with where each came from (for messages)."""
+
+    def __init__(self, at_kind: str) -> None:
+        self.at_kind = at_kind  # "line" (text formats) or "face" (binary formats)
+        self.groups: dict[int, list] = defaultdict(lambda: [[], [], []])
+        self.n = 0
+
+    def add(self, corners: list, at: int) -> None:
+        g = self.groups[len(corners)]
+        g[0].append(self.n)
+        g[1].append(corners)
+        g[2].append(at)
+        self.n += 1
+
+    def add_array(self, P: np.ndarray, order: np.ndarray, at: np.ndarray) -> None:
+        g = self.groups[P.shape[1]]
+        g[0].append(order)
+        g[1].append(P)
+        g[2].append(at)
+        self.n += len(P)
+
+    def triangles(self, n_vertices: int, where: str) -> np.ndarray:
+        groups = []
+        for k, (order, rows, at) in self.groups.items():
+            if rows and isinstance(rows[0], np.ndarray):
+                order, P, at = np.concatenate(order), np.concatenate(rows), np.concatenate(at)
+            else:
+                order, at = np.asarray(order, dtype=np.int64), np.asarray(at)
+                P = self._parse(rows, at, where, n_vertices)
+            bad = ((P < 0) | (P >= n_vertices)).any(axis=1)
+            if bad.any():
+                first = int(np.argmin(np.where(bad, at, np.iinfo(np.int64).max)))
+                val = P[first][(P[first] < 0) | (P[first] >= n_vertices)][0]
+                raise fail(where, f"vertex index {int(val)} out of range 0..{n_vertices - 1}",
+                           f"{self.at_kind} {int(at[first])}")
+            groups.append((order, P))
+        return fan_triangulate(groups)
+
+    def _parse(self, rows: list, at: np.ndarray, where: str, n_vertices: int) -> np.ndarray:
+        try:
+            return np.array(rows, dtype=np.int64)
+        except (ValueError, OverflowError):
+            pass
+        for row, no in zip(rows, at):
+            for t in row:
+                v = t if isinstance(t, int) else to_int(t, where, f"{self.at_kind} {no}",
+                                                      "vertex index")
+                if not 0 <= v < n_vertices:
+                    raise fail(where, f"vertex index {v} out of range 0..{n_vertices - 1}",
+                               f"{self.at_kind} {no}")
+        return np.array([[int(t) for t in row] for row in rows], dtype=np.int64)
