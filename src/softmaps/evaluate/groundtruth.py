@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .._files import decode_text, read_regular_file, show_path
 from ..errors import ParameterError
 from ..validate import check_int
 
@@ -21,13 +22,58 @@ if TYPE_CHECKING:
 __all__ = ["read_vts", "read_map", "gt_pairs", "to_mesh_indices", "check_pairs"]
 
 
+def _read_ids(path: str | os.PathLike, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """The integers of a one-integer-per-line file, and the line number of each.
+
+    Blank lines are skipped. Raises :class:`ParameterError` naming the file and, where it
+    helps, the line.
+    """
+    where = show_path(path)
+    text = decode_text(read_regular_file(path, what=what, error=ParameterError))
+    tokens, lines = [], []
+    for no, line in enumerate(text.splitlines(), 1):
+        t = line.split()
+        if not t:
+            continue
+        if len(t) != 1:
+            raise ParameterError(f"{where}, line {no}: each line of a {what} holds one "
+                                 f"integer, found {len(t)} values")
+        tokens.append(t[0])
+        lines.append(no)
+    if not tokens:
+        raise ParameterError(f"{where}: {what} is empty")
+    try:
+        return np.array(tokens, dtype=np.int64), np.asarray(lines)
+    except (ValueError, OverflowError):
+        pass
+    for t, no in zip(tokens, lines):
+        shown = repr(t if len(t) <= 24 else t[:24] + "...")
+        try:
+            v = int(t)
+        except ValueError:
+            raise ParameterError(f"{where}, line {no}: {what} lines must be integers, "
+                                 f"found {shown}") from None
+        if not -2**63 <= v < 2**63:
+            raise ParameterError(f"{where}, line {no}: vertex index {shown} is out of range")
+    return np.array([int(t) for t in tokens], dtype=np.int64), np.asarray(lines)
+
+
+def _check_range(idx: np.ndarray, lines: np.ndarray, lo: int, hi: int | None, where: str,
+                 hint: str) -> None:
+    bad = (idx < lo) if hi is None else (idx < lo) | (idx > hi)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ParameterError(f"{where}, line {int(lines[i])}: vertex index {int(idx[i])} out of "
+                             f"range {lo}..{hi if hi is not None else 'n'}{hint}")
+
+
 def read_vts(path: str | os.PathLike, n_vertices: int | None = None) -> np.ndarray:
     """Read a ``.vts`` file (one 1-based vertex index per line) as 0-based indices.
 
     Parameters
     ----------
     path : str or os.PathLike
-        The file (SHREC / TOSCA / FAUST ground-truth convention).
+        The file (SHREC / TOSCA / FAUST ground-truth convention); blank lines are skipped.
     n_vertices : int, optional
         Vertex count of the mesh the file belongs to; indices above it are refused.
 
@@ -39,25 +85,15 @@ def read_vts(path: str | os.PathLike, n_vertices: int | None = None) -> np.ndarr
     Raises
     ------
     ParameterError
-        Missing file, empty file, non-integer lines, or an index outside ``[1, n_vertices]``.
+        Missing or unreadable file, not a regular file, empty file, a line that is not one
+        integer, or an index outside ``[1, n_vertices]``; the message names the file and the
+        line.
     """
     if n_vertices is not None:
         n_vertices = check_int("n_vertices", n_vertices, 1)
-    try:
-        with open(path) as fh:
-            tokens = fh.read().split()
-    except OSError as exc:
-        raise ParameterError(f"cannot read ground-truth file {path}: {exc.strerror or exc}") from None
-    try:
-        idx = np.array([int(t) for t in tokens], dtype=np.int64)
-    except ValueError:
-        raise ParameterError(f"{path}: ground-truth lines must be integers") from None
-    if len(idx) == 0:
-        raise ParameterError(f"{path}: ground-truth file is empty")
-    if idx.min() < 1 or (n_vertices is not None and idx.max() > n_vertices):
-        raise ParameterError(
-            f"{path}: vertex index out of range 1..{n_vertices if n_vertices else 'n'} "
-            f"(found {idx.min()}..{idx.max()}); is it the ground truth of this mesh?")
+    idx, lines = _read_ids(path, "ground-truth file")
+    _check_range(idx, lines, 1, n_vertices, show_path(path),
+                 "; is it the ground truth of this mesh?")
     return idx - 1
 
 
@@ -67,7 +103,7 @@ def read_map(path: str | os.PathLike, n_source: int, n_target: int) -> np.ndarra
     Parameters
     ----------
     path : str or os.PathLike
-        The file.
+        The file; blank lines are skipped.
     n_source, n_target : int
         Vertex counts of the source and target meshes.
 
@@ -79,18 +115,18 @@ def read_map(path: str | os.PathLike, n_source: int, n_target: int) -> np.ndarra
     Raises
     ------
     ParameterError
-        Unreadable file, a line count other than ``n_source``, or a target out of range.
+        Missing or unreadable file, not a regular file, empty file, a line that is not one
+        integer, a line count other than ``n_source``, or a target out of range; the message
+        names the file (and the line where there is one).
     """
     n_source = check_int("n_source", n_source, 1)
     n_target = check_int("n_target", n_target, 1)
-    try:
-        idx = np.loadtxt(path, dtype=np.int64, ndmin=1)
-    except (OSError, ValueError) as exc:
-        raise ParameterError(f"cannot read point map {path}: {exc}") from None
+    idx, lines = _read_ids(path, "point-map file")
+    where = show_path(path)
     if len(idx) != n_source:
-        raise ParameterError(f"{path}: {len(idx)} lines, expected one per source vertex ({n_source})")
-    if idx.min() < 0 or idx.max() >= n_target:
-        raise ParameterError(f"{path}: target vertex out of range 0..{n_target - 1}")
+        raise ParameterError(f"{where}: {len(idx)} lines, expected one per source vertex "
+                             f"({n_source})")
+    _check_range(idx, lines, 0, n_target - 1, where, " (target mesh vertices)")
     return idx
 
 
