@@ -87,7 +87,8 @@ def floats(rows: list[list[str]], lines: list[int], where: str, what: str,
             try:
                 x = float(t)
             except ValueError:
-                raise fail(where, f"{what} value {show_token(t)} is not a number", f"line {no}") from None
+                raise fail(where, f"{what} value {show_token(t)} is not a number",
+                           f"line {no}") from None
             if finite and not math.isfinite(x):
                 raise fail(where, f"{what} value {show_token(t)} is not finite", f"line {no}")
     return np.array([[float(t) for t in row] for row in rows], dtype=np.float64)
@@ -103,8 +104,9 @@ def to_int(t: str, where: str, at: str, what: str) -> int:
 class Faces:
     """Polygons gathered by corner count, with where each came from (for messages)."""
 
-    def __init__(self, at_kind: str) -> None:
+    def __init__(self, at_kind: str, base: int = 0) -> None:
         self.at_kind = at_kind  # "line" (text formats) or "face" (binary formats)
+        self.base = base  # first index in the file's numbering (messages only)
         self.groups: dict[int, list] = defaultdict(lambda: [[], [], []])
         self.n = 0
 
@@ -123,21 +125,28 @@ class Faces:
         self.n += len(P)
 
     def triangles(self, n_vertices: int, where: str) -> np.ndarray:
-        groups = []
-        for k, (order, rows, at) in self.groups.items():
+        groups, worst = [], None  # worst: (place, index) of the first index out of range
+        for order, rows, at in self.groups.values():
             if rows and isinstance(rows[0], np.ndarray):
                 order, P, at = np.concatenate(order), np.concatenate(rows), np.concatenate(at)
             else:
                 order, at = np.asarray(order, dtype=np.int64), np.asarray(at)
                 P = self._parse(rows, at, where, n_vertices)
-            bad = ((P < 0) | (P >= n_vertices)).any(axis=1)
+            out = (P < 0) | (P >= n_vertices)
+            bad = out.any(axis=1)
             if bad.any():
-                first = int(np.argmin(np.where(bad, at, np.iinfo(np.int64).max)))
-                val = P[first][(P[first] < 0) | (P[first] >= n_vertices)][0]
-                raise fail(where, f"vertex index {int(val)} out of range 0..{n_vertices - 1}",
-                           f"{self.at_kind} {int(at[first])}")
+                r = int(np.argmin(np.where(bad, at, np.iinfo(np.int64).max)))
+                if worst is None or at[r] < worst[0]:
+                    worst = (int(at[r]), int(P[r][out[r]][0]))
             groups.append((order, P))
+        if worst is not None:
+            raise self._out_of_range(worst[1], n_vertices, worst[0], where)
         return fan_triangulate(groups)
+
+    def _out_of_range(self, v: int, n_vertices: int, at: int, where: str) -> MeshError:
+        b = self.base  # messages count as the file does
+        return fail(where, f"vertex index {v + b} out of range {b}..{n_vertices - 1 + b}",
+                    f"{self.at_kind} {at}")
 
     def _parse(self, rows: list, at: np.ndarray, where: str, n_vertices: int) -> np.ndarray:
         try:
@@ -149,6 +158,5 @@ class Faces:
                 v = t if isinstance(t, int) else to_int(t, where, f"{self.at_kind} {no}",
                                                       "vertex index")
                 if not 0 <= v < n_vertices:
-                    raise fail(where, f"vertex index {v} out of range 0..{n_vertices - 1}",
-                               f"{self.at_kind} {no}")
+                    raise self._out_of_range(v, n_vertices, no, where)
         return np.array([[int(t) for t in row] for row in rows], dtype=np.int64)

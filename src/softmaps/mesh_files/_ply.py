@@ -52,6 +52,8 @@ def _ply_header(data: bytes, where: str) -> tuple[str, list[_Element], int, int]
             count = to_int(t[2], where, at, "element count") if len(t) == 3 else -1
             if count < 0:
                 raise fail(where, "an element line is 'element <name> <count>'", at)
+            if any(e.name == t[1] for e in elements):
+                raise fail(where, f"element {t[1]!r} appears twice", at)
             elements.append(_Element(t[1], count))
             names = set()
         elif t[0] == "property":
@@ -123,7 +125,7 @@ def _ply_ascii(body: bytes, n_header: int, elements: list[_Element], vert: _Elem
                     raise fail(where, f"'{el.name}' row has {len(t)} values, expected {width}",
                                f"line {no}")
             toks = [t for _, t in block]
-            if el is vert:
+            if el is vert and el.count:
                 names = [p[0] for p in el.props]
                 order = [names.index(a) for a in "xyz"]
                 V = floats([[t[c] for c in order] for t in toks], lines, where, "coordinate")

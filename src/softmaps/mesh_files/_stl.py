@@ -26,9 +26,9 @@ def read_stl(data: bytes, where: str) -> tuple[np.ndarray, Faces]:
                           f"the file has {len(data)} bytes")
     else:
         raise fail(where, f"is not an STL file ({len(data)} bytes, not 'solid' text)")
-    faces = Faces("face")
     if len(C) == 0:
-        return np.zeros((0, 3)), faces
+        raise fail(where, "mesh has no faces (point clouds are not supported)")
+    faces = Faces("face")
     # Weld equal corners (+0.0 makes -0.0 and 0.0 one vertex), numbered by first appearance.
     uniq, first, inv = np.unique(C + 0.0, axis=0, return_index=True, return_inverse=True)
     order = np.argsort(first, kind="stable")

@@ -19,7 +19,8 @@ def read_off(data: bytes, where: str) -> tuple[np.ndarray, Faces]:
     no, tok = lines[0]
     kw = _OFF_KEYWORD.fullmatch(tok[0])
     if kw is None:
-        raise fail(where, f"does not begin with an OFF header (found {show_token(tok[0])})", "line 1")
+        raise fail(where, f"does not begin with an OFF header (found {show_token(tok[0])})",
+                   "line 1")
     st, colour, normal, four, ndim = kw.groups()
     if four or ndim:
         raise fail(where, f"{tok[0]} (other than 3-D) is not supported", f"line {no}")
@@ -98,7 +99,7 @@ def read_obj(data: bytes, where: str) -> tuple[np.ndarray, Faces]:
     vrows, vlines = [], []
     n_ref = {"texture coordinate": 0, "normal": 0}
     top_ref = {"texture coordinate": (0, 0), "normal": (0, 0)}  # (largest index, its line)
-    faces = Faces("line")
+    faces = Faces("line", base=1)
     for no, tok in data_lines(decode_text(data), where):
         kw = tok[0]
         if kw == "v":
@@ -117,7 +118,8 @@ def read_obj(data: bytes, where: str) -> tuple[np.ndarray, Faces]:
             for c in tok[1:]:
                 parts = c.split("/")
                 if len(parts) > 3 or not parts[0]:
-                    raise fail(where, f"corner {show_token(c)} is not v, v/vt, v//vn or v/vt/vn", at)
+                    raise fail(where, f"corner {show_token(c)} is not v, v/vt, v//vn or "
+                                      "v/vt/vn", at)
                 corners.append(_obj_ref(parts[0], len(vrows), "vertex", where, at))
                 for part, what in zip(parts[1:], n_ref):
                     if part:
