@@ -307,3 +307,14 @@ def test_point_map_method_is_a_choice(capsys):
     with pytest.raises(SystemExit) as info:
         main(["map", "a.off", "b.off", "--point-map", "p.txt", "--point-map-method", "mean"])
     assert info.value.code == 2 and "invalid choice: 'mean'" in capsys.readouterr().err
+
+
+def test_preprocess_refuses_a_non_finite_descriptor(example_files, capsys):
+    assert main(["preprocess", example_files[0], "-n", "4", "--n-eigs", "3",
+                 "--n-descriptor", "1000"]) == 2
+    captured = capsys.readouterr()
+    err = [s for s in captured.err.splitlines() if not s.startswith("warning:")]
+    assert err == [f"softmaps: error: the wks descriptor of figure_a.off has non-finite values "
+                   "with --n-descriptor 1000 and --n-eigs 3; give fewer descriptor values or "
+                   "more eigenpairs"]
+    assert captured.out == ""

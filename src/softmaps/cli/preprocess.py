@@ -33,14 +33,25 @@ def run(args: argparse.Namespace) -> int:
     Returns
     -------
     int
-        Exit code: 0, or 2 when the descriptor has non-finite values.
+        Exit code: 0.
+
+    Raises
+    ------
+    ParameterError
+        The descriptor has non-finite values (too many descriptor values for the eigenpairs).
     """
     import numpy as np
 
+    from ..errors import ParameterError
     from ..preprocess import preprocess
 
     params = map_params(args)
     s = preprocess(args.mesh, params.resolved_patches(), **params.preprocess_options())
+    if not np.isfinite(s.descriptor).all():
+        raise ParameterError(
+            f"the {params.descriptor} descriptor of {s.mesh.name} has non-finite values with "
+            f"--n-descriptor {params.n_descriptor} and --n-eigs {params.n_eigs}; give fewer "
+            "descriptor values or more eigenpairs")
     p = s.patches
     print(f"mesh        {s.mesh.name}: {s.mesh.n_vertices} vertices, {s.mesh.n_faces} faces "
           f"(rescaled by {s.mesh.scale:.4g} to unit area)")
@@ -48,4 +59,4 @@ def run(args: argparse.Namespace) -> int:
     print(f"patches     {p.n_patches}, {p.n_edges} adjacencies, area {p.areas.min():.4g}.."
           f"{p.areas.max():.4g}, edge length {p.lengths.min():.4g}..{p.lengths.max():.4g}")
     print("times       " + ", ".join(f"{k} {v:.2f} s" for k, v in s.timings.items()))
-    return 0 if np.isfinite(s.descriptor).all() else 2
+    return 0
