@@ -285,10 +285,13 @@ def test_store_refusals_are_store_errors(tmp_path):
     for recompute in (False, True):
         with pytest.raises(StoreError, match="not a collection store"):
             Store(foreign).check_compatible({}, recompute=recompute)
+    # A damaged store.json with no map to protect: recovered, then rewritten under the lock.
     st.meta_path.write_text("{broken")
-    with pytest.raises(StoreError, match="unreadable"):
-        st.check_compatible({"n_patches": 8})
-    assert st.check_compatible({"n_patches": 8}, recompute=True) == {}
+    meta = st.check_compatible({"n_patches": 8})
+    assert meta["recovered"] == "store.json is not valid JSON" and meta["params"] is None
+    assert st.initialise({"n_patches": 8}) == ["store.json is not valid JSON; rewritten"]
+    assert json.loads(st.meta_path.read_text())["params"] == {"n_patches": 8}
+    assert st.initialise({"n_patches": 8}) == []  # current: not rewritten
 
 
 def test_failure_records_and_index(tmp_path):

@@ -31,8 +31,9 @@ def add_parser(sub) -> None:
     p.add_argument("--self", dest="include_self", action="store_true",
                    help="with --pairs all, also compute the self maps")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="address of a running Dask scheduler (tcp://host:port); default: a "
-                        "local cluster on this machine")
+                   help="address of a running Dask scheduler (tcp://host:port), or 'serial' "
+                        "to run every task in this process without Dask; default: a local "
+                        "cluster on this machine")
     p.add_argument("--workers", "--n-workers", dest="n_workers", type=int, default=None,
                    metavar="K", help="worker processes of the local cluster (default: one per "
                                      "CPU)")
@@ -74,6 +75,6 @@ def run(args: argparse.Namespace) -> int:
             include_self=args.include_self, scheduler=args.scheduler,
             n_workers=args.n_workers, recompute=args.recompute,
             connect_timeout=args.connect_timeout, bases=args.bases, dry_run=args.dry_run,
-            progress=not args.quiet)
+            progress=not args.quiet, verbose=bool(getattr(args, "verbose", False)))
     print(res.summary())
     return 0 if args.dry_run or res.complete else 1

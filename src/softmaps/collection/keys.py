@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["STORE_FORMAT", "SHAPE_FORMAT", "BASES_FORMAT", "digest", "bytes_sha256",
-           "mesh_sha256", "cache_params", "program_params", "shape_key", "pair_key",
-           "maps_digest"]
+           "mesh_sha256", "arrays_sha256", "map_checksum", "cache_params", "program_params",
+           "shape_key", "pair_key", "maps_digest"]
 
 #: Version of the store layout and of its map keys; a store of another format is refused.
 STORE_FORMAT = "softmaps.collection/1"
@@ -73,6 +73,46 @@ def mesh_sha256(mesh) -> str:
     """
     return bytes_sha256(np.ascontiguousarray(mesh.V).tobytes()
                         + np.ascontiguousarray(mesh.F, dtype=np.int64).tobytes())
+
+
+def arrays_sha256(arrays) -> str:
+    """Content checksum of named arrays: names, dtypes, shapes and bytes, in name order.
+
+    Parameters
+    ----------
+    arrays : mapping of str to array_like
+
+    Returns
+    -------
+    str
+        64 hexadecimal digits; equal for arrays written to an ``.npz`` file and read back.
+    """
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.asarray(arrays[name])
+        h.update(json.dumps([name, a.dtype.str, list(a.shape)]).encode())
+        h.update(a.tobytes(order="C"))
+    return h.hexdigest()
+
+
+def map_checksum(sm) -> str:
+    """Content checksum of a soft map: what a stored map's file must still hold.
+
+    Parameters
+    ----------
+    sm : SoftMap
+        Its ``A`` ``(N1, N2)`` (as float64), ``lambda_``, and both sides' patch ``labels``
+        ``(n,)`` and ``centers`` ``(N,)`` (as int64) are hashed.
+
+    Returns
+    -------
+    str
+    """
+    arrays = dict(A=np.asarray(sm.A, dtype=np.float64), lambda_=np.float64(sm.lambda_))
+    for side, p in (("source", sm.source_patches), ("target", sm.target_patches)):
+        arrays[f"{side}_labels"] = np.asarray(p.labels, dtype=np.int64)
+        arrays[f"{side}_centers"] = np.asarray(p.centers, dtype=np.int64)
+    return arrays_sha256(arrays)
 
 
 def cache_params(params) -> tuple[dict, dict]:

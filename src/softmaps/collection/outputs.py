@@ -4,12 +4,16 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import SoftmapsError, StoreError
 from ..npz import read_npz, write_npz
+from .files import write_file
 from .keys import BASES_FORMAT, STORE_FORMAT, maps_digest, pair_key, program_params
-from .store import Store
+from .store import OTHER_KEY, Store
 
-__all__ = ["save_bases", "compute_bases", "load_bases", "load_collection_maps"]
+__all__ = ["save_bases", "compute_bases", "load_bases", "load_collection_maps",
+           "read_collection_maps"]
 
 
 def save_bases(store: Store, bases: dict, metadata: dict) -> Path:
@@ -34,7 +38,9 @@ def save_bases(store: Store, bases: dict, metadata: dict) -> Path:
     for i, n in enumerate(names):
         arrays[f"vectors_{i}"] = bases[n].vectors
         arrays[f"singular_values_{i}"] = bases[n].singular_values
-    return write_npz(store.bases_path, arrays, dict(metadata, names=names), format=BASES_FORMAT)
+    meta = dict(metadata, names=names)
+    return write_file(store.bases_path,
+                      lambda p: write_npz(p, arrays, meta, format=BASES_FORMAT))
 
 def compute_bases(st: Store, current: dict, params: dict, report) -> Path | None:
     """Collection bases (paper §5.2) of a run's current maps, into ``bases.npz``.
@@ -96,14 +102,79 @@ def load_bases(path: str | os.PathLike) -> tuple[dict, dict]:
     arrays, meta = read_npz(path, format=BASES_FORMAT, error=StoreError,
                             what="collection-bases file")
     names = meta.get("names")
-    if not isinstance(names, list) or not all(
-            f"{a}_{i}" in arrays for i in range(len(names))
-            for a in ("vectors", "singular_values")):
-        raise StoreError(f"{path}: the bases do not match their list of names")
-    bases = {n: Basis(vectors=arrays[f"vectors_{i}"],
-                      singular_values=arrays[f"singular_values_{i}"])
-             for i, n in enumerate(names)}
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or \
+            len(set(names)) != len(names):
+        raise StoreError(f"{path}: the bases' names are not a list of distinct names")
+    bases = {}
+    for i, n in enumerate(names):
+        v, sv = arrays.get(f"vectors_{i}"), arrays.get(f"singular_values_{i}")
+        if not (isinstance(v, np.ndarray) and isinstance(sv, np.ndarray)
+                and v.dtype.kind == "f" and sv.dtype.kind == "f" and v.ndim == 2
+                and sv.ndim == 1 and 1 <= v.shape[1] <= v.shape[0]
+                and np.isfinite(v).all() and np.isfinite(sv).all()):
+            raise StoreError(f"{path}: the basis of {n!r} is missing or malformed")
+        bases[n] = Basis(vectors=v.astype(np.float64), singular_values=sv.astype(np.float64))
     return bases, meta
+
+
+def read_collection_maps(store: str | os.PathLike) -> tuple[dict, dict, dict, list]:
+    """The current maps of a store, and what was found wrong with its files.
+
+    A map is current when its file is usable and its key matches the cached shapes' keys and
+    the store's parameters.
+
+    Parameters
+    ----------
+    store : path-like
+        A store folder.
+
+    Returns
+    -------
+    maps : dict
+        ``{(source, target): SoftMap}``; ``A`` of a map is ``(N1, N2)``, source patches as rows.
+    shapes : dict
+        ``{name: metadata}`` of the usable cached shapes.
+    stale : dict
+        ``{(source, target): reason}`` of the stored maps left out.
+    notes : list of str
+        One line per unusable file (a recovered ``store.json``, a damaged shape or map).
+
+    Raises
+    ------
+    StoreError
+        Not a store, or a store of another format.
+    """
+    st = Store(store)
+    meta = st.read_meta()
+    if meta is None:
+        raise StoreError(f"{st.root} is not a collection store (no store.json)")
+    if meta.get("format") != STORE_FORMAT:
+        raise StoreError(f"{st.root} is a store of format {meta.get('format')!r}; this version "
+                         f"reads {STORE_FORMAT!r}")
+    notes = [f"{meta['recovered']}; parameters taken from the newest map"] \
+        if meta.get("recovered") else []
+    prog = program_params(meta.get("params") or {})
+    shapes = {}
+    for n in st.shape_names():
+        info, problem = st.read_shape_info(n)
+        if info is not None:
+            shapes[n] = info
+        else:
+            notes.append(f"cached shape {n} {problem}; its maps are left out")
+    maps, stale = {}, {}
+    for s, t in st.stored_pairs():
+        loaded = st.read_map(s, t)
+        if loaded.value is None:
+            stale[(s, t)] = loaded.problem
+            notes.append(f"map {s} -> {t} {loaded.problem}; left out")
+        elif s not in shapes or t not in shapes:
+            stale[(s, t)] = "its shapes are not in the store"
+        elif meta.get("params") is not None and loaded.value.metadata["collection"].get(
+                "key") != pair_key(shapes[s]["key"], shapes[t]["key"], prog):
+            stale[(s, t)] = OTHER_KEY
+        else:
+            maps[(s, t)] = loaded.value
+    return maps, shapes, stale, notes
 
 
 def load_collection_maps(store: str | os.PathLike) -> tuple[dict, dict, dict]:
@@ -121,7 +192,7 @@ def load_collection_maps(store: str | os.PathLike) -> tuple[dict, dict, dict]:
     maps : dict
         ``{(source, target): SoftMap}``; ``A`` of a map is ``(N1, N2)``, source patches as rows.
     shapes : dict
-        ``{name: metadata}`` of the readable cached shapes.
+        ``{name: metadata}`` of the usable cached shapes.
     stale : dict
         ``{(source, target): reason}`` of the stored maps left out.
 
@@ -130,27 +201,4 @@ def load_collection_maps(store: str | os.PathLike) -> tuple[dict, dict, dict]:
     StoreError
         Not a store, or a store of another format.
     """
-    st = Store(store)
-    meta = st.read_meta()
-    if meta is None:
-        raise StoreError(f"{st.root} is not a collection store (no store.json)")
-    if meta.get("format") != STORE_FORMAT:
-        raise StoreError(f"{st.root} is a store of format {meta.get('format')!r}; this version "
-                         f"reads {STORE_FORMAT!r}")
-    prog = program_params(meta.get("params", {}))
-    shapes = {n: st.shape_info(n) for n in st.shape_names()}
-    shapes = {n: m for n, m in shapes.items() if m}
-    maps, stale = {}, {}
-    for s, t in st.stored_pairs():
-        if s not in shapes or t not in shapes:
-            stale[(s, t)] = "its shapes are not in the store"
-            continue
-        sm = st.load_map(s, t)
-        if sm is None:
-            stale[(s, t)] = "unreadable map file"
-        elif sm.metadata["collection"].get("key") != pair_key(shapes[s]["key"],
-                                                              shapes[t]["key"], prog):
-            stale[(s, t)] = "computed from other inputs or parameters"
-        else:
-            maps[(s, t)] = sm
-    return maps, shapes, stale
+    return read_collection_maps(store)[:3]

@@ -1,52 +1,19 @@
-"""The JSON records of a collection store: failure records and the manifest (``index.json``).
+"""The failure records of a collection store.
 
-They are derived data beside the map files (see :mod:`softmaps.collection.store`): a failure
-record says why a shape or a pair failed and is removed once it succeeds; the manifest holds
-one summary entry per stored map and is rewritten under the store lock.
+A failure record says why a shape or a pair failed and is removed once it succeeds; records
+are derived data beside the map files (see :mod:`softmaps.collection.store`), read
+defensively: an unusable record is ignored (and said so), never fatal. The manifest lives in
+:mod:`softmaps.collection.index` (its functions are importable from here too).
 """
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
-from .._io import atomic_path
-from .keys import STORE_FORMAT
+from .files import read_json, read_json_file, write_json
 
-__all__ = ["record_failure", "clear_failure", "failures", "update_index", "read_index",
-           "read_json", "write_json"]
-
-
-def write_json(path: Path, obj) -> None:
-    """Write JSON atomically (its folder is created).
-
-    Parameters
-    ----------
-    path : Path
-    obj : object
-        Written indented, keys sorted (``str`` for values JSON does not know).
-    """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path, suffix=".json") as tmp:
-        tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, default=str) + "\n")
-
-
-def read_json(path: Path):
-    """A JSON file's contents.
-
-    Parameters
-    ----------
-    path : Path
-
-    Returns
-    -------
-    object or None
-        None when the file is absent, unreadable or not JSON.
-    """
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):  # ValueError: bad JSON or bad UTF-8
-        return None
+__all__ = ["record_failure", "clear_failure", "failures", "read_failures", "update_index",
+           "read_index", "read_json", "write_json"]
 
 
 def _failure_path(store, item) -> Path:
@@ -80,11 +47,50 @@ def clear_failure(store, item) -> None:
     item : str or (str, str)
         A shape's name, or a pair ``(source, target)``.
     """
-    _failure_path(store, item).unlink(missing_ok=True)
+    try:
+        _failure_path(store, item).unlink(missing_ok=True)
+    except OSError:  # a file where its folder should be: the record cannot exist there
+        pass
+
+
+def read_failures(store) -> tuple[dict, list[str]]:
+    """The recorded failures, and the records that cannot be used.
+
+    Parameters
+    ----------
+    store : Store
+
+    Returns
+    -------
+    records : dict
+        ``{"shapes": {name: record}, "maps": {(source, target): record}}``; a record is a
+        dict whose ``"error"`` is the message.
+    unusable : list of str
+        One line per record left out (unreadable, not JSON, not a record, a link).
+    """
+    d = store.root / "failures"
+    records, unusable = {"shapes": {}, "maps": {}}, []
+    for kind, pattern in (("shapes", "*.json"), ("maps", "*/*.json")):
+        folder = d / kind
+        if folder.is_symlink() or not folder.is_dir():
+            continue
+        for p in sorted(folder.glob(pattern)):
+            if p.name.startswith("."):
+                continue
+            rec, problem = read_json_file(p)
+            if problem is None and not (isinstance(rec, dict) and isinstance(rec.get("error"),
+                                                                               str)):
+                problem = "is not a failure record"
+            if problem is not None:
+                unusable.append(f"failure record {p.relative_to(store.root)} {problem}; "
+                                "ignored")
+                continue
+            records[kind][p.stem if kind == "shapes" else (p.parent.name, p.stem)] = rec
+    return records, unusable
 
 
 def failures(store) -> dict:
-    """The recorded failures.
+    """The recorded failures (unusable records are left out).
 
     Parameters
     ----------
@@ -95,53 +101,8 @@ def failures(store) -> dict:
     dict
         ``{"shapes": {name: record}, "maps": {(source, target): record}}``.
     """
-    d = store.root / "failures"
-    records = {"shapes": {}, "maps": {}}
-    for kind, pattern in (("shapes", "*.json"), ("maps", "*/*.json")):
-        for p in sorted((d / kind).glob(pattern)):
-            rec = None if p.name.startswith(".") else read_json(p)
-            if rec is not None:
-                records[kind][p.stem if kind == "shapes" else (p.parent.name, p.stem)] = rec
-    return records
+    return read_failures(store)[0]
 
 
-def update_index(store, entries: dict[tuple[str, str], dict]) -> None:
-    """Merge summary entries into ``index.json`` under the store lock.
-
-    Parameters
-    ----------
-    store : Store
-    entries : dict
-        ``{(source, target): summary}``; entries whose map file is gone are dropped.
-    """
-    with store.lock():
-        index = read_json(store.index_path)
-        if not isinstance(index, dict) or index.get("format") != STORE_FORMAT:
-            index = dict(format=STORE_FORMAT, maps={})
-        maps = index.setdefault("maps", {})
-        for (s, t), e in entries.items():
-            maps[f"{s}/{t}"] = e
-        for k in list(maps):
-            s, _, t = k.partition("/")
-            if not store.map_path(s, t).is_file():
-                del maps[k]
-        index["updated"] = time.time()
-        write_json(store.index_path, index)
-
-
-def read_index(store) -> dict:
-    """The manifest's entries.
-
-    Parameters
-    ----------
-    store : Store
-
-    Returns
-    -------
-    dict
-        ``{(source, target): summary}``.
-    """
-    index = read_json(store.index_path)
-    if not isinstance(index, dict):
-        return {}
-    return {tuple(k.split("/", 1)): v for k, v in index.get("maps", {}).items()}
+# The manifest's functions, where they were first defined.
+from .index import read_index, update_index  # noqa: E402

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import importlib.util
 import io
 import os
 import warnings
@@ -36,9 +37,9 @@ from .._io import atomic_path
 from ..errors import OutputError, ParameterError, StoreError
 from ..validate import check_int
 from .keys import maps_digest
-from .records import failures
-from .outputs import load_bases, load_collection_maps
-from .store import Store
+from .outputs import load_bases, read_collection_maps
+from .records import read_failures
+from .store import OTHER_KEY, Store
 
 __all__ = ["collection_report", "CollectionReport", "read_ground_truth", "DEFAULT_KS"]
 
@@ -145,27 +146,33 @@ def _bases_for(st: Store, maps_A: dict, notes: list) -> dict:
     from ..analysis import collection_bases
 
     off = {k: A for k, A in maps_A.items() if k[0] != k[1]}
-    if st.bases_path.is_file():
+    if st.bases_path.exists() or st.bases_path.is_symlink():
         try:
+            if st.bases_path.is_symlink():
+                raise StoreError("bases.npz is a symbolic link")
             bases, meta = load_bases(st.bases_path)
             if meta.get("maps_digest") == maps_digest(off):
                 return bases
-        except StoreError:  # unreadable: recomputed below
-            pass
-        notes.append("bases.npz does not match the current maps: bases recomputed")
+            notes.append("bases.npz does not match the current maps: bases recomputed")
+        except Exception as exc:  # any unusable bases file is recomputed, never fatal
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            notes.append(f"bases.npz is unusable ({why}): bases recomputed")
     if not off:
         return {}
     return collection_bases(off, skip_missing=True)
 
 
-def _store_notes(st: Store, stale: dict) -> list:
-    notes = []
-    if stale:
-        notes.append(f"{len(stale)} stored maps are stale (other inputs or parameters) "
+def _store_notes(st: Store, stale: dict, damaged: list) -> list:
+    """Remarks on a store: stale maps, unusable files, recorded failures."""
+    notes = list(damaged)
+    n_stale = sum(1 for why in stale.values() if why == OTHER_KEY)
+    if n_stale:
+        notes.append(f"{n_stale} stored maps are stale (other inputs or parameters) "
                      "and left out")
-    fails = failures(st)
-    notes += [f"shape {n} failed: {r.get('error')}" for n, r in fails["shapes"].items()]
-    notes += [f"pair {s} -> {t} failed: {r.get('error')}" for (s, t), r in fails["maps"].items()]
+    fails, unusable = read_failures(st)
+    notes += unusable
+    notes += [f"shape {n} failed: {r['error']}" for n, r in fails["shapes"].items()]
+    notes += [f"pair {s} -> {t} failed: {r['error']}" for (s, t), r in fails["maps"].items()]
     return notes
 
 
@@ -174,8 +181,6 @@ def _ground_truth_meshes(st: Store, gt_dir, shape_meta: dict, notes: list):
     if gt_dir is None:
         return {}, {}
     gt_dir = Path(gt_dir)
-    if not gt_dir.is_dir():
-        raise ParameterError(f"ground-truth folder not found: {gt_dir}")
     gt = read_ground_truth(gt_dir, sorted(shape_meta))
     if not gt:
         notes.append(f"no <shape>.vts ground truth found in {gt_dir}")
@@ -303,16 +308,20 @@ def collection_report(store: str | os.PathLike, out: str | os.PathLike | None = 
 
     k = check_int("k", k, 1)
     ks = sorted({check_int("basis size", x, 1) for x in ks})
-    maps, shape_meta, stale = load_collection_maps(store)
+    if gt_dir is not None and not Path(gt_dir).is_dir():
+        raise ParameterError(f"ground-truth folder not found: {gt_dir}")
+    if figures and importlib.util.find_spec("matplotlib") is None:
+        raise ParameterError("the figures need matplotlib (pip install matplotlib), or pass "
+                             "--no-figures")
+    maps, shape_meta, stale, damaged = read_collection_maps(store)
     st = Store(store)
-    notes = _store_notes(st, stale)
+    notes = _store_notes(st, stale, damaged)
     if not maps:
         raise ParameterError(f"{st.root} holds no current maps to report on")
     out = Path(out) if out is not None else st.root / "report"
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"cannot create {out}: {exc.strerror or exc}") from None
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"output folder is a file: {out}")
+    # Everything is read and computed before the output folder is created.
     gt, meshes = _ground_truth_meshes(st, gt_dir, shape_meta, notes)
     maps_A = {key: sm.A for key, sm in maps.items()}
     bases = _bases_for(st, maps_A, notes)
@@ -321,6 +330,10 @@ def collection_report(store: str | os.PathLike, out: str | os.PathLike | None = 
     rows, box = _rows_and_boxes(maps, gt, meshes, bases, names, E, ks)
     rep = CollectionReport(rows=rows, names=list(names), errors=E, k=k, box=box, notes=notes)
     rep = dataclasses.replace(rep, text=_format(rep, shape_meta))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"cannot create {out}: {exc.strerror or exc}") from None
     files = _write_tables(out, rep)
     if figures:
         files += _write_figures(out, rep, len(maps))

@@ -40,6 +40,9 @@ class CollectionResult:
         ``"none (dry run)"`` for a dry run).
     pending : list of (str, str)
         Pairs that were missing or stale when the run began (what a dry run would compute).
+    notes : list of str
+        Files of the store found unusable (damaged, foreign, inconsistent, links) and what
+        was done about them (recomputed, rebuilt, rewritten), one line each.
     """
 
     store: Path
@@ -55,6 +58,7 @@ class CollectionResult:
     bases: Path | None = None
     cluster: str = ""
     pending: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
 
     @property
     def complete(self) -> bool:
@@ -83,7 +87,13 @@ class CollectionResult:
         lines += [f"to compute  {s} -> {t}" for s, t in self.pending[:_LISTED]]
         if len(self.pending) > _LISTED:
             lines.append(f"            ... and {len(self.pending) - _LISTED} more")
-        return "\n".join(lines)
+        return "\n".join(lines + self._note_lines())
+
+    def _note_lines(self) -> list[str]:
+        lines = [f"note        {n}" for n in self.notes[:_LISTED]]
+        if len(self.notes) > _LISTED:
+            lines.append(f"            ... and {len(self.notes) - _LISTED} more notes")
+        return lines
 
     def _run_summary(self) -> str:
         rate = len(self.computed) / self.elapsed * 60 if self.elapsed > 0 else 0.0
@@ -104,4 +114,4 @@ class CollectionResult:
                   for (s, t), msg in list(self.failed_pairs.items())[:10]]
         if self.bases is not None:
             lines.append(f"bases       {self.bases}")
-        return "\n".join(lines)
+        return "\n".join(lines + self._note_lines())

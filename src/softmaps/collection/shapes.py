@@ -64,8 +64,27 @@ def shape_arrays(shape) -> dict:
                 areas=p.areas, edges=p.edges, lengths=p.lengths)
 
 
+def _array(a: dict, name: str, kinds: str, shape: tuple) -> np.ndarray:
+    """Entry ``name`` of a shape's file, checked: dtype kind, shape (None: any), finite."""
+    x = a[name]
+    if not isinstance(x, np.ndarray) or x.dtype.kind not in kinds or x.ndim != len(shape) or \
+            any(d is not None and d != n for d, n in zip(shape, x.shape)):
+        raise ValueError(f"{name} is not an array of shape {shape} and kind {kinds!r}")
+    if x.dtype.kind == "f" and not np.isfinite(x).all():
+        raise ValueError(f"{name} has non-finite values")
+    return x
+
+
+def _indices(a: dict, name: str, shape: tuple, bound: int) -> np.ndarray:
+    """An integer entry whose values lie in ``[0, bound)``, as int64."""
+    x = _array(a, name, "iu", shape)
+    if x.size and (x.min() < 0 or x.max() >= bound):
+        raise ValueError(f"{name} has values outside [0, {bound})")
+    return x.astype(np.int64)
+
+
 def shape_from_arrays(a: dict, meta: dict):
-    """The compact shape of :func:`shape_arrays`' arrays.
+    """The compact shape of :func:`shape_arrays`' arrays, checked.
 
     Parameters
     ----------
@@ -81,23 +100,37 @@ def shape_from_arrays(a: dict, meta: dict):
     Raises
     ------
     KeyError, TypeError, ValueError
-        Missing entries, or arrays that do not fit together.
+        Missing entries, or arrays of the wrong kind, shape or range, or that do not fit
+        together.
     """
     from ..mesh import Mesh
     from ..patches import Patches
     from ..preprocess import Shape
     from ..spectral import Spectrum
 
-    mesh = Mesh(V=a["V"], F=a["F"].astype(np.int64), scale=float(a["scale"]),
-                original_index=a["original_index"].astype(np.int64), name=meta["mesh_name"])
-    n = mesh.n_vertices
-    patches = Patches(labels=a["labels"].astype(np.int64), centers=a["centers"].astype(np.int64),
-                      areas=a["areas"], edges=a["edges"].astype(np.int64), lengths=a["lengths"])
-    if a["descriptor"].shape[0] != n or patches.labels.shape != (n,):
-        raise ValueError("inconsistent shape arrays")
-    spec = Spectrum(evals=a["evals"], evecs=np.zeros((n, 0)), mass=a["mass"])
-    return Shape(mesh=mesh, spectrum=spec, descriptor=a["descriptor"], patches=patches,
-                 center_distances=np.zeros((patches.n_patches, 0)),
-                 params=dict(meta.get("params", {})), timings=dict(meta.get("timings", {})))
-
-
+    V = _array(a, "V", "f", (None, 3))
+    n = len(V)
+    F = _indices(a, "F", (None, 3), n)
+    scale = float(_array(a, "scale", "f", ()))
+    if not scale > 0:
+        raise ValueError("scale must be > 0")
+    centers = _indices(a, "centers", (None,), n)
+    N = len(centers)
+    edges = _indices(a, "edges", (None, 2), N)
+    areas, lengths = _array(a, "areas", "f", (N,)), _array(a, "lengths", "f", (len(edges),))
+    if (areas < 0).any() or (lengths < 0).any():
+        raise ValueError("patch areas and edge lengths must be >= 0")
+    name, params, timings = meta["mesh_name"], meta.get("params", {}), meta.get("timings", {})
+    if not (isinstance(name, str) and isinstance(params, dict) and isinstance(timings, dict)):
+        raise TypeError("mesh_name, params or timings of the wrong type")
+    mesh = Mesh(V=V.astype(np.float64), F=F, scale=scale,
+                original_index=_indices(a, "original_index", (n,), np.iinfo(np.int64).max),
+                name=name)
+    patches = Patches(labels=_indices(a, "labels", (n,), N), centers=centers,
+                      areas=areas.astype(np.float64), edges=edges,
+                      lengths=lengths.astype(np.float64))
+    spec = Spectrum(evals=_array(a, "evals", "f", (None,)), evecs=np.zeros((n, 0)),
+                    mass=_array(a, "mass", "f", (n,)))
+    return Shape(mesh=mesh, spectrum=spec, descriptor=_array(a, "descriptor", "f", (n, None)),
+                 patches=patches, center_distances=np.zeros((N, 0)), params=dict(params),
+                 timings=dict(timings))
