@@ -138,3 +138,118 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys):
     assert code == 2
     assert len(err) == 1 and err[0].startswith("softmaps: error:") and "not found" in err[0]
     assert not (tmp_path / "m.npz").exists()
+
+
+def _one_line(exc_info, name):
+    msg = str(exc_info.value)
+    assert "\n" not in msg and name in msg, msg
+
+
+@pytest.mark.parametrize("factor", [1e150, 1e-150, 1e300, 1e-300])
+def test_huge_and_tiny_meshes_are_measured_without_overflow(factor):
+    V, F = icosphere(2)
+    ref = make_mesh(V, F)
+    m = make_mesh(V * factor, F)
+    assert m.n_faces == ref.n_faces  # no face is "degenerate" because of the scale
+    np.testing.assert_allclose(m.V, ref.V, rtol=0, atol=1e-14)
+    assert m.scale * factor == pytest.approx(ref.scale, rel=1e-12)
+
+
+def test_power_of_two_scale_and_translation_are_exact():
+    V, F = icosphere(2)
+    ref = make_mesh(V, F)
+    np.testing.assert_array_equal(make_mesh(V * 2.0**600, F).V, ref.V)
+    # Coordinates on a binary grid: a translation by 1e12 (or 2**40) is exact, and so is the
+    # centring, so the mesh (and everything computed from it) is bit for bit the same.
+    Vg = np.round(V * 2**12) / 2**8
+    grid = make_mesh(Vg, F)
+    for offset in (1e12, -(2.0**40), np.array([3e11, -7e11, 1e12])):
+        moved = make_mesh(Vg + offset, F)
+        np.testing.assert_array_equal(moved.V, grid.V)
+        assert moved.scale == grid.scale
+        np.testing.assert_array_equal(moved.center, grid.center + offset)
+    # Off the grid, a 1e12 offset rounds the input itself (to ~1e-4); the mesh follows it.
+    np.testing.assert_allclose(make_mesh(V + 1e12, F).V, ref.V, atol=1e-3)
+
+
+def test_translated_meshes_give_the_same_map():
+    import softmaps
+
+    V, F = icosphere(2)
+    Vg = np.round(V * 2**12) / 2**8
+    kw = dict(n_patches=6, n_eigs=20)
+    a = softmaps.soft_map((Vg, F), (Vg[:, [1, 0, 2]], F), **kw)
+    b = softmaps.soft_map((Vg + 1e12, F), (Vg[:, [1, 0, 2]] - 1e12, F), **kw)
+    np.testing.assert_array_equal(a.A, b.A)
+
+
+def test_center_and_scale_give_back_the_input():
+    V, F = icosphere(2)
+    V = V * 3.0 + [10.0, -4.0, 0.5]
+    m = make_mesh(V, F)
+    np.testing.assert_allclose(m.V / m.scale + m.center, V, atol=1e-12)
+    np.testing.assert_allclose(m.center, (V.min(0) + V.max(0)) / 2)
+    lo, hi = m.V.min(0), m.V.max(0)
+    np.testing.assert_allclose(lo + hi, 0.0, atol=1e-15)  # the box is centred
+
+
+def test_coordinates_at_the_float_limits():
+    V, F = icosphere(2)
+    Vx = V.copy()
+    Vx[:, 0] = 1e308  # a flat, doubly covered disc once centred
+    with pytest.warns(UserWarning, match="degenerate faces"):  # the rim's edge-on faces
+        m = make_mesh(Vx, F)
+    assert np.isfinite(m.V).all() and (m.V[:, 0] == 0).all()
+    assert m.area == pytest.approx(1.0, rel=1e-12)
+    m = make_mesh(V * 1.7e308, F)  # extent beyond the float range, centre at the origin
+    np.testing.assert_allclose(m.V, make_mesh(V, F).V, atol=1e-14)
+    with pytest.raises(MeshError, match="too large or too small to rescale") as info:
+        make_mesh(V * 1e-320, F, name="subnormal")
+    _one_line(info, "subnormal")
+
+
+def test_trimesh_objects_are_accepted_as_meshes():
+    import trimesh
+
+    import softmaps
+    from softmaps.mesh import as_mesh
+
+    V, F = icosphere(2)
+    tm = trimesh.Trimesh(V * 2.0, F, process=False)
+    m = as_mesh(tm, name="sphere")
+    ref = make_mesh(V * 2.0, F)
+    np.testing.assert_array_equal(m.V, ref.V)
+    np.testing.assert_array_equal(m.F, ref.F)
+    assert m.name == "sphere"
+    assert softmaps.preprocess(tm, 6, n_eigs=20).mesh.n_vertices == len(V)
+    with pytest.raises(MeshError, match="trimesh.Scene") as info:
+        as_mesh(trimesh.Scene([tm]), name="scene")
+    _one_line(info, "scene")
+    with pytest.raises(MeshError, match="point clouds are not supported"):
+        as_mesh(trimesh.PointCloud(V))
+    with pytest.raises(MeshError, match="trimesh.Trimesh, got int"):
+        as_mesh(3)
+
+
+def test_array_input_kinds():
+    V, F = icosphere(1)
+    _bad(V, np.zeros((0, 3), int), r"no faces \(point clouds are not supported\)")
+    _bad(V.astype(complex), F, "real-valued")
+    _bad(V.astype(str), F, "real-valued")
+    _bad(V, F.astype(str), "not integers")
+    _bad(V, F.astype(bool), "not integers")
+
+
+def test_validation_errors_of_files_name_the_path(tmp_path):
+    import trimesh
+
+    V, F = icosphere(1)
+    two = trimesh.Trimesh(np.concatenate([V, V + 5.0]), np.concatenate([F, F + len(V)]),
+                          process=False)
+    path = tmp_path / "two.off"
+    two.export(path)
+    with pytest.raises(MeshError, match="2 connected components") as info:
+        load_mesh(path)
+    _one_line(info, str(path))
+    with pytest.warns(UserWarning, match="largest of 2"):
+        assert load_mesh(path, keep_largest=True).name == "two.off"

@@ -151,25 +151,17 @@ def center_vertices(V: np.ndarray) -> Centered:
     Centered
         ``(V - center, center)``: ``(n, 3) float64`` and ``(3,) float64``.
 
-    Raises
-    ------
-    MeshError
-        The coordinates span more than the float64 range along some axis.
-
     Notes
     -----
     The bounding-box centre needs no areas (unlike the area-weighted centroid), so it is
-    computed before any rescaling and without rounding beyond one addition per axis; for
-    coordinates on a common binary grid it is exact, and a translated copy of a mesh is
-    centred to the same positions.
+    computed before any rescaling, with one rounding per axis; for coordinates on a common
+    binary grid it is exact, and a translated copy of a mesh is centred to the same
+    positions. Measured from the centre of the box, no coordinate exceeds half the box's
+    extent, so the subtraction cannot overflow.
     """
     lo, hi = V.min(axis=0), V.max(axis=0)
     center = 0.5 * lo + 0.5 * hi  # halves first: lo + hi can overflow
-    with np.errstate(over="ignore"):
-        W = V - center
-    if not np.isfinite(W).all():
-        raise MeshError("mesh coordinates span more than the float64 range")
-    return Centered(W, center)
+    return Centered(V - center, center)
 
 
 def normalize_area(V: np.ndarray, F: np.ndarray) -> AreaNormalized:
@@ -207,7 +199,8 @@ def normalize_area(V: np.ndarray, F: np.ndarray) -> AreaNormalized:
     if not np.isfinite(area) or area <= 0:
         raise MeshError("mesh has zero surface area")
     s = 1.0 / np.sqrt(area)
-    scale = float(np.ldexp(s, -e))
+    with np.errstate(over="ignore"):
+        scale = float(np.ldexp(s, -e))
     if not 0.0 < scale < np.inf:
         raise MeshError(f"mesh coordinates (largest {peak:.3g}) are too large or too small "
                         "to rescale to unit area")

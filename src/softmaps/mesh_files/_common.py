@@ -39,12 +39,13 @@ def fan_triangulate(groups: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     return np.concatenate(tris).astype(np.int64, copy=False)[idx]
 
 
-
 def fail(where: str, msg: str, at: str | None = None) -> MeshError:
+    """The one-line error ``"<file>[, <at>]: <msg>"``; ``at`` is ``"line 12"`` or ``"face 3"``."""
     return MeshError(f"{where}, {at}: {msg}" if at else f"{where}: {msg}")
 
 
 def show_token(t: str) -> str:
+    """A file's token quoted for a message, cut to 24 characters."""
     return repr(t if len(t) <= 24 else t[:24] + "...")
 
 
@@ -53,7 +54,7 @@ _CONTROL = re.compile(r"[\x00-\x08\x0e-\x1f\x7f]")
 
 def data_lines(text: str, where: str, comment: str | None = "#",
                 first: int = 1) -> list[tuple[int, list[str]]]:
-    """``(line number, tokens)`` of every line holding data (comments and blanks dropped).
+    r"""``(line number, tokens)`` of every line holding data (comments and blanks dropped).
 
     Control characters other than whitespace are refused: Python would split on some of them
     (``\x1c`` to ``\x1f``), which no text mesh format allows.
@@ -95,6 +96,7 @@ def floats(rows: list[list[str]], lines: list[int], where: str, what: str,
 
 
 def to_int(t: str, where: str, at: str, what: str) -> int:
+    """``int(t)``, or the one-line error saying that ``what`` is not an integer."""
     try:
         return int(t)
     except ValueError:
@@ -111,6 +113,7 @@ class Faces:
         self.n = 0
 
     def add(self, corners: list, at: int) -> None:
+        """One polygon: its corners (tokens or ints) and its line or face number."""
         g = self.groups[len(corners)]
         g[0].append(self.n)
         g[1].append(corners)
@@ -118,6 +121,7 @@ class Faces:
         self.n += 1
 
     def add_array(self, P: np.ndarray, order: np.ndarray, at: np.ndarray) -> None:
+        """Polygons ``P`` ``(m, k) int64``, their places in the face list and numbers ``(m,)``."""
         g = self.groups[P.shape[1]]
         g[0].append(order)
         g[1].append(P)
@@ -125,6 +129,10 @@ class Faces:
         self.n += len(P)
 
     def triangles(self, n_vertices: int, where: str) -> np.ndarray:
+        """Every polygon checked against ``n_vertices`` and fan-triangulated, ``(t, 3) int64``.
+
+        The first index out of range in file order is reported.
+        """
         groups, worst = [], None  # worst: (place, index) of the first index out of range
         for order, rows, at in self.groups.values():
             if rows and isinstance(rows[0], np.ndarray):

@@ -78,6 +78,7 @@ def _ply_header(data: bytes, where: str) -> tuple[str, list[_Element], int, int]
 
 
 def _ply_find(elements: list[_Element], where: str) -> tuple[_Element, _Element | None]:
+    """The vertex element (with scalar x, y, z) and the face element, if any, checked."""
     by_name = {e.name: e for e in elements}
     vert, face = by_name.get("vertex"), by_name.get("face")
     if vert is None:
@@ -94,6 +95,7 @@ def _ply_find(elements: list[_Element], where: str) -> tuple[_Element, _Element 
 
 
 def read_ply(data: bytes, where: str) -> tuple[np.ndarray, Faces]:
+    """Vertices ``(n, 3) float64`` and faces of a PLY file's bytes; ``where`` names it."""
     fmt, elements, offset, n_header = _ply_header(data, where)
     vert, face = _ply_find(elements, where)
     faces = Faces("line" if fmt == "ascii" else "face")
@@ -105,11 +107,13 @@ def read_ply(data: bytes, where: str) -> tuple[np.ndarray, Faces]:
 
 
 def _face_list_name(face: _Element) -> str:
+    """Name of the face element's list of vertex indices."""
     return next(p[0] for p in face.props if p[0] in _FACE_LISTS and p[2] is not None)
 
 
 def _ply_ascii(body: bytes, n_header: int, elements: list[_Element], vert: _Element,
                face: _Element | None, faces: Faces, where: str) -> np.ndarray:
+    """Vertices ``(n, 3) float64`` of an ASCII body (one row per line); fills ``faces``."""
     rows = data_lines(decode_text(body), where, comment=None, first=n_header + 1)
     pos, V = 0, None
     for el in elements:
@@ -166,6 +170,7 @@ def _as_declared(V: np.ndarray, types: list[str], lines: list[int], where: str) 
 
 def _ply_ascii_row(t: list[str], el: _Element, target: str | None, faces: Faces, where: str,
                    at: str, no: int) -> None:
+    """Walk one ASCII row of an element with lists; the face list goes into ``faces``."""
     i = 0
     for name, _, ctype in el.props:
         if i >= len(t):
@@ -190,6 +195,7 @@ def _ply_ascii_row(t: list[str], el: _Element, target: str | None, faces: Faces,
 
 def _ply_binary(data: bytes, offset: int, endian: str, elements: list[_Element],
                 vert: _Element, face: _Element | None, faces: Faces, where: str) -> np.ndarray:
+    """Vertices ``(n, 3) float64`` of a binary body starting at ``offset``; fills ``faces``."""
     V = None
     for el in elements:
         if el.has_lists:
@@ -245,6 +251,7 @@ def _ply_row_layout(data: bytes, offset: int, endian: str, el: _Element, where: 
 
 
 def _list_dtype(el: _Element, endian: str, lengths: list[int]) -> np.dtype:
+    """Row dtype of an element whose lists all have the given ``lengths``."""
     fields, li = [], 0
     for i, (_, itype, ctype) in enumerate(el.props):
         if ctype is None:
@@ -294,6 +301,7 @@ def _ply_list_rows(data: bytes, offset: int, endian: str, el: _Element, target: 
 
 def _gather_faces(data: bytes, starts: np.ndarray, counts: np.ndarray, itype: np.dtype,
                   faces: Faces) -> None:
+    """Face lists of ``counts[i]`` items of type ``itype`` at byte ``starts[i]``."""
     raw = np.frombuffer(data, np.uint8)
     for c in np.unique(counts):
         rows = np.flatnonzero(counts == c)

@@ -11,6 +11,7 @@ _STL_RECORD = np.dtype([("normal", "<f4", (3,)), ("corners", "<f4", (3, 3)), ("a
 
 
 def read_stl(data: bytes, where: str) -> tuple[np.ndarray, Faces]:
+    """Welded vertices ``(n, 3) float64`` and triangles of an STL file's bytes."""
     n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
     if n >= 0 and len(data) == 84 + 50 * n:
         with np.errstate(invalid="ignore"):  # signalling NaNs are refused just below

@@ -13,6 +13,7 @@ _OFF_KEYWORD = re.compile(r"(ST)?(C)?(N)?(4)?(n)?OFF")
 
 
 def read_off(data: bytes, where: str) -> tuple[np.ndarray, Faces]:
+    """Vertices ``(n, 3) float64`` and faces of an OFF file's bytes; ``where`` names it."""
     lines = data_lines(decode_text(data), where)
     if not lines:
         raise fail(where, "holds only comments")
@@ -74,8 +75,6 @@ def read_off(data: bytes, where: str) -> tuple[np.ndarray, Faces]:
     return V, faces
 
 
-
-
 _OBJ_STATEMENTS = frozenset(
     "v vt vn vp f l p o g s mg usemtl mtllib maplib usemap cstype deg bmat step curv curv2 "
     "surf parm trim hole scrv sp end con bevel c_interp d_interp lod shadow_obj trace_obj "
@@ -96,6 +95,7 @@ def _obj_ref(t: str, defined: int, what: str, where: str, at: str) -> int:
 
 
 def read_obj(data: bytes, where: str) -> tuple[np.ndarray, Faces]:
+    """Vertices ``(n, 3) float64`` and faces of an OBJ file's bytes; ``where`` names it."""
     vrows, vlines = [], []
     n_ref = {"texture coordinate": 0, "normal": 0}
     top_ref = {"texture coordinate": (0, 0), "normal": (0, 0)}  # (largest index, its line)
