@@ -351,7 +351,7 @@ def test_unreadable_folder_is_a_mesh_error(tmp_path, monkeypatch):
     def denied(*args, **kwargs):
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr(os, "stat", denied)
+    monkeypatch.setattr(os, "open", denied)
     one_line_error(MeshError, locked / "a.off", "cannot read mesh file .*: Permission denied")
 
 

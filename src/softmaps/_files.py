@@ -9,10 +9,11 @@ from __future__ import annotations
 import errno
 import os
 import stat
+from typing import BinaryIO
 
 from .errors import SoftmapsError
 
-__all__ = ["show_path", "read_regular_file", "decode_text"]
+__all__ = ["show_path", "open_regular", "read_regular_file", "decode_text"]
 
 
 def show_path(path: str | os.PathLike) -> str:
@@ -46,6 +47,59 @@ def _kind(mode: int) -> str:
     return "not a regular file"
 
 
+def open_regular(path: str | os.PathLike, *, what: str,
+                 error: type[SoftmapsError]) -> BinaryIO:
+    """``path`` opened for binary reading, or ``error`` with one line naming the file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file; symbolic links are followed.
+    what : str
+        What the file is, for messages (``"mesh file"``).
+    error : type
+        The :class:`~softmaps.errors.SoftmapsError` subclass raised on failure.
+
+    Returns
+    -------
+    BinaryIO
+        The open file (the caller closes it).
+
+    Raises
+    ------
+    error
+        Missing path, a path that cannot be reached (permissions, a name too long, an embedded
+        NUL), a folder, FIFO, device or socket.
+
+    Notes
+    -----
+    The file is opened without blocking and checked with ``fstat`` on the open descriptor, so
+    that neither a FIFO nor a device (or one swapped in after a first look) can make the read
+    wait or run forever.
+    """
+    shown = show_path(path)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0)
+    try:
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        raise error(f"{what} not found: {shown}") from None
+    except IsADirectoryError:
+        raise error(f"{what} {shown} is a folder, not a regular file") from None
+    except OSError as exc:
+        reason = "file name too long" if exc.errno == errno.ENAMETOOLONG else exc.strerror
+        raise error(f"cannot read {what} {shown}: {reason or type(exc).__name__}") from None
+    except (ValueError, TypeError) as exc:  # an embedded NUL, or not a path at all
+        raise error(f"cannot read {what} {shown}: {exc}") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise error(f"{what} {shown} is {_kind(mode)}, not a regular file")
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
 def read_regular_file(path: str | os.PathLike, *, what: str,
                       error: type[SoftmapsError]) -> bytes:
     """The bytes of a regular file, or ``error`` with one line naming the file.
@@ -67,41 +121,14 @@ def read_regular_file(path: str | os.PathLike, *, what: str,
     Raises
     ------
     error
-        Missing path, a path that cannot be reached (permissions, a name too long, an embedded
-        NUL), a folder, FIFO, device or socket, or a read error.
-
-    Notes
-    -----
-    The file is opened without blocking and checked with ``fstat`` on the open descriptor, so
-    that a FIFO swapped in after the first check cannot make the read wait forever.
+        Any refusal of :func:`open_regular`, or a read error.
     """
-    shown = show_path(path)
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise error(f"{what} not found: {shown}") from None
-    except OSError as exc:
-        reason = "file name too long" if exc.errno == errno.ENAMETOOLONG else exc.strerror
-        raise error(f"cannot read {what} {shown}: {reason or type(exc).__name__}") from None
-    except (ValueError, TypeError) as exc:  # embedded NUL, or not a path at all
-        raise error(f"cannot read {what} {shown}: {exc}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise error(f"{what} {shown} is {_kind(st.st_mode)}, not a regular file")
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0)
-    try:
-        fd = os.open(path, flags)
-    except OSError as exc:
-        raise error(f"cannot read {what} {shown}: {exc.strerror or type(exc).__name__}") from None
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise error(f"{what} {shown} is {_kind(st.st_mode)}, not a regular file")
-        with os.fdopen(fd, "rb", closefd=False) as fh:
+    with open_regular(path, what=what, error=error) as fh:
+        try:
             return fh.read()
-    except OSError as exc:
-        raise error(f"cannot read {what} {shown}: {exc.strerror or type(exc).__name__}") from None
-    finally:
-        os.close(fd)
+        except OSError as exc:
+            raise error(f"cannot read {what} {show_path(path)}: "
+                        f"{exc.strerror or type(exc).__name__}") from None
 
 
 def decode_text(data: bytes) -> str:
