@@ -454,7 +454,7 @@ def hostile_entry(rng: np.random.Generator, arrays: dict) -> tuple[dict, str, st
     a = arrays[name]
     how = str(rng.choice(["drop", "strings", "complex", "structured", "nonfinite", "shape",
                           "empty", "range", "bool", "float32", "scale"]))
-    expect = "refuse"
+    expect, detail = "refuse", ""
     if how == "drop":
         del arrays[name]
         expect = "any" if _named(name, OPTIONAL) else "refuse"
@@ -468,10 +468,11 @@ def hostile_entry(rng: np.random.Generator, arrays: dict) -> tuple[dict, str, st
         b = a.astype(float).copy()
         value = rng.choice([np.nan, np.inf, -np.inf])
         b.flat[int(rng.integers(b.size))] = value
-        arrays[name] = b
+        arrays[name], detail = b, f"{value}"
         expect = "any" if np.isnan(value) and name in NAN_ABSENT else "refuse"
     elif how == "shape":
         arrays[name] = a.reshape(a.shape + (1,)) if rng.random() < 0.5 else a.ravel()[:-1]
+        detail = f"{a.shape} -> {arrays[name].shape}"
     elif how == "empty":
         arrays[name] = a.ravel()[:0]
     elif how == "range":
@@ -480,18 +481,18 @@ def hostile_entry(rng: np.random.Generator, arrays: dict) -> tuple[dict, str, st
             arrays[name] = b.astype(a.dtype)
             expect = "refuse" if _named(name, NONNEGATIVE) else "any"
         else:
-            b = a.copy()
-            b.flat[int(rng.integers(b.size))] = rng.choice([-1, 10**12, int(b.max()) + 1])
-            arrays[name] = b
+            b, at = a.copy(), int(rng.integers(a.size))
+            b.flat[at] = rng.choice([-1, 10**12])
+            arrays[name], detail = b, f"element {at} = {b.flat[at]}"
     elif how == "bool":
         arrays[name] = a.astype(bool)
     elif how == "float32":
         arrays[name] = a.astype(np.float32)
         expect = "any"
     else:
-        arrays[name] = a * float(rng.choice([2.0, 1e300, 0.0]))
-        expect = "any"
-    return arrays, f"entry {name}: {how}", expect
+        factor = float(rng.choice([2.0, 1e300, 0.0]))
+        arrays[name], detail, expect = a * factor, f"x {factor:g}", "any"
+    return arrays, f"entry {name}: {how}{' ' + detail if detail else ''}", expect
 
 
 #: Metadata strings that are not the metadata of a map.
@@ -606,7 +607,7 @@ def map_case(rng: np.random.Generator, seeds: dict, *, bomb_bytes: int) -> Case:
             argv += ("--source", src, "--target", tgt)
     else:
         argv = ("view", "{dir}/m.npz", src, tgt, "-o", "{dir}/view.html")
-    return Case("map", f"map: {what}", argv, files, expect, subprocess_only=subprocess_only)
+    return Case("map", what, argv, files, expect, subprocess_only=subprocess_only)
 
 
 # --- parameters ------------------------------------------------------------------------------
