@@ -8,12 +8,14 @@ import numpy as np
 
 from .descriptors import (DESCRIPTORS, PHI_MODES, energy_distance_matrix, hks,
                           patch_distance_matrix, patch_self_distances, wks)
+from .descriptors_geodesic import (DEFAULT_GEODESIC_WEIGHT, combine_distances, distance_quantiles,
+                                   quantile_distance_matrix)
 from .errors import ParameterError
 from .mesh import Mesh, MeshLike, as_mesh
 from .params import DEFAULT_N_DESCRIPTOR, DEFAULT_N_EIGS
 from .patches import GeodesicSolver, Patches, farthest_point_sampling, patches_from_samples
 from .spectral import Spectrum, spectrum
-from .validate import check_bool, check_choice, check_int, check_seed, renamed
+from .validate import check_bool, check_choice, check_float, check_int, check_seed, renamed
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,11 +33,17 @@ class Shape:
     patches : Patches
         Farthest-point Voronoi patches and their adjacency graph.
     center_distances : (N, n) float64
-        Geodesic distance from every patch centre to every vertex.
+        Geodesic distance from every patch centre to every vertex (``(N, 0)`` in a compact
+        shape that does not carry them).
     params : dict
         Parameters used.
     timings : dict
         Seconds per step.
+    distance_quantiles : (N, M) float64 or None
+        Area-weighted quantile function of the geodesic distances from each patch centre
+        (:func:`softmaps.descriptors_geodesic.distance_quantiles`), the patch descriptor of the
+        geodesic ``phi_mode`` values; None when not computed (it is then derived from
+        ``center_distances`` where needed).
     """
 
     mesh: Mesh
@@ -45,6 +53,27 @@ class Shape:
     center_distances: np.ndarray
     params: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    distance_quantiles: np.ndarray | None = None
+
+    def geodesic_quantiles(self) -> np.ndarray:
+        """:attr:`distance_quantiles`, computed from :attr:`center_distances` when absent.
+
+        Returns
+        -------
+        (N, M) float64
+
+        Raises
+        ------
+        ParameterError
+            The shape carries neither (a compact shape without its centre distances).
+        """
+        if self.distance_quantiles is not None:
+            return self.distance_quantiles
+        if self.center_distances.shape != (self.patches.n_patches, self.mesh.n_vertices):
+            raise ParameterError(
+                f"shape {self.mesh.name} carries no geodesic distances from its patch centres: "
+                "the geodesic descriptor distances need a shape made by preprocess()")
+        return distance_quantiles(self.center_distances, self.mesh.vertex_areas())
 
 
 def preprocess(
@@ -82,7 +111,8 @@ def preprocess(
     Returns
     -------
     Shape
-        ``descriptor`` ``(n, n_descriptor)``, ``center_distances`` ``(N, n)``.
+        ``descriptor`` ``(n, n_descriptor)``, ``center_distances`` ``(N, n)``,
+        ``distance_quantiles`` ``(N, M)``.
     """
     check_choice("descriptor", descriptor, DESCRIPTORS)
     n_patches = check_int("n_patches", n_patches, 2)
@@ -110,13 +140,18 @@ def preprocess(
     centers, dists = farthest_point_sampling(solver, n_patches, seed=seed)
     patches = patches_from_samples(mesh, centers, dists)
     timings["patches"] = time.perf_counter() - t
+    t = time.perf_counter()
+    quantiles = distance_quantiles(dists, mesh.vertex_areas())
+    timings["distance_quantiles"] = time.perf_counter() - t
     params = dict(n_patches=n_patches, n_eigs=n_eigs, descriptor=descriptor,
                   n_descriptor=n_descriptor, wks_variance=wks_variance, seed=seed)
     return Shape(mesh=mesh, spectrum=spec, descriptor=desc, patches=patches,
-                 center_distances=dists, params=params, timings=timings)
+                 center_distances=dists, params=params, timings=timings,
+                 distance_quantiles=quantiles)
 
 
 def descriptor_distances(source: Shape, target: Shape, phi_mode: str = "mean", *,
+                         geodesic_weight: float = DEFAULT_GEODESIC_WEIGHT,
                          mode: str | None = None) -> np.ndarray:
     """Descriptor distances ``Phi`` between the patches of two shapes.
 
@@ -124,24 +159,46 @@ def descriptor_distances(source: Shape, target: Shape, phi_mode: str = "mean", *
     ----------
     source, target : Shape
         Preprocessed shapes with ``N1`` and ``N2`` patches and descriptors of one kind.
-    phi_mode : {"mean", "energy"}
+    phi_mode : {"mean", "energy", "geodesic", "mean+geodesic", "energy+geodesic"}
         ``"mean"`` (the paper's): mean L1 descriptor difference over all vertex pairs
         (:func:`softmaps.descriptors.patch_distance_matrix`). ``"energy"``: that minus half
         of each patch's own mean difference (the energy distance,
         :func:`softmaps.descriptors.energy_distance_matrix`), zero between identical patches.
+        ``"geodesic"``: ``Phi^geo``, the 1-D Wasserstein distance between the area-weighted
+        distributions of geodesic distances from the two patch centres to the rest of their
+        unit-area surfaces (:mod:`softmaps.descriptors_geodesic`); it ignores the point
+        descriptor. ``"mean+geodesic"`` and ``"energy+geodesic"``:
+        ``Phi / mean(Phi) + geodesic_weight * Phi^geo / mean(Phi^geo)`` with ``Phi`` the
+        ``"mean"`` or ``"energy"`` distance and the means over all patch pairs.
+    geodesic_weight : float
+        Weight ``w >= 0`` of ``Phi^geo`` in the combined modes; ignored by the others.
     mode : str, optional
         Deprecated alias of ``phi_mode``.
 
     Returns
     -------
     (N1, N2) float64
+
+    Raises
+    ------
+    ParameterError
+        An unknown ``phi_mode``, a negative ``geodesic_weight``, or a geodesic mode for a
+        shape without geodesic distances (see :meth:`Shape.geodesic_quantiles`).
     """
     phi_mode = renamed("descriptor_distances", "phi_mode", phi_mode, "mode", mode, "mean")
     check_choice("phi_mode", phi_mode, PHI_MODES)
+    base, _, geo = phi_mode.partition("+")
+    geodesic_weight = check_float("geodesic_weight", geodesic_weight, low=0.0)
+    if base == "geodesic":
+        return quantile_distance_matrix(source.geodesic_quantiles(), target.geodesic_quantiles())
     phi = patch_distance_matrix(source.descriptor, source.patches.labels,
                                 target.descriptor, target.patches.labels)
-    if phi_mode == "energy":
+    if base == "energy":
         phi = energy_distance_matrix(
             phi, patch_self_distances(source.descriptor, source.patches.labels),
             patch_self_distances(target.descriptor, target.patches.labels))
+    if geo:
+        phi = combine_distances(phi, quantile_distance_matrix(source.geodesic_quantiles(),
+                                                              target.geodesic_quantiles()),
+                                geodesic_weight)
     return phi
