@@ -53,7 +53,7 @@ _CONTROL = re.compile(r"[\x00-\x08\x0e-\x1f\x7f]")
 
 
 def data_lines(text: str, where: str, comment: str | None = "#",
-                first: int = 1) -> list[tuple[int, list[str]]]:
+               first: int = 1) -> list[tuple[int, list[str]]]:
     r"""``(line number, tokens)`` of every line holding data (comments and blanks dropped).
 
     Control characters other than whitespace are refused: Python would split on some of them
@@ -63,15 +63,12 @@ def data_lines(text: str, where: str, comment: str | None = "#",
     if bad:
         no = text.count("\n", 0, bad.start()) + first
         raise fail(where, f"control character {bad.group()!r} (not a text file?)", f"line {no}")
-    out = []
     lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
-    for no, line in enumerate(lines, first):
-        if comment is not None and comment in line:
-            line = line[:line.index(comment)]
-        tok = line.split()
-        if tok:
-            out.append((no, tok))
-    return out
+    if comment is not None and comment in text:
+        tokens = [line.split(comment, 1)[0].split() for line in lines]
+    else:
+        tokens = [line.split() for line in lines]
+    return [(no, t) for no, t in enumerate(tokens, first) if t]
 
 
 def floats(rows: list[list[str]], lines: list[int], where: str, what: str,
@@ -119,6 +116,14 @@ class Faces:
         g[1].append(corners)
         g[2].append(at)
         self.n += 1
+
+    def add_rows(self, rows: list[list[str]], at: list[int]) -> None:
+        """Polygons of equal corner count given as tokens, with their line numbers."""
+        g = self.groups[len(rows[0])]
+        g[0].extend(range(self.n, self.n + len(rows)))
+        g[1].extend(rows)
+        g[2].extend(at)
+        self.n += len(rows)
 
     def add_array(self, P: np.ndarray, order: np.ndarray, at: np.ndarray) -> None:
         """Polygons ``P`` ``(m, k) int64``, their places in the face list and numbers ``(m,)``."""

@@ -55,7 +55,12 @@ def read_off(data: bytes, where: str) -> tuple[np.ndarray, Faces]:
 
     faces = Faces("line")
     flines = lines[body + nv:body + nv + nf]
-    for no, t in flines:
+    if flines and all(len(t) == 4 and t[0] == "3" for _, t in flines):  # plain triangles
+        faces.add_rows([t[1:] for _, t in flines], [no for no, _ in flines])
+        flines_left = []
+    else:
+        flines_left = flines
+    for no, t in flines_left:
         k = to_int(t[0], where, f"line {no}", "face corner count")
         at = f"line {no}"
         if k < 3:
