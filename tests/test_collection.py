@@ -1,8 +1,10 @@
 """Collections: inputs, keys, the store (fast), and runs on Dask (slow).
 
-The runs are small on purpose (three procedural shapes plus a broken one, 8 patches, 30
+The Dask runs are small on purpose (three procedural shapes plus a broken one, 8 patches, 30
 eigenpairs): a remote scheduler, kill-and-resume, staleness, refusals and the report. Every
-cluster process started here is killed in a ``finally``.
+cluster process started here is killed in a ``finally``. The store's defences (damaged files,
+parameters under the lock, links) are tested on a tiny collection run serially (three shapes
+of about 400 vertices, 6 patches, the HiGHS solver: a map in a few hundredths of a second).
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ from softmaps.cli.main import main
 from softmaps.collection import (CollectionResult, Store, compute_collection, load_bases,
                                  load_collection_maps, read_pairs)
 from softmaps.collection.cluster import total_threads
+from softmaps.collection.files import file_signature
 from softmaps.collection.inputs import read_inputs
 from softmaps.collection.keys import cache_params, digest, pair_key, shape_key
 from softmaps.collection.records import (clear_failure, failures, read_index, record_failure,
@@ -67,6 +70,51 @@ def shape_files(tmp_path_factory) -> list[Path]:
     (gt / "figure_a.vts").write_text(ids)
     (gt / "figure_c.vts").write_text(ids)
     return [d / f"{n}.off" for n in GOOD + ("broken",)]
+
+
+#: The tiny collection: its parameters and the names of its shapes.
+TINY = dict(n_patches=6, n_eigs=20, solver="highs")
+TINY_NAMES = ("ta", "tb", "tc")
+TINY_PAIRS = [(s, t) for s in TINY_NAMES for t in TINY_NAMES if s != t]
+
+
+def write_tiny_shapes(folder: Path) -> list[Path]:
+    """Three small closed shapes: the example figure in both poses, and a bent copy of the first.
+
+    Parameters
+    ----------
+    folder : Path
+
+    Returns
+    -------
+    list of Path
+        ``ta.off``, ``tb.off``, ``tc.off``.
+    """
+    a, b = softmaps.example_shape("a", 0.1), softmaps.example_shape("b", 0.1)
+    V = a.V.copy()
+    V[:, 0] += 0.05 * V[:, 2] ** 2
+    for name, (V_, F) in zip(TINY_NAMES, ((a.V, a.F), (b.V, b.F), (V, a.F))):
+        write_off(folder / f"{name}.off", V_, F)
+    return [folder / f"{n}.off" for n in TINY_NAMES]
+
+
+def check_store(store, maps: dict | None = None) -> None:
+    """Every tiny pair has one usable map file (equal to ``maps``), indexed as it is."""
+    st = Store(store)
+    files = _files(store)
+    assert sorted(files) == sorted(TINY_PAIRS)
+    assert not [p for p in (Path(store) / "maps").rglob(".*")]  # no temporary left
+    index = read_index(st)
+    assert sorted(index) == sorted(TINY_PAIRS)
+    for (s, t), path in files.items():
+        sm = st.read_map(s, t).value
+        assert sm is not None, st.read_map(s, t).problem
+        info = sm.metadata["collection"]
+        entry = index[(s, t)]
+        assert entry["key"] == info["key"] and entry["checksum"] == info["checksum"]
+        assert entry["stat"] == file_signature(path)
+        if maps is not None:
+            np.testing.assert_allclose(sm.A, maps[(s, t)], rtol=0, atol=1e-12)
 
 
 def _args(files, store, *extra) -> list[str]:
@@ -648,3 +696,299 @@ def test_report_with_ground_truth(reference, shape_files, tmp_path, capsys):
     assert E[1][1] == ""  # no self maps computed
     err = _one_line_error(capsys, ["collection-report", "--store", str(store), "-k", "0"])
     assert "k must be an integer >= 1" in err
+
+
+# -- the tiny collection, run serially: damaged files, parameters, links -------------------------
+@pytest.fixture(scope="module")
+def tiny_files(tmp_path_factory) -> list[Path]:
+    return write_tiny_shapes(tmp_path_factory.mktemp("tiny"))
+
+
+@pytest.fixture(scope="module")
+def tiny_store(tiny_files, tmp_path_factory):
+    """A complete store of the tiny collection, and its maps."""
+    store = tmp_path_factory.mktemp("tiny_store") / "store"
+    res = compute_collection(tiny_files, store, scheduler="serial", **TINY)
+    assert res.complete and res.cluster.startswith("serial") and not res.notes
+    check_store(store)
+    return store, _maps(store)
+
+
+def _copy(store, tmp_path) -> Path:
+    dest = tmp_path / "copy"
+    shutil.copytree(store, dest, symlinks=True)
+    return dest
+
+
+def _flip_byte(path: Path) -> None:
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def _rewrite_map_A(path: Path) -> None:
+    """The same file with the rows of A reversed: valid, but not what its checksum says."""
+    sm = SoftMap.load(path)
+    dataclasses.replace(sm, A=sm.A[::-1].copy()).save(path)
+
+
+def _rewrite_shape_labels(path: Path) -> None:
+    from softmaps.npz import read_npz, write_npz
+
+    arrays, meta = read_npz(path, format=meta_format(path))
+    arrays["labels"] = arrays["labels"][::-1].copy()
+    write_npz(path, arrays, meta, format=meta["format"])
+
+
+def meta_format(path: Path) -> str:
+    """The ``format`` of an ``.npz`` file of the package."""
+    with np.load(path) as z:
+        return json.loads(str(z["metadata"]))["format"]
+
+
+def _edit_index(store: Path, edit) -> None:
+    index = json.loads((store / "index.json").read_text())
+    edit(index["maps"])
+    (store / "index.json").write_text(json.dumps(index))
+
+
+def _link_map(store: Path) -> None:
+    path = store / "maps" / "ta" / "tb.npz"
+    outside = store.parent / "outside.npz"
+    shutil.copy(path, outside)
+    path.unlink()
+    path.symlink_to(outside)
+
+
+# (what to damage, text of the note, the pairs the next run computes)
+DAMAGES = {
+    "byte flipped in a map": (lambda d: _flip_byte(d / "maps" / "ta" / "tb.npz"),
+                              "map ta -> tb is not a readable .npz file", [("ta", "tb")]),
+    "truncated map": (lambda d: os.truncate(d / "maps" / "tc" / "ta.npz", 300),
+                      "map tc -> ta is not a readable .npz file", [("tc", "ta")]),
+    "map of another pair": (
+        lambda d: shutil.copy(d / "maps" / "tb" / "ta.npz", d / "maps" / "ta" / "tb.npz"),
+        "map ta -> tb holds the map 'tb' -> 'ta'", [("ta", "tb")]),
+    "map contents changed": (lambda d: _rewrite_map_A(d / "maps" / "tb" / "tc.npz"),
+                             "map tb -> tc its contents do not match their checksum",
+                             [("tb", "tc")]),
+    "map replaced by a link": (_link_map, "map ta -> tb is a symbolic link", [("ta", "tb")]),
+    "garbage shape": (lambda d: ((d / "shapes" / "tc.npz").write_bytes(b"PK\x03\x04"),
+                                 (d / "maps" / "ta" / "tc.npz").unlink()),
+                      "cached shape tc is not a readable .npz file", [("ta", "tc")]),
+    "shape arrays changed": (lambda d: (_rewrite_shape_labels(d / "shapes" / "tb.npz"),
+                                        (d / "maps" / "tb" / "ta.npz").unlink()),
+                             "cached shape tb its arrays do not match their checksum",
+                             [("tb", "ta")]),
+    "garbage index": (lambda d: (d / "index.json").write_text("{"),
+                      "index.json is not valid JSON; rebuilt", []),
+    "map not indexed": (lambda d: _edit_index(d, lambda m: m.pop("tb/tc")),
+                        "index.json disagreed with the map files (1 map file not indexed)", []),
+    "entry without a map": (lambda d: _edit_index(d, lambda m: m.update({"tb/zz": {}})),
+                            "(1 entry without a usable file)", []),
+    "garbage store.json": (lambda d: (d / "store.json").write_text("[]"),
+                           "store.json is not a store description; rewritten", []),
+    "store.json deleted": (lambda d: (d / "store.json").unlink(),
+                           "store.json is missing; rewritten", []),
+    "garbage failure record": (
+        lambda d: ((d / "failures" / "maps" / "ta").mkdir(parents=True),
+                   (d / "failures" / "maps" / "ta" / "tb.json").write_text("[1]")),
+        None, []),
+    "garbage bases": (lambda d: (d / "bases.npz").write_bytes(b"junk"), None, []),
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGES))
+def test_a_damaged_file_is_said_and_recomputed_never_fatal(tiny_store, tiny_files, tmp_path,
+                                                           capsys, damage):
+    store, maps = tiny_store
+    copy = _copy(store, tmp_path)
+    spoil, said, recomputed = DAMAGES[damage]
+    spoil(copy)
+    # The report keeps working on the damaged store (and writes nothing into it).
+    rc = main(["collection-report", "--store", str(copy), "--out", str(tmp_path / "rep"),
+               "--no-figures"])
+    assert rc == 0, capsys.readouterr().err
+    capsys.readouterr()
+    lines = []
+    res = compute_collection(tiny_files, copy, scheduler="serial", progress=lines.append,
+                             **TINY)
+    assert res.complete and not res.failed_pairs
+    assert sorted(res.computed) == sorted(recomputed)
+    if said is not None:
+        assert any(said in n for n in res.notes), res.notes
+        assert any(said in line for line in lines)  # in the progress too
+        assert said in res.summary()
+    check_store(copy, maps)
+    if damage == "map replaced by a link":  # replaced, never written through
+        assert not (copy / "maps" / "ta" / "tb.npz").is_symlink()
+        assert (tmp_path / "outside.npz").read_bytes() == (store / "maps/ta/tb.npz").read_bytes()
+    again = compute_collection(tiny_files, copy, scheduler="serial", **TINY)
+    assert not again.computed and not again.notes  # repaired for good
+
+
+def test_report_notes_the_damaged_files(tiny_store, tmp_path, capsys):
+    store, _ = tiny_store
+    copy = _copy(store, tmp_path)
+    _flip_byte(copy / "maps" / "ta" / "tb.npz")
+    (copy / "bases.npz").write_bytes(b"junk")
+    (copy / "failures" / "shapes").mkdir(parents=True)
+    (copy / "failures" / "shapes" / "ta.json").write_text('"not a record"')
+    rc = main(["collection-report", "--store", str(copy), "--out", str(tmp_path / "rep"),
+               "--no-figures"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "map ta -> tb is not a readable .npz file" in out
+    assert "bases.npz is unusable" in out and "bases recomputed" in out
+    assert "failure record failures/shapes/ta.json is not a failure record; ignored" in out
+    rows = (tmp_path / "rep" / "pairs.csv").read_text().splitlines()
+    assert len(rows) == 1 + 5  # the damaged map is left out
+
+
+def test_report_checks_its_inputs_before_creating_its_folder(tiny_store, tmp_path, capsys):
+    store, _ = tiny_store
+    out = tmp_path / "rep"
+    err = _one_line_error(capsys, ["collection-report", "--store", str(store), "--gt-dir",
+                                   str(tmp_path / "nonexistent"), "--out", str(out)])
+    assert "ground-truth folder not found" in err and not out.exists()
+    err = _one_line_error(capsys, ["collection-report", "--store", str(tmp_path / "none"),
+                                   "--out", str(out)])
+    assert not out.exists()
+
+
+def test_store_path_is_resolved_before_it_is_checked(tiny_store, tiny_files, tmp_path,
+                                                    monkeypatch, capsys):
+    store, _ = tiny_store
+    copy = _copy(store, tmp_path)
+    meta = (copy / "store.json").read_bytes()
+    stamps = {k: p.stat().st_mtime_ns for k, p in _files(copy).items()}
+    monkeypatch.chdir(tmp_path)
+    argv = ["collection", *map(str, tiny_files), "--store", "nox/../copy", "-n", "7",
+            "--eigs", "20", "--solver", "highs", "--scheduler", "serial", "-q"]
+    assert "other parameters (n_patches 6 -> 7)" in _one_line_error(capsys, argv)
+    with pytest.raises(StoreError, match="other parameters"):
+        compute_collection(tiny_files, "nox/../copy", 7, n_eigs=20, solver="highs",
+                           scheduler="serial")
+    assert not (tmp_path / "nox").exists()
+    assert (copy / "store.json").read_bytes() == meta
+    assert {k: p.stat().st_mtime_ns for k, p in _files(copy).items()} == stamps
+    assert Store("nox/../copy").root == copy.resolve()
+
+
+def test_other_parameters_are_checked_again_under_the_lock(tmp_path):
+    # Two runs on a new store: both pass the early check, the second to write is refused.
+    first, second = Store(tmp_path / "s"), Store(tmp_path / "s")
+    assert first.check_compatible({"n_patches": 10}) is None
+    assert second.check_compatible({"n_patches": 11}) is None
+    first.initialise({"n_patches": 10})
+    with pytest.raises(StoreError, match=r"other parameters \(n_patches 10 -> 11\)"):
+        second.initialise({"n_patches": 11})
+    assert json.loads(first.meta_path.read_text())["params"] == {"n_patches": 10}
+    second.initialise({"n_patches": 11}, recompute=True)  # asked for: rewritten
+    assert json.loads(first.meta_path.read_text())["params"] == {"n_patches": 11}
+
+
+def test_store_json_is_recovered_from_the_maps(tiny_store, tiny_files, tmp_path):
+    store, _ = tiny_store
+    copy = _copy(store, tmp_path)
+    (copy / "store.json").unlink()
+    # the maps still say which parameters they were computed with
+    with pytest.raises(StoreError, match=r"n_patches 6 -> 7\) \(store.json is missing; the "
+                                         "parameters of its newest map"):
+        compute_collection(tiny_files, copy, 7, n_eigs=20, solver="highs", scheduler="serial")
+    assert not (copy / "store.json").exists()
+    (copy / "notes.txt").write_text("mine")  # not only a store's files: never taken over
+    with pytest.raises(StoreError, match="not a collection store"):
+        compute_collection(tiny_files, copy, scheduler="serial", **TINY)
+
+
+@pytest.mark.parametrize("where", ["maps/ta", "shapes", "claims/ta/tb.lock", ".lock"])
+def test_links_where_the_store_writes_a_folder_or_a_lock_are_refused(tiny_store, tiny_files,
+                                                                      tmp_path, capsys, where):
+    store, _ = tiny_store
+    copy = _copy(store, tmp_path)
+    elsewhere = tmp_path / "elsewhere"
+    path = copy / where
+    if path.is_dir():
+        shutil.copytree(path, elsewhere)
+        shutil.rmtree(path)
+    else:
+        elsewhere.write_bytes(b"")
+        path.unlink()
+    path.symlink_to(elsewhere)
+    (copy / "maps" / "tb" / "ta.npz").unlink()  # something to compute
+    before = sorted(p.name for p in elsewhere.rglob("*")) if elsewhere.is_dir() else None
+    argv = ["collection", *map(str, tiny_files), "--store", str(copy), "-n", "6", "--eigs",
+            "20", "--solver", "highs", "--scheduler", "serial", "-q"]
+    err = _one_line_error(capsys, argv)
+    assert f"{path} is a symbolic link" in err and "remove the link" in err
+    if before is not None:
+        assert sorted(p.name for p in elsewhere.rglob("*")) == before
+    assert not (copy / "maps" / "tb" / "ta.npz").exists()
+
+
+def test_a_failed_local_cluster_start_is_one_line(shape_files, tmp_path, capsys, monkeypatch):
+    distributed = pytest.importorskip("distributed")
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("Nanny failed to start.\nmore detail")
+
+    monkeypatch.setattr(distributed, "LocalCluster", fail)
+    store = tmp_path / "store"
+    err = _one_line_error(capsys, _args(shape_files[:3], store))
+    assert "local Dask cluster of" in err and "did not start (Nanny failed to start.)" in err
+    assert not store.exists()
+    with pytest.raises(SchedulerError, match="did not start"):
+        compute_collection(shape_files[:3], store, N, n_eigs=EIGS, n_workers=1)
+
+
+@pytest.mark.slow
+def test_serial_run_matches_the_cluster_run(reference, shape_files, tmp_path):
+    ref_store, _ = reference
+    store = tmp_path / "store"
+    pairs = [("figure_a", "figure_b"), ("figure_c", "figure_a")]
+    res = compute_collection(shape_files[:3], store, N, n_eigs=EIGS, scheduler="serial",
+                             pairs=pairs)
+    assert res.complete and res.computed == pairs
+    got, ref = _maps(store), _maps(ref_store)
+    for k in pairs:
+        np.testing.assert_allclose(got[k], ref[k], rtol=0, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_two_runs_with_other_parameters_started_together(tiny_files, tmp_path):
+    store = tmp_path / "store"
+    procs = [subprocess.Popen(
+        [sys.executable, "-m", "softmaps.cli.main", "collection", *map(str, tiny_files),
+         "--store", str(store), "-n", n, "--eigs", "20", "--solver", "highs", "--scheduler",
+         "serial", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+        for n in ("6", "7")]
+    outs = [p.communicate(timeout=120) for p in procs]
+    rcs = sorted(p.returncode for p in procs)
+    assert rcs == [0, 2], outs
+    loser = [o for p, o in zip(procs, outs) if p.returncode == 2][0]
+    assert "other parameters" in loser[1] and len(loser[1].strip().splitlines()) == 1
+    winner = 6 if procs[0].returncode == 0 else 7
+    assert json.loads((store / "store.json").read_text())["params"]["n_patches"] == winner
+    for sm in load_collection_maps(store)[0].values():
+        assert sm.A.shape == (winner, winner)  # none of the loser's maps
+    assert len(_files(store)) == 6
+
+
+@pytest.mark.slow
+def test_worker_logs_are_quiet_unless_verbose(shape_files, tiny_files, tmp_path):
+    pytest.importorskip("distributed")
+    files = [shape_files[3], *tiny_files[:2]]  # the broken shape fails on a worker
+    runs = {}
+    for flag in ([], ["-v"]):
+        store = tmp_path / f"store{len(flag)}"
+        runs[bool(flag)] = subprocess.run(
+            [sys.executable, "-m", "softmaps.cli.main", "collection", *map(str, files),
+             "--store", str(store), "-n", "6", "--eigs", "20", "--solver", "highs",
+             "--workers", "1", "-q", *flag], capture_output=True, text=True, env=ENV,
+            timeout=300)
+    quiet, verbose = runs[False], runs[True]
+    assert quiet.returncode == verbose.returncode == 1  # the broken shape's pairs are missing
+    assert "failed      shape broken" in quiet.stdout
+    assert "Traceback" not in quiet.stderr and "Compute Failed" not in quiet.stderr, quiet.stderr
+    assert "Compute Failed" in verbose.stderr  # the log is there to be silenced
