@@ -992,3 +992,20 @@ def test_worker_logs_are_quiet_unless_verbose(shape_files, tiny_files, tmp_path)
     assert "failed      shape broken" in quiet.stdout
     assert "Traceback" not in quiet.stderr and "Compute Failed" not in quiet.stderr, quiet.stderr
     assert "Compute Failed" in verbose.stderr  # the log is there to be silenced
+
+
+def test_a_map_being_written_by_a_live_run_is_left_to_it(tiny_store, tmp_path):
+    from softmaps.collection.index import sync_index
+
+    store, _ = tiny_store
+    copy = _copy(store, tmp_path)
+    _edit_index(copy, lambda m: m.pop("ta/tb"))
+    st = Store(copy)
+    fd = st.claim("ta", "tb")  # as a live run between writing the map and its entry
+    try:
+        assert sync_index(st) == [] and ("ta", "tb") not in read_index(st)
+    finally:
+        Store.release(fd)
+    assert sync_index(st) == ["index.json disagreed with the map files (1 map file not "
+                              "indexed); rebuilt from the map files"]
+    check_store(copy)

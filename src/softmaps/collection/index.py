@@ -126,6 +126,13 @@ def _describe(added: int, dropped: int, changed: int) -> str:
     return ", ".join(f"{n} {words[n != 1]} {how}" for n, words, how in parts if n)
 
 
+def _in_flight(store, source: str, target: str) -> bool:
+    """Another live run holds the pair's claim (it writes the map, then its entry)."""
+    fd = store.claim(source, target)
+    store.release(fd)
+    return fd is None
+
+
 def sync_index(store, checked: dict | None = None) -> list[str]:
     """Make ``index.json`` agree with the map files, under the store lock.
 
@@ -162,6 +169,9 @@ def sync_index(store, checked: dict | None = None) -> list[str]:
                 new[(s, t)] = index_entry(store, s, t, loaded.value, sig)
             elif old.get((s, t), {}).get("stat") == sig:
                 new[(s, t)] = old[(s, t)]
+            elif _in_flight(store, s, t):
+                if (s, t) in old:  # being written by a live run, which indexes it itself
+                    new[(s, t)] = old[(s, t)]
             else:
                 loaded = store.read_map(s, t)
                 if loaded.value is None:

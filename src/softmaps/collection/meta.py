@@ -57,14 +57,18 @@ def read_meta(store) -> dict | None:
     Raises
     ------
     StoreError
-        The path is not a folder, or the folder holds other files than a store's.
+        The path is not a folder, cannot be listed, or holds other files than a store's.
     """
     root = store.root
     if not root.exists():
         return None
     if not root.is_dir():
         raise StoreError(f"store path is not a folder: {root}")
-    visible = {p.name for p in root.iterdir() if not p.name.startswith(".")}
+    try:
+        visible = {p.name for p in root.iterdir() if not p.name.startswith(".")}
+    except OSError as exc:
+        raise StoreError(f"cannot read the store folder {root}: "
+                         f"{exc.strerror or exc}") from None
     meta, problem = read_json_file(store.meta_path)
     if meta is None and problem is None:
         if not visible:

@@ -347,14 +347,16 @@ class Run:
                 self.report(f"pair {s} -> {t} FAILED: {msg}")
                 return
             sm = self.st.write_map(s, t, fut.result(), self.pkey(s, t), self.provenance(s, t))
+            # indexed under the claim: a map file whose pair is not claimed is indexed, or
+            # was left by a run killed in between
             sig = file_signature(self.st.map_path(s, t))
+            update_index(self.st, {(s, t): index_entry(self.st, s, t, sm, sig)})
         finally:
             Store.release(fd)
         self.maps[(s, t)] = sm.A
         self.computed.append((s, t))
         task = float(sm.timings.get("task", sm.timings.get("solve", 0.0)))
         self.timings["solve"] += task
-        update_index(self.st, {(s, t): index_entry(self.st, s, t, sm, sig)})
         self.report_pair(s, t, task, sm.status)
 
     def provenance(self, s: str, t: str) -> dict:

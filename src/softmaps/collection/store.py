@@ -287,9 +287,18 @@ class Store(StoredFiles):
         int or None
             A file descriptor to pass to :meth:`release`, or None when another live process
             holds the lock.
+
+        Raises
+        ------
+        StoreError
+            The lock cannot be created (a link, or a file where its folder should be).
         """
         path = self.root / "claims" / source / f"{target}.lock"
-        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:  # a file where the folder should be
+            raise StoreError(f"cannot create the folder {path.parent} of the store: "
+                             f"{exc.strerror or exc}") from None
         fd = self._open_lock(path)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
