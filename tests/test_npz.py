@@ -120,10 +120,11 @@ def test_wrong_format_and_missing_entries(good, tmp_path):
 
 @pytest.mark.parametrize("text, why", [
     ("[]", "not a JSON object"), ("3", "not a JSON object"), ('"s"', "not a JSON object"),
-    ("{not json", "not valid JSON"), ("[" * 100_000 + "]" * 100_000, "JSON"),
+    ("{not json", "not valid JSON"), ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
     ('{"a": ' + "[" * 40 + "]" * 40 + "}", "nested too deeply"),
-    ('{"format": 3}', "not a known"),
-])
+    ('{"format": 3}', "not a known"), ('{"n": ' + "1" * 5000 + "}", "not valid JSON"),
+], ids=["list", "number", "string", "broken", "deep", "deeper-than-allowed", "format",
+        "long-int"])
 def test_bad_metadata(tmp_path, text, why):
     path = _npz_with_metadata(tmp_path / "m.npz", text)
     assert why in _one_line_error(path)
@@ -226,6 +227,12 @@ def test_zip_directory_lies(tmp_path):
     ({"x.npy": _npy(np.zeros(3)) + b"\0" * 8}, "but holds 32 bytes"),
     ({"x.npy": b"\x93NUMPY\x01\x00\x10\x00{'descr': '<f8'}"}, "not a readable"),
     ({"x.npy": b"\x93NUMPY\x01\x00" + b"\xff\xff" + b"(" * 65535}, "not a readable"),
+    # A header Python cannot parse, which NumPy then tokenizes (TokenError, not ValueError).
+    ({"x.npy": b"\x93NUMPY\x01\x00\x1f\x00{'descr': ('<f8', 'shape': (3,\n"},
+     "not a readable"),
+    # A Python 2 header (3L) that NumPy would repair with a warning: refused.
+    ({"x.npy": b"\x93NUMPY\x01\x00\x39\x00{'descr': '<f8', 'fortran_order': False, "
+               b"'shape': (3L,)}\n" + bytes(24)}, "not a readable"),
 ])
 def test_bad_members(tmp_path, members, why):
     members = dict(members, **{"metadata.npy": _npy(np.array(json.dumps({"format": FMT})))})

@@ -27,9 +27,8 @@ import json
 import math
 import os
 import stat
-import struct
+import warnings
 import zipfile
-import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -177,7 +176,9 @@ def _entry_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo, fail) -> int:
     if info.file_size > MAX_RATIO * max(info.compress_size, 1):
         raise fail(f"entry {name} claims {_size(info.file_size)} from "
                    f"{_size(info.compress_size)} (a compression ratio above {MAX_RATIO})")
-    with zf.open(info) as fp:
+    with zf.open(info) as fp, warnings.catch_warnings():
+        # NumPy warns, then repairs, a header it cannot parse as written; refuse it instead.
+        warnings.simplefilter("error", UserWarning)
         version = np.lib.format.read_magic(fp)
         if version == (1, 0):
             shape, _, dtype = np.lib.format.read_array_header_1_0(fp, max_header_size=MAX_HEADER)
@@ -249,7 +250,9 @@ def _parse_metadata(entry: np.ndarray, path: str, error: type[SoftmapsError]) ->
         raise error(f"{path}: metadata is not a JSON string")
     try:
         meta = json.loads(str(entry))
-    except (RecursionError, ValueError):  # ValueError covers JSONDecodeError
+    except RecursionError:
+        raise error(f"{path}: metadata is nested too deeply") from None
+    except ValueError:  # JSONDecodeError, and integers too long to convert
         raise error(f"{path}: metadata is not valid JSON") from None
     if not isinstance(meta, dict):
         raise error(f"{path}: metadata is not a JSON object")
@@ -311,9 +314,9 @@ def read_npz(path: str | os.PathLike, *, format: str | tuple[str, ...],
             raise fail("an entry is too large to read") from None
         except RecursionError:
             raise fail("an entry header is nested too deeply") from None
-        except (OSError, ValueError, EOFError, KeyError, IndexError, TypeError, OverflowError,
-                struct.error, zipfile.BadZipFile, zlib.error, NotImplementedError,
-                RuntimeError) as exc:
+        except Exception as exc:  # noqa: BLE001 - whatever a damaged file makes the zip
+            # and .npy parsers raise (zlib.error, BadZipFile, EOFError, ValueError,
+            # tokenize.TokenError, OverflowError, struct.error...) is a damaged file
             text = str(exc).strip()
             reason = text.splitlines()[0][:200] if text else type(exc).__name__
             raise fail(reason) from None

@@ -25,15 +25,26 @@ from .params import (DEFAULT_LAMBDA_SCALE, DEFAULT_N_DESCRIPTOR, DEFAULT_N_EIGS,
                      resolve_params)
 from .preprocess import Shape, descriptor_distances, preprocess
 from .program import DEFAULT_BETA, Energies, Program, make_graph
-from .softmap import SoftMap
+from .softmap import SoftMap, mesh_digest
 from .solvers import SolverResult, make_solver
 from .solvers.highs import DELEGATED
 
-__all__ = ["soft_map", "build_program", "map_from_solution", "LAMBDA_STAR_TOL"]
+__all__ = ["soft_map", "build_program", "map_from_solution", "result_notes", "LAMBDA_STAR_TOL",
+           "UNIFORM_TOL", "FLATTENING_BETA", "NEAR_UNIFORM"]
 
 #: Relative gap to which lambda* is found before a scaled solve: the rule needs lambda* only
 #: to about a percent, and the automatic program's last digits are its slowest.
 LAMBDA_STAR_TOL = 1e-2
+#: A map whose sharpness relative to the uniform map (``N1 N2 ||A||^2``, 1 for the uniform map
+#: and above it for any other) is within this of 1 is reported as uniform.
+UNIFORM_TOL = 1e-6
+#: Sharpness weight from which the sharpness term outweighs the spread of the descriptor
+#: distances (``beta`` weighs ``std(Phi)`` times the relative sharpness, see
+#: :mod:`softmaps.program`)...
+FLATTENING_BETA = 1.0
+#: ... and within which of uniform (relative sharpness ``1 + NEAR_UNIFORM``) a map it gave is
+#: reported as flattened by it.
+NEAR_UNIFORM = 1e-2
 _UNSET = object()
 
 
@@ -227,6 +238,63 @@ def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
                      energy_seconds=energy_time)
 
 
+def result_notes(sharpness_ratio: float, mode: str, lam: float, lambda_star: float | None,
+                 beta: float, phi_std: float) -> list[str]:
+    """What is worth saying about a map that carries little or no correspondence.
+
+    Parameters
+    ----------
+    sharpness_ratio : float
+        ``N1 N2 ||A||^2`` of the map (1 for the uniform map).
+    mode : {"auto", "scaled", "fixed"}
+        How the map was chosen (see :class:`~softmaps.softmap.SoftMap`).
+    lam : float
+        The continuity weight of the map.
+    lambda_star : float or None
+        ``lambda*`` where the automatic program was solved.
+    beta : float
+        The relative sharpness weight.
+    phi_std : float
+        Standard deviation of the descriptor distances (0: they do not tell patches apart).
+
+    Returns
+    -------
+    list of str
+        One sentence per finding, saying what happened and what to change: ``lambda* = 0``
+        (the uniform map is optimal at every lambda), a uniform map (within
+        :data:`UNIFORM_TOL`), or a map within :data:`NEAR_UNIFORM` of uniform at a ``beta`` of
+        at least :data:`FLATTENING_BETA`. Empty for an informative map.
+    """
+    flat = sharpness_ratio - 1 <= UNIFORM_TOL
+    big_beta = not beta < FLATTENING_BETA  # also for a NaN or infinite beta
+    by_beta = (f"beta = {beta:g} makes sharpness outweigh descriptor agreement; use a smaller "
+               "beta (--beta, default 1e-3)")
+    by_phi = ("the descriptors do not tell the patches apart; check that the meshes are the "
+              "ones meant, or try another descriptor or more eigenpairs")
+    if lambda_star is not None and lambda_star <= 0:
+        cause = by_beta if big_beta else by_phi
+        return [f"lambda* = 0: the uniform map is optimal at every lambda and is what was "
+                f"returned; {cause}"]
+    if flat:
+        if big_beta:
+            cause = by_beta
+        elif not phi_std > 0:
+            cause = by_phi
+        elif mode == "fixed":
+            cause = (f"lambda = {lam:g} is at or above lambda*, where continuity outweighs "
+                     "the descriptors; use a smaller lambda (--lambda), or leave lambda out to "
+                     "have it chosen from lambda*")
+        else:
+            cause = ("the continuity weight chosen from lambda* leaves nothing to the "
+                     "descriptors; use a smaller lambda_scale (--lambda-scale)")
+        return [f"the map is uniform (sharpness {sharpness_ratio:.6f} x uniform) and carries "
+                f"no correspondence; {cause}"]
+    if big_beta and sharpness_ratio - 1 <= NEAR_UNIFORM:
+        return [f"the map is nearly uniform (sharpness {sharpness_ratio:.4g} x uniform); "
+                + by_beta]
+    return []
+
+
 def _versions() -> dict:
     import scipy
 
@@ -236,8 +304,10 @@ def _versions() -> dict:
                 python=platform.python_version())
 
 
-def _metadata(s1: Shape, s2: Shape, params: MapParams, sol: _Solution) -> dict:
-    """Parameters (the seed among them, once), versions, mesh names and solver extras."""
+def _metadata(s1: Shape, s2: Shape, params: MapParams, sol: _Solution,
+              notes: list[str]) -> dict:
+    """Parameters (the seed among them, once), versions, mesh names and digests, solver
+    extras and the notes on the result."""
     N1, N2 = sol.P.shape
     fixed = sol.mode == "fixed"
     used = dict(n_patches=[N1, N2], lam=sol.lam if fixed else None,
@@ -249,7 +319,8 @@ def _metadata(s1: Shape, s2: Shape, params: MapParams, sol: _Solution) -> dict:
     info = {k: v for k, v in sol.result.info.items()
             if isinstance(v, (int, float, str, type(None)))}
     return dict(params=used, versions=_versions(), source=s1.mesh.name, target=s2.mesh.name,
-                solver_info=info, solves=sol.solves)
+                source_digest=mesh_digest(s1.mesh), target_digest=mesh_digest(s2.mesh),
+                solver_info=info, solves=sol.solves, notes=notes)
 
 
 def _check_output(output) -> Path | None:
@@ -343,7 +414,9 @@ def soft_map(
         cover every solve of the map: the first solve short of optimal, if any, gives both;
         else ``"optimal"`` and the gap of the last solve (the program the map solves);
         ``metadata["solves"]`` holds each solve's form, status, gap, iterations and
-        seconds.
+        seconds; ``metadata["source_digest"]`` and ``["target_digest"]`` the
+        :func:`~softmaps.softmap.mesh_digest` of the two meshes as used; ``metadata["notes"]``
+        (also :attr:`SoftMap.notes`) the findings of :func:`result_notes`.
 
     Raises
     ------
@@ -356,7 +429,9 @@ def soft_map(
     -----
     RuntimeWarning
         Once, when a solve stops before its tolerance (time limit, iteration limit); the
-        map's ``status`` says so too.
+        map's ``status`` says so too. Once more when the result carries little or no
+        correspondence (a uniform map, ``lambda* = 0``, a flattening ``beta``: see
+        :func:`result_notes`), with what to change; the map's notes say so too.
     """
     given = dict(n_patches=n_patches, lam=lam, lambda_scale=lambda_scale, beta=beta,
                  solver=solver, seed=seed, garbage_factor=garbage_factor, n_eigs=n_eigs,
@@ -373,13 +448,17 @@ def soft_map(
     sol = _solve(program, params, report)
     timings.update(energies=sol.energy_seconds, solve=sol.solve_seconds)
     e, res = sol.energies, sol.result
+    notes = result_notes(sol.P.size * e.E_s, sol.mode, sol.lam, sol.lambda_star, params.beta,
+                         float(np.std(program.phi)))
+    if notes:
+        warnings.warn(" ".join(notes), RuntimeWarning, stacklevel=2)
     sm = SoftMap(A=sol.P, lambda_=float(sol.lam), mode=sol.mode, lambda_star=sol.lambda_star,
                  beta=params.beta, E_phi=e.E_phi, E_cont=e.E_cont, E_s=e.E_s,
                  source_patches=s1.patches, target_patches=s2.patches, phi=program.phi,
                  source_n_vertices=s1.mesh.n_vertices, source_n_faces=s1.mesh.n_faces,
                  target_n_vertices=s2.mesh.n_vertices, target_n_faces=s2.mesh.n_faces,
                  solver=res.solver, status=sol.status, gap=sol.gap, timings=timings,
-                 metadata=_metadata(s1, s2, params, sol))
+                 metadata=_metadata(s1, s2, params, sol, notes))
     if output is not None:
         sm.save(output)
         report(f"wrote {output}")

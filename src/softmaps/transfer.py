@@ -4,6 +4,10 @@
 patch ``V_j`` is the expectation over the backward soft map of ``V_j`` (column ``j`` of ``A``,
 normalised), i.e. over the source patches that correspond to it. ``"backward"`` pushes target
 data to the source through the rows of ``A``.
+
+The per-vertex transfers accept the input surface as ``mesh``: it is then checked to be the
+mesh the map was computed on (:meth:`~softmaps.softmap.SoftMap.check_meshes`, by content), and
+its vertex areas weigh the patch means unless ``weights`` are given.
 """
 from __future__ import annotations
 
@@ -15,6 +19,7 @@ from .errors import ParameterError
 from .validate import check_choice, check_int
 
 if TYPE_CHECKING:
+    from .mesh import MeshLike
     from .softmap import SoftMap
 
 #: The two directions of transfer.
@@ -49,6 +54,18 @@ def _sides(sm, direction):
     if direction == "forward":
         return sm.source_patches, sm.target_patches
     return sm.target_patches, sm.source_patches
+
+
+def _input_weights(sm, direction: str, weights, mesh, allow_other_mesh: bool):
+    """``weights``, or the vertex areas of ``mesh`` once it is checked to be the input side."""
+    if mesh is None:
+        return weights
+    from .mesh import as_mesh
+
+    side = "source" if direction == "forward" else "target"
+    m = as_mesh(mesh)
+    sm.check_meshes(**{side: m, f"{side}_name": m.name}, allow_other_mesh=allow_other_mesh)
+    return m.vertex_areas() if weights is None else weights
 
 
 def transfer_patch_function(sm: SoftMap, values: np.ndarray,
@@ -117,7 +134,9 @@ def patch_means(values: np.ndarray, labels: np.ndarray,
 
 
 def transfer_vertex_function(sm: SoftMap, values: np.ndarray, direction: str = "forward",
-                             weights: np.ndarray | None = None) -> np.ndarray:
+                             weights: np.ndarray | None = None, *,
+                             mesh: MeshLike | None = None,
+                             allow_other_mesh: bool = False) -> np.ndarray:
     """Per-vertex function to per-vertex function on the other surface.
 
     The input is averaged over each patch (weighted by ``weights``, e.g. vertex areas), pushed
@@ -132,7 +151,13 @@ def transfer_vertex_function(sm: SoftMap, values: np.ndarray, direction: str = "
     direction : {"forward", "backward"}, default "forward"
         See the module notes.
     weights : (n_in,) float64, optional
-        Vertex weights of the patch means.
+        Vertex weights of the patch means (default: the vertex areas of ``mesh`` where it
+        is given, else equal weights).
+    mesh : Mesh, path or (V, F), optional
+        The input surface, checked to be the one the map was computed on.
+    allow_other_mesh : bool, default False
+        Accept a ``mesh`` of the right size whose content differs from the map's (see
+        :meth:`~softmaps.softmap.SoftMap.check_meshes` for what that risks).
 
     Returns
     -------
@@ -142,15 +167,19 @@ def transfer_vertex_function(sm: SoftMap, values: np.ndarray, direction: str = "
     ------
     ParameterError
         Unknown direction, or not one value per input vertex.
+    MapFileError
+        ``mesh`` is not the mesh the map was computed on.
     """
     src, dst = _sides(sm, direction)
+    weights = _input_weights(sm, direction, weights, mesh, allow_other_mesh)
     pm = patch_means(values, src.labels, weights)
     return transfer_patch_function(sm, pm, direction)[dst.labels]
 
 
 def transfer_segmentation(sm: SoftMap, labels: np.ndarray, direction: str = "forward",
                           weights: np.ndarray | None = None,
-                          n_labels: int | None = None) -> SegmentationTransfer:
+                          n_labels: int | None = None, *, mesh: MeshLike | None = None,
+                          allow_other_mesh: bool = False) -> SegmentationTransfer:
     """Segmentation (one integer label per vertex) to the other surface.
 
     Each patch's label distribution (weighted share of its vertices per label) is pushed
@@ -165,9 +194,14 @@ def transfer_segmentation(sm: SoftMap, labels: np.ndarray, direction: str = "for
     direction : {"forward", "backward"}, default "forward"
         See the module notes.
     weights : (n_in,) float64, optional
-        Vertex weights of the label shares.
+        Vertex weights of the label shares (default: the vertex areas of ``mesh`` where it
+        is given, else equal weights).
     n_labels : int, optional
         Number of labels ``L`` (default ``labels.max() + 1``).
+    mesh : Mesh, path or (V, F), optional
+        The input surface, checked to be the one the map was computed on.
+    allow_other_mesh : bool, default False
+        See :func:`transfer_vertex_function`.
 
     Returns
     -------
@@ -179,6 +213,8 @@ def transfer_segmentation(sm: SoftMap, labels: np.ndarray, direction: str = "for
     ParameterError
         Labels that are not non-negative integers one per vertex, ``n_labels`` not above the
         largest label, or an unknown direction.
+    MapFileError
+        ``mesh`` is not the mesh the map was computed on.
     """
     labels = np.asarray(labels)
     if (labels.ndim != 1 or labels.size == 0 or not np.issubdtype(labels.dtype, np.integer)
@@ -188,5 +224,6 @@ def transfer_segmentation(sm: SoftMap, labels: np.ndarray, direction: str = "for
          else check_int("n_labels", n_labels, int(labels.max()) + 1))
     onehot = np.zeros((len(labels), L))
     onehot[np.arange(len(labels)), labels] = 1.0
-    prob = transfer_vertex_function(sm, onehot, direction, weights)
+    prob = transfer_vertex_function(sm, onehot, direction, weights, mesh=mesh,
+                                    allow_other_mesh=allow_other_mesh)
     return SegmentationTransfer(np.argmax(prob, axis=1).astype(np.int64), prob)

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from .view import ALLOW_OTHER_MESH_HELP
+
 
 def add_parser(sub) -> None:
     """Register the ``evaluate`` subcommand.
@@ -22,6 +24,9 @@ def add_parser(sub) -> None:
     p.add_argument("--symmetric-gt", help=".vts of the target's left-right symmetric ground truth")
     p.add_argument("--source", help="source mesh (for geodesic measures)")
     p.add_argument("--target", help="target mesh (for geodesic measures)")
+    p.add_argument("--keep-largest", action="store_true",
+                   help="keep the largest component of each mesh (as 'softmaps map' did)")
+    p.add_argument("--allow-other-mesh", action="store_true", help=ALLOW_OTHER_MESH_HELP)
     p.set_defaults(func=run)
 
 
@@ -37,12 +42,22 @@ def run(args: argparse.Namespace) -> int:
     -------
     int
         Exit code: 0.
+
+    Raises
+    ------
+    ParameterError
+        One mesh given without the other.
+    MapFileError
+        The map cannot be read, or was not computed on the meshes given.
+    MeshError, GroundTruthError
+        A mesh or a ground-truth file cannot be read.
     """
-    from ..errors import MapFileError, ParameterError
+    from ..errors import ParameterError
     from ..evaluate import (expected_geodesic_error, gt_pairs, read_vts, scaled_sharpness,
                             sharpness_ratio, to_mesh_indices, validation_scores)
     from ..mesh import load_mesh
     from ..softmap import SoftMap
+    from ..viz._common import check_map_matches
 
     sm = SoftMap.load(args.map)
     n1, n2 = sm.source_n_vertices, sm.target_n_vertices
@@ -50,10 +65,10 @@ def run(args: argparse.Namespace) -> int:
     if bool(args.source) != bool(args.target):
         raise ParameterError("give both --source and --target meshes, or neither")
     if args.source:
-        src, tgt = load_mesh(args.source), load_mesh(args.target)
-        if (src.n_vertices, tgt.n_vertices) != (n1, n2):
-            raise MapFileError(f"{args.map} was computed on meshes of {n1} and {n2} vertices, "
-                               f"not {src.n_vertices} and {tgt.n_vertices}")
+        src = load_mesh(args.source, keep_largest=args.keep_largest)
+        tgt = load_mesh(args.target, keep_largest=args.keep_largest)
+        check_map_matches(sm, src, tgt, args.source, args.target,
+                          allow_other_mesh=args.allow_other_mesh)
     # Ground-truth ids refer to the files' vertices; check them against the original counts.
     n1_file = n1 if src is None else int(src.original_index.max()) + 1
     n2_file = n2 if tgt is None else int(tgt.original_index.max()) + 1
