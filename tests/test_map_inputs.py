@@ -346,3 +346,22 @@ def test_result_notes_rules():
     assert "lambda_scale" in result_notes(1.0, "scaled", 1.0, 5.0, 0.0, 1.0)[0]
     assert "descriptors" in result_notes(1.0, "fixed", 1.0, None, 0.0, 0.0)[0]
     assert "beta" in result_notes(1.0, "auto", 0.0, 0.0, float("inf"), 1.0)[0]
+
+
+@pytest.mark.data
+def test_faust_pose_with_the_same_counts_is_refused(shared_data):
+    from softmaps.patches import Patches
+
+    d = shared_data / "faust_r5k" / "meshes"
+    m10, m15 = load_mesh(d / "tr_reg_010.off"), load_mesh(d / "tr_reg_015.off")
+    assert (m10.n_vertices, m10.n_faces) == (m15.n_vertices, m15.n_faces)
+    one = Patches(labels=np.zeros(m10.n_vertices, np.int64), centers=np.array([0]),
+                  areas=np.array([1.0]), edges=np.zeros((0, 2), np.int64), lengths=np.zeros(0))
+    sm = SoftMap(A=np.ones((1, 1)), lambda_=0.0, mode="auto", beta=0.0, E_phi=0.0, E_cont=0.0,
+                 E_s=1.0, source_patches=one, target_patches=one, phi=np.zeros((1, 1)),
+                 source_n_vertices=m10.n_vertices, source_n_faces=m10.n_faces,
+                 target_n_vertices=m10.n_vertices, target_n_faces=m10.n_faces,
+                 metadata=dict(source_digest=mesh_digest(m10), target_digest=mesh_digest(m10)))
+    sm.check_meshes(m10, m10)
+    with pytest.raises(MapFileError, match="tr_reg_015.off is not the target mesh"):
+        sm.check_meshes(m10, m15, target_name="tr_reg_015.off")

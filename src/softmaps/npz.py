@@ -22,11 +22,9 @@ device is refused without reading), and sizes are checked before any data is rea
 """
 from __future__ import annotations
 
-import errno
 import json
 import math
 import os
-import stat
 import warnings
 import zipfile
 from collections.abc import Mapping, Sequence
@@ -34,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._files import open_regular, show_path
 from ._io import atomic_path
 from .errors import MapFileError, ParameterError, SoftmapsError
 
@@ -108,55 +107,6 @@ def write_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], metadat
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **entries)
     return path
-
-
-
-def show_path(path: str | os.PathLike) -> str:
-    """``path`` printable on one line (control characters escaped)."""
-    text = str(path)
-    return text if text.isprintable() else text.encode("unicode_escape",
-                                                       "backslashreplace").decode("ascii")
-
-
-def _kind(mode: int) -> str:
-    if stat.S_ISDIR(mode):
-        return "a folder"
-    if stat.S_ISFIFO(mode):
-        return "a FIFO (named pipe)"
-    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
-        return "a device"
-    if stat.S_ISSOCK(mode):
-        return "a socket"
-    return "not a regular file"
-
-
-def _open_regular(path: Path, what: str, error: type[SoftmapsError]):
-    """``path`` opened for binary reading, refused unless it is a regular file.
-
-    The file is opened without blocking and checked on the open descriptor, so that neither a
-    FIFO nor a device swapped in after a first look can make the read wait or run forever.
-    """
-    shown = show_path(path)
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0)
-    try:
-        fd = os.open(path, flags)
-    except FileNotFoundError:
-        raise error(f"{what} not found: {shown}") from None
-    except IsADirectoryError:
-        raise error(f"{what} {shown} is a folder, not a regular file") from None
-    except OSError as exc:
-        reason = "file name too long" if exc.errno == errno.ENAMETOOLONG else exc.strerror
-        raise error(f"cannot read {what} {shown}: {reason or type(exc).__name__}") from None
-    except (ValueError, TypeError) as exc:  # an embedded NUL, or not a path
-        raise error(f"cannot read {what} {shown}: {exc}") from None
-    try:
-        mode = os.fstat(fd).st_mode
-        if not stat.S_ISREG(mode):
-            raise error(f"{what} {shown} is {_kind(mode)}, not a regular file")
-        return os.fdopen(fd, "rb")
-    except BaseException:
-        os.close(fd)
-        raise
 
 
 def _size(n: int) -> str:
@@ -300,7 +250,7 @@ def read_npz(path: str | os.PathLike, *, format: str | tuple[str, ...],
     def fail(why: str) -> SoftmapsError:
         return error(f"{shown} is not a readable .npz file: {why}")
 
-    with _open_regular(path, what, error) as fh:
+    with open_regular(path, what=what, error=error) as fh:
         try:
             file_size = os.fstat(fh.fileno()).st_size
             # Checked first: a non-zip would otherwise be tried as other file kinds.

@@ -18,7 +18,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .errors import MapFileError, ParameterError
-from .npz import read_npz, show_path, write_npz
+from ._files import show_path
+from .npz import read_npz, write_npz
 from .params import (DEFAULT_LAMBDA_SCALE, DEFAULT_PATCHES, DEFAULT_PHI_MODE,  # noqa: F401
                      DEFAULT_SOLVER, MODES, PAPER_RECIPE)
 from .patches import Patches
