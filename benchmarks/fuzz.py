@@ -844,6 +844,7 @@ def run_subprocess(case: Case, folder: Path, seeds: Path, timeout: float) -> dic
         rc = None
     err = err.decode(errors="replace")
     new = sorted(listing(folder) - before)
+    err = err.replace(str(folder), "{dir}").replace(str(seeds), "{seeds}")
     return dict(outcome=judge(case, rc, err, new), rc=rc, stderr=err[-2000:], new_files=new,
                 seconds=round(time.perf_counter() - t, 2))
 
