@@ -162,7 +162,9 @@ def test_foreign_and_special_files(case, tmp_path):
         _refused("/dev/zero", "is a device")
 
 
-def test_huge_header_and_zip_bomb(case, tmp_path):
+def test_huge_header_and_zip_bomb(case, tmp_path, monkeypatch):
+    import softmaps.npz as npz
+
     header = io.BytesIO()
     np.lib.format.write_array_header_1_0(
         header, {"descr": "<f8", "fortran_order": False, "shape": (10**13,)})
@@ -174,8 +176,10 @@ def test_huge_header_and_zip_bomb(case, tmp_path):
             np.lib.format.write_array(buf, v)
             zf.writestr(f"{k}.npy", header.getvalue() if k == "A" else buf.getvalue())
     _refused(path, "A.npy declares 10000000000000 elements of float64 (80.0 TB)")
-    # 400 MB of zeros as phi: a file of well under 1 MB.
-    n = 10_000
+    # 80 MB of zeros as phi, a file of well under 1 MB, against a budget floor of 16 MiB
+    # (the real floor is tested in test_npz).
+    monkeypatch.setattr(npz, "MIN_BUDGET", 2**24)
+    n = 2000
     bomb = tmp_path / "bomb.npz"
     with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as zf:
         for k, v in data.items():
@@ -187,12 +191,12 @@ def test_huge_header_and_zip_bomb(case, tmp_path):
             with zf.open("phi.npy", "w", force_zip64=True) as fh:
                 h = io.BytesIO()
                 np.lib.format.write_array_header_1_0(
-                    h, {"descr": "<f8", "fortran_order": False, "shape": (n, n // 2)})
+                    h, {"descr": "<f8", "fortran_order": False, "shape": (n, n // 2 * 5)})
                 fh.write(h.getvalue())
-                for _ in range(n // 2000):
-                    fh.write(bytes(8 * 1000 * n))
+                for _ in range(5):
+                    fh.write(bytes(8 * n * n // 2))
     assert bomb.stat().st_size < 10**6
-    _refused(bomb, "would take 400.1 MB once read, more than the 268.4 MB allowed")
+    _refused(bomb, "would take 80.1 MB once read, more than the 16.8 MB allowed")
 
 
 # -- maps tied to their meshes -----------------------------------------------------------
