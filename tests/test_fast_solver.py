@@ -565,3 +565,15 @@ def test_clarabel_reduced_accuracy_is_not_optimal(lp, monkeypatch):
     res = solve(lp, None, solver="clarabel")
     assert res.status is Status.INACCURATE and not res.optimal
     assert res.info["clarabel_status"] == "AlmostSolved"
+
+
+def test_constant_phi_is_certified_at_once(lp):
+    # Phi = 0: the optimum is 0 and both bounds are rounding noise around it; the gap is
+    # measured against the problem's own scale, so the solve ends instead of running to
+    # its iteration cap with a 'relative gap' of 1
+    from softmaps.solvers.admm import Solver
+
+    prog = Program(np.zeros_like(lp.phi), lp.source, lp.target, 0.0)
+    for lam in (None, 5.0):
+        res = Solver(prog, max_iter=5000).solve(lam)
+        assert res.status == "optimal" and res.iterations < 5000

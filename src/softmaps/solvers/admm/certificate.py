@@ -27,13 +27,16 @@ __all__ = ["ExactMax", "Certificate", "rel_gap", "primal_auto", "primal_fixed",
            "dual_auto", "dual_fixed"]
 
 
-def rel_gap(upper: float, lower: float) -> float:
-    """Relative gap ``(upper - lower) / max(|upper|, |lower|)``, clipped at 0.
+def rel_gap(upper: float, lower: float, floor: float = 1e-300) -> float:
+    """Relative gap ``(upper - lower) / max(|upper|, |lower|, floor)``, clipped at 0.
 
     Parameters
     ----------
     upper, lower : float
         Upper and lower bound of the optimal value.
+    floor : float
+        Smallest denominator: an optimal value of zero (e.g. a constant ``Phi``) makes
+        both bounds rounding noise around 0, whose ratio says nothing.
 
     Returns
     -------
@@ -42,7 +45,7 @@ def rel_gap(upper: float, lower: float) -> float:
     """
     if not np.isfinite(upper) or not np.isfinite(lower):
         return np.inf
-    den = max(abs(upper), abs(lower), 1e-300)
+    den = max(abs(upper), abs(lower), floor)
     return max(0.0, (upper - lower) / den)
 
 
@@ -295,6 +298,8 @@ class Certificate:
         self.program, self.S, self.exact_max = program, S, exact_max
         self.bk, self.xp = S.bk, S.xp
         self.phi, self.phi0, self.beta, self.lam = phi, phi0, beta, lam
+        # objective values this small are rounding noise of the problem's own scale
+        self.floor = 1e-12 * max(1.0, float(self.xp.max(self.xp.abs(phi))), lam or 0.0)
         self.fixed = lam is not None
         self.nonneg_block = nonneg_block
         self.tol, self.exact_check = settings.tol, settings.exact_check
@@ -313,7 +318,7 @@ class Certificate:
     @property
     def gap(self) -> float:
         """Relative gap of the best bounds so far (:func:`rel_gap`)."""
-        return rel_gap(self.upper, self.lower)
+        return rel_gap(self.upper, self.lower, self.floor)
 
     def _primal(self, P, e1, e2):
         """Value, feasible map, budget ``y`` (fixed form) and scale of ``P`` whose edge GEMDs
