@@ -640,7 +640,7 @@ PRE, MAP = ("preprocess", "{seeds}/a.off", *QUICK_PRE), \
 #: (command, option, valid value?, cheap to run when valid) of every option fuzzed.
 OPTIONS = [
     (PRE, "--patches", _int_in(2), True), (PRE, "--seed", _int_in(0), True),
-    (PRE, "--n-eigs", _int_in(3), True), (PRE, "--n-descriptor", _int_in(2), True),
+    (PRE, "--n-eigs", _int_in(3), True), (PRE, "--n-descriptor", _int_in(2, 1000), True),
     (PRE, "--descriptor", _one_of("wks", "hks"), True),
     (PRE, "--phi-mode", _one_of("mean", "energy"), True),
     (MAP, "--beta", _float_in(0.0, 1.0), False), (MAP, "--lambda", _float_in(0.0), False),

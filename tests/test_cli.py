@@ -223,6 +223,7 @@ def test_warnings_are_one_line_and_restored_after_main(monkeypatch, capsys):
     (["--time-limit", "-1"], "--time-limit must be > 0"),
     (["--time-limit", "nan"], "--time-limit must be finite"),
     (["--threads", "0"], "--threads must be an integer >= 1, got 0"),
+    (["--n-descriptor", "99999999999999999999"], "--n-descriptor must be an integer in [2, 1000]"),
 ])
 def test_no_value_silently_becomes_a_default(example_files, tmp_path, capsys, argv, message):
     out = tmp_path / "m.npz"

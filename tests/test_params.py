@@ -87,6 +87,7 @@ def test_canonical_types_and_immutability():
     (dict(solver="cplex"), "solver"), (dict(seed=-1), "seed"), (dict(seed=1.0), "seed"),
     (dict(garbage_factor=0.5), "garbage_factor"), (dict(n_eigs=2), "n_eigs"),
     (dict(descriptor="sift"), "descriptor"), (dict(n_descriptor=1), "n_descriptor"),
+    (dict(n_descriptor=1001), "n_descriptor"), (dict(n_descriptor=10**20), "n_descriptor"),
     (dict(phi_mode="max"), "phi_mode"), (dict(keep_largest="yes"), "keep_largest"),
     (dict(time_limit=0), "time_limit"), (dict(n_threads=0), "n_threads"),
     (dict(n_threads=True), "n_threads"),

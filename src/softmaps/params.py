@@ -18,7 +18,8 @@ from .validate import (check_bool, check_choice, check_float, check_int, check_s
 
 __all__ = ["MapParams", "resolve_params", "DEFAULT_PATCHES", "DEFAULT_SOLVER",
            "DEFAULT_LAMBDA_SCALE", "DEFAULT_PHI_MODE", "DEFAULT_N_DESCRIPTOR", "DEFAULT_N_EIGS",
-           "DEFAULT_TIME_LIMIT", "DESCRIPTORS", "PHI_MODES", "PAPER_RECIPE", "MODES", "MAX_BETA"]
+           "DEFAULT_TIME_LIMIT", "DESCRIPTORS", "PHI_MODES", "PAPER_RECIPE", "MODES", "MAX_BETA",
+           "MAX_N_DESCRIPTOR"]
 
 #: Patches per surface by default for each solver: the reference solvers are exact but slow
 #: (see docs/performance.md); the structured solver does the paper's 80.
@@ -38,6 +39,8 @@ DESCRIPTORS = ("wks", "hks")
 PHI_MODES = ("mean", "energy")
 #: Descriptor size by default; left out of :meth:`MapParams.cache_key` at this value.
 DEFAULT_N_DESCRIPTOR = 100
+#: Largest descriptor size: ten times the default, a (vertices, n_descriptor) array per mesh.
+MAX_N_DESCRIPTOR = 1000
 #: Laplace-Beltrami eigenpairs by default.
 DEFAULT_N_EIGS = 100
 #: Solver time limit in seconds by default, shared by the solves of one map.
@@ -81,7 +84,8 @@ class MapParams:
     descriptor : {"wks", "hks"}
         Point descriptor.
     n_descriptor : int
-        Descriptor size (WKS energies or HKS times), ``>= 2``.
+        Descriptor size (WKS energies or HKS times), in ``[2, MAX_N_DESCRIPTOR]`` =
+        ``[2, 1000]``.
     phi_mode : {"mean", "energy"}
         Patch descriptor distance: the paper's mean L1 difference or the energy distance (see
         :func:`softmaps.preprocess.descriptor_distances`).
@@ -121,7 +125,7 @@ class MapParams:
             garbage_factor=check_float("garbage_factor", self.garbage_factor, low=1.0),
             n_eigs=check_int("n_eigs", self.n_eigs, 3),
             descriptor=check_choice("descriptor", self.descriptor, DESCRIPTORS),
-            n_descriptor=check_int("n_descriptor", self.n_descriptor, 2),
+            n_descriptor=check_int("n_descriptor", self.n_descriptor, 2, MAX_N_DESCRIPTOR),
             phi_mode=check_choice("phi_mode", self.phi_mode, PHI_MODES),
             keep_largest=check_bool("keep_largest", self.keep_largest),
             time_limit=check_time_limit(self.time_limit),

@@ -17,7 +17,7 @@ from typing import Iterator
 from ..descriptors import DESCRIPTORS, PHI_MODES
 from ..errors import OutputError, ParameterError
 from ..params import (DEFAULT_LAMBDA_SCALE, DEFAULT_PATCHES, DEFAULT_PHI_MODE, MAX_BETA,
-                      MapParams)
+                      MAX_N_DESCRIPTOR, MapParams)
 from ..solvers import SOLVERS
 
 _FIELDS = tuple(f.name for f in dataclasses.fields(MapParams))
@@ -83,7 +83,8 @@ def add_preprocess_args(p: argparse.ArgumentParser, *, patches: bool = True) -> 
     p.add_argument("--descriptor", default=None, metavar="|".join(DESCRIPTORS),
                    help=f"point descriptor (default {_DEFAULTS.descriptor})")
     p.add_argument("--n-descriptor", type=int, default=_DEFAULTS.n_descriptor, metavar="D",
-                   help=f"descriptor size: WKS energies or HKS times ({_DEFAULTS.n_descriptor})")
+                   help=f"descriptor size: WKS energies or HKS times, 2 to {MAX_N_DESCRIPTOR} "
+                        f"({_DEFAULTS.n_descriptor})")
     p.add_argument("--phi-mode", "--phi", dest="phi_mode", default=None,
                    metavar="|".join(PHI_MODES),
                    help="descriptor distance: the paper's mean L1 difference (mean) or the "
