@@ -36,7 +36,7 @@ MODES = ("auto", "scaled", "fixed")
 #: Point descriptors: wave and heat kernel signatures.
 DESCRIPTORS = ("wks", "hks")
 #: Patch descriptor distances: the paper's mean L1 difference, or the energy distance.
-PHI_MODES = ("mean", "energy")
+PHI_MODES = ("mean", "energy", "geodesic", "mean+geodesic", "energy+geodesic")
 #: Descriptor size by default; left out of :meth:`MapParams.cache_key` at this value.
 DEFAULT_N_DESCRIPTOR = 100
 #: Largest descriptor size: ten times the default, a (vertices, n_descriptor) array per mesh.
