@@ -1,6 +1,21 @@
-"""Which descriptor and Phi carry the most correspondence information (a cheap proxy).
+"""Which descriptor and Phi carry the most correspondence information.
 
-No program is solved: for each descriptor setting (WKS with 50/100/200 eigenpairs and band
+Two studies. ``--maps``: soft maps with the package defaults (lambda = 0.2 x lambda*, the fast
+solver, beta 1e-3) for each Phi given by ``--phi`` (a ``phi_mode`` of
+:func:`softmaps.preprocess.descriptor_distances`, optionally ``@W`` for its ``geodesic_weight``),
+on the pairs of ``table1.py``, scored as ``table1.py`` scores them (E_av, sharpness, the
+symmetry-aware expected geodesic error and its ratio to the uniform map's, the argmax point
+error); one JSON row per map, the table of means per set and Phi beside it.
+``--robust-geodesics`` computes every geodesic distance (patches, their graph, the geodesic
+descriptors and the evaluation) with the intrinsic-Delaunay heat method instead of the plain
+one, which the package uses on edge-manifold meshes.
+
+    python benchmarks/study_descriptors.py --maps [-n 40] [--phi mean geodesic mean+geodesic@0.5]
+        [--sets faust tosca gorilla] [--pairs-per-set K] [--robust-geodesics]
+        [--out benchmarks/results/study_geodesic.md]
+    python benchmarks/study_descriptors.py --maps --from-json run1.json run2.json --out FILE.md
+
+Without ``--maps``, a cheap proxy: no program is solved; for each descriptor setting (WKS with 50/100/200 eigenpairs and band
 variance 3/6/12, HKS with 100/200 eigenpairs) and each Phi mode (the paper's mean L1 difference,
 the energy distance), the softmax of -Phi tuned to a fixed sharpness (10 x uniform, about what
 the soft maps of the default lambda reach at N = 40) is scored by the symmetry-aware expected
@@ -14,8 +29,10 @@ every pair, beside it (``.json``), each replaced atomically.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -26,13 +43,105 @@ sys.path.insert(0, str(HERE))
 import softmaps  # noqa: E402
 from softmaps.descriptors import (energy_distance_matrix, hks, patch_distance_matrix,  # noqa: E402
                                   patch_self_distances, wks)
-from softmaps.evaluate import expected_geodesic_error  # noqa: E402
+from softmaps.evaluate import expected_geodesic_error, sharpness_ratio  # noqa: E402
+from softmaps.params import MapParams  # noqa: E402
+from softmaps.pipeline import LAMBDA_STAR_TOL, build_program, map_from_solution  # noqa: E402
+from softmaps.preprocess import descriptor_distances  # noqa: E402
+from softmaps.program import Program  # noqa: E402
+from softmaps.solvers import make_solver  # noqa: E402
 from softmaps.spectral import spectrum  # noqa: E402
-from table1 import (FAUST, NONISO, RESULTS, TOSCA, ground_truth, softmax_matched,  # noqa: E402
-                    write_results)
+from table1 import (FAUST, NONISO, RESULTS, TOSCA, ground_truth, metrics,  # noqa: E402
+                    select_sets, softmax_matched, write_results)
 
 SETTINGS = [("wks", 50, 6.0), ("wks", 100, 3.0), ("wks", 100, 6.0), ("wks", 100, 12.0),
             ("wks", 200, 6.0), ("hks", 100, None), ("hks", 200, None)]
+
+
+MAP_SETS = [("FAUST humans", "faust_r5k", FAUST), ("TOSCA within class", "tosca_r5k", TOSCA),
+            ("gorilla/man/woman", "tosca_r5k", NONISO)]
+MAP_KEYS = ("E_av", "E_max", "sharp", "err", "ratio", "mass01", "point_err", "seconds")
+
+
+def default_map(program: Program, params: MapParams) -> np.ndarray:
+    """The package's default map of a program (as :func:`softmaps.soft_map` makes it):
+    lambda* from the automatic program to a gap of ``LAMBDA_STAR_TOL``, then the fixed
+    program at ``lambda_scale x lambda*``, by one solver object."""
+    solver = make_solver(program, params.solver, time_limit=params.time_limit,
+                         n_threads=params.n_threads)
+    auto = solver.solve(None, tol=LAMBDA_STAR_TOL)
+    A, lam_star, _ = map_from_solution(program, auto, None)
+    if lam_star <= 0:
+        return A
+    lam = params.lambda_scale * lam_star
+    return map_from_solution(program, solver.solve(lam), lam)[0]
+
+
+def parse_phi(variant: str) -> tuple[str, dict]:
+    """``MODE`` or ``MODE@W`` -> (phi_mode, keywords of descriptor_distances)."""
+    mode, _, weight = variant.partition("@")
+    return mode, ({} if not weight else {"geodesic_weight": float(weight)})
+
+
+def map_study(args, data: Path, out: Path) -> int:
+    """Soft maps at the package defaults for each Phi variant; rows and table at ``out``."""
+    if args.from_json:
+        rows = [r for f in args.from_json for r in json.loads(Path(f).read_text())]
+        return write_map_table(rows, out, f"merged from {len(args.from_json)} run(s)")
+    if args.robust_geodesics:
+        import softmaps.patches
+
+        # GeodesicSolver takes the intrinsic-Delaunay variant on a non-manifold mesh only.
+        softmaps.patches.is_edge_manifold = lambda F: False
+    params = MapParams()
+    rows = []
+    k = args.pairs_per_set
+    for set_name, folder, pairs in select_sets(MAP_SETS, args.sets):
+        for a, b in pairs[:k]:
+            S, T = (softmaps.preprocess(data / folder / "meshes" / f"{m}.off", args.patches)
+                    for m in (a, b))
+            direct, sym, dist = ground_truth(data / folder / "gt", a, b, S, T)
+            base = build_program(S, T, beta=params.beta, garbage_factor=params.garbage_factor)
+            for variant in args.phi:
+                mode, kw = parse_phi(variant)
+                t = time.perf_counter()
+                phi = descriptor_distances(S, T, mode, **kw)
+                prog = Program(phi, base.source, base.target, base.beta)
+                A = default_map(prog, params)
+                r = metrics(A, S, T, direct, sym, dist)
+                sx = metrics(softmax_matched(phi, sharpness_ratio(A)), S, T, direct, sym, dist)
+                r.update(set=set_name, pair=f"{a} -> {b}", phi=variant, n=args.patches,
+                         robust_geodesics=args.robust_geodesics,
+                         seconds=time.perf_counter() - t, softmax_ratio=sx["ratio"])
+                rows.append(r)
+                print(f"{set_name:20s} {a:>12s} -> {b:<12s} {variant:22s} "
+                      f"sharp {r['sharp']:6.2f} E_av {r['E_av']:.3f} ratio {r['ratio']:.3f} "
+                      f"point {r['point_err']:.3f} (softmax {sx['ratio']:.3f}) "
+                      f"{r['seconds']:5.1f} s", flush=True)
+            write_results(out, rows)  # after each pair: a stopped run keeps what it did
+    geo = "intrinsic-Delaunay" if args.robust_geodesics else "package"
+    return write_map_table(rows, out, f"N = {args.patches} patches, {geo} geodesics")
+
+
+def write_map_table(rows: list, out: Path, head: str) -> int:
+    """Means per set and Phi variant (markdown at ``out``, the rows beside it)."""
+    lines = [f"{head}; soft maps at the package defaults; means over pairs", "",
+             "| set | Phi | pairs | E_av | E_max | sharpness / uniform | sym. expected "
+             "geodesic error | ratio to uniform | softmax(-Phi) ratio, same sharpness | "
+             "mass within 0.1 | argmax point error | seconds (Phi + solves) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for set_name in dict.fromkeys(r["set"] for r in rows):
+        for phi in dict.fromkeys(r["phi"] for r in rows if r["set"] == set_name):
+            sel = [r for r in rows if r["set"] == set_name and r["phi"] == phi]
+            m = {k: np.mean([r[k] for r in sel]) for k in MAP_KEYS + ("softmax_ratio",)}
+            lines.append(f"| {set_name} | {phi} | {len(sel)} | {m['E_av']:.3f} | "
+                         f"{m['E_max']:.3f} | {m['sharp']:.2f} | {m['err']:.3f} | "
+                         f"{m['ratio']:.3f} | {m['softmax_ratio']:.3f} | {m['mass01']:.3f} | "
+                         f"{m['point_err']:.3f} | {m['seconds']:.1f} |")
+    text = "\n".join(lines)
+    print("\n" + text)
+    for path in write_results(out, rows, text):
+        print(f"wrote {path}")
+    return 0
 
 
 def main() -> int:
@@ -40,18 +149,35 @@ def main() -> int:
     ap.add_argument("--data", default=os.environ.get("SOFTMAPS_DATA", HERE.parents[1] / "shared" / "data"),
                     help="folder with faust_r5k/ and tosca_r5k/ (default: $SOFTMAPS_DATA)")
     ap.add_argument("-n", "--patches", type=int, default=40)
-    ap.add_argument("--sharpness", type=float, default=10.0)
-    ap.add_argument("--out", default=RESULTS / "study_descriptors.md",
-                    help="markdown table (default benchmarks/results/study_descriptors.md); the "
-                         "rows go to the same name with .json")
+    ap.add_argument("--sharpness", type=float, default=10.0,
+                    help="proxy study: sharpness of the softmax (x uniform)")
+    ap.add_argument("--maps", action="store_true",
+                    help="solve soft maps at the package defaults for each --phi")
+    ap.add_argument("--phi", nargs="+", default=["mean", "geodesic", "mean+geodesic"],
+                    help="with --maps: phi_mode values, each optionally @W (geodesic_weight)")
+    ap.add_argument("--sets", nargs="+", default=None,
+                    help="with --maps: keep only sets whose name or folder contains one of these")
+    ap.add_argument("--pairs-per-set", type=int, default=None, metavar="K",
+                    help="with --maps: only the first K pairs of each set")
+    ap.add_argument("--robust-geodesics", action="store_true",
+                    help="with --maps: intrinsic-Delaunay heat method for every geodesic distance")
+    ap.add_argument("--from-json", nargs="+", default=None, metavar="FILE",
+                    help="with --maps: only merge the rows of other runs into the table at --out")
+    ap.add_argument("--out", default=None,
+                    help="markdown table (default benchmarks/results/study_descriptors.md, with "
+                         "--maps study_geodesic.md); the rows go to the same name with .json")
     args = ap.parse_args()
-    out = Path(args.out)
+    out = Path(args.out or RESULTS / ("study_geodesic.md" if args.maps else "study_descriptors.md"))
     if out.suffix != ".md":
         raise SystemExit(f"--out names the markdown table (.md), got {out}")
     data = Path(args.data)
+    if args.maps and args.from_json:
+        return map_study(args, data, out)
     if not (data / "faust_r5k").is_dir():
         print(f"no data under {data}; set --data or SOFTMAPS_DATA", file=sys.stderr)
         return 1
+    if args.maps:
+        return map_study(args, data, out)
     sets = [("FAUST", "faust_r5k", FAUST[:2]), ("TOSCA", "tosca_r5k", TOSCA),
             ("gorilla/man/woman", "tosca_r5k", NONISO[:2])]
     ratios: dict = {}
