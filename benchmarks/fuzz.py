@@ -662,13 +662,13 @@ VALUES = ("0", "-1", "-0", "1", "2", "nan", "NaN", "inf", "-inf", "1e308", "1e30
 
 
 def param_value(rng: np.random.Generator) -> str:
-    """A value from :data:`VALUES` or a random number of any magnitude."""
+    """A value from :data:`VALUES` or a random number of any magnitude (as text)."""
     r = rng.random()
     if r < 0.6:
         return str(rng.choice(VALUES))
     if r < 0.8:
         return str(int(rng.integers(-10, 10**int(rng.integers(1, 19)))))
-    return f"{rng.normal() * 10.0 ** int(rng.integers(-320, 310)):g}"
+    return f"{rng.normal():.4g}e{int(rng.integers(-330, 330))}"  # beyond float64 too
 
 
 def param_case(rng: np.random.Generator, seeds: dict) -> Case:
