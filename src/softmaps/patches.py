@@ -115,7 +115,11 @@ class GeodesicSolver:
     ----------
     mesh : Mesh
     robust : bool
-        Whether the intrinsic-Delaunay variant is used (the mesh is not edge-manifold).
+        Whether the intrinsic-Delaunay variant is used: always, since the plain heat method
+        needs a Delaunay-like triangulation: on meshes with many obtuse triangles (every
+        TOSCA mesh) its distances come out far too short (on cat0 the plain method's largest
+        distance from a vertex is 0.70, the intrinsic-Delaunay one 0.99, and Dijkstra's
+        upper bound along the edges 1.02).
     """
 
     def __init__(self, mesh: Mesh, t_coef: float = 1.0) -> None:
@@ -123,9 +127,9 @@ class GeodesicSolver:
 
         t_coef = check_positive("t_coef", t_coef)
         self.mesh = mesh
-        # The intrinsic-Delaunay ("robust") variant is needed only on non-manifold input and
-        # is slower per solve.
-        self.robust = not is_edge_manifold(mesh.F)
+        # the intrinsic-Delaunay ("robust") variant gives correct distances on any
+        # triangulation, at a small cost per solve
+        self.robust = True
         self._solver = pp3d.MeshHeatMethodDistanceSolver(
             mesh.V, mesh.F, t_coef=t_coef, use_robust=self.robust
         )
