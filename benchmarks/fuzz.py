@@ -50,6 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
+from softmaps.params import DESCRIPTORS, PHI_MODES
+from softmaps.solvers import SOLVERS
+
 HERE = Path(__file__).resolve().parent
 #: Options of a map computed in a fraction of a second on the seed meshes.
 QUICK_MAP = ("-n", "4", "-q", "--solver", "highs", "--beta", "0", "--n-eigs", "8",
@@ -641,13 +644,13 @@ PRE, MAP = ("preprocess", "{seeds}/a.off", *QUICK_PRE), \
 OPTIONS = [
     (PRE, "--patches", _int_in(2), True), (PRE, "--seed", _int_in(0), True),
     (PRE, "--n-eigs", _int_in(3), True), (PRE, "--n-descriptor", _int_in(2, 1000), True),
-    (PRE, "--descriptor", _one_of("wks", "hks"), True),
-    (PRE, "--phi-mode", _one_of("mean", "energy"), True),
+    (PRE, "--descriptor", _one_of(*DESCRIPTORS), True),
+    (PRE, "--phi-mode", _one_of(*PHI_MODES), True),
     (MAP, "--beta", _float_in(0.0, 1.0), False), (MAP, "--lambda", _float_in(0.0), False),
     (MAP, "--lambda-scale", _float_in(0.0, 1.0, open_low=True), False),
     (MAP, "--time-limit", _float_in(0.0, open_low=True), False),
     (MAP, "--garbage-factor", _float_in(1.0), False), (MAP, "--threads", _int_in(1), False),
-    (MAP, "--solver", _one_of("fast", "highs", "clarabel"), False),
+    (MAP, "--solver", _one_of(*SOLVERS), False),
     (MAP, "--point-map-method", _one_of("argmax", "frechet"), False),
     (("collection", "{seeds}/a.off", "{seeds}/b.off", "--store", "{dir}/store", "--dry-run",
       "-q"), "--workers", _int_in(1), False),
