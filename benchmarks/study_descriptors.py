@@ -59,7 +59,8 @@ SETTINGS = [("wks", 50, 6.0), ("wks", 100, 3.0), ("wks", 100, 6.0), ("wks", 100,
 
 MAP_SETS = [("FAUST humans", "faust_r5k", FAUST), ("TOSCA within class", "tosca_r5k", TOSCA),
             ("gorilla/man/woman", "tosca_r5k", NONISO)]
-MAP_KEYS = ("E_av", "E_max", "sharp", "err", "ratio", "mass01", "point_err", "seconds")
+MAP_KEYS = ("E_av", "E_max", "sharp", "err", "ratio", "mass01", "point_err", "seconds",
+            "cpu_seconds")
 
 
 def default_map(program: Program, params: MapParams) -> np.ndarray:
@@ -86,7 +87,8 @@ def map_study(args, data: Path, out: Path) -> int:
     """Soft maps at the package defaults for each Phi variant; rows and table at ``out``."""
     if args.from_json:
         rows = [r for f in args.from_json for r in json.loads(Path(f).read_text())]
-        return write_map_table(rows, out, f"merged from {len(args.from_json)} run(s)")
+        return write_map_table(rows, out, f"merged from {len(args.from_json)} runs, "
+                                          + _condition(rows))
     if args.robust_geodesics:
         import softmaps.patches
 
@@ -103,7 +105,7 @@ def map_study(args, data: Path, out: Path) -> int:
             base = build_program(S, T, beta=params.beta, garbage_factor=params.garbage_factor)
             for variant in args.phi:
                 mode, kw = parse_phi(variant)
-                t = time.perf_counter()
+                t, cpu = time.perf_counter(), time.process_time()
                 phi = descriptor_distances(S, T, mode, **kw)
                 prog = Program(phi, base.source, base.target, base.beta)
                 A = default_map(prog, params)
@@ -111,15 +113,23 @@ def map_study(args, data: Path, out: Path) -> int:
                 sx = metrics(softmax_matched(phi, sharpness_ratio(A)), S, T, direct, sym, dist)
                 r.update(set=set_name, pair=f"{a} -> {b}", phi=variant, n=args.patches,
                          robust_geodesics=args.robust_geodesics,
-                         seconds=time.perf_counter() - t, softmax_ratio=sx["ratio"])
+                         seconds=time.perf_counter() - t, cpu_seconds=time.process_time() - cpu,
+                         softmax_ratio=sx["ratio"])
                 rows.append(r)
                 print(f"{set_name:20s} {a:>12s} -> {b:<12s} {variant:22s} "
                       f"sharp {r['sharp']:6.2f} E_av {r['E_av']:.3f} ratio {r['ratio']:.3f} "
                       f"point {r['point_err']:.3f} (softmax {sx['ratio']:.3f}) "
-                      f"{r['seconds']:5.1f} s", flush=True)
+                      f"{r['cpu_seconds']:5.1f} s CPU", flush=True)
             write_results(out, rows)  # after each pair: a stopped run keeps what it did
-    geo = "intrinsic-Delaunay" if args.robust_geodesics else "package"
-    return write_map_table(rows, out, f"N = {args.patches} patches, {geo} geodesics")
+    return write_map_table(rows, out, _condition(rows))
+
+
+def _condition(rows: list) -> str:
+    """``N = ... patches, ... geodesics`` of the rows (each value listed once)."""
+    n = ", ".join(str(v) for v in sorted({r["n"] for r in rows}))
+    geo = " and ".join(dict.fromkeys("intrinsic-Delaunay" if r["robust_geodesics"] else "package"
+                                     for r in rows))
+    return f"N = {n} patches, {geo} geodesics"
 
 
 def write_map_table(rows: list, out: Path, head: str) -> int:
@@ -127,16 +137,19 @@ def write_map_table(rows: list, out: Path, head: str) -> int:
     lines = [f"{head}; soft maps at the package defaults; means over pairs", "",
              "| set | Phi | pairs | E_av | E_max | sharpness / uniform | sym. expected "
              "geodesic error | ratio to uniform | softmax(-Phi) ratio, same sharpness | "
-             "mass within 0.1 | argmax point error | seconds (Phi + solves) |",
+             "mass within 0.1 | argmax point error | CPU seconds (Phi + solves) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for set_name in dict.fromkeys(r["set"] for r in rows):
         for phi in dict.fromkeys(r["phi"] for r in rows if r["set"] == set_name):
             sel = [r for r in rows if r["set"] == set_name and r["phi"] == phi]
-            m = {k: np.mean([r[k] for r in sel]) for k in MAP_KEYS + ("softmax_ratio",)}
+            m = {k: np.mean([r.get(k, np.nan) for r in sel])
+                 for k in MAP_KEYS + ("softmax_ratio",)}
             lines.append(f"| {set_name} | {phi} | {len(sel)} | {m['E_av']:.3f} | "
                          f"{m['E_max']:.3f} | {m['sharp']:.2f} | {m['err']:.3f} | "
                          f"{m['ratio']:.3f} | {m['softmax_ratio']:.3f} | {m['mass01']:.3f} | "
-                         f"{m['point_err']:.3f} | {m['seconds']:.1f} |")
+                         f"{m['point_err']:.3f} | "
+                         + ("-" if np.isnan(m["cpu_seconds"]) else f"{m['cpu_seconds']:.1f}")
+                         + " |")
     text = "\n".join(lines)
     print("\n" + text)
     for path in write_results(out, rows, text):
