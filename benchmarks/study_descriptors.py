@@ -15,9 +15,9 @@ one, which the package uses on edge-manifold meshes.
         [--out benchmarks/results/study_geodesic.md]
     python benchmarks/study_descriptors.py --maps --from-json run1.json run2.json --out FILE.md
 
-Without ``--maps``, a cheap proxy: no program is solved; for each descriptor setting (WKS with 50/100/200 eigenpairs and band
-variance 3/6/12, HKS with 100/200 eigenpairs) and each Phi mode (the paper's mean L1 difference,
-the energy distance), the softmax of -Phi tuned to a fixed sharpness (10 x uniform, about what
+Without ``--maps``, a cheap proxy: no program is solved; for each descriptor setting (WKS
+with 50/100/200 eigenpairs and band variance 3/6/12, HKS with 100/200 eigenpairs) and each Phi
+mode (the paper's mean L1 difference, the energy distance), the softmax of -Phi tuned to a fixed sharpness (10 x uniform, about what
 the soft maps of the default lambda reach at N = 40) is scored by the symmetry-aware expected
 geodesic error relative to the uniform map's. Means over the pairs of each set of ``table1.py``
 (FAUST: first 2, TOSCA within class: 5, gorilla/man/woman: first 2). Writes the table to
@@ -157,9 +157,59 @@ def write_map_table(rows: list, out: Path, head: str) -> int:
     return 0
 
 
+def proxy_study(args, data: Path, out: Path) -> int:
+    """softmax(-Phi) at a fixed sharpness per descriptor setting and Phi mode; table at ``out``."""
+    sets = [("FAUST", "faust_r5k", FAUST[:2]), ("TOSCA", "tosca_r5k", TOSCA),
+            ("gorilla/man/woman", "tosca_r5k", NONISO[:2])]
+    ratios: dict = {}
+    for set_name, folder, pairs in sets:
+        for a, b in pairs:
+            S, T = (softmaps.preprocess(data / folder / "meshes" / f"{m}.off", args.patches)
+                    for m in (a, b))
+            direct, sym, dist = ground_truth(data / folder / "gt", a, b, S, T)
+            sl, tl = S.patches.labels, T.patches.labels
+            specs = {k: (S.spectrum, T.spectrum) if k == 100 else
+                     (spectrum(S.mesh.V, S.mesh.F, k), spectrum(T.mesh.V, T.mesh.F, k))
+                     for k in sorted({s[1] for s in SETTINGS})}
+            for kind, k, var in SETTINGS:
+                sa, sb = specs[k]
+                if kind == "wks":
+                    x, y = wks(sa, 100, var), wks(sb, 100, var)
+                else:
+                    x, y = hks(sa, 100), hks(sb, 100)
+                mean = patch_distance_matrix(x, sl, y, tl)
+                energy = energy_distance_matrix(mean, patch_self_distances(x, sl),
+                                                patch_self_distances(y, tl))
+                for mode, phi in (("mean", mean), ("energy", energy)):
+                    P = softmax_matched(phi, args.sharpness)
+                    r = expected_geodesic_error(P, sl, T.mesh, T.patches, direct,
+                                                symmetric_targets=sym[:, 1], distances=dist)
+                    name = f"{kind.upper()} {k} eigenpairs" + (
+                        "" if var is None else f", variance {var:g}")
+                    ratios.setdefault((name, mode), {}).setdefault(set_name, []).append(r.ratio)
+            print(f"done {a} -> {b}", file=sys.stderr, flush=True)
+    lines = [f"N = {args.patches}; softmax(-Phi) at sharpness {args.sharpness:g} x uniform; "
+             "symmetry-aware expected geodesic error / uniform map's (lower is better)", "",
+             "| descriptor | Phi | " + " | ".join(s[0] for s in sets) + " |",
+             "|---|---|" + "---|" * len(sets)]
+    rows = []
+    for (name, mode), per in ratios.items():
+        lines.append(f"| {name} | {mode} | "
+                     + " | ".join(f"{np.mean(per[s[0]]):.3f}" for s in sets) + " |")
+        rows.append(dict(descriptor=name, phi=mode, n=args.patches, sharpness=args.sharpness,
+                         mean_ratio={s[0]: float(np.mean(per[s[0]])) for s in sets},
+                         ratios={s[0]: [float(r) for r in per[s[0]]] for s in sets}))
+    text = "\n".join(lines)
+    print(text)
+    for path in write_results(out, rows, text):
+        print(f"wrote {path}")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default=os.environ.get("SOFTMAPS_DATA", HERE.parents[1] / "shared" / "data"),
+    ap.add_argument("--data",
+                    default=os.environ.get("SOFTMAPS_DATA", HERE.parents[1] / "shared" / "data"),
                     help="folder with faust_r5k/ and tosca_r5k/ (default: $SOFTMAPS_DATA)")
     ap.add_argument("-n", "--patches", type=int, default=40)
     ap.add_argument("--sharpness", type=float, default=10.0,
@@ -189,48 +239,7 @@ def main() -> int:
     if not (data / "faust_r5k").is_dir():
         print(f"no data under {data}; set --data or SOFTMAPS_DATA", file=sys.stderr)
         return 1
-    if args.maps:
-        return map_study(args, data, out)
-    sets = [("FAUST", "faust_r5k", FAUST[:2]), ("TOSCA", "tosca_r5k", TOSCA),
-            ("gorilla/man/woman", "tosca_r5k", NONISO[:2])]
-    ratios: dict = {}
-    for set_name, folder, pairs in sets:
-        for a, b in pairs:
-            S, T = (softmaps.preprocess(data / folder / "meshes" / f"{m}.off", args.patches)
-                    for m in (a, b))
-            direct, sym, dist = ground_truth(data / folder / "gt", a, b, S, T)
-            sl, tl = S.patches.labels, T.patches.labels
-            specs = {k: (S.spectrum, T.spectrum) if k == 100 else
-                     (spectrum(S.mesh.V, S.mesh.F, k), spectrum(T.mesh.V, T.mesh.F, k))
-                     for k in sorted({s[1] for s in SETTINGS})}
-            for kind, k, var in SETTINGS:
-                sa, sb = specs[k]
-                x, y = (wks(sa, 100, var), wks(sb, 100, var)) if kind == "wks" else (hks(sa, 100), hks(sb, 100))
-                mean = patch_distance_matrix(x, sl, y, tl)
-                energy = energy_distance_matrix(mean, patch_self_distances(x, sl), patch_self_distances(y, tl))
-                for mode, phi in (("mean", mean), ("energy", energy)):
-                    P = softmax_matched(phi, args.sharpness)
-                    r = expected_geodesic_error(P, sl, T.mesh, T.patches, direct,
-                                                symmetric_targets=sym[:, 1], distances=dist)
-                    name = f"{kind.upper()} {k} eigenpairs" + ("" if var is None else f", variance {var:g}")
-                    ratios.setdefault((name, mode), {}).setdefault(set_name, []).append(r.ratio)
-            print(f"done {a} -> {b}", file=sys.stderr, flush=True)
-    lines = [f"N = {args.patches}; softmax(-Phi) at sharpness {args.sharpness:g} x uniform; "
-             "symmetry-aware expected geodesic error / uniform map's (lower is better)", "",
-             "| descriptor | Phi | " + " | ".join(s[0] for s in sets) + " |",
-             "|---|---|" + "---|" * len(sets)]
-    rows = []
-    for (name, mode), per in ratios.items():
-        lines.append(f"| {name} | {mode} | "
-                     + " | ".join(f"{np.mean(per[s[0]]):.3f}" for s in sets) + " |")
-        rows.append(dict(descriptor=name, phi=mode, n=args.patches, sharpness=args.sharpness,
-                         mean_ratio={s[0]: float(np.mean(per[s[0]])) for s in sets},
-                         ratios={s[0]: [float(r) for r in per[s[0]]] for s in sets}))
-    text = "\n".join(lines)
-    print(text)
-    for path in write_results(out, rows, text):
-        print(f"wrote {path}")
-    return 0
+    return (map_study if args.maps else proxy_study)(args, data, out)
 
 
 if __name__ == "__main__":

@@ -205,7 +205,8 @@ def test_geodesic_options_checked(shapes10):
                        (lambda: distance_quantiles(D, a[:-1]), "vertex_areas"),
                        (lambda: distance_quantiles(-D, a), "non-negative"),
                        (lambda: distance_quantiles(D, np.zeros_like(a)), "positive total"),
-                       (lambda: quantile_distance_matrix(np.ones((2, 3)), np.ones((2, 4))), "same M"),
+                       (lambda: quantile_distance_matrix(np.ones((2, 3)), np.ones((2, 4))),
+                        "same M"),
                        (lambda: combine_distances(np.zeros((2, 2)), np.ones((2, 2)), 1.0), "zero")):
         with pytest.raises(ParameterError, match=name):
             call()
