@@ -19,10 +19,11 @@ Without ``--maps``, a cheap proxy: no program is solved; for each descriptor set
 with 50/100/200 eigenpairs and band variance 3/6/12, HKS with 100/200 eigenpairs) and each Phi
 mode (the paper's mean L1 difference, the energy distance), the softmax of -Phi tuned to a
 fixed sharpness (10 x uniform, about what the soft maps of the default lambda reach at N = 40)
-is scored by the symmetry-aware expected geodesic error relative to the uniform map's. Means over the pairs of each set of ``table1.py``
-(FAUST: first 2, TOSCA within class: 5, gorilla/man/woman: first 2). Writes the table to
-``--out`` (default ``benchmarks/results/study_descriptors.md``) and its rows, with the ratio of
-every pair, beside it (``.json``), each replaced atomically.
+is scored by the symmetry-aware expected geodesic error relative to the uniform map's. Means
+over the pairs of each set of ``table1.py`` (FAUST: first 2, TOSCA within class: 5,
+gorilla/man/woman: first 2). Writes the table to ``--out`` (default
+``benchmarks/results/study_descriptors.md``) and its rows, with the ratio of every pair, beside
+it (``.json``), each replaced atomically.
 
     python benchmarks/study_descriptors.py [-n 40] [--sharpness 10] [--data DIR] [--out FILE.md]
 """
