@@ -6,12 +6,9 @@ solver, beta 1e-3) for each Phi given by ``--phi`` (a ``phi_mode`` of
 on the pairs of ``table1.py``, scored as ``table1.py`` scores them (E_av, sharpness, the
 symmetry-aware expected geodesic error and its ratio to the uniform map's, the argmax point
 error); one JSON row per map, the table of means per set and Phi beside it.
-``--robust-geodesics`` computes every geodesic distance (patches, their graph, the geodesic
-descriptors and the evaluation) with the intrinsic-Delaunay heat method instead of the plain
-one, which the package uses on edge-manifold meshes.
 
     python benchmarks/study_descriptors.py --maps [-n 40] [--phi mean geodesic mean+geodesic@0.5]
-        [--sets faust tosca gorilla] [--pairs-per-set K] [--robust-geodesics]
+        [--sets faust tosca gorilla] [--pairs-per-set K]
         [--out benchmarks/results/study_geodesic.md]
     python benchmarks/study_descriptors.py --maps --from-json run1.json run2.json --out FILE.md
 
@@ -90,11 +87,6 @@ def map_study(args, data: Path, out: Path) -> int:
         rows = [r for f in args.from_json for r in json.loads(Path(f).read_text())]
         return write_map_table(rows, out, f"merged from {len(args.from_json)} runs, "
                                           + _condition(rows))
-    if args.robust_geodesics:
-        import softmaps.patches
-
-        # GeodesicSolver takes the intrinsic-Delaunay variant on a non-manifold mesh only.
-        softmaps.patches.is_edge_manifold = lambda F: False
     params = MapParams()
     rows = []
     k = args.pairs_per_set
@@ -113,7 +105,6 @@ def map_study(args, data: Path, out: Path) -> int:
                 r = metrics(A, S, T, direct, sym, dist)
                 sx = metrics(softmax_matched(phi, sharpness_ratio(A)), S, T, direct, sym, dist)
                 r.update(set=set_name, pair=f"{a} -> {b}", phi=variant, n=args.patches,
-                         robust_geodesics=args.robust_geodesics,
                          seconds=time.perf_counter() - t, cpu_seconds=time.process_time() - cpu,
                          softmax_ratio=sx["ratio"])
                 rows.append(r)
@@ -126,11 +117,8 @@ def map_study(args, data: Path, out: Path) -> int:
 
 
 def _condition(rows: list) -> str:
-    """``N = ... patches, ... geodesics`` of the rows (each value listed once)."""
-    n = ", ".join(str(v) for v in sorted({r["n"] for r in rows}))
-    geo = " and ".join(dict.fromkeys("intrinsic-Delaunay" if r["robust_geodesics"] else "package"
-                                     for r in rows))
-    return f"N = {n} patches, {geo} geodesics"
+    """``N = ... patches`` of the rows (each value listed once)."""
+    return "N = " + ", ".join(str(v) for v in sorted({r["n"] for r in rows})) + " patches"
 
 
 def write_map_table(rows: list, out: Path, head: str) -> int:
@@ -223,8 +211,6 @@ def main() -> int:
                     help="with --maps: keep only sets whose name or folder contains one of these")
     ap.add_argument("--pairs-per-set", type=int, default=None, metavar="K",
                     help="with --maps: only the first K pairs of each set")
-    ap.add_argument("--robust-geodesics", action="store_true",
-                    help="with --maps: intrinsic-Delaunay heat method for every geodesic distance")
     ap.add_argument("--from-json", nargs="+", default=None, metavar="FILE",
                     help="with --maps: only merge the rows of other runs into the table at --out")
     ap.add_argument("--out", default=None,
