@@ -230,3 +230,13 @@ def test_combined_phi_is_the_weighted_sum_of_normalised_terms(shapes10):
         for w in (0.0, 0.5, 2.0):
             got = descriptor_distances(s, t, f"{base}+geodesic", geodesic_weight=w)
             np.testing.assert_allclose(got, phi / phi.mean() + w * geo / geo.mean(), rtol=1e-12)
+
+
+def test_soft_map_takes_the_geodesic_modes(shapes10):
+    s, t = shapes10
+    sm = softmaps.soft_map(s, t, phi_mode="mean+geodesic")
+    assert sm.metadata["params"]["phi_mode"] == "mean+geodesic"
+    np.testing.assert_array_equal(sm.phi, descriptor_distances(s, t, "mean+geodesic"))
+    assert sm.sharpness_ratio > 1.5
+    with pytest.raises(ParameterError, match="phi_mode"):
+        softmaps.soft_map(s, t, phi_mode="geodesic+mean")
