@@ -85,7 +85,8 @@ def map_study(args, data: Path, out: Path) -> int:
     """Soft maps at the package defaults for each Phi variant; rows and table at ``out``."""
     if args.from_json:
         rows = [r for f in args.from_json for r in json.loads(Path(f).read_text())]
-        return write_map_table(rows, out, f"merged from {len(args.from_json)} runs, "
+        k = len(args.from_json)
+        return write_map_table(rows, out, f"merged from {k} run{'s' if k > 1 else ''}, "
                                           + _condition(rows))
     params = MapParams()
     rows = []
