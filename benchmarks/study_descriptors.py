@@ -12,6 +12,15 @@ error); one JSON row per map, the table of means per set and Phi beside it.
         [--out benchmarks/results/study_geodesic.md]
     python benchmarks/study_descriptors.py --maps --from-json run1.json run2.json --out FILE.md
 
+``--mirror``: the built-in figure (pose "a", left-right symmetric) mapped at the package
+defaults onto the mirror image of itself and of pose "b", per ``--phi``: for each source patch
+whose centre lies farther than 0.1 from the symmetry plane (a limb patch), the share of its
+row's mass on the side of the plane opposite to the larger share; the minimum and the mean over
+the limb patches (0.5: an even split between a limb and its mirror twin).
+
+    python benchmarks/study_descriptors.py --mirror [-n 80] [--phi mean mean+geodesic]
+        [--out benchmarks/results/study_geodesic_mirror.md]
+
 Without ``--maps``, a cheap proxy: no program is solved; for each descriptor setting (WKS
 with 50/100/200 eigenpairs and band variance 3/6/12, HKS with 100/200 eigenpairs) and each Phi
 mode (the paper's mean L1 difference, the energy distance), the softmax of -Phi tuned to a
@@ -122,6 +131,45 @@ def _condition(rows: list) -> str:
     return "N = " + ", ".join(str(v) for v in sorted({r["n"] for r in rows})) + " patches"
 
 
+def mirror_study(args, out: Path) -> int:
+    """Mass on both sides of the symmetry plane, per Phi variant; table at ``out``."""
+    params = MapParams()
+    source = softmaps.preprocess(softmaps.example_shape("a"), args.patches)
+    xs = source.mesh.V[source.patches.centers, 0]
+    limb = np.abs(xs) > 0.1
+    rows = []
+    for pose in ("a", "b"):
+        m = softmaps.example_shape(pose)
+        target = softmaps.preprocess(softmaps.make_mesh(m.V * [-1.0, 1.0, 1.0], m.F[:, ::-1],
+                                                        name=f"mirrored {pose}"), args.patches)
+        xt = target.mesh.V[target.patches.centers, 0]
+        base = build_program(source, target, beta=params.beta,
+                             garbage_factor=params.garbage_factor)
+        for variant in args.phi:
+            mode, kw = parse_phi(variant)
+            phi = descriptor_distances(source, target, mode, **kw)
+            A = default_map(Program(phi, base.source, base.target, base.beta), params)
+            R = A / A.sum(axis=1, keepdims=True)
+            same = (R * (np.sign(xt)[None, :] == np.sign(xs)[:, None])).sum(axis=1)
+            lesser = np.minimum(same, 1.0 - same)[limb]
+            rows.append(dict(target=f"mirror image of pose {pose}", phi=variant, n=args.patches,
+                             limb_patches=int(limb.sum()), min_share=float(lesser.min()),
+                             mean_share=float(lesser.mean()), sharp=float(sharpness_ratio(A))))
+            print(rows[-1], flush=True)
+    lines = [f"N = {args.patches} patches; source: the figure in pose a; soft maps at the "
+             "package defaults; share of a limb patch's mass on its lesser side of the "
+             "symmetry plane", "",
+             "| target | Phi | limb patches | sharpness / uniform | lesser side, min | "
+             "lesser side, mean |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['target']} | {r['phi']} | {r['limb_patches']} | {r['sharp']:.2f} | "
+              f"{r['min_share']:.3f} | {r['mean_share']:.3f} |" for r in rows]
+    text = "\n".join(lines)
+    print("\n" + text)
+    for path in write_results(out, rows, text):
+        print(f"wrote {path}")
+    return 0
+
+
 def write_map_table(rows: list, out: Path, head: str) -> int:
     """Means per set and Phi variant (markdown at ``out``, the rows beside it)."""
     lines = [f"{head}; soft maps at the package defaults; means over pairs", "",
@@ -206,8 +254,11 @@ def main() -> int:
                     help="proxy study: sharpness of the softmax (x uniform)")
     ap.add_argument("--maps", action="store_true",
                     help="solve soft maps at the package defaults for each --phi")
+    ap.add_argument("--mirror", action="store_true",
+                    help="mass on both sides of the symmetry plane of the built-in figure")
     ap.add_argument("--phi", nargs="+", default=["mean", "geodesic", "mean+geodesic"],
-                    help="with --maps: phi_mode values, each optionally @W (geodesic_weight)")
+                    help="with --maps or --mirror: phi_mode values, each optionally @W "
+                         "(geodesic_weight)")
     ap.add_argument("--sets", nargs="+", default=None,
                     help="with --maps: keep only sets whose name or folder contains one of these")
     ap.add_argument("--pairs-per-set", type=int, default=None, metavar="K",
@@ -216,11 +267,16 @@ def main() -> int:
                     help="with --maps: only merge the rows of other runs into the table at --out")
     ap.add_argument("--out", default=None,
                     help="markdown table (default benchmarks/results/study_descriptors.md, with "
-                         "--maps study_geodesic.md); the rows go to the same name with .json")
+                         "--maps study_geodesic.md, with --mirror study_geodesic_mirror.md); "
+                         "the rows go to the same name with .json")
     args = ap.parse_args()
-    out = Path(args.out or RESULTS / ("study_geodesic.md" if args.maps else "study_descriptors.md"))
+    default = ("study_geodesic_mirror.md" if args.mirror else
+               "study_geodesic.md" if args.maps else "study_descriptors.md")
+    out = Path(args.out or RESULTS / default)
     if out.suffix != ".md":
         raise SystemExit(f"--out names the markdown table (.md), got {out}")
+    if args.mirror:
+        return mirror_study(args, out)
     data = Path(args.data)
     if args.maps and args.from_json:
         return map_study(args, data, out)
