@@ -1,4 +1,8 @@
-"""Point descriptors (wave and heat kernel signatures) and patch descriptor distances Phi."""
+"""Point descriptors (wave and heat kernel signatures) and patch descriptor distances Phi.
+
+The geodesic-distance descriptors of the patches, which see the whole surface, are in
+:mod:`softmaps.descriptors_geodesic`.
+"""
 from __future__ import annotations
 
 import numpy as np

@@ -67,8 +67,10 @@ class Shape:
         ParameterError
             The shape carries neither (a compact shape without its centre distances).
         """
-        if self.distance_quantiles is not None:
-            return self.distance_quantiles
+        # getattr: a Shape pickled before the field existed has no such attribute
+        stored = getattr(self, "distance_quantiles", None)
+        if stored is not None:
+            return stored
         if self.center_distances.shape != (self.patches.n_patches, self.mesh.n_vertices):
             raise ParameterError(
                 f"shape {self.mesh.name} carries no geodesic distances from its patch centres: "
