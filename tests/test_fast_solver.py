@@ -577,3 +577,31 @@ def test_constant_phi_is_certified_at_once(lp):
     for lam in (None, 5.0):
         res = Solver(prog, max_iter=5000).solve(lam)
         assert res.status == "optimal" and res.iterations < 5000
+
+
+def test_callback_sees_every_bound_check(lp):
+    from softmaps.solvers.admm import Solver
+
+    checks = []
+    res = Solver(lp, check_every=20).solve(None, callback=checks.append)
+    hist = res.info["history"]
+    assert len(checks) == len(hist) >= 1
+    assert [c.iteration for c in checks] == [h[0] for h in hist]
+    assert all(c.iteration % 20 == 0 or c.iteration == res.iterations for c in checks)
+    # the bounds bracket the certified optimum at every check
+    assert all(c.lower <= res.objective + 1e-9 * abs(res.objective) for c in checks)
+    assert not any(c.fixed for c in checks)
+    fixed = []
+    Solver(lp).solve(5.0, callback=fixed.append)
+    assert fixed and all(c.fixed for c in fixed)
+
+
+def test_progress_reports_solver_bounds():
+    from softmaps._progress import Progress
+    from softmaps.solvers.admm import Check
+
+    lines = []
+    cb = Progress(lines.append).solver_callback("fixed program", every=0.0)
+    cb(Check(40, 0.5, 2.0, 1.0, 0.5, True))
+    assert len(lines) == 1 and "iteration 40" in lines[0] and "gap 5.0e-01" in lines[0]
+    assert Progress(False).solver_callback("x") is None

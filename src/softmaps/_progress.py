@@ -31,3 +31,37 @@ class Progress:
     def __call__(self, message: str) -> None:
         if self._emit is not None:
             self._emit(f"[{time.perf_counter() - self._t0:7.1f} s] {message}")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether messages go anywhere."""
+        return self._emit is not None
+
+    def solver_callback(self, label: str, every: float = 2.0):
+        """A ``Solver.solve(callback=)`` that reports the bounds at most every ``every`` s.
+
+        Parameters
+        ----------
+        label : str
+            What is being solved (starts each message).
+        every : float
+            Least seconds between two messages.
+
+        Returns
+        -------
+        callable or None
+            None when this display is silent (the solver then skips the call).
+        """
+        if self._emit is None:
+            return None
+        last = [time.perf_counter()]
+
+        def callback(check) -> None:
+            now = time.perf_counter()
+            if now - last[0] < every:
+                return
+            last[0] = now
+            self(f"  {label}: iteration {check.iteration}, bounds [{check.lower:.6g}, "
+                 f"{check.upper:.6g}], gap {check.gap:.1e}")
+
+        return callback

@@ -204,6 +204,8 @@ def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
                + ("" if mode == "auto" else " for lambda*"))
         # lambda* is needed to about a percent only before a scaled solve
         coarse = {"tol": LAMBDA_STAR_TOL} if name == "fast" and mode == "scaled" else {}
+        if name == "fast":
+            coarse["callback"] = report.solver_callback("automatic program")
         result = solver.solve(None, **coarse)
         solve_time += result.seconds
         solves.append(_solve_record("automatic", result))
@@ -223,7 +225,8 @@ def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
         if mode == "fixed":
             report(f"solving the fixed-lambda program ({N1} x {N2} patches) with {name}{via}")
         # at least a second, even when the automatic solve used up the time limit
-        result = solver.solve(lam, time_limit=max(params.time_limit - solve_time, 1.0))
+        result = solver.solve(lam, time_limit=max(params.time_limit - solve_time, 1.0),
+                              callback=report.solver_callback("fixed program"))
         solve_time += result.seconds
         solves.append(_solve_record("fixed", result))
         if result.status != "optimal":

@@ -41,7 +41,7 @@ class _Reference:
         self.program, self.name, self.options = program, name, options
 
     def solve(self, lam: float | None = None, *, warm_start=None,
-              time_limit: float | None = None) -> SolverResult:
+              time_limit: float | None = None, callback=None) -> SolverResult:
         """Solve either form (``time_limit``: this solve's, in place of the options').
 
         Parameters
@@ -52,6 +52,9 @@ class _Reference:
             Not supported: anything else raises.
         time_limit : float, optional
             This solve's time limit in seconds.
+        callback : callable, optional
+            Accepted for the common interface and never called: the reference solvers
+            report no intermediate bounds.
 
         Returns
         -------

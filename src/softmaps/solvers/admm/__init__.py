@@ -23,9 +23,9 @@ import warnings
 
 from ..result import SolverResult, Status
 from .settings import Settings, auto_rho_scale, initial_rho
-from .solver import Solver
+from .solver import Check, Solver
 
-__all__ = ["Solver", "Settings", "SolverResult", "Status", "solve_fast", "initial_rho",
+__all__ = ["Check", "Solver", "Settings", "SolverResult", "Status", "solve_fast", "initial_rho",
            "auto_rho_scale"]
 
 

@@ -14,6 +14,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import replace
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -29,9 +30,34 @@ from .iteration import Iteration, StateLayout
 from .settings import MIN_PATCHES_THREADS, Settings, initial_rho
 from .structure import Structure
 
-__all__ = ["Solver", "usable_cores"]
+__all__ = ["Check", "Solver", "usable_cores"]
 
 _W_PARTS = ("W1", "W2", "W0", "WT1", "WT2")
+
+
+class Check(NamedTuple):
+    """One bound check of a running solve, as given to ``Solver.solve(callback=)``.
+
+    Attributes
+    ----------
+    iteration : int
+        ADMM iterations so far.
+    seconds : float
+        Seconds since the solve started.
+    upper, lower : float
+        The exactly feasible upper bound and the dual lower bound on the optimum.
+    gap : float
+        Their certified relative gap (the solve stops when it reaches ``tol``).
+    fixed : bool
+        True for the fixed-lambda program, False for the automatic one.
+    """
+
+    iteration: int
+    seconds: float
+    upper: float
+    lower: float
+    gap: float
+    fixed: bool
 
 
 def usable_cores() -> int:
@@ -116,7 +142,8 @@ class Solver:
         return 2 if (usable_cores() if n is None else n) >= 2 else 1
 
     def solve(self, lam: float | None = None, *, warm_start: dict | None = None,
-              tol: float | None = None, time_limit: float | None = None) -> SolverResult:
+              tol: float | None = None, time_limit: float | None = None,
+              callback: Callable[[Check], None] | None = None) -> SolverResult:
         """Solve the automatic (``lam=None``) or fixed-lambda program.
 
         Parameters
@@ -128,6 +155,10 @@ class Solver:
         tol, time_limit : float, optional
             This solve's gap and time limit, in place of the settings' (e.g. a coarse
             ``lambda*`` before a fixed solve).
+        callback : callable, optional
+            Called with a :class:`Check` (iteration, seconds, bounds, gap) at every bound check
+            (every ``check_every`` iterations); for progress displays. It must not raise: an
+            exception it raises ends the solve and propagates.
 
         Returns
         -------
@@ -174,15 +205,14 @@ class Solver:
                     raise
                 return r1, fut.result()
 
-            run = _Run(self, s, lam, warm_start, both, t_start)
-            return run.loop()
+            return _Run(self, s, lam, warm_start, both, t_start, callback).loop()
 
 
 class _Run:
     """The state of one solve (one form, one start): the loop and the result."""
 
     def __init__(self, solver: Solver, settings: Settings, lam, warm_start, both,
-                 t_start) -> None:
+                 t_start, callback: Callable[[Check], None] | None = None) -> None:
         s = self.settings = settings
         self.solver, self.lam, self.t_start = solver, lam, t_start
         self.fixed = fixed = lam is not None
@@ -217,6 +247,7 @@ class _Run:
         self.balancer = ResidualBalancer(s.balance_every, s.balance_ratio, s.balance_factor)
         self.exact_start = solver.exact_max.evaluated
         self.history: list = []
+        self.callback = callback
 
     def _elapsed(self) -> float:
         return time.perf_counter() - self.t_start
@@ -281,6 +312,9 @@ class _Run:
         elapsed = self._elapsed()
         cert = self.cert
         self.history.append((it, elapsed, cert.upper, cert.lower, gap, self.rho))
+        if self.callback is not None:
+            self.callback(Check(it, elapsed, float(cert.upper), float(cert.lower), float(gap),
+                                self.fixed))
         if s.verbose:
             print(f"[fast] it {it:6d} t {elapsed:7.2f}s  up {cert.upper:.8e} "
                   f"lo {cert.lower:.8e} gap {gap:.2e} rho {self.rho:.3e} res {fn:.2e} "
