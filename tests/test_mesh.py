@@ -115,9 +115,9 @@ def test_validate_and_normalise_results_are_named():
 def test_file_errors(tmp_path):
     with pytest.raises(MeshError, match="not found"):
         load_mesh(tmp_path / "missing.off")
-    (tmp_path / "x.xyz").write_text("1 2 3\n")
+    (tmp_path / "x.xyzw").write_text("1 2 3\n")
     with pytest.raises(MeshError, match="unknown mesh format"):
-        load_mesh(tmp_path / "x.xyz")
+        load_mesh(tmp_path / "x.xyzw")
     (tmp_path / "bad.off").write_text("this is not an OFF file\n")
     with pytest.raises(MeshError):
         load_mesh(tmp_path / "bad.off")
@@ -125,8 +125,8 @@ def test_file_errors(tmp_path):
     with pytest.raises(MeshError, match="no vertices|no faces"):
         load_mesh(tmp_path / "empty.obj")
     (tmp_path / "lines.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nl 1 2\n")
-    # A file of lines only has no triangles to make a surface of.
-    with pytest.raises(MeshError, match="no vertices|no faces"):
+    # A file of lines only is a point cloud (of far too few points here).
+    with pytest.raises(MeshError, match="point cloud has 3 points"):
         load_mesh(tmp_path / "lines.obj")
 
 
@@ -225,15 +225,14 @@ def test_trimesh_objects_are_accepted_as_meshes():
     with pytest.raises(MeshError, match="trimesh.Scene") as info:
         as_mesh(trimesh.Scene([tm]), name="scene")
     _one_line(info, "scene")
-    with pytest.raises(MeshError, match="point clouds are not supported"):
-        as_mesh(trimesh.PointCloud(V))
+    assert as_mesh(trimesh.PointCloud(V)).kind == "points"  # see tests/test_pointcloud.py
     with pytest.raises(MeshError, match="trimesh.Trimesh, got int"):
         as_mesh(3)
 
 
 def test_array_input_kinds():
     V, F = icosphere(1)
-    _bad(V, np.zeros((0, 3), int), r"no faces \(point clouds are not supported\)")
+    _bad(V, np.zeros((0, 3), int), r"no faces \(a point cloud: pass the \(n, 3\) array")
     _bad(V.astype(complex), F, "real-valued")
     _bad(V.astype(str), F, "real-valued")
     _bad(V, F.astype(str), "not integers")

@@ -279,7 +279,7 @@ def test_stl_rules(tmp_path):
                       r"declares 2 triangles \(184 bytes\), the file has 134"),
         "cut.stl": (good[:-1], "declares 1 triangles"),
         "nan.stl": (good[:84] + nan.tobytes(), "triangle 0 has a coordinate that is not finite"),
-        "empty.stl": (bytes(80) + bytes(4), r"no faces \(point clouds are not supported\)"),
+        "empty.stl": (bytes(80) + bytes(4), r"no faces \(an STL file holds triangles"),
         "short.stl": (b"abc", "is not an STL file"),
         "four.stl": (text.replace("endloop", "vertex 1 1 0\nendloop"),
                      r"line 7: expected endloop \(a facet has 3 vertices\)"),
@@ -290,7 +290,7 @@ def test_stl_rules(tmp_path):
         one_line_error(MeshError, write(tmp_path, name, data), match)
 
 
-def test_faceless_files_are_not_point_clouds(tmp_path):
+def test_faceless_files_are_point_clouds(tmp_path):
     V = [[0, 0, 0], [1, 0, 0], [0, 1, 0]]
     files = {"p.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\n", "l.obj": "v 0 0 0\nv 1 0 0\nl 1 2\n",
              "p.off": "OFF\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n",
@@ -298,8 +298,9 @@ def test_faceless_files_are_not_point_clouds(tmp_path):
                                                          b"int vertex_indices\n", b""),
              "f.ply": ply_bytes("binary_little_endian", V, [])}
     for name, data in files.items():
-        one_line_error(MeshError, write(tmp_path, name, data),
-                       r"has no faces \(point clouds are not supported\)")
+        Vr, Fr = read_mesh_file(write(tmp_path, name, data))
+        assert Fr.shape == (0, 3)
+        np.testing.assert_array_equal(Vr, V[:2] if name == "l.obj" else V)
     one_line_error(MeshError, write(tmp_path, "e.obj", "# nothing\n"), "has no vertices")
 
 

@@ -2,7 +2,9 @@
 
 Geodesic distances come from the heat method of potpourri3d (Crane, Weischedel, Wardetzky
 2013), whose solver factorises its two linear systems once per mesh; each further source costs
-two back-substitutions.
+two back-substitutions. On a point cloud the heat method runs on potpourri3d's point-cloud
+Laplacian (``PointCloudHeatSolver``), and the mesh edges are replaced by the edges of the
+symmetric k-nearest-neighbour graph of the points (:meth:`softmaps.mesh.Mesh.edges`).
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from .errors import ParameterError
-from .mesh import Mesh, mesh_edges
+from .mesh import Mesh
 from .validate import check_int, check_positive, check_seed
 
 
@@ -31,7 +33,8 @@ class Patches:
     areas : (N,) float64
         Patch areas (sum of the vertex areas of the cell); they sum to the mesh area.
     edges : (E, 2) int64
-        Adjacent patch pairs ``(i, k)``, ``i < k``: some mesh edge joins the two cells.
+        Adjacent patch pairs ``(i, k)``, ``i < k``: some mesh edge (for a point cloud, some
+        edge of its k-nearest-neighbour graph) joins the two cells.
     lengths : (E,) float64
         Geodesic distance between the two centres of each patch edge.
     """
@@ -102,12 +105,13 @@ def is_edge_manifold(F: np.ndarray) -> bool:
 
 
 class GeodesicSolver:
-    """Heat-method geodesic distances on one mesh, factorised once.
+    """Heat-method geodesic distances on one mesh or point cloud, factorised once.
 
     Parameters
     ----------
     mesh : Mesh
-        The surface.
+        The surface; a point cloud (``mesh.kind == "points"``) uses potpourri3d's
+        ``PointCloudHeatSolver`` (its own 30-neighbour point-cloud Laplacian).
     t_coef : float, default 1.0
         Heat-method time step factor (potpourri3d's default).
 
@@ -115,11 +119,12 @@ class GeodesicSolver:
     ----------
     mesh : Mesh
     robust : bool
-        Whether the intrinsic-Delaunay variant is used: always, since the plain heat method
-        needs a Delaunay-like triangulation: on meshes with many obtuse triangles (every
-        TOSCA mesh) its distances come out far too short (on cat0 the plain method's largest
-        distance from a vertex is 0.70, the intrinsic-Delaunay one 0.99, and Dijkstra's
-        upper bound along the edges 1.02).
+        Whether the intrinsic-Delaunay variant is used: always on a triangle mesh, since the
+        plain heat method needs a Delaunay-like triangulation: on meshes with many obtuse
+        triangles (every TOSCA mesh) its distances come out far too short (on cat0 the plain
+        method's largest distance from a vertex is 0.70, the intrinsic-Delaunay one 0.99, and
+        Dijkstra's upper bound along the edges 1.02). False on a point cloud (whose local
+        triangulations are Delaunay already).
     """
 
     def __init__(self, mesh: Mesh, t_coef: float = 1.0) -> None:
@@ -127,6 +132,11 @@ class GeodesicSolver:
 
         t_coef = check_positive("t_coef", t_coef)
         self.mesh = mesh
+        if mesh.is_point_cloud:
+            self.robust = False
+            self._solver = pp3d.PointCloudHeatSolver(np.ascontiguousarray(mesh.V),
+                                                     t_coef=t_coef)
+            return
         # the intrinsic-Delaunay ("robust") variant gives correct distances on any
         # triangulation, at a small cost per solve
         self.robust = True
@@ -224,7 +234,8 @@ def voronoi_labels(
     centers : (N,) int64
         Vertex id of each centre.
     edges : (k, 2) int64
-        Mesh edges (:func:`softmaps.mesh.mesh_edges`).
+        Mesh edges (:meth:`softmaps.mesh.Mesh.edges`: for a point cloud its k-nearest-neighbour
+        graph).
 
     Returns
     -------
@@ -266,7 +277,7 @@ def patch_graph(
     labels : (n,) int64
         Patch of every vertex.
     edges : (k, 2) int64
-        Mesh edges.
+        Mesh edges (a point cloud's k-nearest-neighbour graph).
     center_dists : (N, N) float64
         Geodesic distance between centres (symmetrised).
 
@@ -298,10 +309,10 @@ def patches_from_samples(mesh: Mesh, centers: np.ndarray, dists: np.ndarray) -> 
     Returns
     -------
     Patches
-        Patch areas come from the barycentric vertex areas; edge lengths are the symmetrised
-        centre-to-centre distances.
+        Patch areas come from the barycentric vertex areas (a point cloud's lumped masses);
+        edge lengths are the symmetrised centre-to-centre distances.
     """
-    edges = mesh_edges(mesh.F)
+    edges = mesh.edges()
     labels = voronoi_labels(dists, centers, edges)
     cd = dists[:, centers]
     cd = 0.5 * (cd + cd.T)

@@ -25,7 +25,7 @@ class Shape:
     Attributes
     ----------
     mesh : Mesh
-        Unit-area mesh.
+        Unit-area mesh or point cloud (``mesh.kind == "points"``).
     spectrum : Spectrum
         Low Laplace-Beltrami eigenpairs.
     descriptor : (n, K) float64
@@ -93,8 +93,11 @@ def preprocess(
 
     Parameters
     ----------
-    mesh : Mesh, path, or (V, F)
-        The surface; rescaled to unit area.
+    mesh : Mesh, path, (V, F), or (n, 3) array of points
+        The surface; rescaled to unit area. A point cloud (an ``(n, 3)`` array, a face-less
+        file, or a :class:`Mesh` of ``kind == "points"``) gets the point-cloud Laplacian
+        (with its ``n_neighbors``), point-cloud geodesics and the k-nearest-neighbour graph
+        (see :mod:`softmaps.pointcloud`).
     n_patches : int
         Number of farthest-point patches ``N``, ``>= 2`` and at most the vertex count.
     n_eigs : int
@@ -123,13 +126,17 @@ def preprocess(
     seed = check_seed(seed)
     mesh = as_mesh(mesh, keep_largest=check_bool("keep_largest", keep_largest))
     if n_patches > mesh.n_vertices:
+        what = "point" if mesh.is_point_cloud else "vertex"
         raise ParameterError(
-            f"number of patches ({n_patches}) exceeds the vertex count of {mesh.name} "
+            f"number of patches ({n_patches}) exceeds the {what} count of {mesh.name} "
             f"({mesh.n_vertices})"
         )
     timings = {}
     t = time.perf_counter()
-    spec = spectrum(mesh.V, mesh.F, n_eigs)
+    if mesh.is_point_cloud:
+        spec = spectrum(mesh.V, mesh.F, n_eigs, n_neighbors=mesh.n_neighbors)
+    else:
+        spec = spectrum(mesh.V, mesh.F, n_eigs)
     timings["spectrum"] = time.perf_counter() - t
     t = time.perf_counter()
     if descriptor == "wks":

@@ -2,7 +2,9 @@
 
 The cotangent Laplacian and lumped mass matrix come from :mod:`robust_laplacian` (Sharp & Crane
 2020, "A Laplacian for Nonmanifold Triangle Meshes"), which stays well behaved on non-manifold
-and poorly shaped input thanks to intrinsic Delaunay refinement and mollification.
+and poorly shaped input thanks to intrinsic Delaunay refinement and mollification. For a point
+cloud (no triangles) the same library builds the operator from a local Delaunay triangulation of
+each point's nearest neighbours in its tangent plane (:func:`point_cloud_laplacian`).
 """
 from __future__ import annotations
 
@@ -59,6 +61,42 @@ def laplacian(V: np.ndarray, F: np.ndarray) -> tuple[sp.csr_matrix, sp.dia_matri
     return sp.csr_matrix(L), sp.dia_matrix(M)
 
 
+def point_cloud_laplacian(V: np.ndarray, n_neighbors: int = 30
+                          ) -> tuple[sp.csr_matrix, sp.dia_matrix]:
+    """Laplacian and lumped mass matrix of a point cloud (robust_laplacian's point-cloud
+    operator: the cotangent Laplacian of the "tufted" intrinsic mesh glued from local
+    Delaunay triangulations of each point's ``n_neighbors`` nearest neighbours).
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Points, pairwise distinct, ``n > n_neighbors``.
+    n_neighbors : int, default 30
+        Neighbours per point (the library's default).
+
+    Returns
+    -------
+    L : (n, n) scipy.sparse.csr_matrix
+        Stiffness matrix, positive semi-definite.
+    M : (n, n) scipy.sparse.dia_matrix
+        Diagonal lumped mass matrix (point areas).
+
+    Raises
+    ------
+    ParameterError
+        ``n_neighbors`` is not an integer ``>= 2`` below the point count.
+    """
+    import robust_laplacian
+
+    n_neighbors = check_int("n_neighbors", n_neighbors, 2)
+    if n_neighbors >= len(V):
+        raise ParameterError(f"n_neighbors ({n_neighbors}) must be below the point count "
+                             f"({len(V)})")
+    L, M = robust_laplacian.point_cloud_laplacian(np.ascontiguousarray(V, dtype=np.float64),
+                                                  n_neighbors=n_neighbors)
+    return sp.csr_matrix(L), sp.dia_matrix(M)
+
+
 def eigenpairs(L: sp.spmatrix, M: sp.spmatrix, n_eigs: int = DEFAULT_N_EIGS, *,
                sigma: float = -1e-6, k: int | None = None) -> Spectrum:
     """The ``n_eigs`` smallest generalised eigenpairs ``L phi = lambda M phi``.
@@ -110,19 +148,21 @@ def eigenpairs(L: sp.spmatrix, M: sp.spmatrix, n_eigs: int = DEFAULT_N_EIGS, *,
 
 
 def spectrum(V: np.ndarray, F: np.ndarray, n_eigs: int = DEFAULT_N_EIGS, *,
-             k: int | None = None) -> Spectrum:
-    """Laplacian of a mesh and its ``n_eigs`` smallest eigenpairs in one call.
+             k: int | None = None, n_neighbors: int = 30) -> Spectrum:
+    """Laplacian of a mesh or point cloud and its ``n_eigs`` smallest eigenpairs in one call.
 
     Parameters
     ----------
     V : (n, 3) float64
         Vertex positions.
     F : (m, 3) int
-        Triangles.
+        Triangles; ``(0, 3)`` for a point cloud (:func:`point_cloud_laplacian`).
     n_eigs : int
         Number of eigenpairs ``k`` (see :func:`eigenpairs`).
     k : int, optional
         Deprecated alias of ``n_eigs``.
+    n_neighbors : int, default 30
+        Point clouds only: neighbours per point of the Laplacian.
 
     Returns
     -------
@@ -130,5 +170,8 @@ def spectrum(V: np.ndarray, F: np.ndarray, n_eigs: int = DEFAULT_N_EIGS, *,
         ``evals`` ``(k,)``, ``evecs`` ``(n, k)``, ``mass`` ``(n,)``.
     """
     n_eigs = renamed("spectrum", "n_eigs", n_eigs, "k", k, DEFAULT_N_EIGS)
-    L, M = laplacian(V, F)
+    if len(F) == 0:
+        L, M = point_cloud_laplacian(V, n_neighbors)
+    else:
+        L, M = laplacian(V, F)
     return eigenpairs(L, M, n_eigs)

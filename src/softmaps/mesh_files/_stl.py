@@ -28,7 +28,7 @@ def read_stl(data: bytes, where: str) -> tuple[np.ndarray, Faces]:
     else:
         raise fail(where, f"is not an STL file ({len(data)} bytes, not 'solid' text)")
     if len(C) == 0:
-        raise fail(where, "mesh has no faces (point clouds are not supported)")
+        raise fail(where, "mesh has no faces (an STL file holds triangles, not a point cloud)")
     faces = Faces("face")
     # Weld equal corners (+0.0 makes -0.0 and 0.0 one vertex), numbered by first appearance.
     uniq, first, inv = np.unique(C + 0.0, axis=0, return_index=True, return_inverse=True)

@@ -132,6 +132,27 @@ def boundary_faces(F: np.ndarray, labels: np.ndarray) -> np.ndarray:
     return (L[:, 0] != L[:, 1]) | (L[:, 1] != L[:, 2])
 
 
+def boundary_points(edges: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Points of a cloud with a graph neighbour in another patch (its patch boundaries).
+
+    Parameters
+    ----------
+    edges : (k, 2) int64
+        The cloud's vertex graph (:meth:`softmaps.mesh.Mesh.edges`).
+    labels : (n,) int64
+        Patch of every point.
+
+    Returns
+    -------
+    (n,) bool
+    """
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    cut = edges[labels[edges[:, 0]] != labels[edges[:, 1]]]
+    out = np.zeros(len(labels), dtype=bool)
+    out[cut.ravel()] = True
+    return out
+
+
 def boundary_segments(V: np.ndarray, F: np.ndarray, labels: np.ndarray) -> np.ndarray:
     """Line segments tracing the patch boundaries across the triangles.
 

@@ -156,6 +156,10 @@ function superposedColours(side, dists) {  // same rule as softmaps.viz._common.
 var showBoundaries = true;
 function meshTrace(side, scene) {
   var s = S[side];
+  if (s.meta.nf === 0)  // a point cloud: markers, coloured in asMarkers()
+    return {type: "scatter3d", mode: "markers", name: side, scene: scene, x: s.x, y: s.y,
+            z: s.z, hoverinfo: "none", showlegend: false,
+            marker: {size: s.n > 20000 ? 1.5 : s.n > 5000 ? 2.5 : 3.5}};
   return {type: "mesh3d", name: side, scene: scene, x: s.x, y: s.y, z: s.z, i: s.i, j: s.j, k: s.k,
           flatshading: false, showscale: false, hoverinfo: "none",
           lighting: {ambient: 0.8, diffuse: 0.45, specular: 0.05, roughness: 0.8, fresnel: 0.05},
@@ -184,6 +188,18 @@ var layout = {margin: {l: 0, r: 0, t: 0, b: 0}, showlegend: false, uirevision: "
 var config = {displaylogo: false, responsive: true, scrollZoom: true,
               modeBarButtonsToRemove: ["resetCameraLastSave3d"]};
 
+// A point cloud's trace: the colours a mesh takes per vertex go to its markers.
+function asMarkers(tr) {
+  var m = Object.assign({}, tr.marker);
+  if (tr.intensity) {
+    m.color = Array.from(tr.intensity); m.colorscale = tr.colorscale; m.cmin = tr.cmin; m.cmax = tr.cmax;
+    m.showscale = true; m.colorbar = tr.colorbar;
+  } else { m.color = tr.vertexcolor; m.showscale = false; }
+  ["vertexcolor", "intensity", "intensitymode", "colorscale", "cmin", "cmax", "showscale",
+   "colorbar"].forEach(function (k) { delete tr[k]; });
+  tr.marker = m;
+  return tr;
+}
 function fmt(x) { return x >= 0.01 ? x.toFixed(3) : x.toExponential(2); }
 function argmax(a) { var b = 0; for (var q = 1; q < a.length; q++) if (a[q] > a[b]) b = q; return b; }
 
@@ -239,6 +255,7 @@ function render() {
   // uid): plotly's mesh keeps the old colour-scale texture otherwise and mixes the two.
   sides.forEach(function (side) {
     var tr = trs[TRACE[side]]; tr.uid = side + (tr.intensity ? "-scale" : "-colours");
+    if (tr.type === "scatter3d") trs[TRACE[side]] = asMarkers(tr);
   });
   var note = {source: "", target: ""};
   if (state.shownSide) { note[state.selectedSide] = " (selection)";

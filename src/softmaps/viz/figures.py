@@ -6,7 +6,8 @@
 - :func:`plot_singular_values`: Figure 7, singular values of a map (or collection) basis.
 - :func:`plot_basis`: Figure 6, basis vectors (functions on patches) drawn on a surface.
 
-Surfaces are drawn by :func:`softmaps.viz.render.draw_surface`. The output format follows the
+Surfaces are drawn by :func:`softmaps.viz.render.draw_surface` (point clouds as points, by
+:func:`softmaps.viz.render.draw_points`). The output format follows the
 file suffix: ``.png``, ``.svg`` or ``.pdf``. Every file is written atomically.
 """
 from __future__ import annotations
@@ -20,8 +21,8 @@ import numpy as np
 from .._io import atomic_path, check_writable
 from ..errors import ParameterError
 from ..validate import check_bool, check_int
-from ._common import (BASE, PALETTE, boundary_faces, check_map_matches, check_patches_arg,
-                      hex_to_rgb, spread_patches, superpose)
+from ._common import (BASE, PALETTE, boundary_faces, boundary_points, check_map_matches,
+                      check_patches_arg, hex_to_rgb, spread_patches, superpose)
 from .render import VIEWS, View, draw_surface
 
 if TYPE_CHECKING:
@@ -88,6 +89,19 @@ def check_figure_path(path: str | os.PathLike) -> Path:
         The file cannot be written there.
     """
     return _check_output(path)[0]
+
+
+def _boundary(V: np.ndarray, F: np.ndarray, labels: np.ndarray,
+              edges: np.ndarray | None = None) -> np.ndarray:
+    """Patch-boundary triangles ``(m,)`` of a mesh, or boundary points ``(n,)`` of a cloud
+    (on ``edges``, by default its k-nearest-neighbour graph)."""
+    if len(F):
+        return boundary_faces(F, labels)
+    if edges is None:
+        from ..pointcloud import DEFAULT_GRAPH_NEIGHBORS, knn_edges
+
+        edges = knn_edges(V, min(DEFAULT_GRAPH_NEIGHBORS, len(V) - 1))
+    return boundary_points(edges, labels)
 
 
 def _save(fig, path: Path, fmt: str) -> Path:
@@ -159,7 +173,8 @@ def plot_panel(sm: SoftMap, source: Mesh, target: Mesh, path: str | os.PathLike,
     title : str, optional
         Title over the legend.
     boundaries : bool, default True
-        Darken the triangles along patch boundaries.
+        Darken the triangles along patch boundaries (of a point cloud: its points with a
+        graph neighbour in another patch).
 
     Returns
     -------
@@ -202,10 +217,11 @@ def plot_panel(sm: SoftMap, source: Mesh, target: Mesh, path: str | os.PathLike,
     ratios = [big] * len(views) + ([small] if separate else [])
     gs = fig.add_gridspec(len(ratios), 1, left=0.01, right=0.99, bottom=0.01, top=top,
                           hspace=0.04, height_ratios=ratios)
-    dark1 = boundary_faces(np.asarray(source.F), np.asarray(sm.source_patches.labels)) \
+    dark1, dark2 = (
+        _boundary(np.asarray(m.V), np.asarray(m.F).reshape(-1, 3), np.asarray(pt.labels),
+                  m.edges() if getattr(m, "is_point_cloud", False) else None)
         if boundaries else None
-    dark2 = boundary_faces(np.asarray(target.F), np.asarray(sm.target_patches.labels)) \
-        if boundaries else None
+        for m, pt in ((source, sm.source_patches), (target, sm.target_patches)))
     names = (getattr(source, "name", "source"), getattr(target, "name", "target"))
     for r, view in enumerate(views):
         sub = gs[r].subgridspec(1, 2, wspace=0.02)
@@ -390,7 +406,7 @@ def plot_basis(V: np.ndarray, F: np.ndarray, labels: np.ndarray, basis: np.ndarr
     V : (n, 3) float64
         Vertex positions.
     F : (m, 3) int64
-        Triangles.
+        Triangles; ``(0, 3)`` for a point cloud, drawn as points.
     labels : (n,) int64
         Patch of every vertex.
     basis : (N,) or (N, k) float64
@@ -434,7 +450,7 @@ def plot_basis(V: np.ndarray, F: np.ndarray, labels: np.ndarray, basis: np.ndarr
     ncols = check_int("ncols", ncols, 1)
     dpi = check_int("dpi", dpi, 1)
     V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
+    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
     labels = np.asarray(labels, dtype=np.int64)
     B = np.asarray(basis, dtype=np.float64)
     if B.ndim == 1:
@@ -459,7 +475,7 @@ def plot_basis(V: np.ndarray, F: np.ndarray, labels: np.ndarray, basis: np.ndarr
     top = 1 - ((40 if title else 0) + 24) / size[1]
     gs = fig.add_gridspec(nrows, ncols, left=0.01, right=0.99, bottom=bottom, top=top,
                           wspace=0.03, hspace=0.12)
-    dark = boundary_faces(F, labels)
+    dark = _boundary(V, F, labels)
     for c in range(k):
         col = B[:, c]
         m = np.abs(col).max()

@@ -1,7 +1,8 @@
 """The interactive viewer: one self-contained HTML file per soft map.
 
-Both surfaces are drawn side by side with plotly's ``Mesh3d`` (plotly.js is embedded from the
-installed ``plotly`` package, so the file opens without network access). Clicking a patch on one
+Both surfaces are drawn side by side with plotly's ``Mesh3d``, a point cloud as ``Scatter3d``
+markers coloured like mesh vertices (plotly.js is embedded from the installed ``plotly``
+package, so the file opens without network access). Clicking a patch on one
 surface shows its soft map on the other: the forward map (row of ``A``, normalised) when a source
 patch is clicked, the backward map (column, normalised) for a target patch. A toggle superposes
 several patches in distinct colours, as in Figure 1 of the paper.
@@ -60,10 +61,11 @@ def _index_dtype(n: int) -> str:
 
 def _side_payload(mesh, patches, name: str) -> dict:
     V = np.asarray(mesh.V, dtype=np.float64)
-    F = np.asarray(mesh.F, dtype=np.int64)
+    F = np.asarray(mesh.F, dtype=np.int64).reshape(-1, 3)
     labels = np.asarray(patches.labels, dtype=np.int64)
     N = int(patches.n_patches)
-    segs = boundary_segments(V, F, labels)
+    # a point cloud (no triangles) has no boundary lines: its points carry the patch colours
+    segs = boundary_segments(V, F, labels) if len(F) else np.zeros((0, 2, 3))
     if len(segs):
         # Lift the boundary lines slightly off the surface so that they are not hidden in it.
         Fb = F[boundary_faces(F, labels)]
