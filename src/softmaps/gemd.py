@@ -8,6 +8,12 @@ cost ``d``, GEMD is the transshipment problem with disposal
 (``B`` the node-by-edge incidence). It equals the bipartite EMD of (2) with the shortest-path
 ground distance capped at ``2 d`` and a garbage bin at cost ``d``. Evaluation here uses that
 bipartite form with POT's exact network simplex (:func:`ot.emd2`).
+
+A graph may also dispose of mass at a cost per node, ``sum_v d_v |h_v|`` (a partial shape's
+cut, :mod:`softmaps.partial`). Mass at ``u`` then leaves at the cheapest node reachable,
+``g_u = min_w (sp(u, w) + d_w)``, and the bipartite form has ground cost
+``min(sp(u, v), g_u + g_v)`` and garbage cost ``g_u``; one cost ``d`` everywhere gives back
+``g = d`` and the cap ``2 d``.
 """
 from __future__ import annotations
 
@@ -113,6 +119,42 @@ def ground_distance(n: int, edges: np.ndarray, lengths: np.ndarray, garbage: flo
     return np.minimum(D, 2.0 * garbage)
 
 
+def node_ground_distance(n: int, edges: np.ndarray, lengths: np.ndarray,
+                         costs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ground and garbage costs of the bipartite GEMD with a disposal cost per node.
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes.
+    edges : (E, 2) int64
+        Undirected edges.
+    lengths : (E,) float64
+        Positive edge lengths.
+    costs : (n,) float64
+        Finite positive disposal cost of each node.
+
+    Returns
+    -------
+    ground : (n, n) float64
+        ``min(sp(u, v), g_u + g_v)``.
+    leave : (n,) float64
+        ``g_u = min_w (sp(u, w) + costs_w)``, the cheapest way for mass at ``u`` to leave.
+
+    Raises
+    ------
+    ParameterError
+        ``costs`` not ``(n,)``, finite and positive.
+    """
+    costs = np.asarray(costs, dtype=np.float64)
+    if costs.shape != (n,) or not np.all(np.isfinite(costs)) or (costs <= 0).any():
+        raise ParameterError(f"node garbage costs must be {n} finite numbers > 0")
+    W = sp.coo_matrix((lengths, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
+    D = dijkstra(W, directed=False)
+    leave = np.min(D + costs[None, :], axis=1)
+    return np.minimum(D, leave[:, None] + leave[None, :]), leave
+
+
 class GEMD:
     """Exact GEMD on one graph, with the ground distance computed once.
 
@@ -124,13 +166,13 @@ class GEMD:
         Undirected edges.
     lengths : (E,) float64
         Positive edge lengths.
-    garbage : float
-        Disposal cost ``d`` per unit mass, ``> 0``.
+    garbage : float or (n,) float64
+        Disposal cost ``d`` per unit mass, ``> 0``, or one per node.
 
     Raises
     ------
     ParameterError
-        ``garbage`` is not a finite number ``> 0``.
+        ``garbage`` is not a finite number ``> 0``, or not one per node.
 
     Notes
     -----
@@ -139,15 +181,22 @@ class GEMD:
     exactly with :func:`ot.emd2`.
     """
 
-    def __init__(self, n: int, edges: np.ndarray, lengths: np.ndarray, garbage: float) -> None:
-        garbage = check_positive("garbage cost", garbage)
+    def __init__(self, n: int, edges: np.ndarray, lengths: np.ndarray,
+                 garbage: float | np.ndarray) -> None:
         self.n = int(n)
+        if np.ndim(garbage) == 0:
+            garbage = check_positive("garbage cost", garbage)
+            G = ground_distance(self.n, np.asarray(edges), np.asarray(lengths, dtype=float),
+                                garbage)
+            leave = garbage
+        else:
+            G, leave = node_ground_distance(self.n, np.asarray(edges),
+                                            np.asarray(lengths, dtype=float), garbage)
         self.garbage = garbage
-        G = ground_distance(self.n, np.asarray(edges), np.asarray(lengths, dtype=float), garbage)
         self._M = np.zeros((self.n + 1, self.n + 1))
         self._M[: self.n, : self.n] = G
-        self._M[: self.n, self.n] = garbage
-        self._M[self.n, : self.n] = garbage
+        self._M[: self.n, self.n] = leave
+        self._M[self.n, : self.n] = leave
 
     def __call__(self, c: np.ndarray, c2: np.ndarray) -> float:
         """GEMD between two non-negative node vectors.
@@ -218,7 +267,7 @@ def continuity_energies(
         The map; negative entries are read as 0.
     source, target : (edges, lengths, garbage)
         ``(E, 2) int64`` edges, ``(E,) float64`` lengths and the garbage cost of each patch
-        graph (:meth:`softmaps.program.Graph.as_tuple`).
+        graph, a number or one per node (:meth:`softmaps.program.Graph.as_tuple`).
 
     Returns
     -------

@@ -50,12 +50,17 @@ class Graph:
         Positive edge lengths.
     garbage : float
         Garbage cost ``d`` of the GEMD on this graph.
+    node_garbage : (n,) float64 or None
+        Disposal cost of each node, at most ``garbage`` (None: ``garbage`` at every node). A
+        partial shape disposes of mass cheaply at the patches on its cut (see
+        :func:`with_node_garbage` and :mod:`softmaps.partial`).
     """
 
     n: int
     edges: np.ndarray
     lengths: np.ndarray
     garbage: float
+    node_garbage: np.ndarray | None = None
 
     @property
     def n_edges(self) -> int:
@@ -69,9 +74,18 @@ class Graph:
         -------
         edges : (E, 2) int64
         lengths : (E,) float64
-        garbage : float
+        garbage : float or (n,) float64
+            The garbage cost, or the disposal cost of each node where the graph has them.
         """
-        return self.edges, self.lengths, self.garbage
+        return self.edges, self.lengths, (self.garbage if self.node_garbage is None
+                                          else self.node_garbage)
+
+    @property
+    def garbage_vector(self) -> np.ndarray:
+        """``(n,)`` disposal cost of every node (``garbage`` where none is set)."""
+        if self.node_garbage is None:
+            return np.full(self.n, self.garbage)
+        return self.node_garbage
 
 
 def make_graph(n: int, edges: ArrayLike, lengths: ArrayLike,
@@ -111,6 +125,39 @@ def make_graph(n: int, edges: ArrayLike, lengths: ArrayLike,
     if (edges[:, 0] == edges[:, 1]).any():
         raise ParameterError("patch graph edge joins a node to itself")
     return Graph(n, edges, lengths, garbage_cost(lengths, garbage_factor))
+
+
+def with_node_garbage(graph: Graph, costs: ArrayLike | None) -> Graph:
+    """The graph with a disposal cost per node (the GEMD of :mod:`softmaps.gemd` then
+    disposes of mass at node ``v`` at cost ``costs[v]``).
+
+    Parameters
+    ----------
+    graph : Graph
+    costs : (n,) array_like of float, or None
+        Finite positive costs; entries above ``graph.garbage`` are lowered to it. None gives
+        the graph with one garbage cost again.
+
+    Returns
+    -------
+    Graph
+
+    Raises
+    ------
+    ParameterError
+        Wrong length, or a cost that is not finite and positive.
+    """
+    if costs is None:
+        return Graph(graph.n, graph.edges, graph.lengths, graph.garbage)
+    costs = np.asarray(costs, dtype=np.float64)
+    if costs.shape != (graph.n,) or not np.all(np.isfinite(costs)) or (costs <= 0).any():
+        raise ParameterError(f"node disposal costs must be {graph.n} finite positive numbers")
+    return Graph(graph.n, graph.edges, graph.lengths, graph.garbage,
+                 np.minimum(costs, graph.garbage))
+
+
+#: Values of :attr:`Program.partial`.
+PARTIAL = ("source", "target")
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,18 +202,25 @@ class Program:
         Patch graphs of the two surfaces.
     beta : float
         Relative sharpness weight (see the module notes), ``>= 0``.
+    partial : {None, "source", "target"}
+        The program of a partial shape (``docs/method.md``, "Partial shapes"): the map's rows
+        (``"source"``) or columns (``"target"``) all have the same sum, ``1 / N1`` (``1 / N2``)
+        in the fixed form and a common ``t >= 0`` in the automatic form; the other side's
+        marginal is free. ``phi`` is then the cost of that area-normalised map (see
+        :mod:`softmaps.partial`). None: the whole-shape program.
 
     Raises
     ------
     ParameterError
-        ``phi`` does not have shape ``(source.n, target.n)`` or has non-finite entries, or
-        ``beta`` is negative or not finite.
+        ``phi`` does not have shape ``(source.n, target.n)`` or has non-finite entries,
+        ``beta`` is negative or not finite, or ``partial`` is not one of the values above.
     """
 
     phi: np.ndarray
     source: Graph
     target: Graph
     beta: float = DEFAULT_BETA
+    partial: str | None = None
 
     def __post_init__(self) -> None:
         phi = np.asarray(self.phi, dtype=np.float64)
@@ -177,7 +231,14 @@ class Program:
         if not np.all(np.isfinite(phi)):
             raise ParameterError("Phi has NaN or infinite entries")
         check_float("beta", self.beta, low=0.0)
+        if self.partial is not None:
+            check_partial(self.partial)
         object.__setattr__(self, "phi", phi)
+
+    @property
+    def marginal(self) -> float:
+        """Sum of every fixed row (column) of the fixed form's map: ``1 / N1`` (``1 / N2``)."""
+        return 1.0 / self.shape[0 if self.partial == "source" else 1]
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -288,6 +349,11 @@ def linear_form(prog: Program, lam: float | None = None) -> LinearForm:
     B1, B2 = D1.T.tocsr(), D2.T.tocsr()
     l1, l2 = prog.source.lengths, prog.target.lengths
     d1, d2 = prog.source.garbage, prog.target.garbage
+    # (node disposal costs where a graph has them: a partial shape's cut)
+    dn1 = np.full((1, N1), d1) if prog.source.node_garbage is None \
+        else prog.source.node_garbage[None, :]
+    dn2 = np.full((1, N2), d2) if prog.target.node_garbage is None \
+        else prog.target.node_garbage[None, :]
 
     # Equalities: kron(D1, I) a - kron(I, B2) (X1+ - X1-) - (H1+ - H1-) = 0, and likewise.
     K1a = sp.kron(D1, sp.identity(N2), format="csr")
@@ -303,9 +369,9 @@ def linear_form(prog: Program, lam: float | None = None) -> LinearForm:
 
     # Budgets: one row per edge, weighted L1 norm of that edge's flow and disposal.
     W1x = sp.kron(sp.identity(E1), l2[None, :], format="csr")
-    W1h = sp.kron(sp.identity(E1), np.full((1, N2), d2), format="csr")
+    W1h = sp.kron(sp.identity(E1), dn2, format="csr")
     W2x = sp.kron(sp.identity(E2), l1[None, :], format="csr")
-    W2h = sp.kron(sp.identity(E2), np.full((1, N1), d1), format="csr")
+    W2h = sp.kron(sp.identity(E2), dn1, format="csr")
     bud1 = sp.hstack([Z(E1, N1 * N2), W1x, W1x, W1h, W1h, Z(E1, 2 * nx2 + 2 * nh2)])
     bud2 = sp.hstack([Z(E2, N1 * N2 + 2 * nx1 + 2 * nh1), W2x, W2x, W2h, W2h])
 
@@ -329,12 +395,55 @@ def linear_form(prog: Program, lam: float | None = None) -> LinearForm:
         upper = [np.zeros(E1 * N2), np.zeros(E2 * N1), np.zeros(E1 + E2), [1.0]]
         lower.append([1.0])
         qa = 2.0 * prog.beta_fixed
+    if prog.partial is not None:
+        blocks, lower, upper = _marginal_rows(prog, lam, nvar, blocks, lower, upper)
     M = sp.vstack(blocks, format="csc")
     q = np.zeros(nvar)
     q[: N1 * N2] = qa
     return LinearForm(c=c, q=q, M=M, row_lower=np.concatenate(lower),
                       row_upper=np.concatenate(upper), col_lower=np.zeros(nvar),
                       col_upper=np.full(nvar, np.inf), a=slice(0, N1 * N2), y=y)
+
+
+def _marginal_rows(prog: Program, lam, nvar: int, blocks, lower, upper):
+    """The equality rows of a partial program's fixed marginal (see :class:`Program`).
+
+    Fixed form: every line of the partial side sums to :attr:`Program.marginal` (these rows
+    replace the total-mass row, which they imply). Automatic form: every line sums to the
+    first one's.
+    """
+    N1, N2 = prog.shape
+    sums = sp.kron(sp.identity(N1), np.ones((1, N2)), format="csr") if prog.partial == "source" \
+        else sp.kron(np.ones((1, N1)), sp.identity(N2), format="csr")
+    n = sums.shape[0]
+    if lam is not None:
+        rows = sp.hstack([sums, sp.csr_matrix((n, nvar - N1 * N2))])
+        rhs = np.full(n, prog.marginal)
+        return blocks[:-1] + [rows], lower[:-1] + [rhs], upper[:-1] + [rhs]
+    diff = (sums[1:] - sp.vstack([sums[:1]] * (n - 1))) if n > 1 else sums[:0]
+    rows = sp.hstack([diff, sp.csr_matrix((n - 1, nvar - N1 * N2))])
+    return blocks + [rows], lower + [np.zeros(n - 1)], upper + [np.zeros(n - 1)]
+
+
+def check_partial(partial: str | None) -> str | None:
+    """The partial side of a map: None, ``"source"`` or ``"target"``.
+
+    Parameters
+    ----------
+    partial : str or None
+
+    Returns
+    -------
+    str or None
+
+    Raises
+    ------
+    ParameterError
+        Any other value.
+    """
+    if partial is None or (isinstance(partial, str) and partial in PARTIAL):
+        return partial
+    raise ParameterError(f"partial must be None, 'source' or 'target', got {partial!r}")
 
 
 def check_lambda(lam: float) -> float:

@@ -21,7 +21,8 @@ import time
 
 import numpy as np
 
-from .projections import proj_simplex, simplex_min
+from .projections import (equal_rows_cone_min, marginal_rows, proj_equal_rows_cone,
+                          proj_rows_simplex, proj_simplex, rows_simplex_min, simplex_min)
 
 __all__ = ["ExactMax", "Certificate", "rel_gap", "primal_auto", "primal_fixed",
            "dual_auto", "dual_fixed"]
@@ -205,7 +206,7 @@ def primal_fixed(phi, beta: float, lam: float, P, e1, e2, xp=np):
     return float(xp.sum(phi * P)) + lam * y + beta * float(xp.sum(P * P)), y
 
 
-def dual_auto(S, phi0, beta: float, U1, U2) -> float:
+def dual_auto(S, phi0, beta: float, U1, U2, partial: str | None = None) -> float:
     """Lower bound of the automatic form from edge potentials ``U1, U2``.
 
     Parameters
@@ -220,17 +221,24 @@ def dual_auto(S, phi0, beta: float, U1, U2) -> float:
         Potentials of the source edges.
     U2 : (E2, N1) array
         Potentials of the target edges.
+    partial : {None, "source", "target"}
+        A partial program: the minimum is over the cone of equal row (column) sums
+        (:func:`~softmaps.solvers.admm.projections.equal_rows_cone_min`) instead of
+        ``A >= 0``.
 
     Returns
     -------
     float
         The Lagrangian dual value (``-inf`` for ``beta = 0`` when the reduced cost
-        ``phi0 + T(U1, U2)`` has a negative entry).
+        ``phi0 + T(U1, U2)`` has a negative entry, or for a partial program a negative sum of
+        its row minima).
     """
     xp = S.xp
     G = phi0 + S.T(U1, U2)
     n1, n2 = S.dual_norms(U1, U2)
     pen = float(xp.sum(n1) + xp.sum(n2))
+    if partial is not None:
+        return equal_rows_cone_min(marginal_rows(G, partial, xp=xp), beta, xp=xp) - pen
     if beta > 0:
         neg = S.bk.relu(-G)
         return -float(xp.sum(neg * neg)) / (4.0 * beta) - pen
@@ -239,7 +247,8 @@ def dual_auto(S, phi0, beta: float, U1, U2) -> float:
     return -pen
 
 
-def dual_fixed(S, phi, beta: float, lam: float, U1, U2) -> float:
+def dual_fixed(S, phi, beta: float, lam: float, U1, U2, partial: str | None = None,
+               marginal: float = 1.0) -> float:
     """Lower bound of the fixed form from edge potentials (scaled into the budget ``lam``).
 
     Parameters
@@ -256,18 +265,26 @@ def dual_fixed(S, phi, beta: float, lam: float, U1, U2) -> float:
         Potentials of the source edges.
     U2 : (E2, N1) array
         Potentials of the target edges.
+    partial : {None, "source", "target"}
+        A partial program: the minimum is over maps whose rows (columns) each sum to
+        ``marginal``.
+    marginal : float
+        The row (column) sum of a partial program.
 
     Returns
     -------
     float
-        ``min`` over the simplex of ``<phi + theta T(U1, U2), A> + beta ||A||^2``, ``theta``
-        the largest scale ``<= 1`` within the budget.
+        ``min`` over the simplex (or the partial program's set) of
+        ``<phi + theta T(U1, U2), A> + beta ||A||^2``, ``theta`` the largest scale ``<= 1``
+        within the budget.
     """
     xp = S.xp
     n1, n2 = S.dual_norms(U1, U2)
     pen = float(xp.sum(n1) + xp.sum(n2))
     th = 1.0 if pen <= lam else lam / pen
     G = phi + th * S.T(U1, U2)
+    if partial is not None:
+        return rows_simplex_min(marginal_rows(G, partial, xp=xp), beta, marginal, xp=xp)
     return simplex_min(G, beta, xp=xp)
 
 
@@ -302,6 +319,8 @@ class Certificate:
         self.floor = 1e-12 * max(1.0, float(self.xp.max(self.xp.abs(phi))), lam or 0.0)
         self.fixed = lam is not None
         self.nonneg_block = nonneg_block
+        self.partial = getattr(program, "partial", None)
+        self.marginal = program.marginal if self.partial is not None else 1.0
         self.tol, self.exact_check = settings.tol, settings.exact_check
         self.exact_factor = settings.exact_factor
         share = settings.exact_share
@@ -330,9 +349,25 @@ class Certificate:
         return val, Pf, None, ts
 
     def _dual(self, U1, U2):
+        if self.partial is not None:
+            if self.fixed:
+                return dual_fixed(self.S, self.phi, self.beta, self.lam, U1, U2, self.partial,
+                                  self.marginal)
+            return dual_auto(self.S, self.phi0, self.beta, U1, U2, self.partial)
         if self.fixed:
             return dual_fixed(self.S, self.phi, self.beta, self.lam, U1, U2)
         return dual_auto(self.S, self.phi0, self.beta, U1, U2)
+
+    def _feasible(self, A):
+        """A partial program's feasible point nearest ``A`` (fixed form: rows, or columns, on
+        their simplices; automatic form: on the cone of equal sums)."""
+        xp = self.xp
+        rows = marginal_rows(A, self.partial, xp=xp)
+        if self.fixed:
+            P = proj_rows_simplex(rows, self.marginal, xp=xp)
+        else:
+            P, _ = proj_equal_rows_cone(rows, xp=xp)
+        return marginal_rows(P, self.partial, xp=xp)
 
     def _lower(self, A, duals):
         """Best lower bound over the candidate potentials and their corrections."""
@@ -344,7 +379,7 @@ class Certificate:
             lbs.append((self._dual(U1, U2), U1, U2))
             # corrected potentials: reduced cost moved to its stationary value
             Gc = cost + S.T(U1, U2)
-            if not self.fixed and beta == 0:
+            if not self.fixed and beta == 0 and self.partial is None:
                 target = xp.zeros_like(A)
             else:
                 target = -2.0 * beta * A
@@ -358,7 +393,12 @@ class Certificate:
     def _upper(self, A, G1, G2, Z0):
         """Update the best flow-bounded upper bound; the newest candidate's value and data."""
         xp, bk = self.xp, self.bk
-        if self.fixed:
+        if self.partial is not None:
+            # (the A >= 0 block's Z0 is in the set; shifting it keeps equal sums)
+            cands = [self._feasible(A)]
+            if self.nonneg_block:
+                cands.append(Z0 if self.fixed else Z0 - xp.min(Z0))
+        elif self.fixed:
             cands = [proj_simplex(A, xp=xp)]
             if self.nonneg_block:
                 cands.append(Z0)

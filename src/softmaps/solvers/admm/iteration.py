@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 from . import _kernels
-from .projections import proj_l1_rows, proj_simplex
+from .projections import (marginal_rows, proj_equal_rows_cone, proj_l1_rows, proj_rows_simplex,
+                          proj_simplex)
 
 __all__ = ["StateLayout", "Iteration"]
 
@@ -165,10 +166,17 @@ class Iteration:
         forms it itself).
     both : callable
         ``both(f1, f2) -> (f1(), f2())``, possibly side by side in two threads.
+    partial : {None, "source", "target"}
+        A partial program's fixed marginal (:attr:`softmaps.program.Program.partial`): the
+        ``A >= 0`` block then projects on equal row (column) sums, ``marginal`` each in the
+        fixed form and a common free sum in the automatic form.
+    marginal : float
+        The fixed form's row (column) sum of a partial program.
     """
 
     def __init__(self, S, layout, phi0, beta, lam, nonneg_block, relax, compiled, in_place,
-                 kernel_residual, both) -> None:
+                 kernel_residual, both, partial=None, marginal=1.0) -> None:
+        self.partial, self.marginal = partial, marginal
         self.S, self.layout, self.phi0, self.beta, self.lam = S, layout, phi0, beta, lam
         self.fixed = lam is not None
         self.nonneg_block, self.relax, self.compiled = nonneg_block, relax, compiled
@@ -328,6 +336,18 @@ class Iteration:
             self.x.update(G1=G1, G2=G2)
         return tau1, tau2
 
+    def _marginal_set(self, V0):
+        """Projection on a partial program's set: equal row (column) sums, ``A >= 0``."""
+        xp = self.xp
+        rows = marginal_rows(V0, self.partial, xp=xp)
+        if self.fixed:
+            out = proj_rows_simplex(rows, self.marginal, xp=xp)
+        else:
+            # warm start from the previous step's row sum (the result does not depend on it)
+            out, t = proj_equal_rows_cone(rows, self.tau_prev.get("cone"), xp=xp)
+            self.tau_prev["cone"] = t
+        return marginal_rows(out, self.partial, xp=xp)
+
     # ------------------------------------------------------------------ the step
     def step(self, u, want_ux: bool):
         """One step ``u -> g(u)``; the x-iterate goes to :attr:`x`.
@@ -372,7 +392,10 @@ class Iteration:
         if self.nonneg_block:
             Z0, W0 = view(u, "Z0"), view(u, "W0")
             V0 = relax * A + (1 - relax) * Z0 + W0
-            Z0n = proj_simplex(V0, xp=xp) if self.fixed else self.bk.relu(V0)
+            if self.partial is not None:
+                Z0n = self._marginal_set(V0)
+            else:
+                Z0n = proj_simplex(V0, xp=xp) if self.fixed else self.bk.relu(V0)
             view(un, "Z0")[...] = Z0n
             view(un, "W0")[...] = V0 - Z0n
         if tail_old is not None:   # (Anderson forms the whole residual itself)

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["proj_l1_rows", "proj_simplex", "simplex_min"]
+__all__ = ["proj_l1_rows", "proj_simplex", "simplex_min", "marginal_rows", "proj_rows_simplex",
+           "proj_equal_rows_cone", "rows_simplex_min", "equal_rows_cone_min"]
 
 
 def proj_l1_rows(X, w, t0, cone: bool, tau0=None, *, xp=np, maxit: int = 200):
@@ -155,4 +156,180 @@ def simplex_min(G, beta: float, *, xp=np) -> float:
     if beta <= 0:
         return float(xp.min(G))
     A = proj_simplex(-G / (2.0 * beta), xp=xp)
+    return float(xp.sum(G * A) + beta * xp.sum(A * A))
+
+
+# --------------------------------------------------------------------------- partial shapes
+# The program of a partial shape (``Program.partial``) holds the partial side's marginal
+# fixed: every row (``partial="source"``) or column (``"target"``) of the solved map has the
+# same sum. The functions below act on rows; :func:`marginal_rows` turns columns into rows.
+
+
+def marginal_rows(X, partial: str | None, *, xp=np):
+    """``X`` with the lines of the fixed marginal as rows: ``X`` itself or its transpose.
+
+    Parameters
+    ----------
+    X : (N1, N2) array
+    partial : {"source", "target"}
+        The partial side (``"source"``: rows, ``"target"``: columns).
+    xp : module
+        Array namespace of ``X``.
+
+    Returns
+    -------
+    (N1, N2) or (N2, N1) array
+        A view; applying it twice gives ``X`` back.
+    """
+    return X if partial == "source" else xp.permute_dims(X, (1, 0)) if xp is not np else X.T
+
+
+def _row_thresholds(V, radius, *, xp=np, maxit: int = 500):
+    """Thresholds ``tau`` (R,) and active counts (R,) of the projections of the rows of ``V``
+    (R, n) on the simplices ``{x >= 0, sum x = radius}`` (``radius`` > 0, one per row or one
+    for all): Michelot's iteration [Mic86] from the left, all rows at once."""
+    n = V.shape[1]
+    tau = (xp.sum(V, axis=1) - radius) / n
+    for _ in range(maxit):
+        m = xp.astype(V > tau[:, None], V.dtype)
+        k = xp.sum(m, axis=1)
+        new = (xp.sum(V * m, axis=1) - radius) / k
+        if not bool(xp.any(new > tau + 1e-15 * xp.abs(tau))):
+            tau = xp.where(new > tau, new, tau)
+            return tau, k
+        tau = xp.where(new > tau, new, tau)
+    return tau, k
+
+
+def proj_rows_simplex(V, radius: float, *, xp=np):
+    """Project every row of ``V`` on the simplex ``{x >= 0, sum x = radius}``.
+
+    The projection on ``{A >= 0, A 1 = radius 1}`` is separable by rows: row ``i`` becomes
+    ``max(V_i - tau_i, 0)`` with its own threshold.
+
+    Parameters
+    ----------
+    V : (R, n) array
+    radius : float
+        Sum of every row, ``> 0``.
+    xp : module
+        Array namespace of ``V``.
+
+    Returns
+    -------
+    (R, n) array
+    """
+    tau, _ = _row_thresholds(V, radius, xp=xp)
+    return xp.clip(V - tau[:, None], min=0.0)
+
+
+def proj_equal_rows_cone(V, t0: float | None = None, *, xp=np, maxit: int = 200):
+    """Project ``V`` on the cone ``{A >= 0, A 1 = t 1, t >= 0}`` (all row sums equal).
+
+    For a common row sum ``t`` the projection is :func:`proj_rows_simplex` with radius ``t``;
+    ``t`` minimises the sum of the squared distances, whose derivative is ``-sum_i tau_i(t)``
+    (``tau_i`` the threshold of row ``i``). ``h(t) = sum_i tau_i(t)`` is convex, decreasing
+    and piecewise linear (slope ``-sum_i 1 / k_i``, ``k_i`` the active count of row ``i``),
+    so Newton steps from ``t = 0`` increase to its root and reach it once the active sets stop
+    changing. ``h(0) = sum_i max_j V_ij <= 0`` gives ``t = 0``, the zero matrix. A start
+    ``t0`` right of the root is fine too: by convexity its first Newton step lands left of it.
+
+    Parameters
+    ----------
+    V : (R, n) array
+    t0 : float, optional
+        Starting row sum (e.g. the previous ADMM iteration's), ``> 0``; None starts at 0.
+    xp : module
+        Array namespace of ``V``.
+    maxit : int
+        Newton step cap (the iteration is finite; the cap guards against rounding cycles).
+
+    Returns
+    -------
+    A : (R, n) array
+        The projection.
+    t : float
+        Its common row sum.
+    """
+    vmax = xp.max(V, axis=1)
+    h0 = float(xp.sum(vmax))
+    if h0 <= 0:
+        return xp.zeros_like(V), 0.0
+    if t0 is not None and t0 > 0:
+        t = float(t0)
+        tau, k = _row_thresholds(V, t, xp=xp)
+        h = float(xp.sum(tau))
+        if h < 0:
+            # right of the root: one Newton step lands left of it (h convex)
+            t = max(t + h / float(xp.sum(1.0 / k)), 0.0)
+            if t == 0.0:
+                t, h = 0.0, h0
+                k = xp.sum(xp.astype(V >= vmax[:, None], V.dtype), axis=1)
+            else:
+                tau, k = _row_thresholds(V, t, xp=xp)
+                h = float(xp.sum(tau))
+    else:
+        t, h = 0.0, h0
+        k = xp.sum(xp.astype(V >= vmax[:, None], V.dtype), axis=1)   # active counts at 0+
+    for _ in range(maxit):
+        if h <= 0:
+            break
+        new = t + h / float(xp.sum(1.0 / k))
+        if not new > t * (1.0 + 1e-15):
+            break
+        t = new
+        tau, k = _row_thresholds(V, t, xp=xp)
+        h = float(xp.sum(tau))
+    tau, _ = _row_thresholds(V, t, xp=xp)
+    return xp.clip(V - tau[:, None], min=0.0), t
+
+
+def rows_simplex_min(G, beta: float, radius: float, *, xp=np) -> float:
+    """``min <G, A> + beta ||A||_F^2`` over ``{A >= 0, A 1 = radius 1}`` (rows of ``G``).
+
+    Parameters
+    ----------
+    G : (R, n) array
+        Linear cost.
+    beta : float
+        ``>= 0``; 0 gives ``radius * sum_i min_j G_ij``.
+    radius : float
+        Sum of every row, ``> 0``.
+    xp : module
+        Array namespace of ``G``.
+
+    Returns
+    -------
+    float
+    """
+    if beta <= 0:
+        return radius * float(xp.sum(xp.min(G, axis=1)))
+    A = proj_rows_simplex(-G / (2.0 * beta), radius, xp=xp)
+    return float(xp.sum(G * A) + beta * xp.sum(A * A))
+
+
+def equal_rows_cone_min(G, beta: float, *, xp=np, tol: float = 1e-12) -> float:
+    """``min <G, A> + beta ||A||_F^2`` over the cone ``{A >= 0, A 1 = t 1, t >= 0}``.
+
+    Parameters
+    ----------
+    G : (R, n) array
+        Linear cost.
+    beta : float
+        ``>= 0``. For 0 the minimum is 0 when ``sum_i min_j G_ij >= 0`` (every ray of the
+        cone has a non-negative cost) and ``-inf`` otherwise.
+    xp : module
+        Array namespace of ``G``.
+    tol : float
+        Relative tolerance of the sign test for ``beta = 0`` (rounding of ``G``).
+
+    Returns
+    -------
+    float
+    """
+    if beta <= 0:
+        s = float(xp.sum(xp.min(G, axis=1)))
+        scale = max(1.0, float(xp.max(xp.abs(G)))) * G.shape[0]
+        return 0.0 if s >= -tol * scale else -np.inf
+    A, _ = proj_equal_rows_cone(-G / (2.0 * beta), xp=xp)
     return float(xp.sum(G * A) + beta * xp.sum(A * A))

@@ -221,6 +221,8 @@ class _Run:
         beta = self.beta = program.beta_fixed if fixed else program.beta_auto
         nonneg = self.nonneg_block = (fixed or beta > 0) if s.nonneg_block is None \
             else s.nonneg_block
+        if program.partial is not None:
+            nonneg = self.nonneg_block = True   # it carries the fixed marginal
         layout = self.layout = StateLayout(S, nonneg, fixed)
         layout.xp = bk.xp
         u = layout.initial(fixed)
@@ -237,7 +239,9 @@ class _Run:
         self.u = bk.asarray(u)
         self.it_ = Iteration(S, layout, solver.phi0, beta, lam, nonneg, s.relaxation,
                              solver.compiled, in_place=s.anderson == 0 and not s.halpern,
-                             kernel_residual=s.anderson == 0, both=both)
+                             kernel_residual=s.anderson == 0, both=both,
+                             partial=program.partial,
+                             marginal=program.marginal if program.partial else 1.0)
         self.it_.sw = self.sw
         self.it_.set_penalty(rho, rho0)
         self.cert = Certificate(program, S, solver.exact_max, solver.phi, solver.phi0, beta,

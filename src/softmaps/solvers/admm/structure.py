@@ -42,9 +42,12 @@ class EdgeBlock:
         Scaling of the disposal part.
     Me : (ne, ne) float64 array
         ``(I + kappa^2 L_w,e)^{-1}``, ``L_w,e`` the other graph's weighted Laplacian.
+    de_nodes : (ne,) float64 array, optional
+        Disposal cost of each node of the other graph (a partial shape's cut), at most
+        ``de``; None: ``de`` everywhere.
     """
 
-    def __init__(self, Drow, omega, Be, le, de, sigma_e, kappa, Me):
+    def __init__(self, Drow, omega, Be, le, de, sigma_e, kappa, Me, de_nodes=None):
         self.Drow = Drow                      # (Er, nr) sparse
         self.DrowT = Drow.T.tocsr()
         self.omega = omega                    # (Er,) row penalty weights
@@ -60,6 +63,9 @@ class EdgeBlock:
         self.M = Me                           # (ne, ne) = (I + kappa^2 L_w,e)^{-1}
         self.wf = le / sigma_e                # ball weights of f'
         self.wh = np.full(Be.shape[0], de / self.kappa)  # ball weights of h'
+        self.de_nodes = de_nodes
+        if de_nodes is not None:
+            self.wh = np.asarray(de_nodes, dtype=np.float64) / self.kappa
         self.w = np.concatenate([self.wf, self.wh])
         self.Ee = Be.shape[1]
         self.Er = Drow.shape[0]
@@ -76,6 +82,8 @@ class EdgeBlock:
         """
         for name in self._ARRAYS:
             setattr(self, name, bk.asarray(getattr(self, name)))
+        if self.de_nodes is not None:
+            self.de_nodes = bk.asarray(self.de_nodes)
 
     def right(self, G):
         """``G @ C``, the disposals moved by the flows ``G``.
@@ -181,8 +189,8 @@ class Structure:
         k2 = kappa_factor * g2.garbage
         M1 = (V1 / (1.0 + k1**2 * lam1)) @ V1.T
         M2 = (V2 / (1.0 + k2**2 * lam2)) @ V2.T
-        self.b1 = EdgeBlock(D1, om1, D2.T.tocsr(), l2, g2.garbage, s2, k2, M2)
-        self.b2 = EdgeBlock(D2, om2, D1.T.tocsr(), l1, g1.garbage, s1, k1, M1)
+        self.b1 = EdgeBlock(D1, om1, D2.T.tocsr(), l2, g2.garbage, s2, k2, M2, g2.node_garbage)
+        self.b2 = EdgeBlock(D2, om2, D1.T.tocsr(), l1, g1.garbage, s1, k1, M1, g1.node_garbage)
         # Eigenvalue grid of the A-system (without rho and the diagonal part).
         self.grid = (k2**2 * c1 * lam1[:, None] / (1.0 + k2**2 * lam2[None, :])
                      + k1**2 * c2 * lam2[None, :] / (1.0 + k1**2 * lam1[:, None]))
@@ -304,9 +312,14 @@ class Structure:
         n2 : (E2,) array
         """
         xp = self.xp
-        n1 = xp.maximum(xp.max(xp.abs(U1), axis=1) / self.d2,
+        # (with disposal costs per node, the potential's bound at node v is its cost)
+        g1 = self.b1.de_nodes
+        g2 = self.b2.de_nodes
+        n1 = xp.maximum(xp.max(xp.abs(U1), axis=1) / self.d2 if g1 is None
+                        else xp.max(xp.abs(U1) / g1, axis=1),
                         xp.max(xp.abs((self.D2 @ U1.T).T / self.l2), axis=1))
-        n2 = xp.maximum(xp.max(xp.abs(U2), axis=1) / self.d1,
+        n2 = xp.maximum(xp.max(xp.abs(U2), axis=1) / self.d1 if g2 is None
+                        else xp.max(xp.abs(U2) / g2, axis=1),
                         xp.max(xp.abs((self.D1 @ U2.T).T / self.l1), axis=1))
         return n1, n2
 
@@ -360,5 +373,7 @@ class Structure:
         for b, R, G in ((self.b1, self.R1(A), G1), (self.b2, self.R2(A), G2)):
             f = G / b.sigma
             h = R - (b.Be @ f.T).T
-            out.append(self.xp.abs(f) @ b.le + b.de * self.xp.sum(self.xp.abs(h), axis=1))
+            disposal = (b.de * self.xp.sum(self.xp.abs(h), axis=1) if b.de_nodes is None
+                        else self.xp.abs(h) @ b.de_nodes)
+            out.append(self.xp.abs(f) @ b.le + disposal)
         return out
