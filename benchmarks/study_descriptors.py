@@ -16,9 +16,11 @@ error); one JSON row per map, the table of means per set and Phi beside it.
 defaults onto the mirror image of itself and of pose "b", per ``--phi``: for each source patch
 whose centre lies farther than 0.1 from the symmetry plane (a limb patch), the share of its
 row's mass on the side of the plane opposite to the larger share; the minimum and the mean over
-the limb patches (0.5: an even split between a limb and its mirror twin).
+the limb patches (0.5: an even split between a limb and its mirror twin). With ``--refine K
+...`` also the maps with K refinement rounds (``soft_map(refine=K)``, :mod:`softmaps.refine`).
 
     python benchmarks/study_descriptors.py --mirror [-n 80] [--phi mean mean+geodesic]
+        [--refine 1 2]
         [--out benchmarks/results/study_geodesic_mirror.md]
 
 Without ``--maps``, a cheap proxy: no program is solved; for each descriptor setting (WKS
@@ -148,21 +150,27 @@ def mirror_study(args, out: Path) -> int:
         for variant in args.phi:
             mode, kw = parse_phi(variant)
             phi = descriptor_distances(source, target, mode, **kw)
-            A = default_map(Program(phi, base.source, base.target, base.beta), params)
-            R = A / A.sum(axis=1, keepdims=True)
-            same = (R * (np.sign(xt)[None, :] == np.sign(xs)[:, None])).sum(axis=1)
-            lesser = np.minimum(same, 1.0 - same)[limb]
-            rows.append(dict(target=f"mirror image of pose {pose}", phi=variant, n=args.patches,
-                             limb_patches=int(limb.sum()), min_share=float(lesser.min()),
-                             mean_share=float(lesser.mean()), sharp=float(sharpness_ratio(A))))
-            print(rows[-1], flush=True)
+            maps = {0: default_map(Program(phi, base.source, base.target, base.beta), params)}
+            for K in args.refine:
+                maps[K] = softmaps.soft_map(source, target, phi_mode=mode, refine=K, **kw).A
+            for K, A in maps.items():
+                R = A / A.sum(axis=1, keepdims=True)
+                same = (R * (np.sign(xt)[None, :] == np.sign(xs)[:, None])).sum(axis=1)
+                lesser = np.minimum(same, 1.0 - same)[limb]
+                rows.append(dict(target=f"mirror image of pose {pose}", phi=variant,
+                                 refine=K, n=args.patches, limb_patches=int(limb.sum()),
+                                 min_share=float(lesser.min()),
+                                 mean_share=float(lesser.mean()),
+                                 sharp=float(sharpness_ratio(A))))
+                print(rows[-1], flush=True)
     lines = [f"N = {args.patches} patches; source: the figure in pose a; soft maps at the "
              "package defaults; share of a limb patch's mass on its lesser side of the "
              "symmetry plane", "",
-             "| target | Phi | limb patches | sharpness / uniform | lesser side, min | "
-             "lesser side, mean |", "|---|---|---|---|---|---|"]
-    lines += [f"| {r['target']} | {r['phi']} | {r['limb_patches']} | {r['sharp']:.2f} | "
-              f"{r['min_share']:.3f} | {r['mean_share']:.3f} |" for r in rows]
+             "| target | Phi | refinement rounds | limb patches | sharpness / uniform | "
+             "lesser side, min | lesser side, mean |", "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['target']} | {r['phi']} | {r.get('refine', 0)} | {r['limb_patches']} | "
+              f"{r['sharp']:.2f} | {r['min_share']:.3f} | {r['mean_share']:.3f} |"
+              for r in rows]
     text = "\n".join(lines)
     print("\n" + text)
     for path in write_results(out, rows, text):
@@ -259,6 +267,8 @@ def main() -> int:
     ap.add_argument("--phi", nargs="+", default=["mean", "geodesic", "mean+geodesic"],
                     help="with --maps or --mirror: phi_mode values, each optionally @W "
                          "(geodesic_weight)")
+    ap.add_argument("--refine", nargs="+", type=int, default=[], metavar="K",
+                    help="with --mirror: also the maps with K refinement rounds, for each K")
     ap.add_argument("--sets", nargs="+", default=None,
                     help="with --maps: keep only sets whose name or folder contains one of these")
     ap.add_argument("--pairs-per-set", type=int, default=None, metavar="K",

@@ -11,10 +11,15 @@ the paper's recipe (lambda = lambda*, ``--recipes`` picks); the uniform map; sof
 the soft map's sharpness; POT's entropic Gromov-Wasserstein coupling on the same patches
 (geodesic distances between patch centres, patch-area marginals); Blended Intrinsic Maps point
 maps shipped with the data (gorilla/man/woman only) and functional maps refined by ZoomOut
-(pyfmaps, optional: `pip install pyfmaps`), both converted to soft maps by counting.
+(pyfmaps, optional: `pip install pyfmaps`), both converted to soft maps by counting. With
+``--refine K ...``, the soft map (defaults) with K refinement rounds (``soft_map(refine=K)``,
+:mod:`softmaps.refine`). The *oracle floor* (reporting only, from the ground truth) sends each
+source patch wholly to the target patch that minimises the symmetry-aware expected geodesic
+error of its ground-truth points: no map on these patches has a lower expected error.
 
     python benchmarks/table1.py [--data DIR] [-n 80] [--solver fast] [--quick]
-        [--sets faust tosca gorilla] [--recipes defaults paper] [--out benchmarks/results/table1.md]
+        [--sets faust tosca gorilla] [--recipes defaults paper] [--refine 0 1 2]
+        [--out benchmarks/results/table1.md]
     python benchmarks/table1.py --from-json run1.json run2.json    # merge runs into one table
 
 The data folder (``--data``, else ``$SOFTMAPS_DATA``) holds ``faust_r5k`` and ``tosca_r5k``, each
@@ -146,6 +151,24 @@ def zoomout_softmap(S, T):
     return pointmap_to_softmap(S.patches.labels, T.patches.labels, backward=p21)
 
 
+def oracle_floor(S, T, pairs, sym_pairs, dist) -> np.ndarray:
+    """Each source patch sent wholly to the target patch with the least symmetry-aware expected
+    geodesic error over its ground-truth points (patch-area rows; rows without ground truth
+    uniform): the floor of that error over all soft maps on these patches."""
+    D = np.minimum(dist.patch_mean[dist.rows(pairs[:, 1])],
+                   dist.patch_mean[dist.rows(sym_pairs[:, 1])])
+    N1, N2 = S.patches.n_patches, T.patches.n_patches
+    cost = np.zeros((N1, N2))
+    np.add.at(cost, S.patches.labels[pairs[:, 0]], D)
+    seen = np.zeros(N1, bool)
+    seen[S.patches.labels[pairs[:, 0]]] = True
+    A = np.full((N1, N2), 1.0 / N2)
+    A[seen] = 0.0
+    A[np.flatnonzero(seen), cost[seen].argmin(axis=1)] = 1.0
+    A *= (S.patches.areas / S.patches.areas.sum())[:, None]
+    return A / A.sum()
+
+
 def metrics(A, S, T, pairs, sym_pairs, dist, dist_sym=None) -> dict:
     sl = S.patches.labels
     v = validation_scores(A, sl, T.patches.labels, [pairs, sym_pairs])
@@ -182,6 +205,9 @@ def main() -> int:
     ap.add_argument("--recipes", nargs="+", default=["defaults", "paper"],
                     choices=["defaults", "paper"],
                     help="soft maps to compute: package defaults and/or the paper's recipe")
+    ap.add_argument("--refine", nargs="+", type=int, default=[], metavar="K",
+                    help="also the soft map (defaults) with K refinement rounds, for each K")
+    ap.add_argument("--no-oracle", action="store_true", help="skip the oracle floor row")
     ap.add_argument("--out", default=RESULTS / "table1.md",
                     help="markdown table (default benchmarks/results/table1.md); the rows go "
                          "to the same name with .json")
@@ -235,6 +261,19 @@ def main() -> int:
                     methods["uniform"] = np.full(sm.A.shape, 1.0 / sm.A.size)
                     methods[f"softmax(-Phi), sharpness of {name}"] = softmax_matched(
                         sm.phi, sm.sharpness_ratio)
+            for K in args.refine:
+                t = time.perf_counter()
+                sm = softmaps.soft_map(S, T, solver=args.solver, beta=args.beta, refine=K)
+                name = f"soft map (defaults, refine {K})"
+                seconds[name] = time.perf_counter() - t
+                methods[name] = sm.A
+                rounds = sm.metadata.get("refine", {}).get("rounds", [])
+                print(f"  refine {K}: " + "; ".join(
+                    f"round {r['round']} {r['seconds']:.1f} s sharp {r['sharpness']:.2f} "
+                    f"cycle {r['cycle_error']:.4f}{' (worse)' if r['worse'] else ''}"
+                    for r in rounds), flush=True)
+            if not args.no_oracle:
+                methods["oracle floor (ground truth)"] = oracle_floor(S, T, direct, sym, dist)
             try:
                 methods["entropic GW (POT)"] = entropic_gw(S, T, args.gw_eps)
             except Exception as exc:  # report, do not hide
@@ -276,17 +315,20 @@ def write_table(rows: list, sets: list, head: str, out: Path) -> None:
              f"{DEFAULT_LAMBDA_SCALE:g} x lambda*; (paper recipe): lambda = "
              "lambda* (Appendix A).", "",
              "| set | method | pairs | E_av | E_max | E_S (perm. = 1) | sharpness / uniform | "
-             "sym. expected geodesic error | ratio to uniform | mass within 0.1 | argmax point error |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "sym. expected geodesic error | ratio to uniform | mass within 0.1 | "
+             "argmax point error | seconds |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for set_name in dict.fromkeys(s[0] for s in sets):
         for m in dict.fromkeys(r["method"] for r in rows if r["set"] == set_name):
             sel = [r for r in rows if r["set"] == set_name and r["method"] == m]
             mean = {k: np.mean([r[k] for r in sel]) for k in
                     ("E_av", "E_max", "E_S", "sharp", "err", "ratio", "mass01", "point_err")}
+            secs = [r["seconds"] for r in sel if r.get("seconds") is not None]
+            sec = f"{np.mean(secs):.1f}" if len(secs) == len(sel) else "-"
             lines.append(f"| {set_name} | {m} | {len(sel)} | {mean['E_av']:.3f} | "
                          f"{mean['E_max']:.3f} | {mean['E_S']:.3f} | {mean['sharp']:.2f} | "
                          f"{mean['err']:.3f} | {mean['ratio']:.3f} | {mean['mass01']:.3f} | "
-                         f"{mean['point_err']:.3f} |")
+                         f"{mean['point_err']:.3f} | {sec} |")
     text = "\n".join(lines)
     print("\n" + text)
     if out.suffix != ".md":

@@ -2,17 +2,32 @@
 
 A pair computation needs a shape's mesh, spectrum values and masses, descriptor and patches,
 never its eigenvectors ``(n, k)`` or its centre distances ``(N, n)``: several MB per shape.
-The compact shape replaces them by empty arrays, and is stored as the named arrays below.
+The compact shape replaces them by empty arrays, and is stored as the named arrays below. It
+keeps the quantile functions of the centre distances ``(N, M)``, small, which the geodesic
+``phi_mode`` values need.
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["compact_shape", "shape_arrays", "shape_from_arrays", "SHAPE_ARRAYS"]
+__all__ = ["compact_shape", "shape_arrays", "shape_from_arrays", "SHAPE_ARRAYS",
+           "OPTIONAL_SHAPE_ARRAYS"]
 
 #: Entries of a cached shape's file.
 SHAPE_ARRAYS = ("V", "F", "scale", "original_index", "evals", "mass", "descriptor", "labels",
                 "centers", "areas", "edges", "lengths")
+#: Entries a cached shape's file may lack (files written before they were kept).
+OPTIONAL_SHAPE_ARRAYS = ("distance_quantiles",)
+
+
+def _quantiles(shape) -> np.ndarray | None:
+    """The shape's distance quantiles, computed where it has its centre distances, else None."""
+    from ..errors import ParameterError
+
+    try:
+        return shape.geodesic_quantiles()
+    except ParameterError:  # a compact shape that never had them
+        return None
 
 
 def compact_shape(shape, timings: dict | None = None):
@@ -27,9 +42,11 @@ def compact_shape(shape, timings: dict | None = None):
     Returns
     -------
     Shape
-        The same mesh, descriptor and patches; the eigenvectors become ``(n, 0)`` and the
-        centre distances ``(N, 0)``: they are several MB per shape and no pair computation
-        reads them, so what is cached and shipped to the workers stays small.
+        The same mesh, descriptor, patches and distance quantiles (``(N, M)``, computed from
+        the centre distances when the shape does not hold them; None when it has neither);
+        the eigenvectors become ``(n, 0)`` and the centre distances ``(N, 0)``: they are
+        several MB per shape and no pair computation reads them, so what is cached and shipped
+        to the workers stays small.
     """
     from ..preprocess import Shape
     from ..spectral import Spectrum
@@ -39,7 +56,8 @@ def compact_shape(shape, timings: dict | None = None):
     return Shape(mesh=shape.mesh, spectrum=spec, descriptor=shape.descriptor,
                  patches=shape.patches, center_distances=np.zeros((N, 0)),
                  params=dict(shape.params),
-                 timings=dict(shape.timings if timings is None else timings))
+                 timings=dict(shape.timings if timings is None else timings),
+                 distance_quantiles=_quantiles(shape))
 
 
 def shape_arrays(shape) -> dict:
@@ -55,13 +73,19 @@ def shape_arrays(shape) -> dict:
         Keys :data:`SHAPE_ARRAYS`: the mesh's ``V`` ``(n, 3)``, ``F`` ``(m, 3)``, ``scale``
         (0-d) and ``original_index`` ``(n,)``; the spectrum's ``evals`` ``(k,)`` and ``mass``
         ``(n,)``; the ``descriptor`` ``(n, K)``; the patches' ``labels`` ``(n,)``,
-        ``centers`` ``(N,)``, ``areas`` ``(N,)``, ``edges`` ``(E, 2)`` and ``lengths`` ``(E,)``.
+        ``centers`` ``(N,)``, ``areas`` ``(N,)``, ``edges`` ``(E, 2)`` and ``lengths`` ``(E,)``;
+        and, where the shape has them (:data:`OPTIONAL_SHAPE_ARRAYS`), the
+        ``distance_quantiles`` ``(N, M)``.
     """
     m, p = shape.mesh, shape.patches
-    return dict(V=m.V, F=m.F, scale=np.float64(m.scale), original_index=m.original_index,
-                evals=shape.spectrum.evals, mass=shape.spectrum.mass,
-                descriptor=shape.descriptor, labels=p.labels, centers=p.centers,
-                areas=p.areas, edges=p.edges, lengths=p.lengths)
+    out = dict(V=m.V, F=m.F, scale=np.float64(m.scale), original_index=m.original_index,
+               evals=shape.spectrum.evals, mass=shape.spectrum.mass,
+               descriptor=shape.descriptor, labels=p.labels, centers=p.centers,
+               areas=p.areas, edges=p.edges, lengths=p.lengths)
+    quantiles = _quantiles(shape)
+    if quantiles is not None:
+        out["distance_quantiles"] = quantiles
+    return out
 
 
 def _array(a: dict, name: str, kinds: str, shape: tuple) -> np.ndarray:
@@ -89,7 +113,7 @@ def shape_from_arrays(a: dict, meta: dict):
     Parameters
     ----------
     a : dict
-        The arrays (see :func:`shape_arrays`).
+        The arrays (see :func:`shape_arrays`); ``distance_quantiles`` may be absent.
     meta : dict
         Its file's metadata: ``mesh_name``, ``params`` and ``timings``.
 
@@ -131,6 +155,9 @@ def shape_from_arrays(a: dict, meta: dict):
                       lengths=lengths.astype(np.float64))
     spec = Spectrum(evals=_array(a, "evals", "f", (None,)), evecs=np.zeros((n, 0)),
                     mass=_array(a, "mass", "f", (n,)))
+    quantiles = None
+    if "distance_quantiles" in a:
+        quantiles = _array(a, "distance_quantiles", "f", (N, None)).astype(np.float64)
     return Shape(mesh=mesh, spectrum=spec, descriptor=_array(a, "descriptor", "f", (n, None)),
                  patches=patches, center_distances=np.zeros((N, 0)), params=dict(params),
-                 timings=dict(timings))
+                 timings=dict(timings), distance_quantiles=quantiles)

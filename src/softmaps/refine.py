@@ -1,0 +1,310 @@
+"""Refinement of a soft map from the map itself: new correspondence evidence, same program.
+
+A soft map ``A`` says, for every source patch, where its neighbourhood goes. A good
+correspondence also preserves distances: if ``U_k`` goes to ``V_l``, then ``U_i`` should go to
+a ``V_j`` with ``d_2(V_j, V_l) ~ d_1(U_i, U_k)``. The *consistency distance* measures how far
+sending ``U_i`` to ``V_j`` is from that, given where the map sends every other patch:
+
+``G_ij = 1/2 sum_k a_k smin_{l ~ R_k} |d_1(i, k) - d_2(j, l)|
++ 1/2 sum_l b_l smin_{k ~ Q_l} |d_1(i, k) - d_2(j, l)|``,
+
+with ``R`` the forward map (rows of ``A`` normalised), ``Q`` the backward map (columns
+normalised), ``a`` and ``b`` the patch areas normalised to sum 1, ``d_1``, ``d_2``
+shortest-path distances along the two patch graphs, and ``smin_{s ~ w} c_s = -tau log sum_s
+w_s exp(-c_s / tau)`` a soft minimum over the patches the map sends ``U_k`` to (receives
+``V_l`` from), weighted by the map. The soft minimum asks whether sending ``U_i`` to ``V_j``
+agrees with *some* branch of the map: where the map splits ``U_k`` between a limb and its
+mirror twin, ``V_j`` and its twin both find their agreeing branch, whatever the split, so the
+left-right ambiguity left by the descriptors is not turned into a preference for the larger
+branch (a plain average over the branches would be). ``tau`` is :data:`TAU_FACTOR` times the
+mean patch-graph edge length.
+
+A refinement round solves the same convex program (same graphs and garbage cost) with
+
+``Phi' = Phi / mean(Phi) + w G / mean(G)``,
+
+always combined with the *original* ``Phi`` so that rounds do not drift from the descriptors.
+Two settings of the round differ from the map's. Its sharpness weight is at least
+:data:`REFINE_BETA`: ``G`` is sharper than ``Phi`` and carries the small asymmetries of the two
+patch layouts, and the sharpness term is what prefers an even mixture of two equally good
+branches over either branch. Its lambda is :data:`REFINE_LAMBDA_FACTOR` times the map's
+``lambda_scale`` times the round's own ``lambda*``: ``G`` is built from distances along the
+surfaces and so already rewards continuous maps. The result is again a distribution per patch
+from the program, never a point map.
+
+Each round is judged without ground truth by its *cycle error*: the expected patch-graph
+distance between a source patch and where the forward map followed by the backward map brings
+it back, area-weighted, averaged with the same quantity from the target side.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import shortest_path
+from scipy.special import logsumexp
+
+from .errors import SolverError
+from .params import (DEFAULT_REFINE, DEFAULT_REFINE_METHOD, DEFAULT_REFINE_WEIGHT,
+                     REFINE_METHODS)
+from .patches import Patches
+from .program import Program
+
+__all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
+           "patch_graph_distances", "consistency_distances", "refined_phi", "cycle_error",
+           "RefineRound", "refine_rounds"]
+
+#: Temperature of the soft minimum as a multiple of the mean patch-graph edge length: a
+#: branch of the map with a tenth of the mass of the best one costs about ``2.3 tau`` more.
+TAU_FACTOR = 0.5
+
+
+#: Smallest sharpness weight of a refinement round (see the module notes).
+REFINE_BETA = 1e-2
+#: A refinement round solves at this times the map's ``lambda_scale`` times its own
+#: ``lambda*`` (module notes).
+REFINE_LAMBDA_FACTOR = 0.5
+
+
+def patch_graph_distances(patches: Patches) -> np.ndarray:
+    """Shortest-path distances between all patches along the patch graph.
+
+    The patch graph is always available (also in compact shapes that carry no per-vertex
+    geodesics), and its edge lengths are centre-to-centre geodesics, so paths follow the
+    surface.
+
+    Parameters
+    ----------
+    patches : Patches
+        ``N`` patches with their adjacency graph.
+
+    Returns
+    -------
+    (N, N) float64
+        Symmetric, zero on the diagonal; finite for a connected graph.
+
+    Raises
+    ------
+    SolverError
+        The patch graph is not connected.
+    """
+    n = patches.n_patches
+    e = np.asarray(patches.edges, dtype=np.int64).reshape(-1, 2)
+    w = np.asarray(patches.lengths, dtype=np.float64)
+    W = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    D = shortest_path(W, method="D", directed=False)
+    if not np.all(np.isfinite(D)):
+        raise SolverError("cannot refine: the patch graph is not connected")
+    return D
+
+
+def _normalised(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Forward ``R`` (rows of ``A`` normalised) and backward ``Q`` (columns normalised, as
+    rows); a patch without mass sends nothing (its row of ``R`` or ``Q`` stays zero)."""
+    rows = A.sum(axis=1, keepdims=True)
+    cols = A.sum(axis=0, keepdims=True)
+    R = np.divide(A, rows, out=np.zeros_like(A), where=rows > 0)
+    Q = np.divide(A, cols, out=np.zeros_like(A), where=cols > 0).T
+    return R, Q
+
+
+def _soft_min(cost: np.ndarray, weights: np.ndarray, tau: float) -> np.ndarray:
+    """``-tau log sum_s w_s exp(-cost[..., s] / tau)`` over the last axis."""
+    return -tau * logsumexp(-cost / tau, axis=-1, b=weights)
+
+
+def consistency_distances(A: np.ndarray, D1: np.ndarray, D2: np.ndarray, a: np.ndarray,
+                          b: np.ndarray, tau: float) -> np.ndarray:
+    """The consistency distance ``G`` of a soft map (module notes).
+
+    Parameters
+    ----------
+    A : (N1, N2) float
+        A soft map, non-negative.
+    D1 : (N1, N1) float
+        Distances between source patches.
+    D2 : (N2, N2) float
+        Distances between target patches.
+    a : (N1,) float
+        Source patch weights, summing to 1.
+    b : (N2,) float
+        Target patch weights, summing to 1.
+    tau : float
+        Temperature of the soft minimum, ``> 0``, in the units of the distances.
+
+    Returns
+    -------
+    (N1, N2) float64
+        ``G_ij = 1/2 (sum_k a_k smin_{l ~ R_k} |D1_ik - D2_jl|
+        + sum_l b_l smin_{k ~ Q_l} |D1_ik - D2_jl|)``.
+    """
+    A = np.asarray(A, dtype=np.float64)
+    R, Q = _normalised(A)
+    G = np.zeros(A.shape)
+    for k in range(A.shape[0]):
+        # Entries below 1e-9 of the row's largest weigh less than exp(-20): left out.
+        support = np.flatnonzero(R[k] > 1e-9 * R[k].max()) if R[k].max() > 0 else []
+        if len(support):
+            cost = np.abs(D1[:, k][:, None, None] - D2[None, :, support])
+            G += a[k] * _soft_min(cost, R[k, support], tau)
+    for l in range(A.shape[1]):
+        support = np.flatnonzero(Q[l] > 1e-9 * Q[l].max()) if Q[l].max() > 0 else []
+        if len(support):
+            cost = np.abs(D1[:, support][:, None, :] - D2[:, l][None, :, None])
+            G += b[l] * _soft_min(cost, Q[l, support], tau)
+    return 0.5 * G
+
+
+def refined_phi(phi: np.ndarray, G: np.ndarray, weight: float) -> np.ndarray:
+    """``Phi / mean(Phi) + weight * G / mean(G)``.
+
+    Parameters
+    ----------
+    phi : (N1, N2) float
+        The original descriptor distance, with a positive mean.
+    G : (N1, N2) float
+        The consistency distance.
+    weight : float
+        ``w >= 0``.
+
+    Returns
+    -------
+    (N1, N2) float64
+
+    Raises
+    ------
+    SolverError
+        ``G`` or the result has non-finite entries, or ``G`` is zero everywhere.
+    """
+    mg, mp = float(np.mean(G)), float(np.mean(phi))
+    if not (np.all(np.isfinite(G)) and np.isfinite(mg)):
+        raise SolverError("a refinement round produced non-finite consistency distances")
+    if not (mg > 0 and mp > 0):
+        raise SolverError("a refinement round produced a patch distance that is zero "
+                          "everywhere")
+    out = phi / mp + weight * (G / mg)
+    if not np.all(np.isfinite(out)):
+        raise SolverError("a refinement round produced non-finite patch distances")
+    return out
+
+
+def cycle_error(A: np.ndarray, D1: np.ndarray, D2: np.ndarray, a: np.ndarray,
+                b: np.ndarray) -> float:
+    """Expected distance of a round trip through the map, from both sides (module notes).
+
+    Parameters
+    ----------
+    A : (N1, N2) float
+        A soft map with positive row and column sums.
+    D1, D2 : (N1, N1), (N2, N2) float
+        Patch distances of the two surfaces.
+    a, b : (N1,), (N2,) float
+        Patch weights of the two surfaces, each summing to 1.
+
+    Returns
+    -------
+    float
+        ``1/2 (sum_i a_i [R Q]_i . D1_i + sum_j b_j [Q R]_j . D2_j)``, 0 for a bijection,
+        in the units of the distances.
+    """
+    R, Q = _normalised(np.asarray(A, dtype=np.float64))
+    src = float(a @ ((R @ Q) * D1).sum(axis=1))
+    tgt = float(b @ ((Q @ R) * D2).sum(axis=1))
+    return 0.5 * (src + tgt)
+
+
+@dataclass(frozen=True)
+class RefineRound:
+    """One map of a refinement: round 0 is the unrefined map.
+
+    Attributes
+    ----------
+    P : (N1, N2) float64
+        The map, a probability matrix.
+    program : Program
+        The program it solves.
+    solution : object
+        What the solve function returned for it.
+    record : dict
+        JSON-serialisable summary (see :func:`refine_rounds`).
+    """
+
+    P: np.ndarray
+    program: Program
+    solution: object
+    record: dict
+
+
+def refine_rounds(program: Program, solution, P: np.ndarray, source: Patches, target: Patches,
+                  rounds: int, solve: Callable[[Program], tuple], *, weight: float,
+                  original_objective: Callable[[np.ndarray], float],
+                  method: str = DEFAULT_REFINE_METHOD, report=None) -> list[RefineRound]:
+    """Rounds of refinement, each a solve of the program with a new ``Phi``.
+
+    Parameters
+    ----------
+    program : Program
+        The original program (its ``Phi``, graphs and ``beta``).
+    solution : object
+        The solve function's result for ``program`` (kept in round 0).
+    P : (N1, N2) float
+        The unrefined map.
+    source, target : Patches
+        The patches of the two surfaces (``N1`` and ``N2``).
+    rounds : int
+        Number of refinement rounds ``K >= 1``.
+    solve : callable
+        ``solve(program) -> (P, solution, record)``: the map of a program, whatever the caller
+        keeps of the solve, and a dict of per-round facts (objective, gap, seconds...).
+    weight : float
+        Weight of the consistency distance.
+    original_objective : callable
+        ``(N1, N2) map -> float``: the original program's objective at that map.
+    method : str
+        One of :data:`REFINE_METHODS`.
+    report : callable, optional
+        Progress messages.
+
+    Returns
+    -------
+    list of RefineRound
+        ``rounds + 1`` entries, round 0 first. Each record holds ``round``, ``seconds`` (of the
+        round: consistency distances and solves), ``sharpness`` (``N1 N2 ||P||^2``),
+        ``cycle_error`` (:func:`cycle_error`), ``original_objective`` and ``worse`` (the cycle
+        error rose over the previous round's), plus the solve function's record.
+
+    Raises
+    ------
+    SolverError
+        A round produced non-finite distances or a non-finite map.
+    """
+    D1, D2 = patch_graph_distances(source), patch_graph_distances(target)
+    a = np.asarray(source.areas, dtype=np.float64)
+    b = np.asarray(target.areas, dtype=np.float64)
+    a, b = a / a.sum(), b / b.sum()
+    tau = TAU_FACTOR * 0.5 * (float(np.mean(source.lengths)) + float(np.mean(target.lengths)))
+
+    def summary(r: int, Pr: np.ndarray, seconds: float, extra: dict, prev: float | None):
+        cyc = cycle_error(Pr, D1, D2, a, b)
+        return dict(extra, round=r, seconds=float(seconds),
+                    sharpness=float(Pr.size * np.sum(Pr * Pr)), cycle_error=cyc,
+                    original_objective=float(original_objective(Pr)),
+                    worse=bool(prev is not None and cyc > prev))
+
+    out = [RefineRound(P, program, solution, summary(0, P, 0.0, {}, None))]
+    for r in range(1, rounds + 1):
+        t = time.perf_counter()
+        if report is not None:
+            report(f"refinement round {r} of {rounds} ({method})")
+        G = consistency_distances(out[-1].P, D1, D2, a, b, tau)
+        prog = Program(refined_phi(program.phi, G, weight), program.source, program.target,
+                       max(program.beta, REFINE_BETA))
+        Pr, sol, extra = solve(prog)
+        if not np.all(np.isfinite(Pr)):
+            raise SolverError(f"refinement round {r} produced a non-finite map")
+        out.append(RefineRound(Pr, prog, sol, summary(r, Pr, time.perf_counter() - t, extra,
+                                                      out[-1].record["cycle_error"])))
+    return out

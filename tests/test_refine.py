@@ -1,0 +1,262 @@
+"""Refinement of a soft map from the map itself (softmaps.refine, soft_map(refine=K)), the
+geodesic-weight option, and compact collection shapes that keep the distance quantiles."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import softmaps
+import softmaps.refine as refine_mod
+from softmaps.cli.example import write_off
+from softmaps.cli.main import main
+from softmaps.collection import Store, compute_collection
+from softmaps.collection.shapes import compact_shape, shape_arrays, shape_from_arrays
+from softmaps.errors import ParameterError, SoftmapsError, SolverError
+from softmaps.params import MapParams
+from softmaps.preprocess import descriptor_distances
+from softmaps.refine import consistency_distances, cycle_error, patch_graph_distances
+
+N = 14
+
+
+@pytest.fixture(scope="module")
+def figure():
+    return softmaps.preprocess(softmaps.example_shape("a", 0.08), N, n_eigs=30)
+
+
+@pytest.fixture(scope="module")
+def mirrored():
+    m = softmaps.example_shape("a", 0.08)
+    return softmaps.preprocess(softmaps.make_mesh(m.V * [-1.0, 1.0, 1.0], m.F[:, ::-1],
+                                                  name="mirrored a"), N, n_eigs=30)
+
+
+@pytest.fixture(scope="module")
+def base_self(figure):
+    return softmaps.soft_map(figure, figure)
+
+
+@pytest.fixture(scope="module")
+def self_maps(figure, base_self):
+    return base_self, softmaps.soft_map(figure, figure, refine=2)
+
+
+def _identity_error(A: np.ndarray, shape) -> float:
+    """Expected geodesic distance (surface geodesics between patch centres, computed apart
+    from the refinement's patch-graph distances) from each patch to where the map sends it,
+    area-weighted."""
+    D = shape.center_distances[:, shape.patches.centers]
+    R = A / A.sum(axis=1, keepdims=True)
+    w = shape.patches.areas / shape.patches.areas.sum()
+    return float(w @ (R * 0.5 * (D + D.T)).sum(axis=1))
+
+
+def test_consistency_distances_match_the_four_index_sum():
+    rng = np.random.default_rng(3)
+    N1, N2 = 5, 6
+    x1, x2 = rng.random((N1, 3)), rng.random((N2, 3))
+    D1 = np.linalg.norm(x1[:, None] - x1[None], axis=2)
+    D2 = np.linalg.norm(x2[:, None] - x2[None], axis=2)
+    A = rng.random((N1, N2)) * (rng.random((N1, N2)) > 0.3)
+    A[2] = 0.0  # a patch without mass sends nothing
+    a, b = rng.random(N1), rng.random(N2)
+    a, b = a / a.sum(), b / b.sum()
+    rows, cols = A.sum(1, keepdims=True), A.sum(0, keepdims=True)
+    R = np.where(rows > 0, A / np.where(rows > 0, rows, 1), 0)
+    Q = np.where(cols > 0, A / np.where(cols > 0, cols, 1), 0)
+    tau = 0.07
+    want = np.zeros((N1, N2))
+    for i in range(N1):
+        for j in range(N2):
+            c = np.abs(D1[i][:, None] - D2[j][None, :])  # (k, l)
+            for k in range(N1):
+                if R[k].sum() > 0:
+                    want[i, j] += 0.5 * a[k] * -tau * np.log(R[k] @ np.exp(-c[k] / tau))
+            for l in range(N2):
+                want[i, j] += 0.5 * b[l] * -tau * np.log(Q[:, l] @ np.exp(-c[:, l] / tau))
+    np.testing.assert_allclose(consistency_distances(A, D1, D2, a, b, tau), want, rtol=1e-10)
+    # as tau -> 0 the soft minimum is the minimum over the branches, whatever their mass
+    G = consistency_distances(A, D1, D2, a, b, 1e-6)
+    A2 = A * rng.uniform(0.5, 2.0, A.shape)  # same branches, other masses
+    np.testing.assert_allclose(consistency_distances(A2, D1, D2, a, b, 1e-6), G, atol=1e-4)
+    # a bijection between identical graphs brings every patch back: zero cycle error
+    P = np.eye(N1) / N1
+    assert cycle_error(P, D1, D1, a, a) == 0.0
+    assert cycle_error(np.full((N1, N2), 1.0 / (N1 * N2)), D1, D2, a, b) > 0
+
+
+def test_patch_graph_distances_are_a_metric(figure):
+    D = patch_graph_distances(figure.patches)
+    assert D.shape == (N, N) and np.allclose(D, D.T) and np.all(np.diag(D) == 0)
+    assert np.all(D[:, :, None] <= D[:, None, :] + D.T[None, :, :] + 1e-12)  # triangle
+    # paths along the graph follow the surface: close to the (heat-method, so approximate)
+    # geodesic between the centres, and not much shorter
+    G = figure.center_distances[:, figure.patches.centers]
+    G = 0.5 * (G + G.T)
+    off = ~np.eye(N, dtype=bool)
+    assert np.all(D[off] >= 0.95 * G[off]) and np.median(D[off] / G[off]) < 1.2
+
+
+def test_refine_zero_is_the_unrefined_map(figure, base_self):
+    base = base_self
+    again = softmaps.soft_map(figure, figure, refine=0)
+    np.testing.assert_array_equal(again.A, base.A)
+    np.testing.assert_array_equal(again.phi, base.phi)
+    assert "refine" not in again.metadata and "refine" not in again.metadata["params"]
+    assert MapParams(refine=0).cache_key() == MapParams().cache_key()
+    assert MapParams(refine=1).cache_key()["refine"] == 1
+
+
+@pytest.mark.slow
+def test_refined_self_map_is_as_sharp_and_as_accurate(figure, self_maps):
+    base, ref = self_maps
+    assert ref.sharpness_ratio >= base.sharpness_ratio
+    assert _identity_error(ref.A, figure) <= _identity_error(base.A, figure) + 1e-12
+    # still a soft map from the program: a probability matrix, not a permutation
+    assert np.isclose(ref.A.sum(), 1.0) and ref.A.min() >= 0
+    assert ref.sharpness_ratio < N  # a permutation would score N
+
+
+@pytest.mark.slow
+def test_refinement_records_every_round(figure, self_maps):
+    base, ref = self_maps
+    meta = ref.metadata["refine"]
+    assert meta["method"] == "consistency" and meta["weight"] == 1.0
+    rounds = meta["rounds"]
+    assert [r["round"] for r in rounds] == [0, 1, 2]
+    assert rounds[0]["sharpness"] == pytest.approx(base.sharpness_ratio, rel=1e-9)
+    assert rounds[-1]["sharpness"] == pytest.approx(ref.sharpness_ratio, rel=1e-9)
+    for r in rounds:
+        assert r["seconds"] > 0 and np.isfinite(r["objective"]) and r["status"] == "optimal"
+        assert r["cycle_error"] >= 0 and np.isfinite(r["original_objective"])
+    # the unrefined map minimises the original program, so no refined map does better there
+    for r in rounds[1:]:
+        assert r["original_objective"] >= rounds[0]["original_objective"] * (1 - 1e-3)
+        assert r["worse"] == (r["cycle_error"] > rounds[r["round"] - 1]["cycle_error"])
+    named = [n for n in ref.notes if "raised the cycle error" in n]
+    assert len(named) == sum(r["worse"] for r in rounds)
+    solves = ref.metadata["solves"]
+    assert [s.get("round") for s in solves] == [None, None, 1, 1, 2, 2]
+    assert ref.metadata["params"]["refine"] == 2
+    assert ref.timings["refine"] > 0
+
+
+@pytest.mark.slow
+def test_mirrored_pair_keeps_mass_on_both_sides(figure, mirrored):
+    xs = figure.mesh.V[figure.patches.centers, 0]
+    xt = mirrored.mesh.V[mirrored.patches.centers, 0]
+    limb = np.abs(xs) > 0.1
+    shares = []
+    for K in (0, 1):
+        A = softmaps.soft_map(figure, mirrored, refine=K).A
+        R = A / A.sum(axis=1, keepdims=True)
+        same = (R * (np.sign(xt)[None, :] == np.sign(xs)[:, None])).sum(axis=1)
+        shares.append(np.minimum(same, 1 - same)[limb].mean())
+    assert limb.sum() >= 4
+    assert shares[1] >= 0.3, shares
+
+
+@pytest.mark.parametrize("bad, message", [
+    (dict(refine=-1), "refine must be an integer in"), (dict(refine=1.5), "whole number"),
+    (dict(refine=True), "whole number"), (dict(refine_method="spectral"), "unknown refine_method"),
+    (dict(refine_weight=-1.0), "refine_weight"), (dict(geodesic_weight=float("nan")),
+                                                   "geodesic_weight"),
+])
+def test_bad_refinement_values_are_refused(figure, bad, message):
+    with pytest.raises(ParameterError, match=message):
+        softmaps.soft_map(figure, figure, **bad)
+
+
+@pytest.fixture(scope="module")
+def example_files(tmp_path_factory):
+    out = tmp_path_factory.mktemp("refine_cli")
+    paths = []
+    for m in softmaps.example_pair(resolution=0.08):
+        write_off(out / f"{m.name}.off", m.V, m.F)
+        paths.append(str(out / f"{m.name}.off"))
+    return paths
+
+
+@pytest.mark.parametrize("extra", [["--refine", "-1"], ["--refine", "1.5"],
+                                   ["--refine", "x"], ["--refine-method", "spectral"],
+                                   ["--refine-weight", "-2"], ["--geodesic-weight", "-1"]])
+def test_cli_bad_values_exit_2_and_write_nothing(example_files, tmp_path, capsys, extra):
+    out = tmp_path / "m.npz"
+    argv = ["map", *example_files, "-n", "8", "--n-eigs", "20", "-q", "-o", str(out), *extra]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("softmaps: error:")
+    assert not list(tmp_path.iterdir())
+
+
+def test_a_round_that_produces_nan_is_one_error_and_nothing_written(example_files, figure,
+                                                                    tmp_path, capsys,
+                                                                    monkeypatch):
+    monkeypatch.setattr(refine_mod, "consistency_distances",
+                        lambda A, *args: np.full(A.shape, np.nan))
+    out = tmp_path / "m.npz"
+    assert main(["map", *example_files, "-n", "8", "--n-eigs", "20", "-q", "--refine", "1",
+                 "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "non-finite" in err[0]
+    assert not list(tmp_path.iterdir())
+    with pytest.raises(SolverError, match="non-finite"):
+        softmaps.soft_map(figure, figure, refine=1)
+
+
+@pytest.mark.slow
+def test_cli_refine_and_geodesic_weight_reach_the_map(example_files, tmp_path, capsys):
+    out = tmp_path / "m.npz"
+    assert main(["map", *example_files, "-n", "8", "--n-eigs", "20", "-q", "--refine", "1",
+                 "--phi-mode", "mean+geodesic", "--geodesic-weight", "0.5",
+                 "-o", str(out)]) == 0
+    m = softmaps.SoftMap.load(out)
+    assert m.metadata["params"]["refine"] == 1
+    assert m.metadata["params"]["geodesic_weight"] == 0.5
+    assert [r["round"] for r in m.metadata["refine"]["rounds"]] == [0, 1]
+
+
+def test_geodesic_weight_is_the_weight_of_descriptor_distances(figure, mirrored):
+    m = softmaps.soft_map(figure, mirrored, phi_mode="mean+geodesic", geodesic_weight=3.0,
+                          lam=1.0)
+    want = descriptor_distances(figure, mirrored, "mean+geodesic", geodesic_weight=3.0)
+    np.testing.assert_array_equal(m.phi, want)
+    assert not np.allclose(want, descriptor_distances(figure, mirrored, "mean+geodesic"))
+    key = MapParams(phi_mode="mean+geodesic", geodesic_weight=3.0).cache_key()
+    assert key["geodesic_weight"] == 3.0
+    assert "geodesic_weight" not in MapParams(geodesic_weight=3.0).cache_key()  # unused
+
+
+def test_compact_shape_keeps_distance_quantiles(figure, tmp_path):
+    small = compact_shape(figure)
+    assert small.center_distances.shape == (N, 0)
+    np.testing.assert_array_equal(small.distance_quantiles, figure.geodesic_quantiles())
+    arrays = {k: np.asarray(v) for k, v in shape_arrays(small).items()}  # as read from .npz
+    meta = dict(mesh_name=small.mesh.name, params=small.params, timings={})
+    back = shape_from_arrays(arrays, meta)
+    np.testing.assert_array_equal(back.distance_quantiles, small.distance_quantiles)
+    np.testing.assert_array_equal(descriptor_distances(back, back, "geodesic"),
+                                  descriptor_distances(figure, figure, "geodesic"))
+    # a file written without them still reads; the geodesic modes then say what is missing
+    old = shape_from_arrays({k: v for k, v in arrays.items() if k != "distance_quantiles"},
+                            meta)
+    assert old.distance_quantiles is None
+    with pytest.raises(SoftmapsError, match="geodesic distances"):
+        descriptor_distances(old, old, "geodesic")
+    st = Store(tmp_path / "store")
+    st.initialise({"x": 1})
+    st.save_shape("a", small, "k", dict(input="a.off"))
+    np.testing.assert_array_equal(st.load_shape("a", "k").distance_quantiles,
+                                  small.distance_quantiles)
+
+
+def test_collection_with_a_geodesic_phi_mode(example_files, tmp_path):
+    res = compute_collection(example_files, tmp_path / "store", n_patches=6, n_eigs=20,
+                             solver="highs", phi_mode="mean+geodesic", scheduler="serial")
+    assert res.complete and not res.notes and not res.failed_pairs
+    S, T = (softmaps.preprocess(p, 6, n_eigs=20) for p in example_files)
+    a, b = (Path(p).stem for p in example_files)
+    m = softmaps.SoftMap.load(tmp_path / "store" / "maps" / a / f"{b}.npz")
+    np.testing.assert_allclose(m.phi, descriptor_distances(S, T, "mean+geodesic"), rtol=1e-10)
