@@ -24,7 +24,7 @@ from .params import (DEFAULT_LAMBDA_SCALE, DEFAULT_N_DESCRIPTOR, DEFAULT_N_EIGS,
                      DEFAULT_PHI_MODE, DEFAULT_SOLVER, DEFAULT_TIME_LIMIT, MapParams,
                      resolve_params)
 from .preprocess import Shape, descriptor_distances, preprocess
-from .program import DEFAULT_BETA, Energies, Program, make_graph
+from .program import DEFAULT_BETA, Energies, Program, check_partial, make_graph
 from .softmap import SoftMap, mesh_digest
 from .solvers import SolverResult, make_solver
 from .solvers.highs import DELEGATED
@@ -353,6 +353,7 @@ def soft_map(
     keep_largest: bool = False,
     time_limit: float = DEFAULT_TIME_LIMIT,
     n_threads: int | None = 1,
+    partial: str | None = None,
     params: MapParams | None = None,
     progress: ProgressLike = False,
     output: str | os.PathLike | None = None,
@@ -401,6 +402,13 @@ def soft_map(
     n_threads : int or None
         Threads of the fast solver (None: as many as it can use). Default 1, for callers
         that run several maps at once.
+    partial : {None, "source", "target"}
+        Which surface is a partial shape (a scan of one side, a missing limb), mapped to the
+        whole other one (``docs/method.md``, "Partial shapes"; :mod:`softmaps.partial`): the
+        partial side's marginal is its patch areas (``"source"``: row ``i`` of ``A`` sums to
+        the area fraction of source patch ``i``), the whole side's is free, and mass leaves
+        the partial side cheaply at its cut. None (default): both are whole. Not a
+        :class:`~softmaps.params.MapParams` field; it applies with ``params`` too.
     params : MapParams, optional
         All of the above in one object; the keywords must then be left at their defaults.
     progress : bool or callable
@@ -441,12 +449,21 @@ def soft_map(
                  descriptor=descriptor, n_descriptor=n_descriptor, phi_mode=phi_mode,
                  keep_largest=keep_largest, time_limit=time_limit, n_threads=n_threads)
     params = _resolve_params(params, given, threads)
+    partial = check_partial(partial)
     output = _check_output(output)
     report = Progress(progress)
     s1, s2, timings = _preprocess_pair(source, target, params, report)
     t = time.perf_counter()
-    program = build_program(s1, s2, beta=params.beta, garbage_factor=params.garbage_factor,
-                            phi_mode=params.phi_mode)
+    if partial is None:
+        program = build_program(s1, s2, beta=params.beta, garbage_factor=params.garbage_factor,
+                                phi_mode=params.phi_mode)
+    else:
+        from .partial import build_partial_program
+
+        part = build_partial_program(s1, s2, partial, beta=params.beta,
+                                     garbage_factor=params.garbage_factor,
+                                     phi_mode=params.phi_mode)
+        program = part.program
     timings["phi"] = time.perf_counter() - t
     sol = _solve(program, params, report)
     timings.update(energies=sol.energy_seconds, solve=sol.solve_seconds)
@@ -455,13 +472,21 @@ def soft_map(
                          float(np.std(program.phi)))
     if notes:
         warnings.warn(" ".join(notes), RuntimeWarning, stacklevel=2)
-    sm = SoftMap(A=sol.P, lambda_=float(sol.lam), mode=sol.mode, lambda_star=sol.lambda_star,
-                 beta=params.beta, E_phi=e.E_phi, E_cont=e.E_cont, E_s=e.E_s,
-                 source_patches=s1.patches, target_patches=s2.patches, phi=program.phi,
+    A_map, phi_map, E_s = sol.P, program.phi, e.E_s
+    if partial is not None:
+        # the joint map of the area-normalised solution; E_phi = <Phi', F> = <Phi, A>
+        A_map, phi_map = part.joint(sol.P), part.phi
+        E_s = float((A_map**2).sum())
+    sm = SoftMap(A=A_map, lambda_=float(sol.lam), mode=sol.mode, lambda_star=sol.lambda_star,
+                 beta=params.beta, E_phi=e.E_phi, E_cont=e.E_cont, E_s=E_s,
+                 source_patches=s1.patches, target_patches=s2.patches, phi=phi_map,
                  source_n_vertices=s1.mesh.n_vertices, source_n_faces=s1.mesh.n_faces,
                  target_n_vertices=s2.mesh.n_vertices, target_n_faces=s2.mesh.n_faces,
                  solver=res.solver, status=sol.status, gap=sol.gap, timings=timings,
                  metadata=_metadata(s1, s2, params, sol, notes))
+    if partial is not None:
+        sm.metadata["params"]["partial"] = partial
+        sm.metadata["partial"] = dict(side=partial, cut_patches=part.n_cut)
     if output is not None:
         sm.save(output)
         report(f"wrote {output}")

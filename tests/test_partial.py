@@ -1,0 +1,250 @@
+"""Partial shapes: the program with a fixed marginal, its projections, node disposal costs,
+the fast solver against the references, and maps of a cut shape to the whole one."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog, minimize_scalar
+
+import softmaps
+from softmaps.cli.main import main
+from softmaps.errors import ParameterError
+from softmaps.gemd import GEMD, continuity_energies, incidence
+from softmaps.mesh import make_mesh
+from softmaps.partial import boundary_vertices, build_partial_program, cut_costs
+from softmaps.program import Program, linear_form, make_graph, with_node_garbage
+from softmaps.solvers import solve
+from softmaps.solvers.admm.projections import (equal_rows_cone_min, proj_equal_rows_cone,
+                                               proj_rows_simplex, rows_simplex_min)
+
+from test_fast_solver import grid_graph
+
+
+def sort_projection(v, r):
+    """Projection of ``v`` on ``{x >= 0, sum x = r}`` by sorting (an independent method)."""
+    u = np.sort(v)[::-1]
+    c = np.cumsum(u) - r
+    k = np.nonzero(u - c / np.arange(1, len(v) + 1) > 0)[0][-1]
+    return np.maximum(v - c[k] / (k + 1), 0.0)
+
+
+def test_row_simplex_and_cone_projections():
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        R, n = rng.integers(1, 7), rng.integers(1, 8)
+        V = rng.normal(size=(R, n)) * rng.uniform(0.01, 10) + rng.normal()
+        r = rng.uniform(0.05, 3)
+        P = proj_rows_simplex(V, r)
+        np.testing.assert_allclose(P, [sort_projection(v, r) for v in V], atol=1e-12)
+        A, t = proj_equal_rows_cone(V, rng.choice([None, 0.01, 1.0, 100.0]))
+        assert (A >= 0).all()
+        np.testing.assert_allclose(A.sum(1), t, atol=1e-12)
+
+        # the cone projection beats every common row sum found by a scalar search
+        def dist(s):
+            return ((V - np.array([sort_projection(v, max(s, 1e-300)) for v in V])) ** 2).sum()
+
+        best = minimize_scalar(dist, bounds=(0, 2 * np.abs(V).sum() + 1), method="bounded",
+                               options=dict(xatol=1e-12))
+        assert ((V - A) ** 2).sum() <= min(best.fun, (V ** 2).sum()) + 1e-9
+
+
+def test_marginal_minima_match_their_minimisers():
+    rng = np.random.default_rng(1)
+    G = rng.normal(size=(4, 5))
+    # beta = 0: each row puts its mass on its cheapest entry
+    assert rows_simplex_min(G, 0.0, 0.25) == pytest.approx(0.25 * G.min(1).sum())
+    # beta > 0: no feasible point does better than the minimum
+    val = rows_simplex_min(G, 0.7, 0.25)
+    for _ in range(200):
+        X = rng.dirichlet(np.ones(5), size=4) * 0.25
+        assert val <= (G * X).sum() + 0.7 * (X ** 2).sum() + 1e-12
+    # cone: unbounded below exactly when some ray has a negative cost
+    assert equal_rows_cone_min(G - G.min(1, keepdims=True), 0.0) == 0.0
+    assert equal_rows_cone_min(G - G.min(1, keepdims=True) - 0.1, 0.0) == -np.inf
+    vc = equal_rows_cone_min(G, 0.3)
+    for _ in range(200):
+        X = rng.dirichlet(np.ones(5), size=4) * rng.uniform(0, 3)
+        assert vc <= (G * X).sum() + 0.3 * (X ** 2).sum() + 1e-12
+
+
+def transshipment_lp(n, edges, lengths, costs, r):
+    """GEMD as the transshipment LP with node disposal costs (scipy's HiGHS)."""
+    B = incidence(n, edges).T.toarray()
+    E = len(edges)
+    c = np.concatenate([lengths, lengths, costs, costs])
+    A_eq = np.hstack([B, -B, np.eye(n), -np.eye(n)])
+    return linprog(c, A_eq=A_eq, b_eq=r, bounds=(0, None), method="highs").fun
+
+
+def test_node_disposal_gemd_matches_transshipment_lp():
+    rng = np.random.default_rng(2)
+    g, _ = grid_graph(3, 4, rng)
+    costs = g.garbage * np.where(rng.random(g.n) < 0.4, rng.uniform(0.01, 0.2, g.n), 1.0)
+    gem = GEMD(g.n, g.edges, g.lengths, costs)
+    for _ in range(10):
+        c, c2 = rng.random(g.n) * (rng.random(g.n) < 0.6), rng.random(g.n)
+        assert gem(c, c2) == pytest.approx(
+            transshipment_lp(g.n, g.edges, g.lengths, costs, c - c2), rel=1e-9, abs=1e-12)
+    # one cost everywhere is the plain GEMD
+    flat = GEMD(g.n, g.edges, g.lengths, np.full(g.n, g.garbage))
+    plain = GEMD(g.n, g.edges, g.lengths, g.garbage)
+    c, c2 = rng.random(g.n), rng.random(g.n)
+    assert flat(c, c2) == pytest.approx(plain(c, c2), rel=1e-12)
+
+
+def partial_program(partial, beta, seed=3):
+    """Two grid graphs, a descriptor distance preferring the identity, and cheap disposal at
+    a few nodes of the partial side (its 'cut')."""
+    rng = np.random.default_rng(seed)
+    g1, p1 = grid_graph(3, 3, rng)
+    g2, p2 = grid_graph(3, 4, rng)
+    phi = (np.linalg.norm(p1[:, None] / p1.max(0) - p2[None] / p2.max(0), axis=-1)
+           + 0.3 * rng.random((g1.n, g2.n)))
+    side = g1 if partial == "source" else g2
+    costs = np.full(side.n, side.garbage)
+    costs[:3] = 0.1 * side.garbage
+    side = with_node_garbage(side, costs)
+    g1, g2 = (side, g2) if partial == "source" else (g1, side)
+    return Program(phi, g1, g2, beta, partial=partial)
+
+
+def check_partial_feasible(prog, A, lam):
+    sums = A.sum(1) if prog.partial == "source" else A.sum(0)
+    assert A.min() >= 0
+    if lam is None:
+        np.testing.assert_allclose(sums, sums.mean(), rtol=1e-9)
+    else:
+        np.testing.assert_allclose(sums, prog.marginal, rtol=1e-9)
+
+
+@pytest.mark.parametrize("partial", ["source", "target"])
+@pytest.mark.parametrize("lam", [None, 40.0])
+def test_fast_solver_agrees_with_highs_on_partial_lp(partial, lam):
+    prog = partial_program(partial, 0.0)
+    ref = solve(prog, lam, "highs")
+    fast = solve(prog, lam, "fast", tol=1e-4, time_limit=30)
+    check_partial_feasible(prog, ref.A, lam)
+    check_partial_feasible(prog, fast.A, lam)
+    assert fast.objective >= ref.objective - 1e-9 * abs(ref.objective)
+    assert abs(fast.objective - ref.objective) <= 2e-4 * abs(ref.objective)
+    # the objective the fast solver reports is attained: exact GEMDs of its map
+    r, c = continuity_energies(fast.A, prog.source.as_tuple(), prog.target.as_tuple())
+    emax = max(r.max(), c.max())
+    if lam is None:
+        assert emax <= 1 + 1e-9
+        assert fast.objective == pytest.approx(((prog.phi - prog.phi.mean()) * fast.A).sum(),
+                                               rel=1e-9)
+    else:
+        assert fast.objective == pytest.approx((prog.phi * fast.A).sum() + lam * emax
+                                               + prog.beta_fixed * (fast.A ** 2).sum(), rel=1e-7)
+
+
+@pytest.mark.parametrize("lam", [None, 40.0])
+def test_fast_solver_agrees_with_clarabel_on_partial_qp(lam):
+    prog = partial_program("source", 1e-3, seed=4)
+    ref = solve(prog, lam, "clarabel")
+    fast = solve(prog, lam, "fast", tol=1e-4, time_limit=30)
+    check_partial_feasible(prog, fast.A, lam)
+    assert abs(fast.objective - ref.objective) <= 2e-4 * abs(ref.objective)
+
+
+def test_partial_none_program_is_the_whole_shape_program():
+    rng = np.random.default_rng(5)
+    g1, _ = grid_graph(2, 3, rng)
+    g2, _ = grid_graph(3, 2, rng)
+    phi = rng.random((g1.n, g2.n))
+    a, b = Program(phi, g1, g2, 1e-3), Program(phi, g1, g2, 1e-3, partial=None)
+    for lam in (None, 3.0):
+        fa, fb = linear_form(a, lam), linear_form(b, lam)
+        assert (fa.M != fb.M).nnz == 0 and np.array_equal(fa.row_upper, fb.row_upper)
+    # explicit node costs equal to the garbage cost: the same LP as one garbage cost
+    c = Program(phi, with_node_garbage(g1, np.full(g1.n, g1.garbage)), g2, 1e-3)
+    assert (linear_form(c, 3.0).M != linear_form(a, 3.0).M).nnz == 0
+    with pytest.raises(ParameterError, match="partial"):
+        Program(phi, g1, g2, partial="left")
+
+
+def cut_example(frac=0.7, axis=1):
+    """The built-in figure (pose a) cut by a plane: the part below the ``frac`` quantile of
+    coordinate ``axis``, largest component; the kept vertices' ids in the whole mesh."""
+    S, _ = softmaps.example_pair()
+    V, F = S.V, S.F
+    thr = np.quantile(V[:, axis], frac)
+    F2 = F[(V[F, axis] < thr).all(1)]
+    used = np.unique(F2)
+    new = -np.ones(len(V), dtype=np.int64)
+    new[used] = np.arange(len(used))
+    # (one component: the plane below the shoulders keeps the figure connected)
+    return S, make_mesh(V[used], new[F2]), used, thr
+
+
+def test_open_mesh_goes_through_preprocessing():
+    S, P, used, _ = cut_example()
+    bnd = boundary_vertices(P.F, P.n_vertices)
+    assert len(bnd) > 0 and len(boundary_vertices(S.F, S.n_vertices)) == 0
+    shape = softmaps.preprocess(P, 12)
+    assert shape.patches.n_patches == 12 and np.isfinite(shape.patches.lengths).all()
+    g = make_graph(12, shape.patches.edges, shape.patches.lengths)
+    costs = cut_costs(shape, g)
+    on_cut = np.unique(shape.patches.labels[bnd])
+    # patches on the cut dispose of mass cheaply, the others at the garbage cost
+    assert (costs[on_cut] < g.garbage).all()
+    assert np.array_equal(np.flatnonzero(costs < g.garbage), on_cut)
+
+
+@pytest.mark.slow
+def test_cut_figure_mapped_to_the_whole_keeps_mass_off_the_removed_part():
+    S, P, used, thr = cut_example()
+    n = 20
+    src, tgt = softmaps.preprocess(P, n), softmaps.preprocess(S, n)
+    # target patches mostly beyond the cut plane form the removed region
+    w = S.vertex_areas()
+    beyond = np.bincount(tgt.patches.labels, weights=w * (S.V[:, 1] >= thr), minlength=n)
+    removed = beyond / tgt.patches.areas > 0.5
+    assert removed.any()
+    maps = {p: softmaps.soft_map(src, tgt, partial=p) for p in (None, "source")}
+    m = maps["source"]
+    np.testing.assert_allclose(m.A.sum(1), src.patches.areas / src.patches.areas.sum(),
+                               rtol=1e-9)
+    assert m.A.min() >= 0 and m.metadata["params"]["partial"] == "source"
+    share = {p: float(mp.A[:, removed].sum()) for p, mp in maps.items()}
+    assert share["source"] < share[None]
+    assert share["source"] <= 0.1
+
+
+def test_build_partial_program_joint_map(shapes10):
+    pp = build_partial_program(*shapes10, "target", beta=0.0)
+    b = pp.weights
+    assert pp.program.partial == "target" and b.sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(pp.program.phi, pp.phi * (len(b) * b)[None, :])
+    P = np.full(pp.phi.shape, 1.0 / pp.phi.size)
+    A = pp.joint(P)
+    np.testing.assert_allclose(A.sum(0), b)
+    # <Phi', P> is the descriptor term of the joint map
+    assert (pp.program.phi * P).sum() == pytest.approx((pp.phi * A).sum())
+    with pytest.raises(ParameterError):
+        build_partial_program(*shapes10, None)
+
+
+@pytest.mark.parametrize("value", ["left", "", "Source"])
+def test_cli_partial_bad_value(tmp_path, capsys, value):
+    S, T = softmaps.example_pair()
+    src, tgt = tmp_path / "a.off", tmp_path / "b.off"
+    for path, m in ((src, S), (tgt, T)):
+        with open(path, "w") as fh:
+            fh.write(f"OFF\n{m.n_vertices} {m.n_faces} 0\n")
+            np.savetxt(fh, m.V)
+            np.savetxt(fh, np.hstack([np.full((m.n_faces, 1), 3), m.F]), fmt="%d")
+    out = tmp_path / "m.npz"
+    rc = main(["map", str(src), str(tgt), "-o", str(out), "--partial", value, "-q"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and not out.exists()
+    assert len(err.splitlines()) == 1 and "partial" in err
+
+
+def test_soft_map_refuses_bad_partial(pair):
+    with pytest.raises(ParameterError, match="partial"):
+        softmaps.soft_map(*pair, 4, partial="both")
