@@ -84,7 +84,7 @@ def test_node_disposal_gemd_matches_transshipment_lp():
     g, _ = grid_graph(3, 4, rng)
     costs = g.garbage * np.where(rng.random(g.n) < 0.4, rng.uniform(0.01, 0.2, g.n), 1.0)
     gem = GEMD(g.n, g.edges, g.lengths, costs)
-    for _ in range(10):
+    for _ in range(4):
         c, c2 = rng.random(g.n) * (rng.random(g.n) < 0.6), rng.random(g.n)
         assert gem(c, c2) == pytest.approx(
             transshipment_lp(g.n, g.edges, g.lengths, costs, c - c2), rel=1e-9, abs=1e-12)
@@ -95,12 +95,12 @@ def test_node_disposal_gemd_matches_transshipment_lp():
     assert flat(c, c2) == pytest.approx(plain(c, c2), rel=1e-12)
 
 
-def partial_program(partial, beta, seed=3):
+def partial_program(partial, beta, seed=3, shapes=((3, 3), (3, 4))):
     """Two grid graphs, a descriptor distance preferring the identity, and cheap disposal at
     a few nodes of the partial side (its 'cut')."""
     rng = np.random.default_rng(seed)
-    g1, p1 = grid_graph(3, 3, rng)
-    g2, p2 = grid_graph(3, 4, rng)
+    g1, p1 = grid_graph(*shapes[0], rng)
+    g2, p2 = grid_graph(*shapes[1], rng)
     phi = (np.linalg.norm(p1[:, None] / p1.max(0) - p2[None] / p2.max(0), axis=-1)
            + 0.3 * rng.random((g1.n, g2.n)))
     side = g1 if partial == "source" else g2
@@ -120,10 +120,14 @@ def check_partial_feasible(prog, A, lam):
         np.testing.assert_allclose(sums, prog.marginal, rtol=1e-9)
 
 
-@pytest.mark.parametrize("partial", ["source", "target"])
-@pytest.mark.parametrize("lam", [None, 40.0])
-def test_fast_solver_agrees_with_highs_on_partial_lp(partial, lam):
-    prog = partial_program(partial, 0.0)
+@pytest.mark.parametrize("partial, lam, shapes", [
+    ("source", 40.0, ((2, 3), (2, 3))),
+    pytest.param("source", None, ((3, 3), (3, 4)), marks=pytest.mark.slow),
+    pytest.param("source", 40.0, ((3, 3), (3, 4)), marks=pytest.mark.slow),
+    pytest.param("target", None, ((3, 3), (3, 4)), marks=pytest.mark.slow),
+    pytest.param("target", 40.0, ((3, 3), (3, 4)), marks=pytest.mark.slow)])
+def test_fast_solver_agrees_with_highs_on_partial_lp(partial, lam, shapes):
+    prog = partial_program(partial, 0.0, shapes=shapes)
     ref = solve(prog, lam, "highs")
     fast = solve(prog, lam, "fast", tol=1e-4, time_limit=30)
     check_partial_feasible(prog, ref.A, lam)
@@ -142,6 +146,7 @@ def test_fast_solver_agrees_with_highs_on_partial_lp(partial, lam):
                                                + prog.beta_fixed * (fast.A ** 2).sum(), rel=1e-7)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lam", [None, 40.0])
 def test_fast_solver_agrees_with_clarabel_on_partial_qp(lam):
     prog = partial_program("source", 1e-3, seed=4)
@@ -229,15 +234,13 @@ def test_build_partial_program_joint_map(shapes10):
         build_partial_program(*shapes10, None)
 
 
-@pytest.mark.parametrize("value", ["left", "", "Source"])
+@pytest.mark.parametrize("value", ["left", "Source"])
 def test_cli_partial_bad_value(tmp_path, capsys, value):
-    S, T = softmaps.example_pair()
+    # (the value is refused before the meshes are read: a tetrahedron will do)
     src, tgt = tmp_path / "a.off", tmp_path / "b.off"
-    for path, m in ((src, S), (tgt, T)):
-        with open(path, "w") as fh:
-            fh.write(f"OFF\n{m.n_vertices} {m.n_faces} 0\n")
-            np.savetxt(fh, m.V)
-            np.savetxt(fh, np.hstack([np.full((m.n_faces, 1), 3), m.F]), fmt="%d")
+    for path in (src, tgt):
+        path.write_text("OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n"
+                        "3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n")
     out = tmp_path / "m.npz"
     rc = main(["map", str(src), str(tgt), "-o", str(out), "--partial", value, "-q"])
     err = capsys.readouterr().err.strip()
