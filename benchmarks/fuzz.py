@@ -273,7 +273,8 @@ def well_formed(fmt: str, data: bytes) -> bool | None:
     bool or None
         True: every count matches the data, every vertex line holds 3 finite numbers and every
         face line its arity of in-range indices (at least one face). False: it does not.
-        None: undecided (an unusual header or line).
+        None: undecided (an unusual header or line, or no faces: a point cloud, which the
+        package accepts or refuses by the rules of point clouds).
     """
     rows = _content(data.decode("latin-1"))
     if rows is None:
@@ -302,9 +303,11 @@ def well_formed(fmt: str, data: bytes) -> bool | None:
         if lines[:end + 1] != expected:
             return None
         nv, nf, body = int(rows[2][2]), int(rows[6][2]), rows[end + 1:]
-    if nv <= 0 or nf <= 0 or len(body) != nv + nf:
+    if nv <= 0 or nf < 0 or len(body) != nv + nf:
         return False
     verts = _all(len(r) == 3 and _all(_is_float(t) for t in r) for r in body[:nv])
+    if nf == 0:  # a point cloud
+        return False if verts is False else None
     return _all([verts, _faces(body[nv:], nv, 0)])
 
 
@@ -323,8 +326,10 @@ def _obj_ok(rows) -> bool | None:
                 out.append(len(r) >= 4 and _all(_index(t, 1, nv + 1) for t in r[1:]))
         else:
             out.append(None)  # another statement: readers may skip it
-    if nv == 0 or faces == 0:
+    if nv == 0:
         return False
+    if faces == 0:  # a point cloud
+        return False if _all(out) is False else None
     return _all(out)
 
 
@@ -711,7 +716,9 @@ def special_cases(seeds: dict) -> list[Case]:
              expect="refuse"),
         Case("special", "empty OFF", pre("{dir}/e.off"), {"e.off": b""}, "refuse"),
         Case("special", "OFF header only", pre("{dir}/h.off"), {"h.off": b"OFF\n"}, "refuse"),
-        Case("special", "unknown extension", pre("{dir}/m.txt"), {"m.txt": seeds["a.off"]},
+        Case("special", "unknown extension", pre("{dir}/m.abc"), {"m.abc": seeds["a.off"]},
+             "refuse"),
+        Case("special", "OFF text as XYZ", pre("{dir}/m.txt"), {"m.txt": seeds["a.off"]},
              "refuse"),
         Case("special", "Latin-1 comment", pre("{dir}/l.off"),
              {"l.off": off.replace("OFF\n", "OFF\n# caf\xe9 na\xefve\n").encode("latin-1")},
@@ -724,9 +731,11 @@ def special_cases(seeds: dict) -> list[Case]:
              "accept"),
         Case("special", "OBJ without faces", pre("{dir}/v.obj"),
              {"v.obj": b"".join(l + b"\n" for l in seeds["a.obj"].split(b"\n")
-                                if l.startswith(b"v "))}, "refuse"),
+                                if l.startswith(b"v "))}, "accept"),  # a point cloud
         Case("special", "PLY without faces", pre("{dir}/v.ply"),
-             {"v.ply": mesh_bytes("ply", V, F[:0])}, "refuse"),
+             {"v.ply": mesh_bytes("ply", V, F[:0])}, "accept"),
+        Case("special", "too few points", pre("{dir}/f.ply"),
+             {"f.ply": mesh_bytes("ply", V[:20], F[:0])}, "refuse"),
         Case("special", "sphere scaled by 1e150", pre("{dir}/s.off"),
              {"s.off": mesh_bytes("off", V * 1e150, F)}, "accept"),
         Case("special", "sphere moved by 1e12", pre("{dir}/o.off"),

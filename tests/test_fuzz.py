@@ -65,11 +65,11 @@ def test_fuzz_case(seeds, tmp_path, capsys, index):
     check(case, *run_inprocess(case, tmp_path / "case", folder, capsys))
 
 
-@pytest.mark.parametrize("number", range(27))
+@pytest.mark.parametrize("number", range(29))
 def test_special_case(seeds, tmp_path, capsys, number):
     folder, data = seeds
     cases = fuzz.special_cases(data)
-    assert len(cases) == 27
+    assert len(cases) == 29
     case = cases[number]
     if case.subprocess_only:
         pytest.skip("may block in-process; run by benchmarks/fuzz.py")
@@ -105,7 +105,7 @@ def test_the_strict_reading_of_mesh_files():
         assert fuzz.well_formed("off", text.encode()) is False, what
     obj = good["obj"].decode().split("\n")
     assert fuzz.well_formed("obj", "\n".join(obj[1:]).encode()) is False  # a vertex less
-    assert fuzz.well_formed("obj", "\n".join(obj[:42]).encode()) is False  # no faces
+    assert fuzz.well_formed("obj", "\n".join(obj[:42]).encode()) is None  # a point cloud
     assert fuzz.well_formed("obj", ("vn 0 0 1\n" + good["obj"].decode()).encode()) is None
     assert fuzz.well_formed("off", b"COFF\n" + good["off"][4:]) is None
     ply = good["ply"].decode().replace("element face 80", "element face 79").encode()

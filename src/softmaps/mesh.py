@@ -72,6 +72,10 @@ class Mesh:
         Point clouds: neighbours per point of the point-cloud Laplacian (default 30).
     graph_neighbors : int
         Point clouds: ``k`` of the k-nearest-neighbour graph (default 8).
+    point_laplacian : (L, M) of scipy.sparse matrices, or None
+        Point clouds: the point-cloud Laplacian ``(n, n)`` and its diagonal mass ``(n, n)``
+        (``M`` of diagonal ``point_mass``), kept from ``make_point_cloud`` so that
+        preprocessing does not build them again; None: built from ``V`` where needed.
     """
 
     V: np.ndarray
@@ -83,6 +87,7 @@ class Mesh:
     point_mass: np.ndarray | None = None
     n_neighbors: int = DEFAULT_N_NEIGHBORS
     graph_neighbors: int = DEFAULT_GRAPH_NEIGHBORS
+    point_laplacian: tuple | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.original_index is None:

@@ -237,7 +237,8 @@ def make_point_cloud(
     Mesh
         ``F`` of shape ``(0, 3)`` and ``kind == "points"``; centred on its bounding box and
         rescaled so that the lumped masses (``point_mass``) sum to 1; ``original_index``
-        maps the points back to the rows of ``P``.
+        maps the points back to the rows of ``P``; ``point_laplacian`` holds the Laplacian
+        and mass matrix (built once, here, and used by the spectrum).
 
     Raises
     ------
@@ -257,7 +258,10 @@ def make_point_cloud(
     peak = float(np.abs(V).max())
     e = _pow2_exponent(peak)
     W = np.ldexp(V, -e)
-    mass = point_mass(W, n_neighbors)
+    from .spectral import point_cloud_laplacian
+
+    L, M = point_cloud_laplacian(W, n_neighbors)
+    mass = np.asarray(M.diagonal(), dtype=np.float64)
     total = float(mass.sum())
     if not np.isfinite(total) or total <= 0:
         raise MeshError(f"{name}: the point-cloud Laplacian gives zero total area")
@@ -267,6 +271,10 @@ def make_point_cloud(
     if not 0.0 < scale < np.inf:
         raise MeshError(f"{name}: point coordinates (largest {peak:.3g}) are too large or too "
                         "small to rescale to unit area")
+    mass = mass / total
+    # Cotangent weights do not change with scale and the mass scales with its square, so the
+    # operator measured on W is that of W * s with the mass divided by its total.
     return Mesh(V=W * s, F=np.zeros((0, 3), dtype=np.int64), scale=scale, original_index=kept,
-                name=name, center=center, point_mass=mass / total,
-                n_neighbors=n_neighbors, graph_neighbors=graph_neighbors)
+                name=name, center=center, point_mass=mass, n_neighbors=n_neighbors,
+                graph_neighbors=graph_neighbors, point_laplacian=(L, sp.dia_matrix(
+                    (mass[None, :], [0]), shape=(len(mass), len(mass)))))

@@ -14,7 +14,7 @@ from .errors import ParameterError
 from .mesh import Mesh, MeshLike, as_mesh
 from .params import DEFAULT_N_DESCRIPTOR, DEFAULT_N_EIGS
 from .patches import GeodesicSolver, Patches, farthest_point_sampling, patches_from_samples
-from .spectral import Spectrum, spectrum
+from .spectral import Spectrum, eigenpairs, spectrum
 from .validate import check_bool, check_choice, check_float, check_int, check_seed, renamed
 
 
@@ -134,7 +134,10 @@ def preprocess(
     timings = {}
     t = time.perf_counter()
     if mesh.is_point_cloud:
-        spec = spectrum(mesh.V, mesh.F, n_eigs, n_neighbors=mesh.n_neighbors)
+        # the operator make_point_cloud built, else (a cloud made otherwise) built from V
+        ops = getattr(mesh, "point_laplacian", None)
+        spec = eigenpairs(*ops, n_eigs) if ops is not None else \
+            spectrum(mesh.V, mesh.F, n_eigs, n_neighbors=mesh.n_neighbors)
     else:
         spec = spectrum(mesh.V, mesh.F, n_eigs)
     timings["spectrum"] = time.perf_counter() - t

@@ -93,6 +93,53 @@ def add_preprocess_args(p: argparse.ArgumentParser, *, patches: bool = True) -> 
                    help="keep the largest connected component of a multi-component mesh")
 
 
+def add_point_cloud_args(p: argparse.ArgumentParser) -> None:
+    """``--neighbors`` and ``--graph-neighbors``: the neighbour counts of point-cloud input.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The subcommand's parser.
+    """
+    from ..pointcloud import DEFAULT_GRAPH_NEIGHBORS, DEFAULT_N_NEIGHBORS
+
+    p.add_argument("--neighbors", dest="n_neighbors", type=int, default=DEFAULT_N_NEIGHBORS,
+                   metavar="K", help="point clouds: neighbours per point of the point-cloud "
+                                     f"Laplacian ({DEFAULT_N_NEIGHBORS}); meshes ignore it")
+    p.add_argument("--graph-neighbors", type=int, default=DEFAULT_GRAPH_NEIGHBORS, metavar="K",
+                   help="point clouds: k of the k-nearest-neighbour graph that joins patches "
+                        f"({DEFAULT_GRAPH_NEIGHBORS}); meshes ignore it")
+
+
+def load_input(path: str, args: argparse.Namespace, keep_largest: bool = False):
+    """Load a mesh or point-cloud file with the point-cloud options of ``args``.
+
+    Parameters
+    ----------
+    path : str
+        The file (:func:`softmaps.mesh.load_mesh`).
+    args : argparse.Namespace
+        Parsed options; ``n_neighbors`` and ``graph_neighbors`` where
+        :func:`add_point_cloud_args` added them.
+    keep_largest : bool
+        Keep the largest connected component.
+
+    Returns
+    -------
+    Mesh
+    """
+    from ..mesh import load_mesh
+    from ..pointcloud import DEFAULT_GRAPH_NEIGHBORS, DEFAULT_N_NEIGHBORS
+    from ..validate import check_int
+
+    with options_named(dict(n_neighbors="--neighbors", graph_neighbors="--graph-neighbors")):
+        # the counts are checked before the file is read; their bound, the point count, after
+        k = check_int("n_neighbors", getattr(args, "n_neighbors", DEFAULT_N_NEIGHBORS), 2)
+        kg = check_int("graph_neighbors",
+                       getattr(args, "graph_neighbors", DEFAULT_GRAPH_NEIGHBORS), 1)
+        return load_mesh(path, keep_largest=keep_largest, n_neighbors=k, graph_neighbors=kg)
+
+
 def add_program_args(p: argparse.ArgumentParser, *, choose_lambda: bool = True) -> None:
     """Options of the program and its solver: lambda, beta, garbage factor, solver, limit.
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 
+from ._common import add_point_cloud_args, load_input
 from .view import ALLOW_OTHER_MESH_HELP
 
 
@@ -27,6 +28,7 @@ def add_parser(sub) -> None:
     p.add_argument("--keep-largest", action="store_true",
                    help="keep the largest component of each mesh (as 'softmaps map' did)")
     p.add_argument("--allow-other-mesh", action="store_true", help=ALLOW_OTHER_MESH_HELP)
+    add_point_cloud_args(p)
     p.set_defaults(func=run)
 
 
@@ -55,7 +57,6 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import ParameterError
     from ..evaluate import (expected_geodesic_error, gt_pairs, read_vts, scaled_sharpness,
                             sharpness_ratio, to_mesh_indices, validation_scores)
-    from ..mesh import load_mesh
     from ..softmap import SoftMap
     from ..viz._common import check_map_matches
 
@@ -65,8 +66,8 @@ def run(args: argparse.Namespace) -> int:
     if bool(args.source) != bool(args.target):
         raise ParameterError("give both --source and --target meshes, or neither")
     if args.source:
-        src = load_mesh(args.source, keep_largest=args.keep_largest)
-        tgt = load_mesh(args.target, keep_largest=args.keep_largest)
+        src = load_input(args.source, args, keep_largest=args.keep_largest)
+        tgt = load_input(args.target, args, keep_largest=args.keep_largest)
         check_map_matches(sm, src, tgt, args.source, args.target,
                           allow_other_mesh=args.allow_other_mesh)
     # Ground-truth ids refer to the files' vertices; check them against the original counts.

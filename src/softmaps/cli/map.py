@@ -6,8 +6,8 @@ import os
 
 import numpy as np
 
-from ._common import (add_preprocess_args, add_program_args, add_threads_arg,
-                      check_distinct_paths, map_params)
+from ._common import (add_point_cloud_args, add_preprocess_args, add_program_args,
+                      add_threads_arg, check_distinct_paths, load_input, map_params)
 
 #: Ways of reading a point map off the soft map (see :meth:`softmaps.SoftMap.point_map`).
 POINT_MAP_METHODS = ("argmax", "frechet")
@@ -24,7 +24,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("map", help="compute the soft map between two meshes",
                        description="Compute the soft map from SOURCE to TARGET (rows = source "
                                    "patches) and save it as a .npz file.")
-    p.add_argument("source", help="source mesh (OFF, OBJ, PLY or STL)")
+    p.add_argument("source", help="source mesh (OFF, OBJ, PLY or STL) or point cloud (XYZ, "
+                                  "NPY, or a PLY/OBJ/OFF file without faces)")
     p.add_argument("target", help="target mesh")
     p.add_argument("-o", "--output", default="softmap.npz", help="output .npz (softmap.npz)")
     p.add_argument("--html", default=None, metavar="FILE", help="also write the interactive viewer")
@@ -38,12 +39,9 @@ def add_parser(sub) -> None:
                         "target vertex nearest (geodesically) to the patch centres under the "
                         "map's distribution (default argmax)")
     add_preprocess_args(p)
+    add_point_cloud_args(p)
     add_program_args(p)
     add_threads_arg(p)
-    p.add_argument("--partial", default=None, metavar="source|target",
-                   help="SOURCE (or TARGET) is a partial shape, e.g. a scan of one side: its "
-                        "patches keep their area as mass and the other shape's regions may "
-                        "receive none (default: both whole)")
     p.set_defaults(func=run)
 
 
@@ -77,11 +75,7 @@ def run(args: argparse.Namespace) -> int:
         Exit code: 0 (errors are raised as SoftmapsError).
     """
     from .._io import check_writable
-    from ..mesh import load_mesh
     from ..pipeline import soft_map
-    from ..program import check_partial
-
-    partial = check_partial(getattr(args, "partial", None))
 
     # Check every output before the long computation: none may overwrite another or an input.
     check_distinct_paths(
@@ -96,10 +90,9 @@ def run(args: argparse.Namespace) -> int:
         from ..viz.figures import check_figure_path
 
         check_figure_path(args.png)
-    src = load_mesh(args.source, keep_largest=params.keep_largest)
-    tgt = load_mesh(args.target, keep_largest=params.keep_largest)
-    m = soft_map(src, tgt, params=params, progress=not args.quiet, output=args.output,
-                 partial=partial)
+    src = load_input(args.source, args, keep_largest=params.keep_largest)
+    tgt = load_input(args.target, args, keep_largest=params.keep_largest)
+    m = soft_map(src, tgt, params=params, progress=not args.quiet, output=args.output)
     print(m.summary())
     print(f"wrote {args.output}")
     if args.point_map:

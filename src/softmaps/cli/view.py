@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 
+from ._common import add_point_cloud_args
+
 #: Help of ``--allow-other-mesh`` (view and evaluate): what the override risks.
 ALLOW_OTHER_MESH_HELP = (
     "use meshes whose content differs from the meshes the map was computed on (its recorded "
@@ -36,6 +38,7 @@ def add_parser(sub) -> None:
     p.add_argument("--keep-largest", action="store_true",
                    help="keep the largest component of each mesh (as 'softmaps map' did)")
     p.add_argument("--allow-other-mesh", action="store_true", help=ALLOW_OTHER_MESH_HELP)
+    add_point_cloud_args(p)
     p.add_argument("--title", default=None, help="page title")
     p.set_defaults(func=run)
 
@@ -72,10 +75,9 @@ def run(args: argparse.Namespace) -> int:
     from .._io import atomic_path, check_writable
     from .._mapfile import DIGEST_KEYS
     from ..errors import ParameterError
-    from ..mesh import load_mesh
     from ..softmap import SoftMap
     from ..viz._common import check_map_matches, check_patches_arg
-    from ._common import check_distinct_paths
+    from ._common import check_distinct_paths, load_input
 
     out = check_writable(args.output)
     if out.suffix.lower() not in (".html", ".htm"):
@@ -88,8 +90,8 @@ def run(args: argparse.Namespace) -> int:
     check_distinct_paths({"-o/--output": args.output, "--png": args.png},
                          {"MAP": args.map, "SOURCE": args.source, "TARGET": args.target})
     sm = SoftMap.load(args.map)
-    source = load_mesh(args.source, keep_largest=args.keep_largest)
-    target = load_mesh(args.target, keep_largest=args.keep_largest)
+    source = load_input(args.source, args, keep_largest=args.keep_largest)
+    target = load_input(args.target, args, keep_largest=args.keep_largest)
     check_map_matches(sm, source, target, args.source, args.target,
                       allow_other_mesh=args.allow_other_mesh)
     if args.allow_other_mesh:

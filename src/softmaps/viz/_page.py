@@ -192,7 +192,8 @@ var config = {displaylogo: false, responsive: true, scrollZoom: true,
 function asMarkers(tr) {
   var m = Object.assign({}, tr.marker);
   if (tr.intensity) {
-    m.color = Array.from(tr.intensity); m.colorscale = tr.colorscale; m.cmin = tr.cmin; m.cmax = tr.cmax;
+    m.color = Array.from(tr.intensity); m.colorscale = tr.colorscale;
+    m.cmin = tr.cmin; m.cmax = tr.cmax;
     m.showscale = true; m.colorbar = tr.colorbar;
   } else { m.color = tr.vertexcolor; m.showscale = false; }
   ["vertexcolor", "intensity", "intensitymode", "colorscale", "cmin", "cmax", "showscale",
