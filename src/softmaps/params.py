@@ -11,15 +11,17 @@ from typing import Any
 
 from .errors import ParameterError
 from .gemd import DEFAULT_GARBAGE_FACTOR
+from .descriptors_geodesic import DEFAULT_GEODESIC_WEIGHT
 from .program import DEFAULT_BETA
 from .solvers import DEFAULT_SOLVER, SOLVERS
-from .validate import (check_bool, check_choice, check_float, check_int, check_seed,
-                       check_threads, check_time_limit)
+from .validate import (check_bool, check_choice, check_float, check_int, check_rounds,
+                       check_seed, check_threads, check_time_limit)
 
 __all__ = ["MapParams", "resolve_params", "DEFAULT_PATCHES", "DEFAULT_SOLVER",
            "DEFAULT_LAMBDA_SCALE", "DEFAULT_PHI_MODE", "DEFAULT_N_DESCRIPTOR", "DEFAULT_N_EIGS",
            "DEFAULT_TIME_LIMIT", "DESCRIPTORS", "PHI_MODES", "PAPER_RECIPE", "MODES", "MAX_BETA",
-           "MAX_N_DESCRIPTOR"]
+           "MAX_N_DESCRIPTOR", "DEFAULT_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
+           "REFINE_METHODS", "MAX_REFINE", "DEFAULT_GEODESIC_WEIGHT"]
 
 #: Patches per surface by default for each solver: the reference solvers are exact but slow
 #: (see docs/performance.md); the structured solver does the paper's 80.
@@ -50,6 +52,17 @@ DEFAULT_TIME_LIMIT = 600.0
 #: is already close to uniform (docs/quality.md studies 1e-4 to 1e-1); larger values would
 #: only flatten it further.
 MAX_BETA = 1.0
+#: Refinement rounds by default (chosen in ``benchmarks/table1.py``; see docs/quality.md): 0
+#: is the unrefined map (see :mod:`softmaps.refine`).
+DEFAULT_REFINE = 0
+#: Ways of refining a soft map from itself (see :mod:`softmaps.refine`).
+REFINE_METHODS = ("consistency",)
+#: Refinement method by default.
+DEFAULT_REFINE_METHOD = "consistency"
+#: Weight of the consistency distance against the mean-normalised original ``Phi``.
+DEFAULT_REFINE_WEIGHT = 1.0
+#: Most refinement rounds: each is a full solve, and the maps settle within a few.
+MAX_REFINE = 20
 
 
 @dataclass(frozen=True)
@@ -95,6 +108,18 @@ class MapParams:
         Solver time limit in seconds, ``> 0``, shared by the solves of one map.
     n_threads : int or None
         Threads of the fast solver (``>= 1``; None: as many as it can use).
+    geodesic_weight : float
+        Weight ``>= 0`` of the geodesic-distribution distance in the combined ``phi_mode``
+        values (``"mean+geodesic"``, ``"energy+geodesic"``); ignored by the others.
+    refine : int
+        Refinement rounds, in ``[0, MAX_REFINE]``: each solves the program again with a
+        ``Phi`` that adds the map's own geodesic-consistency distance
+        (:mod:`softmaps.refine`). 0: the unrefined map.
+    refine_method : {"consistency"}
+        How a round derives its ``Phi`` from the map (:data:`REFINE_METHODS`).
+    refine_weight : float
+        Weight ``>= 0`` of the consistency distance against the original ``Phi``, both
+        divided by their means.
     """
 
     n_patches: int | None = None
@@ -111,6 +136,10 @@ class MapParams:
     keep_largest: bool = False
     time_limit: float = DEFAULT_TIME_LIMIT
     n_threads: int | None = 1
+    geodesic_weight: float = DEFAULT_GEODESIC_WEIGHT
+    refine: int = DEFAULT_REFINE
+    refine_method: str = DEFAULT_REFINE_METHOD
+    refine_weight: float = DEFAULT_REFINE_WEIGHT
 
     def __post_init__(self) -> None:
         checked = dict(
@@ -130,6 +159,10 @@ class MapParams:
             keep_largest=check_bool("keep_largest", self.keep_largest),
             time_limit=check_time_limit(self.time_limit),
             n_threads=check_threads(self.n_threads),
+            geodesic_weight=check_float("geodesic_weight", self.geodesic_weight, low=0.0),
+            refine=check_rounds("refine", self.refine, MAX_REFINE),
+            refine_method=check_choice("refine_method", self.refine_method, REFINE_METHODS),
+            refine_weight=check_float("refine_weight", self.refine_weight, low=0.0),
         )
         # Store the canonical types (a NumPy integer becomes int, 1 becomes 1.0 ...).
         for name, value in checked.items():
@@ -223,15 +256,23 @@ class MapParams:
         """The parameters a map depends on given its two preprocessed shapes.
 
         ``time_limit`` and ``n_threads`` are left out: they change how long a solve may take,
-        not the optimum it converges to.
+        not the optimum it converges to. ``geodesic_weight`` is included only where a combined
+        ``phi_mode`` uses it and it differs from its default, and the refinement parameters only
+        for a refined map (``refine > 0``), so that other maps keep their earlier keys.
 
         Returns
         -------
         dict
         """
-        return dict(lam=self.lam, lambda_scale=None if self.lam is not None else self.lambda_scale,
-                    beta=self.beta, garbage_factor=self.garbage_factor, phi_mode=self.phi_mode,
-                    solver=self.solver)
+        key = dict(lam=self.lam, lambda_scale=None if self.lam is not None else self.lambda_scale,
+                   beta=self.beta, garbage_factor=self.garbage_factor, phi_mode=self.phi_mode,
+                   solver=self.solver)
+        if "+" in self.phi_mode and self.geodesic_weight != DEFAULT_GEODESIC_WEIGHT:
+            key["geodesic_weight"] = self.geodesic_weight
+        if self.refine:
+            key.update(refine=self.refine, refine_method=self.refine_method,
+                       refine_weight=self.refine_weight)
+        return key
 
     def cache_key(self) -> dict:
         """:meth:`preprocess_key` and :meth:`program_key` together: what a stored map of a

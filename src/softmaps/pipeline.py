@@ -10,7 +10,7 @@ import os
 import platform
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,8 +20,9 @@ from ._progress import Progress, ProgressLike
 from .errors import ParameterError
 from .gemd import DEFAULT_GARBAGE_FACTOR
 from .mesh import MeshLike
-from .params import (DEFAULT_LAMBDA_SCALE, DEFAULT_N_DESCRIPTOR, DEFAULT_N_EIGS,
-                     DEFAULT_PHI_MODE, DEFAULT_SOLVER, DEFAULT_TIME_LIMIT, MapParams,
+from .params import (DEFAULT_GEODESIC_WEIGHT, DEFAULT_LAMBDA_SCALE, DEFAULT_N_DESCRIPTOR,
+                     DEFAULT_N_EIGS, DEFAULT_PHI_MODE, DEFAULT_REFINE, DEFAULT_REFINE_METHOD,
+                     DEFAULT_REFINE_WEIGHT, DEFAULT_SOLVER, DEFAULT_TIME_LIMIT, MapParams,
                      resolve_params)
 from .preprocess import Shape, descriptor_distances, preprocess
 from .program import DEFAULT_BETA, Energies, Program, check_partial, make_graph
@@ -50,7 +51,8 @@ _UNSET = object()
 
 def build_program(source: Shape, target: Shape, *, beta: float = DEFAULT_BETA,
                   garbage_factor: float = DEFAULT_GARBAGE_FACTOR,
-                  phi_mode: str = DEFAULT_PHI_MODE) -> Program:
+                  phi_mode: str = DEFAULT_PHI_MODE,
+                  geodesic_weight: float = DEFAULT_GEODESIC_WEIGHT) -> Program:
     """The soft-map program of two preprocessed shapes.
 
     Parameters
@@ -63,6 +65,8 @@ def build_program(source: Shape, target: Shape, *, beta: float = DEFAULT_BETA,
         Garbage cost as a multiple of the longest patch-graph edge, ``>= 1``.
     phi_mode : {"mean", "energy"}
         Descriptor distance (see :func:`softmaps.preprocess.descriptor_distances`).
+    geodesic_weight : float
+        Weight of the geodesic term of a combined ``phi_mode``, ``>= 0``.
 
     Returns
     -------
@@ -73,7 +77,8 @@ def build_program(source: Shape, target: Shape, *, beta: float = DEFAULT_BETA,
                     garbage_factor)
     g2 = make_graph(target.patches.n_patches, target.patches.edges, target.patches.lengths,
                     garbage_factor)
-    return Program(descriptor_distances(source, target, phi_mode), g1, g2, beta)
+    return Program(descriptor_distances(source, target, phi_mode,
+                                        geodesic_weight=geodesic_weight), g1, g2, beta)
 
 
 def map_from_solution(program: Program, result: SolverResult,
@@ -241,6 +246,54 @@ def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
                      energy_seconds=energy_time)
 
 
+def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapParams,
+            report: Progress) -> tuple[Program, _Solution, dict, list[str]]:
+    """``params.refine`` rounds of :func:`softmaps.refine.refine_rounds` after the map ``sol``
+    of ``program``: the last round's program and solution (its solves and seconds those of
+    every round), the refinement's metadata and its notes."""
+    from .refine import REFINE_LAMBDA_FACTOR, refine_rounds
+
+    lam0, beta_f = sol.lam, program.beta_fixed
+    # Rounds choose lambda from their own lambda*: a fixed lambda is in the units of the
+    # original Phi, not of the rounds' normalised one.
+    scale = params.lambda_scale if params.lam is None else DEFAULT_LAMBDA_SCALE
+    round_params = params.replace(lam=None, lambda_scale=REFINE_LAMBDA_FACTOR * scale)
+
+    def original(P: np.ndarray) -> float:
+        e = program.energies(P)
+        return float(e.E_phi + lam0 * e.E_cont + beta_f * e.E_s)
+
+    def solve(prog: Program):
+        s = _solve(prog, round_params, report)
+        return s.P, s, dict(objective=float(s.result.objective),
+                            gap=None if s.gap is None else float(s.gap), status=s.status,
+                            lam=float(s.lam), lambda_star=s.lambda_star,
+                            E_cont=float(s.energies.E_cont))
+
+    base = dict(objective=float(sol.result.objective),
+                gap=None if sol.gap is None else float(sol.gap), status=sol.status,
+                lam=float(sol.lam), lambda_star=sol.lambda_star,
+                E_cont=float(sol.energies.E_cont))
+    rounds = refine_rounds(program, sol, sol.P, s1.patches, s2.patches, params.refine, solve,
+                           weight=params.refine_weight, original_objective=original,
+                           method=params.refine_method, report=report)
+    records = [dict(base, **rounds[0].record)] + [r.record for r in rounds[1:]]
+    records[0]["seconds"] = float(sol.solve_seconds)
+    solves = list(sol.solves)
+    for r in rounds[1:]:
+        solves += [dict(s, round=r.record["round"]) for s in r.solution.solves]
+    last = rounds[-1]
+    final = replace(last.solution, solves=solves,
+                    solve_seconds=sum(r.solution.solve_seconds for r in rounds),
+                    energy_seconds=sum(r.solution.energy_seconds for r in rounds))
+    notes = [f"refinement round {rec['round']} raised the cycle error (a ground-truth-free "
+             f"check) from {prev['cycle_error']:.4g} to {rec['cycle_error']:.4g}; the map of "
+             f"the last round is returned"
+             for prev, rec in zip(records, records[1:]) if rec["worse"]]
+    meta = dict(method=params.refine_method, weight=params.refine_weight, rounds=records)
+    return last.program, final, meta, notes
+
+
 def result_notes(sharpness_ratio: float, mode: str, lam: float, lambda_star: float | None,
                  beta: float, phi_std: float) -> list[str]:
     """What is worth saying about a map that carries little or no correspondence.
@@ -319,6 +372,11 @@ def _metadata(s1: Shape, s2: Shape, params: MapParams, sol: _Solution,
                 garbage_factor=params.garbage_factor, n_eigs=s1.params.get("n_eigs"),
                 descriptor=s1.params.get("descriptor"),
                 n_descriptor=s1.params.get("n_descriptor"), phi_mode=params.phi_mode)
+    if "+" in params.phi_mode:
+        used["geodesic_weight"] = params.geodesic_weight
+    if params.refine:
+        used.update(refine=params.refine, refine_method=params.refine_method,
+                    refine_weight=params.refine_weight)
     info = {k: v for k, v in sol.result.info.items()
             if isinstance(v, (int, float, str, type(None)))}
     return dict(params=used, versions=_versions(), source=s1.mesh.name, target=s2.mesh.name,
@@ -353,6 +411,10 @@ def soft_map(
     keep_largest: bool = False,
     time_limit: float = DEFAULT_TIME_LIMIT,
     n_threads: int | None = 1,
+    geodesic_weight: float = DEFAULT_GEODESIC_WEIGHT,
+    refine: int = DEFAULT_REFINE,
+    refine_method: str = DEFAULT_REFINE_METHOD,
+    refine_weight: float = DEFAULT_REFINE_WEIGHT,
     partial: str | None = None,
     params: MapParams | None = None,
     progress: ProgressLike = False,
@@ -402,13 +464,27 @@ def soft_map(
     n_threads : int or None
         Threads of the fast solver (None: as many as it can use). Default 1, for callers
         that run several maps at once.
+    geodesic_weight : float
+        Weight of the geodesic term of a combined ``phi_mode`` (``"mean+geodesic"``,
+        ``"energy+geodesic"``), ``>= 0``.
+    refine : int
+        Refinement rounds ``K >= 0`` (:mod:`softmaps.refine`): each solves the program on the
+        same patch graphs again with a ``Phi`` that adds the previous map's
+        geodesic-consistency distance (lambda from the round's own ``lambda*``, sharpness
+        weight at least :data:`softmaps.refine.REFINE_BETA`). 0 returns the unrefined map.
+        The time limit applies to each round.
+    refine_method : {"consistency"}
+        How a round derives its ``Phi`` from the map.
+    refine_weight : float
+        Weight ``>= 0`` of the consistency distance against the original ``Phi``.
     partial : {None, "source", "target"}
         Which surface is a partial shape (a scan of one side, a missing limb), mapped to the
         whole other one (``docs/method.md``, "Partial shapes"; :mod:`softmaps.partial`): the
         partial side's marginal is its patch areas (``"source"``: row ``i`` of ``A`` sums to
         the area fraction of source patch ``i``), the whole side's is free, and mass leaves
         the partial side cheaply at its cut. None (default): both are whole. Not a
-        :class:`~softmaps.params.MapParams` field; it applies with ``params`` too.
+        :class:`~softmaps.params.MapParams` field; it applies with ``params`` too. Not
+        combined with ``refine``.
     params : MapParams, optional
         All of the above in one object; the keywords must then be left at their defaults.
     progress : bool or callable
@@ -427,7 +503,15 @@ def soft_map(
         ``metadata["solves"]`` holds each solve's form, status, gap, iterations and
         seconds; ``metadata["source_digest"]`` and ``["target_digest"]`` the
         :func:`~softmaps.softmap.mesh_digest` of the two meshes as used; ``metadata["notes"]``
-        (also :attr:`SoftMap.notes`) the findings of :func:`result_notes`.
+        (also :attr:`SoftMap.notes`) the findings of :func:`result_notes`. A refined map
+        (``refine > 0``) is the last round's: its ``phi``, lambda and energies are those of
+        that round's program, ``metadata["solves"]`` lists the solves of every round (those
+        of refinement rounds with their ``round``), and ``metadata["refine"]`` holds the
+        method, the weight and one record per round, round 0 the unrefined map: seconds,
+        certified objective and gap, lambda, sharpness (``N1 N2 ||A||^2``), the cycle error
+        and the original program's objective at the map (both ground-truth free, see
+        :mod:`softmaps.refine`) and ``worse`` (the cycle error rose); a worse round is also
+        named in the notes.
 
     Raises
     ------
@@ -447,29 +531,39 @@ def soft_map(
     given = dict(n_patches=n_patches, lam=lam, lambda_scale=lambda_scale, beta=beta,
                  solver=solver, seed=seed, garbage_factor=garbage_factor, n_eigs=n_eigs,
                  descriptor=descriptor, n_descriptor=n_descriptor, phi_mode=phi_mode,
-                 keep_largest=keep_largest, time_limit=time_limit, n_threads=n_threads)
+                 keep_largest=keep_largest, time_limit=time_limit, n_threads=n_threads,
+                 geodesic_weight=geodesic_weight, refine=refine, refine_method=refine_method,
+                 refine_weight=refine_weight)
     params = _resolve_params(params, given, threads)
     partial = check_partial(partial)
+    if partial is not None and params.refine:
+        raise ParameterError("a partial map (partial=...) cannot be refined (refine=0)")
     output = _check_output(output)
     report = Progress(progress)
     s1, s2, timings = _preprocess_pair(source, target, params, report)
     t = time.perf_counter()
     if partial is None:
         program = build_program(s1, s2, beta=params.beta, garbage_factor=params.garbage_factor,
-                                phi_mode=params.phi_mode)
+                                phi_mode=params.phi_mode, geodesic_weight=params.geodesic_weight)
     else:
         from .partial import build_partial_program
 
         part = build_partial_program(s1, s2, partial, beta=params.beta,
                                      garbage_factor=params.garbage_factor,
-                                     phi_mode=params.phi_mode)
+                                     phi_mode=params.phi_mode,
+                                     geodesic_weight=params.geodesic_weight)
         program = part.program
     timings["phi"] = time.perf_counter() - t
     sol = _solve(program, params, report)
+    refined, refine_notes = None, []
+    if params.refine:
+        t = time.perf_counter()
+        program, sol, refined, refine_notes = _refine(program, sol, s1, s2, params, report)
+        timings["refine"] = time.perf_counter() - t
     timings.update(energies=sol.energy_seconds, solve=sol.solve_seconds)
     e, res = sol.energies, sol.result
     notes = result_notes(sol.P.size * e.E_s, sol.mode, sol.lam, sol.lambda_star, params.beta,
-                         float(np.std(program.phi)))
+                         float(np.std(program.phi))) + refine_notes
     if notes:
         warnings.warn(" ".join(notes), RuntimeWarning, stacklevel=2)
     A_map, phi_map, E_s = sol.P, program.phi, e.E_s
@@ -484,6 +578,8 @@ def soft_map(
                  target_n_vertices=s2.mesh.n_vertices, target_n_faces=s2.mesh.n_faces,
                  solver=res.solver, status=sol.status, gap=sol.gap, timings=timings,
                  metadata=_metadata(s1, s2, params, sol, notes))
+    if refined is not None:
+        sm.metadata["refine"] = refined
     if partial is not None:
         sm.metadata["params"]["partial"] = partial
         sm.metadata["partial"] = dict(side=partial, cut_patches=part.n_cut)

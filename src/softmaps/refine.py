@@ -52,6 +52,7 @@ from .params import (DEFAULT_REFINE, DEFAULT_REFINE_METHOD, DEFAULT_REFINE_WEIGH
                      REFINE_METHODS)
 from .patches import Patches
 from .program import Program
+from .validate import check_choice
 
 __all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
            "patch_graph_distances", "consistency_distances", "refined_phi", "cycle_error",
@@ -278,9 +279,12 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Patches, ta
 
     Raises
     ------
+    ParameterError
+        An unknown ``method``.
     SolverError
         A round produced non-finite distances or a non-finite map.
     """
+    check_choice("refine_method", method, REFINE_METHODS)
     D1, D2 = patch_graph_distances(source), patch_graph_distances(target)
     a = np.asarray(source.areas, dtype=np.float64)
     b = np.asarray(target.areas, dtype=np.float64)

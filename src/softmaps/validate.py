@@ -18,7 +18,7 @@ import numpy as np
 from .errors import ParameterError
 
 __all__ = ["check_int", "check_float", "check_positive", "check_choice", "check_time_limit",
-           "check_seed", "check_bool", "check_threads", "renamed"]
+           "check_seed", "check_bool", "check_threads", "check_rounds", "renamed"]
 
 
 def _is_int(value: Any) -> bool:
@@ -51,6 +51,26 @@ def check_int(name: str, value: Any, low: int, high: int | None = None) -> int:
         bound = f">= {low}" if high is None else f"in [{low}, {high}]"
         raise ParameterError(f"{name} must be an integer {bound}, got {value}")
     return value
+
+
+def check_rounds(name: str, value: Any, high: int) -> int:
+    """A number of rounds: an integer in ``[0, high]`` (``bool`` and floats refused).
+
+    Parameters
+    ----------
+    name : str
+        Parameter name used in the message.
+    value : int
+    high : int
+        Most rounds allowed.
+
+    Returns
+    -------
+    int
+    """
+    if not _is_int(value):
+        raise ParameterError(f"{name} must be a whole number of rounds, got {value!r}")
+    return check_int(name, value, 0, high)
 
 
 def check_float(name: str, value: Any, *, low: float | None = None, high: float | None = None,
