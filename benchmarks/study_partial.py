@@ -25,6 +25,7 @@ atomically.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -195,13 +196,15 @@ def table(rows, head) -> str:
     lines = [head, "",
              "| set | pair | cut | area removed | source patches | method | sym. expected "
              "geodesic error (kept part) | ratio to uniform | mass on removed region | error / "
-             "whole-source map's | best-Phi error: cut patches / inside | seconds |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "whole-source map's | best-Phi error: cut patches / inside | seconds | status |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        n_src = r["n"] if r["method"] == "whole source" else r["n_source"]
         lines.append(f"| {r['set']} | {r['pair']} | {r['cut']} | {r['removed_area']:.2f} | "
-                     f"{r['n_source']} | {r['method']} | {r['err']:.4f} | {r['ratio']:.3f} | "
+                     f"{n_src} | {r['method']} | {r['err']:.4f} | {r['ratio']:.3f} | "
                      f"{r['removed_mass']:.3f} | {r['err_vs_whole']:.3f} | "
-                     f"{r['phi_err_cut']:.3f} / {r['phi_err_inside']:.3f} | {r['seconds']:.1f} |")
+                     f"{r['phi_err_cut']:.3f} / {r['phi_err_inside']:.3f} | {r['seconds']:.1f} | "
+                     f"{r['status']} |")
     lines += ["", "Means over pairs:", "",
               "| method | pairs | ratio to uniform | mass on removed region | error / whole |",
               "|---|---|---|---|---|"]
@@ -223,13 +226,26 @@ def main() -> int:
     ap.add_argument("--remove", type=float, default=0.3, help="area share to remove (0.3)")
     ap.add_argument("--pairs-per-set", type=int, default=None, metavar="K")
     ap.add_argument("--sets", nargs="+", default=None, help="FAUST and/or TOSCA")
+    ap.add_argument("--cuts", nargs="+", default=None, choices=["plane", "ball"],
+                    help="only the pairs cut this way")
     ap.add_argument("--out", default=RESULTS / "study_partial.md")
+    ap.add_argument("--from-json", default=None, metavar="FILE",
+                    help="only rewrite the table at --out from the rows of an earlier run")
     args = ap.parse_args()
+    if args.from_json:
+        rows = json.loads(Path(args.from_json).read_text())
+        r0 = rows[0]
+        n_pairs = len({(r["pair"], r["cut"]) for r in rows})
+        head = (f"N = {r0['n']} patches (whole shapes), partial source with the patch counts "
+                f"listed, {n_pairs} pairs; package defaults otherwise.")
+        write_results(Path(args.out).with_suffix(""), rows, table(rows, head))
+        return 0
     data = Path(args.data)
     if not (data / "faust_r5k").is_dir():
         print(f"no data under {data}; set --data or SOFTMAPS_DATA", file=sys.stderr)
         return 1
-    pairs = [p for p in PAIRS if not args.sets or p[0] in args.sets]
+    pairs = [p for p in PAIRS if (not args.sets or p[0] in args.sets)
+             and (not args.cuts or p[4] in args.cuts)]
     if args.pairs_per_set:
         pairs = [p for i, p in enumerate(pairs)
                  if sum(q[0] == p[0] for q in pairs[:i]) < args.pairs_per_set]
