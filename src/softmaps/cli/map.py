@@ -45,6 +45,10 @@ def add_parser(sub) -> None:
     add_program_args(p)
     add_threads_arg(p)
     add_refine_args(p)
+    p.add_argument("--partial", default=None, metavar="source|target",
+                   help="SOURCE (or TARGET) is a partial shape, e.g. a scan of one side: its "
+                        "patches keep their area as mass and the other shape's regions may "
+                        "receive none (default: both whole)")
     p.set_defaults(func=run)
 
 
@@ -112,6 +116,9 @@ def run(args: argparse.Namespace) -> int:
     """
     from .._io import check_writable
     from ..pipeline import soft_map
+    from ..program import check_partial
+
+    partial = check_partial(getattr(args, "partial", None))
 
     # Check every output before the long computation: none may overwrite another or an input.
     check_distinct_paths(
@@ -128,7 +135,8 @@ def run(args: argparse.Namespace) -> int:
         check_figure_path(args.png)
     src = load_input(args.source, args, keep_largest=params.keep_largest)
     tgt = load_input(args.target, args, keep_largest=params.keep_largest)
-    m = soft_map(src, tgt, params=params, progress=not args.quiet, output=args.output)
+    m = soft_map(src, tgt, params=params, progress=not args.quiet, output=args.output,
+                 partial=partial)
     print(m.summary())
     print(f"wrote {args.output}")
     if args.point_map:
