@@ -388,3 +388,20 @@ def test_viewer_of_a_cloud_in_a_browser(cloud_to_mesh, tmp_path):
     col = sm.A[:, 3] / sm.A[:, 3].sum()  # the backward map of target patch 3, on the cloud
     np.testing.assert_allclose(state["distribution"], col, rtol=1e-12)
     np.testing.assert_allclose(state["intensity"], col[sm.source_patches.labels], rtol=1e-6)
+
+
+def test_graph_neighbors_default_is_the_sparsest_connected_graph():
+    # A sphere and a small dense cluster beside it: 8 neighbours stay inside the cluster.
+    rng = np.random.default_rng(1)
+    cluster = 1.4 * np.array([1.0, 0, 0]) + 0.01 * rng.standard_normal((20, 3))
+    P = np.vstack([sphere_points(300), cluster])
+    with pytest.raises(MeshError, match="8-nearest-neighbour graph .* 2 connected components"):
+        make_point_cloud(P, graph_neighbors=8)
+    m = make_point_cloud(P)
+    assert 8 < m.graph_neighbors <= m.n_neighbors
+    e = m.edges()
+    g = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(P),) * 2)
+    assert connected_components(g, directed=False)[0] == 1
+    e1 = knn_edges(m.V, m.graph_neighbors - 1)
+    g1 = sp.coo_matrix((np.ones(len(e1)), (e1[:, 0], e1[:, 1])), shape=(len(P),) * 2)
+    assert connected_components(g1, directed=False)[0] == 2  # one fewer is not enough

@@ -71,7 +71,8 @@ class Mesh:
     n_neighbors : int
         Point clouds: neighbours per point of the point-cloud Laplacian (default 30).
     graph_neighbors : int
-        Point clouds: ``k`` of the k-nearest-neighbour graph (default 8).
+        Point clouds: ``k`` of the k-nearest-neighbour graph (``make_point_cloud`` chooses the
+        smallest from 8 on that connects the graph, unless given one).
     point_laplacian : (L, M) of scipy.sparse matrices, or None
         Point clouds: the point-cloud Laplacian ``(n, n)`` and its diagonal mass ``(n, n)``
         (``M`` of diagonal ``point_mass``), kept from ``make_point_cloud`` so that
@@ -345,7 +346,7 @@ def make_mesh(
 
 def load_mesh(path: str | os.PathLike, *, keep_largest: bool = False,
               n_neighbors: int = DEFAULT_N_NEIGHBORS,
-              graph_neighbors: int = DEFAULT_GRAPH_NEIGHBORS) -> Mesh:
+              graph_neighbors: int | None = None) -> Mesh:
     """Read a mesh or point-cloud file into a validated unit-area :class:`Mesh`.
 
     Parameters
@@ -358,8 +359,9 @@ def load_mesh(path: str | os.PathLike, *, keep_largest: bool = False,
         cloud: of its k-nearest-neighbour graph, by point count).
     n_neighbors : int, default 30
         Point clouds only: neighbours per point of the point-cloud Laplacian.
-    graph_neighbors : int, default 8
-        Point clouds only: ``k`` of the k-nearest-neighbour graph.
+    graph_neighbors : int or None, default None
+        Point clouds only: ``k`` of the k-nearest-neighbour graph; None: the smallest from 8
+        up to ``n_neighbors`` that connects it.
 
     Returns
     -------

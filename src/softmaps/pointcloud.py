@@ -13,7 +13,8 @@ stages that need connectivity or areas ask the mesh and get, for a point cloud:
   :class:`softmaps.patches.GeodesicSolver`);
 - **edges** (Voronoi repair and patch adjacency): the symmetric k-nearest-neighbour graph of
   the points, ``i ~ j`` when either is among the other's ``graph_neighbors`` nearest
-  (:func:`knn_edges`).
+  (:func:`knn_edges`); by default the smallest ``k >= 8`` (up to ``n_neighbors``) for which
+  the graph is connected.
 
 A cloud is refused (:class:`~softmaps.errors.MeshError`, one line) when it has too few points,
 non-finite coordinates, exact duplicate points, all points on a plane or a line, or a
@@ -39,7 +40,8 @@ __all__ = ["DEFAULT_N_NEIGHBORS", "DEFAULT_GRAPH_NEIGHBORS", "MIN_POINTS", "PLAN
 #: Neighbours of each point in the point-cloud Laplacian and its mass (robust_laplacian's
 #: default).
 DEFAULT_N_NEIGHBORS = 30
-#: ``k`` of the symmetric k-nearest-neighbour graph that stands for a mesh's edges.
+#: Smallest ``k`` of the symmetric k-nearest-neighbour graph that stands for a mesh's edges
+#: (by default the graph takes the smallest ``k`` from this one on that connects it).
 DEFAULT_GRAPH_NEIGHBORS = 8
 #: Fewest points of a cloud: potpourri3d's point-cloud heat solver uses 30 neighbours per
 #: point and needs one point more.
@@ -50,7 +52,7 @@ PLANAR_TOL = 1e-8
 
 
 class ValidatedPoints(NamedTuple):
-    """Result of :func:`validate_points`; unpacks as ``V, kept``.
+    """Result of :func:`validate_points`; unpacks as ``V, kept, graph_neighbors``.
 
     Attributes
     ----------
@@ -58,10 +60,13 @@ class ValidatedPoints(NamedTuple):
         The kept points.
     kept : (n',) int64
         Index into the input of every kept point.
+    graph_neighbors : int
+        ``k`` of the k-nearest-neighbour graph: the one given, or the one chosen.
     """
 
     V: np.ndarray
     kept: np.ndarray
+    graph_neighbors: int
 
 
 def knn_edges(V: np.ndarray, k: int) -> np.ndarray:
@@ -82,25 +87,35 @@ def knn_edges(V: np.ndarray, k: int) -> np.ndarray:
     """
     from scipy.spatial import cKDTree
 
-    n = len(V)
     _, nbr = cKDTree(V).query(V, k=k + 1)  # the first neighbour is the point itself
+    return _edges(nbr, k)
+
+
+def _edges(nbr: np.ndarray, k: int) -> np.ndarray:
+    """Symmetric graph edges from the neighbour lists ``(n, >= k + 1)`` of a k-d tree query."""
+    n = len(nbr)
     i = np.repeat(np.arange(n, dtype=np.int64), k)
-    j = nbr[:, 1:].reshape(-1).astype(np.int64)
+    j = nbr[:, 1:k + 1].reshape(-1).astype(np.int64)
     lo, hi = np.minimum(i, j), np.maximum(i, j)
     key = np.unique(lo * n + hi)
     return np.stack([key // n, key % n], axis=1)
 
 
-def _check_neighbors(n_neighbors: int, graph_neighbors: int) -> tuple[int, int]:
+def _components(n: int, e: np.ndarray) -> tuple[int, np.ndarray]:
+    adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    return connected_components(adj, directed=False)
+
+
+def _check_neighbors(n_neighbors: int, graph_neighbors: int | None) -> tuple[int, int | None]:
     return (check_int("n_neighbors", n_neighbors, 2),
-            check_int("graph_neighbors", graph_neighbors, 1))
+            None if graph_neighbors is None else check_int("graph_neighbors", graph_neighbors, 1))
 
 
 def validate_points(
     P: np.ndarray,
     *,
     n_neighbors: int = DEFAULT_N_NEIGHBORS,
-    graph_neighbors: int = DEFAULT_GRAPH_NEIGHBORS,
+    graph_neighbors: int | None = None,
     keep_largest: bool = False,
     name: str = "point cloud",
 ) -> ValidatedPoints:
@@ -112,8 +127,11 @@ def validate_points(
         Point positions.
     n_neighbors : int, default 30
         Neighbours per point of the Laplacian, ``>= 2`` and below the point count.
-    graph_neighbors : int, default 8
-        ``k`` of the k-nearest-neighbour graph, ``>= 1`` and below the point count.
+    graph_neighbors : int or None, default None
+        ``k`` of the k-nearest-neighbour graph, ``>= 1`` and below the point count. None: the
+        smallest ``k`` from :data:`DEFAULT_GRAPH_NEIGHBORS` (8) up to ``n_neighbors`` for
+        which the graph is connected (an unevenly sampled cloud, with small dense clusters,
+        needs more than 8).
     keep_largest : bool, default False
         Keep the connected component of the k-nearest-neighbour graph with the most points
         instead of failing on several.
@@ -123,14 +141,16 @@ def validate_points(
     Returns
     -------
     ValidatedPoints
-        ``(V, kept)``: the points ``(n', 3) float64`` and their input rows ``(n',) int64``.
+        ``(V, kept, graph_neighbors)``: the points ``(n', 3) float64``, their input rows
+        ``(n',) int64`` and the ``k`` of the graph.
 
     Raises
     ------
     MeshError
         Wrong shape or type, fewer than :data:`MIN_POINTS` points, NaN or infinite
         coordinates, exact duplicate points (with their count), all points on a line or a
-        plane, or a k-nearest-neighbour graph of several components (with their count).
+        plane, or a k-nearest-neighbour graph of several components (with their count; with
+        ``graph_neighbors=None``, still several at ``k = n_neighbors``).
     ParameterError
         A neighbour count that is not an integer in range, or not below the point count.
     """
@@ -152,7 +172,7 @@ def validate_points(
     if n < MIN_POINTS:
         raise MeshError(f"{name}: point cloud has {n} points; at least {MIN_POINTS} are needed")
     for what, k in (("n_neighbors", n_neighbors), ("graph_neighbors", graph_neighbors)):
-        if k >= n:
+        if k is not None and k >= n:
             raise ParameterError(f"{what} ({k}) must be below the point count of {name} ({n})")
     n_unique = len(np.unique(V + 0.0, axis=0))  # + 0.0: -0.0 and 0.0 are one point
     if n_unique < n:
@@ -167,26 +187,29 @@ def validate_points(
     if sv[2] <= PLANAR_TOL * sv[0]:
         raise MeshError(f"{name}: all points lie on a plane; a point cloud must sample a "
                         "curved surface in 3-D")
-    kept = np.arange(n, dtype=np.int64)
-    e = knn_edges(V, graph_neighbors)
-    adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
-    n_comp, comp = connected_components(adj, directed=False)
-    if n_comp > 1:
-        if not keep_largest:
-            raise MeshError(
-                f"{name}: the {graph_neighbors}-nearest-neighbour graph of the points has "
-                f"{n_comp} connected components; soft maps need one (use keep_largest=True / "
-                "--keep-largest to keep the largest, or more graph_neighbors)")
-        big = int(np.argmax(np.bincount(comp)))
-        warnings.warn(f"{name}: kept the largest of {n_comp} connected components "
-                      f"({int((comp == big).sum())} of {n} points)", stacklevel=3)
-        kept = np.flatnonzero(comp == big).astype(np.int64)
-        # The neighbours of a kept point are kept (the graph is symmetric), so the rest is
-        # a connected cloud; it only needs to be large enough and not flat.
-        return validate_points(V[kept], n_neighbors=n_neighbors,
-                               graph_neighbors=graph_neighbors, keep_largest=False,
-                               name=name)._replace(kept=kept)
-    return ValidatedPoints(V, kept)
+    from scipy.spatial import cKDTree
+
+    ks = [graph_neighbors] if graph_neighbors is not None else \
+        list(range(min(DEFAULT_GRAPH_NEIGHBORS, n_neighbors), n_neighbors + 1))
+    _, nbr = cKDTree(V).query(V, k=ks[-1] + 1)
+    for k in ks:  # the sparsest graph that is connected
+        n_comp, comp = _components(n, _edges(nbr, k))
+        if n_comp == 1:
+            return ValidatedPoints(V, np.arange(n, dtype=np.int64), k)
+    if not keep_largest:
+        raise MeshError(
+            f"{name}: the {k}-nearest-neighbour graph of the points has {n_comp} connected "
+            "components; soft maps need one (use keep_largest=True / --keep-largest to keep "
+            "the largest" + (", or more graph_neighbors)" if graph_neighbors is not None
+                             else ", or more n_neighbors)"))
+    big = int(np.argmax(np.bincount(comp)))
+    warnings.warn(f"{name}: kept the largest of {n_comp} connected components "
+                  f"({int((comp == big).sum())} of {n} points)", stacklevel=3)
+    kept = np.flatnonzero(comp == big).astype(np.int64)
+    # The neighbours of a kept point are kept (the graph is symmetric), so the rest is a
+    # connected cloud; it only needs to be large enough and not flat.
+    return validate_points(V[kept], n_neighbors=n_neighbors, graph_neighbors=graph_neighbors,
+                           keep_largest=False, name=name)._replace(kept=kept)
 
 
 def point_mass(V: np.ndarray, n_neighbors: int = DEFAULT_N_NEIGHBORS) -> np.ndarray:
@@ -213,7 +236,7 @@ def make_point_cloud(
     P: np.ndarray,
     *,
     n_neighbors: int = DEFAULT_N_NEIGHBORS,
-    graph_neighbors: int = DEFAULT_GRAPH_NEIGHBORS,
+    graph_neighbors: int | None = None,
     keep_largest: bool = False,
     name: str = "point cloud",
 ):
@@ -225,8 +248,10 @@ def make_point_cloud(
         Point positions.
     n_neighbors : int, default 30
         Neighbours per point of the point-cloud Laplacian (its spectrum and the point areas).
-    graph_neighbors : int, default 8
-        ``k`` of the symmetric k-nearest-neighbour graph (Voronoi cells and patch adjacency).
+    graph_neighbors : int or None, default None
+        ``k`` of the symmetric k-nearest-neighbour graph (Voronoi cells and patch adjacency);
+        None: the smallest from 8 up to ``n_neighbors`` that makes the graph connected (see
+        :func:`validate_points`).
     keep_largest : bool, default False
         Keep the largest connected part (most points) instead of failing on several.
     name : str, default "point cloud"
@@ -250,8 +275,9 @@ def make_point_cloud(
     """
     from .mesh import Mesh
 
-    V, kept = validate_points(P, n_neighbors=n_neighbors, graph_neighbors=graph_neighbors,
-                              keep_largest=keep_largest, name=name)
+    V, kept, graph_neighbors = validate_points(P, n_neighbors=n_neighbors,
+                                               graph_neighbors=graph_neighbors,
+                                               keep_largest=keep_largest, name=name)
     V, center = center_vertices(V)
     # Measure the mass at a power-of-two scale (exact) so it can neither overflow nor
     # underflow; the neighbourhoods and the Laplacian's weights do not depend on scale.

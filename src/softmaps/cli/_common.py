@@ -106,9 +106,10 @@ def add_point_cloud_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--neighbors", dest="n_neighbors", type=int, default=DEFAULT_N_NEIGHBORS,
                    metavar="K", help="point clouds: neighbours per point of the point-cloud "
                                      f"Laplacian ({DEFAULT_N_NEIGHBORS}); meshes ignore it")
-    p.add_argument("--graph-neighbors", type=int, default=DEFAULT_GRAPH_NEIGHBORS, metavar="K",
+    p.add_argument("--graph-neighbors", type=int, default=None, metavar="K",
                    help="point clouds: k of the k-nearest-neighbour graph that joins patches "
-                        f"({DEFAULT_GRAPH_NEIGHBORS}); meshes ignore it")
+                        f"(default: the smallest from {DEFAULT_GRAPH_NEIGHBORS} up to "
+                        "--neighbors that connects it); meshes ignore it")
 
 
 def load_input(path: str, args: argparse.Namespace, keep_largest: bool = False):
@@ -129,14 +130,14 @@ def load_input(path: str, args: argparse.Namespace, keep_largest: bool = False):
     Mesh
     """
     from ..mesh import load_mesh
-    from ..pointcloud import DEFAULT_GRAPH_NEIGHBORS, DEFAULT_N_NEIGHBORS
+    from ..pointcloud import DEFAULT_N_NEIGHBORS
     from ..validate import check_int
 
     with options_named(dict(n_neighbors="--neighbors", graph_neighbors="--graph-neighbors")):
         # the counts are checked before the file is read; their bound, the point count, after
         k = check_int("n_neighbors", getattr(args, "n_neighbors", DEFAULT_N_NEIGHBORS), 2)
-        kg = check_int("graph_neighbors",
-                       getattr(args, "graph_neighbors", DEFAULT_GRAPH_NEIGHBORS), 1)
+        kg = getattr(args, "graph_neighbors", None)
+        kg = None if kg is None else check_int("graph_neighbors", kg, 1)
         return load_mesh(path, keep_largest=keep_largest, n_neighbors=k, graph_neighbors=kg)
 
 
