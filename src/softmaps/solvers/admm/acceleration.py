@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ResidualBalancer", "Anderson", "Halpern"]
+__all__ = ["ResidualBalancer", "Anderson", "Halpern", "WindowAverage"]
 
 
 class ResidualBalancer:
@@ -290,3 +290,66 @@ class Halpern:
             u = (self.k / (self.k + 1.0)) * gu + (1.0 / (self.k + 1.0)) * self.anchor
         self.r_prev = res
         return u
+
+
+class WindowAverage:
+    """Averages of the iterates at the bound checks over windows of ``window`` checks.
+
+    Two sums run staggered by half a window, so a fresh average of the last ``window``
+    checks is ready about every ``window / 2`` checks while only two sums are held. The averages
+    are candidates of the certificate: ADMM's averaged (ergodic) iterates converge in
+    objective and feasibility at rate ``O(1/k)`` [HY12], and where the last iterate
+    oscillates around the optimum, as it does in the tail of these programs, the average
+    of a window is far closer to it.
+
+    Parameters
+    ----------
+    window : int
+        Checks per window (0: no averages).
+
+    References
+    ----------
+    .. [HY12] B. He, X. Yuan, "On the O(1/n) convergence rate of the Douglas-Rachford
+       alternating direction method", SIAM J. Numer. Anal. 50(2), 2012.
+    """
+
+    def __init__(self, window: int) -> None:
+        self.window = window
+        self.sums: list = [None, None]
+        self.counts = [0, 0]
+        self.pushed = 0
+
+    def push(self, parts: dict) -> dict | None:
+        """Add one check's iterate; the average of the window completed by it, if any.
+
+        Parameters
+        ----------
+        parts : dict
+            Name -> array of this check (e.g. the map ``(N1, N2)``, the flows, the
+            x-step's potentials); the same names at every check.
+
+        Returns
+        -------
+        dict or None
+            Name -> mean over the last ``window`` checks when a window ends here.
+        """
+        if self.window <= 0:
+            return None
+        half = max(1, self.window // 2)
+        done = None
+        for k in (0, 1):
+            # the second sum starts half a window after the first
+            if k == 1 and self.pushed < half:
+                continue
+            if self.sums[k] is None:
+                self.sums[k] = {n: a * 1.0 for n, a in parts.items()}
+            else:
+                s = self.sums[k]
+                for n, a in parts.items():
+                    s[n] = s[n] + a
+            self.counts[k] += 1
+            if self.counts[k] == self.window:
+                done = {n: a / self.window for n, a in self.sums[k].items()}
+                self.sums[k], self.counts[k] = None, 0
+        self.pushed += 1
+        return done

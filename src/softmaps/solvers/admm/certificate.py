@@ -340,14 +340,17 @@ class Certificate:
         N1, N2 = A.shape
         cost = self.phi if self.fixed else self.phi0
         lbs = []
-        for U1, U2, M0 in duals:
+        for cand in duals:
+            # (U1, U2, M0) of the current iterate, or (U1, U2, M0, map) of an average
+            U1, U2, M0 = cand[:3]
+            Aref = cand[3] if len(cand) > 3 else A
             lbs.append((self._dual(U1, U2), U1, U2))
             # corrected potentials: reduced cost moved to its stationary value
             Gc = cost + S.T(U1, U2)
             if not self.fixed and beta == 0:
                 target = xp.zeros_like(A)
             else:
-                target = -2.0 * beta * A
+                target = -2.0 * beta * Aref
                 if self.nonneg_block:
                     target = target - M0
             target = target + (xp.sum(Gc) - xp.sum(target)) / (N1 * N2)
@@ -355,16 +358,16 @@ class Certificate:
             lbs.append((self._dual(U1 + dU1, U2 + dU2), U1 + dU1, U2 + dU2))
         return max(lbs, key=lambda t_: t_[0])
 
-    def _upper(self, A, G1, G2, Z0):
+    def _upper(self, A, G1, G2, Z0=None):
         """Update the best flow-bounded upper bound; the newest candidate's value and data."""
         xp, bk = self.xp, self.bk
         if self.fixed:
             cands = [proj_simplex(A, xp=xp)]
-            if self.nonneg_block:
+            if Z0 is not None:
                 cands.append(Z0)
         else:
             cands = [A - xp.min(A)]
-            if self.nonneg_block:
+            if Z0 is not None:
                 cands.append(Z0 - xp.min(Z0))
         latest = None
         for P in cands:
@@ -403,7 +406,8 @@ class Certificate:
         if val < self.upper:
             self.upper, self.A, self.y, self.exact = val, bk.copy(Pf), yy, True
 
-    def update(self, A, G1, G2, Z0, duals, force_exact: bool = False) -> float:
+    def update(self, A, G1, G2, Z0, duals, force_exact: bool = False,
+               averaged=None) -> float:
         """Update both bounds at the iterate ``(A, G1, G2)``; return the relative gap.
 
         Parameters
@@ -421,6 +425,10 @@ class Certificate:
             ``(N1, N2)`` multiplier of ``A >= 0`` (or None).
         force_exact : bool
             Evaluate exact GEMDs whatever the gap (for the returned map).
+        averaged : (A, G1, G2), optional
+            An average of iterates (map and its flows, shaped as above): one more
+            candidate map, whose exact GEMDs are evaluated near the end whenever its flow
+            bound is not the best.
 
         Returns
         -------
@@ -430,7 +438,8 @@ class Certificate:
         lower, Ub1, Ub2 = self._lower(A, duals)
         if lower > self.lower:
             self.dual = (Ub1, Ub2)
-        latest = self._upper(A, G1, G2, Z0)
+        latest = self._upper(A, G1, G2, Z0 if self.nonneg_block else None)
+        avg = None if averaged is None else self._upper(*averaged)
         self.lower = max(self.lower, lower)
         gap = self.gap
         near = self.exact_check and gap <= self.exact_factor * self.tol
@@ -447,4 +456,10 @@ class Certificate:
                 t0 = time.perf_counter()
                 self._exact_latest(latest)
                 self.exact_seconds += time.perf_counter() - t0
+        if near and avg is not None and avg[0] > self.upper and np.isfinite(self.lower):
+            # an average changes slowly and comes every few checks only: always worth its
+            # exact GEMDs once near the end
+            t0 = time.perf_counter()
+            self._exact_latest(avg)
+            self.exact_seconds += time.perf_counter() - t0
         return self.gap

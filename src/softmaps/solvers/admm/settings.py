@@ -127,6 +127,10 @@ class Settings:
         Halpern (anchored) iterations with adaptive restarts (replaces Anderson when on).
     restart_beta : (float, float, float)
         Sufficient, necessary and artificial restart factors of ``halpern``.
+    average_window : int
+        Bound checks per window of averaged iterates (map, flows, x-step potentials),
+        tried as further candidates of both bounds about every ``average_window / 2`` checks
+        (0: none).
     balance_every : int
         Iterations between residual-balancing checks of ``rho`` (0: never balance); the
         interval doubles whenever ``rho`` reverses direction.
@@ -175,6 +179,7 @@ class Settings:
     safeguard: float = 2.0
     halpern: bool = False
     restart_beta: tuple = (0.2, 0.8, 0.36)
+    average_window: int = 10
     balance_every: int = 50
     balance_ratio: float = 10.0
     balance_factor: float = 2.0
@@ -212,6 +217,7 @@ class Settings:
                 check(self, name, check_bool(name, getattr(self, name)))
         check(self, "anderson", check_int("anderson", self.anderson, 0))
         check(self, "balance_every", check_int("balance_every", self.balance_every, 0))
+        check(self, "average_window", check_int("average_window", self.average_window, 0))
         rb = tuple(self.restart_beta)
         if len(rb) != 3:
             raise ParameterError(f"restart_beta must be three numbers, got {self.restart_beta!r}")

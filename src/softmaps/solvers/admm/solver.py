@@ -24,7 +24,7 @@ from . import _kernels
 from .backends import get_backend
 from .blas import blas_threads
 from ..result import SolverResult, Status
-from .acceleration import Anderson, Halpern, ResidualBalancer
+from .acceleration import Anderson, Halpern, ResidualBalancer, WindowAverage
 from .certificate import Certificate, ExactMax
 from .iteration import Iteration, StateLayout
 from .settings import MIN_PATCHES_THREADS, Settings, initial_rho
@@ -245,6 +245,7 @@ class _Run:
         self.anderson = Anderson(s.anderson, s.safeguard, bk)
         self.halpern = Halpern(s.restart_beta, bk) if s.halpern else None
         self.balancer = ResidualBalancer(s.balance_every, s.balance_ratio, s.balance_factor)
+        self.average = WindowAverage(s.average_window)
         self.exact_start = solver.exact_max.evaluated
         self.history: list = []
         self.callback = callback
@@ -260,11 +261,11 @@ class _Run:
                 b2.kappa * rho * b2.omega[:, None] * W2[:, b2.Ee:],
                 self.rho0 * view(u, "W0") if self.nonneg_block else None)
 
-    def _certify(self, u, extra=(), force_exact=False) -> float:
+    def _certify(self, u, extra=(), force_exact=False, averaged=None) -> float:
         x = self.it_.x
         Z0 = self.layout.view(u, "Z0") if self.nonneg_block else None
         return self.cert.update(x["A"], x["G1"], x["G2"], Z0,
-                                (self._own_duals(u),) + tuple(extra), force_exact)
+                                (self._own_duals(u),) + tuple(extra), force_exact, averaged)
 
     def _residual(self, u, gu):
         """The fixed-point residual ``(g(u) - u)`` (weighted) and its norm."""
@@ -308,7 +309,16 @@ class _Run:
         s, xp, x = self.settings, self.xp, self.it_.x
         if not (bool(xp.all(xp.isfinite(x["A"]))) and bool(xp.all(xp.isfinite(u)))):
             raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
-        gap = self._certify(gu, extra=[(x["Ux1"], x["Ux2"], x.get("M0x"))])
+        extra = [(x["Ux1"], x["Ux2"], x.get("M0x"))]
+        parts = dict(A=x["A"], G1=x["G1"], G2=x["G2"], U1=x["Ux1"], U2=x["Ux2"])
+        if self.nonneg_block:
+            parts["M0"] = x["M0x"]
+        avg = self.average.push(parts)
+        averaged = None
+        if avg is not None:
+            extra.append((avg["U1"], avg["U2"], avg.get("M0"), avg["A"]))
+            averaged = (avg["A"], avg["G1"], avg["G2"])
+        gap = self._certify(gu, extra=extra, averaged=averaged)
         elapsed = self._elapsed()
         cert = self.cert
         self.history.append((it, elapsed, cert.upper, cert.lower, gap, self.rho))
