@@ -17,6 +17,10 @@ QP that the reference hands to Clarabel (HiGHS for beta = 0 with ``--beta 0``). 
 automatic program to a gap of 1e-2 for lambda*, then the fixed program at ``S * lambda*`` to
 ``--tol`` (rows ``fast auto 1e-2`` and ``fast fixed S x lambda*``).
 
+``--option NAME=VALUE`` (repeatable) sets a fast-solver option (a field of
+``softmaps.solvers.admm.Settings``, e.g. ``average_window=0``) for every fast row, to compare
+settings run for run.
+
 ``--numpy`` adds the fast solver without its Numba kernels (``compiled=False``) as its own rows,
 run in the same invocation for a side-by-side speed-up.
 
@@ -87,6 +91,7 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
     compiled = _kernels.available()
     import_s = time.perf_counter() - t_imp
     threads = int(os.environ.get("SOFTMAPS_BENCH_THREADS", "1"))   # set by --threads
+    options = json.loads(os.environ.get("SOFTMAPS_BENCH_OPTIONS", "{}"))   # set by --option
     t0 = time.perf_counter()
     row = dict(solver=solver, N=N1, lp_vars=lp_vars, import_s=import_s, threads=threads)
     try:
@@ -97,7 +102,7 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
 
                 use = compiled and solver == "fast"
                 r = Solver(prog, tol=tol, time_limit=time_limit, compiled=use,
-                           n_threads=threads).solve()
+                           n_threads=threads, **options).solve()
                 if solver == "fast":
                     row["solver"] = "fast (Numba kernels)" if use else "fast (NumPy)"
                 row.update(vars=r.info["n_variables"], gap=r.gap, objective=r.objective,
@@ -108,7 +113,8 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
 
                 fs = float(solver.split(":")[1])
                 # one set-up for both solves, as soft_map does
-                solver_obj = Solver(prog, tol=tol, time_limit=time_limit, n_threads=threads)
+                solver_obj = Solver(prog, tol=tol, time_limit=time_limit, n_threads=threads,
+                                    **options)
                 a = solver_obj.solve(tol=1e-2)
                 _, lam_star, _ = map_from_solution(prog, a, None)
                 r = solver_obj.solve(fs * lam_star, time_limit=max(time_limit - a.seconds, 1.0))
@@ -184,6 +190,9 @@ def main(argv=None) -> None:
                     help="folder of bench_solver.md / .json (default: benchmarks/results)")
     ap.add_argument("--numpy", action="store_true",
                     help="also time the fast solver without the Numba kernels (side by side)")
+    ap.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
+                    help="a fast-solver option for every fast row (repeatable), e.g. "
+                         "average_window=0")
     ap.add_argument("--one", nargs=4, metavar=("PATH", "SOLVER", "TOL", "TLIM"),
                     help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -205,10 +214,20 @@ def main(argv=None) -> None:
             solvers.append("pdlp")
     except ImportError:
         print("(ortools not installed: PDLP column skipped)", file=sys.stderr)
+    options = {}
+    for item in args.option:
+        name, sep, value = item.partition("=")
+        if not sep:
+            sys.exit(f"--option wants NAME=VALUE, got {item!r}")
+        try:
+            options[name] = json.loads(value)
+        except json.JSONDecodeError:
+            options[name] = value      # a plain string, e.g. a backend name
     cache = Path(tempfile.mkdtemp(prefix="softmaps_bench_"))
     # POT imports PyTorch when it is installed (+290 MB resident): not the solver's memory
     env = dict(os.environ, POT_BACKEND_DISABLE_PYTORCH="1",
-               SOFTMAPS_BENCH_THREADS=str(args.threads))
+               SOFTMAPS_BENCH_THREADS=str(args.threads),
+               SOFTMAPS_BENCH_OPTIONS=json.dumps(options))
     rows, lines = [], []
 
     def emit(line):
