@@ -67,6 +67,8 @@ def test_averaged_candidates_keep_the_certificate_exact(qp, lam):
 
 
 def test_averages_are_deterministic(qp):
-    a = solve_fast(qp, 0.05, average_window=2, check_every=5, max_iter=300)
-    b = solve_fast(qp, 0.05, average_window=2, check_every=5, max_iter=300)
+    with pytest.warns(RuntimeWarning, match="max_iter"):
+        a = solve_fast(qp, 0.05, average_window=2, check_every=5, max_iter=300)
+    with pytest.warns(RuntimeWarning, match="max_iter"):
+        b = solve_fast(qp, 0.05, average_window=2, check_every=5, max_iter=300)
     assert np.array_equal(a.A, b.A) and a.objective == b.objective
