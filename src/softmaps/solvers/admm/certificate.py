@@ -399,7 +399,7 @@ class Certificate:
         if self.partial is not None:
             # (the A >= 0 block's Z0 is in the set; shifting it keeps equal sums)
             cands = [self._feasible(A)]
-            if self.nonneg_block:
+            if self.nonneg_block and Z0 is not None:   # (averaged candidates carry no Z0)
                 cands.append(Z0 if self.fixed else Z0 - xp.min(Z0))
         elif self.fixed:
             cands = [proj_simplex(A, xp=xp)]
