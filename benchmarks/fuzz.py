@@ -124,6 +124,13 @@ class Case:
 
 # --- seed inputs ---------------------------------------------------------------------------
 
+
+def _put(zf: zipfile.ZipFile, name: str, data) -> None:
+    """``zf.writestr`` with a fixed timestamp, so that a case's bytes do not depend on the
+    second at which it is generated."""
+    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+    zf.writestr(info, data, compress_type=zf.compression)
+
 def seed_meshes() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """An icosphere (42 vertices, 80 faces) and the same sphere stretched into an ellipsoid.
 
@@ -432,7 +439,7 @@ def npz_bytes(arrays: dict, *, pickle: bool = False) -> bytes:
         for name, a in arrays.items():
             member = io.BytesIO()
             np.save(member, a, allow_pickle=pickle)
-            zf.writestr(name + ".npy", member.getvalue())
+            _put(zf, name + ".npy", member.getvalue())
     return buf.getvalue()
 
 
@@ -535,7 +542,7 @@ def huge_header() -> bytes:
         head, {"descr": "<f8", "fortran_order": False, "shape": (10**13,)})
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
-        zf.writestr("A.npy", head.getvalue())
+        _put(zf, "A.npy", head.getvalue())
     return buf.getvalue()
 
 
@@ -600,7 +607,7 @@ def map_case(rng: np.random.Generator, seeds: dict, *, bomb_bytes: int) -> Case:
         elif which == 2:
             buf = io.BytesIO()
             with zipfile.ZipFile(buf, "w") as zf:
-                zf.writestr("A.txt", "not an array")
+                _put(zf, "A.txt", "not an array")
             new = buf.getvalue()
         elif which == 3:
             new = huge_header()

@@ -5,6 +5,8 @@ The geodesic-distance descriptors of the patches, which see the whole surface, a
 """
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -89,6 +91,18 @@ def hks(spec: Spectrum, n_descriptor: int = DEFAULT_N_DESCRIPTOR, *,
     return (phi**2 @ weights) / weights.sum(axis=0)
 
 
+def _compiled_phi():
+    """The compiled sweep (:mod:`softmaps._numba_phi`), or None without Numba or with
+    ``SOFTMAPS_NO_NUMBA=1`` (the same switch as the solver's kernels)."""
+    if os.environ.get("SOFTMAPS_NO_NUMBA", "") not in ("", "0"):
+        return None
+    try:
+        from . import _numba_phi
+    except ImportError:
+        return None
+    return _numba_phi
+
+
 def patch_distance_matrix(
     desc1: np.ndarray,
     labels1: np.ndarray,
@@ -104,6 +118,9 @@ def patch_distance_matrix(
     ``sum_{y in V_j} |a - b_y| = a (2 cnt_j(a) - |V_j|) - 2 S_j(a) + T_j``. Both counts come
     from cumulative sums over the sorted target values, read at each source value's rank; the
     per-vertex sums are then pooled over each source patch. Cost ``O(K n1 N2)`` plus sorting.
+    With Numba installed, one compiled merged sweep of the two sorted value lists per dimension
+    (:mod:`softmaps._numba_phi`) computes the same sums in a few passes less memory traffic
+    (about ten times faster; equal up to rounding; ``SOFTMAPS_NO_NUMBA=1`` turns it off).
 
     Parameters
     ----------
@@ -128,6 +145,9 @@ def patch_distance_matrix(
     n2 = desc2.shape[0]
     N1 = int(labels1.max()) + 1
     N2 = int(labels2.max()) + 1
+    compiled = _compiled_phi()
+    if compiled is not None:
+        return compiled.patch_l1_distances(desc1, labels1, desc2, labels2, N1, N2)
     size1 = np.bincount(labels1, minlength=N1).astype(np.float64)
     size2 = np.bincount(labels2, minlength=N2).astype(np.float64)
 

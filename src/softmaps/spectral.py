@@ -134,9 +134,14 @@ def eigenpairs(L: sp.spmatrix, M: sp.spmatrix, n_eigs: int = DEFAULT_N_EIGS, *,
         raise ParameterError(f"n_eigs ({n_eigs}) must be below the vertex count - 1 ({n - 1})")
     # A fixed start vector makes ARPACK (and so the whole pipeline) deterministic.
     v0 = np.ones(n) / np.sqrt(n)
+    # One BLAS thread: ARPACK's small dense products gain nothing from more, and on a busy
+    # machine a second BLAS thread makes the decomposition several times slower.
+    from threadpoolctl import threadpool_limits
+
     try:
-        evals, evecs = sla.eigsh(L.tocsc(), k=n_eigs, M=M.tocsc(), sigma=sigma, which="LM",
-                                 v0=v0)
+        with threadpool_limits(limits=1, user_api="blas"):
+            evals, evecs = sla.eigsh(L.tocsc(), k=n_eigs, M=M.tocsc(), sigma=sigma,
+                                     which="LM", v0=v0)
     except (sla.ArpackNoConvergence, RuntimeError) as exc:
         raise SoftmapsError(f"eigen-decomposition failed: {exc}") from None
     order = np.argsort(evals)
