@@ -97,6 +97,10 @@ def test_bad_values_one_line_exit_2(example_files, tmp_path, capsys, argv):
     (["sweep", "{a}", "{b}", "--phi-mode", "max"], "unknown --phi-mode 'max'"),
     (["preprocess", "{a}", "--n-eigs", "2"], "--n-eigs must be an integer >= 3"),
     (["demo", "-n", "1", "--out", "{out}"], "-n/--patches must be an integer >= 2"),
+    (["map", "{a}", "{b}", "--refine-weight", "-2"], "--refine-weight must be >= 0"),
+    (["map", "{a}", "{b}", "--refine-method", "zz"], "unknown --refine-method 'zz'"),
+    (["map", "{a}", "{b}", "--geodesic-weight", "-1"], "--geodesic-weight must be >= 0"),
+    (["map", "{a}", "{b}", "--partial", "left"], "--partial must be"),
 ])
 def test_errors_name_the_option(example_files, tmp_path, capsys, argv, message):
     a, b = example_files

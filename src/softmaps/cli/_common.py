@@ -28,7 +28,9 @@ OPTIONS = dict(n_threads="--threads", n_patches="-n/--patches", n_eigs="--n-eigs
                phi_mode="--phi-mode", lambda_scale="--lambda-scale", lam="--lambda",
                time_limit="--time-limit", garbage_factor="--garbage-factor",
                n_descriptor="--n-descriptor", keep_largest="--keep-largest", beta="--beta",
-               seed="--seed")
+               seed="--seed", refine="--refine", refine_method="--refine-method",
+               refine_weight="--refine-weight", geodesic_weight="--geodesic-weight",
+               partial="--partial")
 OPTIONS["lambda"] = OPTIONS["lam"]
 
 

@@ -9,7 +9,8 @@ import numpy as np
 from ..params import (DEFAULT_GEODESIC_WEIGHT, DEFAULT_REFINE, DEFAULT_REFINE_METHOD,
                       DEFAULT_REFINE_WEIGHT, MAX_REFINE, REFINE_METHODS)
 from ._common import (add_point_cloud_args, add_preprocess_args, add_program_args,
-                      add_threads_arg, check_distinct_paths, load_input, map_params)
+                      add_threads_arg, check_distinct_paths, load_input, map_params,
+                      options_named)
 
 #: Ways of reading a point map off the soft map (see :meth:`softmaps.SoftMap.point_map`).
 POINT_MAP_METHODS = ("argmax", "frechet")
@@ -118,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
     from ..pipeline import soft_map
     from ..program import check_partial
 
-    partial = check_partial(getattr(args, "partial", None))
+    with options_named():
+        partial = check_partial(getattr(args, "partial", None))
 
     # Check every output before the long computation: none may overwrite another or an input.
     check_distinct_paths(
