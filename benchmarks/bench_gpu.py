@@ -37,13 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
-DATA = Path(os.environ.get("SOFTMAPS_DATA",
-                           Path(__file__).resolve().parents[2] / "shared" / "data"))
-RESULTS = Path(__file__).resolve().parent / "results"
-PAIRS = {
-    "FAUST 000-005": ("faust_r5k/meshes/tr_reg_000.off", "faust_r5k/meshes/tr_reg_005.off"),
-    "TOSCA cat0-cat1": ("tosca_r5k/meshes/cat0.off", "tosca_r5k/meshes/cat1.off"),
-}
+# the same pairs, data folder and results folder as the CPU solver benchmark
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_solver import DATA, PAIRS, RESULTS  # noqa: E402
 
 
 def usable(backend: str, device: str) -> str | None:
