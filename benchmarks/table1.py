@@ -207,6 +207,9 @@ def main() -> int:
                     help="soft maps to compute: package defaults and/or the paper's recipe")
     ap.add_argument("--refine", nargs="+", type=int, default=[], metavar="K",
                     help="also the soft map (defaults) with K refinement rounds, for each K")
+    ap.add_argument("--refine-method", default=softmaps.params.DEFAULT_REFINE_METHOD,
+                    choices=softmaps.params.REFINE_METHODS,
+                    help="refinement method of the --refine rows (default: %(default)s)")
     ap.add_argument("--no-oracle", action="store_true", help="skip the oracle floor row")
     ap.add_argument("--out", default=RESULTS / "table1.md",
                     help="markdown table (default benchmarks/results/table1.md); the rows go "
@@ -263,8 +266,9 @@ def main() -> int:
                         sm.phi, sm.sharpness_ratio)
             for K in args.refine:
                 t = time.perf_counter()
-                sm = softmaps.soft_map(S, T, solver=args.solver, beta=args.beta, refine=K)
-                name = f"soft map (defaults, refine {K})"
+                sm = softmaps.soft_map(S, T, solver=args.solver, beta=args.beta, refine=K,
+                                       refine_method=args.refine_method)
+                name = f"soft map (defaults, {args.refine_method} refine {K})"
                 seconds[name] = time.perf_counter() - t
                 methods[name] = sm.A
                 rounds = sm.metadata.get("refine", {}).get("rounds", [])

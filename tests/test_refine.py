@@ -14,6 +14,7 @@ from softmaps.cli.main import main
 from softmaps.collection import Store, compute_collection
 from softmaps.collection.shapes import compact_shape, shape_arrays, shape_from_arrays
 from softmaps.errors import ParameterError, SoftmapsError, SolverError
+from softmaps.fmap import self_symmetry
 from softmaps.params import MapParams
 from softmaps.preprocess import descriptor_distances
 from softmaps.refine import consistency_distances, cycle_error, patch_graph_distances
@@ -119,6 +120,50 @@ def test_refined_self_map_is_as_sharp_and_as_accurate(figure, self_maps):
     assert ref.sharpness_ratio < N  # a permutation would score N
 
 
+@pytest.fixture(scope="module")
+def spectral_self(figure):
+    return softmaps.soft_map(figure, figure, refine=1, refine_method="spectral")
+
+
+@pytest.mark.slow
+def test_spectral_refined_self_map_is_as_sharp_and_as_accurate(figure, base_self,
+                                                              spectral_self):
+    ref = spectral_self
+    assert ref.metadata["refine"]["method"] == "spectral"
+    assert ref.sharpness_ratio >= base_self.sharpness_ratio
+    assert _identity_error(ref.A, figure) <= _identity_error(base_self.A, figure) + 1e-12
+    assert np.isclose(ref.A.sum(), 1.0) and ref.A.min() >= 0
+    assert ref.sharpness_ratio < N
+    rounds = ref.metadata["refine"]["rounds"]
+    assert [r["round"] for r in rounds] == [0, 1] and rounds[1]["status"] == "optimal"
+
+
+def test_spectral_distances_of_the_identity_are_smallest_on_the_diagonal(figure):
+    a = figure.patches.areas
+    A = np.diag(a / a.sum())
+    H = refine_mod.spectral_distances(A, figure, figure, None, 0.01)
+    # H_ij: how far from centre i the (identity) image of patch j lies: least at j = i
+    assert (H.argmin(axis=0) == np.arange(N)).mean() >= 0.9
+    assert np.all(np.diag(H) < 0.5 * np.median(H, axis=0))
+    # modulo the symmetry, a patch and its mirror twin are equally near
+    sigma = self_symmetry(figure.spectrum, figure.descriptor)
+    tau = 1e-4
+    G = refine_mod.spectral_distances(A, figure, figure, sigma, tau)
+    twin = figure.patches.labels[sigma[figure.patches.centers]]
+    xs = figure.mesh.V[figure.patches.centers, 0]
+    limb = np.flatnonzero(np.abs(xs) > 0.1)
+    assert np.all(twin[limb] != limb)
+    assert np.median(G[limb, twin[limb]]) < np.median(G[limb]) * 0.5
+    # a soft minimum of the two branches with weights 1/2
+    assert np.all(G <= H + tau * np.log(2) + 1e-12)
+
+
+def test_spectral_refinement_needs_full_shapes(figure):
+    small = compact_shape(figure)
+    with pytest.raises(ParameterError, match="spectral refinement needs shapes"):
+        softmaps.soft_map(small, small, refine=1, refine_method="spectral")
+
+
 @pytest.mark.slow
 def test_refinement_records_every_round(figure, self_maps):
     base, ref = self_maps
@@ -158,9 +203,24 @@ def test_mirrored_pair_keeps_mass_on_both_sides(figure, mirrored):
     assert shares[1] >= 0.3, shares
 
 
+@pytest.mark.slow
+def test_spectral_refinement_keeps_mass_on_both_sides_of_a_mirrored_pair(figure, mirrored):
+    xs = figure.mesh.V[figure.patches.centers, 0]
+    xt = mirrored.mesh.V[mirrored.patches.centers, 0]
+    limb = np.abs(xs) > 0.1
+    shares = []
+    for K in (0, 2):
+        A = softmaps.soft_map(figure, mirrored, refine=K, refine_method="spectral").A
+        R = A / A.sum(axis=1, keepdims=True)
+        same = (R * (np.sign(xt)[None, :] == np.sign(xs)[:, None])).sum(axis=1)
+        shares.append(np.minimum(same, 1 - same)[limb].mean())
+    # ZoomOut alone commits to one side; taken modulo the symmetry the rounds do not
+    assert shares[1] >= 0.3, shares
+
+
 @pytest.mark.parametrize("bad, message", [
     (dict(refine=-1), "refine must be an integer in"), (dict(refine=1.5), "whole number"),
-    (dict(refine=True), "whole number"), (dict(refine_method="spectral"), "unknown refine_method"),
+    (dict(refine=True), "whole number"), (dict(refine_method="zoomout"), "unknown refine_method"),
     (dict(refine_weight=-1.0), "refine_weight"), (dict(geodesic_weight=float("nan")),
                                                    "geodesic_weight"),
 ])
@@ -180,7 +240,7 @@ def example_files(tmp_path_factory):
 
 
 @pytest.mark.parametrize("extra", [["--refine", "-1"], ["--refine", "1.5"],
-                                   ["--refine", "x"], ["--refine-method", "spectral"],
+                                   ["--refine", "x"], ["--refine-method", "zoomout"],
                                    ["--refine-weight", "-2"], ["--geodesic-weight", "-1"]])
 def test_cli_bad_values_exit_2_and_write_nothing(example_files, tmp_path, capsys, extra):
     out = tmp_path / "m.npz"

@@ -56,7 +56,7 @@ MAX_BETA = 1.0
 #: is the unrefined map (see :mod:`softmaps.refine`).
 DEFAULT_REFINE = 0
 #: Ways of refining a soft map from itself (see :mod:`softmaps.refine`).
-REFINE_METHODS = ("consistency",)
+REFINE_METHODS = ("consistency", "spectral")
 #: Refinement method by default.
 DEFAULT_REFINE_METHOD = "consistency"
 #: Weight of the consistency distance against the mean-normalised original ``Phi``.
@@ -113,13 +113,15 @@ class MapParams:
         values (``"mean+geodesic"``, ``"energy+geodesic"``); ignored by the others.
     refine : int
         Refinement rounds, in ``[0, MAX_REFINE]``: each solves the program again with a
-        ``Phi`` that adds the map's own geodesic-consistency distance
-        (:mod:`softmaps.refine`). 0: the unrefined map.
-    refine_method : {"consistency"}
-        How a round derives its ``Phi`` from the map (:data:`REFINE_METHODS`).
+        ``Phi`` that adds a distance derived from the previous map (:mod:`softmaps.refine`).
+        0: the unrefined map.
+    refine_method : {"consistency", "spectral"}
+        How a round derives that distance (:data:`REFINE_METHODS`): the geodesic consistency
+        of the map along the patch graphs, or the map's functional map refined by ZoomOut,
+        taken modulo the source's intrinsic symmetry.
     refine_weight : float
-        Weight ``>= 0`` of the consistency distance against the original ``Phi``, both
-        divided by their means.
+        Weight ``>= 0`` of that distance against the original ``Phi``, both divided by their
+        means.
     """
 
     n_patches: int | None = None

@@ -251,13 +251,14 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
     """``params.refine`` rounds of :func:`softmaps.refine.refine_rounds` after the map ``sol``
     of ``program``: the last round's program and solution (its solves and seconds those of
     every round), the refinement's metadata and its notes."""
-    from .refine import REFINE_LAMBDA_FACTOR, refine_rounds
+    from .refine import refine_rounds, round_settings
 
     lam0, beta_f = sol.lam, program.beta_fixed
     # Rounds choose lambda from their own lambda*: a fixed lambda is in the units of the
     # original Phi, not of the rounds' normalised one.
     scale = params.lambda_scale if params.lam is None else DEFAULT_LAMBDA_SCALE
-    round_params = params.replace(lam=None, lambda_scale=REFINE_LAMBDA_FACTOR * scale)
+    factor = round_settings(params.refine_method)[1]
+    round_params = params.replace(lam=None, lambda_scale=factor * scale)
 
     def original(P: np.ndarray) -> float:
         e = program.energies(P)
@@ -274,7 +275,7 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
                 gap=None if sol.gap is None else float(sol.gap), status=sol.status,
                 lam=float(sol.lam), lambda_star=sol.lambda_star,
                 E_cont=float(sol.energies.E_cont))
-    rounds = refine_rounds(program, sol, sol.P, s1.patches, s2.patches, params.refine, solve,
+    rounds = refine_rounds(program, sol, sol.P, s1, s2, params.refine, solve,
                            weight=params.refine_weight, original_objective=original,
                            method=params.refine_method, report=report)
     records = [dict(base, **rounds[0].record)] + [r.record for r in rounds[1:]]
@@ -469,14 +470,15 @@ def soft_map(
         ``"energy+geodesic"``), ``>= 0``.
     refine : int
         Refinement rounds ``K >= 0`` (:mod:`softmaps.refine`): each solves the program on the
-        same patch graphs again with a ``Phi`` that adds the previous map's
-        geodesic-consistency distance (lambda from the round's own ``lambda*``, sharpness
-        weight at least :data:`softmaps.refine.REFINE_BETA`). 0 returns the unrefined map.
-        The time limit applies to each round.
-    refine_method : {"consistency"}
-        How a round derives its ``Phi`` from the map.
+        same patch graphs again with a ``Phi`` that adds a distance derived from the previous
+        map (lambda from the round's own ``lambda*``; :func:`softmaps.refine.round_settings`).
+        0 returns the unrefined map. The time limit applies to each round.
+    refine_method : {"consistency", "spectral"}
+        How a round derives that distance: the map's geodesic consistency along the patch
+        graphs, or its functional map refined by ZoomOut (:mod:`softmaps.fmap`), modulo the
+        source's intrinsic symmetry. "spectral" needs shapes from :func:`preprocess`.
     refine_weight : float
-        Weight ``>= 0`` of the consistency distance against the original ``Phi``.
+        Weight ``>= 0`` of that distance against the original ``Phi``.
     partial : {None, "source", "target"}
         Which surface is a partial shape (a scan of one side, a missing limb), mapped to the
         whole other one (``docs/method.md``, "Partial shapes"; :mod:`softmaps.partial`): the

@@ -32,6 +32,25 @@ branches over either branch. Its lambda is :data:`REFINE_LAMBDA_FACTOR` times th
 surfaces and so already rewards continuous maps. The result is again a distribution per patch
 from the program, never a point map.
 
+The *spectral* method (``refine_method="spectral"``) draws its evidence from the whole
+surface instead of the patch graphs. The map's functional map, refined by ZoomOut
+(:mod:`softmaps.fmap`), gives a vertex map ``t`` from the target to the source, and
+
+``H_ij = 1/|V_j| sum_{y in V_j} m_y d_1(c_i, t(y))``
+
+is how far from source patch centre ``c_i`` the image of target patch ``V_j`` lies (geodesic
+distances on the source, ``m_y`` vertex areas). ZoomOut commits to one point map, and so to one
+side of a left-right symmetric pair; to leave that choice where the unrefined map has it (with
+the descriptors, which cannot tell the sides apart, and the continuity term), the distance is
+taken modulo the source's own intrinsic symmetry ``s`` (:func:`softmaps.fmap.self_symmetry`):
+with ``H'`` the same distance for the vertex map ``s o t``,
+
+``G_ij = smin(H_ij, H'_ij) = -tau log (exp(-H_ij / tau) / 2 + exp(-H'_ij / tau) / 2)``.
+
+Its rounds keep the map's sharpness weight and solve at :data:`SPECTRAL_LAMBDA_FACTOR` times the
+map's ``lambda_scale`` times the round's own ``lambda*``: ``G`` already rewards maps that are
+continuous along the whole surface.
+
 Each round is judged without ground truth by its *cycle error*: the expected patch-graph
 distance between a source patch and where the forward map followed by the backward map brings
 it back, area-weighted, averaged with the same quantity from the target side.
@@ -54,7 +73,8 @@ from .patches import Patches
 from .program import Program
 from .validate import check_choice
 
-__all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
+__all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR",
+           "spectral_distances", "round_settings", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
            "patch_graph_distances", "consistency_distances", "refined_phi", "cycle_error",
            "RefineRound", "refine_rounds"]
 
@@ -68,6 +88,9 @@ REFINE_BETA = 1e-2
 #: A refinement round solves at this times the map's ``lambda_scale`` times its own
 #: ``lambda*`` (module notes).
 REFINE_LAMBDA_FACTOR = 0.5
+#: A spectral round solves at this times the map's ``lambda_scale`` times its own
+#: ``lambda*`` (module notes).
+SPECTRAL_LAMBDA_FACTOR = 0.25
 
 
 def patch_graph_distances(patches: Patches) -> np.ndarray:
@@ -157,6 +180,88 @@ def consistency_distances(A: np.ndarray, D1: np.ndarray, D2: np.ndarray, a: np.n
             cost = np.abs(D1[:, support][:, None, :] - D2[:, l][None, :, None])
             G += b[l] * _soft_min(cost, Q[l, support], tau)
     return 0.5 * G
+
+
+def round_settings(method: str) -> tuple[float, float]:
+    """Smallest sharpness weight and lambda factor of a refinement round (module notes).
+
+    Parameters
+    ----------
+    method : str
+        One of :data:`REFINE_METHODS`.
+
+    Returns
+    -------
+    (float, float)
+        The round solves at ``beta >= min_beta`` and at ``lambda_factor`` times the map's
+        ``lambda_scale`` times its own ``lambda*``.
+    """
+    check_choice("refine_method", method, REFINE_METHODS)
+    if method == "spectral":
+        return 0.0, SPECTRAL_LAMBDA_FACTOR
+    return REFINE_BETA, REFINE_LAMBDA_FACTOR
+
+
+def _cell_means(values: np.ndarray, patches: Patches, mass: np.ndarray) -> np.ndarray:
+    """Area-weighted means of the columns of ``values`` (one per vertex) over each patch."""
+    out = np.zeros((values.shape[0], patches.n_patches))
+    np.add.at(out.T, np.asarray(patches.labels), (values * mass[None, :]).T)
+    return out / np.asarray(patches.areas)[None, :]
+
+
+def _check_spectral(source, target) -> int:
+    """The basis size of the spectral refinement's first functional map; ParameterError when
+    a shape lacks what it needs."""
+    from .errors import ParameterError
+    from .fmap import K_START
+
+    k = min(K_START, source.spectrum.evecs.shape[1], target.spectrum.evecs.shape[1])
+    D = np.asarray(source.center_distances)
+    if D.shape != (source.patches.n_patches, source.mesh.n_vertices) or k < 2:
+        raise ParameterError("the spectral refinement needs shapes made by preprocess() (with "
+                             "their eigenvectors and centre distances)")
+    return k
+
+
+def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | None,
+                       tau: float) -> np.ndarray:
+    """The spectral refinement's distance ``G`` of a soft map (module notes).
+
+    Parameters
+    ----------
+    A : (N1, N2) float
+        A soft map, non-negative.
+    source, target : Shape
+        The preprocessed surfaces (eigenvectors, patches and, for the source, the geodesic
+        distances from its patch centres).
+    symmetry : (n1,) int or None
+        A self-map of the source (:func:`softmaps.fmap.self_symmetry`); None: ``G = H``.
+    tau : float
+        Temperature of the soft minimum, ``> 0``.
+
+    Returns
+    -------
+    (N1, N2) float64
+
+    Raises
+    ------
+    ParameterError
+        A shape without its eigenvectors or centre distances (a compact shape of a
+        collection).
+    """
+    from .fmap import fmap_from_soft_map, zoomout
+
+    k = _check_spectral(source, target)
+    D = np.asarray(source.center_distances)
+    C = fmap_from_soft_map(A, (source.spectrum, source.patches),
+                           (target.spectrum, target.patches), k)
+    back = zoomout(C, source.spectrum, target.spectrum).backward
+    mass = np.asarray(target.spectrum.mass)
+    H = _cell_means(D[:, back], target.patches, mass)
+    if symmetry is None:
+        return H
+    H2 = _cell_means(D[:, np.asarray(symmetry)[back]], target.patches, mass)
+    return -tau * np.logaddexp(-H / tau, -H2 / tau) + tau * np.log(2.0)
 
 
 def refined_phi(phi: np.ndarray, G: np.ndarray, weight: float) -> np.ndarray:
@@ -253,8 +358,8 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Patches, ta
         The solve function's result for ``program`` (kept in round 0).
     P : (N1, N2) float
         The unrefined map.
-    source, target : Patches
-        The patches of the two surfaces (``N1`` and ``N2``).
+    source, target : Shape
+        The two preprocessed surfaces (``N1`` and ``N2`` patches).
     rounds : int
         Number of refinement rounds ``K >= 1``.
     solve : callable
@@ -284,12 +389,23 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Patches, ta
     SolverError
         A round produced non-finite distances or a non-finite map.
     """
-    check_choice("refine_method", method, REFINE_METHODS)
-    D1, D2 = patch_graph_distances(source), patch_graph_distances(target)
-    a = np.asarray(source.areas, dtype=np.float64)
-    b = np.asarray(target.areas, dtype=np.float64)
+    min_beta, _ = round_settings(method)
+    p1, p2 = source.patches, target.patches
+    D1, D2 = patch_graph_distances(p1), patch_graph_distances(p2)
+    a = np.asarray(p1.areas, dtype=np.float64)
+    b = np.asarray(p2.areas, dtype=np.float64)
     a, b = a / a.sum(), b / b.sum()
-    tau = TAU_FACTOR * 0.5 * (float(np.mean(source.lengths)) + float(np.mean(target.lengths)))
+    tau = TAU_FACTOR * 0.5 * (float(np.mean(p1.lengths)) + float(np.mean(p2.lengths)))
+    if method == "spectral":
+        from .fmap import self_symmetry
+        _check_spectral(source, target)
+        symmetry = self_symmetry(source.spectrum, source.descriptor)
+
+        def evidence(Pr):
+            return spectral_distances(Pr, source, target, symmetry, tau)
+    else:
+        def evidence(Pr):
+            return consistency_distances(Pr, D1, D2, a, b, tau)
 
     def summary(r: int, Pr: np.ndarray, seconds: float, extra: dict, prev: float | None):
         cyc = cycle_error(Pr, D1, D2, a, b)
@@ -303,9 +419,9 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Patches, ta
         t = time.perf_counter()
         if report is not None:
             report(f"refinement round {r} of {rounds} ({method})")
-        G = consistency_distances(out[-1].P, D1, D2, a, b, tau)
+        G = evidence(out[-1].P)
         prog = Program(refined_phi(program.phi, G, weight), program.source, program.target,
-                       max(program.beta, REFINE_BETA))
+                       max(program.beta, min_beta))
         Pr, sol, extra = solve(prog)
         if not np.all(np.isfinite(Pr)):
             raise SolverError(f"refinement round {r} produced a non-finite map")

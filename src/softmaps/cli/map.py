@@ -67,13 +67,13 @@ def add_refine_args(p: argparse.ArgumentParser) -> None:
                         f"{DEFAULT_GEODESIC_WEIGHT:g})")
     p.add_argument("--refine", type=_whole, default=None, metavar="K",
                    help="refinement rounds, 0 <= K <= %d: each solves the program again with "
-                        "Phi plus the map's own geodesic-consistency distance (default %d)"
+                        "Phi plus a distance derived from the map itself (default %d)"
                         % (MAX_REFINE, DEFAULT_REFINE))
     p.add_argument("--refine-method", default=None, metavar="|".join(REFINE_METHODS),
                    help=f"how a refinement round derives its Phi (default "
                         f"{DEFAULT_REFINE_METHOD})")
     p.add_argument("--refine-weight", type=float, default=None, metavar="W",
-                   help="weight of the consistency distance against Phi, >= 0 (default "
+                   help="weight of the refinement's distance against Phi, >= 0 (default "
                         f"{DEFAULT_REFINE_WEIGHT:g})")
 
 
