@@ -17,10 +17,11 @@ defaults onto the mirror image of itself and of pose "b", per ``--phi``: for eac
 whose centre lies farther than 0.1 from the symmetry plane (a limb patch), the share of its
 row's mass on the side of the plane opposite to the larger share; the minimum and the mean over
 the limb patches (0.5: an even split between a limb and its mirror twin). With ``--refine K
-...`` also the maps with K refinement rounds (``soft_map(refine=K)``, :mod:`softmaps.refine`).
+...`` also the maps with K refinement rounds (``soft_map(refine=K)``, :mod:`softmaps.refine`;
+``--refine-method`` picks the method).
 
     python benchmarks/study_descriptors.py --mirror [-n 80] [--phi mean mean+geodesic]
-        [--refine 1 2]
+        [--refine 1 2] [--refine-method spectral]
         [--out benchmarks/results/study_geodesic_mirror.md]
 
 Without ``--maps``, a cheap proxy: no program is solved; for each descriptor setting (WKS
@@ -152,13 +153,15 @@ def mirror_study(args, out: Path) -> int:
             phi = descriptor_distances(source, target, mode, **kw)
             maps = {0: default_map(Program(phi, base.source, base.target, base.beta), params)}
             for K in args.refine:
-                maps[K] = softmaps.soft_map(source, target, phi_mode=mode, refine=K, **kw).A
+                maps[K] = softmaps.soft_map(source, target, phi_mode=mode, refine=K,
+                                            refine_method=args.refine_method, **kw).A
             for K, A in maps.items():
                 R = A / A.sum(axis=1, keepdims=True)
                 same = (R * (np.sign(xt)[None, :] == np.sign(xs)[:, None])).sum(axis=1)
                 lesser = np.minimum(same, 1.0 - same)[limb]
                 rows.append(dict(target=f"mirror image of pose {pose}", phi=variant,
-                                 refine=K, n=args.patches, limb_patches=int(limb.sum()),
+                                 refine=K, refine_method=args.refine_method if K else None,
+                                 n=args.patches, limb_patches=int(limb.sum()),
                                  min_share=float(lesser.min()),
                                  mean_share=float(lesser.mean()),
                                  sharp=float(sharpness_ratio(A))))
@@ -168,7 +171,8 @@ def mirror_study(args, out: Path) -> int:
              "symmetry plane", "",
              "| target | Phi | refinement rounds | limb patches | sharpness / uniform | "
              "lesser side, min | lesser side, mean |", "|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['target']} | {r['phi']} | {r.get('refine', 0)} | {r['limb_patches']} | "
+    lines += [f"| {r['target']} | {r['phi']} | {r.get('refine', 0)}"
+              f"{' ' + r['refine_method'] if r.get('refine_method') else ''} | {r['limb_patches']} | "
               f"{r['sharp']:.2f} | {r['min_share']:.3f} | {r['mean_share']:.3f} |"
               for r in rows]
     text = "\n".join(lines)
@@ -269,6 +273,9 @@ def main() -> int:
                          "(geodesic_weight)")
     ap.add_argument("--refine", nargs="+", type=int, default=[], metavar="K",
                     help="with --mirror: also the maps with K refinement rounds, for each K")
+    ap.add_argument("--refine-method", default=softmaps.params.DEFAULT_REFINE_METHOD,
+                    choices=softmaps.params.REFINE_METHODS,
+                    help="with --refine: the refinement method (default: %(default)s)")
     ap.add_argument("--sets", nargs="+", default=None,
                     help="with --maps: keep only sets whose name or folder contains one of these")
     ap.add_argument("--pairs-per-set", type=int, default=None, metavar="K",

@@ -141,14 +141,16 @@ def test_spectral_refined_self_map_is_as_sharp_and_as_accurate(figure, base_self
 def test_spectral_distances_of_the_identity_are_smallest_on_the_diagonal(figure):
     a = figure.patches.areas
     A = np.diag(a / a.sum())
-    H = refine_mod.spectral_distances(A, figure, figure, None, 0.01)
+    H, distortion = refine_mod.spectral_distances(A, figure, figure, None, 0.01)
     # H_ij: how far from centre i the (identity) image of patch j lies: least at j = i
     assert (H.argmin(axis=0) == np.arange(N)).mean() >= 0.9
     assert np.all(np.diag(H) < 0.5 * np.median(H, axis=0))
+    # a self-map from the identity is (nearly) an isometry
+    assert 0 <= distortion < 0.5 * refine_mod.SPECTRAL_DISTORTION_LIMIT
     # modulo the symmetry, a patch and its mirror twin are equally near
     sigma = self_symmetry(figure.spectrum, figure.descriptor)
     tau = 1e-4
-    G = refine_mod.spectral_distances(A, figure, figure, sigma, tau)
+    G = refine_mod.spectral_distances(A, figure, figure, sigma, tau).G
     twin = figure.patches.labels[sigma[figure.patches.centers]]
     xs = figure.mesh.V[figure.patches.centers, 0]
     limb = np.flatnonzero(np.abs(xs) > 0.1)
@@ -320,3 +322,24 @@ def test_collection_with_a_geodesic_phi_mode(example_files, tmp_path):
     a, b = (Path(p).stem for p in example_files)
     m = softmaps.SoftMap.load(tmp_path / "store" / "maps" / a / f"{b}.npz")
     np.testing.assert_allclose(m.phi, descriptor_distances(S, T, "mean+geodesic"), rtol=1e-10)
+
+
+def test_a_collection_refuses_the_spectral_refinement_up_front(example_files, tmp_path):
+    store = tmp_path / "store"
+    with pytest.raises(ParameterError, match="spectral refinement"):
+        compute_collection(list(example_files), store,
+                           params=MapParams(n_patches=8, refine=1, refine_method="spectral"))
+    assert not store.exists()
+
+
+def test_a_spectral_round_on_distorted_evidence_is_not_solved_and_said(figure, base_self,
+                                                                       monkeypatch):
+    monkeypatch.setattr(refine_mod, "SPECTRAL_DISTORTION_LIMIT", -1.0)
+    with pytest.warns(RuntimeWarning, match="round 1 was not solved"):
+        sm = softmaps.soft_map(figure, figure, refine=2, refine_method="spectral")
+    np.testing.assert_array_equal(sm.A, base_self.A)
+    meta = sm.metadata["refine"]
+    assert [r["round"] for r in meta["rounds"]] == [0]
+    assert len(meta["skipped"]) == 1 and meta["skipped"][0]["round"] == 1
+    assert meta["skipped"][0]["distortion"] >= 0
+    assert any("round 1 was not solved" in n and "distorts" in n for n in sm.notes)

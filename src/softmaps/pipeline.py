@@ -251,7 +251,7 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
     """``params.refine`` rounds of :func:`softmaps.refine.refine_rounds` after the map ``sol``
     of ``program``: the last round's program and solution (its solves and seconds those of
     every round), the refinement's metadata and its notes."""
-    from .refine import refine_rounds, round_settings
+    from .refine import SPECTRAL_DISTORTION_LIMIT, refine_rounds, round_settings
 
     lam0, beta_f = sol.lam, program.beta_fixed
     # Rounds choose lambda from their own lambda*: a fixed lambda is in the units of the
@@ -275,7 +275,7 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
                 gap=None if sol.gap is None else float(sol.gap), status=sol.status,
                 lam=float(sol.lam), lambda_star=sol.lambda_star,
                 E_cont=float(sol.energies.E_cont))
-    rounds = refine_rounds(program, sol, sol.P, s1, s2, params.refine, solve,
+    rounds, skipped = refine_rounds(program, sol, sol.P, s1, s2, params.refine, solve,
                            weight=params.refine_weight, original_objective=original,
                            method=params.refine_method, report=report)
     records = [dict(base, **rounds[0].record)] + [r.record for r in rounds[1:]]
@@ -291,7 +291,13 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
              f"check) from {prev['cycle_error']:.4g} to {rec['cycle_error']:.4g}; the map of "
              f"the last round is returned"
              for prev, rec in zip(records, records[1:]) if rec["worse"]]
-    meta = dict(method=params.refine_method, weight=params.refine_weight, rounds=records)
+    notes += [f"refinement round {rec['round']} was not solved: its ZoomOut point map distorts "
+              f"distances between patch centres by {rec['distortion']:.3f} (more than "
+              f"{SPECTRAL_DISTORTION_LIMIT:g}: the surfaces are too far from isometric for the "
+              f"spectral evidence); the map of round {rec['round'] - 1} is returned"
+              for rec in skipped]
+    meta = dict(method=params.refine_method, weight=params.refine_weight, rounds=records,
+                skipped=skipped)
     return last.program, final, meta, notes
 
 
@@ -512,8 +518,11 @@ def soft_map(
         method, the weight and one record per round, round 0 the unrefined map: seconds,
         certified objective and gap, lambda, sharpness (``N1 N2 ||A||^2``), the cycle error
         and the original program's objective at the map (both ground-truth free, see
-        :mod:`softmaps.refine`) and ``worse`` (the cycle error rose); a worse round is also
-        named in the notes.
+        :mod:`softmaps.refine`), ``worse`` (the cycle error rose) and, for spectral rounds,
+        the ZoomOut map's ``distortion``; a worse round is also named in the notes.
+        ``metadata["refine"]["skipped"]`` lists the spectral round whose distortion
+        exceeded :data:`softmaps.refine.SPECTRAL_DISTORTION_LIMIT` (not solved; the rounds
+        stop there and the notes say so).
 
     Raises
     ------

@@ -59,7 +59,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -74,7 +74,8 @@ from .program import Program
 from .validate import check_choice
 
 __all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR",
-           "spectral_distances", "round_settings", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
+           "SPECTRAL_DISTORTION_LIMIT", "SpectralDistances", "spectral_distances",
+           "round_settings", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
            "patch_graph_distances", "consistency_distances", "refined_phi", "cycle_error",
            "RefineRound", "refine_rounds"]
 
@@ -91,6 +92,10 @@ REFINE_LAMBDA_FACTOR = 0.5
 #: A spectral round solves at this times the map's ``lambda_scale`` times its own
 #: ``lambda*`` (module notes).
 SPECTRAL_LAMBDA_FACTOR = 0.25
+#: A spectral round whose ZoomOut point map distorts the distances between patch centres by
+#: more than this (relative, :class:`SpectralDistances`) is not solved: the surfaces are too
+#: far from isometric for its evidence (module notes).
+SPECTRAL_DISTORTION_LIMIT = 0.28
 
 
 def patch_graph_distances(patches: Patches) -> np.ndarray:
@@ -216,15 +221,35 @@ def _check_spectral(source, target) -> int:
     from .fmap import K_START
 
     k = min(K_START, source.spectrum.evecs.shape[1], target.spectrum.evecs.shape[1])
-    D = np.asarray(source.center_distances)
-    if D.shape != (source.patches.n_patches, source.mesh.n_vertices) or k < 2:
+    shapes_ok = all(np.shape(s.center_distances) == (s.patches.n_patches, s.mesh.n_vertices)
+                    for s in (source, target))
+    if not shapes_ok or k < 2:
         raise ParameterError("the spectral refinement needs shapes made by preprocess() (with "
                              "their eigenvectors and centre distances)")
     return k
 
 
+class SpectralDistances(NamedTuple):
+    """The result of :func:`spectral_distances`.
+
+    Attributes
+    ----------
+    G : (N1, N2) float64
+        The distance (module notes).
+    distortion : float
+        ``mean_ij |d_1(c_i, t(c'_j)) - d_2(c'_j, f(c_i))| / mean_ij d_1(c_i, t(c'_j))`` over
+        source patch centres ``c_i`` and target patch centres ``c'_j``, with ``t`` and ``f``
+        ZoomOut's backward and forward vertex maps: 0 when they are inverse isometries,
+        large when the two surfaces are far from isometric (then the spectral evidence
+        misleads).
+    """
+
+    G: np.ndarray
+    distortion: float
+
+
 def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | None,
-                       tau: float) -> np.ndarray:
+                       tau: float) -> SpectralDistances:
     """The spectral refinement's distance ``G`` of a soft map (module notes).
 
     Parameters
@@ -241,7 +266,7 @@ def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | Non
 
     Returns
     -------
-    (N1, N2) float64
+    SpectralDistances
 
     Raises
     ------
@@ -255,13 +280,18 @@ def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | Non
     D = np.asarray(source.center_distances)
     C = fmap_from_soft_map(A, (source.spectrum, source.patches),
                            (target.spectrum, target.patches), k)
-    back = zoomout(C, source.spectrum, target.spectrum).backward
+    z = zoomout(C, source.spectrum, target.spectrum)
+    back = z.backward
+    d1 = D[:, back[np.asarray(target.patches.centers)]]
+    d2 = np.asarray(target.center_distances)[:, z.forward[np.asarray(source.patches.centers)]].T
+    distortion = float(np.mean(np.abs(d1 - d2)) / max(float(np.mean(d1)), 1e-300))
     mass = np.asarray(target.spectrum.mass)
     H = _cell_means(D[:, back], target.patches, mass)
     if symmetry is None:
-        return H
+        return SpectralDistances(H, distortion)
     H2 = _cell_means(D[:, np.asarray(symmetry)[back]], target.patches, mass)
-    return -tau * np.logaddexp(-H / tau, -H2 / tau) + tau * np.log(2.0)
+    return SpectralDistances(-tau * np.logaddexp(-H / tau, -H2 / tau) + tau * np.log(2.0),
+                             distortion)
 
 
 def refined_phi(phi: np.ndarray, G: np.ndarray, weight: float) -> np.ndarray:
@@ -347,7 +377,8 @@ class RefineRound:
 def refine_rounds(program: Program, solution, P: np.ndarray, source: Patches, target: Patches,
                   rounds: int, solve: Callable[[Program], tuple], *, weight: float,
                   original_objective: Callable[[np.ndarray], float],
-                  method: str = DEFAULT_REFINE_METHOD, report=None) -> list[RefineRound]:
+                  method: str = DEFAULT_REFINE_METHOD,
+                  report=None) -> tuple[list[RefineRound], list[dict]]:
     """Rounds of refinement, each a solve of the program with a new ``Phi``.
 
     Parameters
@@ -376,11 +407,16 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Patches, ta
 
     Returns
     -------
-    list of RefineRound
-        ``rounds + 1`` entries, round 0 first. Each record holds ``round``, ``seconds`` (of the
-        round: consistency distances and solves), ``sharpness`` (``N1 N2 ||P||^2``),
-        ``cycle_error`` (:func:`cycle_error`), ``original_objective`` and ``worse`` (the cycle
-        error rose over the previous round's), plus the solve function's record.
+    rounds : list of RefineRound
+        The solved rounds, round 0 (the unrefined map) first. Each record holds ``round``,
+        ``seconds`` (of the round: its distance and solves), ``sharpness``
+        (``N1 N2 ||P||^2``), ``cycle_error`` (:func:`cycle_error`), ``original_objective``
+        and ``worse`` (the cycle error rose over the previous round's), ``distortion``
+        (spectral rounds, :class:`SpectralDistances`), plus the solve function's record.
+    skipped : list of dict
+        The spectral round whose distortion exceeded :data:`SPECTRAL_DISTORTION_LIMIT`
+        (``round``, ``seconds``, ``distortion``), not solved; the rounds stop there. Empty
+        when every round was solved.
 
     Raises
     ------
@@ -402,10 +438,11 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Patches, ta
         symmetry = self_symmetry(source.spectrum, source.descriptor)
 
         def evidence(Pr):
-            return spectral_distances(Pr, source, target, symmetry, tau)
+            sd = spectral_distances(Pr, source, target, symmetry, tau)
+            return sd.G, dict(distortion=sd.distortion)
     else:
         def evidence(Pr):
-            return consistency_distances(Pr, D1, D2, a, b, tau)
+            return consistency_distances(Pr, D1, D2, a, b, tau), {}
 
     def summary(r: int, Pr: np.ndarray, seconds: float, extra: dict, prev: float | None):
         cyc = cycle_error(Pr, D1, D2, a, b)
@@ -415,16 +452,24 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Patches, ta
                     worse=bool(prev is not None and cyc > prev))
 
     out = [RefineRound(P, program, solution, summary(0, P, 0.0, {}, None))]
+    skipped: list[dict] = []
     for r in range(1, rounds + 1):
         t = time.perf_counter()
         if report is not None:
             report(f"refinement round {r} of {rounds} ({method})")
-        G = evidence(out[-1].P)
+        G, facts = evidence(out[-1].P)
+        if facts.get("distortion", 0.0) > SPECTRAL_DISTORTION_LIMIT:
+            if report is not None:
+                report(f"refinement round {r} not solved: its point map distorts distances by "
+                       f"{facts['distortion']:.3f}")
+            skipped.append(dict(round=r, seconds=float(time.perf_counter() - t), **facts))
+            break
         prog = Program(refined_phi(program.phi, G, weight), program.source, program.target,
                        max(program.beta, min_beta))
         Pr, sol, extra = solve(prog)
         if not np.all(np.isfinite(Pr)):
             raise SolverError(f"refinement round {r} produced a non-finite map")
-        out.append(RefineRound(Pr, prog, sol, summary(r, Pr, time.perf_counter() - t, extra,
+        out.append(RefineRound(Pr, prog, sol, summary(r, Pr, time.perf_counter() - t,
+                                                      dict(extra, **facts),
                                                       out[-1].record["cycle_error"])))
-    return out
+    return out, skipped
