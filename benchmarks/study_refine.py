@@ -46,7 +46,8 @@ def refined(S, T, variant: tuple[float, float, float]):
     saved = refine.REFINE_BETA, refine.REFINE_LAMBDA_FACTOR
     refine.REFINE_BETA, refine.REFINE_LAMBDA_FACTOR = variant[0], variant[1]
     try:
-        return softmaps.soft_map(S, T, refine=1, refine_weight=variant[2])
+        return softmaps.soft_map(S, T, refine=1, refine_method="consistency",
+                                 refine_weight=variant[2])
     finally:
         refine.REFINE_BETA, refine.REFINE_LAMBDA_FACTOR = saved
 

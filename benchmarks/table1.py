@@ -272,10 +272,14 @@ def main() -> int:
                 seconds[name] = time.perf_counter() - t
                 methods[name] = sm.A
                 rounds = sm.metadata.get("refine", {}).get("rounds", [])
+                skipped = sm.metadata.get("refine", {}).get("skipped", [])
                 print(f"  refine {K}: " + "; ".join(
                     f"round {r['round']} {r['seconds']:.1f} s sharp {r['sharpness']:.2f} "
                     f"cycle {r['cycle_error']:.4f}{' (worse)' if r['worse'] else ''}"
-                    for r in rounds), flush=True)
+                    + (f" distortion {r['distortion']:.3f}" if "distortion" in r else "")
+                    for r in rounds) + "".join(
+                    f"; round {r['round']} not solved (distortion {r['distortion']:.3f})"
+                    for r in skipped), flush=True)
             if not args.no_oracle:
                 methods["oracle floor (ground truth)"] = oracle_floor(S, T, direct, sym, dist)
             try:

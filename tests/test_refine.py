@@ -41,7 +41,7 @@ def base_self(figure):
 
 @pytest.fixture(scope="module")
 def self_maps(figure, base_self):
-    return base_self, softmaps.soft_map(figure, figure, refine=2)
+    return base_self, softmaps.soft_map(figure, figure, refine=2, refine_method="consistency")
 
 
 def _identity_error(A: np.ndarray, shape) -> float:
@@ -191,33 +191,18 @@ def test_refinement_records_every_round(figure, self_maps):
 
 
 @pytest.mark.slow
-def test_mirrored_pair_keeps_mass_on_both_sides(figure, mirrored):
+@pytest.mark.parametrize("method, rounds", [("consistency", 1), ("spectral", 2)])
+def test_mirrored_pair_keeps_mass_on_both_sides(figure, mirrored, method, rounds):
+    """Each limb patch's mean share on its lesser side of the symmetry plane stays >= 0.3
+    (the spectral rounds' ZoomOut alone would commit to one side)."""
     xs = figure.mesh.V[figure.patches.centers, 0]
     xt = mirrored.mesh.V[mirrored.patches.centers, 0]
     limb = np.abs(xs) > 0.1
-    shares = []
-    for K in (0, 1):
-        A = softmaps.soft_map(figure, mirrored, refine=K).A
-        R = A / A.sum(axis=1, keepdims=True)
-        same = (R * (np.sign(xt)[None, :] == np.sign(xs)[:, None])).sum(axis=1)
-        shares.append(np.minimum(same, 1 - same)[limb].mean())
     assert limb.sum() >= 4
-    assert shares[1] >= 0.3, shares
-
-
-@pytest.mark.slow
-def test_spectral_refinement_keeps_mass_on_both_sides_of_a_mirrored_pair(figure, mirrored):
-    xs = figure.mesh.V[figure.patches.centers, 0]
-    xt = mirrored.mesh.V[mirrored.patches.centers, 0]
-    limb = np.abs(xs) > 0.1
-    shares = []
-    for K in (0, 2):
-        A = softmaps.soft_map(figure, mirrored, refine=K, refine_method="spectral").A
-        R = A / A.sum(axis=1, keepdims=True)
-        same = (R * (np.sign(xt)[None, :] == np.sign(xs)[:, None])).sum(axis=1)
-        shares.append(np.minimum(same, 1 - same)[limb].mean())
-    # ZoomOut alone commits to one side; taken modulo the symmetry the rounds do not
-    assert shares[1] >= 0.3, shares
+    A = softmaps.soft_map(figure, mirrored, refine=rounds, refine_method=method).A
+    R = A / A.sum(axis=1, keepdims=True)
+    same = (R * (np.sign(xt)[None, :] == np.sign(xs)[:, None])).sum(axis=1)
+    assert np.minimum(same, 1 - same)[limb].mean() >= 0.3
 
 
 @pytest.mark.parametrize("bad, message", [
@@ -260,12 +245,12 @@ def test_a_round_that_produces_nan_is_one_error_and_nothing_written(example_file
                         lambda A, *args: np.full(A.shape, np.nan))
     out = tmp_path / "m.npz"
     assert main(["map", *example_files, "-n", "8", "--n-eigs", "20", "-q", "--refine", "1",
-                 "-o", str(out)]) == 2
+                 "--refine-method", "consistency", "-o", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "non-finite" in err[0]
     assert not list(tmp_path.iterdir())
     with pytest.raises(SolverError, match="non-finite"):
-        softmaps.soft_map(figure, figure, refine=1)
+        softmaps.soft_map(figure, figure, refine=1, refine_method="consistency")
 
 
 @pytest.mark.slow
@@ -277,7 +262,11 @@ def test_cli_refine_and_geodesic_weight_reach_the_map(example_files, tmp_path, c
     m = softmaps.SoftMap.load(out)
     assert m.metadata["params"]["refine"] == 1
     assert m.metadata["params"]["geodesic_weight"] == 0.5
-    assert [r["round"] for r in m.metadata["refine"]["rounds"]] == [0, 1]
+    meta = m.metadata["refine"]
+    assert meta["method"] == "spectral"  # the default method
+    # eight patches on the coarse figure: round 1 is solved or, if its point map is too
+    # distorted, recorded as not solved
+    assert [r["round"] for r in meta["rounds"] + meta["skipped"]] == [0, 1]
 
 
 def test_geodesic_weight_is_the_weight_of_descriptor_distances(figure, mirrored):

@@ -57,8 +57,9 @@ MAX_BETA = 1.0
 DEFAULT_REFINE = 0
 #: Ways of refining a soft map from itself (see :mod:`softmaps.refine`).
 REFINE_METHODS = ("consistency", "spectral")
-#: Refinement method by default.
-DEFAULT_REFINE_METHOD = "consistency"
+#: Refinement method by default (docs/quality.md, study 6: the spectral rounds lower the
+#: error on near-isometric pairs at 80 patches where the consistency rounds do not).
+DEFAULT_REFINE_METHOD = "spectral"
 #: Weight of the consistency distance against the mean-normalised original ``Phi``.
 DEFAULT_REFINE_WEIGHT = 1.0
 #: Most refinement rounds: each is a full solve, and the maps settle within a few.
