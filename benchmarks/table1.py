@@ -210,6 +210,10 @@ def main() -> int:
     ap.add_argument("--refine-method", default=softmaps.params.DEFAULT_REFINE_METHOD,
                     choices=softmaps.params.REFINE_METHODS,
                     help="refinement method of the --refine rows (default: %(default)s)")
+    ap.add_argument("--distortion-limit", type=float, default=None, metavar="D",
+                    help="for the study of the spectral rounds: solve a round only below this "
+                         "distortion (default softmaps.refine.SPECTRAL_DISTORTION_LIMIT; inf: "
+                         "every round)")
     ap.add_argument("--no-oracle", action="store_true", help="skip the oracle floor row")
     ap.add_argument("--out", default=RESULTS / "table1.md",
                     help="markdown table (default benchmarks/results/table1.md); the rows go "
@@ -229,6 +233,10 @@ def main() -> int:
             f", N = {n} patches, solver {solver}" if n and solver else "")
         write_table(rows, sets, head, Path(args.out))
         return 0
+    if args.distortion_limit is not None:
+        from softmaps import refine as refine_module
+
+        refine_module.SPECTRAL_DISTORTION_LIMIT = args.distortion_limit
     data = Path(args.data)
     if not (data / "faust_r5k").is_dir():
         print(f"no data under {data}; set --data or SOFTMAPS_DATA", file=sys.stderr)

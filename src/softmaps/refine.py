@@ -49,7 +49,11 @@ with ``H'`` the same distance for the vertex map ``s o t``,
 
 Its rounds keep the map's sharpness weight and solve at :data:`SPECTRAL_LAMBDA_FACTOR` times the
 map's ``lambda_scale`` times the round's own ``lambda*``: ``G`` already rewards maps that are
-continuous along the whole surface.
+continuous along the whole surface. ZoomOut assumes a near-isometry, and between surfaces far
+from one (a gorilla and a human) its point maps mislead while staying self-consistent; so a
+spectral round first measures how much its point maps distort the distances between patch
+centres (:class:`SpectralDistances`) and is not solved above
+:data:`SPECTRAL_DISTORTION_LIMIT`: the rounds stop there and the previous map is kept.
 
 Each round is judged without ground truth by its *cycle error*: the expected patch-graph
 distance between a source patch and where the forward map followed by the backward map brings
