@@ -242,8 +242,9 @@ class SpectralDistances(NamedTuple):
         The distance (module notes).
     distortion : float
         ``mean_ij |d_1(c_i, t(c'_j)) - d_2(c'_j, f(c_i))| / mean_ij d_1(c_i, t(c'_j))`` over
-        source patch centres ``c_i`` and target patch centres ``c'_j``, with ``t`` and ``f``
-        ZoomOut's backward and forward vertex maps: 0 when they are inverse isometries,
+        source patch centres ``c_i`` and target patch centres ``c'_j``, with ``t`` the
+        backward vertex map of ZoomOut and ``f`` that of ZoomOut run from the target to the
+        source (the map's transpose): 0 when they are inverse isometries,
         large when the two surfaces are far from isometric (then the spectral evidence
         misleads).
     """
@@ -284,10 +285,14 @@ def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | Non
     D = np.asarray(source.center_distances)
     C = fmap_from_soft_map(A, (source.spectrum, source.patches),
                            (target.spectrum, target.patches), k)
-    z = zoomout(C, source.spectrum, target.spectrum)
-    back = z.backward
+    back = zoomout(C, source.spectrum, target.spectrum).backward
+    # The forward map for the distortion comes from ZoomOut run the other way: the nearest
+    # image of each vertex under C (ZoomOut.forward) is a much worse point map.
+    Cr = fmap_from_soft_map(A.T, (target.spectrum, target.patches),
+                            (source.spectrum, source.patches), k)
+    fwd = zoomout(Cr, target.spectrum, source.spectrum).backward
     d1 = D[:, back[np.asarray(target.patches.centers)]]
-    d2 = np.asarray(target.center_distances)[:, z.forward[np.asarray(source.patches.centers)]].T
+    d2 = np.asarray(target.center_distances)[:, fwd[np.asarray(source.patches.centers)]].T
     distortion = float(np.mean(np.abs(d1 - d2)) / max(float(np.mean(d1)), 1e-300))
     mass = np.asarray(target.spectrum.mass)
     H = _cell_means(D[:, back], target.patches, mass)
