@@ -51,7 +51,6 @@ def test_zoomout_of_the_identity_is_the_identity(figure):
     z = zoomout(np.eye(10), figure.spectrum, figure.spectrum, k_end=30, step=5, samples=500)
     n = figure.mesh.n_vertices
     np.testing.assert_array_equal(z.backward, np.arange(n))
-    np.testing.assert_array_equal(z.forward, np.arange(n))
     np.testing.assert_allclose(z.C, np.eye(30), atol=1e-8)
 
 

@@ -13,8 +13,9 @@ so ``C`` is estimated in a small basis (:data:`K_START` functions) and then refi
 ZoomOut [MRRSWO19]: alternately the point map that ``C`` implies (each target vertex ``y`` to
 the source vertex whose spectral coordinates are nearest to ``Phi_2(y) C``) and the
 functional map of that point map in a basis grown by :data:`K_STEP` functions, up to
-:data:`K_END`. The result is a vertex-to-vertex map in both directions, finer than the
-patches.
+:data:`K_END`. The result is a vertex-to-vertex map from the target to the source, finer than
+the patches; the other direction is ZoomOut of the transposed soft map (the nearest image of
+each source vertex under ``C`` is a much worse point map).
 
 [OBSBG12] Ovsjanikov, Ben-Chen, Solomon, Butscher, Guibas. Functional maps: a flexible
 representation of maps between shapes. SIGGRAPH 2012.
@@ -128,14 +129,10 @@ class ZoomOut(NamedTuple):
         The refined functional map, source coefficients to target coefficients.
     backward : (n2,) int64
         Source vertex of every target vertex (the point map ``C`` implies).
-    forward : (n1,) int64
-        Target vertex of every source vertex: the target vertex whose image ``Phi_2(y) C``
-        is nearest to the source vertex's spectral coordinates.
     """
 
     C: np.ndarray
     backward: np.ndarray
-    forward: np.ndarray
 
 
 def zoomout(C: np.ndarray, source: Spectrum, target: Spectrum, k_end: int = K_END,
@@ -186,9 +183,7 @@ def zoomout(C: np.ndarray, source: Spectrum, target: Spectrum, k_end: int = K_EN
         k = min(k + step, k_end)
         # Least squares on the sample: the sampled rows of the basis are not orthonormal.
         C = np.linalg.lstsq(P2[sub, :k], P1[p21, :k], rcond=None)[0]
-    image = P2[:, :k] @ C
-    return ZoomOut(C=C, backward=nearest_rows(image, P1[:, :k]),
-                   forward=nearest_rows(P1[:, :k], image))
+    return ZoomOut(C=C, backward=nearest_rows(P2[:, :k] @ C, P1[:, :k]))
 
 
 #: An eigenfunction counts as odd under the shape's symmetry when its descriptor

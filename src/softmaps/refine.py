@@ -63,7 +63,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable, NamedTuple
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -76,6 +76,9 @@ from .params import (DEFAULT_REFINE, DEFAULT_REFINE_METHOD, DEFAULT_REFINE_WEIGH
 from .patches import Patches
 from .program import Program
 from .validate import check_choice
+
+if TYPE_CHECKING:
+    from .preprocess import Shape
 
 __all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR",
            "SPECTRAL_DISTORTION_LIMIT", "SpectralDistances", "spectral_distances",
@@ -211,13 +214,6 @@ def round_settings(method: str) -> tuple[float, float]:
     return REFINE_BETA, REFINE_LAMBDA_FACTOR
 
 
-def _cell_means(values: np.ndarray, patches: Patches, mass: np.ndarray) -> np.ndarray:
-    """Area-weighted means of the columns of ``values`` (one per vertex) over each patch."""
-    out = np.zeros((values.shape[0], patches.n_patches))
-    np.add.at(out.T, np.asarray(patches.labels), (values * mass[None, :]).T)
-    return out / np.asarray(patches.areas)[None, :]
-
-
 def _check_spectral(source, target) -> int:
     """The basis size of the spectral refinement's first functional map; ParameterError when
     a shape lacks what it needs."""
@@ -280,6 +276,7 @@ def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | Non
         collection).
     """
     from .fmap import fmap_from_soft_map, zoomout
+    from .transfer import patch_means
 
     k = _check_spectral(source, target)
     D = np.asarray(source.center_distances)
@@ -287,18 +284,19 @@ def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | Non
                            (target.spectrum, target.patches), k)
     back = zoomout(C, source.spectrum, target.spectrum).backward
     # The forward map for the distortion comes from ZoomOut run the other way: the nearest
-    # image of each vertex under C (ZoomOut.forward) is a much worse point map.
+    # image of each vertex under C is a much worse point map.
     Cr = fmap_from_soft_map(A.T, (target.spectrum, target.patches),
                             (source.spectrum, source.patches), k)
     fwd = zoomout(Cr, target.spectrum, source.spectrum).backward
     d1 = D[:, back[np.asarray(target.patches.centers)]]
     d2 = np.asarray(target.center_distances)[:, fwd[np.asarray(source.patches.centers)]].T
     distortion = float(np.mean(np.abs(d1 - d2)) / max(float(np.mean(d1)), 1e-300))
-    mass = np.asarray(target.spectrum.mass)
-    H = _cell_means(D[:, back], target.patches, mass)
+    labels, mass = target.patches.labels, target.spectrum.mass
+    # area-weighted mean over each target patch of the distance to its image
+    H = patch_means(D[:, back].T, labels, mass).T
     if symmetry is None:
         return SpectralDistances(H, distortion)
-    H2 = _cell_means(D[:, np.asarray(symmetry)[back]], target.patches, mass)
+    H2 = patch_means(D[:, np.asarray(symmetry)[back]].T, labels, mass).T
     return SpectralDistances(-tau * np.logaddexp(-H / tau, -H2 / tau) + tau * np.log(2.0),
                              distortion)
 
@@ -383,7 +381,7 @@ class RefineRound:
     record: dict
 
 
-def refine_rounds(program: Program, solution, P: np.ndarray, source: Patches, target: Patches,
+def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, target: Shape,
                   rounds: int, solve: Callable[[Program], tuple], *, weight: float,
                   original_objective: Callable[[np.ndarray], float],
                   method: str = DEFAULT_REFINE_METHOD,
