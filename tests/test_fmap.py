@@ -7,7 +7,7 @@ from scipy.spatial.distance import cdist
 
 import softmaps
 from softmaps.errors import ParameterError
-from softmaps.fmap import (fmap_from_soft_map, nearest_rows, patch_integrals, self_symmetry,
+from softmaps.fmap import (fmap_from_descriptors, fmap_from_soft_map, nearest_rows, patch_integrals, self_symmetry,
                            symmetry_signs, zoomout)
 
 
@@ -74,3 +74,52 @@ def test_self_symmetry_of_the_figure_is_its_mirror(figure):
     limbs = np.abs(V[:, 0]) > 0.1
     # limb vertices land near their mirror images, far from where they started
     assert np.median(err[limbs]) < 0.25 * np.median(moved[limbs])
+
+
+def _descriptor_energy(C, s1, D1, s2, D2, wl, wd, every):
+    """The energy of fmap_from_descriptors written term by term, on full vertex arrays."""
+    k = C.shape[0]
+    D1, D2 = D1[:, ::every], D2[:, ::every]
+    D1 = D1 / np.sqrt(s1.mass @ D1 ** 2)
+    D2 = D2 / np.sqrt(s2.mass @ D2 ** 2)
+    P1, P2 = s1.evecs[:, :k], s2.evecs[:, :k]
+    F1, F2 = P1.T @ (s1.mass[:, None] * D1), P2.T @ (s2.mass[:, None] * D2)
+    L1, L2 = np.diag(s1.evals[:k]), np.diag(s2.evals[:k])
+    X = [P1.T @ ((s1.mass * d)[:, None] * P1) for d in D1.T]
+    Y = [P2.T @ ((s2.mass * d)[:, None] * P2) for d in D2.T]
+    # each term over the mean diagonal of its normal matrix
+    t_f = np.sum(F1 ** 2) / k
+    lap = (np.diag(L2)[:, None] - np.diag(L1)[None, :]) ** 2
+    t_d = sum(k * np.trace(x @ x) + k * np.trace(y @ y) - 2 * np.trace(x) * np.trace(y)
+              for x, y in zip(X, Y)) / k ** 2
+    return (np.sum((C @ F1 - F2) ** 2) / t_f + wl * np.sum((C @ L1 - L2 @ C) ** 2) / lap.mean()
+            + wd * sum(np.sum((C @ x - y @ C) ** 2) for x, y in zip(X, Y)) / t_d)
+
+
+def test_fmap_from_descriptors_minimises_its_energy(figure):
+    other = softmaps.preprocess(softmaps.example_shape("b", 0.08), 30, n_eigs=30)
+    s1, s2 = figure.spectrum, other.spectrum
+    args = (s1, figure.descriptor, s2, other.descriptor)
+    C = fmap_from_descriptors(*args, k=8, laplacian_weight=0.3, commutativity_weight=0.7,
+                              every=7)
+    assert C.shape == (8, 8)
+    e0 = _descriptor_energy(C, s1, figure.descriptor, s2, other.descriptor, 0.3, 0.7, 7)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        E = rng.normal(size=C.shape) * 1e-2
+        e = _descriptor_energy(C + E, s1, figure.descriptor, s2, other.descriptor, 0.3, 0.7, 7)
+        assert e > e0
+    # the gradient vanishes: the first-order change is far below the second-order one
+    E = rng.normal(size=C.shape) * 1e-4
+    ep = _descriptor_energy(C + E, s1, figure.descriptor, s2, other.descriptor, 0.3, 0.7, 7)
+    em = _descriptor_energy(C - E, s1, figure.descriptor, s2, other.descriptor, 0.3, 0.7, 7)
+    assert abs(ep - em) < 1e-3 * (ep + em - 2 * e0) + 1e-14
+
+
+def test_fmap_from_descriptors_refuses_mismatched_descriptors(figure):
+    sp = figure.spectrum
+    with pytest.raises(ParameterError, match="same columns"):
+        fmap_from_descriptors(sp, figure.descriptor, sp, figure.descriptor[:, :5])
+    with pytest.raises(ParameterError, match=">= 0"):
+        fmap_from_descriptors(sp, figure.descriptor, sp, figure.descriptor,
+                              laplacian_weight=-1.0)

@@ -17,6 +17,7 @@ from softmaps.errors import ParameterError, SoftmapsError, SolverError
 from softmaps.fmap import self_symmetry
 from softmaps.params import MapParams
 from softmaps.preprocess import descriptor_distances
+from softmaps.transfer import patch_means
 from softmaps.refine import consistency_distances, cycle_error, patch_graph_distances
 
 N = 14
@@ -141,7 +142,8 @@ def test_spectral_refined_self_map_is_as_sharp_and_as_accurate(figure, base_self
 def test_spectral_distances_of_the_identity_are_smallest_on_the_diagonal(figure):
     a = figure.patches.areas
     A = np.diag(a / a.sum())
-    H, distortion = refine_mod.spectral_distances(A, figure, figure, None, 0.01)
+    H, distortion, start, _ = refine_mod.spectral_distances(A, figure, figure, None, 0.01)
+    assert start == "soft map"
     # H_ij: how far from centre i the (identity) image of patch j lies: least at j = i
     assert (H.argmin(axis=0) == np.arange(N)).mean() >= 0.9
     assert np.all(np.diag(H) < 0.5 * np.median(H, axis=0))
@@ -158,6 +160,39 @@ def test_spectral_distances_of_the_identity_are_smallest_on_the_diagonal(figure)
     assert np.median(G[limb, twin[limb]]) < np.median(G[limb]) * 0.5
     # a soft minimum of the two branches with weights 1/2
     assert np.all(G <= H + tau * np.log(2) + 1e-12)
+
+
+def test_spectral_distances_take_the_least_distorting_start(figure):
+    a = figure.patches.areas
+    A = np.diag(a / a.sum())
+    n = figure.mesh.n_vertices
+    # a start that sends every vertex to one vertex distorts every distance
+    bad = (np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64))
+    sd = refine_mod.spectral_distances(A, figure, figure, None, 0.01, descriptor_maps=bad)
+    assert sd.start == "soft map" and set(sd.distortions) == {"soft map", "descriptors"}
+    assert sd.distortions["descriptors"] > max(0.3, 2 * sd.distortion)
+    # beside an uninformative (uniform) map, the identity is the better start: chosen, with
+    # almost no distortion, and its H is the patch means of the centre distances
+    ident = (np.arange(n), np.arange(n))
+    U = np.outer(a, a) / a.sum() ** 2
+    sd = refine_mod.spectral_distances(U, figure, figure, None, 0.01, descriptor_maps=ident)
+    assert sd.distortions["soft map"] > 0
+    # (not exactly 0: heat-method distances are not exactly symmetric)
+    assert sd.start == "descriptors" and sd.distortion < 0.05
+    want = patch_means(figure.center_distances.T, figure.patches.labels,
+                       figure.spectrum.mass).T
+    np.testing.assert_allclose(sd.G, want)
+
+
+def test_descriptor_point_maps_of_a_shape_onto_itself_are_near_the_identity(figure):
+    back, fwd = refine_mod.descriptor_point_maps(figure, figure)
+    # up to the left-right symmetry the descriptors cannot see
+    sigma = self_symmetry(figure.spectrum, figure.descriptor)
+    for m in (back, fwd):
+        assert refine_mod.point_map_distortion(figure, figure, m, m) < 0.1
+        d = np.linalg.norm(figure.mesh.V[m] - figure.mesh.V, axis=1)
+        ds = np.linalg.norm(figure.mesh.V[m] - figure.mesh.V[sigma], axis=1)
+        assert min(d.mean(), ds.mean()) < 0.05
 
 
 def test_spectral_refinement_needs_full_shapes(figure):

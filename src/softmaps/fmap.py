@@ -10,17 +10,37 @@ receives mass from, weighted by the map's column ``j``. In the two Laplace-Beltr
 
 with ``Pi`` the soft pull-back above. Patch-level functions only resolve the low frequencies,
 so ``C`` is estimated in a small basis (:data:`K_START` functions) and then refined by
-ZoomOut [MRRSWO19]: alternately the point map that ``C`` implies (each target vertex ``y`` to
-the source vertex whose spectral coordinates are nearest to ``Phi_2(y) C``) and the
-functional map of that point map in a basis grown by :data:`K_STEP` functions, up to
-:data:`K_END`. The result is a vertex-to-vertex map from the target to the source, finer than
-the patches; the other direction is ZoomOut of the transposed soft map (the nearest image of
-each source vertex under ``C`` is a much worse point map).
+ZoomOut [MRRSWO19]: alternately the point map that ``C`` implies and the functional map of
+that point map in a basis grown by :data:`K_STEP` functions, up to :data:`K_END`. The first
+point map sends each target vertex ``y`` to the source vertex whose image ``C^T Phi_1(x)`` is
+nearest to ``Phi_2(y)``: a starting ``C`` is far from orthogonal (a blurred transport, or a
+least-squares fit), and pulling target points back through it shrinks them towards a few
+source vertices. From then on ``C`` is fitted to a point map, and each target vertex goes to
+the source vertex nearest to ``Phi_2(y) C``. The result is a vertex-to-vertex map from the
+target to the source, finer than the patches; the other direction is ZoomOut of the
+transposed soft map.
+
+A second starting point needs no map at all: the functional map that best preserves the
+descriptors (:func:`fmap_from_descriptors`) [OBSBG12, NO17],
+
+``min_C ||C F_1 - F_2||^2 / t_F + w_L ||C L_1 - L_2 C||^2 / t_L
++ w_D sum_d ||C X_d - Y_d C||^2 / t_D``,
+
+with ``F_1 = Phi_1^T M_1 D_1`` the projected descriptor columns (each of unit ``M``-norm),
+``L`` the diagonal eigenvalue matrices (Laplacian commutativity), ``X_d = Phi_1^T M_1
+diag(D_1[:, d]) Phi_1`` and ``Y_d`` the descriptors as multiplication operators (descriptor
+commutativity), and each term divided by the mean diagonal ``t`` of its normal matrix so that
+the weights are scale-free. The program is a linear least-squares problem in the ``k^2``
+entries of ``C``, solved exactly from its normal equations. Which start is better depends on
+the pair; the spectral refinement (:mod:`softmaps.refine`) tells them apart without ground
+truth, by how much their point maps distort distances.
 
 [OBSBG12] Ovsjanikov, Ben-Chen, Solomon, Butscher, Guibas. Functional maps: a flexible
 representation of maps between shapes. SIGGRAPH 2012.
 [MRRSWO19] Melzi, Ren, Rodola, Sharma, Wonka, Ovsjanikov. ZoomOut: spectral upsampling for
 efficient shape correspondence. SIGGRAPH Asia 2019.
+[NO17] Nogneng, Ovsjanikov. Informative descriptor preservation via commutativity for shape
+matching. Eurographics 2017.
 """
 from __future__ import annotations
 
@@ -32,8 +52,10 @@ from .errors import ParameterError
 from .patches import Patches
 from .spectral import Spectrum
 
-__all__ = ["K_START", "K_END", "K_STEP", "SAMPLES", "patch_integrals",
-           "fmap_from_soft_map", "nearest_rows", "ZoomOut", "zoomout"]
+__all__ = ["K_START", "K_END", "K_STEP", "SAMPLES", "K_DESCRIPTORS", "LAPLACIAN_WEIGHT",
+           "COMMUTATIVITY_WEIGHT", "DESCRIPTOR_EVERY", "patch_integrals",
+           "fmap_from_soft_map", "fmap_from_descriptors", "nearest_rows", "ZoomOut", "zoomout",
+           "symmetry_signs", "self_symmetry"]
 
 #: Basis size of the functional map estimated from the soft map's patches.
 K_START = 20
@@ -44,6 +66,15 @@ K_STEP = 5
 #: Target vertices the intermediate ZoomOut steps fit the functional map on (all of them
 #: when the target has fewer); the last point maps use every vertex.
 SAMPLES = 1500
+#: Basis size of the functional map fitted to the descriptors.
+K_DESCRIPTORS = 35
+#: Weight of Laplacian commutativity in :func:`fmap_from_descriptors`.
+LAPLACIAN_WEIGHT = 1e-2
+#: Weight of descriptor commutativity in :func:`fmap_from_descriptors`.
+COMMUTATIVITY_WEIGHT = 1e-1
+#: :func:`fmap_from_descriptors` uses every this-many-th descriptor column: neighbouring WKS
+#: energies are nearly the same function, and the commutativity term costs one operator each.
+DESCRIPTOR_EVERY = 5
 
 
 def patch_integrals(spectrum: Spectrum, patches: Patches, k: int) -> np.ndarray:
@@ -93,6 +124,81 @@ def fmap_from_soft_map(A: np.ndarray, source: tuple[Spectrum, Patches],
                      where=cols[None, :] > 0).T                       # (N2, N1)
     means = patch_integrals(sp1, p1, k) / np.asarray(p1.areas)[:, None]  # (N1, k)
     return patch_integrals(sp2, p2, k).T @ (back @ means)
+
+
+def _unit_columns(spectrum: Spectrum, descriptor: np.ndarray, every: int) -> np.ndarray:
+    D = np.asarray(descriptor, dtype=np.float64)[:, ::every]
+    norms = np.sqrt(spectrum.mass @ (D * D))
+    return D / np.where(norms > 0, norms, 1.0)
+
+
+def fmap_from_descriptors(source: Spectrum, source_descriptor: np.ndarray, target: Spectrum,
+                          target_descriptor: np.ndarray, k: int = K_DESCRIPTORS,
+                          laplacian_weight: float = LAPLACIAN_WEIGHT,
+                          commutativity_weight: float = COMMUTATIVITY_WEIGHT,
+                          every: int = DESCRIPTOR_EVERY) -> np.ndarray:
+    """The functional map that best preserves the descriptors (module notes).
+
+    Parameters
+    ----------
+    source, target : Spectrum
+        Eigenpairs of the two surfaces, at least ``k`` each.
+    source_descriptor : (n1, K) float
+        Per-vertex descriptor of the source.
+    target_descriptor : (n2, K) float
+        The same descriptor on the target.
+    k : int
+        Basis size, capped by the eigenpairs either spectrum carries.
+    laplacian_weight, commutativity_weight : float
+        ``w_L`` and ``w_D``, ``>= 0``.
+    every : int
+        Use every ``every``-th descriptor column, ``>= 1``.
+
+    Returns
+    -------
+    (k, k) float64
+        Source coefficients to target coefficients.
+
+    Raises
+    ------
+    ParameterError
+        Descriptors of different widths, or a negative weight.
+    """
+    D1 = np.asarray(source_descriptor, dtype=np.float64)
+    D2 = np.asarray(target_descriptor, dtype=np.float64)
+    if D1.ndim != 2 or D2.ndim != 2 or D1.shape[1] != D2.shape[1]:
+        raise ParameterError(f"descriptors must have the same columns, got {D1.shape} and "
+                             f"{D2.shape}")
+    if min(laplacian_weight, commutativity_weight) < 0 or int(every) < 1:
+        raise ParameterError("weights must be >= 0 and every >= 1")
+    k = min(int(k), source.evecs.shape[1], target.evecs.shape[1])
+    D1, D2 = _unit_columns(source, D1, int(every)), _unit_columns(target, D2, int(every))
+    P1, P2 = source.evecs[:, :k], target.evecs[:, :k]
+    W1, W2 = P1 * source.mass[:, None], P2 * target.mass[:, None]
+    F1, F2 = W1.T @ D1, W2.T @ D2                                     # (k, p)
+    eye = np.eye(k)
+    # vec(C) column-major: vec(C X) = (X^T kron I) vec(C), vec(Y C) = (I kron Y) vec(C)
+    t_f = np.sum(F1 * F1) / k                      # mean diagonal of kron(F1 F1^T, I)
+    normal = np.kron(F1 @ F1.T, eye) / t_f
+    rhs = (F2 @ F1.T).ravel(order="F") / t_f
+    lap = ((target.evals[:k, None] - source.evals[None, :k]) ** 2).ravel(order="F")
+    if laplacian_weight > 0 and lap.sum() > 0:
+        normal[np.diag_indices_from(normal)] += laplacian_weight * lap / lap.mean()
+    if commutativity_weight > 0:
+        X = np.stack([(W1 * D1[:, [d]]).T @ P1 for d in range(D1.shape[1])])  # (p, k, k)
+        Y = np.stack([(W2 * D2[:, [d]]).T @ P2 for d in range(D2.shape[1])])
+        XX, YY = np.einsum("pab,pbc->ac", X, X), np.einsum("pab,pbc->ac", Y, Y)
+        # sum_d kron(X_d, Y_d)
+        XY = np.tensordot(X, Y, axes=(0, 0)).transpose(0, 2, 1, 3).reshape(k * k, k * k)
+        comm = np.kron(XX, eye) + np.kron(eye, YY) - 2.0 * XY
+        scale = np.trace(comm) / (k * k)
+        if scale > 0:
+            normal += commutativity_weight * comm / scale
+    # a symmetric surface leaves directions of (almost) zero energy: a tiny ridge picks the
+    # least-norm solution among them
+    normal[np.diag_indices_from(normal)] += 1e-9
+    c = np.linalg.solve(normal, rhs)
+    return c.reshape((k, k), order="F")
 
 
 def nearest_rows(query: np.ndarray, reference: np.ndarray, chunk: int = 1024) -> np.ndarray:
@@ -178,8 +284,13 @@ def zoomout(C: np.ndarray, source: Spectrum, target: Spectrum, k_end: int = K_EN
     n2 = P2.shape[0]
     rng = np.random.default_rng(seed)
     sub = np.sort(rng.choice(n2, samples, replace=False)) if n2 > samples else np.arange(n2)
+    first = True
     while k < k_end:
-        p21 = nearest_rows(P2[sub, :k] @ C, P1[:, :k])
+        if first:  # nearest image: robust to a C far from orthogonal (module notes)
+            p21 = nearest_rows(P2[sub, :k], P1[:, :k] @ C.T)
+            first = False
+        else:
+            p21 = nearest_rows(P2[sub, :k] @ C, P1[:, :k])
         k = min(k + step, k_end)
         # Least squares on the sample: the sampled rows of the basis are not orthonormal.
         C = np.linalg.lstsq(P2[sub, :k], P1[p21, :k], rcond=None)[0]

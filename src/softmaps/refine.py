@@ -82,6 +82,7 @@ if TYPE_CHECKING:
 
 __all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR",
            "SPECTRAL_DISTORTION_LIMIT", "SpectralDistances", "spectral_distances",
+           "point_map_distortion", "descriptor_point_maps",
            "round_settings", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
            "patch_graph_distances", "consistency_distances", "refined_phi", "cycle_error",
            "RefineRound", "refine_rounds"]
@@ -237,20 +238,72 @@ class SpectralDistances(NamedTuple):
     G : (N1, N2) float64
         The distance (module notes).
     distortion : float
-        ``mean_ij |d_1(c_i, t(c'_j)) - d_2(c'_j, f(c_i))| / mean_ij d_1(c_i, t(c'_j))`` over
-        source patch centres ``c_i`` and target patch centres ``c'_j``, with ``t`` the
-        backward vertex map of ZoomOut and ``f`` that of ZoomOut run from the target to the
-        source (the map's transpose): 0 when they are inverse isometries,
-        large when the two surfaces are far from isometric (then the spectral evidence
-        misleads).
+        :func:`point_map_distortion` of the chosen point maps.
+    start : str
+        Where the chosen point maps started: ``"soft map"`` or ``"descriptors"``.
+    distortions : dict
+        The distortion of every start tried, by name.
     """
 
     G: np.ndarray
     distortion: float
+    start: str
+    distortions: dict
+
+
+def point_map_distortion(source, target, backward: np.ndarray, forward: np.ndarray) -> float:
+    """How much a pair of vertex maps distorts the distances between patch centres.
+
+    ``mean_ij |d_1(c_i, t(c'_j)) - d_2(c'_j, f(c_i))| / mean_ij d_1(c_i, t(c'_j))`` over
+    source patch centres ``c_i`` and target patch centres ``c'_j``, with ``t`` the map from
+    the target to the source and ``f`` the map the other way: 0 when they are inverse
+    isometries, large when the two surfaces are far from isometric (then spectral evidence
+    misleads) or when the maps are poor.
+
+    Parameters
+    ----------
+    source, target : Shape
+        Surfaces with their centre distances.
+    backward : (n2,) int
+        ``t``, a source vertex for every target vertex.
+    forward : (n1,) int
+        ``f``, a target vertex for every source vertex.
+
+    Returns
+    -------
+    float
+    """
+    d1 = np.asarray(source.center_distances)[:, backward[np.asarray(target.patches.centers)]]
+    d2 = np.asarray(target.center_distances)[:, forward[np.asarray(source.patches.centers)]].T
+    return float(np.mean(np.abs(d1 - d2)) / max(float(np.mean(d1)), 1e-300))
+
+
+def descriptor_point_maps(source, target) -> tuple[np.ndarray, np.ndarray]:
+    """ZoomOut from the descriptor-preserving functional maps, both directions.
+
+    Parameters
+    ----------
+    source, target : Shape
+        Preprocessed surfaces carrying the same descriptor.
+
+    Returns
+    -------
+    backward : (n2,) int64
+        A source vertex for every target vertex.
+    forward : (n1,) int64
+        A target vertex for every source vertex.
+    """
+    from .fmap import fmap_from_descriptors, zoomout
+
+    s, t = source, target
+    C = fmap_from_descriptors(s.spectrum, s.descriptor, t.spectrum, t.descriptor)
+    Cr = fmap_from_descriptors(t.spectrum, t.descriptor, s.spectrum, s.descriptor)
+    return (zoomout(C, s.spectrum, t.spectrum).backward,
+            zoomout(Cr, t.spectrum, s.spectrum).backward)
 
 
 def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | None,
-                       tau: float) -> SpectralDistances:
+                       tau: float, descriptor_maps: tuple | None = None) -> SpectralDistances:
     """The spectral refinement's distance ``G`` of a soft map (module notes).
 
     Parameters
@@ -264,6 +317,9 @@ def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | Non
         A self-map of the source (:func:`softmaps.fmap.self_symmetry`); None: ``G = H``.
     tau : float
         Temperature of the soft minimum, ``> 0``.
+    descriptor_maps : (backward, forward) or None
+        :func:`descriptor_point_maps` of the pair, a second start; None: the soft map's
+        functional maps only.
 
     Returns
     -------
@@ -282,23 +338,23 @@ def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | Non
     D = np.asarray(source.center_distances)
     C = fmap_from_soft_map(A, (source.spectrum, source.patches),
                            (target.spectrum, target.patches), k)
-    back = zoomout(C, source.spectrum, target.spectrum).backward
-    # The forward map for the distortion comes from ZoomOut run the other way: the nearest
-    # image of each vertex under C is a much worse point map.
     Cr = fmap_from_soft_map(A.T, (target.spectrum, target.patches),
                             (source.spectrum, source.patches), k)
-    fwd = zoomout(Cr, target.spectrum, source.spectrum).backward
-    d1 = D[:, back[np.asarray(target.patches.centers)]]
-    d2 = np.asarray(target.center_distances)[:, fwd[np.asarray(source.patches.centers)]].T
-    distortion = float(np.mean(np.abs(d1 - d2)) / max(float(np.mean(d1)), 1e-300))
+    starts = {"soft map": (zoomout(C, source.spectrum, target.spectrum).backward,
+                           zoomout(Cr, target.spectrum, source.spectrum).backward)}
+    if descriptor_maps is not None:
+        starts["descriptors"] = descriptor_maps
+    distortions = {name: point_map_distortion(source, target, *maps)
+                   for name, maps in starts.items()}
+    start = min(distortions, key=distortions.get)     # ties keep the soft map's
+    back = starts[start][0]
     labels, mass = target.patches.labels, target.spectrum.mass
     # area-weighted mean over each target patch of the distance to its image
     H = patch_means(D[:, back].T, labels, mass).T
-    if symmetry is None:
-        return SpectralDistances(H, distortion)
-    H2 = patch_means(D[:, np.asarray(symmetry)[back]].T, labels, mass).T
-    return SpectralDistances(-tau * np.logaddexp(-H / tau, -H2 / tau) + tau * np.log(2.0),
-                             distortion)
+    if symmetry is not None:
+        H2 = patch_means(D[:, np.asarray(symmetry)[back]].T, labels, mass).T
+        H = -tau * np.logaddexp(-H / tau, -H2 / tau) + tau * np.log(2.0)
+    return SpectralDistances(H, distortions[start], start, distortions)
 
 
 def refined_phi(phi: np.ndarray, G: np.ndarray, weight: float) -> np.ndarray:
@@ -443,10 +499,12 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         from .fmap import self_symmetry
         _check_spectral(source, target)
         symmetry = self_symmetry(source.spectrum, source.descriptor)
+        descriptor_maps = descriptor_point_maps(source, target)
 
         def evidence(Pr):
-            sd = spectral_distances(Pr, source, target, symmetry, tau)
-            return sd.G, dict(distortion=sd.distortion)
+            sd = spectral_distances(Pr, source, target, symmetry, tau, descriptor_maps)
+            return sd.G, dict(distortion=sd.distortion, start=sd.start,
+                              distortions=sd.distortions)
     else:
         def evidence(Pr):
             return consistency_distances(Pr, D1, D2, a, b, tau), {}
