@@ -234,7 +234,7 @@ def test_combined_phi_is_the_weighted_sum_of_normalised_terms(shapes10):
 
 def test_soft_map_takes_the_geodesic_modes(shapes10):
     s, t = shapes10
-    sm = softmaps.soft_map(s, t, phi_mode="mean+geodesic")
+    sm = softmaps.soft_map(s, t, phi_mode="mean+geodesic", refine=0)
     assert sm.metadata["params"]["phi_mode"] == "mean+geodesic"
     np.testing.assert_array_equal(sm.phi, descriptor_distances(s, t, "mean+geodesic"))
     assert sm.sharpness_ratio > 1.5

@@ -123,3 +123,28 @@ def test_fmap_from_descriptors_refuses_mismatched_descriptors(figure):
     with pytest.raises(ParameterError, match=">= 0"):
         fmap_from_descriptors(sp, figure.descriptor, sp, figure.descriptor,
                               laplacian_weight=-1.0)
+
+
+def test_orientation_operators_are_skew_and_change_sign_in_a_mirror(figure):
+    from softmaps.fmap import _orientation_operators, _unit_columns
+
+    D = _unit_columns(figure.spectrum, figure.descriptor, 10)
+    O = _orientation_operators(figure.mesh, figure.spectrum, D, 12)
+    assert O.shape == (D.shape[1], 12, 12) and np.abs(O).max() > 0
+    # rotated gradients are divergence-free: <g, (n x grad f) . grad h> = -<h, ... grad g>
+    np.testing.assert_allclose(O, -O.transpose(0, 2, 1), atol=1e-10 * np.abs(O).max())
+    # a mirror image (faces reversed to keep the normals outward) reverses the orientation
+    m = figure.mesh
+    mirror = softmaps.make_mesh(m.V * [-1.0, 1.0, 1.0], m.F[:, ::-1])
+    O2 = _orientation_operators(mirror, figure.spectrum, D, 12)
+    np.testing.assert_allclose(O2, -O, atol=1e-10 * np.abs(O).max())
+
+
+def test_face_gradients_of_a_linear_function_are_its_tangential_part(figure):
+    from softmaps.geometry import face_gradients, face_normals
+
+    V, F = figure.mesh.V, figure.mesh.F
+    a = np.array([0.3, -1.2, 0.7])
+    g = face_gradients(V, F, (V @ a)[:, None])[:, :, 0]
+    n = face_normals(V, F)
+    np.testing.assert_allclose(g, a[None, :] - (n @ a)[:, None] * n, atol=1e-10)

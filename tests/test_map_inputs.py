@@ -318,7 +318,7 @@ def test_cli_view_writes_nothing_on_error(case, tmp_path, capsys):
 
 def test_uniform_fixed_map_is_warned_about_and_recorded(shapes10, tmp_path):
     with pytest.warns(RuntimeWarning, match="the map is uniform") as rec:
-        m = soft_map(*shapes10, lam=1e6, output=tmp_path / "m.npz")
+        m = soft_map(*shapes10, lam=1e6, refine=0, output=tmp_path / "m.npz")
     assert len([w for w in rec if "uniform" in str(w.message)]) == 1
     assert "smaller lambda (--lambda)" in m.notes[0] and m.status == "optimal"
     back = SoftMap.load(tmp_path / "m.npz")

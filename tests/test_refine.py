@@ -37,7 +37,7 @@ def mirrored():
 
 @pytest.fixture(scope="module")
 def base_self(figure):
-    return softmaps.soft_map(figure, figure)
+    return softmaps.soft_map(figure, figure, refine=0)
 
 
 @pytest.fixture(scope="module")
@@ -306,7 +306,7 @@ def test_cli_refine_and_geodesic_weight_reach_the_map(example_files, tmp_path, c
 
 def test_geodesic_weight_is_the_weight_of_descriptor_distances(figure, mirrored):
     m = softmaps.soft_map(figure, mirrored, phi_mode="mean+geodesic", geodesic_weight=3.0,
-                          lam=1.0)
+                          lam=1.0, refine=0)
     want = descriptor_distances(figure, mirrored, "mean+geodesic", geodesic_weight=3.0)
     np.testing.assert_array_equal(m.phi, want)
     assert not np.allclose(want, descriptor_distances(figure, mirrored, "mean+geodesic"))

@@ -10,6 +10,11 @@ from softmaps.cli.main import main
 
 @pytest.fixture(scope="module")
 def small_map(shapes10):
+    return soft_map(*shapes10, refine=0)
+
+
+@pytest.fixture(scope="module")
+def default_map(shapes10):
     return soft_map(*shapes10)
 
 
@@ -26,6 +31,32 @@ def test_result_fields(small_map):
     assert m.E_phi == pytest.approx((m.A * m.phi).sum())
     assert m.E_cont > 0 and m.status == "optimal"
     assert "x lambda*" in m.summary()
+
+
+def test_default_map_is_refined_once_where_it_can_be(shapes10, small_map, default_map):
+    from softmaps.collection.shapes import compact_shape
+    from softmaps.params import AUTO_REFINE, MapParams
+
+    m = default_map
+    assert m.metadata["params"]["refine"] == AUTO_REFINE == 1
+    meta = m.metadata["refine"]
+    assert meta["method"] == "spectral"
+    assert [r["round"] for r in meta["rounds"] + meta["skipped"]] == [0, 1]
+    assert m.A.min() >= 0 and m.A.sum() == pytest.approx(1.0)
+    if meta["skipped"]:  # a round not solved keeps the unrefined map, and says so
+        np.testing.assert_array_equal(m.A, small_map.A)
+        assert any("not solved" in n for n in m.notes)
+    # shapes without eigenvectors (a collection's compact shapes) are not refined by default
+    c = [compact_shape(s) for s in shapes10]
+    plain = soft_map(*c)
+    assert "refine" not in plain.metadata["params"] and "refine" not in plain.metadata
+    # the rule itself
+    auto = MapParams()
+    assert auto.refine is None and auto.resolved_refine(True, True) == 1
+    assert auto.resolved_refine(False, True) == 0 and auto.resolved_refine(True, False) == 0
+    assert MapParams(refine_method="consistency").resolved_refine(True, False) == 1
+    assert MapParams(refine=3).resolved_refine(False, False) == 3
+    assert MapParams(lam=2.0).resolved_refine(True, True) == 0
 
 
 def test_paper_recipe_and_scaled_map(shapes10, small_map):
@@ -146,17 +177,17 @@ def test_bad_metadata_fields(small_map, tmp_path):
             SoftMap.load(bad)
 
 
-def test_params_object_and_deprecated_threads(shapes10, small_map):
+def test_params_object_and_deprecated_threads(shapes10, small_map, default_map):
     from softmaps import MapParams
 
     m = soft_map(*shapes10, params=MapParams())
-    np.testing.assert_array_equal(m.A, small_map.A)
+    np.testing.assert_array_equal(m.A, default_map.A)
     with pytest.raises(softmaps.ParameterError, match="not both.*beta"):
         soft_map(*shapes10, params=MapParams(), beta=0.0)
     with pytest.raises(softmaps.ParameterError, match="MapParams"):
         soft_map(*shapes10, params=dict(beta=0.0))
     with pytest.warns(DeprecationWarning, match="n_threads"):
-        again = soft_map(*shapes10, threads=1)
+        again = soft_map(*shapes10, threads=1, refine=0)
     np.testing.assert_array_equal(again.A, small_map.A)
 
 
@@ -179,7 +210,7 @@ def test_non_optimal_stop_warns_once(shapes10, monkeypatch):
     monkeypatch.setattr(pipeline, "make_solver", Stopped)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        m = soft_map(*shapes10)
+        m = soft_map(*shapes10, refine=0)
     ours = [w for w in caught if "solver stopped with status" in str(w.message)]
     assert m.status == "time_limit" and m.gap == 0.5
     assert len(ours) == 1 and ours[0].filename == __file__
@@ -207,7 +238,7 @@ def test_lambda_star_stop_reported_in_map(shapes10, monkeypatch, tmp_path):
     monkeypatch.setattr(pipeline, "make_solver", FirstStopped)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        m = soft_map(*shapes10)
+        m = soft_map(*shapes10, refine=0)
     # the fixed solve ended optimal, yet the map says the lambda* solve did not
     assert m.status == "time_limit" and m.gap == 0.3
     solves = m.metadata["solves"]
@@ -223,7 +254,7 @@ def test_lambda_star_stop_reported_in_map(shapes10, monkeypatch, tmp_path):
 
 
 def test_reference_solver_gap_stays_none(shapes10):
-    m = soft_map(*shapes10, solver="clarabel")  # an interior point: no certified gap
+    m = soft_map(*shapes10, solver="clarabel", refine=0)  # interior point: no certified gap
     assert m.status == "optimal" and m.gap is None
     assert [s["gap"] for s in m.metadata["solves"]] == [None, None]
 
@@ -233,9 +264,9 @@ def test_output_checked_before_computing(pair, tmp_path):
         soft_map(*pair, n_patches=8, output=tmp_path / "missing" / "m.npz")
 
 
-def test_deterministic(shapes10, small_map):
-    again = soft_map(*shapes10)
-    np.testing.assert_array_equal(again.A, small_map.A)
+def test_deterministic(shapes10, small_map, default_map):
+    np.testing.assert_array_equal(soft_map(*shapes10, refine=0).A, small_map.A)
+    np.testing.assert_array_equal(soft_map(*shapes10).A, default_map.A)
 
 
 def test_cli_map_on_example(tmp_path, capsys):
@@ -343,5 +374,5 @@ def test_both_solves_share_one_solver_setup(shapes10, monkeypatch):
         return real(*args, **kwargs)
 
     monkeypatch.setattr(pipeline, "make_solver", counting)
-    m = soft_map(*shapes10)
+    m = soft_map(*shapes10, refine=0)
     assert built == ["fast"] and m.mode == "scaled" and m.status == "optimal"

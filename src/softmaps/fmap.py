@@ -24,14 +24,17 @@ A second starting point needs no map at all: the functional map that best preser
 descriptors (:func:`fmap_from_descriptors`) [OBSBG12, NO17],
 
 ``min_C ||C F_1 - F_2||^2 / t_F + w_L ||C L_1 - L_2 C||^2 / t_L
-+ w_D sum_d ||C X_d - Y_d C||^2 / t_D``,
++ w_D sum_d ||C X_d - Y_d C||^2 / t_D + w_O sum_d ||C O_d - O'_d C||^2 / t_O``,
 
 with ``F_1 = Phi_1^T M_1 D_1`` the projected descriptor columns (each of unit ``M``-norm),
 ``L`` the diagonal eigenvalue matrices (Laplacian commutativity), ``X_d = Phi_1^T M_1
 diag(D_1[:, d]) Phi_1`` and ``Y_d`` the descriptors as multiplication operators (descriptor
-commutativity), and each term divided by the mean diagonal ``t`` of its normal matrix so that
-the weights are scale-free. The program is a linear least-squares problem in the ``k^2``
-entries of ``C``, solved exactly from its normal equations. Which start is better depends on
+commutativity), ``O_d[i, j] = int phi_i <n x grad D_1[:, d], grad phi_j>`` and its target
+twin ``O'_d`` the orientation operators, with which an orientation-preserving map commutes
+[RPWO18] (meshes only), and each term divided by the mean
+diagonal ``t`` of its normal matrix so that the weights are scale-free. The program is a
+linear least-squares problem in the ``k^2`` entries of ``C``, solved exactly from its normal
+equations. Which start is better depends on
 the pair; the spectral refinement (:mod:`softmaps.refine`) tells them apart without ground
 truth, by how much their point maps distort distances.
 
@@ -41,6 +44,8 @@ representation of maps between shapes. SIGGRAPH 2012.
 efficient shape correspondence. SIGGRAPH Asia 2019.
 [NO17] Nogneng, Ovsjanikov. Informative descriptor preservation via commutativity for shape
 matching. Eurographics 2017.
+[RPWO18] Ren, Poulenard, Wonka, Ovsjanikov. Continuous and orientation-preserving
+correspondences via functional maps. SIGGRAPH Asia 2018.
 """
 from __future__ import annotations
 
@@ -53,7 +58,7 @@ from .patches import Patches
 from .spectral import Spectrum
 
 __all__ = ["K_START", "K_END", "K_STEP", "SAMPLES", "K_DESCRIPTORS", "LAPLACIAN_WEIGHT",
-           "COMMUTATIVITY_WEIGHT", "DESCRIPTOR_EVERY", "patch_integrals",
+           "COMMUTATIVITY_WEIGHT", "ORIENTATION_WEIGHT", "DESCRIPTOR_EVERY", "patch_integrals",
            "fmap_from_soft_map", "fmap_from_descriptors", "nearest_rows", "ZoomOut", "zoomout",
            "symmetry_signs", "self_symmetry"]
 
@@ -72,6 +77,8 @@ K_DESCRIPTORS = 35
 LAPLACIAN_WEIGHT = 1e-2
 #: Weight of descriptor commutativity in :func:`fmap_from_descriptors`.
 COMMUTATIVITY_WEIGHT = 1e-1
+#: Weight of orientation preservation in :func:`fmap_from_descriptors`.
+ORIENTATION_WEIGHT = 1e-1
 #: :func:`fmap_from_descriptors` uses every this-many-th descriptor column: neighbouring WKS
 #: energies are nearly the same function, and the commutativity term costs one operator each.
 DESCRIPTOR_EVERY = 5
@@ -132,11 +139,37 @@ def _unit_columns(spectrum: Spectrum, descriptor: np.ndarray, every: int) -> np.
     return D / np.where(norms > 0, norms, 1.0)
 
 
+def _commutativity_normal(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Normal matrix of ``sum_d ||C X_d - Y_d C||^2`` in column-major ``vec(C)``."""
+    k = X.shape[1]
+    eye = np.eye(k)
+    # vec(C X) = (X^T kron I) vec(C), vec(Y C) = (I kron Y) vec(C)
+    XXt, YtY = np.einsum("pab,pcb->ac", X, X), np.einsum("pba,pbc->ac", Y, Y)
+    XY = np.tensordot(X, Y, axes=(0, 0)).transpose(0, 2, 1, 3).reshape(k * k, k * k)
+    XtYt = np.tensordot(X.transpose(0, 2, 1), Y.transpose(0, 2, 1), axes=(0, 0))
+    XtYt = XtYt.transpose(0, 2, 1, 3).reshape(k * k, k * k)
+    return np.kron(XXt, eye) + np.kron(eye, YtY) - XY - XtYt
+
+
+def _orientation_operators(mesh, spectrum: Spectrum, D: np.ndarray, k: int) -> np.ndarray:
+    """``O_d[i, j] = int phi_i <n x grad D_d, grad phi_j>`` on the triangles, ``(p, k, k)``."""
+    from .geometry import face_areas, face_gradients, face_normals
+
+    V, F = np.asarray(mesh.V, dtype=np.float64), np.asarray(mesh.F)
+    P = spectrum.evecs[:, :k]
+    grad_p = face_gradients(V, F, P)                                   # (m, 3, k)
+    turned = np.cross(face_normals(V, F)[:, :, None], face_gradients(V, F, D), axis=1)
+    weights = P[F].mean(axis=1) * face_areas(V, F)[:, None]            # (m, k)
+    return np.stack([weights.T @ np.einsum("mc,mck->mk", turned[:, :, d], grad_p)
+                     for d in range(D.shape[1])])
+
+
 def fmap_from_descriptors(source: Spectrum, source_descriptor: np.ndarray, target: Spectrum,
                           target_descriptor: np.ndarray, k: int = K_DESCRIPTORS,
                           laplacian_weight: float = LAPLACIAN_WEIGHT,
                           commutativity_weight: float = COMMUTATIVITY_WEIGHT,
-                          every: int = DESCRIPTOR_EVERY) -> np.ndarray:
+                          every: int = DESCRIPTOR_EVERY, *, meshes: tuple | None = None,
+                          orientation_weight: float = ORIENTATION_WEIGHT) -> np.ndarray:
     """The functional map that best preserves the descriptors (module notes).
 
     Parameters
@@ -153,6 +186,11 @@ def fmap_from_descriptors(source: Spectrum, source_descriptor: np.ndarray, targe
         ``w_L`` and ``w_D``, ``>= 0``.
     every : int
         Use every ``every``-th descriptor column, ``>= 1``.
+    meshes : (Mesh, Mesh) or None
+        The two surfaces, for the orientation term; skipped when None or when either is a
+        point cloud.
+    orientation_weight : float
+        ``w_O``, ``>= 0``.
 
     Returns
     -------
@@ -169,7 +207,7 @@ def fmap_from_descriptors(source: Spectrum, source_descriptor: np.ndarray, targe
     if D1.ndim != 2 or D2.ndim != 2 or D1.shape[1] != D2.shape[1]:
         raise ParameterError(f"descriptors must have the same columns, got {D1.shape} and "
                              f"{D2.shape}")
-    if min(laplacian_weight, commutativity_weight) < 0 or int(every) < 1:
+    if min(laplacian_weight, commutativity_weight, orientation_weight) < 0 or int(every) < 1:
         raise ParameterError("weights must be >= 0 and every >= 1")
     k = min(int(k), source.evecs.shape[1], target.evecs.shape[1])
     D1, D2 = _unit_columns(source, D1, int(every)), _unit_columns(target, D2, int(every))
@@ -187,13 +225,17 @@ def fmap_from_descriptors(source: Spectrum, source_descriptor: np.ndarray, targe
     if commutativity_weight > 0:
         X = np.stack([(W1 * D1[:, [d]]).T @ P1 for d in range(D1.shape[1])])  # (p, k, k)
         Y = np.stack([(W2 * D2[:, [d]]).T @ P2 for d in range(D2.shape[1])])
-        XX, YY = np.einsum("pab,pbc->ac", X, X), np.einsum("pab,pbc->ac", Y, Y)
-        # sum_d kron(X_d, Y_d)
-        XY = np.tensordot(X, Y, axes=(0, 0)).transpose(0, 2, 1, 3).reshape(k * k, k * k)
-        comm = np.kron(XX, eye) + np.kron(eye, YY) - 2.0 * XY
+        comm = _commutativity_normal(X, Y)
         scale = np.trace(comm) / (k * k)
         if scale > 0:
             normal += commutativity_weight * comm / scale
+    if (orientation_weight > 0 and meshes is not None
+            and all(len(np.asarray(m.F)) for m in meshes)):
+        orient = _commutativity_normal(_orientation_operators(meshes[0], source, D1, k),
+                                       _orientation_operators(meshes[1], target, D2, k))
+        scale = np.trace(orient) / (k * k)
+        if scale > 0:
+            normal += orientation_weight * orient / scale
     # a symmetric surface leaves directions of (almost) zero energy: a tiny ridge picks the
     # least-norm solution among them
     normal[np.diag_indices_from(normal)] += 1e-9
@@ -294,6 +336,8 @@ def zoomout(C: np.ndarray, source: Spectrum, target: Spectrum, k_end: int = K_EN
         k = min(k + step, k_end)
         # Least squares on the sample: the sampled rows of the basis are not orthonormal.
         C = np.linalg.lstsq(P2[sub, :k], P1[p21, :k], rcond=None)[0]
+    if first:  # no step taken: C is still the start
+        return ZoomOut(C=C, backward=nearest_rows(P2[:, :k], P1[:, :k] @ C.T))
     return ZoomOut(C=C, backward=nearest_rows(P2[:, :k] @ C, P1[:, :k]))
 
 

@@ -68,6 +68,55 @@ def face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
 
 
+def face_gradients(V: np.ndarray, F: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Gradient of piecewise-linear vertex functions on every triangle.
+
+    On triangle ``(i, j, k)`` with unit normal ``n`` and area ``a``, the hat function of
+    vertex ``i`` has gradient ``n x (x_k - x_j) / (2 a)`` (the opposite edge turned a quarter
+    inwards, over the height).
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Vertex positions.
+    F : (m, 3) int64
+        Triangles, none degenerate.
+    values : (n, p) float64
+        ``p`` functions by their vertex values.
+
+    Returns
+    -------
+    (m, 3, p) float64
+        Gradient of each function on each triangle, in the triangle's plane.
+    """
+    X = V[F]                                              # (m, 3, 3): corners
+    normal = np.cross(X[:, 1] - X[:, 0], X[:, 2] - X[:, 0])
+    twice_area = np.linalg.norm(normal, axis=1)
+    normal = normal / twice_area[:, None]
+    out = np.zeros((len(F), 3, values.shape[1]))
+    for c in range(3):
+        edge = X[:, (c + 2) % 3] - X[:, (c + 1) % 3]      # opposite edge, counter-clockwise
+        hat = np.cross(normal, edge) / twice_area[:, None]
+        out += hat[:, :, None] * values[F[:, c]][:, None, :]
+    return out
+
+
+def face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Unit normal of every triangle (right-hand rule on its vertex order).
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+
+    Returns
+    -------
+    (m, 3) float64
+    """
+    normal = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    return normal / np.linalg.norm(normal, axis=1, keepdims=True)
+
+
 def vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Barycentric vertex areas: one third of the area of every adjacent triangle.
 

@@ -20,7 +20,7 @@ from .validate import (check_bool, check_choice, check_float, check_int, check_r
 __all__ = ["MapParams", "resolve_params", "DEFAULT_PATCHES", "DEFAULT_SOLVER",
            "DEFAULT_LAMBDA_SCALE", "DEFAULT_PHI_MODE", "DEFAULT_N_DESCRIPTOR", "DEFAULT_N_EIGS",
            "DEFAULT_TIME_LIMIT", "DESCRIPTORS", "PHI_MODES", "PAPER_RECIPE", "MODES", "MAX_BETA",
-           "MAX_N_DESCRIPTOR", "DEFAULT_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
+           "MAX_N_DESCRIPTOR", "DEFAULT_REFINE", "AUTO_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
            "REFINE_METHODS", "MAX_REFINE", "DEFAULT_GEODESIC_WEIGHT"]
 
 #: Patches per surface by default for each solver: the reference solvers are exact but slow
@@ -31,8 +31,9 @@ DEFAULT_PATCHES = {"highs": 30, "clarabel": 30, "fast": 80}
 DEFAULT_LAMBDA_SCALE = 0.2
 #: Default descriptor distance (see :func:`softmaps.preprocess.descriptor_distances`).
 DEFAULT_PHI_MODE = "mean"
-#: The paper's recipe (§4 and Appendix A): lambda = lambda*, Phi the mean L1 WKS difference.
-PAPER_RECIPE = dict(lambda_scale=1.0, phi_mode="mean", descriptor="wks")
+#: The paper's recipe (§4 and Appendix A): lambda = lambda*, Phi the mean L1 WKS difference,
+#: no refinement.
+PAPER_RECIPE = dict(lambda_scale=1.0, phi_mode="mean", descriptor="wks", refine=0)
 #: How lambda is chosen: the automatic program's map, a multiple of lambda*, or given.
 MODES = ("auto", "scaled", "fixed")
 #: Point descriptors: wave and heat kernel signatures.
@@ -52,9 +53,13 @@ DEFAULT_TIME_LIMIT = 600.0
 #: is already close to uniform (docs/quality.md studies 1e-4 to 1e-1); larger values would
 #: only flatten it further.
 MAX_BETA = 1.0
-#: Refinement rounds by default (chosen in ``benchmarks/table1.py``; see docs/quality.md): 0
-#: is the unrefined map (see :mod:`softmaps.refine`).
-DEFAULT_REFINE = 0
+#: Refinement rounds by default: None is automatic, :data:`AUTO_REFINE` rounds where the
+#: shapes allow the method (:meth:`MapParams.resolved_refine`), else 0, the unrefined map
+#: (see :mod:`softmaps.refine`).
+DEFAULT_REFINE = None
+#: Rounds of an automatic refinement (chosen in ``benchmarks/table1.py``; docs/quality.md,
+#: study 6: the first spectral round does most of the good at about twice the solve time).
+AUTO_REFINE = 1
 #: Ways of refining a soft map from itself (see :mod:`softmaps.refine`).
 REFINE_METHODS = ("consistency", "spectral")
 #: Refinement method by default (docs/quality.md, study 6: the spectral rounds lower the
@@ -112,10 +117,12 @@ class MapParams:
     geodesic_weight : float
         Weight ``>= 0`` of the geodesic-distribution distance in the combined ``phi_mode``
         values (``"mean+geodesic"``, ``"energy+geodesic"``); ignored by the others.
-    refine : int
+    refine : int or None
         Refinement rounds, in ``[0, MAX_REFINE]``: each solves the program again with a
         ``Phi`` that adds a distance derived from the previous map (:mod:`softmaps.refine`).
-        0: the unrefined map.
+        0: the unrefined map. None (default): automatic, :data:`AUTO_REFINE` rounds where the
+        map allows them (a whole map, lambda from ``lambda*``, shapes with eigenvectors for the
+        spectral method; :meth:`resolved_refine`), else 0.
     refine_method : {"consistency", "spectral"}
         How a round derives that distance (:data:`REFINE_METHODS`): the geodesic consistency
         of the map along the patch graphs, or the map's functional map refined by ZoomOut,
@@ -140,7 +147,7 @@ class MapParams:
     time_limit: float = DEFAULT_TIME_LIMIT
     n_threads: int | None = 1
     geodesic_weight: float = DEFAULT_GEODESIC_WEIGHT
-    refine: int = DEFAULT_REFINE
+    refine: int | None = DEFAULT_REFINE
     refine_method: str = DEFAULT_REFINE_METHOD
     refine_weight: float = DEFAULT_REFINE_WEIGHT
 
@@ -163,7 +170,8 @@ class MapParams:
             time_limit=check_time_limit(self.time_limit),
             n_threads=check_threads(self.n_threads),
             geodesic_weight=check_float("geodesic_weight", self.geodesic_weight, low=0.0),
-            refine=check_rounds("refine", self.refine, MAX_REFINE),
+            refine=None if self.refine is None
+            else check_rounds("refine", self.refine, MAX_REFINE),
             refine_method=check_choice("refine_method", self.refine_method, REFINE_METHODS),
             refine_weight=check_float("refine_weight", self.refine_weight, low=0.0),
         )
@@ -238,6 +246,30 @@ class MapParams:
         return dict(n_eigs=self.n_eigs, descriptor=self.descriptor,
                     n_descriptor=self.n_descriptor, seed=self.seed,
                     keep_largest=self.keep_largest)
+
+    def resolved_refine(self, whole: bool, spectral_ok: bool) -> int:
+        """The refinement rounds of a map: :attr:`refine`, or the automatic choice.
+
+        Parameters
+        ----------
+        whole : bool
+            Both surfaces are whole (not a partial map, which is never refined).
+        spectral_ok : bool
+            Both shapes carry what the spectral method needs (eigenvectors and centre
+            distances: not the compact shapes of a collection).
+
+        Returns
+        -------
+        int
+            :attr:`refine` when given; else :data:`AUTO_REFINE` for a whole map at a lambda
+            that follows ``lambda*`` whose method the shapes allow, and 0 otherwise (a fixed
+            ``lam`` asks for that one program: a round's ``Phi`` has other units).
+        """
+        if self.refine is not None:
+            return self.refine
+        usable = (whole and self.lam is None
+                  and (spectral_ok or self.refine_method != "spectral"))
+        return AUTO_REFINE if usable else 0
 
     def preprocess_key(self) -> dict:
         """The parameters a preprocessed shape depends on, for cache keys.

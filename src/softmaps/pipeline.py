@@ -474,11 +474,17 @@ def soft_map(
     geodesic_weight : float
         Weight of the geodesic term of a combined ``phi_mode`` (``"mean+geodesic"``,
         ``"energy+geodesic"``), ``>= 0``.
-    refine : int
+    refine : int or None
         Refinement rounds ``K >= 0`` (:mod:`softmaps.refine`): each solves the program on the
         same patch graphs again with a ``Phi`` that adds a distance derived from the previous
         map (lambda from the round's own ``lambda*``; :func:`softmaps.refine.round_settings`).
-        0 returns the unrefined map. The time limit applies to each round.
+        0 returns the unrefined map. None (default): one round
+        (:data:`softmaps.params.AUTO_REFINE`) for a whole map at a lambda from ``lambda*``
+        between shapes that carry what the method needs, none for a partial map, a fixed
+        ``lam`` or compact shapes
+        (:meth:`MapParams.resolved_refine <softmaps.params.MapParams.resolved_refine>`); the
+        rounds run are in ``metadata["params"]["refine"]``. The time limit applies to each
+        round.
     refine_method : {"consistency", "spectral"}
         How a round derives that distance: the map's geodesic consistency along the patch
         graphs, or its functional map refined by ZoomOut (:mod:`softmaps.fmap`), modulo the
@@ -552,6 +558,11 @@ def soft_map(
     output = _check_output(output)
     report = Progress(progress)
     s1, s2, timings = _preprocess_pair(source, target, params, report)
+    if params.refine is None:
+        from .refine import has_spectral_data
+
+        params = params.replace(refine=params.resolved_refine(
+            partial is None, has_spectral_data(s1) and has_spectral_data(s2)))
     t = time.perf_counter()
     if partial is None:
         program = build_program(s1, s2, beta=params.beta, garbage_factor=params.garbage_factor,

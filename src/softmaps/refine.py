@@ -33,8 +33,10 @@ surfaces and so already rewards continuous maps. The result is again a distribut
 from the program, never a point map.
 
 The *spectral* method (``refine_method="spectral"``) draws its evidence from the whole
-surface instead of the patch graphs. The map's functional map, refined by ZoomOut
-(:mod:`softmaps.fmap`), gives a vertex map ``t`` from the target to the source, and
+surface instead of the patch graphs. ZoomOut (:mod:`softmaps.fmap`) from a functional map
+gives a vertex map ``t`` from the target to the source; it starts from the map's own
+functional map or from the descriptor-preserving one (:func:`descriptor_point_maps`), whichever
+point maps distort distances less (:func:`point_map_distortion`), and
 
 ``H_ij = 1/|V_j| sum_{y in V_j} m_y d_1(c_i, t(y))``
 
@@ -82,7 +84,7 @@ if TYPE_CHECKING:
 
 __all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR",
            "SPECTRAL_DISTORTION_LIMIT", "SpectralDistances", "spectral_distances",
-           "point_map_distortion", "descriptor_point_maps",
+           "point_map_distortion", "descriptor_point_maps", "has_spectral_data",
            "round_settings", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
            "patch_graph_distances", "consistency_distances", "refined_phi", "cycle_error",
            "RefineRound", "refine_rounds"]
@@ -215,19 +217,33 @@ def round_settings(method: str) -> tuple[float, float]:
     return REFINE_BETA, REFINE_LAMBDA_FACTOR
 
 
+def has_spectral_data(shape) -> bool:
+    """Whether a shape carries what the spectral method needs: eigenvectors (at least 2) and
+    the geodesic distances from its patch centres (a compact shape of a collection does not).
+
+    Parameters
+    ----------
+    shape : Shape
+
+    Returns
+    -------
+    bool
+    """
+    return (np.shape(shape.center_distances) == (shape.patches.n_patches,
+                                                 shape.mesh.n_vertices)
+            and np.ndim(shape.spectrum.evecs) == 2 and shape.spectrum.evecs.shape[1] >= 2)
+
+
 def _check_spectral(source, target) -> int:
     """The basis size of the spectral refinement's first functional map; ParameterError when
     a shape lacks what it needs."""
     from .errors import ParameterError
     from .fmap import K_START
 
-    k = min(K_START, source.spectrum.evecs.shape[1], target.spectrum.evecs.shape[1])
-    shapes_ok = all(np.shape(s.center_distances) == (s.patches.n_patches, s.mesh.n_vertices)
-                    for s in (source, target))
-    if not shapes_ok or k < 2:
+    if not (has_spectral_data(source) and has_spectral_data(target)):
         raise ParameterError("the spectral refinement needs shapes made by preprocess() (with "
                              "their eigenvectors and centre distances)")
-    return k
+    return min(K_START, source.spectrum.evecs.shape[1], target.spectrum.evecs.shape[1])
 
 
 class SpectralDistances(NamedTuple):
@@ -296,8 +312,10 @@ def descriptor_point_maps(source, target) -> tuple[np.ndarray, np.ndarray]:
     from .fmap import fmap_from_descriptors, zoomout
 
     s, t = source, target
-    C = fmap_from_descriptors(s.spectrum, s.descriptor, t.spectrum, t.descriptor)
-    Cr = fmap_from_descriptors(t.spectrum, t.descriptor, s.spectrum, s.descriptor)
+    C = fmap_from_descriptors(s.spectrum, s.descriptor, t.spectrum, t.descriptor,
+                              meshes=(s.mesh, t.mesh))
+    Cr = fmap_from_descriptors(t.spectrum, t.descriptor, s.spectrum, s.descriptor,
+                               meshes=(t.mesh, s.mesh))
     return (zoomout(C, s.spectrum, t.spectrum).backward,
             zoomout(Cr, t.spectrum, s.spectrum).backward)
 

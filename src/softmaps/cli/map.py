@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-from ..params import (DEFAULT_GEODESIC_WEIGHT, DEFAULT_REFINE, DEFAULT_REFINE_METHOD,
+from ..params import (AUTO_REFINE, DEFAULT_GEODESIC_WEIGHT, DEFAULT_REFINE_METHOD,
                       DEFAULT_REFINE_WEIGHT, MAX_REFINE, REFINE_METHODS)
 from ._common import (add_point_cloud_args, add_preprocess_args, add_program_args,
                       add_threads_arg, check_distinct_paths, load_input, map_params,
@@ -67,8 +67,9 @@ def add_refine_args(p: argparse.ArgumentParser) -> None:
                         f"{DEFAULT_GEODESIC_WEIGHT:g})")
     p.add_argument("--refine", type=_whole, default=None, metavar="K",
                    help="refinement rounds, 0 <= K <= %d: each solves the program again with "
-                        "Phi plus a distance derived from the map itself (default %d)"
-                        % (MAX_REFINE, DEFAULT_REFINE))
+                        "Phi plus a distance derived from the map itself (default: %d for a "
+                        "whole map, 0 for a partial one or a collection)"
+                        % (MAX_REFINE, AUTO_REFINE))
     p.add_argument("--refine-method", default=None, metavar="|".join(REFINE_METHODS),
                    help=f"how a refinement round derives its Phi (default "
                         f"{DEFAULT_REFINE_METHOD})")

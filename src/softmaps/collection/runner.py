@@ -135,7 +135,9 @@ def compute_collection(
         n_descriptor=n_descriptor, phi_mode=phi_mode, keep_largest=keep_largest,
         time_limit=time_limit))
     # one solver thread per task: the cluster's workers are its parallelism
-    params = params.replace(n_patches=params.resolved_patches(), n_threads=1)
+    # compact shapes keep no eigenvectors: an automatic refinement is spectral-free
+    params = params.replace(n_patches=params.resolved_patches(), n_threads=1,
+                            refine=params.resolved_refine(True, False))
     if params.refine and params.refine_method == "spectral":
         # compact shapes (what the store keeps and ships) carry no eigenvectors
         raise ParameterError("a collection cannot use the spectral refinement "
