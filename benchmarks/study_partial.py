@@ -7,7 +7,8 @@ goes; the largest remaining component is kept. The partial meshes and their old 
 ids are written to a cache folder outside the repository (``$SOFTMAPS_CACHE/partial`` or
 ``~/.cache/softmaps/partial``); ground truth follows the kept vertices by id.
 
-Three soft maps per pair, at the package defaults: the whole source -> target (the reference),
+Three soft maps per pair, at the package defaults but unrefined (a partial map is never
+refined, so neither is its reference): the whole source -> target (the reference),
 the partial source -> target as if whole (``partial=None``) and with ``partial="source"``.
 Per map: the symmetry-aware expected geodesic error on the kept part (the ground-truth pairs
 whose source vertex survives the cut, evaluated as ``benchmarks/table1.py`` does) and its ratio
@@ -174,7 +175,8 @@ def run_pair(data, set_name, folder, a, b, kind, n, source_patches, remove):
                                    ("partial source, partial=None", P, None, kept_part),
                                    ("partial source, partial='source'", P, "source", kept_part)):
         t = time.perf_counter()
-        m = softmaps.soft_map(src, T, partial=part)
+        # partial maps are never refined: every row is the unrefined map, like for like
+        m = softmaps.soft_map(src, T, partial=part, refine=0)
         sec = time.perf_counter() - t
         r = dict(base, method=method, seconds=sec, status=m.status,
                  **metrics(m.A, src, T, gtp[0], gtp[1], dist, removed_patches))

@@ -20,7 +20,7 @@ sampled uniformly on the surface of a FAUST mesh with the seed (trimesh), made i
 (validation and lumped mass) and preprocessed at N patches; medians of ``--repeats``.
 
     python benchmarks/study_pointclouds.py [--data DIR] [-n 80] [--pairs 2]
-        [--sets faust tosca] [--jitter 0] [--subsample 1] [--seed 0] [--cache DIR]
+        [--sets faust tosca] [--jitter 0] [--subsample 1] [--seed 0] [--refine K] [--cache DIR]
         [--timing-points 20000] [--repeats 3] [--no-maps] [--no-timing]
         [--out benchmarks/results/study_pointclouds.md]
 
@@ -172,7 +172,7 @@ def run_maps(args, data: Path, cache: Path) -> tuple[list, list]:
                     direct, sym, dist = cloud_ground_truth(gt, a, b, n_a, n_b, rows_a, rows_b,
                                                            S, T)
                 t = time.perf_counter()
-                sm = softmaps.soft_map(S, T, progress=False)
+                sm = softmaps.soft_map(S, T, progress=False, refine=args.refine)
                 secs = time.perf_counter() - t
                 r = metrics(sm.A, S, T, direct, sym, dist)
                 r.update(set=set_name, pair=f"{a} -> {b}", input=kind, n=args.patches,
@@ -219,7 +219,8 @@ def run_timing(args, data: Path) -> dict:
 
 
 def markdown(args, rows: list, summary: list, timing: dict | None) -> str:
-    opts = (f"N = {args.patches} patches, package defaults; clouds: the vertices, jitter "
+    rounds = "" if args.refine is None else f", refine {args.refine}"
+    opts = (f"N = {args.patches} patches, package defaults{rounds}; clouds: the vertices, jitter "
             f"{args.jitter:g} sqrt(area), subsample {args.subsample:g}, seed {args.seed}")
     lines = []
     if summary:
@@ -265,6 +266,8 @@ def main() -> int:
     ap.add_argument("--subsample", type=float, default=1.0, metavar="F",
                     help="keep a random fraction F of the vertices, 0 < F <= 1 (default 1)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--refine", type=int, default=None, metavar="K",
+                    help="refinement rounds of every map (default: the package's)")
     ap.add_argument("--cache", default=None, help="folder of the clouds (outside the repo)")
     ap.add_argument("--timing-points", type=int, default=20000)
     ap.add_argument("--repeats", type=int, default=3)
