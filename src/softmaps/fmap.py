@@ -262,9 +262,13 @@ def nearest_rows(query: np.ndarray, reference: np.ndarray, chunk: int = 1024) ->
     """
     sq = np.einsum("ij,ij->i", reference, reference)
     out = np.empty(len(query), dtype=np.int64)
+    ref_t = reference.T
     for s in range(0, len(query), chunk):
-        out[s:s + chunk] = np.argmin(sq[None, :] - 2.0 * (query[s:s + chunk] @ reference.T),
-                                     axis=1)
+        # |r|^2 - 2 q.r in place (the same floats as the plain expression, one block fewer)
+        block = query[s:s + chunk] @ ref_t
+        block *= -2.0
+        block += sq
+        out[s:s + chunk] = np.argmin(block, axis=1)
     return out
 
 
