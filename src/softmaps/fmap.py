@@ -151,14 +151,20 @@ def _commutativity_normal(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return np.kron(XXt, eye) + np.kron(eye, YtY) - XY - XtYt
 
 
+def _multiplication_operators(W: np.ndarray, D: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``X_d = Phi^T M diag(D[:, d]) Phi``, ``(p, k, k)``, with ``W = M Phi``."""
+    return np.stack([(W * D[:, [d]]).T @ P for d in range(D.shape[1])])
+
+
 def _orientation_operators(mesh, spectrum: Spectrum, D: np.ndarray, k: int) -> np.ndarray:
     """``O_d[i, j] = int phi_i <n x grad D_d, grad phi_j>`` on the triangles, ``(p, k, k)``."""
     from .geometry import face_areas, face_gradients, face_normals
 
     V, F = np.asarray(mesh.V, dtype=np.float64), np.asarray(mesh.F)
     P = spectrum.evecs[:, :k]
-    grad_p = face_gradients(V, F, P)                                   # (m, 3, k)
-    turned = np.cross(face_normals(V, F)[:, :, None], face_gradients(V, F, D), axis=1)
+    grads = face_gradients(V, F, np.hstack([P, D]))                    # (m, 3, k + p)
+    grad_p = grads[:, :, :k]
+    turned = np.cross(face_normals(V, F)[:, :, None], grads[:, :, k:], axis=1)
     weights = P[F].mean(axis=1) * face_areas(V, F)[:, None]            # (m, k)
     return np.stack([weights.T @ np.einsum("mc,mck->mk", turned[:, :, d], grad_p)
                      for d in range(D.shape[1])])
@@ -214,18 +220,16 @@ def fmap_from_descriptors(source: Spectrum, source_descriptor: np.ndarray, targe
     P1, P2 = source.evecs[:, :k], target.evecs[:, :k]
     W1, W2 = P1 * source.mass[:, None], P2 * target.mass[:, None]
     F1, F2 = W1.T @ D1, W2.T @ D2                                     # (k, p)
-    eye = np.eye(k)
-    # vec(C) column-major: vec(C X) = (X^T kron I) vec(C), vec(Y C) = (I kron Y) vec(C)
+    # column-major vec(C): vec(C F1) = (F1^T kron I) vec(C)
     t_f = np.sum(F1 * F1) / k                      # mean diagonal of kron(F1 F1^T, I)
-    normal = np.kron(F1 @ F1.T, eye) / t_f
+    normal = np.kron(F1 @ F1.T, np.eye(k)) / t_f
     rhs = (F2 @ F1.T).ravel(order="F") / t_f
     lap = ((target.evals[:k, None] - source.evals[None, :k]) ** 2).ravel(order="F")
     if laplacian_weight > 0 and lap.sum() > 0:
         normal[np.diag_indices_from(normal)] += laplacian_weight * lap / lap.mean()
     if commutativity_weight > 0:
-        X = np.stack([(W1 * D1[:, [d]]).T @ P1 for d in range(D1.shape[1])])  # (p, k, k)
-        Y = np.stack([(W2 * D2[:, [d]]).T @ P2 for d in range(D2.shape[1])])
-        comm = _commutativity_normal(X, Y)
+        comm = _commutativity_normal(_multiplication_operators(W1, D1, P1),
+                                     _multiplication_operators(W2, D2, P2))
         scale = np.trace(comm) / (k * k)
         if scale > 0:
             normal += commutativity_weight * comm / scale
@@ -287,6 +291,15 @@ class ZoomOut(NamedTuple):
     backward: np.ndarray
 
 
+def _target_to_source(C: np.ndarray, P1: np.ndarray, P2: np.ndarray, fitted: bool) -> np.ndarray:
+    """The point map of ``C`` (``k`` wide) for the rows of ``P2``: by nearest image while ``C``
+    is a start, far from orthogonal; by pull-back once it is fitted to a point map."""
+    k = C.shape[0]
+    if fitted:
+        return nearest_rows(P2[:, :k] @ C, P1[:, :k])
+    return nearest_rows(P2[:, :k], P1[:, :k] @ C.T)
+
+
 def zoomout(C: np.ndarray, source: Spectrum, target: Spectrum, k_end: int = K_END,
             step: int = K_STEP, samples: int = SAMPLES, seed: int = 0) -> ZoomOut:
     """ZoomOut refinement of a functional map (module notes).
@@ -330,19 +343,14 @@ def zoomout(C: np.ndarray, source: Spectrum, target: Spectrum, k_end: int = K_EN
     n2 = P2.shape[0]
     rng = np.random.default_rng(seed)
     sub = np.sort(rng.choice(n2, samples, replace=False)) if n2 > samples else np.arange(n2)
-    first = True
+    fitted = False
     while k < k_end:
-        if first:  # nearest image: robust to a C far from orthogonal (module notes)
-            p21 = nearest_rows(P2[sub, :k], P1[:, :k] @ C.T)
-            first = False
-        else:
-            p21 = nearest_rows(P2[sub, :k] @ C, P1[:, :k])
+        p21 = _target_to_source(C, P1, P2[sub], fitted)
         k = min(k + step, k_end)
         # Least squares on the sample: the sampled rows of the basis are not orthonormal.
         C = np.linalg.lstsq(P2[sub, :k], P1[p21, :k], rcond=None)[0]
-    if first:  # no step taken: C is still the start
-        return ZoomOut(C=C, backward=nearest_rows(P2[:, :k], P1[:, :k] @ C.T))
-    return ZoomOut(C=C, backward=nearest_rows(P2[:, :k] @ C, P1[:, :k]))
+        fitted = True
+    return ZoomOut(C=C, backward=_target_to_source(C, P1, P2, fitted))
 
 
 #: An eigenfunction counts as odd under the shape's symmetry when its descriptor

@@ -20,8 +20,8 @@ from .validate import (check_bool, check_choice, check_float, check_int, check_r
 __all__ = ["MapParams", "resolve_params", "DEFAULT_PATCHES", "DEFAULT_SOLVER",
            "DEFAULT_LAMBDA_SCALE", "DEFAULT_PHI_MODE", "DEFAULT_N_DESCRIPTOR", "DEFAULT_N_EIGS",
            "DEFAULT_TIME_LIMIT", "DESCRIPTORS", "PHI_MODES", "PAPER_RECIPE", "MODES", "MAX_BETA",
-           "MAX_N_DESCRIPTOR", "DEFAULT_REFINE", "AUTO_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
-           "REFINE_METHODS", "MAX_REFINE", "DEFAULT_GEODESIC_WEIGHT"]
+           "MAX_N_DESCRIPTOR", "DEFAULT_REFINE", "AUTO_REFINE", "DEFAULT_REFINE_METHOD",
+           "DEFAULT_REFINE_WEIGHT", "REFINE_METHODS", "MAX_REFINE", "DEFAULT_GEODESIC_WEIGHT"]
 
 #: Patches per surface by default for each solver: the reference solvers are exact but slow
 #: (see docs/performance.md); the structured solver does the paper's 80.
@@ -58,7 +58,8 @@ MAX_BETA = 1.0
 #: (see :mod:`softmaps.refine`).
 DEFAULT_REFINE = None
 #: Rounds of an automatic refinement (chosen in ``benchmarks/table1.py``; docs/quality.md,
-#: study 6: the first spectral round does most of the good at about twice the solve time).
+#: study 6: the first spectral round does most of the good, at 2.3-2.5 times the time of the
+#: unrefined map).
 AUTO_REFINE = 1
 #: Ways of refining a soft map from itself (see :mod:`softmaps.refine`).
 REFINE_METHODS = ("consistency", "spectral")

@@ -134,8 +134,8 @@ def compute_collection(
         beta=beta, garbage_factor=garbage_factor, n_eigs=n_eigs, descriptor=descriptor,
         n_descriptor=n_descriptor, phi_mode=phi_mode, keep_largest=keep_largest,
         time_limit=time_limit))
-    # one solver thread per task: the cluster's workers are its parallelism
-    # compact shapes keep no eigenvectors: an automatic refinement is spectral-free
+    # one solver thread per task: the cluster's workers are its parallelism; an automatic
+    # refinement resolves for compact shapes (no spectral rounds)
     params = params.replace(n_patches=params.resolved_patches(), n_threads=1,
                             refine=params.resolved_refine(True, False))
     if params.refine and params.refine_method == "spectral":
