@@ -158,8 +158,12 @@ def test_spectral_distances_of_the_identity_are_smallest_on_the_diagonal(figure)
     limb = np.flatnonzero(np.abs(xs) > 0.1)
     assert np.all(twin[limb] != limb)
     assert np.median(G[limb, twin[limb]]) < np.median(G[limb]) * 0.5
-    # a soft minimum of the two branches with weights 1/2
-    assert np.all(G <= H + tau * np.log(2) + 1e-12)
+    # a power of a soft minimum of the two branches with weights 1/2, each measured from its
+    # best patch (a row's least entry is 0)
+    q = 1.0 / refine_mod.SPECTRAL_POWER
+    assert np.all(G**q <= H**q + tau * np.log(2) + 1e-12)
+    assert np.allclose(H.min(axis=1), 0.0)
+    assert np.all(G.min(axis=1) <= (tau * np.log(2)) ** refine_mod.SPECTRAL_POWER)
 
 
 def test_spectral_distances_take_the_least_distorting_start(figure):
@@ -172,7 +176,8 @@ def test_spectral_distances_take_the_least_distorting_start(figure):
     assert sd.start == "soft map" and set(sd.distortions) == {"soft map", "descriptors"}
     assert sd.distortions["descriptors"] > max(0.3, 2 * sd.distortion)
     # beside an uninformative (uniform) map, the identity is the better start: chosen, with
-    # almost no distortion, and its H is the patch means of the centre distances
+    # almost no distortion, and its G is a power of the patch means of the centre distances,
+    # each row from its least
     ident = (np.arange(n), np.arange(n))
     U = np.outer(a, a) / a.sum() ** 2
     sd = refine_mod.spectral_distances(U, figure, figure, None, 0.01, descriptor_maps=ident)
@@ -181,7 +186,8 @@ def test_spectral_distances_take_the_least_distorting_start(figure):
     assert sd.start == "descriptors" and sd.distortion < 0.05
     want = patch_means(figure.center_distances.T, figure.patches.labels,
                        figure.spectrum.mass).T
-    np.testing.assert_allclose(sd.G, want)
+    np.testing.assert_allclose(
+        sd.G, (want - want.min(axis=1, keepdims=True)) ** refine_mod.SPECTRAL_POWER)
 
 
 def test_descriptor_point_maps_of_a_shape_onto_itself_are_near_the_identity(figure):

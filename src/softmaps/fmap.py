@@ -59,7 +59,7 @@ from .spectral import Spectrum
 
 __all__ = ["K_START", "K_END", "K_STEP", "SAMPLES", "K_DESCRIPTORS", "LAPLACIAN_WEIGHT",
            "COMMUTATIVITY_WEIGHT", "ORIENTATION_WEIGHT", "DESCRIPTOR_EVERY", "patch_integrals",
-           "fmap_from_soft_map", "fmap_from_descriptors", "nearest_rows", "ZoomOut", "zoomout",
+           "fmap_from_soft_map", "fmap_from_descriptors", "descriptor_fmaps", "nearest_rows", "ZoomOut", "zoomout",
            "symmetry_signs", "self_symmetry"]
 
 #: Basis size of the functional map estimated from the soft map's patches.
@@ -207,6 +207,89 @@ def fmap_from_descriptors(source: Spectrum, source_descriptor: np.ndarray, targe
     ------
     ParameterError
         Descriptors of different widths, or a negative weight.
+
+    See Also
+    --------
+    descriptor_fmaps : both directions at once.
+    """
+    return descriptor_fmaps(source, source_descriptor, target, target_descriptor, k,
+                            laplacian_weight, commutativity_weight, every, meshes=meshes,
+                            orientation_weight=orientation_weight, both=False)[0]
+
+
+class _DescriptorTerms(NamedTuple):
+    """What one surface contributes to :func:`fmap_from_descriptors`, in a ``k`` basis."""
+
+    F: np.ndarray                  # (k, p) projected unit descriptor columns
+    evals: np.ndarray              # (k,)
+    X: np.ndarray | None           # (p, k, k) multiplication operators
+    O: np.ndarray | None           # (p, k, k) orientation operators
+
+
+def _descriptor_terms(spectrum: Spectrum, descriptor: np.ndarray, k: int, every: int,
+                      mesh, multiplication: bool) -> _DescriptorTerms:
+    D = _unit_columns(spectrum, descriptor, every)
+    P = spectrum.evecs[:, :k]
+    W = P * spectrum.mass[:, None]
+    return _DescriptorTerms(F=W.T @ D, evals=spectrum.evals[:k],
+                            X=_multiplication_operators(W, D, P) if multiplication else None,
+                            O=None if mesh is None else _orientation_operators(mesh, spectrum,
+                                                                               D, k))
+
+
+def _fit_descriptor_fmap(s: _DescriptorTerms, t: _DescriptorTerms, laplacian_weight: float,
+                         commutativity_weight: float, orientation_weight: float) -> np.ndarray:
+    """The least-squares functional map from the terms of its source ``s`` and target ``t``."""
+    k = s.F.shape[0]
+    # column-major vec(C): vec(C F1) = (F1^T kron I) vec(C)
+    t_f = np.sum(s.F * s.F) / k                    # mean diagonal of kron(F1 F1^T, I)
+    normal = np.kron(s.F @ s.F.T, np.eye(k)) / t_f
+    rhs = (t.F @ s.F.T).ravel(order="F") / t_f
+    lap = ((t.evals[:, None] - s.evals[None, :]) ** 2).ravel(order="F")
+    if laplacian_weight > 0 and lap.sum() > 0:
+        normal[np.diag_indices_from(normal)] += laplacian_weight * lap / lap.mean()
+    for weight, X, Y in ((commutativity_weight, s.X, t.X), (orientation_weight, s.O, t.O)):
+        if weight > 0 and X is not None and Y is not None:
+            comm = _commutativity_normal(X, Y)
+            scale = np.trace(comm) / (k * k)
+            if scale > 0:
+                normal += weight * comm / scale
+    # a symmetric surface leaves directions of (almost) zero energy: a tiny ridge picks the
+    # least-norm solution among them
+    normal[np.diag_indices_from(normal)] += 1e-9
+    c = np.linalg.solve(normal, rhs)
+    return c.reshape((k, k), order="F")
+
+
+def descriptor_fmaps(source: Spectrum, source_descriptor: np.ndarray, target: Spectrum,
+                     target_descriptor: np.ndarray, k: int = K_DESCRIPTORS,
+                     laplacian_weight: float = LAPLACIAN_WEIGHT,
+                     commutativity_weight: float = COMMUTATIVITY_WEIGHT,
+                     every: int = DESCRIPTOR_EVERY, *, meshes: tuple | None = None,
+                     orientation_weight: float = ORIENTATION_WEIGHT,
+                     both: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`fmap_from_descriptors` from the source to the target and back, each surface's
+    operators computed once.
+
+    Parameters
+    ----------
+    source, target, source_descriptor, target_descriptor, k, laplacian_weight, \
+commutativity_weight, every, meshes, orientation_weight
+        As for :func:`fmap_from_descriptors`.
+    both : bool
+        False: the forward map only (the second entry is None).
+
+    Returns
+    -------
+    forward : (k, k) float64
+        ``fmap_from_descriptors(source, ..., target, ...)``.
+    backward : (k, k) float64 or None
+        ``fmap_from_descriptors(target, ..., source, ...)``.
+
+    Raises
+    ------
+    ParameterError
+        Descriptors of different widths, or a negative weight.
     """
     D1 = np.asarray(source_descriptor, dtype=np.float64)
     D2 = np.asarray(target_descriptor, dtype=np.float64)
@@ -216,35 +299,15 @@ def fmap_from_descriptors(source: Spectrum, source_descriptor: np.ndarray, targe
     if min(laplacian_weight, commutativity_weight, orientation_weight) < 0 or int(every) < 1:
         raise ParameterError("weights must be >= 0 and every >= 1")
     k = min(int(k), source.evecs.shape[1], target.evecs.shape[1])
-    D1, D2 = _unit_columns(source, D1, int(every)), _unit_columns(target, D2, int(every))
-    P1, P2 = source.evecs[:, :k], target.evecs[:, :k]
-    W1, W2 = P1 * source.mass[:, None], P2 * target.mass[:, None]
-    F1, F2 = W1.T @ D1, W2.T @ D2                                     # (k, p)
-    # column-major vec(C): vec(C F1) = (F1^T kron I) vec(C)
-    t_f = np.sum(F1 * F1) / k                      # mean diagonal of kron(F1 F1^T, I)
-    normal = np.kron(F1 @ F1.T, np.eye(k)) / t_f
-    rhs = (F2 @ F1.T).ravel(order="F") / t_f
-    lap = ((target.evals[:k, None] - source.evals[None, :k]) ** 2).ravel(order="F")
-    if laplacian_weight > 0 and lap.sum() > 0:
-        normal[np.diag_indices_from(normal)] += laplacian_weight * lap / lap.mean()
-    if commutativity_weight > 0:
-        comm = _commutativity_normal(_multiplication_operators(W1, D1, P1),
-                                     _multiplication_operators(W2, D2, P2))
-        scale = np.trace(comm) / (k * k)
-        if scale > 0:
-            normal += commutativity_weight * comm / scale
-    if (orientation_weight > 0 and meshes is not None
-            and all(len(np.asarray(m.F)) for m in meshes)):
-        orient = _commutativity_normal(_orientation_operators(meshes[0], source, D1, k),
-                                       _orientation_operators(meshes[1], target, D2, k))
-        scale = np.trace(orient) / (k * k)
-        if scale > 0:
-            normal += orientation_weight * orient / scale
-    # a symmetric surface leaves directions of (almost) zero energy: a tiny ridge picks the
-    # least-norm solution among them
-    normal[np.diag_indices_from(normal)] += 1e-9
-    c = np.linalg.solve(normal, rhs)
-    return c.reshape((k, k), order="F")
+    oriented = (orientation_weight > 0 and meshes is not None
+                and all(len(np.asarray(m.F)) for m in meshes))
+    s, t = (_descriptor_terms(spec, D, k, int(every), mesh if oriented else None,
+                              commutativity_weight > 0)
+            for spec, D, mesh in ((source, D1, meshes and meshes[0]),
+                                  (target, D2, meshes and meshes[1])))
+    weights = (laplacian_weight, commutativity_weight, orientation_weight)
+    return (_fit_descriptor_fmap(s, t, *weights),
+            _fit_descriptor_fmap(t, s, *weights) if both else None)
 
 
 def nearest_rows(query: np.ndarray, reference: np.ndarray, chunk: int = 1024) -> np.ndarray:

@@ -66,7 +66,8 @@ REFINE_METHODS = ("consistency", "spectral")
 #: Refinement method by default (docs/quality.md, study 6: the spectral rounds lower the
 #: error on near-isometric pairs at 80 patches where the consistency rounds do not).
 DEFAULT_REFINE_METHOD = "spectral"
-#: Weight of the consistency distance against the mean-normalised original ``Phi``.
+#: Weight of a refinement round's distance against the mean-normalised original ``Phi``
+#: (times the method's factor, :func:`softmaps.refine.round_settings`).
 DEFAULT_REFINE_WEIGHT = 1.0
 #: Most refinement rounds: each is a full solve, and the maps settle within a few.
 MAX_REFINE = 20
@@ -130,7 +131,8 @@ class MapParams:
         taken modulo the source's intrinsic symmetry.
     refine_weight : float
         Weight ``>= 0`` of that distance against the original ``Phi``, both divided by their
-        means.
+        means; a spectral round multiplies it by
+        :data:`softmaps.refine.SPECTRAL_WEIGHT_FACTOR`.
     """
 
     n_patches: int | None = None

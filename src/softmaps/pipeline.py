@@ -257,7 +257,7 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
     # Rounds choose lambda from their own lambda*: a fixed lambda is in the units of the
     # original Phi, not of the rounds' normalised one.
     scale = params.lambda_scale if params.lam is None else DEFAULT_LAMBDA_SCALE
-    factor = round_settings(params.refine_method)[1]
+    factor = round_settings(params.refine_method).lambda_factor
     round_params = params.replace(lam=None, lambda_scale=factor * scale)
 
     def original(P: np.ndarray) -> float:

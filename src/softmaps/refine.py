@@ -21,9 +21,10 @@ mean patch-graph edge length.
 
 A refinement round solves the same convex program (same graphs and garbage cost) with
 
-``Phi' = Phi / mean(Phi) + w G / mean(G)``,
+``Phi' = Phi / mean(Phi) + w G / mean(G)``
 
-always combined with the *original* ``Phi`` so that rounds do not drift from the descriptors.
+(``w`` the refinement weight, times :data:`SPECTRAL_WEIGHT_FACTOR` in spectral rounds), always
+combined with the *original* ``Phi`` so that rounds do not drift from the descriptors.
 Two settings of the round differ from the map's. Its sharpness weight is at least
 :data:`REFINE_BETA`: ``G`` is sharper than ``Phi`` and carries the small asymmetries of the two
 patch layouts, and the sharpness term is what prefers an even mixture of two equally good
@@ -45,13 +46,19 @@ distances on the source, ``m_y`` vertex areas). ZoomOut commits to one point map
 side of a left-right symmetric pair; to leave that choice where the unrefined map has it (with
 the descriptors, which cannot tell the sides apart, and the continuity term), the distance is
 taken modulo the source's own intrinsic symmetry ``s`` (:func:`softmaps.fmap.self_symmetry`):
-with ``H'`` the same distance for the vertex map ``s o t``,
+with ``H'`` the same distance for the vertex map ``s o t``, each side measured from its own
+best patch,
 
-``G_ij = smin(H_ij, H'_ij) = -tau log (exp(-H_ij / tau) / 2 + exp(-H'_ij / tau) / 2)``.
+``G_ij = smin(H_ij - min_l H_il, H'_ij - min_l H'_il) ** p``, ``smin(x, y) = -tau log
+(exp(-x / tau) / 2 + exp(-y / tau) / 2)``, ``p =`` :data:`SPECTRAL_POWER`.
 
-Its rounds keep the map's sharpness weight and solve at :data:`SPECTRAL_LAMBDA_FACTOR` times the
-map's ``lambda_scale`` times the round's own ``lambda*``: ``G`` already rewards maps that are
-continuous along the whole surface. ZoomOut assumes a near-isometry, and between surfaces far
+Measuring each side from its best patch leaves no side ahead merely because the target's patch
+layout happens to fit its image better (the two layouts are never mirror images of each
+other); a power below 1 makes the cost rise steeply away from the best patches, so the round's
+map concentrates there, while keeping the order of the patches. Its rounds keep the map's
+sharpness weight, weigh ``G`` by :data:`SPECTRAL_WEIGHT_FACTOR` times the refinement weight,
+and solve at :data:`SPECTRAL_LAMBDA_FACTOR` times the map's ``lambda_scale`` times the round's
+own ``lambda*``: ``G`` already rewards maps that are continuous along the whole surface. ZoomOut assumes a near-isometry, and between surfaces far
 from one (a gorilla and a human) its point maps mislead while staying self-consistent; so a
 spectral round first measures how much its point maps distort the distances between patch
 centres (:class:`SpectralDistances`) and is not solved above
@@ -83,9 +90,10 @@ if TYPE_CHECKING:
     from .preprocess import Shape
 
 __all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR",
+           "SPECTRAL_WEIGHT_FACTOR", "SPECTRAL_POWER",
            "SPECTRAL_DISTORTION_LIMIT", "SpectralDistances", "spectral_distances",
            "point_map_distortion", "descriptor_point_maps", "has_spectral_data",
-           "round_settings", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
+           "round_settings", "RoundSettings", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
            "patch_graph_distances", "consistency_distances", "refined_phi", "cycle_error",
            "RefineRound", "refine_rounds"]
 
@@ -102,6 +110,10 @@ REFINE_LAMBDA_FACTOR = 0.5
 #: A spectral round solves at this times the map's ``lambda_scale`` times its own
 #: ``lambda*`` (module notes).
 SPECTRAL_LAMBDA_FACTOR = 0.25
+#: A spectral round weighs its distance by this times the refinement weight (module notes).
+SPECTRAL_WEIGHT_FACTOR = 1.5
+#: Power of a spectral round's distance (module notes).
+SPECTRAL_POWER = 0.6
 #: A spectral round whose ZoomOut point map distorts the distances between patch centres by
 #: more than this (relative, :class:`SpectralDistances`) is not solved: the surfaces are too
 #: far from isometric for its evidence (module notes).
@@ -197,8 +209,27 @@ def consistency_distances(A: np.ndarray, D1: np.ndarray, D2: np.ndarray, a: np.n
     return 0.5 * G
 
 
-def round_settings(method: str) -> tuple[float, float]:
-    """Smallest sharpness weight and lambda factor of a refinement round (module notes).
+class RoundSettings(NamedTuple):
+    """How a refinement round of one method solves (module notes).
+
+    Attributes
+    ----------
+    min_beta : float
+        The round solves at ``beta >= min_beta``.
+    lambda_factor : float
+        ... and at ``lambda_factor`` times the map's ``lambda_scale`` times its own
+        ``lambda*``.
+    weight_factor : float
+        Its distance enters ``Phi'`` with ``weight_factor`` times the refinement weight.
+    """
+
+    min_beta: float
+    lambda_factor: float
+    weight_factor: float
+
+
+def round_settings(method: str) -> RoundSettings:
+    """The settings of a refinement round of ``method`` (module notes).
 
     Parameters
     ----------
@@ -207,14 +238,12 @@ def round_settings(method: str) -> tuple[float, float]:
 
     Returns
     -------
-    (float, float)
-        The round solves at ``beta >= min_beta`` and at ``lambda_factor`` times the map's
-        ``lambda_scale`` times its own ``lambda*``.
+    RoundSettings
     """
     check_choice("refine_method", method, REFINE_METHODS)
     if method == "spectral":
-        return 0.0, SPECTRAL_LAMBDA_FACTOR
-    return REFINE_BETA, REFINE_LAMBDA_FACTOR
+        return RoundSettings(0.0, SPECTRAL_LAMBDA_FACTOR, SPECTRAL_WEIGHT_FACTOR)
+    return RoundSettings(REFINE_BETA, REFINE_LAMBDA_FACTOR, 1.0)
 
 
 def has_spectral_data(shape) -> bool:
@@ -309,13 +338,11 @@ def descriptor_point_maps(source, target) -> tuple[np.ndarray, np.ndarray]:
     forward : (n1,) int64
         A target vertex for every source vertex.
     """
-    from .fmap import fmap_from_descriptors, zoomout
+    from .fmap import descriptor_fmaps, zoomout
 
     s, t = source, target
-    C = fmap_from_descriptors(s.spectrum, s.descriptor, t.spectrum, t.descriptor,
-                              meshes=(s.mesh, t.mesh))
-    Cr = fmap_from_descriptors(t.spectrum, t.descriptor, s.spectrum, s.descriptor,
-                               meshes=(t.mesh, s.mesh))
+    C, Cr = descriptor_fmaps(s.spectrum, s.descriptor, t.spectrum, t.descriptor,
+                             meshes=(s.mesh, t.mesh))
     return (zoomout(C, s.spectrum, t.spectrum).backward,
             zoomout(Cr, t.spectrum, s.spectrum).backward)
 
@@ -367,12 +394,19 @@ def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | Non
     start = min(distortions, key=distortions.get)     # ties keep the soft map's
     back = starts[start][0]
     labels, mass = target.patches.labels, target.spectrum.mass
-    # area-weighted mean over each target patch of the distance to its image
-    H = patch_means(D[:, back].T, labels, mass).T
+
+    def from_best(t: np.ndarray) -> np.ndarray:
+        # area-weighted mean over each target patch of the distance to its image, from the
+        # row's best patch
+        H = patch_means(D[:, t].T, labels, mass).T
+        return H - H.min(axis=1, keepdims=True)
+
+    H = from_best(back)
     if symmetry is not None:
-        H2 = patch_means(D[:, np.asarray(symmetry)[back]].T, labels, mass).T
+        H2 = from_best(np.asarray(symmetry)[back])
         H = -tau * np.logaddexp(-H / tau, -H2 / tau) + tau * np.log(2.0)
-    return SpectralDistances(H, distortions[start], start, distortions)
+    return SpectralDistances(np.maximum(H, 0.0) ** SPECTRAL_POWER, distortions[start], start,
+                             distortions)
 
 
 def refined_phi(phi: np.ndarray, G: np.ndarray, weight: float) -> np.ndarray:
@@ -478,7 +512,8 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         ``solve(program) -> (P, solution, record)``: the map of a program, whatever the caller
         keeps of the solve, and a dict of per-round facts (objective, gap, seconds...).
     weight : float
-        Weight of the consistency distance.
+        Weight of the round's distance (times the method's
+        :attr:`RoundSettings.weight_factor`).
     original_objective : callable
         ``(N1, N2) map -> float``: the original program's objective at that map.
     method : str
@@ -506,7 +541,7 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
     SolverError
         A round produced non-finite distances or a non-finite map.
     """
-    min_beta, _ = round_settings(method)
+    settings = round_settings(method)
     p1, p2 = source.patches, target.patches
     D1, D2 = patch_graph_distances(p1), patch_graph_distances(p2)
     a = np.asarray(p1.areas, dtype=np.float64)
@@ -547,8 +582,8 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
                        f"{facts['distortion']:.3f}")
             skipped.append(dict(round=r, seconds=float(time.perf_counter() - t), **facts))
             break
-        prog = Program(refined_phi(program.phi, G, weight), program.source, program.target,
-                       max(program.beta, min_beta))
+        prog = Program(refined_phi(program.phi, G, weight * settings.weight_factor),
+                       program.source, program.target, max(program.beta, settings.min_beta))
         Pr, sol, extra = solve(prog)
         if not np.all(np.isfinite(Pr)):
             raise SolverError(f"refinement round {r} produced a non-finite map")

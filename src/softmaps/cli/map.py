@@ -75,7 +75,7 @@ def add_refine_args(p: argparse.ArgumentParser) -> None:
                         f"{DEFAULT_REFINE_METHOD})")
     p.add_argument("--refine-weight", type=float, default=None, metavar="W",
                    help="weight of the refinement's distance against Phi, >= 0 (default "
-                        f"{DEFAULT_REFINE_WEIGHT:g})")
+                        f"{DEFAULT_REFINE_WEIGHT:g}; a spectral round weighs it 1.5 times)")
 
 
 def _whole(text: str):
