@@ -7,7 +7,7 @@ from scipy.spatial.distance import cdist
 
 import softmaps
 from softmaps.errors import ParameterError
-from softmaps.fmap import (fmap_from_descriptors, fmap_from_soft_map, nearest_rows, patch_integrals, self_symmetry,
+from softmaps.fmap import (descriptor_fmaps, fmap_from_descriptors, fmap_from_soft_map, nearest_rows, patch_integrals, self_symmetry,
                            symmetry_signs, zoomout)
 
 
@@ -114,6 +114,21 @@ def test_fmap_from_descriptors_minimises_its_energy(figure):
     ep = _descriptor_energy(C + E, s1, figure.descriptor, s2, other.descriptor, 0.3, 0.7, 7)
     em = _descriptor_energy(C - E, s1, figure.descriptor, s2, other.descriptor, 0.3, 0.7, 7)
     assert abs(ep - em) < 1e-3 * (ep + em - 2 * e0) + 1e-14
+
+
+def test_descriptor_fmaps_are_the_fits_of_both_directions(figure):
+    other = softmaps.preprocess(softmaps.example_shape("b", 0.08), 30, n_eigs=30)
+    s1, s2 = figure.spectrum, other.spectrum
+    kw = dict(k=8, every=7)
+    C, Cr = descriptor_fmaps(s1, figure.descriptor, s2, other.descriptor,
+                             meshes=(figure.mesh, other.mesh), **kw)
+    np.testing.assert_array_equal(C, fmap_from_descriptors(
+        s1, figure.descriptor, s2, other.descriptor, meshes=(figure.mesh, other.mesh), **kw))
+    np.testing.assert_array_equal(Cr, fmap_from_descriptors(
+        s2, other.descriptor, s1, figure.descriptor, meshes=(other.mesh, figure.mesh), **kw))
+    assert not np.allclose(Cr, C.T, atol=1e-3)
+    only, none = descriptor_fmaps(s1, figure.descriptor, s2, other.descriptor, both=False, **kw)
+    assert none is None and only.shape == (8, 8)
 
 
 def test_fmap_from_descriptors_refuses_mismatched_descriptors(figure):
