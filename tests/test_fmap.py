@@ -7,7 +7,8 @@ from scipy.spatial.distance import cdist
 
 import softmaps
 from softmaps.errors import ParameterError
-from softmaps.fmap import (descriptor_fmaps, fmap_from_descriptors, fmap_from_soft_map, nearest_rows, patch_integrals, self_symmetry,
+from softmaps.fmap import (descriptor_fmaps, fmap_from_descriptors, fmap_from_soft_map,
+                           nearest_rows, patch_integrals, self_symmetry,
                            symmetry_signs, zoomout)
 
 

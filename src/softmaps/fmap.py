@@ -59,8 +59,8 @@ from .spectral import Spectrum
 
 __all__ = ["K_START", "K_END", "K_STEP", "SAMPLES", "K_DESCRIPTORS", "LAPLACIAN_WEIGHT",
            "COMMUTATIVITY_WEIGHT", "ORIENTATION_WEIGHT", "DESCRIPTOR_EVERY", "patch_integrals",
-           "fmap_from_soft_map", "fmap_from_descriptors", "descriptor_fmaps", "nearest_rows", "ZoomOut", "zoomout",
-           "symmetry_signs", "self_symmetry"]
+           "fmap_from_soft_map", "fmap_from_descriptors", "descriptor_fmaps", "nearest_rows",
+           "ZoomOut", "zoomout", "symmetry_signs", "self_symmetry"]
 
 #: Basis size of the functional map estimated from the soft map's patches.
 K_START = 20

@@ -53,16 +53,17 @@ best patch,
 (exp(-x / tau) / 2 + exp(-y / tau) / 2)``, ``p =`` :data:`SPECTRAL_POWER`.
 
 Measuring each side from its best patch leaves no side ahead merely because the target's patch
-layout happens to fit its image better (the two layouts are never mirror images of each
-other); a power below 1 makes the cost rise steeply away from the best patches, so the round's
-map concentrates there, while keeping the order of the patches. Its rounds keep the map's
-sharpness weight, weigh ``G`` by :data:`SPECTRAL_WEIGHT_FACTOR` times the refinement weight,
-and solve at :data:`SPECTRAL_LAMBDA_FACTOR` times the map's ``lambda_scale`` times the round's
-own ``lambda*``: ``G`` already rewards maps that are continuous along the whole surface. ZoomOut assumes a near-isometry, and between surfaces far
-from one (a gorilla and a human) its point maps mislead while staying self-consistent; so a
-spectral round first measures how much its point maps distort the distances between patch
-centres (:class:`SpectralDistances`) and is not solved above
-:data:`SPECTRAL_DISTORTION_LIMIT`: the rounds stop there and the previous map is kept.
+layout happens to fit its image better (a farthest-point layout seldom treats the two sides of
+a surface alike); a power below 1 makes the cost rise steeply away from the best patches, so
+the round's map concentrates there, while keeping the order of the patches. Its rounds keep
+the map's sharpness weight, weigh ``G`` by :data:`SPECTRAL_WEIGHT_FACTOR` times the refinement
+weight, and solve at :data:`SPECTRAL_LAMBDA_FACTOR` times the map's ``lambda_scale`` times the
+round's own ``lambda*``: ``G`` already rewards maps that are continuous along the whole
+surface. ZoomOut assumes a near-isometry, and between surfaces far from one (a gorilla and a
+human) its point maps mislead while staying self-consistent; so a spectral round first
+measures how much its point maps distort the distances between patch centres
+(:class:`SpectralDistances`) and is not solved above :data:`SPECTRAL_DISTORTION_LIMIT`: the
+rounds stop there and the previous map is kept.
 
 Each round is judged without ground truth by its *cycle error*: the expected patch-graph
 distance between a source patch and where the forward map followed by the backward map brings
@@ -93,7 +94,8 @@ __all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR",
            "SPECTRAL_WEIGHT_FACTOR", "SPECTRAL_POWER",
            "SPECTRAL_DISTORTION_LIMIT", "SpectralDistances", "spectral_distances",
            "point_map_distortion", "descriptor_point_maps", "has_spectral_data",
-           "round_settings", "RoundSettings", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE", "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
+           "round_settings", "RoundSettings", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE",
+           "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
            "patch_graph_distances", "consistency_distances", "refined_phi", "cycle_error",
            "RefineRound", "refine_rounds"]
 
