@@ -260,9 +260,11 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
     factor = round_settings(params.refine_method).lambda_factor
     round_params = params.replace(lam=None, lambda_scale=factor * scale)
 
-    def original(P: np.ndarray) -> float:
-        e = program.energies(P)
-        return float(e.E_phi + lam0 * e.E_cont + beta_f * e.E_s)
+    def original(P: np.ndarray, E_cont: float) -> float:
+        # the terms of Program.energies, with the continuity energy the solve measured (the
+        # rounds keep the original patch graphs)
+        E_phi, E_s = float((program.phi * P).sum()), float((P**2).sum())
+        return float(E_phi + lam0 * E_cont + beta_f * E_s)
 
     def solve(prog: Program):
         s = _solve(prog, round_params, report)
@@ -277,6 +279,7 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
                 E_cont=float(sol.energies.E_cont))
     rounds, skipped = refine_rounds(program, sol, sol.P, s1, s2, params.refine, solve,
                            weight=params.refine_weight, original_objective=original,
+                           E_cont=sol.energies.E_cont,
                            method=params.refine_method, report=report)
     records = [dict(base, **rounds[0].record)] + [r.record for r in rounds[1:]]
     records[0]["seconds"] = float(sol.solve_seconds)

@@ -493,7 +493,7 @@ class RefineRound:
 
 def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, target: Shape,
                   rounds: int, solve: Callable[[Program], tuple], *, weight: float,
-                  original_objective: Callable[[np.ndarray], float],
+                  original_objective: Callable[[np.ndarray, float], float], E_cont: float,
                   method: str = DEFAULT_REFINE_METHOD,
                   report=None) -> tuple[list[RefineRound], list[dict]]:
     """Rounds of refinement, each a solve of the program with a new ``Phi``.
@@ -512,12 +512,17 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         Number of refinement rounds ``K >= 1``.
     solve : callable
         ``solve(program) -> (P, solution, record)``: the map of a program, whatever the caller
-        keeps of the solve, and a dict of per-round facts (objective, gap, seconds...).
+        keeps of the solve, and a dict of per-round facts (objective, gap, seconds...) that
+        holds ``"E_cont"``, the map's continuity energy (:meth:`Program.energies`; every
+        round has the original program's patch graphs, so it is also the original one's).
     weight : float
         Weight of the round's distance (times the method's
         :attr:`RoundSettings.weight_factor`).
     original_objective : callable
-        ``(N1, N2) map -> float``: the original program's objective at that map.
+        ``(map, E_cont) -> float``: the original program's objective at an ``(N1, N2)`` map
+        whose continuity energy is ``E_cont``.
+    E_cont : float
+        The continuity energy of ``P``.
     method : str
         One of :data:`REFINE_METHODS`.
     report : callable, optional
@@ -564,14 +569,15 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         def evidence(Pr):
             return consistency_distances(Pr, D1, D2, a, b, tau), {}
 
-    def summary(r: int, Pr: np.ndarray, seconds: float, extra: dict, prev: float | None):
+    def summary(r: int, Pr: np.ndarray, seconds: float, extra: dict, prev: float | None,
+                e_cont: float):
         cyc = cycle_error(Pr, D1, D2, a, b)
         return dict(extra, round=r, seconds=float(seconds),
                     sharpness=float(Pr.size * np.sum(Pr * Pr)), cycle_error=cyc,
-                    original_objective=float(original_objective(Pr)),
+                    original_objective=float(original_objective(Pr, e_cont)),
                     worse=bool(prev is not None and cyc > prev))
 
-    out = [RefineRound(P, program, solution, summary(0, P, 0.0, {}, None))]
+    out = [RefineRound(P, program, solution, summary(0, P, 0.0, {}, None, E_cont))]
     skipped: list[dict] = []
     for r in range(1, rounds + 1):
         t = time.perf_counter()
@@ -591,5 +597,6 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
             raise SolverError(f"refinement round {r} produced a non-finite map")
         out.append(RefineRound(Pr, prog, sol, summary(r, Pr, time.perf_counter() - t,
                                                       dict(extra, **facts),
-                                                      out[-1].record["cycle_error"])))
+                                                      out[-1].record["cycle_error"],
+                                                      extra["E_cont"])))
     return out, skipped
