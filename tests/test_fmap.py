@@ -128,8 +128,6 @@ def test_descriptor_fmaps_are_the_fits_of_both_directions(figure):
     np.testing.assert_array_equal(Cr, fmap_from_descriptors(
         s2, other.descriptor, s1, figure.descriptor, meshes=(other.mesh, figure.mesh), **kw))
     assert not np.allclose(Cr, C.T, atol=1e-3)
-    only, none = descriptor_fmaps(s1, figure.descriptor, s2, other.descriptor, both=False, **kw)
-    assert none is None and only.shape == (8, 8)
 
 
 def test_fmap_from_descriptors_refuses_mismatched_descriptors(figure):
@@ -139,6 +137,8 @@ def test_fmap_from_descriptors_refuses_mismatched_descriptors(figure):
     with pytest.raises(ParameterError, match=">= 0"):
         fmap_from_descriptors(sp, figure.descriptor, sp, figure.descriptor,
                               laplacian_weight=-1.0)
+    with pytest.raises(ParameterError, match=">= 0"):
+        descriptor_fmaps(sp, figure.descriptor, sp, figure.descriptor, laplacian_weight=-1.0)
 
 
 def test_orientation_operators_are_skew_and_change_sign_in_a_mirror(figure):

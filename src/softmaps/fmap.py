@@ -212,9 +212,11 @@ def fmap_from_descriptors(source: Spectrum, source_descriptor: np.ndarray, targe
     --------
     descriptor_fmaps : both directions at once.
     """
-    return descriptor_fmaps(source, source_descriptor, target, target_descriptor, k,
-                            laplacian_weight, commutativity_weight, every, meshes=meshes,
-                            orientation_weight=orientation_weight, both=False)[0]
+    s, t = _descriptor_problem(source, source_descriptor, target, target_descriptor, k,
+                               laplacian_weight, commutativity_weight, every, meshes,
+                               orientation_weight)
+    return _fit_descriptor_fmap(s, t, laplacian_weight, commutativity_weight,
+                                orientation_weight)
 
 
 class _DescriptorTerms(NamedTuple):
@@ -261,36 +263,12 @@ def _fit_descriptor_fmap(s: _DescriptorTerms, t: _DescriptorTerms, laplacian_wei
     return c.reshape((k, k), order="F")
 
 
-def descriptor_fmaps(source: Spectrum, source_descriptor: np.ndarray, target: Spectrum,
-                     target_descriptor: np.ndarray, k: int = K_DESCRIPTORS,
-                     laplacian_weight: float = LAPLACIAN_WEIGHT,
-                     commutativity_weight: float = COMMUTATIVITY_WEIGHT,
-                     every: int = DESCRIPTOR_EVERY, *, meshes: tuple | None = None,
-                     orientation_weight: float = ORIENTATION_WEIGHT,
-                     both: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-    """:func:`fmap_from_descriptors` from the source to the target and back, each surface's
-    operators computed once.
-
-    Parameters
-    ----------
-    source, target, source_descriptor, target_descriptor, k, laplacian_weight, \
-commutativity_weight, every, meshes, orientation_weight
-        As for :func:`fmap_from_descriptors`.
-    both : bool
-        False: the forward map only (the second entry is None).
-
-    Returns
-    -------
-    forward : (k, k) float64
-        ``fmap_from_descriptors(source, ..., target, ...)``.
-    backward : (k, k) float64 or None
-        ``fmap_from_descriptors(target, ..., source, ...)``.
-
-    Raises
-    ------
-    ParameterError
-        Descriptors of different widths, or a negative weight.
-    """
+def _descriptor_problem(source: Spectrum, source_descriptor: np.ndarray, target: Spectrum,
+                        target_descriptor: np.ndarray, k: int, laplacian_weight: float,
+                        commutativity_weight: float, every: int, meshes: tuple | None,
+                        orientation_weight: float
+                        ) -> tuple[_DescriptorTerms, _DescriptorTerms]:
+    """The checked inputs of :func:`fmap_from_descriptors` as the terms of its two surfaces."""
     D1 = np.asarray(source_descriptor, dtype=np.float64)
     D2 = np.asarray(target_descriptor, dtype=np.float64)
     if D1.ndim != 2 or D2.ndim != 2 or D1.shape[1] != D2.shape[1]:
@@ -301,13 +279,44 @@ commutativity_weight, every, meshes, orientation_weight
     k = min(int(k), source.evecs.shape[1], target.evecs.shape[1])
     oriented = (orientation_weight > 0 and meshes is not None
                 and all(len(np.asarray(m.F)) for m in meshes))
-    s, t = (_descriptor_terms(spec, D, k, int(every), mesh if oriented else None,
-                              commutativity_weight > 0)
-            for spec, D, mesh in ((source, D1, meshes and meshes[0]),
-                                  (target, D2, meshes and meshes[1])))
+    m1, m2 = meshes if oriented else (None, None)
+    return (_descriptor_terms(source, D1, k, int(every), m1, commutativity_weight > 0),
+            _descriptor_terms(target, D2, k, int(every), m2, commutativity_weight > 0))
+
+
+def descriptor_fmaps(source: Spectrum, source_descriptor: np.ndarray, target: Spectrum,
+                     target_descriptor: np.ndarray, k: int = K_DESCRIPTORS,
+                     laplacian_weight: float = LAPLACIAN_WEIGHT,
+                     commutativity_weight: float = COMMUTATIVITY_WEIGHT,
+                     every: int = DESCRIPTOR_EVERY, *, meshes: tuple | None = None,
+                     orientation_weight: float = ORIENTATION_WEIGHT
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`fmap_from_descriptors` from the source to the target and back, each surface's
+    operators computed once.
+
+    Parameters
+    ----------
+    source, target, source_descriptor, target_descriptor, k, laplacian_weight, \
+commutativity_weight, every, meshes, orientation_weight
+        As for :func:`fmap_from_descriptors`.
+
+    Returns
+    -------
+    forward : (k, k) float64
+        ``fmap_from_descriptors(source, ..., target, ...)``.
+    backward : (k, k) float64
+        ``fmap_from_descriptors(target, ..., source, ...)``.
+
+    Raises
+    ------
+    ParameterError
+        Descriptors of different widths, or a negative weight.
+    """
+    s, t = _descriptor_problem(source, source_descriptor, target, target_descriptor, k,
+                               laplacian_weight, commutativity_weight, every, meshes,
+                               orientation_weight)
     weights = (laplacian_weight, commutativity_weight, orientation_weight)
-    return (_fit_descriptor_fmap(s, t, *weights),
-            _fit_descriptor_fmap(t, s, *weights) if both else None)
+    return _fit_descriptor_fmap(s, t, *weights), _fit_descriptor_fmap(t, s, *weights)
 
 
 def nearest_rows(query: np.ndarray, reference: np.ndarray, chunk: int = 1024) -> np.ndarray:

@@ -75,7 +75,8 @@ def add_refine_args(p: argparse.ArgumentParser) -> None:
                         f"{DEFAULT_REFINE_METHOD})")
     p.add_argument("--refine-weight", type=float, default=None, metavar="W",
                    help="weight of the refinement's distance against Phi, >= 0 (default "
-                        f"{DEFAULT_REFINE_WEIGHT:g}; a spectral round weighs it 1.5 times)")
+                        f"{DEFAULT_REFINE_WEIGHT:g}; a spectral round scales it by "
+                        "softmaps.refine.SPECTRAL_WEIGHT_FACTOR)")
 
 
 def _whole(text: str):
