@@ -17,7 +17,9 @@ Per set: the mean ratio of each and cloud / mesh.
 
 Then the preprocessing of a large cloud is timed: ``--timing-points`` points (default 20000)
 sampled uniformly on the surface of a FAUST mesh with the seed (trimesh), made into a cloud
-(validation and lumped mass) and preprocessed at N patches; medians of ``--repeats``.
+(validation and lumped mass) and preprocessed at N patches; medians of ``--repeats``. On
+that cloud the package's geodesics are compared with potpourri3d's ``PointCloudHeatSolver``
+(time per source and the difference of the distances).
 
     python benchmarks/study_pointclouds.py [--data DIR] [-n 80] [--pairs 2]
         [--sets faust tosca] [--jitter 0] [--subsample 1] [--seed 0] [--refine K] [--cache DIR]
@@ -215,7 +217,36 @@ def run_timing(args, data: Path) -> dict:
     return dict(points=args.timing_points, mesh=f.name, n=args.patches, repeats=args.repeats,
                 make=float(np.median(make)), preprocess=float(np.median(prep)),
                 total=float(np.median(np.add(make, prep))), parts=med,
-                mesh_vertices=mesh.n_vertices, mesh_preprocess=float(np.median(mesh_prep)))
+                mesh_vertices=mesh.n_vertices, mesh_preprocess=float(np.median(mesh_prep)),
+                geodesics=compare_geodesics(cloud))
+
+
+def compare_geodesics(cloud, n_sources: int = 20) -> dict:
+    """The package's point-cloud geodesics against potpourri3d's PointCloudHeatSolver.
+
+    Setup seconds of each, seconds per source (means over ``n_sources`` evenly spaced source
+    points), and the mean absolute difference of the distances over their mean.
+    """
+    import potpourri3d as pp3d
+
+    from softmaps.patches import GeodesicSolver
+
+    sources = np.linspace(0, cloud.n_vertices - 1, n_sources).astype(int)
+    t = time.perf_counter()
+    ours = GeodesicSolver(cloud)
+    setup = time.perf_counter() - t
+    t = time.perf_counter()
+    d1 = np.array([ours.distance(i) for i in sources])
+    per = (time.perf_counter() - t) / n_sources
+    t = time.perf_counter()
+    ref = pp3d.PointCloudHeatSolver(np.ascontiguousarray(cloud.V))
+    ref_setup = time.perf_counter() - t
+    t = time.perf_counter()
+    d2 = np.maximum(np.array([ref.compute_distance(int(i)) for i in sources]), 0.0)
+    ref_per = (time.perf_counter() - t) / n_sources
+    return dict(sources=n_sources, fans=bool(ours.robust), setup=setup, per_source=per,
+                ref_setup=ref_setup, ref_per_source=ref_per,
+                rel_diff=float(np.abs(d1 - d2).mean() / d2.mean()))
 
 
 def markdown(args, rows: list, summary: list, timing: dict | None) -> str:
@@ -248,6 +279,15 @@ def markdown(args, rows: list, summary: list, timing: dict | None) -> str:
                   f"| {timing['make']:.2f} | {timing['preprocess']:.2f} | {p['spectrum']:.2f} | "
                   f"{p['patches']:.2f} | {p['descriptor']:.2f} | {timing['total']:.2f} | "
                   f"{timing['mesh_preprocess']:.2f} |"]
+        g = timing["geodesics"]
+        lines += ["", f"Geodesics on that cloud, {g['sources']} sources (seconds; mean "
+                      "|difference| / mean distance against PointCloudHeatSolver: "
+                      f"{g['rel_diff']:.4f})", "",
+                  "| solver | setup | per source |", "|---|---|---|",
+                  f"| package ({'union of local triangulations' if g['fans'] else 'fallback'}) "
+                  f"| {g['setup']:.2f} | {g['per_source']:.4f} |",
+                  f"| potpourri3d PointCloudHeatSolver | {g['ref_setup']:.2f} | "
+                  f"{g['ref_per_source']:.4f} |"]
     return "\n".join(lines)
 
 

@@ -200,10 +200,16 @@ def test_sphere_spectrum_has_the_multiplicities_of_the_sphere():
     np.testing.assert_allclose(ev[9:16], 48 * np.pi, rtol=0.04)
 
 
-def test_cloud_geodesics_are_great_circle_distances():
+@pytest.mark.parametrize("fans", [True, False])
+def test_cloud_geodesics_are_great_circle_distances(fans, monkeypatch):
     m = make_point_cloud(sphere_points(2000))
+    if not fans:  # a point in no fan: potpourri3d's point-cloud solver instead
+        import softmaps.pointcloud as pc
+
+        real = pc.local_triangles
+        monkeypatch.setattr(pc, "local_triangles", lambda V: _drop_point(real(V), 0))
     solver = GeodesicSolver(m)
-    assert not solver.robust
+    assert solver.robust == fans
     c = m.V - m.V.mean(axis=0)
     r = float(np.linalg.norm(c, axis=1).mean())
     for s in (0, 777, 1500):
@@ -212,6 +218,26 @@ def test_cloud_geodesics_are_great_circle_distances():
         exact = r * np.arccos(cos)
         assert d[s] == 0.0 and (d >= 0).all()
         assert np.abs(d - exact).mean() < 0.03 * exact.max()
+
+
+def _drop_point(T, i):
+    return T[~(T == i).any(axis=1)]
+
+
+def test_local_triangles_are_the_fans_each_once():
+    import potpourri3d as pp3d
+
+    from softmaps.pointcloud import local_triangles
+
+    P = sphere_points(500)
+    T = local_triangles(P)
+    fans = pp3d.PointCloudLocalTriangulation(P).get_local_triangulation().reshape(-1, 3)
+    fans = fans[fans[:, 0] >= 0]
+    # independent: a set of sorted tuples
+    expected = sorted({tuple(sorted(map(int, t))) for t in fans})
+    assert T.dtype == np.int64
+    np.testing.assert_array_equal(T, np.array(expected))
+    assert np.unique(T).size == len(P)  # on a sphere every point has a fan
 
 
 def test_knn_edges_are_symmetric_and_unique():

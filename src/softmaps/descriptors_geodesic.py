@@ -73,7 +73,9 @@ def distance_quantiles(center_distances: np.ndarray, vertex_areas: np.ndarray,
                              "with a positive total area")
     a = a / a.sum()
     levels = (np.arange(n_quantiles) + 0.5) / n_quantiles
-    order = np.argsort(D, axis=1, kind="stable")
+    # the order among equal distances cannot change a quantile (they share its value), so
+    # the faster unstable sort will do
+    order = np.argsort(D, axis=1)
     sorted_d = np.take_along_axis(D, order, axis=1)
     cum = np.cumsum(a[order], axis=1)
     out = np.empty((D.shape[0], n_quantiles))

@@ -2,9 +2,10 @@
 
 Geodesic distances come from the heat method of potpourri3d (Crane, Weischedel, Wardetzky
 2013), whose solver factorises its two linear systems once per mesh; each further source costs
-two back-substitutions. On a point cloud the heat method runs on potpourri3d's point-cloud
-Laplacian (``PointCloudHeatSolver``), and the mesh edges are replaced by the edges of the
-symmetric k-nearest-neighbour graph of the points (:meth:`softmaps.mesh.Mesh.edges`).
+two back-substitutions. On a point cloud the same intrinsic-Delaunay mesh solver runs on the
+union of potpourri3d's local triangulations of the points
+(:func:`softmaps.pointcloud.local_triangles`), and the mesh edges are replaced by the edges of
+the symmetric k-nearest-neighbour graph of the points (:meth:`softmaps.mesh.Mesh.edges`).
 """
 from __future__ import annotations
 
@@ -110,8 +111,10 @@ class GeodesicSolver:
     Parameters
     ----------
     mesh : Mesh
-        The surface; a point cloud (``mesh.kind == "points"``) uses potpourri3d's
-        ``PointCloudHeatSolver`` (its own 30-neighbour point-cloud Laplacian).
+        The surface. A point cloud (``mesh.kind == "points"``) is solved on the union of
+        its local triangulations (:func:`softmaps.pointcloud.local_triangles`, 30 neighbours
+        per point), or, when some point is in no local triangle, by potpourri3d's
+        ``PointCloudHeatSolver``.
     t_coef : float, default 1.0
         Heat-method time step factor (potpourri3d's default).
 
@@ -123,8 +126,8 @@ class GeodesicSolver:
         plain heat method needs a Delaunay-like triangulation: on meshes with many obtuse
         triangles (every TOSCA mesh) its distances come out far too short (on cat0 the plain
         method's largest distance from a vertex is 0.70, the intrinsic-Delaunay one 0.99, and
-        Dijkstra's upper bound along the edges 1.02). False on a point cloud (whose local
-        triangulations are Delaunay already).
+        Dijkstra's upper bound along the edges 1.02), and on a point cloud's union of local
+        triangulations, which is not a manifold. False only for the point-cloud fallback.
     """
 
     def __init__(self, mesh: Mesh, t_coef: float = 1.0) -> None:
@@ -133,9 +136,20 @@ class GeodesicSolver:
         t_coef = check_positive("t_coef", t_coef)
         self.mesh = mesh
         if mesh.is_point_cloud:
-            self.robust = False
-            self._solver = pp3d.PointCloudHeatSolver(np.ascontiguousarray(mesh.V),
-                                                     t_coef=t_coef)
+            from .pointcloud import local_triangles
+
+            V = np.ascontiguousarray(mesh.V)
+            T = local_triangles(V)
+            # potpourri3d's own point-cloud solver works on these same fans but costs about
+            # five times as much per source; it stays the fallback when some point is in no
+            # fan (the mesh solver refuses unreferenced vertices)
+            if len(T) and np.unique(T).size == len(V):
+                self.robust = True
+                self._solver = pp3d.MeshHeatMethodDistanceSolver(V, T, t_coef=t_coef,
+                                                                 use_robust=True)
+            else:
+                self.robust = False
+                self._solver = pp3d.PointCloudHeatSolver(V, t_coef=t_coef)
             return
         # the intrinsic-Delaunay ("robust") variant gives correct distances on any
         # triangulation, at a small cost per solve

@@ -9,8 +9,10 @@ stages that need connectivity or areas ask the mesh and get, for a point cloud:
   neighbours in its tangent plane, glued into an intrinsic "tufted" mesh), stored on the mesh;
   the cloud is rescaled so that they sum to 1 (the unit-area convention of meshes);
 - **spectrum**: the generalised eigenpairs of that Laplacian (:mod:`softmaps.spectral`);
-- **geodesics**: the heat method on point clouds of potpourri3d (``PointCloudHeatSolver``,
-  :class:`softmaps.patches.GeodesicSolver`);
+- **geodesics**: the heat method of potpourri3d on the union of its local triangulations
+  (``PointCloudLocalTriangulation``: each point's fan of Delaunay triangles in its tangent
+  plane), a non-manifold triangle soup that its intrinsic-Delaunay ("robust") mesh solver
+  takes as it is (:func:`local_triangles`, :class:`softmaps.patches.GeodesicSolver`);
 - **edges** (Voronoi repair and patch adjacency): the symmetric k-nearest-neighbour graph of
   the points, ``i ~ j`` when either is among the other's ``graph_neighbors`` nearest
   (:func:`knn_edges`); by default the smallest ``k >= 8`` (up to ``n_neighbors``) for which
@@ -35,7 +37,8 @@ from .geometry import _pow2_exponent, center_vertices
 from .validate import check_bool, check_int
 
 __all__ = ["DEFAULT_N_NEIGHBORS", "DEFAULT_GRAPH_NEIGHBORS", "MIN_POINTS", "PLANAR_TOL",
-           "ValidatedPoints", "knn_edges", "validate_points", "make_point_cloud"]
+           "ValidatedPoints", "knn_edges", "local_triangles", "validate_points",
+           "make_point_cloud"]
 
 #: Neighbours of each point in the point-cloud Laplacian and its mass (robust_laplacian's
 #: default).
@@ -43,12 +46,44 @@ DEFAULT_N_NEIGHBORS = 30
 #: Smallest ``k`` of the symmetric k-nearest-neighbour graph that stands for a mesh's edges
 #: (by default the graph takes the smallest ``k`` from this one on that connects it).
 DEFAULT_GRAPH_NEIGHBORS = 8
-#: Fewest points of a cloud: potpourri3d's point-cloud heat solver uses 30 neighbours per
+#: Fewest points of a cloud: potpourri3d's local triangulations use 30 neighbours per
 #: point and needs one point more.
 MIN_POINTS = 31
 #: A cloud whose centred coordinates have a singular value at most this fraction of the
 #: largest lies on a plane (or a line) and is refused.
 PLANAR_TOL = 1e-8
+
+
+def local_triangles(V: np.ndarray) -> np.ndarray:
+    """The union of the local Delaunay triangulations of a point cloud.
+
+    potpourri3d's ``PointCloudLocalTriangulation`` gives each point a fan of triangles: the
+    Delaunay triangulation of its nearest neighbours projected to its tangent plane. Each
+    triangle appears in up to three fans (those of its corners); it is kept once.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Points.
+
+    Returns
+    -------
+    (m, 3) int64
+        Triangles, each with its vertex ids in increasing order, rows sorted. A point of no
+        fan (a degenerate neighbourhood) is in none of them.
+    """
+    import potpourri3d as pp3d
+
+    fans = pp3d.PointCloudLocalTriangulation(np.ascontiguousarray(V, dtype=np.float64))
+    T = np.asarray(fans.get_local_triangulation(), dtype=np.int64).reshape(-1, 3)
+    T = np.sort(T[T[:, 0] >= 0], axis=1)
+    # one integer key per triangle (exact: n**3 < 2**63 for n below two million points);
+    # a 1-d unique is several times faster than unique over rows
+    n = np.int64(len(V))
+    if len(V) >= 2_000_000:
+        return np.unique(T, axis=0)
+    keys = np.unique((T[:, 0] * n + T[:, 1]) * n + T[:, 2])
+    return np.stack([keys // (n * n), keys // n % n, keys % n], axis=1)
 
 
 class ValidatedPoints(NamedTuple):

@@ -97,6 +97,19 @@ def point_cloud_laplacian(V: np.ndarray, n_neighbors: int = 30
     return sp.csr_matrix(L), sp.dia_matrix(M)
 
 
+def _shift_invert(L: sp.spmatrix, M: sp.spmatrix, sigma: float) -> sla.LinearOperator:
+    """``(L - sigma M)^-1`` as an operator, factorised once.
+
+    ``eigsh`` would factorise with SuperLU's default column ordering (COLAMD), which ignores
+    the symmetry; the minimum-degree ordering of ``A^T + A`` in symmetric mode fills about
+    half as many entries on Laplacians, so each of ARPACK's solves is cheaper (same
+    eigenpairs to rounding).
+    """
+    lu = sla.splu((L - sigma * M).tocsc(), permc_spec="MMD_AT_PLUS_A",
+                  options=dict(SymmetricMode=True))
+    return sla.LinearOperator(L.shape, matvec=lu.solve, dtype=np.float64)
+
+
 def eigenpairs(L: sp.spmatrix, M: sp.spmatrix, n_eigs: int = DEFAULT_N_EIGS, *,
                sigma: float = -1e-6, k: int | None = None) -> Spectrum:
     """The ``n_eigs`` smallest generalised eigenpairs ``L phi = lambda M phi``.
@@ -138,10 +151,12 @@ def eigenpairs(L: sp.spmatrix, M: sp.spmatrix, n_eigs: int = DEFAULT_N_EIGS, *,
     # machine a second BLAS thread makes the decomposition several times slower.
     from threadpoolctl import threadpool_limits
 
+    L = L.tocsc()
+    M = M.tocsc()
     try:
         with threadpool_limits(limits=1, user_api="blas"):
-            evals, evecs = sla.eigsh(L.tocsc(), k=n_eigs, M=M.tocsc(), sigma=sigma,
-                                     which="LM", v0=v0)
+            evals, evecs = sla.eigsh(L, k=n_eigs, M=M, sigma=sigma, which="LM", v0=v0,
+                                     OPinv=_shift_invert(L, M, sigma))
     except (sla.ArpackNoConvergence, RuntimeError) as exc:
         raise SoftmapsError(f"eigen-decomposition failed: {exc}") from None
     order = np.argsort(evals)
