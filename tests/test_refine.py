@@ -166,6 +166,23 @@ def test_spectral_distances_of_the_identity_are_smallest_on_the_diagonal(figure)
     assert np.all(G.min(axis=1) <= (tau * np.log(2)) ** refine_mod.SPECTRAL_POWER)
 
 
+def test_spectral_distances_are_the_cost_through_the_chosen_start(figure):
+    rng = np.random.default_rng(3)
+    n = figure.patches.n_patches
+    A = np.eye(n) + 0.05 * rng.random((n, n))
+    sigma = np.arange(figure.mesh.n_vertices)[::-1].copy()
+    sd = refine_mod.spectral_distances(A, figure, figure, sigma, 0.02)
+    st = refine_mod.spectral_start(A, figure, figure)
+    assert (st.distortion, st.start) == (sd.distortion, sd.start)
+    np.testing.assert_array_equal(refine_mod.spectral_cost(st.backward, figure, figure, sigma,
+                                                           0.02), sd.G)
+    # without the symmetry the cost is at least as large: a soft minimum of two sides is below
+    # each (up to the tau log 2 the module adds back)
+    G1 = refine_mod.spectral_cost(st.backward, figure, figure, None, 0.02)
+    p = refine_mod.SPECTRAL_POWER
+    assert np.all(sd.G ** (1 / p) <= G1 ** (1 / p) + 0.02 * np.log(2) + 1e-12)
+
+
 def test_spectral_distances_take_the_least_distorting_start(figure):
     a = figure.patches.areas
     A = np.diag(a / a.sum())
@@ -364,7 +381,13 @@ def test_a_collection_refuses_the_spectral_refinement_up_front(example_files, tm
 
 def test_a_spectral_round_on_distorted_evidence_is_not_solved_and_said(figure, base_self,
                                                                        monkeypatch):
+    import softmaps.fmap as fmap_mod
+
+    def no_symmetry(*args):
+        raise AssertionError("a skipped round needs no self-symmetry")
+
     monkeypatch.setattr(refine_mod, "SPECTRAL_DISTORTION_LIMIT", -1.0)
+    monkeypatch.setattr(fmap_mod, "self_symmetry", no_symmetry)
     with pytest.warns(RuntimeWarning, match="round 1 was not solved"):
         sm = softmaps.soft_map(figure, figure, refine=2, refine_method="spectral")
     np.testing.assert_array_equal(sm.A, base_self.A)

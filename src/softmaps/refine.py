@@ -93,6 +93,7 @@ if TYPE_CHECKING:
 __all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR",
            "SPECTRAL_WEIGHT_FACTOR", "SPECTRAL_POWER",
            "SPECTRAL_DISTORTION_LIMIT", "SpectralDistances", "spectral_distances",
+           "SpectralStart", "spectral_start", "spectral_cost",
            "point_map_distortion", "descriptor_point_maps", "has_spectral_data",
            "round_settings", "RoundSettings", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE",
            "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
@@ -349,9 +350,114 @@ def descriptor_point_maps(source, target) -> tuple[np.ndarray, np.ndarray]:
             zoomout(Cr, t.spectrum, s.spectrum).backward)
 
 
+class SpectralStart(NamedTuple):
+    """The result of :func:`spectral_start`.
+
+    Attributes
+    ----------
+    backward : (n2,) int64
+        The chosen point map, source vertex of every target vertex.
+    distortion : float
+        :func:`point_map_distortion` of the chosen point maps.
+    start : str
+        Where they started: ``"soft map"`` or ``"descriptors"``.
+    distortions : dict
+        The distortion of every start tried, by name.
+    """
+
+    backward: np.ndarray
+    distortion: float
+    start: str
+    distortions: dict
+
+
+def spectral_start(A: np.ndarray, source, target,
+                   descriptor_maps: tuple | None = None) -> SpectralStart:
+    """The point maps a spectral round measures its distance with (module notes).
+
+    ZoomOut from the soft map's functional maps (both directions) and, when given, from the
+    descriptors' point maps; the start whose maps distort the patch-centre distances least.
+
+    Parameters
+    ----------
+    A : (N1, N2) float
+        A soft map, non-negative.
+    source, target : Shape
+        The preprocessed surfaces (eigenvectors, patches and, for the source, the geodesic
+        distances from its patch centres).
+    descriptor_maps : (backward, forward) or None
+        :func:`descriptor_point_maps` of the pair, a second start; None: the soft map's
+        functional maps only.
+
+    Returns
+    -------
+    SpectralStart
+
+    Raises
+    ------
+    ParameterError
+        A shape without its eigenvectors or centre distances (a compact shape of a
+        collection).
+    """
+    from .fmap import fmap_from_soft_map, zoomout
+
+    k = _check_spectral(source, target)
+    C = fmap_from_soft_map(A, (source.spectrum, source.patches),
+                           (target.spectrum, target.patches), k)
+    Cr = fmap_from_soft_map(A.T, (target.spectrum, target.patches),
+                            (source.spectrum, source.patches), k)
+    starts = {"soft map": (zoomout(C, source.spectrum, target.spectrum).backward,
+                           zoomout(Cr, target.spectrum, source.spectrum).backward)}
+    if descriptor_maps is not None:
+        starts["descriptors"] = descriptor_maps
+    distortions = {name: point_map_distortion(source, target, *maps)
+                   for name, maps in starts.items()}
+    start = min(distortions, key=distortions.get)     # ties keep the soft map's
+    return SpectralStart(starts[start][0], distortions[start], start, distortions)
+
+
+def spectral_cost(backward: np.ndarray, source, target, symmetry: np.ndarray | None,
+                  tau: float) -> np.ndarray:
+    """The spectral distance ``G`` measured through a point map (module notes).
+
+    Parameters
+    ----------
+    backward : (n2,) int
+        Source vertex of every target vertex (:attr:`SpectralStart.backward`).
+    source, target : Shape
+        The preprocessed surfaces.
+    symmetry : (n1,) int or None
+        A self-map of the source (:func:`softmaps.fmap.self_symmetry`); None: ``G = H``.
+    tau : float
+        Temperature of the soft minimum, ``> 0``.
+
+    Returns
+    -------
+    (N1, N2) float64
+        Non-negative.
+    """
+    from .transfer import patch_means
+
+    D = np.asarray(source.center_distances)
+    labels, mass = target.patches.labels, target.spectrum.mass
+
+    def from_best(t: np.ndarray) -> np.ndarray:
+        # area-weighted mean over each target patch of the distance to its image, from the
+        # row's best patch
+        H = patch_means(D[:, t].T, labels, mass).T
+        return H - H.min(axis=1, keepdims=True)
+
+    H = from_best(backward)
+    if symmetry is not None:
+        H2 = from_best(np.asarray(symmetry)[backward])
+        H = -tau * np.logaddexp(-H / tau, -H2 / tau) + tau * np.log(2.0)
+    return np.maximum(H, 0.0) ** SPECTRAL_POWER
+
+
 def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | None,
                        tau: float, descriptor_maps: tuple | None = None) -> SpectralDistances:
-    """The spectral refinement's distance ``G`` of a soft map (module notes).
+    """The spectral refinement's distance ``G`` of a soft map (module notes):
+    :func:`spectral_start`, then :func:`spectral_cost`.
 
     Parameters
     ----------
@@ -378,37 +484,9 @@ def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | Non
         A shape without its eigenvectors or centre distances (a compact shape of a
         collection).
     """
-    from .fmap import fmap_from_soft_map, zoomout
-    from .transfer import patch_means
-
-    k = _check_spectral(source, target)
-    D = np.asarray(source.center_distances)
-    C = fmap_from_soft_map(A, (source.spectrum, source.patches),
-                           (target.spectrum, target.patches), k)
-    Cr = fmap_from_soft_map(A.T, (target.spectrum, target.patches),
-                            (source.spectrum, source.patches), k)
-    starts = {"soft map": (zoomout(C, source.spectrum, target.spectrum).backward,
-                           zoomout(Cr, target.spectrum, source.spectrum).backward)}
-    if descriptor_maps is not None:
-        starts["descriptors"] = descriptor_maps
-    distortions = {name: point_map_distortion(source, target, *maps)
-                   for name, maps in starts.items()}
-    start = min(distortions, key=distortions.get)     # ties keep the soft map's
-    back = starts[start][0]
-    labels, mass = target.patches.labels, target.spectrum.mass
-
-    def from_best(t: np.ndarray) -> np.ndarray:
-        # area-weighted mean over each target patch of the distance to its image, from the
-        # row's best patch
-        H = patch_means(D[:, t].T, labels, mass).T
-        return H - H.min(axis=1, keepdims=True)
-
-    H = from_best(back)
-    if symmetry is not None:
-        H2 = from_best(np.asarray(symmetry)[back])
-        H = -tau * np.logaddexp(-H / tau, -H2 / tau) + tau * np.log(2.0)
-    return SpectralDistances(np.maximum(H, 0.0) ** SPECTRAL_POWER, distortions[start], start,
-                             distortions)
+    st = spectral_start(A, source, target, descriptor_maps)
+    return SpectralDistances(spectral_cost(st.backward, source, target, symmetry, tau),
+                             st.distortion, st.start, st.distortions)
 
 
 def refined_phi(phi: np.ndarray, G: np.ndarray, weight: float) -> np.ndarray:
@@ -558,16 +636,24 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
     if method == "spectral":
         from .fmap import self_symmetry
         _check_spectral(source, target)
-        symmetry = self_symmetry(source.spectrum, source.descriptor)
         descriptor_maps = descriptor_point_maps(source, target)
+        symmetry: list = []  # found at the first round solved: a skipped one never needs it
 
-        def evidence(Pr):
-            sd = spectral_distances(Pr, source, target, symmetry, tau, descriptor_maps)
-            return sd.G, dict(distortion=sd.distortion, start=sd.start,
-                              distortions=sd.distortions)
+        def probe(Pr):
+            st = spectral_start(Pr, source, target, descriptor_maps)
+            return st, dict(distortion=st.distortion, start=st.start,
+                            distortions=st.distortions)
+
+        def distances(st, Pr):
+            if not symmetry:
+                symmetry.append(self_symmetry(source.spectrum, source.descriptor))
+            return spectral_cost(st.backward, source, target, symmetry[0], tau)
     else:
-        def evidence(Pr):
-            return consistency_distances(Pr, D1, D2, a, b, tau), {}
+        def probe(Pr):
+            return None, {}
+
+        def distances(st, Pr):
+            return consistency_distances(Pr, D1, D2, a, b, tau)
 
     def summary(r: int, Pr: np.ndarray, seconds: float, extra: dict, prev: float | None,
                 e_cont: float):
@@ -583,13 +669,14 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         t = time.perf_counter()
         if report is not None:
             report(f"refinement round {r} of {rounds} ({method})")
-        G, facts = evidence(out[-1].P)
+        st, facts = probe(out[-1].P)
         if facts.get("distortion", 0.0) > SPECTRAL_DISTORTION_LIMIT:
             if report is not None:
                 report(f"refinement round {r} not solved: its point map distorts distances by "
                        f"{facts['distortion']:.3f}")
             skipped.append(dict(round=r, seconds=float(time.perf_counter() - t), **facts))
             break
+        G = distances(st, out[-1].P)
         prog = Program(refined_phi(program.phi, G, weight * settings.weight_factor),
                        program.source, program.target, max(program.beta, settings.min_beta))
         Pr, sol, extra = solve(prog)
