@@ -6,6 +6,7 @@ Reports pairs per minute and how the time divides between preprocessing and the 
     python benchmarks/bench_collection.py                      # 20 shapes, N = 40 and 80
     python benchmarks/bench_collection.py --shapes 5 -n 40     # a subset: 5 shapes, 20 pairs
     python benchmarks/bench_collection.py --solver highs -n 20 --shapes 5
+    python benchmarks/bench_collection.py --shapes 4 -n 40 --refine 0 1   # unrefined, one round
 
 The solver defaults to "fast" when it is available (``softmaps.solvers.SOLVERS``), else the
 reference "highs" (practical only up to about 30 patches). Data: ``$SOFTMAPS_DATA`` or
@@ -54,6 +55,9 @@ def parse_args(argv):
     ap.add_argument("--scheduler", default=None, help="existing Dask scheduler instead")
     ap.add_argument("--n-eigs", "--eigs", dest="n_eigs", type=int, default=100)
     ap.add_argument("--time-limit", type=float, default=600.0)
+    ap.add_argument("--refine", type=int, nargs="+", default=[None], metavar="K",
+                    help="refinement rounds of the maps, one run per value (default: the "
+                         "package's)")
     ap.add_argument("--store", default=None,
                     help="store folder prefix (default: a temporary folder, removed)")
     ap.add_argument("--out", default=RESULTS / "bench_collection.json",
@@ -61,21 +65,23 @@ def parse_args(argv):
     return ap.parse_args(argv)
 
 
-def run_one(files, pairs, N: int, store: Path, args) -> dict:
+def run_one(files, pairs, N: int, store: Path, args, refine=None) -> dict:
     """One collection on a fresh store; its row of the table."""
     from softmaps.collection import compute_collection, load_collection_maps
+    from softmaps.params import MapParams
 
     t = time.perf_counter()
-    res = compute_collection(files, store, N, pairs=pairs, solver=args.solver,
-                             n_eigs=args.n_eigs, n_workers=args.workers,
-                             scheduler=args.scheduler, time_limit=args.time_limit,
-                             progress=True)
+    params = MapParams(n_patches=N, solver=args.solver, n_eigs=args.n_eigs,
+                       time_limit=args.time_limit, refine=refine)
+    res = compute_collection(files, store, params=params, pairs=pairs, n_workers=args.workers,
+                             scheduler=args.scheduler, progress=True)
     wall = time.perf_counter() - t
     maps = load_collection_maps(store)[0]
     solve = sum(float(m.timings.get("solve", 0.0)) for m in maps.values())
     n = len(res.computed)
     work = wall - res.timings["startup"]
-    return dict(N=N, shapes=len(files), pairs=n, wall_s=wall, startup_s=res.timings["startup"],
+    rounds = sorted({int(m.metadata["params"].get("refine") or 0) for m in maps.values()})
+    return dict(N=N, refine=rounds, shapes=len(files), pairs=n, wall_s=wall, startup_s=res.timings["startup"],
                 pairs_per_min=n / wall * 60 if wall > 0 else float("nan"),
                 pairs_per_min_after_startup=n / work * 60 if work > 0 else float("nan"),
                 preprocess_task_s=res.timings["preprocess"], pair_task_s=res.timings["solve"],
@@ -88,7 +94,7 @@ def describe(row: dict) -> str:
     """The paragraph printed after each run."""
     n, total = row["pairs"], row["preprocess_task_s"] + row["pair_task_s"]
     share = (lambda x: 100 * x / max(total, 1e-9))
-    return (f"\nN = {row['N']}: {n} pairs in {row['wall_s']:.1f} s = "
+    return (f"\nN = {row['N']}, refine {row.get('refine')}: {n} pairs in {row['wall_s']:.1f} s = "
             f"{row['pairs_per_min']:.1f} pairs/min ({row['pairs_per_min_after_startup']:.1f} "
             f"after the {row['startup_s']:.1f} s cluster start)\n  task time: preprocessing "
             f"{row['preprocess_task_s']:.1f} s ({share(row['preprocess_task_s']):.0f} %), pairs "
@@ -98,9 +104,10 @@ def describe(row: dict) -> str:
 
 
 def table(rows: list) -> str:
-    lines = ["| N | shapes | pairs | wall s | pairs/min | pre s | pair s | solve s |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    lines += [f"| {r['N']} | {r['shapes']} | {r['pairs']} | {r['wall_s']:.1f} | "
+    lines = ["| N | refine | shapes | pairs | wall s | pairs/min | pre s | pair s | solve s |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines += [f"| {r['N']} | {','.join(map(str, r.get('refine', [])))} | {r['shapes']} | "
+              f"{r['pairs']} | {r['wall_s']:.1f} | "
               f"{r['pairs_per_min']:.1f} | {r['preprocess_task_s']:.1f} | "
               f"{r['pair_task_s']:.1f} | {r['solve_s']:.1f} |" for r in rows]
     return "\n".join(lines)
@@ -126,11 +133,12 @@ def main(argv=None) -> int:
     rows = []
     try:
         for N in args.patches:
-            store = Path(args.store or tmp) / f"N{N}"
-            if store.exists() and args.store is None:
-                shutil.rmtree(store)
-            rows.append(run_one(files, pairs, N, store, args))
-            print(describe(rows[-1]), flush=True)
+            for refine in args.refine:
+                store = Path(args.store or tmp) / f"N{N}-refine{refine}"
+                if store.exists() and args.store is None:
+                    shutil.rmtree(store)
+                rows.append(run_one(files, pairs, N, store, args, refine))
+                print(describe(rows[-1]), flush=True)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)

@@ -362,8 +362,10 @@ def test_compact_shape_keeps_distance_quantiles(figure, tmp_path):
 
 
 def test_collection_with_a_geodesic_phi_mode(example_files, tmp_path):
-    res = compute_collection(example_files, tmp_path / "store", n_patches=6, n_eigs=20,
-                             solver="highs", phi_mode="mean+geodesic", scheduler="serial")
+    # unrefined: the stored Phi is then the program's own (a round's Phi is another)
+    res = compute_collection(example_files, tmp_path / "store", scheduler="serial",
+                             params=MapParams(n_patches=6, n_eigs=20, solver="highs",
+                                              phi_mode="mean+geodesic", refine=0))
     assert res.complete and not res.notes and not res.failed_pairs
     S, T = (softmaps.preprocess(p, 6, n_eigs=20) for p in example_files)
     a, b = (Path(p).stem for p in example_files)
@@ -371,12 +373,57 @@ def test_collection_with_a_geodesic_phi_mode(example_files, tmp_path):
     np.testing.assert_allclose(m.phi, descriptor_distances(S, T, "mean+geodesic"), rtol=1e-10)
 
 
-def test_a_collection_refuses_the_spectral_refinement_up_front(example_files, tmp_path):
-    store = tmp_path / "store"
-    with pytest.raises(ParameterError, match="spectral refinement"):
-        compute_collection(list(example_files), store,
-                           params=MapParams(n_patches=8, refine=1, refine_method="spectral"))
-    assert not store.exists()
+def test_a_collection_refines_by_default_as_soft_map_does(example_files, tmp_path):
+    # the store keeps compact shapes; the pair task recomputes their eigenvectors and centre
+    # distances, so the stored map is the one soft_map makes of the preprocessed shapes
+    res = compute_collection(list(example_files), tmp_path / "store", n_patches=8, n_eigs=20,
+                             scheduler="serial")
+    assert res.complete and not res.failed_pairs
+    S, T = (softmaps.preprocess(p, 8, n_eigs=20) for p in example_files)
+    a, b = (Path(p).stem for p in example_files)
+    m = softmaps.SoftMap.load(tmp_path / "store" / "maps" / a / f"{b}.npz")
+    ref = softmaps.soft_map(S, T)
+    assert ref.metadata["params"]["refine"] == m.metadata["params"]["refine"] == 1
+    np.testing.assert_array_equal(m.A, ref.A)
+    # and the store reads its refined maps back as current (their keys name the rounds)
+    from softmaps.collection import load_collection_maps
+
+    maps, _, stale = load_collection_maps(tmp_path / "store")
+    assert not stale and set(maps) == {(a, b), (b, a)}
+
+
+def test_pair_tasks_recompute_a_shape_once_per_worker(figure, monkeypatch):
+    import softmaps.collection.tasks as tasks
+
+    calls = []
+    real = tasks.full_shape
+    monkeypatch.setattr(tasks, "full_shape", lambda s: calls.append(1) or real(s))
+    monkeypatch.setattr(tasks, "_full_parts", type(tasks._full_parts)())
+    small = compact_shape(figure)
+    a, b = tasks._full(small), tasks._full(compact_shape(figure))
+    assert len(calls) == 1
+    np.testing.assert_array_equal(a.spectrum.evecs, figure.spectrum.evecs)
+    assert b.center_distances is a.center_distances and b.descriptor is not None
+
+
+def test_full_shape_recomputes_what_compact_shape_drops(figure):
+    from softmaps.collection.shapes import full_shape
+
+    small = compact_shape(figure)
+    assert small.spectrum.evecs.shape[1] == 0 and small.center_distances.shape[1] == 0
+    back = full_shape(small)
+    np.testing.assert_array_equal(back.spectrum.evecs, figure.spectrum.evecs)
+    np.testing.assert_array_equal(back.center_distances, figure.center_distances)
+    assert full_shape(figure) is figure
+    # a stored spectrum that is not its mesh's is refused, not silently replaced
+    import dataclasses
+
+    from softmaps.spectral import Spectrum
+
+    wrong = dataclasses.replace(small, spectrum=Spectrum(
+        evals=small.spectrum.evals * 1.01, evecs=small.spectrum.evecs, mass=small.spectrum.mass))
+    with pytest.raises(SoftmapsError, match="recomputed"):
+        full_shape(wrong)
 
 
 def test_a_spectral_round_on_distorted_evidence_is_not_solved_and_said(figure, base_self,

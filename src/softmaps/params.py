@@ -21,7 +21,8 @@ __all__ = ["MapParams", "resolve_params", "DEFAULT_PATCHES", "DEFAULT_SOLVER",
            "DEFAULT_LAMBDA_SCALE", "DEFAULT_PHI_MODE", "DEFAULT_N_DESCRIPTOR", "DEFAULT_N_EIGS",
            "DEFAULT_TIME_LIMIT", "DESCRIPTORS", "PHI_MODES", "PAPER_RECIPE", "MODES", "MAX_BETA",
            "MAX_N_DESCRIPTOR", "DEFAULT_REFINE", "AUTO_REFINE", "DEFAULT_REFINE_METHOD",
-           "DEFAULT_REFINE_WEIGHT", "REFINE_METHODS", "MAX_REFINE", "DEFAULT_GEODESIC_WEIGHT"]
+           "DEFAULT_REFINE_WEIGHT", "REFINE_METHODS", "MAX_REFINE", "DEFAULT_GEODESIC_WEIGHT",
+           "program_key_of"]
 
 #: Patches per surface by default for each solver: the reference solvers are exact but slow
 #: (see docs/performance.md); the structured solver does the paper's 80.
@@ -71,6 +72,32 @@ DEFAULT_REFINE_METHOD = "spectral"
 DEFAULT_REFINE_WEIGHT = 1.0
 #: Most refinement rounds: each is a full solve, and the maps settle within a few.
 MAX_REFINE = 20
+
+
+def program_key_of(values: dict) -> dict:
+    """:meth:`MapParams.program_key` of parameter values given as a dict (a store's
+    ``params``), missing entries read as None.
+
+    Parameters
+    ----------
+    values : dict
+
+    Returns
+    -------
+    dict
+    """
+    lam, phi_mode = values.get("lam"), values.get("phi_mode")
+    key = dict(lam=lam, lambda_scale=None if lam is not None else values.get("lambda_scale"),
+               beta=values.get("beta"), garbage_factor=values.get("garbage_factor"),
+               phi_mode=phi_mode, solver=values.get("solver"))
+    weight = values.get("geodesic_weight")
+    if isinstance(phi_mode, str) and "+" in phi_mode and weight is not None and \
+            weight != DEFAULT_GEODESIC_WEIGHT:
+        key["geodesic_weight"] = weight
+    if values.get("refine"):
+        key.update(refine=values.get("refine"), refine_method=values.get("refine_method"),
+                   refine_weight=values.get("refine_weight"))
+    return key
 
 
 @dataclass(frozen=True)
@@ -302,15 +329,7 @@ class MapParams:
         -------
         dict
         """
-        key = dict(lam=self.lam, lambda_scale=None if self.lam is not None else self.lambda_scale,
-                   beta=self.beta, garbage_factor=self.garbage_factor, phi_mode=self.phi_mode,
-                   solver=self.solver)
-        if "+" in self.phi_mode and self.geodesic_weight != DEFAULT_GEODESIC_WEIGHT:
-            key["geodesic_weight"] = self.geodesic_weight
-        if self.refine:
-            key.update(refine=self.refine, refine_method=self.refine_method,
-                       refine_weight=self.refine_weight)
-        return key
+        return program_key_of({f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
 
     def cache_key(self) -> dict:
         """:meth:`preprocess_key` and :meth:`program_key` together: what a stored map of a

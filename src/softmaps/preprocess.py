@@ -78,6 +78,30 @@ class Shape:
         return distance_quantiles(self.center_distances, self.mesh.vertex_areas())
 
 
+def surface_spectrum(mesh: Mesh, n_eigs: int) -> Spectrum:
+    """The ``n_eigs`` smallest Laplace-Beltrami eigenpairs of a mesh or point cloud, as
+    :func:`preprocess` computes them.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        A validated mesh or point cloud (:func:`softmaps.mesh.as_mesh`).
+    n_eigs : int
+        Number of eigenpairs, ``>= 1``.
+
+    Returns
+    -------
+    Spectrum
+    """
+    if mesh.is_point_cloud:
+        # the operator make_point_cloud built, else (a cloud made otherwise) built from V
+        ops = getattr(mesh, "point_laplacian", None)
+        if ops is not None:
+            return eigenpairs(*ops, n_eigs)
+        return spectrum(mesh.V, mesh.F, n_eigs, n_neighbors=mesh.n_neighbors)
+    return spectrum(mesh.V, mesh.F, n_eigs)
+
+
 def preprocess(
     mesh: MeshLike,
     n_patches: int = 80,
@@ -133,13 +157,7 @@ def preprocess(
         )
     timings = {}
     t = time.perf_counter()
-    if mesh.is_point_cloud:
-        # the operator make_point_cloud built, else (a cloud made otherwise) built from V
-        ops = getattr(mesh, "point_laplacian", None)
-        spec = eigenpairs(*ops, n_eigs) if ops is not None else \
-            spectrum(mesh.V, mesh.F, n_eigs, n_neighbors=mesh.n_neighbors)
-    else:
-        spec = spectrum(mesh.V, mesh.F, n_eigs)
+    spec = surface_spectrum(mesh, n_eigs)
     timings["spectrum"] = time.perf_counter() - t
     t = time.perf_counter()
     if descriptor == "wks":

@@ -16,8 +16,10 @@ from typing import Iterator
 
 from ..descriptors import DESCRIPTORS, PHI_MODES
 from ..errors import OutputError, ParameterError
-from ..params import (DEFAULT_LAMBDA_SCALE, DEFAULT_PATCHES, DEFAULT_PHI_MODE, MAX_BETA,
-                      MAX_N_DESCRIPTOR, MapParams)
+from ..params import (AUTO_REFINE, DEFAULT_GEODESIC_WEIGHT, DEFAULT_LAMBDA_SCALE,
+                      DEFAULT_PATCHES, DEFAULT_PHI_MODE, DEFAULT_REFINE_METHOD,
+                      DEFAULT_REFINE_WEIGHT, MAX_BETA, MAX_N_DESCRIPTOR, MAX_REFINE,
+                      REFINE_METHODS, MapParams)
 from ..solvers import SOLVERS
 
 _FIELDS = tuple(f.name for f in dataclasses.fields(MapParams))
@@ -228,6 +230,42 @@ def check_distinct_paths(outputs: dict[str, str | None],
                     raise OutputError(f"{name} would overwrite {other} ({other_path}); give "
                                       "it another file name")
             seen.append((name, path, real))
+
+
+def add_refine_args(p: argparse.ArgumentParser) -> None:
+    """``--geodesic-weight`` and the refinement options, checked by MapParams.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The subcommand's parser.
+    """
+    p.add_argument("--geodesic-weight", type=float, default=None, metavar="W",
+                   help="weight of the geodesic-distribution distance in --phi-mode "
+                        "mean+geodesic or energy+geodesic, >= 0 (default "
+                        f"{DEFAULT_GEODESIC_WEIGHT:g})")
+    p.add_argument("--refine", type=_whole, default=None, metavar="K",
+                   help="refinement rounds, 0 <= K <= %d: each solves the program again with "
+                        "Phi plus a distance derived from the map itself (default: %d for a "
+                        "whole map between shapes with eigenvectors (a collection's too), 0 for a "
+                        "partial one)"
+                        % (MAX_REFINE, AUTO_REFINE))
+    p.add_argument("--refine-method", default=None, metavar="|".join(REFINE_METHODS),
+                   help=f"how a refinement round derives its Phi (default "
+                        f"{DEFAULT_REFINE_METHOD})")
+    p.add_argument("--refine-weight", type=float, default=None, metavar="W",
+                   help="weight of the refinement's distance against Phi, >= 0 (default "
+                        f"{DEFAULT_REFINE_WEIGHT:g}; a spectral round scales it by "
+                        "softmaps.refine.SPECTRAL_WEIGHT_FACTOR)")
+
+
+def _whole(text: str):
+    """An option's text as an int where it is one; else the text itself, which MapParams
+    refuses in one line (argparse would print its usage instead)."""
+    try:
+        return int(text)
+    except ValueError:
+        return text
 
 
 def map_params(args: argparse.Namespace) -> MapParams:

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import OPTIONS, add_preprocess_args, add_program_args, map_params, options_named
+from ._common import (OPTIONS, add_preprocess_args, add_program_args, add_refine_args,
+                      map_params, options_named)
 
 
 def add_parser(sub) -> None:
@@ -48,6 +49,7 @@ def add_parser(sub) -> None:
                    help="only report what is current and what would be computed")
     add_preprocess_args(p)
     add_program_args(p)
+    add_refine_args(p)
     p.set_defaults(func=run)
 
 

@@ -6,11 +6,9 @@ import os
 
 import numpy as np
 
-from ..params import (AUTO_REFINE, DEFAULT_GEODESIC_WEIGHT, DEFAULT_REFINE_METHOD,
-                      DEFAULT_REFINE_WEIGHT, MAX_REFINE, REFINE_METHODS)
 from ._common import (add_point_cloud_args, add_preprocess_args, add_program_args,
-                      add_threads_arg, check_distinct_paths, load_input, map_params,
-                      options_named)
+                      add_refine_args, add_threads_arg, check_distinct_paths, load_input,
+                      map_params, options_named)
 
 #: Ways of reading a point map off the soft map (see :meth:`softmaps.SoftMap.point_map`).
 POINT_MAP_METHODS = ("argmax", "frechet")
@@ -51,41 +49,6 @@ def add_parser(sub) -> None:
                         "patches keep their area as mass and the other shape's regions may "
                         "receive none (default: both whole)")
     p.set_defaults(func=run)
-
-
-def add_refine_args(p: argparse.ArgumentParser) -> None:
-    """``--geodesic-weight`` and the refinement options, checked by MapParams.
-
-    Parameters
-    ----------
-    p : argparse.ArgumentParser
-        The subcommand's parser.
-    """
-    p.add_argument("--geodesic-weight", type=float, default=None, metavar="W",
-                   help="weight of the geodesic-distribution distance in --phi-mode "
-                        "mean+geodesic or energy+geodesic, >= 0 (default "
-                        f"{DEFAULT_GEODESIC_WEIGHT:g})")
-    p.add_argument("--refine", type=_whole, default=None, metavar="K",
-                   help="refinement rounds, 0 <= K <= %d: each solves the program again with "
-                        "Phi plus a distance derived from the map itself (default: %d for a "
-                        "whole map, 0 for a partial one or a collection)"
-                        % (MAX_REFINE, AUTO_REFINE))
-    p.add_argument("--refine-method", default=None, metavar="|".join(REFINE_METHODS),
-                   help=f"how a refinement round derives its Phi (default "
-                        f"{DEFAULT_REFINE_METHOD})")
-    p.add_argument("--refine-weight", type=float, default=None, metavar="W",
-                   help="weight of the refinement's distance against Phi, >= 0 (default "
-                        f"{DEFAULT_REFINE_WEIGHT:g}; a spectral round scales it by "
-                        "softmaps.refine.SPECTRAL_WEIGHT_FACTOR)")
-
-
-def _whole(text: str):
-    """An option's text as an int where it is one; else the text itself, which MapParams
-    refuses in one line (argparse would print its usage instead)."""
-    try:
-        return int(text)
-    except ValueError:
-        return text
 
 
 def write_point_map(path: str | os.PathLike, ids: np.ndarray) -> None:

@@ -151,9 +151,9 @@ def program_params(params: dict) -> dict:
     dict
         The keys of :func:`cache_params`' ``prog``.
     """
-    from ..params import MapParams
+    from ..params import program_key_of
 
-    return {k: params.get(k) for k in MapParams().program_key()}
+    return program_key_of(params)
 
 
 def shape_key(input_sha256: str, source: str, pre: dict) -> str:

@@ -11,7 +11,6 @@ import os
 import time
 from typing import Sequence
 
-from ..errors import ParameterError
 from .._progress import Progress, ProgressLike
 from ..gemd import DEFAULT_GARBAGE_FACTOR
 from ..params import (DEFAULT_LAMBDA_SCALE, DEFAULT_N_DESCRIPTOR, DEFAULT_N_EIGS,
@@ -134,16 +133,10 @@ def compute_collection(
         beta=beta, garbage_factor=garbage_factor, n_eigs=n_eigs, descriptor=descriptor,
         n_descriptor=n_descriptor, phi_mode=phi_mode, keep_largest=keep_largest,
         time_limit=time_limit))
-    # one solver thread per task: the cluster's workers are its parallelism; an automatic
-    # refinement resolves for compact shapes (no spectral rounds)
+    # one solver thread per task: the cluster's workers are its parallelism; the pair tasks
+    # recompute what a spectral round needs from the compact shapes
     params = params.replace(n_patches=params.resolved_patches(), n_threads=1,
-                            refine=params.resolved_refine(True, False))
-    if params.refine and params.refine_method == "spectral":
-        # compact shapes (what the store keeps and ships) carry no eigenvectors
-        raise ParameterError("a collection cannot use the spectral refinement "
-                             "(refine_method='spectral'): its shapes keep no eigenvectors; "
-                             "use refine_method='consistency' or soft_map() on preprocessed "
-                             "shapes")
+                            refine=params.resolved_refine(True, True))
     if n_workers is not None:
         n_workers = check_int("n_workers", n_workers, 1)
     connect_timeout = check_positive("connect_timeout", connect_timeout)

@@ -1,16 +1,18 @@
 """Compact shapes: what a collection caches and ships of a preprocessed shape, and its arrays.
 
-A pair computation needs a shape's mesh, spectrum values and masses, descriptor and patches,
-never its eigenvectors ``(n, k)`` or its centre distances ``(N, n)``: several MB per shape.
+The soft-map program needs a shape's mesh, spectrum values and masses, descriptor and patches,
+not its eigenvectors ``(n, k)`` or its centre distances ``(N, n)``: several MB per shape.
 The compact shape replaces them by empty arrays, and is stored as the named arrays below. It
 keeps the quantile functions of the centre distances ``(N, M)``, small, which the geodesic
-``phi_mode`` values need.
+``phi_mode`` values need. A spectral refinement round does need both; the pair task recomputes
+them from the mesh (:func:`full_shape`: the eigen-decomposition and one heat-method solve per
+patch centre, well under a second on a 5,000-vertex mesh) rather than store and ship them.
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["compact_shape", "shape_arrays", "shape_from_arrays", "SHAPE_ARRAYS",
+__all__ = ["compact_shape", "full_shape", "shape_arrays", "shape_from_arrays", "SHAPE_ARRAYS",
            "OPTIONAL_SHAPE_ARRAYS"]
 
 #: Entries of a cached shape's file.
@@ -58,6 +60,51 @@ def compact_shape(shape, timings: dict | None = None):
                  params=dict(shape.params),
                  timings=dict(shape.timings if timings is None else timings),
                  distance_quantiles=_quantiles(shape))
+
+
+def full_shape(shape):
+    """A compact shape with its eigenvectors and centre distances recomputed from its mesh.
+
+    The eigenpairs are those of :func:`softmaps.preprocess.surface_spectrum` with the shape's
+    ``n_eigs``, the centre distances the heat-method distances from its patch centres
+    (:class:`softmaps.patches.GeodesicSolver`): what :func:`softmaps.preprocess.preprocess`
+    computed, so the maps are those of the uncompacted shape.
+
+    Parameters
+    ----------
+    shape : Shape
+        A compact shape (:func:`compact_shape`); a shape that has both already is returned
+        as it is.
+
+    Returns
+    -------
+    Shape
+
+    Raises
+    ------
+    SoftmapsError
+        The recomputed eigenvalues or masses differ from the stored ones (relative 1e-8): the
+        stored shape does not belong to its mesh, or was computed otherwise.
+    """
+    import dataclasses
+
+    from ..errors import SoftmapsError
+    from ..patches import GeodesicSolver
+    from ..preprocess import surface_spectrum
+
+    if shape.spectrum.evecs.shape[1] and shape.center_distances.shape[1]:
+        return shape
+    stored = shape.spectrum
+    spec = surface_spectrum(shape.mesh, len(stored.evals))
+    scale = max(float(np.abs(stored.evals).max()), 1e-300)
+    if spec.evals.shape != stored.evals.shape or spec.mass.shape != stored.mass.shape or \
+            not (np.allclose(spec.evals, stored.evals, rtol=1e-8, atol=1e-8 * scale)
+                 and np.allclose(spec.mass, stored.mass, rtol=1e-8, atol=0.0)):
+        raise SoftmapsError(f"{shape.mesh.name}: the spectrum recomputed from its mesh differs "
+                            "from the stored one; preprocess the shape again")
+    solver = GeodesicSolver(shape.mesh)
+    D = np.stack([solver.distance(int(c)) for c in shape.patches.centers])
+    return dataclasses.replace(shape, spectrum=spec, center_distances=D)
 
 
 def shape_arrays(shape) -> dict:

@@ -6,15 +6,22 @@ with the seconds it took in ``timings`` (``"total"`` of a shape, ``"task"`` of a
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import tempfile
 import time
 import warnings
+from collections import OrderedDict
 from pathlib import Path
 
 from ..mesh import Mesh
-from .shapes import compact_shape
+from .shapes import compact_shape, full_shape
 
 __all__ = ["preprocess_task", "pair_task"]
+
+#: Shapes a worker process keeps with their eigenvectors and centre distances recomputed
+#: (about 7 MB each at 5,000 vertices): a collection's pairs reuse each shape many times.
+FULL_SHAPES_KEPT = 8
+_full_parts: OrderedDict = OrderedDict()
 
 
 def preprocess_task(payload, params):
@@ -62,12 +69,37 @@ def pair_task(source, target, params):
     -------
     SoftMap
         ``A`` is ``(N1, N2)``, source patches as rows; the task's seconds are
-        ``timings["task"]``. Solver warnings are silenced: the status travels in the map.
+        ``timings["task"]`` (with the eigenvectors and centre distances a spectral refinement
+        recomputes, :func:`~softmaps.collection.shapes.full_shape`). Solver warnings are
+        silenced: the status travels in the map.
     """
     from ..pipeline import soft_map
 
     t = time.perf_counter()
+    if params.refine and params.refine_method == "spectral":
+        source, target = _full(source), _full(target)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sm = soft_map(source, target, params=params)
     return dataclasses.replace(sm, timings=dict(sm.timings, task=time.perf_counter() - t))
+
+
+def _full(shape):
+    """:func:`~softmaps.collection.shapes.full_shape`, remembered per worker process by what
+    determines its result (mesh, patch centres, stored eigenvalues)."""
+    h = hashlib.sha256()
+    for a in (shape.mesh.V, shape.mesh.F, shape.patches.centers, shape.spectrum.evals,
+              shape.spectrum.mass):
+        h.update(a.tobytes())
+        h.update(str(a.shape).encode())
+    key = h.hexdigest()
+    parts = _full_parts.get(key)
+    if parts is None:
+        full = full_shape(shape)
+        parts = (full.spectrum, full.center_distances)
+        _full_parts[key] = parts
+        while len(_full_parts) > FULL_SHAPES_KEPT:
+            _full_parts.popitem(last=False)
+    else:
+        _full_parts.move_to_end(key)
+    return dataclasses.replace(shape, spectrum=parts[0], center_distances=parts[1])
