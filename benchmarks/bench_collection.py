@@ -80,8 +80,10 @@ def run_one(files, pairs, N: int, store: Path, args, refine=None) -> dict:
     solve = sum(float(m.timings.get("solve", 0.0)) for m in maps.values())
     n = len(res.computed)
     work = wall - res.timings["startup"]
-    rounds = sorted({int(m.metadata["params"].get("refine") or 0) for m in maps.values()})
-    return dict(N=N, refine=rounds, shapes=len(files), pairs=n, wall_s=wall, startup_s=res.timings["startup"],
+    rounds = sorted({int(m.metadata["params"].get("refine") or 0)
+                     for m in maps.values()})
+    return dict(N=N, refine=rounds, shapes=len(files), pairs=n, wall_s=wall,
+                startup_s=res.timings["startup"],
                 pairs_per_min=n / wall * 60 if wall > 0 else float("nan"),
                 pairs_per_min_after_startup=n / work * 60 if work > 0 else float("nan"),
                 preprocess_task_s=res.timings["preprocess"], pair_task_s=res.timings["solve"],

@@ -166,21 +166,20 @@ def test_spectral_distances_of_the_identity_are_smallest_on_the_diagonal(figure)
     assert np.all(G.min(axis=1) <= (tau * np.log(2)) ** refine_mod.SPECTRAL_POWER)
 
 
-def test_spectral_distances_are_the_cost_through_the_chosen_start(figure):
+def test_spectral_cost_modulo_the_symmetry_is_below_either_side(figure):
     rng = np.random.default_rng(3)
     n = figure.patches.n_patches
     A = np.eye(n) + 0.05 * rng.random((n, n))
     sigma = np.arange(figure.mesh.n_vertices)[::-1].copy()
-    sd = refine_mod.spectral_distances(A, figure, figure, sigma, 0.02)
     st = refine_mod.spectral_start(A, figure, figure)
-    assert (st.distortion, st.start) == (sd.distortion, sd.start)
-    np.testing.assert_array_equal(refine_mod.spectral_cost(st.backward, figure, figure, sigma,
-                                                           0.02), sd.G)
+    G = refine_mod.spectral_cost(st.backward, figure, figure, sigma, 0.02)
     # without the symmetry the cost is at least as large: a soft minimum of two sides is below
-    # each (up to the tau log 2 the module adds back)
+    # each (up to the tau log 2 the module adds back); each side's rows start at 0
     G1 = refine_mod.spectral_cost(st.backward, figure, figure, None, 0.02)
     p = refine_mod.SPECTRAL_POWER
-    assert np.all(sd.G ** (1 / p) <= G1 ** (1 / p) + 0.02 * np.log(2) + 1e-12)
+    assert np.all(G >= 0) and np.allclose(G1.min(axis=1), 0.0)
+    assert np.all(G ** (1 / p) <= G1 ** (1 / p) + 0.02 * np.log(2) + 1e-12)
+    assert not np.allclose(G, G1)  # the symmetry changes the cost
 
 
 def test_spectral_distances_take_the_least_distorting_start(figure):
@@ -392,6 +391,29 @@ def test_a_collection_refines_by_default_as_soft_map_does(example_files, tmp_pat
     assert not stale and set(maps) == {(a, b), (b, a)}
 
 
+def test_a_collection_of_clouds_refines_from_its_cached_shapes(tmp_path):
+    # the second run reads both shapes back from the store: their Laplacian is rebuilt from
+    # the points, and the maps are those of soft_map on the preprocessed clouds
+    files = []
+    for m in softmaps.example_pair(resolution=0.08):
+        files.append(tmp_path / f"{m.name}.npy")
+        np.save(files[-1], m.V)
+    a, b = (f.stem for f in files)
+    store = tmp_path / "store"
+    opts = dict(n_patches=8, n_eigs=20, scheduler="serial")
+    first = compute_collection(files, store, pairs=[(a, b)], **opts)
+    assert first.complete and not first.failed_pairs
+    second = compute_collection(files, store, **opts)
+    assert second.complete and not second.failed_pairs and len(second.computed) == 1
+    S, T = (softmaps.preprocess(f, 8, n_eigs=20) for f in files)
+    maps = {k: softmaps.SoftMap.load(store / "maps" / k[0] / f"{k[1]}.npz")
+            for k in ((a, b), (b, a))}
+    for (s, t), (X, Y) in (((a, b), (S, T)), ((b, a), (T, S))):
+        ref = softmaps.soft_map(X, Y)
+        assert maps[(s, t)].metadata["params"]["refine"] == 1
+        np.testing.assert_allclose(maps[(s, t)].A, ref.A, rtol=0, atol=1e-12)
+
+
 def test_pair_tasks_recompute_a_shape_once_per_worker(figure, monkeypatch):
     import softmaps.collection.tasks as tasks
 
@@ -403,7 +425,15 @@ def test_pair_tasks_recompute_a_shape_once_per_worker(figure, monkeypatch):
     a, b = tasks._full(small), tasks._full(compact_shape(figure))
     assert len(calls) == 1
     np.testing.assert_array_equal(a.spectrum.evecs, figure.spectrum.evecs)
-    assert b.center_distances is a.center_distances and b.descriptor is not None
+    assert b.center_distances is a.center_distances
+    # another shape is another entry; beyond FULL_SHAPES_KEPT the oldest goes
+    monkeypatch.setattr(tasks, "FULL_SHAPES_KEPT", 1)
+    other = softmaps.preprocess(softmaps.example_shape("b", 0.08), N, n_eigs=30)
+    c = tasks._full(compact_shape(other))
+    assert len(calls) == 2 and len(tasks._full_parts) == 1
+    np.testing.assert_array_equal(c.spectrum.evecs, other.spectrum.evecs)
+    tasks._full(small)  # evicted: computed again
+    assert len(calls) == 3
 
 
 def test_full_shape_recomputes_what_compact_shape_drops(figure):

@@ -73,8 +73,8 @@ def distance_quantiles(center_distances: np.ndarray, vertex_areas: np.ndarray,
                              "with a positive total area")
     a = a / a.sum()
     levels = (np.arange(n_quantiles) + 0.5) / n_quantiles
-    # the order among equal distances cannot change a quantile (they share its value), so
-    # the faster unstable sort will do
+    # the order among equal distances changes a quantile at most by the rounding of the
+    # cumulative areas (tied vertices share their distance), so the faster unstable sort will do
     order = np.argsort(D, axis=1)
     sorted_d = np.take_along_axis(D, order, axis=1)
     cum = np.cumsum(a[order], axis=1)

@@ -75,16 +75,18 @@ MAX_REFINE = 20
 
 
 def program_key_of(values: dict) -> dict:
-    """:meth:`MapParams.program_key` of parameter values given as a dict (a store's
-    ``params``), missing entries read as None.
+    """:meth:`MapParams.program_key` of parameter values given as a dict.
 
     Parameters
     ----------
     values : dict
+        Field names of :class:`MapParams` and their values (a store's ``params``); missing
+        entries read as None.
 
     Returns
     -------
     dict
+        The program key: the entries a map depends on given its two preprocessed shapes.
     """
     lam, phi_mode = values.get("lam"), values.get("phi_mode")
     key = dict(lam=lam, lambda_scale=None if lam is not None else values.get("lambda_scale"),
@@ -286,7 +288,7 @@ class MapParams:
             Both surfaces are whole (not a partial map, which is never refined).
         spectral_ok : bool
             Both shapes carry what the spectral method needs (eigenvectors and centre
-            distances: not the compact shapes of a collection).
+            distances; a collection's pair tasks recompute both for its compact shapes).
 
         Returns
         -------

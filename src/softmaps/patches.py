@@ -126,8 +126,8 @@ class GeodesicSolver:
         plain heat method needs a Delaunay-like triangulation: on meshes with many obtuse
         triangles (every TOSCA mesh) its distances come out far too short (on cat0 the plain
         method's largest distance from a vertex is 0.70, the intrinsic-Delaunay one 0.99, and
-        Dijkstra's upper bound along the edges 1.02), and on a point cloud's union of local
-        triangulations, which is not a manifold. False only for the point-cloud fallback.
+        Dijkstra's upper bound along the edges 1.02). Also on a point cloud, whose union of
+        local triangulations is not a manifold; False only for its fallback solver.
     """
 
     def __init__(self, mesh: Mesh, t_coef: float = 1.0) -> None:
@@ -141,8 +141,8 @@ class GeodesicSolver:
             V = np.ascontiguousarray(mesh.V)
             T = local_triangles(V)
             # potpourri3d's own point-cloud solver works on these same fans but costs about
-            # five times as much per source; it stays the fallback when some point is in no
-            # fan (the mesh solver refuses unreferenced vertices)
+            # four times as much per source; it stays the fallback when some point is in no
+            # triangle (the mesh solver refuses unreferenced vertices)
             if len(T) and np.unique(T).size == len(V):
                 self.robust = True
                 self._solver = pp3d.MeshHeatMethodDistanceSolver(V, T, t_coef=t_coef,

@@ -47,7 +47,7 @@ DEFAULT_N_NEIGHBORS = 30
 #: (by default the graph takes the smallest ``k`` from this one on that connects it).
 DEFAULT_GRAPH_NEIGHBORS = 8
 #: Fewest points of a cloud: potpourri3d's local triangulations use 30 neighbours per
-#: point and needs one point more.
+#: point and need one point more.
 MIN_POINTS = 31
 #: A cloud whose centred coordinates have a singular value at most this fraction of the
 #: largest lies on a plane (or a line) and is refused.
@@ -69,8 +69,9 @@ def local_triangles(V: np.ndarray) -> np.ndarray:
     Returns
     -------
     (m, 3) int64
-        Triangles, each with its vertex ids in increasing order, rows sorted. A point of no
-        fan (a degenerate neighbourhood) is in none of them.
+        Triangles, each with its vertex ids in increasing order, rows sorted. A point may be
+        in none of them (its own fan empty, as for a degenerate neighbourhood, and in no
+        neighbour's).
     """
     import potpourri3d as pp3d
 

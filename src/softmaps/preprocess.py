@@ -79,8 +79,9 @@ class Shape:
 
 
 def surface_spectrum(mesh: Mesh, n_eigs: int) -> Spectrum:
-    """The ``n_eigs`` smallest Laplace-Beltrami eigenpairs of a mesh or point cloud, as
-    :func:`preprocess` computes them.
+    """The ``n_eigs`` smallest Laplace-Beltrami eigenpairs of a surface, as in preprocess.
+
+    What :func:`preprocess` computes for a mesh or a point cloud.
 
     Parameters
     ----------

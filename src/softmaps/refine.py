@@ -435,9 +435,15 @@ def spectral_cost(backward: np.ndarray, source, target, symmetry: np.ndarray | N
     -------
     (N1, N2) float64
         Non-negative.
+
+    Raises
+    ------
+    ParameterError
+        A shape without its eigenvectors or centre distances.
     """
     from .transfer import patch_means
 
+    _check_spectral(source, target)
     D = np.asarray(source.center_distances)
     labels, mass = target.patches.labels, target.spectrum.mass
 
@@ -456,7 +462,8 @@ def spectral_cost(backward: np.ndarray, source, target, symmetry: np.ndarray | N
 
 def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | None,
                        tau: float, descriptor_maps: tuple | None = None) -> SpectralDistances:
-    """The spectral refinement's distance ``G`` of a soft map (module notes):
+    """The spectral refinement's distance ``G`` of a soft map (module notes).
+
     :func:`spectral_start`, then :func:`spectral_cost`.
 
     Parameters

@@ -232,13 +232,15 @@ def check_distinct_paths(outputs: dict[str, str | None],
             seen.append((name, path, real))
 
 
-def add_refine_args(p: argparse.ArgumentParser) -> None:
+def add_refine_args(p: argparse.ArgumentParser, *, partial: bool = True) -> None:
     """``--geodesic-weight`` and the refinement options, checked by MapParams.
 
     Parameters
     ----------
     p : argparse.ArgumentParser
         The subcommand's parser.
+    partial : bool, default True
+        Whether the subcommand maps partial shapes (its ``--refine`` help says so).
     """
     p.add_argument("--geodesic-weight", type=float, default=None, metavar="W",
                    help="weight of the geodesic-distribution distance in --phi-mode "
@@ -246,10 +248,9 @@ def add_refine_args(p: argparse.ArgumentParser) -> None:
                         f"{DEFAULT_GEODESIC_WEIGHT:g})")
     p.add_argument("--refine", type=_whole, default=None, metavar="K",
                    help="refinement rounds, 0 <= K <= %d: each solves the program again with "
-                        "Phi plus a distance derived from the map itself (default: %d for a "
-                        "whole map between shapes with eigenvectors (a collection's too), 0 for a "
-                        "partial one)"
-                        % (MAX_REFINE, AUTO_REFINE))
+                        "Phi plus a distance derived from the map itself (default: %d at a "
+                        "lambda that follows lambda*, 0 with --lambda%s)"
+                        % (MAX_REFINE, AUTO_REFINE, " or --partial" if partial else ""))
     p.add_argument("--refine-method", default=None, metavar="|".join(REFINE_METHODS),
                    help=f"how a refinement round derives its Phi (default "
                         f"{DEFAULT_REFINE_METHOD})")

@@ -49,7 +49,7 @@ def add_parser(sub) -> None:
                    help="only report what is current and what would be computed")
     add_preprocess_args(p)
     add_program_args(p)
-    add_refine_args(p)
+    add_refine_args(p, partial=False)
     p.set_defaults(func=run)
 
 

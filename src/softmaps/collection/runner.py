@@ -91,7 +91,10 @@ def compute_collection(
     params : MapParams, optional
         All of the above (and ``n_patches``) in one object; the keywords must then be left at
         their defaults. Its ``n_threads`` is not used: the pair tasks run the fast solver on
-        one thread each.
+        one thread each. The refinement (``refine``, ``refine_method``, ``refine_weight``)
+        is set here only; by default a map gets the rounds :func:`softmaps.soft_map` would
+        give it (one spectral round at a lambda that follows lambda*), about three times the
+        unrefined map's cost, and ``refine=0`` keeps the maps unrefined.
     recompute : bool
         Accept a store made with other parameters (or another format): its results are
         recomputed with the new ones, file by file.

@@ -66,9 +66,10 @@ def full_shape(shape):
     """A compact shape with its eigenvectors and centre distances recomputed from its mesh.
 
     The eigenpairs are those of :func:`softmaps.preprocess.surface_spectrum` with the shape's
-    ``n_eigs``, the centre distances the heat-method distances from its patch centres
+    ``n_eigs`` (for a point cloud, of the point-cloud Laplacian rebuilt from its points, with
+    the stored mass), the centre distances the heat-method distances from its patch centres
     (:class:`softmaps.patches.GeodesicSolver`): what :func:`softmaps.preprocess.preprocess`
-    computed, so the maps are those of the uncompacted shape.
+    computed, to rounding, so the maps are those of the uncompacted shape.
 
     Parameters
     ----------
@@ -95,7 +96,8 @@ def full_shape(shape):
     if shape.spectrum.evecs.shape[1] and shape.center_distances.shape[1]:
         return shape
     stored = shape.spectrum
-    spec = surface_spectrum(shape.mesh, len(stored.evals))
+    spec = _cloud_spectrum(shape) if shape.mesh.is_point_cloud else \
+        surface_spectrum(shape.mesh, len(stored.evals))
     scale = max(float(np.abs(stored.evals).max()), 1e-300)
     if spec.evals.shape != stored.evals.shape or spec.mass.shape != stored.mass.shape or \
             not (np.allclose(spec.evals, stored.evals, rtol=1e-8, atol=1e-8 * scale)
@@ -105,6 +107,24 @@ def full_shape(shape):
     solver = GeodesicSolver(shape.mesh)
     D = np.stack([solver.distance(int(c)) for c in shape.patches.centers])
     return dataclasses.replace(shape, spectrum=spec, center_distances=D)
+
+
+def _cloud_spectrum(shape):
+    """The eigenpairs of a compact cloud, whose mesh no longer holds its Laplacian: the
+    operator :func:`softmaps.pointcloud.make_point_cloud` builds, from the centred points
+    before rescaling (a collection reads clouds with the default neighbour count), against the
+    stored mass."""
+    import scipy.sparse as sp
+
+    from ..pointcloud import make_point_cloud
+    from ..spectral import eigenpairs
+
+    mesh = shape.mesh
+    cloud = make_point_cloud(mesh.V / mesh.scale, n_neighbors=mesh.n_neighbors, name=mesh.name)
+    L, _ = cloud.point_laplacian
+    mass = shape.spectrum.mass
+    return eigenpairs(L, sp.dia_matrix((mass[None, :], [0]), shape=(len(mass), len(mass))),
+                      len(shape.spectrum.evals))
 
 
 def shape_arrays(shape) -> dict:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import tempfile
+import threading
 import time
 import warnings
 from collections import OrderedDict
@@ -22,6 +23,7 @@ __all__ = ["preprocess_task", "pair_task"]
 #: (about 7 MB each at 5,000 vertices): a collection's pairs reuse each shape many times.
 FULL_SHAPES_KEPT = 8
 _full_parts: OrderedDict = OrderedDict()
+_full_lock = threading.Lock()  # a worker may run several tasks in threads
 
 
 def preprocess_task(payload, params):
@@ -85,21 +87,29 @@ def pair_task(source, target, params):
 
 
 def _full(shape):
-    """:func:`~softmaps.collection.shapes.full_shape`, remembered per worker process by what
-    determines its result (mesh, patch centres, stored eigenvalues)."""
+    """:func:`~softmaps.collection.shapes.full_shape`, remembered per worker process.
+
+    Keyed by what determines the result: the mesh, the patch centres and the stored
+    eigenvalues and masses; the :data:`FULL_SHAPES_KEPT` most recently used are kept.
+    """
     h = hashlib.sha256()
     for a in (shape.mesh.V, shape.mesh.F, shape.patches.centers, shape.spectrum.evals,
               shape.spectrum.mass):
         h.update(a.tobytes())
         h.update(str(a.shape).encode())
     key = h.hexdigest()
-    parts = _full_parts.get(key)
+    with _full_lock:
+        parts = _full_parts.get(key)
+        if parts is not None:
+            _full_parts.move_to_end(key)
     if parts is None:
+        # computed outside the lock: two threads may both compute a shape, never block
         full = full_shape(shape)
+        for a in (full.spectrum.evecs, full.center_distances):
+            a.flags.writeable = False  # shared by the tasks that reuse it
         parts = (full.spectrum, full.center_distances)
-        _full_parts[key] = parts
-        while len(_full_parts) > FULL_SHAPES_KEPT:
-            _full_parts.popitem(last=False)
-    else:
-        _full_parts.move_to_end(key)
+        with _full_lock:
+            _full_parts[key] = parts
+            while len(_full_parts) > FULL_SHAPES_KEPT:
+                _full_parts.popitem(last=False)
     return dataclasses.replace(shape, spectrum=parts[0], center_distances=parts[1])
