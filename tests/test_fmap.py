@@ -77,6 +77,25 @@ def test_self_symmetry_of_the_figure_is_its_mirror(figure):
     assert np.median(err[limbs]) < 0.25 * np.median(moved[limbs])
 
 
+def test_self_symmetry_is_remembered_by_value(figure, monkeypatch):
+    import softmaps.fmap as fmap_mod
+
+    monkeypatch.setattr(fmap_mod, "_symmetries", type(fmap_mod._symmetries)())
+    calls = []
+    real = fmap_mod.zoomout
+    monkeypatch.setattr(fmap_mod, "zoomout", lambda *a, **k: calls.append(1) or real(*a, **k))
+    first = self_symmetry(figure.spectrum, figure.descriptor)
+    again = self_symmetry(figure.spectrum, figure.descriptor.copy())  # equal values: a hit
+    assert again is first and len(calls) == 1 and not first.flags.writeable
+    other = self_symmetry(figure.spectrum, figure.descriptor * 2.0)   # other values: computed
+    assert len(calls) == 2
+    np.testing.assert_array_equal(other, first)  # the signs, hence the map, ignore the scale
+    monkeypatch.setattr(fmap_mod, "SYMMETRIES_KEPT", 1)
+    self_symmetry(figure.spectrum, figure.descriptor * 3.0)         # evicts the others
+    self_symmetry(figure.spectrum, figure.descriptor)
+    assert len(calls) == 4
+
+
 def _descriptor_energy(C, s1, D1, s2, D2, wl, wd, every):
     """The energy of fmap_from_descriptors written term by term, on full vertex arrays."""
     k = C.shape[0]

@@ -49,6 +49,9 @@ correspondences via functional maps. SIGGRAPH Asia 2018.
 """
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from typing import NamedTuple
 
 import numpy as np
@@ -482,7 +485,33 @@ def self_symmetry(spectrum: Spectrum, descriptor: np.ndarray) -> np.ndarray:
     Returns
     -------
     (n,) int64
-        Image of every vertex.
+        Image of every vertex (read-only: the result is remembered, by the eigenpairs' and
+        the descriptor's values, for the :data:`SYMMETRIES_KEPT` surfaces used last, since
+        mapping one source to many targets asks for it once per map).
     """
+    descriptor = np.asarray(descriptor, dtype=np.float64)
+    h = hashlib.sha256()
+    for a in (spectrum.evals, spectrum.evecs, spectrum.mass, descriptor):
+        a = np.ascontiguousarray(a)
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    key = h.hexdigest()
+    with _symmetry_lock:
+        found = _symmetries.get(key)
+        if found is not None:
+            _symmetries.move_to_end(key)
+            return found
     k = min(K_START, spectrum.evecs.shape[1])
-    return zoomout(np.diag(symmetry_signs(spectrum, descriptor, k)), spectrum, spectrum).backward
+    out = zoomout(np.diag(symmetry_signs(spectrum, descriptor, k)), spectrum, spectrum).backward
+    out.flags.writeable = False
+    with _symmetry_lock:
+        _symmetries[key] = out
+        while len(_symmetries) > SYMMETRIES_KEPT:
+            _symmetries.popitem(last=False)
+    return out
+
+
+#: Surfaces whose :func:`self_symmetry` is remembered (an ``(n,)`` vertex map each).
+SYMMETRIES_KEPT = 16
+_symmetries: OrderedDict = OrderedDict()
+_symmetry_lock = threading.Lock()

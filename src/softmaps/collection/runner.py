@@ -93,7 +93,7 @@ def compute_collection(
         their defaults. Its ``n_threads`` is not used: the pair tasks run the fast solver on
         one thread each. The refinement (``refine``, ``refine_method``, ``refine_weight``)
         is set here only; by default a map gets the rounds :func:`softmaps.soft_map` would
-        give it (one spectral round at a lambda that follows lambda*), about three times the
+        give it (one spectral round at a lambda that follows lambda*), three to four times the
         unrefined map's cost, and ``refine=0`` keeps the maps unrefined.
     recompute : bool
         Accept a store made with other parameters (or another format): its results are
