@@ -49,13 +49,11 @@ correspondences via functional maps. SIGGRAPH Asia 2018.
 """
 from __future__ import annotations
 
-import hashlib
-import threading
-from collections import OrderedDict
 from typing import NamedTuple
 
 import numpy as np
 
+from ._memo import Memo, arrays_sha256
 from .errors import ParameterError
 from .patches import Patches
 from .spectral import Spectrum
@@ -490,28 +488,18 @@ def self_symmetry(spectrum: Spectrum, descriptor: np.ndarray) -> np.ndarray:
         mapping one source to many targets asks for it once per map).
     """
     descriptor = np.asarray(descriptor, dtype=np.float64)
-    h = hashlib.sha256()
-    for a in (spectrum.evals, spectrum.evecs, spectrum.mass, descriptor):
-        a = np.ascontiguousarray(a)
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    key = h.hexdigest()
-    with _symmetry_lock:
-        found = _symmetries.get(key)
-        if found is not None:
-            _symmetries.move_to_end(key)
-            return found
-    k = min(K_START, spectrum.evecs.shape[1])
-    out = zoomout(np.diag(symmetry_signs(spectrum, descriptor, k)), spectrum, spectrum).backward
-    out.flags.writeable = False
-    with _symmetry_lock:
-        _symmetries[key] = out
-        while len(_symmetries) > SYMMETRIES_KEPT:
-            _symmetries.popitem(last=False)
+    key = arrays_sha256(dict(evals=spectrum.evals, evecs=spectrum.evecs, mass=spectrum.mass,
+                             descriptor=descriptor))
+    out = _symmetries.get(key)
+    if out is None:
+        k = min(K_START, spectrum.evecs.shape[1])
+        out = zoomout(np.diag(symmetry_signs(spectrum, descriptor, k)), spectrum,
+                      spectrum).backward
+        out.flags.writeable = False
+        _symmetries.put(key, out, SYMMETRIES_KEPT)
     return out
 
 
 #: Surfaces whose :func:`self_symmetry` is remembered (an ``(n,)`` vertex map each).
 SYMMETRIES_KEPT = 16
-_symmetries: OrderedDict = OrderedDict()
-_symmetry_lock = threading.Lock()
+_symmetries = Memo()

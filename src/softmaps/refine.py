@@ -644,7 +644,6 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         from .fmap import self_symmetry
         _check_spectral(source, target)
         descriptor_maps = descriptor_point_maps(source, target)
-        symmetry: list = []  # found at the first round solved: a skipped one never needs it
 
         def probe(Pr):
             st = spectral_start(Pr, source, target, descriptor_maps)
@@ -652,9 +651,9 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
                             distortions=st.distortions)
 
         def distances(st, Pr):
-            if not symmetry:
-                symmetry.append(self_symmetry(source.spectrum, source.descriptor))
-            return spectral_cost(st.backward, source, target, symmetry[0], tau)
+            # only a round that is solved needs the symmetry (remembered across rounds)
+            return spectral_cost(st.backward, source, target,
+                                 self_symmetry(source.spectrum, source.descriptor), tau)
     else:
         def probe(Pr):
             return None, {}

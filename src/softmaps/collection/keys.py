@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .._memo import arrays_sha256
+
 __all__ = ["STORE_FORMAT", "SHAPE_FORMAT", "BASES_FORMAT", "digest", "bytes_sha256",
            "mesh_sha256", "arrays_sha256", "map_checksum", "cache_params", "program_params",
            "shape_key", "pair_key", "maps_digest"]
@@ -73,26 +75,6 @@ def mesh_sha256(mesh) -> str:
     """
     return bytes_sha256(np.ascontiguousarray(mesh.V).tobytes()
                         + np.ascontiguousarray(mesh.F, dtype=np.int64).tobytes())
-
-
-def arrays_sha256(arrays) -> str:
-    """Content checksum of named arrays: names, dtypes, shapes and bytes, in name order.
-
-    Parameters
-    ----------
-    arrays : mapping of str to array_like
-
-    Returns
-    -------
-    str
-        64 hexadecimal digits; equal for arrays written to an ``.npz`` file and read back.
-    """
-    h = hashlib.sha256()
-    for name in sorted(arrays):
-        a = np.asarray(arrays[name])
-        h.update(json.dumps([name, a.dtype.str, list(a.shape)]).encode())
-        h.update(a.tobytes(order="C"))
-    return h.hexdigest()
 
 
 def map_checksum(sm) -> str:

@@ -6,14 +6,12 @@ with the seconds it took in ``timings`` (``"total"`` of a shape, ``"task"`` of a
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import tempfile
-import threading
 import time
 import warnings
-from collections import OrderedDict
 from pathlib import Path
 
+from .._memo import Memo, arrays_sha256
 from ..mesh import Mesh
 from .shapes import compact_shape, full_shape
 
@@ -22,8 +20,7 @@ __all__ = ["preprocess_task", "pair_task"]
 #: Shapes a worker process keeps with their eigenvectors and centre distances recomputed
 #: (about 7 MB each at 5,000 vertices): a collection's pairs reuse each shape many times.
 FULL_SHAPES_KEPT = 8
-_full_parts: OrderedDict = OrderedDict()
-_full_lock = threading.Lock()  # a worker may run several tasks in threads
+_full_parts = Memo()  # shared by the threads of a worker
 
 
 def preprocess_task(payload, params):
@@ -92,24 +89,13 @@ def _full(shape):
     Keyed by what determines the result: the mesh, the patch centres and the stored
     eigenvalues and masses; the :data:`FULL_SHAPES_KEPT` most recently used are kept.
     """
-    h = hashlib.sha256()
-    for a in (shape.mesh.V, shape.mesh.F, shape.patches.centers, shape.spectrum.evals,
-              shape.spectrum.mass):
-        h.update(a.tobytes())
-        h.update(str(a.shape).encode())
-    key = h.hexdigest()
-    with _full_lock:
-        parts = _full_parts.get(key)
-        if parts is not None:
-            _full_parts.move_to_end(key)
+    key = arrays_sha256(dict(V=shape.mesh.V, F=shape.mesh.F, centers=shape.patches.centers,
+                             evals=shape.spectrum.evals, mass=shape.spectrum.mass))
+    parts = _full_parts.get(key)
     if parts is None:
-        # computed outside the lock: two threads may both compute a shape, never block
         full = full_shape(shape)
         for a in (full.spectrum.evecs, full.center_distances):
             a.flags.writeable = False  # shared by the tasks that reuse it
         parts = (full.spectrum, full.center_distances)
-        with _full_lock:
-            _full_parts[key] = parts
-            while len(_full_parts) > FULL_SHAPES_KEPT:
-                _full_parts.popitem(last=False)
+        _full_parts.put(key, parts, FULL_SHAPES_KEPT)
     return dataclasses.replace(shape, spectrum=parts[0], center_distances=parts[1])
