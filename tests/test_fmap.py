@@ -7,9 +7,9 @@ from scipy.spatial.distance import cdist
 
 import softmaps
 from softmaps.errors import ParameterError
-from softmaps.fmap import (descriptor_fmaps, fmap_from_descriptors, fmap_from_soft_map,
+from softmaps.fmap import (K_START, descriptor_fmaps, fmap_from_descriptors, fmap_from_soft_map,
                            nearest_rows, patch_integrals, self_symmetry,
-                           symmetry_signs, zoomout)
+                           symmetry_sign_candidates, symmetry_signs, zoomout)
 
 
 @pytest.fixture(scope="module")
@@ -62,19 +62,71 @@ def test_zoomout_refuses_bad_functional_maps(figure, C, message):
         zoomout(C, figure.spectrum, figure.spectrum)
 
 
+def _sigma(shape):
+    return self_symmetry(shape.spectrum, shape.descriptor, shape.patches.centers,
+                         shape.center_distances)
+
+
+def _mirror_signs(shape):
+    """Signs of the eigenfunctions under the reflection x -> -x, read off the embedding."""
+    V = shape.mesh.V
+    ref = np.argmin(((V[:, None, :] * [-1.0, 1.0, 1.0] - V[None]) ** 2).sum(-1), axis=1)
+    E = shape.spectrum.evecs[:, :K_START]
+    return np.sign(np.einsum("ij,i,ij->j", E, shape.spectrum.mass, E[ref])), ref
+
+
 def test_self_symmetry_of_the_figure_is_its_mirror(figure):
     """The figure is built left-right symmetric, so its intrinsic symmetry is the reflection
     x -> -x: checked against the embedding, which the spectral construction never sees."""
     s = symmetry_signs(figure.spectrum, figure.descriptor)
     assert s[0] == 1.0 and (s < 0).sum() >= 3 and (s > 0).sum() >= 3
     V = figure.mesh.V
-    sigma = self_symmetry(figure.spectrum, figure.descriptor)
+    sigma = _sigma(figure)
     mirrored = V * [-1.0, 1.0, 1.0]
     err = np.linalg.norm(V[sigma] - mirrored, axis=1)
     moved = np.linalg.norm(V[sigma] - V, axis=1)
     limbs = np.abs(V[:, 0]) > 0.1
-    # limb vertices land near their mirror images, far from where they started
-    assert np.median(err[limbs]) < 0.25 * np.median(moved[limbs])
+    # limb vertices land on their mirror images, far from where they started
+    assert np.median(err[limbs]) < 0.05 * np.median(moved[limbs])
+    assert np.quantile(err, 0.95) < 0.1 * np.median(moved[limbs])
+
+
+def test_symmetry_sign_candidates_hold_the_mirror_signs(figure):
+    true, _ = _mirror_signs(figure)
+    cands = symmetry_sign_candidates(figure.spectrum, figure.descriptor)
+    assert cands.shape[1] == K_START and set(np.unique(cands)) <= {-1.0, 1.0}
+    np.testing.assert_array_equal(cands[-1], symmetry_signs(figure.spectrum, figure.descriptor))
+    assert any(np.array_equal(c, true) for c in cands[:-1])
+    # the identity is never a candidate of the beam: one low eigenfunction is held odd
+    assert np.all((cands[:-1] < 0).any(axis=1))
+    with pytest.raises(ParameterError):
+        symmetry_sign_candidates(figure.spectrum, figure.descriptor, k=1)
+
+
+def test_self_symmetry_refuses_mismatched_distances(figure):
+    with pytest.raises(ParameterError, match="centre distances"):
+        self_symmetry(figure.spectrum, figure.descriptor, figure.patches.centers,
+                      figure.center_distances[:, :-1])
+
+
+def test_self_symmetry_of_a_faust_body(shared_data):
+    """A body in an asymmetric pose: several even eigenfunctions have small descriptor
+    projections there, which the descriptor test alone calls odd; the map must still follow
+    the left-right ground truth of the data set (distances in units of sqrt(area))."""
+    from softmaps.evaluate.groundtruth import read_vts, to_mesh_indices
+    from softmaps.patches import GeodesicSolver
+
+    d = shared_data / "faust_r5k"
+    S = softmaps.preprocess(d / "meshes" / "tr_reg_010.off", 40)
+    n = S.mesh.n_vertices
+    gt = to_mesh_indices(np.stack([read_vts(d / "gt" / "tr_reg_010.vts", n),
+                                   read_vts(d / "gt" / "tr_reg_010.sym.vts", n)], 1),
+                         S.mesh, S.mesh)[::50]
+    sigma = _sigma(S)
+    solver = GeodesicSolver(S.mesh)
+    err = np.array([solver.distance(int(y))[sigma[x]] for x, y in gt])
+    err /= np.sqrt(S.mesh.vertex_areas().sum())
+    assert np.mean(err) < 0.06 and np.quantile(err, 0.9) < 0.1
 
 
 def test_self_symmetry_is_remembered_by_value(figure, monkeypatch):
@@ -82,17 +134,19 @@ def test_self_symmetry_is_remembered_by_value(figure, monkeypatch):
 
     monkeypatch.setattr(fmap_mod, "_symmetries", type(fmap_mod._symmetries)())
     calls = []
-    real = fmap_mod.zoomout
-    monkeypatch.setattr(fmap_mod, "zoomout", lambda *a, **k: calls.append(1) or real(*a, **k))
-    first = self_symmetry(figure.spectrum, figure.descriptor)
-    again = self_symmetry(figure.spectrum, figure.descriptor.copy())  # equal values: a hit
+    real = fmap_mod.symmetry_sign_candidates
+    monkeypatch.setattr(fmap_mod, "symmetry_sign_candidates",
+                        lambda *a, **k: calls.append(1) or real(*a, **k))
+    c, D = figure.patches.centers, figure.center_distances
+    first = self_symmetry(figure.spectrum, figure.descriptor, c, D)
+    again = self_symmetry(figure.spectrum, figure.descriptor.copy(), c.copy(), D.copy())  # a hit
     assert again is first and len(calls) == 1 and not first.flags.writeable
-    other = self_symmetry(figure.spectrum, figure.descriptor * 2.0)   # other values: computed
+    other = self_symmetry(figure.spectrum, figure.descriptor * 2.0, c, D)  # other values
     assert len(calls) == 2
     np.testing.assert_array_equal(other, first)  # the signs, hence the map, ignore the scale
     monkeypatch.setattr(fmap_mod, "SYMMETRIES_KEPT", 1)
-    self_symmetry(figure.spectrum, figure.descriptor * 3.0)         # evicts the others
-    self_symmetry(figure.spectrum, figure.descriptor)
+    self_symmetry(figure.spectrum, figure.descriptor * 3.0, c, D)         # evicts the others
+    self_symmetry(figure.spectrum, figure.descriptor, c, D)
     assert len(calls) == 4
 
 

@@ -150,7 +150,8 @@ def test_spectral_distances_of_the_identity_are_smallest_on_the_diagonal(figure)
     # a self-map from the identity is (nearly) an isometry
     assert 0 <= distortion < 0.5 * refine_mod.SPECTRAL_DISTORTION_LIMIT
     # modulo the symmetry, a patch and its mirror twin are equally near
-    sigma = self_symmetry(figure.spectrum, figure.descriptor)
+    sigma = self_symmetry(figure.spectrum, figure.descriptor, figure.patches.centers,
+                          figure.center_distances)
     tau = 1e-4
     G = refine_mod.spectral_distances(A, figure, figure, sigma, tau).G
     twin = figure.patches.labels[sigma[figure.patches.centers]]
@@ -209,7 +210,8 @@ def test_spectral_distances_take_the_least_distorting_start(figure):
 def test_descriptor_point_maps_of_a_shape_onto_itself_are_near_the_identity(figure):
     back, fwd = refine_mod.descriptor_point_maps(figure, figure)
     # up to the left-right symmetry the descriptors cannot see
-    sigma = self_symmetry(figure.spectrum, figure.descriptor)
+    sigma = self_symmetry(figure.spectrum, figure.descriptor, figure.patches.centers,
+                          figure.center_distances)
     for m in (back, fwd):
         assert refine_mod.point_map_distortion(figure, figure, m, m) < 0.1
         d = np.linalg.norm(figure.mesh.V[m] - figure.mesh.V, axis=1)

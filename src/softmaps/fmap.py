@@ -61,7 +61,8 @@ from .spectral import Spectrum
 __all__ = ["K_START", "K_END", "K_STEP", "SAMPLES", "K_DESCRIPTORS", "LAPLACIAN_WEIGHT",
            "COMMUTATIVITY_WEIGHT", "ORIENTATION_WEIGHT", "DESCRIPTOR_EVERY", "patch_integrals",
            "fmap_from_soft_map", "fmap_from_descriptors", "descriptor_fmaps", "nearest_rows",
-           "ZoomOut", "zoomout", "symmetry_signs", "self_symmetry"]
+           "ZoomOut", "zoomout", "symmetry_signs", "symmetry_sign_candidates", "self_symmetry",
+           "SIGN_BEAM", "SIGN_SAMPLES", "SIGN_REFERENCE", "SIGN_TIE"]
 
 #: Basis size of the functional map estimated from the soft map's patches.
 K_START = 20
@@ -466,12 +467,103 @@ def symmetry_signs(spectrum: Spectrum, descriptor: np.ndarray, k: int = K_START,
     return np.where(size < odd_fraction * size.max(), -1.0, 1.0)
 
 
-def self_symmetry(spectrum: Spectrum, descriptor: np.ndarray) -> np.ndarray:
+#: Sign patterns :func:`symmetry_sign_candidates` keeps while it adds eigenfunctions.
+SIGN_BEAM = 6
+#: Vertices whose signed embedding scores a sign pattern there (drawn once with the seed).
+SIGN_SAMPLES = 100
+#: At most this many vertices make the embedding those samples are matched against.
+SIGN_REFERENCE = 1500
+#: :func:`self_symmetry` refines by ZoomOut every candidate whose map of the patch centres
+#: is within this factor of the best one's defect, and judges those maps again.
+SIGN_TIE = 1.25
+
+
+def symmetry_sign_candidates(spectrum: Spectrum, descriptor: np.ndarray, k: int = K_START,
+                             beam: int = SIGN_BEAM, samples: int = SIGN_SAMPLES,
+                             seed: int = 0) -> np.ndarray:
+    """Candidate signs of the first ``k`` eigenfunctions under an intrinsic symmetry.
+
+    Under an intrinsic reflective symmetry ``s`` with ``phi_i o s = e_i phi_i``, the signed
+    spectral embedding ``x -> (e_i phi_i(x))_i`` of every vertex is the embedding of its
+    mirror image, so it lands on (near) the embedding of some vertex [OSG08]. A beam search
+    adds the eigenfunctions in the order of their eigenvalues and keeps the ``beam`` sign
+    patterns under which ``samples`` vertices, signed, lie nearest to the embedding of the
+    surface (mean squared nearest-neighbour distance over the functions added so far). All
+    signs ``+1``, the identity, would fit exactly; it is ruled out by making odd the
+    eigenfunction, among the first five non-constant ones, with the least descriptor
+    projection (:func:`symmetry_signs`: an intrinsic descriptor is even, so its projection on
+    an odd eigenfunction vanishes). The last row is :func:`symmetry_signs`' own estimate,
+    which is right where the surface is close to symmetric and its odd eigenfunctions stand
+    out, but on bodies in asymmetric poses calls several even eigenfunctions odd.
+
+    Parameters
+    ----------
+    spectrum : Spectrum
+        Eigenpairs, at least ``k >= 2``.
+    descriptor : (n, K) float
+        Per-vertex intrinsic descriptor (WKS or HKS).
+    k : int
+        Number of eigenfunctions.
+    beam : int
+        Patterns kept per step, ``>= 1``.
+    samples : int
+        Vertices that score a pattern.
+    seed : int
+        Seed of the draw of those vertices (and of the reference vertices of a large surface).
+
+    Returns
+    -------
+    (m, k) float64
+        ``+1`` / ``-1`` rows, the beam's best first, then :func:`symmetry_signs`';
+        ``m <= beam + 1``.
+
+    Raises
+    ------
+    ParameterError
+        ``k < 2`` or ``beam < 1``.
+    """
+    if k < 2 or beam < 1:
+        raise ParameterError(f"need k >= 2 and beam >= 1, got k={k}, beam={beam}")
+    E = np.asarray(spectrum.evecs[:, :k], dtype=np.float64)
+    n = E.shape[0]
+    P = E * spectrum.mass[:, None]
+    size = np.linalg.norm(P.T @ np.asarray(descriptor, dtype=np.float64), axis=1)
+    odd = 1 + int(np.argmin(size[1:min(k, 6)]))
+    rng = np.random.default_rng(seed)
+    query = rng.choice(n, min(samples, n), replace=False)
+    ref = np.sort(rng.choice(n, SIGN_REFERENCE, replace=False)) if n > SIGN_REFERENCE else \
+        np.arange(n)
+    # float32 squared distances from each signed sample to each reference vertex, summed
+    # over the functions added so far, one array per kept pattern
+    Q, R = E[query].astype(np.float32), E[ref].astype(np.float32)
+    kept = [(np.ones(1), np.zeros((len(query), len(ref)), dtype=np.float32))]
+    for j in range(1, k):
+        q, r = Q[:, j][:, None], R[:, j][None, :]
+        grown = []
+        for signs, D in kept:
+            for e in ((-1.0,) if j == odd else (1.0, -1.0)):
+                Dj = D + (e * q - r) ** 2
+                grown.append((float(Dj.min(axis=1).mean()), len(grown), np.append(signs, e), Dj))
+        grown.sort(key=lambda g: g[:2])
+        kept = [(g[2], g[3]) for g in grown[:beam]]
+    return np.stack([signs for signs, _ in kept] + [symmetry_signs(spectrum, descriptor, k)])
+
+
+def self_symmetry(spectrum: Spectrum, descriptor: np.ndarray, centers: np.ndarray,
+                  center_distances: np.ndarray) -> np.ndarray:
     """A vertex map of a surface onto itself that follows its intrinsic symmetry.
 
-    ZoomOut (:func:`zoomout`) started from the diagonal functional map of
-    :func:`symmetry_signs`. On a surface without such a symmetry the result is merely some
-    self-map; its users weigh it by what it explains.
+    Each sign pattern of :func:`symmetry_sign_candidates` maps the patch centres ``c_i`` to
+    the vertices nearest to their signed embeddings, ``s(c_i)``; an intrinsic reflective
+    symmetry is an isometric involution, so ``d(c_i, s(c_j)) = d(s(c_i), s(s(c_j))) =
+    d(c_j, s(c_i))``, and the pattern whose map departs least from that,
+    ``mean_ij |d(c_i, s(c_j)) - d(c_j, s(c_i))| / mean_ij d(c_i, s(c_j))`` (geodesic
+    distances from the centres), is kept, and the map is ZoomOut (:func:`zoomout`) from its
+    diagonal functional map. Patterns that differ in eigenfunctions of small amplitude can
+    send the centres to the same vertices: every pattern within :data:`SIGN_TIE` of the
+    least defect is refined by ZoomOut and judged again by the same defect. On a surface
+    without such a symmetry the result is merely some self-map; its users weigh it by what
+    it explains.
 
     Parameters
     ----------
@@ -479,22 +571,47 @@ def self_symmetry(spectrum: Spectrum, descriptor: np.ndarray) -> np.ndarray:
         Eigenpairs, at least :data:`K_START`.
     descriptor : (n, K) float
         Per-vertex intrinsic descriptor.
+    centers : (N,) int
+        Vertices (the patch centres) the candidates are judged on.
+    center_distances : (N, n) float
+        Geodesic distances from each of them to every vertex.
 
     Returns
     -------
     (n,) int64
-        Image of every vertex (read-only: the result is remembered, by the eigenpairs' and
-        the descriptor's values, for the :data:`SYMMETRIES_KEPT` surfaces used last, since
-        mapping one source to many targets asks for it once per map).
+        Image of every vertex (read-only: the result is remembered, by the values of its
+        inputs, for the :data:`SYMMETRIES_KEPT` surfaces used last, since mapping one source
+        to many targets asks for it once per map).
+
+    Raises
+    ------
+    ParameterError
+        ``center_distances`` not ``(len(centers), n)``.
     """
     descriptor = np.asarray(descriptor, dtype=np.float64)
+    centers = np.asarray(centers, dtype=np.int64)
+    D = np.asarray(center_distances, dtype=np.float64)
+    if D.shape != (len(centers), spectrum.evecs.shape[0]):
+        raise ParameterError(f"centre distances must be ({len(centers)}, "
+                             f"{spectrum.evecs.shape[0]}), got {D.shape}")
     key = arrays_sha256(dict(evals=spectrum.evals, evecs=spectrum.evecs, mass=spectrum.mass,
-                             descriptor=descriptor))
+                             descriptor=descriptor, centers=centers, distances=D))
     out = _symmetries.get(key)
     if out is None:
+        def defect(images: np.ndarray) -> float:
+            d = D[:, images]
+            return float(np.mean(np.abs(d - d.T)) / max(float(np.mean(d)), 1e-300))
+
         k = min(K_START, spectrum.evecs.shape[1])
-        out = zoomout(np.diag(symmetry_signs(spectrum, descriptor, k)), spectrum,
-                      spectrum).backward
+        E = spectrum.evecs[:, :k]
+        found = symmetry_sign_candidates(spectrum, descriptor, k)
+        found = found[np.sort(np.unique(found, axis=0, return_index=True)[1])]
+        quick = np.array([defect(nearest_rows(E[centers] * signs, E)) for signs in found])
+        close = np.flatnonzero(quick <= SIGN_TIE * quick.min())
+        maps = [zoomout(np.diag(found[i]), spectrum, spectrum).backward for i in close]
+        # ties keep the beam's order
+        out = maps[int(np.argmin([defect(m[centers]) for m in maps]))] if len(maps) > 1 \
+            else maps[0]
         out.flags.writeable = False
         _symmetries.put(key, out, SYMMETRIES_KEPT)
     return out

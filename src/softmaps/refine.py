@@ -55,11 +55,12 @@ best patch,
 Measuring each side from its best patch leaves no side ahead merely because the target's patch
 layout happens to fit its image better (a farthest-point layout seldom treats the two sides of
 a surface alike); a power below 1 makes the cost rise steeply away from the best patches, so
-the round's map concentrates there, while keeping the order of the patches. Its rounds keep
-the map's sharpness weight, weigh ``G`` by :data:`SPECTRAL_WEIGHT_FACTOR` times the refinement
-weight, and solve at :data:`SPECTRAL_LAMBDA_FACTOR` times the map's ``lambda_scale`` times the
-round's own ``lambda*``: ``G`` already rewards maps that are continuous along the whole
-surface. ZoomOut assumes a near-isometry, and between surfaces far from one (a gorilla and a
+the round's map concentrates there, while keeping the order of the patches. Its rounds solve
+with a sharpness weight of at least :data:`SPECTRAL_BETA` (the two sides tie in ``G``, and the
+sharpness term is what prefers an even mixture of them over either side), weigh ``G`` by
+:data:`SPECTRAL_WEIGHT_FACTOR` times the refinement weight, and solve at
+:data:`SPECTRAL_LAMBDA_FACTOR` times the map's ``lambda_scale`` times the round's own
+``lambda*``: ``G`` already rewards maps that are continuous along the whole surface. ZoomOut assumes a near-isometry, and between surfaces far from one (a gorilla and a
 human) its point maps mislead while staying self-consistent; so a spectral round first
 measures how much its point maps distort the distances between patch centres
 (:class:`SpectralDistances`) and is not solved above :data:`SPECTRAL_DISTORTION_LIMIT`: the
@@ -90,7 +91,7 @@ from .validate import check_choice
 if TYPE_CHECKING:
     from .preprocess import Shape
 
-__all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR",
+__all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR", "SPECTRAL_BETA",
            "SPECTRAL_WEIGHT_FACTOR", "SPECTRAL_POWER",
            "SPECTRAL_DISTORTION_LIMIT", "SpectralDistances", "spectral_distances",
            "SpectralStart", "spectral_start", "spectral_cost",
@@ -112,7 +113,9 @@ REFINE_BETA = 1e-2
 REFINE_LAMBDA_FACTOR = 0.5
 #: A spectral round solves at this times the map's ``lambda_scale`` times its own
 #: ``lambda*`` (module notes).
-SPECTRAL_LAMBDA_FACTOR = 0.25
+SPECTRAL_LAMBDA_FACTOR = 0.15
+#: Smallest sharpness weight of a spectral round (module notes).
+SPECTRAL_BETA = 2e-3
 #: A spectral round weighs its distance by this times the refinement weight (module notes).
 SPECTRAL_WEIGHT_FACTOR = 1.5
 #: Power of a spectral round's distance (module notes).
@@ -245,7 +248,7 @@ def round_settings(method: str) -> RoundSettings:
     """
     check_choice("refine_method", method, REFINE_METHODS)
     if method == "spectral":
-        return RoundSettings(0.0, SPECTRAL_LAMBDA_FACTOR, SPECTRAL_WEIGHT_FACTOR)
+        return RoundSettings(SPECTRAL_BETA, SPECTRAL_LAMBDA_FACTOR, SPECTRAL_WEIGHT_FACTOR)
     return RoundSettings(REFINE_BETA, REFINE_LAMBDA_FACTOR, 1.0)
 
 
@@ -653,7 +656,9 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         def distances(st, Pr):
             # only a round that is solved needs the symmetry (remembered across rounds)
             return spectral_cost(st.backward, source, target,
-                                 self_symmetry(source.spectrum, source.descriptor), tau)
+                                 self_symmetry(source.spectrum, source.descriptor,
+                                               source.patches.centers,
+                                               source.center_distances), tau)
     else:
         def probe(Pr):
             return None, {}
