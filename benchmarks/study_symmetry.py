@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -45,7 +46,7 @@ def symmetric_pairs(S, gt: Path | None, name: str) -> np.ndarray:
     """(m, 2) vertex ids: a point and its left-right twin on the same surface."""
     V = S.mesh.V
     if gt is None:   # the figure: nearest vertex to the mirrored position
-        twin = np.argmin(((V[:, None, :] * [-1.0, 1.0, 1.0] - V[None]) ** 2).sum(-1), axis=1)
+        twin = cKDTree(V).query(V * [-1.0, 1.0, 1.0])[1]
         return np.stack([np.arange(len(V)), twin], 1)
     n = S.mesh.n_vertices
     return to_mesh_indices(np.stack([read_vts(gt / f"{name}.vts", n),

@@ -97,10 +97,24 @@ def test_symmetry_sign_candidates_hold_the_mirror_signs(figure):
     assert cands.shape[1] == K_START and set(np.unique(cands)) <= {-1.0, 1.0}
     np.testing.assert_array_equal(cands[-1], symmetry_signs(figure.spectrum, figure.descriptor))
     assert any(np.array_equal(c, true) for c in cands[:-1])
-    # the identity is never a candidate of the beam: one low eigenfunction is held odd
-    assert np.all((cands[:-1] < 0).any(axis=1))
     with pytest.raises(ParameterError):
         symmetry_sign_candidates(figure.spectrum, figure.descriptor, k=1)
+    with pytest.raises(ParameterError):
+        symmetry_sign_candidates(figure.spectrum, figure.descriptor, samples=0)
+
+
+def test_self_symmetry_is_never_the_identity(figure, monkeypatch):
+    """The identity fixes every centre and so has almost no defect as an involution: no
+    candidate may be it, not even when the projection test finds every eigenfunction even."""
+    import softmaps.fmap as fmap_mod
+
+    monkeypatch.setattr(fmap_mod, "_symmetries", type(fmap_mod._symmetries)())
+    monkeypatch.setattr(fmap_mod, "symmetry_signs", lambda s, d, k=K_START, *a: np.ones(k))
+    cands = symmetry_sign_candidates(figure.spectrum, figure.descriptor)
+    assert np.all((cands < 0).any(axis=1))
+    sigma = _sigma(figure)
+    limbs = np.abs(figure.mesh.V[:, 0]) > 0.1
+    assert np.mean(sigma[limbs] == np.flatnonzero(limbs)) < 0.05
 
 
 def test_self_symmetry_refuses_mismatched_distances(figure):
@@ -143,11 +157,14 @@ def test_self_symmetry_is_remembered_by_value(figure, monkeypatch):
     assert again is first and len(calls) == 1 and not first.flags.writeable
     other = self_symmetry(figure.spectrum, figure.descriptor * 2.0, c, D)  # other values
     assert len(calls) == 2
+    self_symmetry(figure.spectrum, figure.descriptor, c, D * 2.0)  # other distances
+    self_symmetry(figure.spectrum, figure.descriptor, c[::-1].copy(), D[::-1].copy())
+    assert len(calls) == 4
     np.testing.assert_array_equal(other, first)  # the signs, hence the map, ignore the scale
     monkeypatch.setattr(fmap_mod, "SYMMETRIES_KEPT", 1)
     self_symmetry(figure.spectrum, figure.descriptor * 3.0, c, D)         # evicts the others
     self_symmetry(figure.spectrum, figure.descriptor, c, D)
-    assert len(calls) == 4
+    assert len(calls) == 6
 
 
 def _descriptor_energy(C, s1, D1, s2, D2, wl, wd, every):

@@ -137,6 +137,10 @@ def test_spectral_refined_self_map_is_as_sharp_and_as_accurate(figure, base_self
     assert ref.sharpness_ratio < N
     rounds = ref.metadata["refine"]["rounds"]
     assert [r["round"] for r in rounds] == [0, 1] and rounds[1]["status"] == "optimal"
+    # a spectral round solves at a sharpness weight of at least SPECTRAL_BETA, and the map
+    # says which weight it was solved at
+    assert rounds[0]["beta"] == base_self.beta
+    assert rounds[1]["beta"] == max(base_self.beta, refine_mod.SPECTRAL_BETA) == ref.beta
 
 
 def test_spectral_distances_of_the_identity_are_smallest_on_the_diagonal(figure):

@@ -492,9 +492,11 @@ def symmetry_sign_candidates(spectrum: Spectrum, descriptor: np.ndarray, k: int 
     signs ``+1``, the identity, would fit exactly; it is ruled out by making odd the
     eigenfunction, among the first five non-constant ones, with the least descriptor
     projection (:func:`symmetry_signs`: an intrinsic descriptor is even, so its projection on
-    an odd eigenfunction vanishes). The last row is :func:`symmetry_signs`' own estimate,
-    which is right where the surface is close to symmetric and its odd eigenfunctions stand
-    out, but on bodies in asymmetric poses calls several even eigenfunctions odd.
+    an odd eigenfunction vanishes); a surface whose first five non-constant eigenfunctions
+    are all even under its symmetry has no right pattern in the beam. The last row is
+    :func:`symmetry_signs`' own estimate with that eigenfunction held odd too, which is right
+    where the surface is close to symmetric and its odd eigenfunctions stand out, but on
+    bodies in asymmetric poses calls several even eigenfunctions odd.
 
     Parameters
     ----------
@@ -514,16 +516,17 @@ def symmetry_sign_candidates(spectrum: Spectrum, descriptor: np.ndarray, k: int 
     Returns
     -------
     (m, k) float64
-        ``+1`` / ``-1`` rows, the beam's best first, then :func:`symmetry_signs`';
-        ``m <= beam + 1``.
+        ``+1`` / ``-1`` rows, the beam's best first, then :func:`symmetry_signs`' (with the
+        held eigenfunction odd); ``m <= beam + 1``. No row is all ``+1``.
 
     Raises
     ------
     ParameterError
-        ``k < 2`` or ``beam < 1``.
+        ``k < 2``, ``beam < 1`` or ``samples < 1``.
     """
-    if k < 2 or beam < 1:
-        raise ParameterError(f"need k >= 2 and beam >= 1, got k={k}, beam={beam}")
+    if k < 2 or beam < 1 or samples < 1:
+        raise ParameterError(f"need k >= 2, beam >= 1 and samples >= 1, got k={k}, "
+                             f"beam={beam}, samples={samples}")
     E = np.asarray(spectrum.evecs[:, :k], dtype=np.float64)
     n = E.shape[0]
     P = E * spectrum.mass[:, None]
@@ -546,7 +549,9 @@ def symmetry_sign_candidates(spectrum: Spectrum, descriptor: np.ndarray, k: int 
                 grown.append((float(Dj.min(axis=1).mean()), len(grown), np.append(signs, e), Dj))
         grown.sort(key=lambda g: g[:2])
         kept = [(g[2], g[3]) for g in grown[:beam]]
-    return np.stack([signs for signs, _ in kept] + [symmetry_signs(spectrum, descriptor, k)])
+    plain = symmetry_signs(spectrum, descriptor, k)
+    plain[odd] = -1.0      # never the identity, which fixes every vertex and so no defect
+    return np.stack([signs for signs, _ in kept] + [plain])
 
 
 def self_symmetry(spectrum: Spectrum, descriptor: np.ndarray, centers: np.ndarray,

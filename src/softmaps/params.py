@@ -59,7 +59,7 @@ MAX_BETA = 1.0
 #: (see :mod:`softmaps.refine`).
 DEFAULT_REFINE = None
 #: Rounds of an automatic refinement (chosen in ``benchmarks/table1.py``; docs/quality.md,
-#: study 6: the first spectral round does most of the good, at 1.9-2.3 times the time of the
+#: study 6: the first spectral round does most of the good, at 2.2-2.7 times the time of the
 #: unrefined map).
 AUTO_REFINE = 1
 #: Ways of refining a soft map from itself (see :mod:`softmaps.refine`).

@@ -597,7 +597,7 @@ def soft_map(
         A_map, phi_map = part.joint(sol.P), part.phi
         E_s = float((A_map**2).sum())
     sm = SoftMap(A=A_map, lambda_=float(sol.lam), mode=sol.mode, lambda_star=sol.lambda_star,
-                 beta=params.beta, E_phi=e.E_phi, E_cont=e.E_cont, E_s=E_s,
+                 beta=float(program.beta), E_phi=e.E_phi, E_cont=e.E_cont, E_s=E_s,
                  source_patches=s1.patches, target_patches=s2.patches, phi=phi_map,
                  source_n_vertices=s1.mesh.n_vertices, source_n_faces=s1.mesh.n_faces,
                  target_n_vertices=s2.mesh.n_vertices, target_n_faces=s2.mesh.n_faces,

@@ -60,7 +60,8 @@ with a sharpness weight of at least :data:`SPECTRAL_BETA` (the two sides tie in 
 sharpness term is what prefers an even mixture of them over either side), weigh ``G`` by
 :data:`SPECTRAL_WEIGHT_FACTOR` times the refinement weight, and solve at
 :data:`SPECTRAL_LAMBDA_FACTOR` times the map's ``lambda_scale`` times the round's own
-``lambda*``: ``G`` already rewards maps that are continuous along the whole surface. ZoomOut assumes a near-isometry, and between surfaces far from one (a gorilla and a
+``lambda*``: ``G`` already rewards maps that are continuous along the whole surface. ZoomOut
+assumes a near-isometry, and between surfaces far from one (a gorilla and a
 human) its point maps mislead while staying self-consistent; so a spectral round first
 measures how much its point maps distort the distances between patch centres
 (:class:`SpectralDistances`) and is not solved above :data:`SPECTRAL_DISTORTION_LIMIT`: the
@@ -620,7 +621,8 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
     -------
     rounds : list of RefineRound
         The solved rounds, round 0 (the unrefined map) first. Each record holds ``round``,
-        ``seconds`` (of the round: its distance and solves), ``sharpness``
+        ``seconds`` (of the round: its distance and solves), ``beta`` (the sharpness weight
+        it was solved at), ``sharpness``
         (``N1 N2 ||P||^2``), ``cycle_error`` (:func:`cycle_error`), ``original_objective``
         and ``worse`` (the cycle error rose over the previous round's), ``distortion``
         (spectral rounds, :class:`SpectralDistances`), plus the solve function's record.
@@ -667,14 +669,14 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
             return consistency_distances(Pr, D1, D2, a, b, tau)
 
     def summary(r: int, Pr: np.ndarray, seconds: float, extra: dict, prev: float | None,
-                e_cont: float):
+                e_cont: float, beta: float):
         cyc = cycle_error(Pr, D1, D2, a, b)
-        return dict(extra, round=r, seconds=float(seconds),
+        return dict(extra, round=r, seconds=float(seconds), beta=float(beta),
                     sharpness=float(Pr.size * np.sum(Pr * Pr)), cycle_error=cyc,
                     original_objective=float(original_objective(Pr, e_cont)),
                     worse=bool(prev is not None and cyc > prev))
 
-    out = [RefineRound(P, program, solution, summary(0, P, 0.0, {}, None, E_cont))]
+    out = [RefineRound(P, program, solution, summary(0, P, 0.0, {}, None, E_cont, program.beta))]
     skipped: list[dict] = []
     for r in range(1, rounds + 1):
         t = time.perf_counter()
@@ -696,5 +698,5 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         out.append(RefineRound(Pr, prog, sol, summary(r, Pr, time.perf_counter() - t,
                                                       dict(extra, **facts),
                                                       out[-1].record["cycle_error"],
-                                                      extra["E_cont"])))
+                                                      extra["E_cont"], prog.beta)))
     return out, skipped

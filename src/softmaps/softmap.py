@@ -84,7 +84,9 @@ class SoftMap:
         ``"scaled"``: the fixed program at ``lambda_scale * lambda*``; ``"fixed"``: at a
         given lambda.
     beta : float
-        Relative sharpness weight (see :mod:`softmaps.program`).
+        Relative sharpness weight the map was solved at (see :mod:`softmaps.program`): the
+        parameter's, or for a refined map its last round's (at least
+        :data:`softmaps.refine.SPECTRAL_BETA` in a spectral round).
     E_phi, E_cont, E_s : float
         Descriptor energy ``<Phi, A>``, continuity (max exact GEMD over both graphs' edges)
         and sharpness ``||A||_F^2``.
