@@ -61,7 +61,8 @@ from .spectral import Spectrum
 __all__ = ["K_START", "K_END", "K_STEP", "SAMPLES", "K_DESCRIPTORS", "LAPLACIAN_WEIGHT",
            "COMMUTATIVITY_WEIGHT", "ORIENTATION_WEIGHT", "DESCRIPTOR_EVERY", "patch_integrals",
            "fmap_from_soft_map", "fmap_from_descriptors", "descriptor_fmaps", "nearest_rows",
-           "ZoomOut", "zoomout", "symmetry_signs", "symmetry_sign_candidates", "self_symmetry",
+           "ZoomOut", "zoomout", "symmetry_signs", "symmetry_sign_candidates", "centre_distortion",
+           "self_symmetry",
            "SIGN_BEAM", "SIGN_SAMPLES", "SIGN_REFERENCE", "SIGN_TIE"]
 
 #: Basis size of the functional map estimated from the soft map's patches.
@@ -462,9 +463,14 @@ def symmetry_signs(spectrum: Spectrum, descriptor: np.ndarray, k: int = K_START,
     ----------
     [OSG08] Ovsjanikov, Sun, Guibas. Global intrinsic symmetries of shapes. SGP 2008.
     """
-    P = spectrum.evecs[:, :k] * spectrum.mass[:, None]
-    size = np.linalg.norm(P.T @ np.asarray(descriptor, dtype=np.float64), axis=1)
+    size = _descriptor_projections(spectrum, descriptor, k)
     return np.where(size < odd_fraction * size.max(), -1.0, 1.0)
+
+
+def _descriptor_projections(spectrum: Spectrum, descriptor: np.ndarray, k: int) -> np.ndarray:
+    """``||phi_l^T M D||`` over the descriptor's columns, for the first ``k`` eigenfunctions."""
+    P = spectrum.evecs[:, :k] * spectrum.mass[:, None]
+    return np.linalg.norm(P.T @ np.asarray(descriptor, dtype=np.float64), axis=1)
 
 
 #: Sign patterns :func:`symmetry_sign_candidates` keeps while it adds eigenfunctions.
@@ -529,8 +535,7 @@ def symmetry_sign_candidates(spectrum: Spectrum, descriptor: np.ndarray, k: int 
                              f"beam={beam}, samples={samples}")
     E = np.asarray(spectrum.evecs[:, :k], dtype=np.float64)
     n = E.shape[0]
-    P = E * spectrum.mass[:, None]
-    size = np.linalg.norm(P.T @ np.asarray(descriptor, dtype=np.float64), axis=1)
+    size = _descriptor_projections(spectrum, descriptor, k)
     odd = 1 + int(np.argmin(size[1:min(k, 6)]))
     rng = np.random.default_rng(seed)
     query = rng.choice(n, min(samples, n), replace=False)
@@ -552,6 +557,32 @@ def symmetry_sign_candidates(spectrum: Spectrum, descriptor: np.ndarray, k: int 
     plain = symmetry_signs(spectrum, descriptor, k)
     plain[odd] = -1.0      # never the identity, which fixes every vertex and so no defect
     return np.stack([signs for signs, _ in kept] + [plain])
+
+
+def centre_distortion(D1: np.ndarray, D2: np.ndarray, back: np.ndarray,
+                      fore: np.ndarray) -> float:
+    """How far point maps between two surfaces are from inverse isometries, at their centres.
+
+    ``mean_ij |D1[i, back_j] - D2[j, fore_i]| / mean_ij D1[i, back_j]``.
+
+    Parameters
+    ----------
+    D1 : (N1, n1) float
+        Geodesic distances from the source's patch centres ``c_i`` to every source vertex.
+    D2 : (N2, n2) float
+        The same on the target, from its centres ``c'_j``.
+    back : (N2,) int
+        ``t(c'_j)``: the source vertex each target centre is sent to.
+    fore : (N1,) int
+        ``f(c_i)``: the target vertex each source centre is sent to.
+
+    Returns
+    -------
+    float
+    """
+    d1 = np.asarray(D1)[:, back]
+    d2 = np.asarray(D2)[:, fore].T
+    return float(np.mean(np.abs(d1 - d2)) / max(float(np.mean(d1)), 1e-300))
 
 
 def self_symmetry(spectrum: Spectrum, descriptor: np.ndarray, centers: np.ndarray,
@@ -604,8 +635,8 @@ def self_symmetry(spectrum: Spectrum, descriptor: np.ndarray, centers: np.ndarra
     out = _symmetries.get(key)
     if out is None:
         def defect(images: np.ndarray) -> float:
-            d = D[:, images]
-            return float(np.mean(np.abs(d - d.T)) / max(float(np.mean(d)), 1e-300))
+            # the map on both sides: |d(c_i, s(c_j)) - d(c_j, s(c_i))|
+            return centre_distortion(D, D, images, images)
 
         k = min(K_START, spectrum.evecs.shape[1])
         E = spectrum.evecs[:, :k]

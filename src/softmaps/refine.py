@@ -325,9 +325,11 @@ def point_map_distortion(source, target, backward: np.ndarray, forward: np.ndarr
     -------
     float
     """
-    d1 = np.asarray(source.center_distances)[:, backward[np.asarray(target.patches.centers)]]
-    d2 = np.asarray(target.center_distances)[:, forward[np.asarray(source.patches.centers)]].T
-    return float(np.mean(np.abs(d1 - d2)) / max(float(np.mean(d1)), 1e-300))
+    from .fmap import centre_distortion
+
+    return centre_distortion(source.center_distances, target.center_distances,
+                             np.asarray(backward)[np.asarray(target.patches.centers)],
+                             np.asarray(forward)[np.asarray(source.patches.centers)])
 
 
 def descriptor_point_maps(source, target) -> tuple[np.ndarray, np.ndarray]:
