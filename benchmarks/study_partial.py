@@ -7,9 +7,12 @@ goes; the largest remaining component is kept. The partial meshes and their old 
 ids are written to a cache folder outside the repository (``$SOFTMAPS_CACHE/partial`` or
 ``~/.cache/softmaps/partial``); ground truth follows the kept vertices by id.
 
-Three soft maps per pair, at the package defaults but unrefined (a partial map is never
+Four soft maps per pair, at the package defaults but unrefined (a partial map is never
 refined, so neither is its reference): the whole source -> target (the reference),
-the partial source -> target as if whole (``partial=None``) and with ``partial="source"``.
+the partial source -> target as if whole (``partial=None``), with ``partial="source"`` (its
+area relative to the target read from the two files' units, the default) and with
+``partial="source", partial_area="fit"`` (the area estimated from the descriptors). The cut
+meshes are written in the source file's units, as a scan would be.
 Per map: the symmetry-aware expected geodesic error on the kept part (the ground-truth pairs
 whose source vertex survives the cut, evaluated as ``benchmarks/table1.py`` does) and its ratio
 to the uniform map's, the share of the map's mass on the target's removed region (target
@@ -18,7 +21,8 @@ of the error to the whole-source map's on the same points. Also the descriptor n
 the error of each source patch's best-Phi target patch, for patches on the cut and inside.
 
     python benchmarks/study_partial.py [--data DIR] [-n 80] [--source-patches scaled|same]
-        [--remove 0.3] [--pairs-per-set K] [--out benchmarks/results/study_partial.md]
+        [--remove 0.3] [--pairs-per-set K] [--methods TEXT ...]
+        [--out benchmarks/results/study_partial.md]
 
 Writes the table to ``--out`` (markdown) and its rows beside it (``.json``), each replaced
 atomically.
@@ -101,7 +105,8 @@ def partial_mesh(data: Path, folder: str, name: str, kind: str, remove: float):
     """Write (once) and load the cut mesh; its old -> new vertex ids (-1: removed)."""
     full = load_mesh(data / folder / "meshes" / f"{name}.off")
     out = cache_dir() / folder
-    path = out / f"{name}.{kind}{round(100 * remove)}.off"
+    # in the input file's units, as a scan would be (the package reads the size from them)
+    path = out / f"{name}.{kind}{round(100 * remove)}.units.off"
     ids = path.with_suffix(".ids.npy")
     if not (path.exists() and ids.exists()):
         out.mkdir(parents=True, exist_ok=True)
@@ -109,7 +114,8 @@ def partial_mesh(data: Path, folder: str, name: str, kind: str, remove: float):
         old2new = np.full(full.n_vertices, -1, dtype=np.int64)
         old2new[kept] = np.arange(len(kept))
         lines = [f"OFF\n{len(kept)} {len(Fk)} 0\n"]
-        lines += [f"{x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in full.V[kept]]
+        lines += [f"{x:.17g} {y:.17g} {z:.17g}\n"
+                  for x, y, z in full.V[kept] / full.scale + full.center]
         lines += [f"3 {a} {b} {c}\n" for a, b, c in old2new[Fk]]
         write_atomic(path, "".join(lines))
         tmp = ids.with_name(f".{ids.name}.tmp.npy")
@@ -143,7 +149,7 @@ def descriptor_errors(phi, S, pairs, sym, dist, cut_patches):
             float(d[~on].mean()) if (~on).any() else float("nan"))
 
 
-def run_pair(data, set_name, folder, a, b, kind, n, source_patches, remove):
+def run_pair(data, set_name, folder, a, b, kind, n, source_patches, remove, methods=None):
     gt = data / folder / "gt"
     mesh_p, old2new, removed = partial_mesh(data, folder, a, kind, remove)
     n_p = n if source_patches == "same" else max(4, int(round(n * (1.0 - removed))))
@@ -171,20 +177,25 @@ def run_pair(data, set_name, folder, a, b, kind, n, source_patches, remove):
                 n_source=n_p, removed_patches=int(len(removed_patches)),
                 cut_patches=int(len(cut_patches)), preprocess_seconds=prep)
     full_err = None
-    for method, src, part, gtp in (("whole source", S, None, kept_full),
-                                   ("partial source, partial=None", P, None, kept_part),
-                                   ("partial source, partial='source'", P, "source", kept_part)):
+    for method, src, part, area, gtp in (
+            ("whole source", S, None, None, kept_full),
+            ("partial source, partial=None", P, None, None, kept_part),
+            ("partial source, partial='source'", P, "source", None, kept_part),
+            ("partial source, partial='source', area fit", P, "source", "fit", kept_part)):
+        if methods and method != "whole source" and not any(method.endswith(x) for x in methods):
+            continue
         t = time.perf_counter()
         # partial maps are never refined: every row is the unrefined map, like for like
-        m = softmaps.soft_map(src, T, partial=part, refine=0)
+        m = softmaps.soft_map(src, T, partial=part, partial_area=area, refine=0)
         sec = time.perf_counter() - t
         r = dict(base, method=method, seconds=sec, status=m.status,
+                 area=m.metadata.get("partial", {}).get("area"),
                  **metrics(m.A, src, T, gtp[0], gtp[1], dist, removed_patches))
         on, off = descriptor_errors(m.phi, src, gtp[0], gtp[1], dist,
                                     cut_patches if src is P else np.array([], dtype=np.int64))
         r.update(phi_err_cut=on, phi_err_inside=off)
         if full_err is None:
-            full_err = r["err"]
+            full_err = r["err"] if method == "whole source" else float("nan")
         r["err_vs_whole"] = r["err"] / full_err
         rows.append(r)
         print(f"{set_name} {a}->{b} {kind} removed {removed:.2f} N_src {n_p}: {method:34s} "
@@ -196,14 +207,16 @@ def run_pair(data, set_name, folder, a, b, kind, n, source_patches, remove):
 
 def table(rows, head) -> str:
     lines = [head, "",
-             "| set | pair | cut | area removed | source patches | method | sym. expected "
+             "| set | pair | cut | area removed | source patches | method | area used | sym. expected "
              "geodesic error (kept part) | ratio to uniform | mass on removed region | error / "
              "whole-source map's | best-Phi error: cut patches / inside | seconds | status |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         n_src = r["n"] if r["method"] == "whole source" else r["n_source"]
         lines.append(f"| {r['set']} | {r['pair']} | {r['cut']} | {r['removed_area']:.2f} | "
-                     f"{n_src} | {r['method']} | {r['err']:.4f} | {r['ratio']:.3f} | "
+                     f"{n_src} | {r['method']} | "
+                     f"{'-' if r.get('area') is None else format(r['area'], '.3f')} | "
+                     f"{r['err']:.4f} | {r['ratio']:.3f} | "
                      f"{r['removed_mass']:.3f} | {r['err_vs_whole']:.3f} | "
                      f"{r['phi_err_cut']:.3f} / {r['phi_err_inside']:.3f} | {r['seconds']:.1f} | "
                      f"{r['status']} |")
@@ -230,6 +243,9 @@ def main() -> int:
     ap.add_argument("--sets", nargs="+", default=None, help="FAUST and/or TOSCA")
     ap.add_argument("--cuts", nargs="+", default=None, choices=["plane", "ball"],
                     help="only the pairs cut this way")
+    ap.add_argument("--methods", nargs="+", default=None, metavar="TEXT",
+                    help="only the methods whose name ends with one of these (the whole-source "
+                         "reference always runs)")
     ap.add_argument("--out", default=RESULTS / "study_partial.md")
     ap.add_argument("--from-json", default=None, metavar="FILE",
                     help="only rewrite the table at --out from the rows of an earlier run")
@@ -256,7 +272,7 @@ def main() -> int:
             f"{'round(N x kept area)' if args.source_patches == 'scaled' else 'N'} patches, "
             f"about {args.remove:g} of the source area removed; package defaults otherwise.")
     for i, p in enumerate(pairs):
-        rows += run_pair(data, *p, args.patches, args.source_patches, args.remove)
+        rows += run_pair(data, *p, args.patches, args.source_patches, args.remove, args.methods)
         # the pairs done so far, in case a long run is stopped
         done = "" if i + 1 == len(pairs) else f" ({i + 1} of {len(pairs)} pairs done)"
         write_results(Path(args.out).with_suffix(""), rows, table(rows, head + done))

@@ -13,7 +13,8 @@ from softmaps.cli.main import main
 from softmaps.errors import ParameterError
 from softmaps.gemd import GEMD, continuity_energies, incidence
 from softmaps.mesh import make_mesh
-from softmaps.partial import boundary_vertices, build_partial_program, cut_costs
+from softmaps.partial import (boundary_vertices, build_partial_program, cut_costs,
+                              fit_partial_area, partial_area, partial_descriptors)
 from softmaps.program import Program, linear_form, make_graph, with_node_garbage
 from softmaps.solvers import solve
 from softmaps.solvers.admm.projections import (equal_rows_cone_min, proj_equal_rows_cone,
@@ -174,7 +175,8 @@ def test_partial_none_program_is_the_whole_shape_program():
 
 def cut_example(frac=0.7, axis=1):
     """The built-in figure (pose a) cut by a plane: the part below the ``frac`` quantile of
-    coordinate ``axis``, largest component; the kept vertices' ids in the whole mesh."""
+    coordinate ``axis``, largest component, in the whole mesh's input units; the kept
+    vertices' ids in the whole mesh."""
     S, _ = softmaps.example_pair()
     V, F = S.V, S.F
     thr = np.quantile(V[:, axis], frac)
@@ -183,7 +185,68 @@ def cut_example(frac=0.7, axis=1):
     new = -np.ones(len(V), dtype=np.int64)
     new[used] = np.arange(len(used))
     # (one component: the plane below the shoulders keeps the figure connected)
-    return S, make_mesh(V[used], new[F2]), used, thr
+    return S, make_mesh(V[used] / S.scale + S.center, new[F2]), used, thr
+
+
+def kept_area(S, P):
+    """Area of the cut mesh as a fraction of the whole one's (same input units)."""
+    return float(softmaps.geometry.face_areas(P.V / P.scale, P.F).sum()
+                 / softmaps.geometry.face_areas(S.V / S.scale, S.F).sum())
+
+
+@pytest.fixture(scope="module")
+def cut_shapes():
+    # head, arms and shoulders removed
+    S, P, used, thr = cut_example(0.7, axis=2)
+    return softmaps.preprocess(P, 20), softmaps.preprocess(S, 20), kept_area(S, P), used
+
+
+def test_partial_area_from_units_and_from_descriptors(cut_shapes):
+    part, whole, true, _ = cut_shapes
+    assert 0.55 < true < 0.85
+    units, facts = partial_area(part, whole)
+    assert units == pytest.approx(true, rel=1e-9) and facts["source"] == "units"
+    # the descriptor fit knows nothing of units and lands near the true area
+    fit = fit_partial_area(part, whole)
+    assert fit == pytest.approx(true, rel=0.15)
+    assert facts["fit"] == fit and partial_area(part, whole, "fit") == (fit, facts | {"source": "fit"})
+    assert partial_area(part, whole, 0.5) == (0.5, {"source": "given"})
+
+
+def test_partial_area_warns_when_units_disagree():
+    S, P, _, _ = cut_example()
+    # the cut shape in millimetres against the whole one in metres
+    part = softmaps.preprocess(make_mesh(P.V / P.scale * 1000.0, P.F), 12)
+    whole = softmaps.preprocess(S, 12)
+    with pytest.raises(ParameterError, match="different units"):
+        partial_area(part, whole)
+    part = softmaps.preprocess(make_mesh(P.V / P.scale * 0.5, P.F), 12)
+    with pytest.warns(RuntimeWarning, match="different units"):
+        partial_area(part, whole)
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.2, 1.6, float("nan"), "big", True])
+def test_partial_area_bad_values(cut_shapes, bad):
+    part, whole, _, _ = cut_shapes
+    with pytest.raises(ParameterError, match="partial_area"):
+        partial_area(part, whole, bad)
+
+
+def test_partial_descriptor_matches_the_whole_one_at_the_true_area(cut_shapes):
+    part, whole, true, used = cut_shapes
+    assert np.array_equal(partial_descriptors(whole, whole, 1.0), whole.descriptor)
+    # away from the cut, the local (upper) half of the bands is closer to the whole surface's
+    # at the true area than with the cut shape left at unit area
+    far = softmaps.partial.cut_distances(part) > 0.2
+    half = whole.descriptor.shape[1] // 2
+    ref = whole.descriptor[used[far], half:]
+
+    def rel(D):
+        return float(np.abs(D[far, half:] - ref).sum() / np.abs(ref).sum())
+
+    # (times the area: the band normalisers count eigenvalues, about proportional to it)
+    at_true, at_one = rel(true * partial_descriptors(part, whole, true)), rel(part.descriptor)
+    assert at_true < 0.75 * at_one
 
 
 def test_open_mesh_goes_through_preprocessing():
@@ -212,6 +275,7 @@ def test_cut_figure_mapped_to_the_whole_keeps_mass_off_the_removed_part():
     assert removed.any()
     maps = {p: softmaps.soft_map(src, tgt, partial=p) for p in (None, "source")}
     m = maps["source"]
+    assert m.metadata["partial"]["area"] == pytest.approx(kept_area(S, P), rel=1e-9)
     np.testing.assert_allclose(m.A.sum(1), src.patches.areas / src.patches.areas.sum(),
                                rtol=1e-9)
     assert m.A.min() >= 0 and m.metadata["params"]["partial"] == "source"
@@ -252,3 +316,24 @@ def test_cli_partial_bad_value(tmp_path, capsys, value):
 def test_soft_map_refuses_bad_partial(pair):
     with pytest.raises(ParameterError, match="partial"):
         softmaps.soft_map(*pair, 4, partial="both")
+    with pytest.raises(ParameterError, match="partial_area applies"):
+        softmaps.soft_map(*pair, 4, partial_area=0.5)
+    with pytest.raises(ParameterError, match="partial_area"):
+        softmaps.soft_map(*pair, 4, partial="source", partial_area=2.0)
+
+
+@pytest.mark.parametrize("opts, words", [(["--partial", "source", "--partial-area", "0"],
+                                          "--partial-area"),
+                                         (["--partial", "source", "--partial-area", "x"],
+                                          "--partial-area"),
+                                         (["--partial-area", "0.5"], "--partial")])
+def test_cli_partial_area_bad_value(tmp_path, capsys, opts, words):
+    src, tgt = tmp_path / "a.off", tmp_path / "b.off"
+    for path in (src, tgt):
+        path.write_text("OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n"
+                        "3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n")
+    out = tmp_path / "m.npz"
+    rc = main(["map", str(src), str(tgt), "-o", str(out), "-q", *opts])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and not out.exists()
+    assert len(err.splitlines()) == 1 and words in err

@@ -25,6 +25,65 @@ def _positive_spectrum(spec: Spectrum) -> tuple[np.ndarray, np.ndarray]:
     return spec.evals[keep], spec.evecs[:, keep]
 
 
+def wks_energies(spec: Spectrum, n_descriptor: int = DEFAULT_N_DESCRIPTOR,
+                 variance: float = 6.0) -> tuple[np.ndarray, float]:
+    """Log-energies and band width of a surface's wave kernel signature (:func:`wks`).
+
+    Parameters
+    ----------
+    spec : Spectrum
+        Eigenpairs of the surface; at least two non-zero eigenvalues.
+    n_descriptor : int
+        Number of log-energy samples ``E``, ``>= 2``.
+    variance : float
+        Band width in sampling steps, ``> 0``.
+
+    Returns
+    -------
+    energies : (E,) float64
+        Evenly spaced on ``[log lambda_1, log lambda_max / 1.02]``.
+    sigma : float
+        ``variance`` times the sampling step.
+    """
+    n_descriptor = check_int("n_descriptor", n_descriptor, 2)
+    variance = check_positive("variance", variance)
+    log_l = np.log(_positive_spectrum(spec)[0])
+    e = np.linspace(log_l[0], log_l[-1] / 1.02, n_descriptor)
+    return e, float((e[1] - e[0]) * variance)
+
+
+def wks_at(spec: Spectrum, energies: np.ndarray, sigma: float, *,
+           area: float = 1.0) -> np.ndarray:
+    """Wave kernel signature at given log-energies, of the surface scaled to ``area``.
+
+    A unit-area surface scaled to area ``a`` has eigenvalues ``lambda_k / a`` and
+    eigenfunctions ``phi_k / sqrt(a)``: evaluating both shapes of a partial map on the whole
+    side's energies, with the partial side at its true area, makes their signatures
+    comparable (:func:`softmaps.partial.partial_descriptors`).
+
+    Parameters
+    ----------
+    spec : Spectrum
+        Eigenpairs of the unit-area surface.
+    energies : (E,) float
+        Log-energies.
+    sigma : float
+        Band width, ``> 0``.
+    area : float
+        Area the surface is scaled to, ``> 0`` (1: as it is).
+
+    Returns
+    -------
+    (n, E) float64
+    """
+    lam, phi = _positive_spectrum(spec)
+    log_l = np.log(lam / area)
+    e = np.asarray(energies, dtype=np.float64)
+    weights = np.exp(-((e[None, :] - log_l[:, None]) ** 2) / (2.0 * sigma**2))  # (k, E)
+    sq = phi**2 if area == 1.0 else phi**2 / area
+    return (sq @ weights) / weights.sum(axis=0)
+
+
 def wks(spec: Spectrum, n_descriptor: int = DEFAULT_N_DESCRIPTOR, variance: float = 6.0, *,
         n_energies: int | None = None) -> np.ndarray:
     """Wave kernel signature (Aubry, Schlickewei, Cremers 2011).
@@ -52,14 +111,51 @@ def wks(spec: Spectrum, n_descriptor: int = DEFAULT_N_DESCRIPTOR, variance: floa
     """
     n_descriptor = renamed("wks", "n_descriptor", n_descriptor, "n_energies", n_energies,
                            DEFAULT_N_DESCRIPTOR)
+    return wks_at(spec, *wks_energies(spec, n_descriptor, variance))
+
+
+def hks_times(spec: Spectrum, n_descriptor: int = DEFAULT_N_DESCRIPTOR) -> np.ndarray:
+    """Times of a surface's heat kernel signature (:func:`hks`).
+
+    Parameters
+    ----------
+    spec : Spectrum
+        Eigenpairs of the surface; at least two non-zero eigenvalues.
+    n_descriptor : int
+        Number of times ``T``, ``>= 2``.
+
+    Returns
+    -------
+    (T,) float64
+        Log-spaced on ``[4 ln 10 / lambda_max, 4 ln 10 / lambda_1]``.
+    """
     n_descriptor = check_int("n_descriptor", n_descriptor, 2)
-    variance = check_positive("variance", variance)
+    lam = _positive_spectrum(spec)[0]
+    return np.geomspace(4 * np.log(10) / lam[-1], 4 * np.log(10) / lam[0], n_descriptor)
+
+
+def hks_at(spec: Spectrum, times: np.ndarray, *, area: float = 1.0) -> np.ndarray:
+    """Scaled heat kernel signature at given times, of the surface scaled to ``area``.
+
+    As :func:`wks_at`: eigenvalues ``lambda_k / a``, eigenfunctions ``phi_k / sqrt(a)``.
+
+    Parameters
+    ----------
+    spec : Spectrum
+        Eigenpairs of the unit-area surface.
+    times : (T,) float
+        Diffusion times, ``> 0``.
+    area : float
+        Area the surface is scaled to, ``> 0`` (1: as it is).
+
+    Returns
+    -------
+    (n, T) float64
+    """
     lam, phi = _positive_spectrum(spec)
-    log_l = np.log(lam)
-    e = np.linspace(log_l[0], log_l[-1] / 1.02, n_descriptor)
-    sigma = (e[1] - e[0]) * variance
-    weights = np.exp(-((e[None, :] - log_l[:, None]) ** 2) / (2.0 * sigma**2))  # (k, E)
-    return (phi**2 @ weights) / weights.sum(axis=0)
+    weights = np.exp(-(lam / area)[:, None] * np.asarray(times, dtype=np.float64)[None, :])
+    sq = phi**2 if area == 1.0 else phi**2 / area
+    return (sq @ weights) / weights.sum(axis=0)
 
 
 def hks(spec: Spectrum, n_descriptor: int = DEFAULT_N_DESCRIPTOR, *,
@@ -84,11 +180,7 @@ def hks(spec: Spectrum, n_descriptor: int = DEFAULT_N_DESCRIPTOR, *,
     """
     n_descriptor = renamed("hks", "n_descriptor", n_descriptor, "n_times", n_times,
                            DEFAULT_N_DESCRIPTOR)
-    n_descriptor = check_int("n_descriptor", n_descriptor, 2)
-    lam, phi = _positive_spectrum(spec)
-    t = np.geomspace(4 * np.log(10) / lam[-1], 4 * np.log(10) / lam[0], n_descriptor)
-    weights = np.exp(-lam[:, None] * t[None, :])
-    return (phi**2 @ weights) / weights.sum(axis=0)
+    return hks_at(spec, hks_times(spec, n_descriptor))
 
 
 def _compiled_phi():

@@ -426,6 +426,7 @@ def soft_map(
     refine_method: str = DEFAULT_REFINE_METHOD,
     refine_weight: float = DEFAULT_REFINE_WEIGHT,
     partial: str | None = None,
+    partial_area: float | str | None = None,
     params: MapParams | None = None,
     progress: ProgressLike = False,
     output: str | os.PathLike | None = None,
@@ -502,6 +503,12 @@ def soft_map(
         the partial side cheaply at its cut. None (default): both are whole. Not a
         :class:`~softmaps.params.MapParams` field; it applies with ``params`` too. Not
         combined with ``refine``.
+    partial_area : float, "fit" or None
+        With ``partial``: the partial surface's area as a fraction of the whole one's, in
+        ``(0, 1.5]``; the partial side is mapped at that size (its descriptor and distances
+        rescaled, :func:`softmaps.partial.partial_area`). None (default): the ratio of the
+        two inputs' areas, which assumes they are in the same units (a warning says when
+        the descriptors disagree); ``"fit"``: estimated from the descriptors.
     params : MapParams, optional
         All of the above in one object; the keywords must then be left at their defaults.
     progress : bool or callable
@@ -558,6 +565,12 @@ def soft_map(
     partial = check_partial(partial)
     if partial is not None and params.refine:
         raise ParameterError("a partial map (partial=...) cannot be refined (refine=0)")
+    if partial is None and partial_area is not None:
+        raise ParameterError("partial_area applies to a partial map only (give partial)")
+    if partial_area is not None:
+        from .partial import check_partial_area
+
+        partial_area = check_partial_area(partial_area)
     output = _check_output(output)
     report = Progress(progress)
     s1, s2, timings = _preprocess_pair(source, target, params, report)
@@ -575,7 +588,7 @@ def soft_map(
 
         part = build_partial_program(s1, s2, partial, beta=params.beta,
                                      garbage_factor=params.garbage_factor,
-                                     phi_mode=params.phi_mode,
+                                     phi_mode=params.phi_mode, area=partial_area,
                                      geodesic_weight=params.geodesic_weight)
         program = part.program
     timings["phi"] = time.perf_counter() - t
@@ -607,7 +620,8 @@ def soft_map(
         sm.metadata["refine"] = refined
     if partial is not None:
         sm.metadata["params"]["partial"] = partial
-        sm.metadata["partial"] = dict(side=partial, cut_patches=part.n_cut)
+        sm.metadata["partial"] = dict(side=partial, cut_patches=part.n_cut, area=part.area,
+                                      **{f"area_{k}": v for k, v in part.area_facts.items()})
     if output is not None:
         sm.save(output)
         report(f"wrote {output}")

@@ -32,7 +32,7 @@ OPTIONS = dict(n_threads="--threads", n_patches="-n/--patches", n_eigs="--n-eigs
                n_descriptor="--n-descriptor", keep_largest="--keep-largest", beta="--beta",
                seed="--seed", refine="--refine", refine_method="--refine-method",
                refine_weight="--refine-weight", geodesic_weight="--geodesic-weight",
-               partial="--partial")
+               partial="--partial", partial_area="--partial-area")
 OPTIONS["lambda"] = OPTIONS["lam"]
 
 

@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 
+from ..errors import ParameterError
 from ._common import (add_point_cloud_args, add_preprocess_args, add_program_args,
                       add_refine_args, add_threads_arg, check_distinct_paths, load_input,
                       map_params, options_named)
@@ -48,6 +49,11 @@ def add_parser(sub) -> None:
                    help="SOURCE (or TARGET) is a partial shape, e.g. a scan of one side: its "
                         "patches keep their area as mass and the other shape's regions may "
                         "receive none (default: both whole)")
+    p.add_argument("--partial-area", default=None, metavar="A|fit",
+                   help="with --partial: the partial shape's area as a fraction of the whole "
+                        "one's, in (0, 1.5], or 'fit' to estimate it from the descriptors "
+                        "(default: the ratio of the two inputs' areas, which assumes they "
+                        "share their units)")
     p.set_defaults(func=run)
 
 
@@ -84,8 +90,13 @@ def run(args: argparse.Namespace) -> int:
     from ..pipeline import soft_map
     from ..program import check_partial
 
+    from ..partial import check_partial_area
+
     with options_named():
         partial = check_partial(getattr(args, "partial", None))
+        area = check_partial_area(getattr(args, "partial_area", None))
+        if area is not None and partial is None:
+            raise ParameterError("--partial-area needs --partial")
 
     # Check every output before the long computation: none may overwrite another or an input.
     check_distinct_paths(
@@ -103,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     src = load_input(args.source, args, keep_largest=params.keep_largest)
     tgt = load_input(args.target, args, keep_largest=params.keep_largest)
     m = soft_map(src, tgt, params=params, progress=not args.quiet, output=args.output,
-                 partial=partial)
+                 partial=partial, partial_area=area)
     print(m.summary())
     print(f"wrote {args.output}")
     if args.point_map:
