@@ -244,8 +244,7 @@ def test_partial_descriptor_matches_the_whole_one_at_the_true_area(cut_shapes):
     def rel(D):
         return float(np.abs(D[far, half:] - ref).sum() / np.abs(ref).sum())
 
-    # (times the area: the band normalisers count eigenvalues, about proportional to it)
-    at_true, at_one = rel(true * partial_descriptors(part, whole, true)), rel(part.descriptor)
+    at_true, at_one = rel(partial_descriptors(part, whole, true)), rel(part.descriptor)
     assert at_true < 0.75 * at_one
 
 

@@ -40,12 +40,17 @@ from .program import DEFAULT_BETA, Graph, Program, check_partial, make_graph, wi
 
 __all__ = ["PartialProgram", "build_partial_program", "boundary_vertices", "cut_distances",
            "cut_costs", "check_partial_area", "partial_area", "partial_descriptors",
-           "fit_partial_area", "MIN_CUT_COST",
+           "fit_partial_area", "MIN_CUT_COST", "PARTIAL_LAMBDA_FACTOR",
            "MAX_PARTIAL_AREA"]
 
 #: Smallest disposal cost at a cut patch, relative to the graph's garbage cost: keeps the
 #: weights of the solver's disposal variables within a bounded ratio.
 MIN_CUT_COST = 1e-3
+
+#: A partial map solves at this factor times ``lambda_scale`` times its ``lambda*``: the
+#: whole side's continuity term charges the edge where its covered region ends, which
+#: spreads mass over the removed region unless lambda is smaller than for whole maps.
+PARTIAL_LAMBDA_FACTOR = 0.25
 
 #: Largest area of the partial side relative to the whole one: a scan of a larger individual
 #: can exceed 1 a little; much more means the two inputs are in different units.
@@ -140,9 +145,11 @@ def partial_descriptors(part, whole, area: float) -> np.ndarray:
 
     The partial surface's eigenpairs, scaled to area ``area`` (eigenvalues ``/ area``,
     eigenfunctions ``/ sqrt(area)``), evaluated on the whole surface's log-energies (WKS) or
-    times (HKS): the signature of the partial surface at its true size, each band normalised
-    by its own eigenvalues as in :func:`~softmaps.descriptors.wks`. The whole surface's own
-    descriptor is unchanged.
+    times (HKS), times ``area``; the whole surface's own descriptor is unchanged. The factor
+    puts both on the whole side's normalisation: a band's normaliser counts the eigenvalues
+    in it, about proportional to the area (Weyl's law), while the numerator at a point is
+    local, so without it every partial signature would be about ``1 / area`` times its whole
+    counterpart.
 
     Parameters
     ----------
@@ -167,8 +174,8 @@ def partial_descriptors(part, whole, area: float) -> np.ndarray:
     n = pw["n_descriptor"]
     if pw["descriptor"] == "wks":
         e, sigma = wks_energies(whole.spectrum, n, pw["wks_variance"])
-        return wks_at(part.spectrum, e, sigma, area=area)
-    return hks_at(part.spectrum, hks_times(whole.spectrum, n), area=area)
+        return area * wks_at(part.spectrum, e, sigma, area=area)
+    return area * hks_at(part.spectrum, hks_times(whole.spectrum, n), area=area)
 
 
 def _check_descriptors(part, whole) -> None:
@@ -194,14 +201,10 @@ def fit_partial_area(part, whole, *, low: float = FIT_AREA_RANGE[0],
     """The partial side's relative area that best fits its descriptor to the whole side's.
 
     For each area ``a`` on a log grid over ``[low, high]``, every partial patch's mean
-    descriptor (:func:`partial_descriptors` at ``a``, times ``a``) is compared with its
-    nearest whole patch's (L1); the area with the least area-weighted mean of these nearest
-    distances wins, refined by a parabola through its neighbours in ``log a``. Only a wrong
-    size mismatches every patch at once, so the fit needs no correspondence and no ground
-    truth. The factor ``a`` puts the partial signature on the whole side's normalisation: a
-    band's normaliser counts its eigenvalues, about proportional to the area (Weyl's law),
-    while the value at a point is local, so the partial signature is about ``1 / a`` times
-    its whole counterpart's, and without the factor the fit would favour large areas.
+    descriptor (:func:`partial_descriptors` at ``a``) is compared with its nearest whole
+    patch's (L1); the area with the least area-weighted mean of these nearest distances wins,
+    refined by a parabola through its neighbours in ``log a``. Only a wrong size mismatches
+    every patch at once, so the fit needs no correspondence and no ground truth.
 
     Parameters
     ----------

@@ -500,7 +500,9 @@ def soft_map(
         whole other one (``docs/method.md``, "Partial shapes"; :mod:`softmaps.partial`): the
         partial side's marginal is its patch areas (``"source"``: row ``i`` of ``A`` sums to
         the area fraction of source patch ``i``), the whole side's is free, and mass leaves
-        the partial side cheaply at its cut. None (default): both are whole. Not a
+        the partial side cheaply at its cut; lambda follows ``lambda*`` at
+        :data:`~softmaps.partial.PARTIAL_LAMBDA_FACTOR` times ``lambda_scale``. None
+        (default): both are whole. Not a
         :class:`~softmaps.params.MapParams` field; it applies with ``params`` too. Not
         combined with ``refine``.
     partial_area : float, "fit" or None
@@ -592,7 +594,13 @@ def soft_map(
                                      geodesic_weight=params.geodesic_weight)
         program = part.program
     timings["phi"] = time.perf_counter() - t
-    sol = _solve(program, params, report)
+    solve_params = params
+    if partial is not None:
+        from .partial import PARTIAL_LAMBDA_FACTOR
+
+        # (a fixed lambda is the caller's and stays as given)
+        solve_params = params.replace(lambda_scale=PARTIAL_LAMBDA_FACTOR * params.lambda_scale)
+    sol = _solve(program, solve_params, report)
     refined, refine_notes = None, []
     if params.refine:
         t = time.perf_counter()
@@ -621,6 +629,7 @@ def soft_map(
     if partial is not None:
         sm.metadata["params"]["partial"] = partial
         sm.metadata["partial"] = dict(side=partial, cut_patches=part.n_cut, area=part.area,
+                                      lambda_factor=PARTIAL_LAMBDA_FACTOR,
                                       **{f"area_{k}": v for k, v in part.area_facts.items()})
     if output is not None:
         sm.save(output)
