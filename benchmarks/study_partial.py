@@ -7,8 +7,9 @@ goes; the largest remaining component is kept. The partial meshes and their old 
 ids are written to a cache folder outside the repository (``$SOFTMAPS_CACHE/partial`` or
 ``~/.cache/softmaps/partial``); ground truth follows the kept vertices by id.
 
-Four soft maps per pair, at the package defaults but unrefined (a partial map is never
-refined, so neither is its reference): the whole source -> target (the reference),
+Four soft maps per pair, at the package defaults (``--refine K``: K refinement rounds for
+every map instead; a whole map's rounds are spectral, a partial map's consistency rounds):
+the whole source -> target (the reference),
 the partial source -> target as if whole (``partial=None``), with ``partial="source"`` (its
 area relative to the target read from the two files' units, the default) and with
 ``partial="source", partial_area="fit"`` (the area estimated from the descriptors). The cut
@@ -21,7 +22,8 @@ of the error to the whole-source map's on the same points. Also the descriptor n
 the error of each source patch's best-Phi target patch, for patches on the cut and inside.
 
     python benchmarks/study_partial.py [--data DIR] [-n 80] [--source-patches scaled|same]
-        [--remove 0.3] [--pairs-per-set K] [--methods TEXT ...]
+        [--remove 0.3] [--pairs-per-set K] [--methods TEXT ...] [--lambda-scale S]
+        [--refine K]
         [--out benchmarks/results/study_partial.md]
 
 Writes the table to ``--out`` (markdown) and its rows beside it (``.json``), each replaced
@@ -149,7 +151,8 @@ def descriptor_errors(phi, S, pairs, sym, dist, cut_patches):
             float(d[~on].mean()) if (~on).any() else float("nan"))
 
 
-def run_pair(data, set_name, folder, a, b, kind, n, source_patches, remove, methods=None):
+def run_pair(data, set_name, folder, a, b, kind, n, source_patches, remove, methods=None,
+             lambda_scale=None, refine=None):
     gt = data / folder / "gt"
     mesh_p, old2new, removed = partial_mesh(data, folder, a, kind, remove)
     n_p = n if source_patches == "same" else max(4, int(round(n * (1.0 - removed))))
@@ -185,8 +188,8 @@ def run_pair(data, set_name, folder, a, b, kind, n, source_patches, remove, meth
         if methods and method != "whole source" and not any(method.endswith(x) for x in methods):
             continue
         t = time.perf_counter()
-        # partial maps are never refined: every row is the unrefined map, like for like
-        m = softmaps.soft_map(src, T, partial=part, partial_area=area, refine=0)
+        extra = {} if lambda_scale is None or part is None else dict(lambda_scale=lambda_scale)
+        m = softmaps.soft_map(src, T, partial=part, partial_area=area, refine=refine, **extra)
         sec = time.perf_counter() - t
         r = dict(base, method=method, seconds=sec, status=m.status,
                  area=m.metadata.get("partial", {}).get("area"),
@@ -246,6 +249,10 @@ def main() -> int:
     ap.add_argument("--methods", nargs="+", default=None, metavar="TEXT",
                     help="only the methods whose name ends with one of these (the whole-source "
                          "reference always runs)")
+    ap.add_argument("--refine", type=int, default=None, metavar="K",
+                    help="refinement rounds of every map (default: the package's)")
+    ap.add_argument("--lambda-scale", type=float, default=None, metavar="S",
+                    help="lambda_scale of the partial='source' maps (default: the package's)")
     ap.add_argument("--out", default=RESULTS / "study_partial.md")
     ap.add_argument("--from-json", default=None, metavar="FILE",
                     help="only rewrite the table at --out from the rows of an earlier run")
@@ -270,9 +277,14 @@ def main() -> int:
     rows = []
     head = (f"N = {args.patches} patches (whole shapes), partial source with "
             f"{'round(N x kept area)' if args.source_patches == 'scaled' else 'N'} patches, "
-            f"about {args.remove:g} of the source area removed; package defaults otherwise.")
+            f"about {args.remove:g} of the source area removed; "
+            + ("" if args.refine is None else f"refine {args.refine}; ")
+            + ("" if args.lambda_scale is None else
+               f"lambda_scale {args.lambda_scale:g} for partial='source'; ")
+            + "package defaults otherwise.")
     for i, p in enumerate(pairs):
-        rows += run_pair(data, *p, args.patches, args.source_patches, args.remove, args.methods)
+        rows += run_pair(data, *p, args.patches, args.source_patches, args.remove, args.methods,
+                         args.lambda_scale, args.refine)
         # the pairs done so far, in case a long run is stopped
         done = "" if i + 1 == len(pairs) else f" ({i + 1} of {len(pairs)} pairs done)"
         write_results(Path(args.out).with_suffix(""), rows, table(rows, head + done))

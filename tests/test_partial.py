@@ -272,7 +272,8 @@ def test_cut_figure_mapped_to_the_whole_keeps_mass_off_the_removed_part():
     beyond = np.bincount(tgt.patches.labels, weights=w * (S.V[:, 1] >= thr), minlength=n)
     removed = beyond / tgt.patches.areas > 0.5
     assert removed.any()
-    maps = {p: softmaps.soft_map(src, tgt, partial=p) for p in (None, "source")}
+    # the program itself, unrefined (a consistency round can move mass either way)
+    maps = {p: softmaps.soft_map(src, tgt, partial=p, refine=0) for p in (None, "source")}
     m = maps["source"]
     assert m.metadata["partial"]["area"] == pytest.approx(kept_area(S, P), rel=1e-9)
     np.testing.assert_allclose(m.A.sum(1), src.patches.areas / src.patches.areas.sum(),
@@ -336,3 +337,20 @@ def test_cli_partial_area_bad_value(tmp_path, capsys, opts, words):
     err = capsys.readouterr().err.strip()
     assert rc == 2 and not out.exists()
     assert len(err.splitlines()) == 1 and words in err
+
+
+def test_partial_map_refined_by_consistency_rounds(cut_shapes):
+    part, whole, true, used = cut_shapes
+    # the spectral method is asked for, but a partial map's rounds are consistency rounds
+    m = softmaps.soft_map(part, whole, partial="source", refine=1, refine_method="spectral")
+    meta = m.metadata["refine"]
+    assert meta["method"] == "consistency"
+    assert [r["round"] for r in meta["rounds"]] == [0, 1]
+    # the refined map is still the joint map of a partial source
+    np.testing.assert_allclose(m.A.sum(1), part.patches.areas / part.patches.areas.sum(),
+                               rtol=1e-9)
+    assert m.A.min() >= 0 and m.A.sum() == pytest.approx(1.0)
+    unrefined = softmaps.soft_map(part, whole, partial="source", refine=0)
+    assert not np.allclose(m.A, unrefined.A)
+    # each round's solve is of the partial program (the row marginal is kept in F)
+    assert m.metadata["partial"]["area"] == pytest.approx(true, rel=1e-9)

@@ -53,7 +53,10 @@ def test_default_map_is_refined_once_where_it_can_be(shapes10, small_map, defaul
     # the rule itself
     auto = MapParams()
     assert auto.refine is None and auto.resolved_refine(True, True) == 1
-    assert auto.resolved_refine(False, True) == 0 and auto.resolved_refine(True, False) == 0
+    assert auto.resolved_refine(True, False) == 0
+    # a partial map refines by consistency rounds, which need no spectral data
+    assert auto.resolved_refine(False, True) == 1 and auto.resolved_refine(False, False) == 1
+    assert MapParams(lam=2.0).resolved_refine(False, False) == 0
     assert MapParams(refine_method="consistency").resolved_refine(True, False) == 1
     assert MapParams(refine=3).resolved_refine(False, False) == 3
     assert MapParams(lam=2.0).resolved_refine(True, True) == 0

@@ -285,7 +285,8 @@ class MapParams:
         Parameters
         ----------
         whole : bool
-            Both surfaces are whole (not a partial map, which is never refined).
+            Both surfaces are whole (a partial map's rounds are consistency rounds, whatever
+            :attr:`refine_method` says, so it needs no spectral data).
         spectral_ok : bool
             Both shapes carry what the spectral method needs (eigenvectors and centre
             distances; a collection's pair tasks recompute both for its compact shapes).
@@ -293,14 +294,14 @@ class MapParams:
         Returns
         -------
         int
-            :attr:`refine` when given; else :data:`AUTO_REFINE` for a whole map at a lambda
-            that follows ``lambda*`` whose method the shapes allow, and 0 otherwise (a fixed
+            :attr:`refine` when given; else :data:`AUTO_REFINE` for a map at a lambda that
+            follows ``lambda*`` whose method the shapes allow, and 0 otherwise (a fixed
             ``lam`` asks for that one program: a round's ``Phi`` has other units).
         """
         if self.refine is not None:
             return self.refine
-        usable = (whole and self.lam is None
-                  and (spectral_ok or self.refine_method != "spectral"))
+        usable = (self.lam is None
+                  and (not whole or spectral_ok or self.refine_method != "spectral"))
         return AUTO_REFINE if usable else 0
 
     def preprocess_key(self) -> dict:

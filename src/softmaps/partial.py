@@ -50,7 +50,7 @@ MIN_CUT_COST = 1e-3
 #: A partial map solves at this factor times ``lambda_scale`` times its ``lambda*``: the
 #: whole side's continuity term charges the edge where its covered region ends, which
 #: spreads mass over the removed region unless lambda is smaller than for whole maps.
-PARTIAL_LAMBDA_FACTOR = 0.25
+PARTIAL_LAMBDA_FACTOR = 0.125
 
 #: Largest area of the partial side relative to the whole one: a scan of a larger individual
 #: can exceed 1 a little; much more means the two inputs are in different units.

@@ -247,17 +247,19 @@ def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
 
 
 def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapParams,
-            report: Progress) -> tuple[Program, _Solution, dict, list[str]]:
+            report: Progress, partial=None) -> tuple[Program, _Solution, dict, list[str]]:
     """``params.refine`` rounds of :func:`softmaps.refine.refine_rounds` after the map ``sol``
-    of ``program``: the last round's program and solution (its solves and seconds those of
-    every round), the refinement's metadata and its notes."""
+    of ``program`` (of the :class:`~softmaps.partial.PartialProgram` ``partial``, when
+    given): the last round's program and solution (its solves and seconds those of every
+    round), the refinement's metadata and its notes."""
     from .refine import SPECTRAL_DISTORTION_LIMIT, refine_rounds, round_settings
 
     lam0, beta_f = sol.lam, program.beta_fixed
     # Rounds choose lambda from their own lambda*: a fixed lambda is in the units of the
     # original Phi, not of the rounds' normalised one.
     scale = params.lambda_scale if params.lam is None else DEFAULT_LAMBDA_SCALE
-    factor = round_settings(params.refine_method).lambda_factor
+    method = "consistency" if partial is not None else params.refine_method
+    factor = round_settings(method, partial is not None).lambda_factor
     round_params = params.replace(lam=None, lambda_scale=factor * scale)
 
     def original(P: np.ndarray, E_cont: float) -> float:
@@ -280,7 +282,7 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
     rounds, skipped = refine_rounds(program, sol, sol.P, s1, s2, params.refine, solve,
                            weight=params.refine_weight, original_objective=original,
                            E_cont=sol.energies.E_cont,
-                           method=params.refine_method, report=report)
+                           method=method, report=report, partial=partial)
     records = [dict(base, **rounds[0].record)] + [r.record for r in rounds[1:]]
     records[0]["seconds"] = float(sol.solve_seconds)
     solves = list(sol.solves)
@@ -299,7 +301,7 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
               f"{SPECTRAL_DISTORTION_LIMIT:g}: the surfaces are too far from isometric for the "
               f"spectral evidence); the map of round {rec['round'] - 1} is returned"
               for rec in skipped]
-    meta = dict(method=params.refine_method, weight=params.refine_weight, rounds=records,
+    meta = dict(method=method, weight=params.refine_weight, rounds=records,
                 skipped=skipped)
     return last.program, final, meta, notes
 
@@ -483,9 +485,9 @@ def soft_map(
         same patch graphs again with a ``Phi`` that adds a distance derived from the previous
         map (lambda from the round's own ``lambda*``; :func:`softmaps.refine.round_settings`).
         0 returns the unrefined map. None (default): one round
-        (:data:`softmaps.params.AUTO_REFINE`) for a whole map at a lambda from ``lambda*``
-        between shapes that carry what the method needs, none for a partial map, a fixed
-        ``lam`` or compact shapes
+        (:data:`softmaps.params.AUTO_REFINE`) for a map at a lambda from ``lambda*`` between
+        shapes that carry what the method needs (a partial map: a consistency round), none
+        for a fixed ``lam`` or compact shapes
         (:meth:`MapParams.resolved_refine <softmaps.params.MapParams.resolved_refine>`); the
         rounds run are in ``metadata["params"]["refine"]``. The time limit applies to each
         round.
@@ -503,8 +505,9 @@ def soft_map(
         the partial side cheaply at its cut; lambda follows ``lambda*`` at
         :data:`~softmaps.partial.PARTIAL_LAMBDA_FACTOR` times ``lambda_scale``. None
         (default): both are whole. Not a
-        :class:`~softmaps.params.MapParams` field; it applies with ``params`` too. Not
-        combined with ``refine``.
+        :class:`~softmaps.params.MapParams` field; it applies with ``params`` too. A partial
+        map's refinement rounds are consistency rounds on the joint map, whatever
+        ``refine_method`` says (:func:`softmaps.refine.refine_rounds`).
     partial_area : float, "fit" or None
         With ``partial``: the partial surface's area as a fraction of the whole one's, in
         ``(0, 1.5]``; the partial side is mapped at that size (its descriptor and distances
@@ -565,8 +568,6 @@ def soft_map(
                  refine_weight=refine_weight)
     params = _resolve_params(params, given, threads)
     partial = check_partial(partial)
-    if partial is not None and params.refine:
-        raise ParameterError("a partial map (partial=...) cannot be refined (refine=0)")
     if partial is None and partial_area is not None:
         raise ParameterError("partial_area applies to a partial map only (give partial)")
     if partial_area is not None:
@@ -604,7 +605,8 @@ def soft_map(
     refined, refine_notes = None, []
     if params.refine:
         t = time.perf_counter()
-        program, sol, refined, refine_notes = _refine(program, sol, s1, s2, params, report)
+        program, sol, refined, refine_notes = _refine(program, sol, s1, s2, params, report,
+                                                      part if partial is not None else None)
         timings["refine"] = time.perf_counter() - t
     timings.update(energies=sol.energy_seconds, solve=sol.solve_seconds)
     e, res = sol.energies, sol.result

@@ -67,6 +67,15 @@ measures how much its point maps distort the distances between patch centres
 (:class:`SpectralDistances`) and is not solved above :data:`SPECTRAL_DISTORTION_LIMIT`: the
 rounds stop there and the previous map is kept.
 
+A partial map (:mod:`softmaps.partial`) is refined by consistency rounds only, whatever the
+method asked for (the spectral evidence assumes two whole surfaces): ``G`` is computed on the
+joint map with the partial side's distances at its true size and the whole side's patches
+weighted by the map's mass on them rather than by their areas (a removed region, which
+receives little mass, does not weigh in), and the round's ``Phi'`` keeps the partial
+program's area scaling; it solves at ``beta >= PARTIAL_ROUND_BETA`` and
+:data:`softmaps.partial.PARTIAL_LAMBDA_FACTOR` times the map's ``lambda_scale`` times its own
+``lambda*``.
+
 Each round is judged without ground truth by its *cycle error*: the expected patch-graph
 distance between a source patch and where the forward map followed by the backward map brings
 it back, area-weighted, averaged with the same quantity from the target side.
@@ -93,6 +102,7 @@ if TYPE_CHECKING:
     from .preprocess import Shape
 
 __all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR", "SPECTRAL_BETA",
+           "PARTIAL_ROUND_BETA",
            "SPECTRAL_WEIGHT_FACTOR", "SPECTRAL_POWER",
            "SPECTRAL_DISTORTION_LIMIT", "SpectralDistances", "spectral_distances",
            "SpectralStart", "spectral_start", "spectral_cost",
@@ -117,6 +127,8 @@ REFINE_LAMBDA_FACTOR = 0.5
 SPECTRAL_LAMBDA_FACTOR = 0.15
 #: Smallest sharpness weight of a spectral round (module notes).
 SPECTRAL_BETA = 2e-3
+#: Smallest sharpness weight of a partial map's (consistency) round (module notes).
+PARTIAL_ROUND_BETA = 2e-3
 #: A spectral round weighs its distance by this times the refinement weight (module notes).
 SPECTRAL_WEIGHT_FACTOR = 1.5
 #: Power of a spectral round's distance (module notes).
@@ -235,19 +247,26 @@ class RoundSettings(NamedTuple):
     weight_factor: float
 
 
-def round_settings(method: str) -> RoundSettings:
+def round_settings(method: str, partial: bool = False) -> RoundSettings:
     """The settings of a refinement round of ``method`` (module notes).
 
     Parameters
     ----------
     method : str
         One of :data:`REFINE_METHODS`.
+    partial : bool
+        A partial map's round (always a consistency round): :data:`PARTIAL_ROUND_BETA`,
+        :data:`softmaps.partial.PARTIAL_LAMBDA_FACTOR`, weight factor 1.
 
     Returns
     -------
     RoundSettings
     """
     check_choice("refine_method", method, REFINE_METHODS)
+    if partial:
+        from .partial import PARTIAL_LAMBDA_FACTOR
+
+        return RoundSettings(PARTIAL_ROUND_BETA, PARTIAL_LAMBDA_FACTOR, 1.0)
     if method == "spectral":
         return RoundSettings(SPECTRAL_BETA, SPECTRAL_LAMBDA_FACTOR, SPECTRAL_WEIGHT_FACTOR)
     return RoundSettings(REFINE_BETA, REFINE_LAMBDA_FACTOR, 1.0)
@@ -586,7 +605,7 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
                   rounds: int, solve: Callable[[Program], tuple], *, weight: float,
                   original_objective: Callable[[np.ndarray, float], float], E_cont: float,
                   method: str = DEFAULT_REFINE_METHOD,
-                  report=None) -> tuple[list[RefineRound], list[dict]]:
+                  report=None, partial=None) -> tuple[list[RefineRound], list[dict]]:
     """Rounds of refinement, each a solve of the program with a new ``Phi``.
 
     Parameters
@@ -618,6 +637,13 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         One of :data:`REFINE_METHODS`.
     report : callable, optional
         Progress messages.
+    partial : PartialProgram, optional
+        The map is a partial one (:mod:`softmaps.partial`; ``program`` is its program and
+        ``P`` its solution): every round is a consistency round (whatever ``method`` says)
+        on the joint map, with the partial side's patch-graph distances at its true size
+        and the whole side's patches weighted by the map's mass on them (removed regions
+        weigh nothing); its ``Phi'`` keeps the partial side's area scaling and ``program``'s
+        partial form.
 
     Returns
     -------
@@ -640,13 +666,44 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
     SolverError
         A round produced non-finite distances or a non-finite map.
     """
-    settings = round_settings(method)
+    if partial is not None:
+        method = "consistency"
+    settings = round_settings(method, partial is not None)
     p1, p2 = source.patches, target.patches
     D1, D2 = patch_graph_distances(p1), patch_graph_distances(p2)
     a = np.asarray(p1.areas, dtype=np.float64)
     b = np.asarray(p2.areas, dtype=np.float64)
     a, b = a / a.sum(), b / b.sum()
-    tau = TAU_FACTOR * 0.5 * (float(np.mean(p1.lengths)) + float(np.mean(p2.lengths)))
+    l1, l2 = float(np.mean(p1.lengths)), float(np.mean(p2.lengths))
+    joint = (lambda Pr: Pr) if partial is None else partial.joint
+    if partial is not None:
+        # the partial side at its true size (as its program's graph)
+        length = float(np.sqrt(partial.area))
+        if partial.partial == "source":
+            D1, l1 = D1 * length, l1 * length
+        else:
+            D2, l2 = D2 * length, l2 * length
+    tau = TAU_FACTOR * 0.5 * (l1 + l2)
+
+    def weights(Pr):
+        """Patch weights of the two sides: areas, or on a partial map's whole side the
+        map's mass."""
+        if partial is None:
+            return a, b
+        A = joint(Pr)
+        if partial.partial == "source":
+            return partial.weights, A.sum(axis=0) / A.sum()
+        return A.sum(axis=1) / A.sum(), partial.weights
+
+    def round_phi(G):
+        w = weight * settings.weight_factor
+        if partial is None:
+            return refined_phi(program.phi, G, w)
+        phi = refined_phi(partial.phi, G, w)
+        n = len(partial.weights)
+        scale = n * partial.weights
+        return scale[:, None] * phi if partial.partial == "source" else phi * scale[None, :]
+
     if method == "spectral":
         from .fmap import self_symmetry
         _check_spectral(source, target)
@@ -668,11 +725,11 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
             return None, {}
 
         def distances(st, Pr):
-            return consistency_distances(Pr, D1, D2, a, b, tau)
+            return consistency_distances(joint(Pr), D1, D2, *weights(Pr), tau)
 
     def summary(r: int, Pr: np.ndarray, seconds: float, extra: dict, prev: float | None,
                 e_cont: float, beta: float):
-        cyc = cycle_error(Pr, D1, D2, a, b)
+        cyc = cycle_error(joint(Pr), D1, D2, *weights(Pr))
         return dict(extra, round=r, seconds=float(seconds), beta=float(beta),
                     sharpness=float(Pr.size * np.sum(Pr * Pr)), cycle_error=cyc,
                     original_objective=float(original_objective(Pr, e_cont)),
@@ -692,8 +749,8 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
             skipped.append(dict(round=r, seconds=float(time.perf_counter() - t), **facts))
             break
         G = distances(st, out[-1].P)
-        prog = Program(refined_phi(program.phi, G, weight * settings.weight_factor),
-                       program.source, program.target, max(program.beta, settings.min_beta))
+        prog = Program(round_phi(G), program.source, program.target,
+                       max(program.beta, settings.min_beta), partial=program.partial)
         Pr, sol, extra = solve(prog)
         if not np.all(np.isfinite(Pr)):
             raise SolverError(f"refinement round {r} produced a non-finite map")

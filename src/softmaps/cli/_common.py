@@ -249,11 +249,12 @@ def add_refine_args(p: argparse.ArgumentParser, *, partial: bool = True) -> None
     p.add_argument("--refine", type=_whole, default=None, metavar="K",
                    help="refinement rounds, 0 <= K <= %d: each solves the program again with "
                         "Phi plus a distance derived from the map itself (default: %d at a "
-                        "lambda that follows lambda*, 0 with --lambda%s)"
-                        % (MAX_REFINE, AUTO_REFINE, " or --partial" if partial else ""))
+                        "lambda that follows lambda*, 0 with --lambda)" % (MAX_REFINE, AUTO_REFINE))
     p.add_argument("--refine-method", default=None, metavar="|".join(REFINE_METHODS),
                    help=f"how a refinement round derives its Phi (default "
-                        f"{DEFAULT_REFINE_METHOD})")
+                        f"{DEFAULT_REFINE_METHOD}%s)"
+                        % ("; a --partial map's rounds are always consistency rounds"
+                           if partial else ""))
     p.add_argument("--refine-weight", type=float, default=None, metavar="W",
                    help="weight of the refinement's distance against Phi, >= 0 (default "
                         f"{DEFAULT_REFINE_WEIGHT:g}; a spectral round scales it by "
