@@ -152,8 +152,9 @@ class MapParams:
         Refinement rounds, in ``[0, MAX_REFINE]``: each solves the program again with a
         ``Phi`` that adds a distance derived from the previous map (:mod:`softmaps.refine`).
         0: the unrefined map. None (default): automatic, :data:`AUTO_REFINE` rounds where the
-        map allows them (a whole map, lambda from ``lambda*``, shapes with eigenvectors for the
-        spectral method; :meth:`resolved_refine`), else 0.
+        map allows them (lambda from ``lambda*``; for a whole map, shapes with eigenvectors for
+        the spectral method; a partial map's rounds are consistency rounds;
+        :meth:`resolved_refine`), else 0.
     refine_method : {"consistency", "spectral"}
         How a round derives that distance (:data:`REFINE_METHODS`): the geodesic consistency
         of the map along the patch graphs, or the map's functional map refined by ZoomOut,
