@@ -354,3 +354,9 @@ def test_partial_map_refined_by_consistency_rounds(cut_shapes):
     assert not np.allclose(m.A, unrefined.A)
     # each round's solve is of the partial program (the row marginal is kept in F)
     assert m.metadata["partial"]["area"] == pytest.approx(true, rel=1e-9)
+    # the same with the roles exchanged: the columns keep the partial target's areas
+    mt = softmaps.soft_map(whole, part, partial="target", refine=1)
+    assert mt.metadata["refine"]["method"] == "consistency"
+    np.testing.assert_allclose(mt.A.sum(0), part.patches.areas / part.patches.areas.sum(),
+                               rtol=1e-9)
+    assert mt.A.min() >= 0
