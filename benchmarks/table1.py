@@ -77,11 +77,16 @@ def write_atomic(path: Path, text: str) -> Path:
 
 
 def write_results(stem: Path, rows, markdown: str | None = None) -> list[Path]:
-    """``stem.json`` (the rows) and, given a table, ``stem.md``, both replaced atomically."""
+    """``stem.json`` (the rows) and, given a table, ``stem.md``, both replaced atomically
+    (a ``.md`` or ``.json`` ending of ``stem`` is dropped first; other dots stay:
+    ``x0.4`` gives ``x0.4.md``)."""
     stem = Path(stem)
-    out = [write_atomic(stem.with_suffix(".json"), json.dumps(rows, indent=1) + "\n")]
+    if stem.suffix in (".md", ".json"):
+        stem = stem.with_suffix("")
+    out = [write_atomic(stem.with_name(stem.name + ".json"), json.dumps(rows, indent=1) + "\n")]
     if markdown is not None:
-        out.append(write_atomic(stem.with_suffix(".md"), markdown.rstrip("\n") + "\n"))
+        out.append(write_atomic(stem.with_name(stem.name + ".md"),
+                                markdown.rstrip("\n") + "\n"))
     return out
 
 
