@@ -263,7 +263,7 @@ def main() -> int:
         n_pairs = len({(r["pair"], r["cut"]) for r in rows})
         head = (f"N = {r0['n']} patches (whole shapes), partial source with the patch counts "
                 f"listed, {n_pairs} pairs; package defaults otherwise.")
-        write_results(Path(args.out).with_suffix(""), rows, table(rows, head))
+        write_results(Path(args.out), rows, table(rows, head))
         return 0
     data = Path(args.data)
     if not (data / "faust_r5k").is_dir():
@@ -287,7 +287,7 @@ def main() -> int:
                          args.lambda_scale, args.refine)
         # the pairs done so far, in case a long run is stopped
         done = "" if i + 1 == len(pairs) else f" ({i + 1} of {len(pairs)} pairs done)"
-        write_results(Path(args.out).with_suffix(""), rows, table(rows, head + done))
+        write_results(Path(args.out), rows, table(rows, head + done))
     return 0
 
 

@@ -221,8 +221,10 @@ def test_partial_area_warns_when_units_disagree():
     with pytest.raises(ParameterError, match="different units"):
         partial_area(part, whole)
     part = softmaps.preprocess(make_mesh(P.V / P.scale * 0.5, P.F), 12)
-    with pytest.warns(RuntimeWarning, match="different units"):
+    with pytest.warns(RuntimeWarning, match="different units") as rec:
         partial_area(part, whole)
+    # the warning names the caller, not a line of the package
+    assert rec[0].filename == __file__
 
 
 @pytest.mark.parametrize("bad", [0.0, -0.2, 1.6, float("nan"), "big", True])
@@ -352,8 +354,11 @@ def test_partial_map_refined_by_consistency_rounds(cut_shapes):
     assert m.A.min() >= 0 and m.A.sum() == pytest.approx(1.0)
     unrefined = softmaps.soft_map(part, whole, partial="source", refine=0)
     assert not np.allclose(m.A, unrefined.A)
-    # each round's solve is of the partial program (the row marginal is kept in F)
     assert m.metadata["partial"]["area"] == pytest.approx(true, rel=1e-9)
+    # phi and E_phi are the partial program's descriptor term, refined or not
+    for mp in (m, unrefined):
+        assert mp.E_phi == pytest.approx(float((mp.phi * mp.A).sum()), rel=1e-9)
+    np.testing.assert_array_equal(m.phi, unrefined.phi)
     # the same with the roles exchanged: the columns keep the partial target's areas
     mt = softmaps.soft_map(whole, part, partial="target", refine=1)
     assert mt.metadata["refine"]["method"] == "consistency"

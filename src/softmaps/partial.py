@@ -85,6 +85,18 @@ def check_partial_area(area: float | str | None) -> float | str | None:
     return check_float("partial_area", area, low=0.0, high=MAX_PARTIAL_AREA, low_open=True)
 
 
+def _caller_level() -> int:
+    """The ``stacklevel`` of the first frame outside this package (for warnings)."""
+    import os
+    import sys
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    frame, level = sys._getframe(1), 1
+    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(here):
+        frame, level = frame.f_back, level + 1
+    return level
+
+
 def partial_area(part, whole, area: float | str | None = None) -> tuple[float, dict]:
     """Area of the partial surface as a fraction of the whole one's.
 
@@ -136,7 +148,7 @@ def partial_area(part, whole, area: float | str | None = None) -> tuple[float, d
             f"the partial surface's area relative to the whole one is {units:.3g} by the inputs' "
             f"units but {fit:.3g} by its descriptors; if the inputs are in different units, "
             f"give partial_area ('fit' uses the descriptors' estimate)", RuntimeWarning,
-            stacklevel=3)
+            stacklevel=_caller_level())
     return units, facts
 
 

@@ -507,7 +507,9 @@ def soft_map(
         (default): both are whole. Not a
         :class:`~softmaps.params.MapParams` field; it applies with ``params`` too. A partial
         map's refinement rounds are consistency rounds on the joint map, whatever
-        ``refine_method`` says (:func:`softmaps.refine.refine_rounds`).
+        ``refine_method`` says (:func:`softmaps.refine.refine_rounds`); its ``phi`` and
+        ``E_phi`` are those of the partial program's descriptor distance, refined or not.
+        Partial maps need shapes with eigenpairs (not a collection's compact shapes).
     partial_area : float, "fit" or None
         With ``partial``: the partial surface's area as a fraction of the whole one's, in
         ``(0, 1.5]``; the partial side is mapped at that size (its descriptor and distances
@@ -548,7 +550,9 @@ def soft_map(
     Raises
     ------
     ParameterError
-        A parameter out of range (see :class:`~softmaps.params.MapParams`).
+        A parameter out of range (see :class:`~softmaps.params.MapParams`); for a partial
+        map, also a ``partial_area`` out of range, inputs whose area ratio is outside
+        ``(0, 1.5]`` without one, or a shape without eigenpairs.
     OutputError
         ``output`` cannot be written.
 
@@ -558,7 +562,9 @@ def soft_map(
         Once, when a solve stops before its tolerance (time limit, iteration limit); the
         map's ``status`` says so too. Once more when the result carries little or no
         correspondence (a uniform map, ``lambda* = 0``, a flattening ``beta``: see
-        :func:`result_notes`), with what to change; the map's notes say so too.
+        :func:`result_notes`), with what to change; the map's notes say so too. For a
+        partial map, when the inputs' area ratio and the descriptor fit disagree
+        (:func:`softmaps.partial.partial_area`).
     """
     given = dict(n_patches=n_patches, lam=lam, lambda_scale=lambda_scale, beta=beta,
                  solver=solver, seed=seed, garbage_factor=garbage_factor, n_eigs=n_eigs,
@@ -614,13 +620,17 @@ def soft_map(
                          float(np.std(program.phi))) + refine_notes
     if notes:
         warnings.warn(" ".join(notes), RuntimeWarning, stacklevel=2)
-    A_map, phi_map, E_s = sol.P, program.phi, e.E_s
+    A_map, phi_map, E_phi, E_s = sol.P, program.phi, e.E_phi, e.E_s
     if partial is not None:
-        # the joint map of the area-normalised solution; E_phi = <Phi', F> = <Phi, A>
+        # the joint map of the area-normalised solution, and the descriptor distance of the
+        # partial program (unrefined: E_phi = <Phi', F> = <Phi, A>; a round's Phi'' has other
+        # units, so a refined map's E_phi is recomputed with Phi)
         A_map, phi_map = part.joint(sol.P), part.phi
         E_s = float((A_map**2).sum())
+        if refined is not None:
+            E_phi = float((phi_map * A_map).sum())
     sm = SoftMap(A=A_map, lambda_=float(sol.lam), mode=sol.mode, lambda_star=sol.lambda_star,
-                 beta=float(program.beta), E_phi=e.E_phi, E_cont=e.E_cont, E_s=E_s,
+                 beta=float(program.beta), E_phi=E_phi, E_cont=e.E_cont, E_s=E_s,
                  source_patches=s1.patches, target_patches=s2.patches, phi=phi_map,
                  source_n_vertices=s1.mesh.n_vertices, source_n_faces=s1.mesh.n_faces,
                  target_n_vertices=s2.mesh.n_vertices, target_n_faces=s2.mesh.n_faces,
@@ -631,7 +641,8 @@ def soft_map(
     if partial is not None:
         sm.metadata["params"]["partial"] = partial
         sm.metadata["partial"] = dict(side=partial, cut_patches=part.n_cut, area=part.area,
-                                      lambda_factor=PARTIAL_LAMBDA_FACTOR,
+                                      lambda_factor=None if params.lam is not None
+                                      else PARTIAL_LAMBDA_FACTOR,
                                       **{f"area_{k}": v for k, v in part.area_facts.items()})
     if output is not None:
         sm.save(output)

@@ -727,9 +727,12 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         def distances(st, Pr):
             return consistency_distances(joint(Pr), D1, D2, *weights(Pr), tau)
 
+    # every round's cycle error with the unrefined map's weights, so that they compare
+    cycle_weights = weights(P)
+
     def summary(r: int, Pr: np.ndarray, seconds: float, extra: dict, prev: float | None,
                 e_cont: float, beta: float):
-        cyc = cycle_error(joint(Pr), D1, D2, *weights(Pr))
+        cyc = cycle_error(joint(Pr), D1, D2, *cycle_weights)
         return dict(extra, round=r, seconds=float(seconds), beta=float(beta),
                     sharpness=float(Pr.size * np.sum(Pr * Pr)), cycle_error=cyc,
                     original_objective=float(original_objective(Pr, e_cont)),
