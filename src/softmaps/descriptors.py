@@ -77,11 +77,47 @@ def wks_at(spec: Spectrum, energies: np.ndarray, sigma: float, *,
     (n, E) float64
     """
     lam, phi = _positive_spectrum(spec)
-    log_l = np.log(lam / area)
-    e = np.asarray(energies, dtype=np.float64)
-    weights = np.exp(-((e[None, :] - log_l[:, None]) ** 2) / (2.0 * sigma**2))  # (k, E)
+    weights = wks_weights(lam / area, energies, sigma)
     sq = phi**2 if area == 1.0 else phi**2 / area
     return (sq @ weights) / weights.sum(axis=0)
+
+
+def wks_weights(evals: np.ndarray, energies: np.ndarray, sigma: float) -> np.ndarray:
+    """The WKS band weights ``exp(-(e - log lambda_k)^2 / (2 sigma^2))``.
+
+    Parameters
+    ----------
+    evals : (k,) float
+        Positive eigenvalues.
+    energies : (E,) float
+        Log-energies.
+    sigma : float
+        Band width, ``> 0``.
+
+    Returns
+    -------
+    (k, E) float64
+    """
+    e = np.asarray(energies, dtype=np.float64)
+    log_l = np.log(evals)
+    return np.exp(-((e[None, :] - log_l[:, None]) ** 2) / (2.0 * sigma**2))
+
+
+def hks_weights(evals: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """The HKS weights ``exp(-lambda_k t)``.
+
+    Parameters
+    ----------
+    evals : (k,) float
+        Positive eigenvalues.
+    times : (T,) float
+        Diffusion times.
+
+    Returns
+    -------
+    (k, T) float64
+    """
+    return np.exp(-np.asarray(evals)[:, None] * np.asarray(times, dtype=np.float64)[None, :])
 
 
 def wks(spec: Spectrum, n_descriptor: int = DEFAULT_N_DESCRIPTOR, variance: float = 6.0, *,
@@ -153,7 +189,7 @@ def hks_at(spec: Spectrum, times: np.ndarray, *, area: float = 1.0) -> np.ndarra
     (n, T) float64
     """
     lam, phi = _positive_spectrum(spec)
-    weights = np.exp(-(lam / area)[:, None] * np.asarray(times, dtype=np.float64)[None, :])
+    weights = hks_weights(lam / area, times)
     sq = phi**2 if area == 1.0 else phi**2 / area
     return (sq @ weights) / weights.sum(axis=0)
 

@@ -190,6 +190,18 @@ def partial_descriptors(part, whole, area: float) -> np.ndarray:
     return area * hks_at(part.spectrum, hks_times(whole.spectrum, n), area=area)
 
 
+def _whole_weights(whole):
+    """``evals -> (k, K)`` band weights on the whole side's WKS energies or HKS times."""
+    from .descriptors import hks_times, hks_weights, wks_energies, wks_weights
+
+    pw = whole.params
+    if pw["descriptor"] == "wks":
+        e, sigma = wks_energies(whole.spectrum, pw["n_descriptor"], pw["wks_variance"])
+        return lambda evals: wks_weights(evals, e, sigma)
+    t = hks_times(whole.spectrum, pw["n_descriptor"])
+    return lambda evals: hks_weights(evals, t)
+
+
 def _check_descriptors(part, whole) -> None:
     keys = ("descriptor", "n_descriptor", "wks_variance")
     pp, pw = part.params, whole.params
@@ -199,13 +211,6 @@ def _check_descriptors(part, whole) -> None:
     for shape in (part, whole):
         if shape.spectrum is None or np.size(shape.spectrum.evecs) == 0:
             raise ParameterError(f"a partial map needs the eigenpairs of {shape.mesh.name}")
-
-
-def _patch_means(shape, values: np.ndarray) -> np.ndarray:
-    labels, w = shape.patches.labels, shape.mesh.vertex_areas()
-    out = np.zeros((shape.patches.n_patches, values.shape[1]))
-    np.add.at(out, labels, w[:, None] * values)
-    return out / np.bincount(labels, weights=w, minlength=len(out))[:, None]
 
 
 def fit_partial_area(part, whole, *, low: float = FIT_AREA_RANGE[0],
@@ -232,27 +237,21 @@ def fit_partial_area(part, whole, *, low: float = FIT_AREA_RANGE[0],
     float
         In ``[low, high]``.
     """
-    from .descriptors import _positive_spectrum, hks_times, wks_energies
+    from .descriptors import _positive_spectrum
+    from .transfer import patch_means
 
     _check_descriptors(part, whole)
-    pw = whole.params
+    weights_at = _whole_weights(whole)
     lam, phi = _positive_spectrum(part.spectrum)
     # patch means of phi_k^2: the descriptor is linear in them
-    sq = _patch_means(part, phi**2)
-    ref = _patch_means(whole, whole.descriptor)
+    sq = patch_means(phi**2, part.patches.labels, part.mesh.vertex_areas())
+    ref = patch_means(whole.descriptor, whole.patches.labels, whole.mesh.vertex_areas())
     w = np.asarray(part.patches.areas, dtype=np.float64)
     w = w / w.sum()
-    if pw["descriptor"] == "wks":
-        e, sigma = wks_energies(whole.spectrum, pw["n_descriptor"], pw["wks_variance"])
-    else:
-        t = hks_times(whole.spectrum, pw["n_descriptor"])
     grid = np.geomspace(low, high, steps)
     score = np.empty(steps)
     for i, a in enumerate(grid):
-        if pw["descriptor"] == "wks":
-            W = np.exp(-((e[None, :] - np.log(lam / a)[:, None]) ** 2) / (2.0 * sigma**2))
-        else:
-            W = np.exp(-(lam / a)[:, None] * t[None, :])
+        W = weights_at(lam / a)
         mean = (sq @ W) / W.sum(axis=0)  # area * (phi^2 / area) cancels
         score[i] = w @ np.abs(mean[:, None, :] - ref[None]).sum(-1).min(axis=1)
     k = int(np.argmin(score))
@@ -394,11 +393,31 @@ class PartialProgram:
             ``A = diag(N1 a) P`` (``P diag(N2 b)`` for a partial target): ``A >= 0``, its rows
             (columns) sum to the area fractions, and it sums to 1.
         """
-        P = np.asarray(P, dtype=np.float64)
-        n = len(self.weights)
-        if self.partial == "source":
-            return (n * self.weights)[:, None] * P
-        return P * (n * self.weights)[None, :]
+        return _area_scaled(np.asarray(P, dtype=np.float64), self.weights, self.partial)
+
+    def cost(self, phi: np.ndarray) -> np.ndarray:
+        """The program's cost ``Phi'`` of a patch distance ``phi`` between the two shapes.
+
+        Parameters
+        ----------
+        phi : (N1, N2) float
+            A distance whose pairing with the joint map is the descriptor term.
+
+        Returns
+        -------
+        (N1, N2) float64
+            ``diag(N1 a) phi`` (``phi diag(N2 b)`` for a partial target): ``<Phi', P> =
+            <phi, A>``.
+        """
+        return _area_scaled(np.asarray(phi, dtype=np.float64), self.weights, self.partial)
+
+
+def _area_scaled(M: np.ndarray, weights: np.ndarray, partial: str) -> np.ndarray:
+    """``M`` with the partial side's lines times ``N`` times their area fractions."""
+    n = len(weights)
+    if partial == "source":
+        return (n * weights)[:, None] * M
+    return M * (n * weights)[None, :]
 
 
 def build_partial_program(source, target, partial: str, *, beta: float = DEFAULT_BETA,
@@ -455,11 +474,7 @@ def build_partial_program(source, target, partial: str, *, beta: float = DEFAULT
     weights = areas / areas.sum()
     costs = cut_costs(part, graph, length)
     graph = with_node_garbage(graph, costs)
-    n = len(weights)
-    if partial == "source":
-        g1, cost = graph, (n * weights)[:, None] * phi
-    else:
-        g2, cost = graph, phi * (n * weights)[None, :]
+    g1, g2 = (graph, g2) if partial == "source" else (g1, graph)
     n_cut = 0 if costs is None else int((costs < graph.garbage).sum())
-    return PartialProgram(Program(cost, g1, g2, beta, partial=partial), phi, weights, partial,
-                          n_cut, area, area_facts)
+    program = Program(_area_scaled(phi, weights, partial), g1, g2, beta, partial=partial)
+    return PartialProgram(program, phi, weights, partial, n_cut, area, area_facts)

@@ -252,13 +252,13 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
     of ``program`` (of the :class:`~softmaps.partial.PartialProgram` ``partial``, when
     given): the last round's program and solution (its solves and seconds those of every
     round), the refinement's metadata and its notes."""
-    from .refine import SPECTRAL_DISTORTION_LIMIT, refine_rounds, round_settings
+    from .refine import SPECTRAL_DISTORTION_LIMIT, refine_rounds, round_method, round_settings
 
     lam0, beta_f = sol.lam, program.beta_fixed
     # Rounds choose lambda from their own lambda*: a fixed lambda is in the units of the
     # original Phi, not of the rounds' normalised one.
     scale = params.lambda_scale if params.lam is None else DEFAULT_LAMBDA_SCALE
-    method = "consistency" if partial is not None else params.refine_method
+    method = round_method(params.refine_method, partial is not None)
     factor = round_settings(method, partial is not None).lambda_factor
     round_params = params.replace(lam=None, lambda_scale=factor * scale)
 

@@ -110,7 +110,7 @@ __all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR", "SPE
            "round_settings", "RoundSettings", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE",
            "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
            "patch_graph_distances", "consistency_distances", "refined_phi", "cycle_error",
-           "RefineRound", "refine_rounds"]
+           "RefineRound", "refine_rounds", "round_method"]
 
 #: Temperature of the soft minimum as a multiple of the mean patch-graph edge length: a
 #: branch of the map with a tenth of the mass of the best one costs about ``2.3 tau`` more.
@@ -245,6 +245,12 @@ class RoundSettings(NamedTuple):
     min_beta: float
     lambda_factor: float
     weight_factor: float
+
+
+def round_method(method: str, partial: bool) -> str:
+    """The method a round uses: ``method``, or for a partial map always ``"consistency"``
+    (the spectral evidence assumes two whole surfaces; module notes)."""
+    return "consistency" if partial else method
 
 
 def round_settings(method: str, partial: bool = False) -> RoundSettings:
@@ -666,8 +672,7 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
     SolverError
         A round produced non-finite distances or a non-finite map.
     """
-    if partial is not None:
-        method = "consistency"
+    method = round_method(method, partial is not None)
     settings = round_settings(method, partial is not None)
     p1, p2 = source.patches, target.patches
     D1, D2 = patch_graph_distances(p1), patch_graph_distances(p2)
@@ -699,10 +704,7 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         w = weight * settings.weight_factor
         if partial is None:
             return refined_phi(program.phi, G, w)
-        phi = refined_phi(partial.phi, G, w)
-        n = len(partial.weights)
-        scale = n * partial.weights
-        return scale[:, None] * phi if partial.partial == "source" else phi * scale[None, :]
+        return partial.cost(refined_phi(partial.phi, G, w))
 
     if method == "spectral":
         from .fmap import self_symmetry
