@@ -9,6 +9,8 @@ import pytest
 from scipy.optimize import linprog, minimize_scalar
 
 import softmaps
+import softmaps.refine as refine_mod
+from softmaps.params import AUTO_PARTIAL_REFINE
 from softmaps.cli.main import main
 from softmaps.errors import ParameterError
 from softmaps.gemd import GEMD, continuity_energies, incidence
@@ -341,27 +343,95 @@ def test_cli_partial_area_bad_value(tmp_path, capsys, opts, words):
     assert len(err.splitlines()) == 1 and words in err
 
 
-def test_partial_map_refined_by_consistency_rounds(cut_shapes):
+def test_partial_map_rounds_start_with_consistency_then_spectral(cut_shapes, monkeypatch):
     part, whole, true, used = cut_shapes
-    # the spectral method is asked for, but a partial map's rounds are consistency rounds
-    m = softmaps.soft_map(part, whole, partial="source", refine=1, refine_method="spectral")
+    # a partial map's first round is a consistency round, whatever the method; the default is
+    # AUTO_PARTIAL_REFINE rounds, the later ones spectral, each solved unless its point maps
+    # distort distances too much (then the rounds stop, and the map says so)
+    schedule = ["consistency"] + ["spectral"] * (AUTO_PARTIAL_REFINE - 1)
+    m = softmaps.soft_map(part, whole, partial="source")
     meta = m.metadata["refine"]
-    assert meta["method"] == "consistency"
-    assert [r["round"] for r in meta["rounds"]] == [0, 1]
+    done = [r["method"] for r in meta["rounds"][1:]] + [r["method"] for r in meta["skipped"]]
+    assert done == schedule[:len(done)] and len(done) >= 2
+    assert len(meta["rounds"]) - 1 + len(meta["skipped"]) == len(done)
+    for rec in meta["skipped"]:
+        assert rec["distortion"] > refine_mod.SPECTRAL_DISTORTION_LIMIT
+        assert any("not solved" in n for n in m.notes)
+    # every round solved
+    monkeypatch.setattr(refine_mod, "SPECTRAL_DISTORTION_LIMIT", np.inf)
+    m = softmaps.soft_map(part, whole, partial="source")
+    meta = m.metadata["refine"]
+    assert [r["round"] for r in meta["rounds"]] == list(range(AUTO_PARTIAL_REFINE + 1))
+    assert [r["method"] for r in meta["rounds"][1:]] == schedule and not meta["skipped"]
+    for rec in meta["rounds"][2:]:
+        assert rec["distortion"] >= 0 and rec["beta"] >= refine_mod.SPECTRAL_BETA
     # the refined map is still the joint map of a partial source
     np.testing.assert_allclose(m.A.sum(1), part.patches.areas / part.patches.areas.sum(),
                                rtol=1e-9)
     assert m.A.min() >= 0 and m.A.sum() == pytest.approx(1.0)
+    one = softmaps.soft_map(part, whole, partial="source", refine=1, refine_method="spectral")
+    assert [r["method"] for r in one.metadata["refine"]["rounds"][1:]] == ["consistency"]
     unrefined = softmaps.soft_map(part, whole, partial="source", refine=0)
-    assert not np.allclose(m.A, unrefined.A)
+    assert not np.allclose(m.A, unrefined.A) and not np.allclose(m.A, one.A)
     assert m.metadata["partial"]["area"] == pytest.approx(true, rel=1e-9)
     # phi and E_phi are the partial program's descriptor term, refined or not
-    for mp in (m, unrefined):
+    for mp in (m, one, unrefined):
         assert mp.E_phi == pytest.approx(float((mp.phi * mp.A).sum()), rel=1e-9)
     np.testing.assert_array_equal(m.phi, unrefined.phi)
+    # the consistency method keeps every round a consistency round
+    mc = softmaps.soft_map(part, whole, partial="source", refine_method="consistency")
+    assert [r["method"] for r in mc.metadata["refine"]["rounds"][1:]] == ["consistency"]
     # the same with the roles exchanged: the columns keep the partial target's areas
-    mt = softmaps.soft_map(whole, part, partial="target", refine=1)
-    assert mt.metadata["refine"]["method"] == "consistency"
+    mt = softmaps.soft_map(whole, part, partial="target", refine=2)
+    assert [r["method"] for r in mt.metadata["refine"]["rounds"][1:]] == [
+        "consistency", "spectral"]
     np.testing.assert_allclose(mt.A.sum(0), part.patches.areas / part.patches.areas.sum(),
                                rtol=1e-9)
     assert mt.A.min() >= 0
+
+
+def test_partial_spectral_cost_from_its_definition(cut_shapes):
+    part, whole, _, _ = cut_shapes
+    rng = np.random.default_rng(0)
+    f = rng.integers(0, whole.mesh.n_vertices, part.mesh.n_vertices)
+    G = refine_mod.partial_spectral_cost(f, part, whole, "source", None, 0.01)
+    # H_ij: mass-weighted mean over partial patch i of the whole side's distance from centre
+    # j to the images, minus the row's least entry, to the power p
+    lab, m = part.patches.labels, part.spectrum.mass
+    H = np.array([[np.sum(m[lab == i] * whole.center_distances[j, f[lab == i]])
+                   / np.sum(m[lab == i]) for j in range(whole.patches.n_patches)]
+                  for i in range(part.patches.n_patches)])
+    H -= H.min(axis=1, keepdims=True)
+    np.testing.assert_allclose(G, H ** refine_mod.SPECTRAL_POWER, rtol=1e-10, atol=1e-12)
+    # the roles exchanged give the transpose; the identity as symmetry changes nothing
+    np.testing.assert_allclose(refine_mod.partial_spectral_cost(f, whole, part, "target",
+                                                                None, 0.01), G.T)
+    ident = np.arange(whole.mesh.n_vertices)
+    np.testing.assert_allclose(refine_mod.partial_spectral_cost(f, part, whole, "source",
+                                                                ident, 0.01), G, atol=1e-12)
+
+
+def test_partial_point_map_distortion_of_an_isometry_is_zero(cut_shapes):
+    _, whole, _, _ = cut_shapes
+    n, N = whole.mesh.n_vertices, whole.patches.n_patches
+    ident = np.arange(n)
+    w = np.full(N, 1.0 / N)
+    # zero up to the heat method's asymmetry d(c_i, c'_j) != d(c'_j, c_i)
+    d0 = refine_mod.partial_point_map_distortion(whole, whole, ident, ident, 1.0, w, w)
+    assert 0 <= d0 < 0.03
+    # scaled distances on the partial side are compared at its true size
+    assert refine_mod.partial_point_map_distortion(whole, whole, ident, ident, 0.25, w, w) \
+        == pytest.approx(1.0, abs=0.06)
+    shuffled = np.random.default_rng(1).permutation(n)
+    assert refine_mod.partial_point_map_distortion(whole, whole, shuffled, shuffled, 1.0, w,
+                                                   w) > 10 * d0
+    # a whole centre without mass does not count
+    w0 = w.copy()
+    w0[0] = 0.0
+    g = ident.copy()
+    g[whole.patches.centers[0]] = shuffled[whole.patches.centers[0]]
+    d_all = refine_mod.partial_point_map_distortion(whole, whole, ident, g, 1.0, w, w)
+    d_masked = refine_mod.partial_point_map_distortion(whole, whole, ident, g, 1.0, w, w0)
+    assert d_all > d0 and d_masked == pytest.approx(
+        refine_mod.partial_point_map_distortion(whole, whole, ident, ident, 1.0, w, w0),
+        rel=1e-12)

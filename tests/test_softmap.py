@@ -35,7 +35,7 @@ def test_result_fields(small_map):
 
 def test_default_map_is_refined_once_where_it_can_be(shapes10, small_map, default_map):
     from softmaps.collection.shapes import compact_shape
-    from softmaps.params import AUTO_REFINE, MapParams
+    from softmaps.params import AUTO_PARTIAL_REFINE, AUTO_REFINE, MapParams
 
     m = default_map
     assert m.metadata["params"]["refine"] == AUTO_REFINE == 1
@@ -54,8 +54,10 @@ def test_default_map_is_refined_once_where_it_can_be(shapes10, small_map, defaul
     auto = MapParams()
     assert auto.refine is None and auto.resolved_refine(True, True) == 1
     assert auto.resolved_refine(True, False) == 0
-    # a partial map refines by consistency rounds, which need no spectral data
-    assert auto.resolved_refine(False, True) == 1 and auto.resolved_refine(False, False) == 1
+    # a partial map: a consistency round, then spectral rounds where the shapes allow them
+    assert auto.resolved_refine(False, True) == AUTO_PARTIAL_REFINE
+    assert auto.resolved_refine(False, False) == 1
+    assert MapParams(refine_method="consistency").resolved_refine(False, True) == 1
     assert MapParams(lam=2.0).resolved_refine(False, False) == 0
     assert MapParams(refine_method="consistency").resolved_refine(True, False) == 1
     assert MapParams(refine=3).resolved_refine(False, False) == 3

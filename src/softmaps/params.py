@@ -20,7 +20,8 @@ from .validate import (check_bool, check_choice, check_float, check_int, check_r
 __all__ = ["MapParams", "resolve_params", "DEFAULT_PATCHES", "DEFAULT_SOLVER",
            "DEFAULT_LAMBDA_SCALE", "DEFAULT_PHI_MODE", "DEFAULT_N_DESCRIPTOR", "DEFAULT_N_EIGS",
            "DEFAULT_TIME_LIMIT", "DESCRIPTORS", "PHI_MODES", "PAPER_RECIPE", "MODES", "MAX_BETA",
-           "MAX_N_DESCRIPTOR", "DEFAULT_REFINE", "AUTO_REFINE", "DEFAULT_REFINE_METHOD",
+           "MAX_N_DESCRIPTOR", "DEFAULT_REFINE", "AUTO_REFINE", "AUTO_PARTIAL_REFINE",
+           "DEFAULT_REFINE_METHOD",
            "DEFAULT_REFINE_WEIGHT", "REFINE_METHODS", "MAX_REFINE", "DEFAULT_GEODESIC_WEIGHT",
            "program_key_of"]
 
@@ -62,6 +63,11 @@ DEFAULT_REFINE = None
 #: study 6: the first spectral round does most of the good, at 2.2-2.7 times the time of the
 #: unrefined map).
 AUTO_REFINE = 1
+#: Rounds of an automatic refinement of a partial map where the shapes allow the spectral
+#: method: its first round is a consistency round, the others spectral rounds
+#: (:func:`softmaps.refine.round_method`; docs/quality.md, "Partial shapes": the second
+#: spectral round still lowers the error on the TOSCA pairs).
+AUTO_PARTIAL_REFINE = 3
 #: Ways of refining a soft map from itself (see :mod:`softmaps.refine`).
 REFINE_METHODS = ("consistency", "spectral")
 #: Refinement method by default (docs/quality.md, study 6: the spectral rounds lower the
@@ -152,8 +158,9 @@ class MapParams:
         Refinement rounds, in ``[0, MAX_REFINE]``: each solves the program again with a
         ``Phi`` that adds a distance derived from the previous map (:mod:`softmaps.refine`).
         0: the unrefined map. None (default): automatic, :data:`AUTO_REFINE` rounds where the
-        map allows them (lambda from ``lambda*``; for a whole map, shapes with eigenvectors for
-        the spectral method; a partial map's rounds are consistency rounds;
+        map allows them (lambda from ``lambda*``; shapes with eigenvectors for the spectral
+        method), :data:`AUTO_PARTIAL_REFINE` for a partial map (whose first round is a
+        consistency round; one round when the shapes do not allow the spectral method;
         :meth:`resolved_refine`), else 0.
     refine_method : {"consistency", "spectral"}
         How a round derives that distance (:data:`REFINE_METHODS`): the geodesic consistency
@@ -286,8 +293,8 @@ class MapParams:
         Parameters
         ----------
         whole : bool
-            Both surfaces are whole (a partial map's rounds are consistency rounds, whatever
-            :attr:`refine_method` says, so it needs no spectral data).
+            Both surfaces are whole (a partial map's first round is a consistency round,
+            :func:`softmaps.refine.round_method`).
         spectral_ok : bool
             Both shapes carry what the spectral method needs (eigenvectors and centre
             distances; a collection's pair tasks recompute both for its compact shapes).
@@ -295,15 +302,21 @@ class MapParams:
         Returns
         -------
         int
-            :attr:`refine` when given; else :data:`AUTO_REFINE` for a map at a lambda that
-            follows ``lambda*`` whose method the shapes allow, and 0 otherwise (a fixed
-            ``lam`` asks for that one program: a round's ``Phi`` has other units).
+            :attr:`refine` when given; else, for a map at a lambda that follows ``lambda*``,
+            :data:`AUTO_REFINE` for a whole map whose method the shapes allow,
+            :data:`AUTO_PARTIAL_REFINE` for a partial map with the spectral method and shapes
+            that allow it, 1 for a partial map otherwise; 0 for a fixed ``lam`` (it asks for
+            that one program: a round's ``Phi`` has other units) or a whole map whose method
+            the shapes do not allow.
         """
         if self.refine is not None:
             return self.refine
-        usable = (self.lam is None
-                  and (not whole or spectral_ok or self.refine_method != "spectral"))
-        return AUTO_REFINE if usable else 0
+        if self.lam is not None:
+            return 0
+        spectral = self.refine_method == "spectral"
+        if not whole:
+            return AUTO_PARTIAL_REFINE if spectral and spectral_ok else 1
+        return AUTO_REFINE if spectral_ok or not spectral else 0
 
     def preprocess_key(self) -> dict:
         """The parameters a preprocessed shape depends on, for cache keys.

@@ -252,15 +252,12 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
     of ``program`` (of the :class:`~softmaps.partial.PartialProgram` ``partial``, when
     given): the last round's program and solution (its solves and seconds those of every
     round), the refinement's metadata and its notes."""
-    from .refine import SPECTRAL_DISTORTION_LIMIT, refine_rounds, round_method, round_settings
+    from .refine import SPECTRAL_DISTORTION_LIMIT, refine_rounds
 
     lam0, beta_f = sol.lam, program.beta_fixed
     # Rounds choose lambda from their own lambda*: a fixed lambda is in the units of the
     # original Phi, not of the rounds' normalised one.
     scale = params.lambda_scale if params.lam is None else DEFAULT_LAMBDA_SCALE
-    method = round_method(params.refine_method, partial is not None)
-    factor = round_settings(method, partial is not None).lambda_factor
-    round_params = params.replace(lam=None, lambda_scale=factor * scale)
 
     def original(P: np.ndarray, E_cont: float) -> float:
         # the terms of Program.energies, with the continuity energy the solve measured (the
@@ -268,8 +265,8 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
         E_phi, E_s = float((program.phi * P).sum()), float((P**2).sum())
         return float(E_phi + lam0 * E_cont + beta_f * E_s)
 
-    def solve(prog: Program):
-        s = _solve(prog, round_params, report)
+    def solve(prog: Program, factor: float):
+        s = _solve(prog, params.replace(lam=None, lambda_scale=factor * scale), report)
         return s.P, s, dict(objective=float(s.result.objective),
                             gap=None if s.gap is None else float(s.gap), status=s.status,
                             lam=float(s.lam), lambda_star=s.lambda_star,
@@ -282,7 +279,8 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
     rounds, skipped = refine_rounds(program, sol, sol.P, s1, s2, params.refine, solve,
                            weight=params.refine_weight, original_objective=original,
                            E_cont=sol.energies.E_cont,
-                           method=method, report=report, partial=partial)
+                           method=params.refine_method, report=report,
+                           partial=partial)
     records = [dict(base, **rounds[0].record)] + [r.record for r in rounds[1:]]
     records[0]["seconds"] = float(sol.solve_seconds)
     solves = list(sol.solves)
@@ -301,7 +299,7 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
               f"{SPECTRAL_DISTORTION_LIMIT:g}: the surfaces are too far from isometric for the "
               f"spectral evidence); the map of round {rec['round'] - 1} is returned"
               for rec in skipped]
-    meta = dict(method=method, weight=params.refine_weight, rounds=records,
+    meta = dict(method=params.refine_method, weight=params.refine_weight, rounds=records,
                 skipped=skipped)
     return last.program, final, meta, notes
 
@@ -486,8 +484,9 @@ def soft_map(
         map (lambda from the round's own ``lambda*``; :func:`softmaps.refine.round_settings`).
         0 returns the unrefined map. None (default): one round
         (:data:`softmaps.params.AUTO_REFINE`) for a map at a lambda from ``lambda*`` between
-        shapes that carry what the method needs (a partial map: a consistency round), none
-        for a fixed ``lam`` or compact shapes
+        shapes that carry what the method needs (a partial map:
+        :data:`~softmaps.params.AUTO_PARTIAL_REFINE` rounds, the first a consistency round),
+        none for a fixed ``lam`` or compact shapes
         (:meth:`MapParams.resolved_refine <softmaps.params.MapParams.resolved_refine>`); the
         rounds run are in ``metadata["params"]["refine"]``. The time limit applies to each
         round.
@@ -506,8 +505,9 @@ def soft_map(
         :data:`~softmaps.partial.PARTIAL_LAMBDA_FACTOR` times ``lambda_scale``. None
         (default): both are whole. Not a
         :class:`~softmaps.params.MapParams` field; it applies with ``params`` too. A partial
-        map's refinement rounds are consistency rounds on the joint map, whatever
-        ``refine_method`` says (:func:`softmaps.refine.refine_rounds`); its ``phi`` and
+        map's first refinement round is a consistency round on the joint map, whatever
+        ``refine_method`` says, its later ones of ``refine_method`` through the partial
+        side's point map (:func:`softmaps.refine.refine_rounds`); its ``phi`` and
         ``E_phi`` are those of the partial program's descriptor distance, refined or not.
         Partial maps need shapes with eigenpairs (not a collection's compact shapes).
     partial_area : float, "fit" or None

@@ -67,14 +67,24 @@ measures how much its point maps distort the distances between patch centres
 (:class:`SpectralDistances`) and is not solved above :data:`SPECTRAL_DISTORTION_LIMIT`: the
 rounds stop there and the previous map is kept.
 
-A partial map (:mod:`softmaps.partial`) is refined by consistency rounds only, whatever the
-method asked for (the spectral evidence assumes two whole surfaces): ``G`` is computed on the
-joint map with the partial side's distances at its true size and the whole side's patches
-weighted by the map's mass on them rather than by their areas (a removed region, which
-receives little mass, does not weigh in), and the round's ``Phi'`` keeps the partial
-program's area scaling; it solves at ``beta >= PARTIAL_ROUND_BETA`` and
+A partial map (:mod:`softmaps.partial`) starts with a consistency round, whatever the
+method asked for: its unrefined map is too spread for a functional-map start. ``G`` is
+computed on the joint map with the partial side's distances at its true size and the whole
+side's patches weighted by the map's mass on them rather than by their areas (a removed
+region, which receives little mass, does not weigh in); the round's ``Phi'`` keeps the
+partial program's area scaling; it solves at ``beta >= PARTIAL_ROUND_BETA`` and
 :data:`softmaps.partial.PARTIAL_LAMBDA_FACTOR` times the map's ``lambda_scale`` times its own
-``lambda*``.
+``lambda*``. Its later rounds are spectral rounds (with the spectral method) measured through
+a point map from the partial side to the whole one, the direction in which every point has
+an image (:func:`partial_spectral_start`): ZoomOut from the joint map's functional map from
+the whole side to the partial one (the whole side's eigenfunctions, restricted to the
+covered region, expand in the partial side's basis). ``H_ij`` is then how far, on the whole
+side, the image of partial patch ``i`` lies from whole patch centre ``j``, measured from the
+partial patch's best whole patch (a whole patch in the removed region is far from every
+image and stays expensive), taken modulo the whole side's symmetry as above, to the power
+``p`` (:func:`partial_spectral_cost`); the round solves with the spectral settings. Its
+distortion check (:func:`partial_point_map_distortion`) weighs the whole side's centres by
+the map's mass on them.
 
 Each round is judged without ground truth by its *cycle error*: the expected patch-graph
 distance between a source patch and where the forward map followed by the backward map brings
@@ -105,7 +115,8 @@ __all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR", "SPE
            "PARTIAL_ROUND_BETA",
            "SPECTRAL_WEIGHT_FACTOR", "SPECTRAL_POWER",
            "SPECTRAL_DISTORTION_LIMIT", "SpectralDistances", "spectral_distances",
-           "SpectralStart", "spectral_start", "spectral_cost",
+           "SpectralStart", "spectral_start", "spectral_cost", "PartialSpectralStart",
+           "partial_spectral_start", "partial_spectral_cost", "partial_point_map_distortion",
            "point_map_distortion", "descriptor_point_maps", "has_spectral_data",
            "round_settings", "RoundSettings", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE",
            "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
@@ -247,10 +258,24 @@ class RoundSettings(NamedTuple):
     weight_factor: float
 
 
-def round_method(method: str, partial: bool) -> str:
-    """The method a round uses: ``method``, or for a partial map always ``"consistency"``
-    (the spectral evidence assumes two whole surfaces; module notes)."""
-    return "consistency" if partial else method
+def round_method(method: str, partial: bool, r: int = 1) -> str:
+    """The method of refinement round ``r`` (from 1): ``method``, except that a partial map's
+    first round is a consistency round (module notes).
+
+    Parameters
+    ----------
+    method : str
+        One of :data:`REFINE_METHODS`.
+    partial : bool
+        The map is a partial one.
+    r : int
+        The round.
+
+    Returns
+    -------
+    str
+    """
+    return "consistency" if partial and r == 1 else method
 
 
 def round_settings(method: str, partial: bool = False) -> RoundSettings:
@@ -261,20 +286,21 @@ def round_settings(method: str, partial: bool = False) -> RoundSettings:
     method : str
         One of :data:`REFINE_METHODS`.
     partial : bool
-        A partial map's round (always a consistency round): :data:`PARTIAL_ROUND_BETA`,
-        :data:`softmaps.partial.PARTIAL_LAMBDA_FACTOR`, weight factor 1.
+        A partial map's round: a consistency round solves at :data:`PARTIAL_ROUND_BETA`,
+        :data:`softmaps.partial.PARTIAL_LAMBDA_FACTOR` and weight factor 1; a spectral round
+        as a whole map's.
 
     Returns
     -------
     RoundSettings
     """
     check_choice("refine_method", method, REFINE_METHODS)
+    if method == "spectral":
+        return RoundSettings(SPECTRAL_BETA, SPECTRAL_LAMBDA_FACTOR, SPECTRAL_WEIGHT_FACTOR)
     if partial:
         from .partial import PARTIAL_LAMBDA_FACTOR
 
         return RoundSettings(PARTIAL_ROUND_BETA, PARTIAL_LAMBDA_FACTOR, 1.0)
-    if method == "spectral":
-        return RoundSettings(SPECTRAL_BETA, SPECTRAL_LAMBDA_FACTOR, SPECTRAL_WEIGHT_FACTOR)
     return RoundSettings(REFINE_BETA, REFINE_LAMBDA_FACTOR, 1.0)
 
 
@@ -447,6 +473,29 @@ def spectral_start(A: np.ndarray, source, target,
     return SpectralStart(starts[start][0], distortions[start], start, distortions)
 
 
+def _image_distances(point_map: np.ndarray, near, far, symmetry: np.ndarray | None,
+                     tau: float, best_axis: int) -> np.ndarray:
+    """``(N_far, N_near)``: how far from each far-side patch centre the image of each
+    near-side patch lies under ``point_map`` (near vertices to far vertices), each entry
+    measured from the best patch along ``best_axis``, taken modulo the far side's
+    ``symmetry`` by a soft minimum, to the power :data:`SPECTRAL_POWER` (module notes)."""
+    from .transfer import patch_means
+
+    D = np.asarray(far.center_distances)
+    labels, mass = near.patches.labels, near.spectrum.mass
+
+    def from_best(t: np.ndarray) -> np.ndarray:
+        # area-weighted mean over each near patch of the distance to its image
+        H = patch_means(D[:, t].T, labels, mass).T
+        return H - H.min(axis=best_axis, keepdims=True)
+
+    H = from_best(point_map)
+    if symmetry is not None:
+        H2 = from_best(np.asarray(symmetry)[point_map])
+        H = -tau * np.logaddexp(-H / tau, -H2 / tau) + tau * np.log(2.0)
+    return np.maximum(H, 0.0) ** SPECTRAL_POWER
+
+
 def spectral_cost(backward: np.ndarray, source, target, symmetry: np.ndarray | None,
                   tau: float) -> np.ndarray:
     """The spectral distance ``G`` measured through a point map (module notes).
@@ -472,23 +521,151 @@ def spectral_cost(backward: np.ndarray, source, target, symmetry: np.ndarray | N
     ParameterError
         A shape without its eigenvectors or centre distances.
     """
-    from .transfer import patch_means
-
     _check_spectral(source, target)
-    D = np.asarray(source.center_distances)
-    labels, mass = target.patches.labels, target.spectrum.mass
+    # each source patch measured from the target patch whose image is nearest it
+    return _image_distances(backward, target, source, symmetry, tau, best_axis=1)
 
-    def from_best(t: np.ndarray) -> np.ndarray:
-        # area-weighted mean over each target patch of the distance to its image, from the
-        # row's best patch
-        H = patch_means(D[:, t].T, labels, mass).T
-        return H - H.min(axis=1, keepdims=True)
 
-    H = from_best(backward)
-    if symmetry is not None:
-        H2 = from_best(np.asarray(symmetry)[backward])
-        H = -tau * np.logaddexp(-H / tau, -H2 / tau) + tau * np.log(2.0)
-    return np.maximum(H, 0.0) ** SPECTRAL_POWER
+class PartialSpectralStart(NamedTuple):
+    """The result of :func:`partial_spectral_start`.
+
+    Attributes
+    ----------
+    point_map : (n_part,) int64
+        A vertex of the whole side for every vertex of the partial side.
+    distortion : float
+        :func:`partial_point_map_distortion` of the point maps.
+    """
+
+    point_map: np.ndarray
+    distortion: float
+
+
+def _part_whole(source, target, partial: str):
+    return (source, target) if partial == "source" else (target, source)
+
+
+def partial_point_map_distortion(part, whole, forward: np.ndarray, backward: np.ndarray,
+                                 area: float, part_weights: np.ndarray,
+                                 whole_weights: np.ndarray) -> float:
+    """How much a pair of vertex maps between a partial and a whole surface distorts the
+    distances between patch centres, where the partial side covers the whole one.
+
+    ``sum_ij a_i b_j |sqrt(area) d_p(c_i, g(c'_j)) - d_w(c'_j, f(c_i))| / sum_ij a_i b_j
+    sqrt(area) d_p(c_i, g(c'_j))`` over the partial side's centres ``c_i`` (weights ``a``,
+    its patch areas) and the whole side's ``c'_j`` (weights ``b``, the map's mass on them, so
+    that a removed region, which the map leaves empty, does not count), with ``f`` the map
+    from the partial side to the whole one and ``g`` the other way: 0 for inverse isometries
+    of the covered region.
+
+    Parameters
+    ----------
+    part, whole : Shape
+        The partial and the whole surface, with their centre distances.
+    forward : (n_part,) int
+        ``f``.
+    backward : (n_whole,) int
+        ``g``.
+    area : float
+        The partial side's area relative to the whole one's (its distances are scaled by
+        ``sqrt(area)``).
+    part_weights : (N_part,) float
+        ``a``, non-negative.
+    whole_weights : (N_whole,) float
+        ``b``, non-negative.
+
+    Returns
+    -------
+    float
+    """
+    dp = np.sqrt(area) * np.asarray(part.center_distances)[:, np.asarray(backward)[
+        np.asarray(whole.patches.centers)]]                               # (N_p, N_w)
+    dw = np.asarray(whole.center_distances)[:, np.asarray(forward)[
+        np.asarray(part.patches.centers)]].T                              # (N_p, N_w)
+    w = np.outer(part_weights, whole_weights)
+    return float((w * np.abs(dp - dw)).sum() / max(float((w * dp).sum()), 1e-300))
+
+
+def partial_spectral_start(A: np.ndarray, source, target, partial: str, area: float,
+                           part_weights: np.ndarray) -> PartialSpectralStart:
+    """The point maps a partial map's spectral round measures its distance with.
+
+    ZoomOut from the joint map's functional map from the whole side to the partial one
+    gives a whole-side vertex for every partial-side vertex (the direction in which every
+    point has an image: the whole side's eigenfunctions restricted to the covered region are
+    smooth there and expand in the partial side's basis); ZoomOut the other way gives the
+    map back, which only :func:`partial_point_map_distortion` uses.
+
+    Parameters
+    ----------
+    A : (N1, N2) float
+        The joint map, non-negative.
+    source, target : Shape
+        The preprocessed surfaces, one of them partial.
+    partial : {"source", "target"}
+        The partial side.
+    area : float
+        Its area relative to the whole side's.
+    part_weights : (N_part,) float
+        The partial side's patch area fractions.
+
+    Returns
+    -------
+    PartialSpectralStart
+
+    Raises
+    ------
+    ParameterError
+        A shape without its eigenvectors or centre distances.
+    """
+    from .fmap import fmap_from_soft_map, zoomout
+
+    part, whole = _part_whole(source, target, partial)
+    k = _check_spectral(part, whole)
+    Aw = np.asarray(A, dtype=np.float64)
+    Aw = Aw.T if partial == "source" else Aw                         # (N_whole, N_part)
+    sw, sp_ = (whole.spectrum, whole.patches), (part.spectrum, part.patches)
+    forward = zoomout(fmap_from_soft_map(Aw, sw, sp_, k), whole.spectrum,
+                      part.spectrum).backward
+    backward = zoomout(fmap_from_soft_map(Aw.T, sp_, sw, k), part.spectrum,
+                       whole.spectrum).backward
+    mass = Aw.sum(axis=1)
+    distortion = partial_point_map_distortion(part, whole, forward, backward, area,
+                                              part_weights, mass / mass.sum())
+    return PartialSpectralStart(forward, distortion)
+
+
+def partial_spectral_cost(point_map: np.ndarray, source, target, partial: str,
+                          symmetry: np.ndarray | None, tau: float) -> np.ndarray:
+    """A partial map's spectral distance ``G`` (module notes).
+
+    ``H_ij``: how far (on the whole side) the image of the partial side's patch lies from
+    the whole side's patch centre, each partial patch measured from its best whole patch (a
+    whole patch in the removed region is far from every image, and stays so), modulo the
+    whole side's ``symmetry``, to the power :data:`SPECTRAL_POWER`.
+
+    Parameters
+    ----------
+    point_map : (n_part,) int
+        :attr:`PartialSpectralStart.point_map`.
+    source, target : Shape
+        The preprocessed surfaces, one of them partial.
+    partial : {"source", "target"}
+        The partial side.
+    symmetry : (n_whole,) int or None
+        A self-map of the whole side (:func:`softmaps.fmap.self_symmetry`).
+    tau : float
+        Temperature of the soft minimum, ``> 0``.
+
+    Returns
+    -------
+    (N1, N2) float64
+        Non-negative.
+    """
+    part, whole = _part_whole(source, target, partial)
+    _check_spectral(part, whole)
+    H = _image_distances(point_map, part, whole, symmetry, tau, best_axis=0)  # (N_w, N_p)
+    return H.T if partial == "source" else H
 
 
 def spectral_distances(A: np.ndarray, source, target, symmetry: np.ndarray | None,
@@ -627,7 +804,9 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
     rounds : int
         Number of refinement rounds ``K >= 1``.
     solve : callable
-        ``solve(program) -> (P, solution, record)``: the map of a program, whatever the caller
+        ``solve(program, lambda_factor) -> (P, solution, record)``: the map of a program at
+        ``lambda_factor`` (the round's :attr:`RoundSettings.lambda_factor`) times the map's
+        ``lambda_scale`` times its own ``lambda*``, whatever the caller
         keeps of the solve, and a dict of per-round facts (objective, gap, seconds...) that
         holds ``"E_cont"``, the map's continuity energy (:meth:`Program.energies`; every
         round has the original program's patch graphs, so it is also the original one's).
@@ -645,11 +824,12 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         Progress messages.
     partial : PartialProgram, optional
         The map is a partial one (:mod:`softmaps.partial`; ``program`` is its program and
-        ``P`` its solution): every round is a consistency round (whatever ``method`` says)
-        on the joint map, with the partial side's patch-graph distances at its true size
-        and the whole side's patches weighted by the map's mass on them (removed regions
-        weigh nothing); its ``Phi'`` keeps the partial side's area scaling and ``program``'s
-        partial form.
+        ``P`` its solution): its first round is a consistency round (whatever ``method``
+        says) on the joint map, with the partial side's patch-graph distances at its true
+        size and the whole side's patches weighted by the map's mass on them (removed
+        regions weigh nothing); later rounds use ``method`` (a spectral round through the
+        partial side's point map, :func:`partial_spectral_cost`); every ``Phi'`` keeps the
+        partial side's area scaling and ``program``'s partial form.
 
     Returns
     -------
@@ -658,11 +838,13 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         ``seconds`` (of the round: its distance and solves), ``beta`` (the sharpness weight
         it was solved at), ``sharpness``
         (``N1 N2 ||P||^2``), ``cycle_error`` (:func:`cycle_error`), ``original_objective``
-        and ``worse`` (the cycle error rose over the previous round's), ``distortion``
-        (spectral rounds, :class:`SpectralDistances`), plus the solve function's record.
+        and ``worse`` (the cycle error rose over the previous round's), ``method`` (of the
+        round, :func:`round_method`), ``distortion`` (spectral rounds,
+        :class:`SpectralDistances`), plus the solve function's record.
     skipped : list of dict
         The spectral round whose distortion exceeded :data:`SPECTRAL_DISTORTION_LIMIT`
-        (``round``, ``seconds``, ``distortion``), not solved; the rounds stop there. Empty
+        (``round``, ``seconds``, ``method``, ``distortion``), not solved; the rounds stop
+        there. Empty
         when every round was solved.
 
     Raises
@@ -672,8 +854,8 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
     SolverError
         A round produced non-finite distances or a non-finite map.
     """
-    method = round_method(method, partial is not None)
-    settings = round_settings(method, partial is not None)
+    check_choice("refine_method", method, REFINE_METHODS)
+    is_partial = partial is not None
     p1, p2 = source.patches, target.patches
     D1, D2 = patch_graph_distances(p1), patch_graph_distances(p2)
     a = np.asarray(p1.areas, dtype=np.float64)
@@ -700,34 +882,45 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
             return partial.weights, A.sum(axis=0) / A.sum()
         return A.sum(axis=1) / A.sum(), partial.weights
 
-    def round_phi(G):
+    def round_phi(G, settings):
         w = weight * settings.weight_factor
         if partial is None:
             return refined_phi(program.phi, G, w)
         return partial.cost(refined_phi(partial.phi, G, w))
 
-    if method == "spectral":
+    methods = [round_method(method, is_partial, r) for r in range(1, rounds + 1)]
+    if "spectral" in methods:
         from .fmap import self_symmetry
         _check_spectral(source, target)
-        descriptor_maps = descriptor_point_maps(source, target)
+        if partial is None:
+            descriptor_maps = descriptor_point_maps(source, target)
+        else:
+            whole = target if partial.partial == "source" else source
 
-        def probe(Pr):
-            st = spectral_start(Pr, source, target, descriptor_maps)
-            return st, dict(distortion=st.distortion, start=st.start,
-                            distortions=st.distortions)
-
-        def distances(st, Pr):
-            # only a round that is solved needs the symmetry (remembered across rounds)
-            return spectral_cost(st.backward, source, target,
-                                 self_symmetry(source.spectrum, source.descriptor,
-                                               source.patches.centers,
-                                               source.center_distances), tau)
-    else:
-        def probe(Pr):
+    def probe(round_method_: str, Pr):
+        if round_method_ != "spectral":
             return None, {}
+        if partial is not None:
+            st = partial_spectral_start(joint(Pr), source, target, partial.partial,
+                                        partial.area, partial.weights)
+            return st, dict(distortion=st.distortion, start="soft map")
+        st = spectral_start(Pr, source, target, descriptor_maps)
+        return st, dict(distortion=st.distortion, start=st.start, distortions=st.distortions)
 
-        def distances(st, Pr):
+    def distances(round_method_: str, st, Pr):
+        if round_method_ != "spectral":
             return consistency_distances(joint(Pr), D1, D2, *weights(Pr), tau)
+        # only a round that is solved needs the symmetry (remembered across rounds); a
+        # partial map's is the whole side's
+        if partial is not None:
+            return partial_spectral_cost(
+                st.point_map, source, target, partial.partial,
+                self_symmetry(whole.spectrum, whole.descriptor, whole.patches.centers,
+                              whole.center_distances), tau)
+        return spectral_cost(st.backward, source, target,
+                             self_symmetry(source.spectrum, source.descriptor,
+                                           source.patches.centers,
+                                           source.center_distances), tau)
 
     # every round's cycle error with the unrefined map's weights, so that they compare
     cycle_weights = weights(P)
@@ -742,25 +935,27 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
 
     out = [RefineRound(P, program, solution, summary(0, P, 0.0, {}, None, E_cont, program.beta))]
     skipped: list[dict] = []
-    for r in range(1, rounds + 1):
+    for r, m in enumerate(methods, start=1):
         t = time.perf_counter()
+        settings = round_settings(m, is_partial)
         if report is not None:
-            report(f"refinement round {r} of {rounds} ({method})")
-        st, facts = probe(out[-1].P)
+            report(f"refinement round {r} of {rounds} ({m})")
+        st, facts = probe(m, out[-1].P)
         if facts.get("distortion", 0.0) > SPECTRAL_DISTORTION_LIMIT:
             if report is not None:
                 report(f"refinement round {r} not solved: its point map distorts distances by "
                        f"{facts['distortion']:.3f}")
-            skipped.append(dict(round=r, seconds=float(time.perf_counter() - t), **facts))
+            skipped.append(dict(round=r, seconds=float(time.perf_counter() - t), method=m,
+                                **facts))
             break
-        G = distances(st, out[-1].P)
-        prog = Program(round_phi(G), program.source, program.target,
+        G = distances(m, st, out[-1].P)
+        prog = Program(round_phi(G, settings), program.source, program.target,
                        max(program.beta, settings.min_beta), partial=program.partial)
-        Pr, sol, extra = solve(prog)
+        Pr, sol, extra = solve(prog, settings.lambda_factor)
         if not np.all(np.isfinite(Pr)):
             raise SolverError(f"refinement round {r} produced a non-finite map")
         out.append(RefineRound(Pr, prog, sol, summary(r, Pr, time.perf_counter() - t,
-                                                      dict(extra, **facts),
+                                                      dict(extra, method=m, **facts),
                                                       out[-1].record["cycle_error"],
                                                       extra["E_cont"], prog.beta)))
     return out, skipped

@@ -16,8 +16,9 @@ from typing import Iterator
 
 from ..descriptors import DESCRIPTORS, PHI_MODES
 from ..errors import OutputError, ParameterError
-from ..params import (AUTO_REFINE, DEFAULT_GEODESIC_WEIGHT, DEFAULT_LAMBDA_SCALE,
-                      DEFAULT_PATCHES, DEFAULT_PHI_MODE, DEFAULT_REFINE_METHOD,
+from ..params import (AUTO_PARTIAL_REFINE, AUTO_REFINE, DEFAULT_GEODESIC_WEIGHT,
+                      DEFAULT_LAMBDA_SCALE, DEFAULT_PATCHES, DEFAULT_PHI_MODE,
+                      DEFAULT_REFINE_METHOD,
                       DEFAULT_REFINE_WEIGHT, MAX_BETA, MAX_N_DESCRIPTOR, MAX_REFINE,
                       REFINE_METHODS, MapParams)
 from ..solvers import SOLVERS
@@ -249,11 +250,13 @@ def add_refine_args(p: argparse.ArgumentParser, *, partial: bool = True) -> None
     p.add_argument("--refine", type=_whole, default=None, metavar="K",
                    help="refinement rounds, 0 <= K <= %d: each solves the program again with "
                         "Phi plus a distance derived from the map itself (default: %d at a "
-                        "lambda that follows lambda*, 0 with --lambda)" % (MAX_REFINE, AUTO_REFINE))
+                        "lambda that follows lambda*%s, 0 with --lambda)"
+                        % (MAX_REFINE, AUTO_REFINE,
+                           f"; {AUTO_PARTIAL_REFINE} for a --partial map" if partial else ""))
     p.add_argument("--refine-method", default=None, metavar="|".join(REFINE_METHODS),
                    help=f"how a refinement round derives its Phi (default "
                         f"{DEFAULT_REFINE_METHOD}%s)"
-                        % ("; a --partial map's rounds are always consistency rounds"
+                        % ("; a --partial map's first round is always a consistency round"
                            if partial else ""))
     p.add_argument("--refine-weight", type=float, default=None, metavar="W",
                    help="weight of the refinement's distance against Phi, >= 0 (default "
