@@ -3,7 +3,8 @@
 For FAUST and TOSCA pairs ``a -> b`` the source ``a`` is cut, either by a plane across its
 principal axis (the part beyond a quantile of that axis removed) or by removing a geodesic
 ball around the vertex at the other end of the axis, so that about ``--remove`` of its area
-goes; the largest remaining component is kept. The partial meshes and their old -> new vertex
+goes; the largest remaining component is kept. ``--sets gorilla`` runs a non-isometric pair
+instead: a gorilla cut by a plane, mapped to a man. The partial meshes and their old -> new vertex
 ids are written to a cache folder outside the repository (``$SOFTMAPS_CACHE/partial`` or
 ``~/.cache/softmaps/partial``); ground truth follows the kept vertices by id.
 
@@ -22,7 +23,8 @@ of the error to the whole-source map's on the same points. Also the descriptor n
 the error of each source patch's best-Phi target patch, for patches on the cut and inside.
 
     python benchmarks/study_partial.py [--data DIR] [-n 80] [--source-patches scaled|same]
-        [--remove 0.3] [--pairs-per-set K] [--methods TEXT ...] [--lambda-scale S]
+        [--remove 0.3] [--pairs-per-set K] [--sets FAUST TOSCA gorilla]
+        [--methods TEXT ...] [--lambda-scale S]
         [--refine K]
         [--out benchmarks/results/study_partial.md]
 
@@ -55,6 +57,8 @@ PAIRS = [("FAUST", "faust_r5k", "tr_reg_000", "tr_reg_005", "plane"),
          ("TOSCA", "tosca_r5k", "cat0", "cat1", "plane"),
          ("FAUST", "faust_r5k", "tr_reg_010", "tr_reg_015", "ball"),
          ("TOSCA", "tosca_r5k", "dog0", "dog1", "ball")]
+# run only when asked for (``--sets gorilla``): a non-isometric pair
+NONISO_PAIRS = [("gorilla", "tosca_r5k", "8_gorilla_01", "8_man_01", "plane")]
 
 
 def cache_dir() -> Path:
@@ -243,7 +247,9 @@ def main() -> int:
                     help="patches of the partial source: round(N x kept area) or N")
     ap.add_argument("--remove", type=float, default=0.3, help="area share to remove (0.3)")
     ap.add_argument("--pairs-per-set", type=int, default=None, metavar="K")
-    ap.add_argument("--sets", nargs="+", default=None, help="FAUST and/or TOSCA")
+    ap.add_argument("--sets", nargs="+", default=None,
+                    help="FAUST and/or TOSCA (default both), or gorilla: a gorilla cut by a "
+                         "plane mapped to a man (non-isometric)")
     ap.add_argument("--cuts", nargs="+", default=None, choices=["plane", "ball"],
                     help="only the pairs cut this way")
     ap.add_argument("--methods", nargs="+", default=None, metavar="TEXT",
@@ -269,7 +275,8 @@ def main() -> int:
     if not (data / "faust_r5k").is_dir():
         print(f"no data under {data}; set --data or SOFTMAPS_DATA", file=sys.stderr)
         return 1
-    pairs = [p for p in PAIRS if (not args.sets or p[0] in args.sets)
+    pairs = [p for p in PAIRS + NONISO_PAIRS
+             if (p[0] in args.sets if args.sets else p in PAIRS)
              and (not args.cuts or p[4] in args.cuts)]
     if args.pairs_per_set:
         pairs = [p for i, p in enumerate(pairs)
