@@ -18,10 +18,11 @@ whose centre lies farther than 0.1 from the symmetry plane (a limb patch), the s
 row's mass on the side of the plane opposite to the larger share; the minimum and the mean over
 the limb patches (0.5: an even split between a limb and its mirror twin). With ``--refine K
 ...`` also the maps with K refinement rounds (``soft_map(refine=K)``, :mod:`softmaps.refine`;
-``--refine-method`` picks the method).
+``--refine-method`` picks the method; ``--layout plain``: ordinary farthest-point patches
+instead of the package's mirror pairs).
 
     python benchmarks/study_descriptors.py --mirror [-n 80] [--phi mean mean+geodesic]
-        [--refine 1 2] [--refine-method spectral]
+        [--refine 1 2] [--refine-method spectral] [--layout package|plain]
         [--out benchmarks/results/study_geodesic_mirror.md]
 
 Without ``--maps``, a cheap proxy: no program is solved; for each descriptor setting (WKS
@@ -134,17 +135,31 @@ def _condition(rows: list) -> str:
     return "N = " + ", ".join(str(v) for v in sorted({r["n"] for r in rows})) + " patches"
 
 
+def plain_layout(shape):
+    """``shape`` with ordinary farthest-point patches (no mirror pairs), same seed."""
+    from dataclasses import replace
+
+    from softmaps.patches import GeodesicSolver, farthest_point_sampling, patches_from_samples
+
+    centers, dists = farthest_point_sampling(GeodesicSolver(shape.mesh),
+                                             shape.patches.n_patches, seed=shape.params["seed"])
+    return replace(shape, patches=patches_from_samples(shape.mesh, centers, dists),
+                   center_distances=dists, distance_quantiles=None)
+
+
 def mirror_study(args, out: Path) -> int:
     """Mass on both sides of the symmetry plane, per Phi variant; table at ``out``."""
     params = MapParams()
-    source = softmaps.preprocess(softmaps.example_shape("a"), args.patches)
+    layout = plain_layout if args.layout == "plain" else (lambda shape: shape)
+    source = layout(softmaps.preprocess(softmaps.example_shape("a"), args.patches))
     xs = source.mesh.V[source.patches.centers, 0]
     limb = np.abs(xs) > 0.1
     rows = []
     for pose in ("a", "b"):
         m = softmaps.example_shape(pose)
-        target = softmaps.preprocess(softmaps.make_mesh(m.V * [-1.0, 1.0, 1.0], m.F[:, ::-1],
-                                                        name=f"mirrored {pose}"), args.patches)
+        target = layout(softmaps.preprocess(
+            softmaps.make_mesh(m.V * [-1.0, 1.0, 1.0], m.F[:, ::-1], name=f"mirrored {pose}"),
+            args.patches))
         xt = target.mesh.V[target.patches.centers, 0]
         base = build_program(source, target, beta=params.beta,
                              garbage_factor=params.garbage_factor)
@@ -166,7 +181,9 @@ def mirror_study(args, out: Path) -> int:
                                  mean_share=float(lesser.mean()),
                                  sharp=float(sharpness_ratio(A))))
                 print(rows[-1], flush=True)
-    lines = [f"N = {args.patches} patches; source: the figure in pose a; soft maps at the "
+    lines = [f"N = {args.patches} patches"
+             + ("" if args.layout == "package" else " (ordinary farthest-point layouts)")
+             + "; source: the figure in pose a; soft maps at the "
              "package defaults; share of a limb patch's mass on its lesser side of the "
              "symmetry plane", "",
              "| target | Phi | refinement rounds | limb patches | sharpness / uniform | "
@@ -266,6 +283,9 @@ def main() -> int:
                     help="proxy study: sharpness of the softmax (x uniform)")
     ap.add_argument("--maps", action="store_true",
                     help="solve soft maps at the package defaults for each --phi")
+    ap.add_argument("--layout", choices=["package", "plain"], default="package",
+                    help="with --mirror: the package's patches (mirror pairs on the exactly "
+                         "symmetric figure) or ordinary farthest-point samples")
     ap.add_argument("--mirror", action="store_true",
                     help="mass on both sides of the symmetry plane of the built-in figure")
     ap.add_argument("--phi", nargs="+", default=["mean", "geodesic", "mean+geodesic"],

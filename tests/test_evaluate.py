@@ -2,12 +2,13 @@ import numpy as np
 import pytest
 
 import softmaps
-from softmaps import ParameterError, compute_patches
+from softmaps import ParameterError
 from softmaps.evaluate import (PointDistances, argmax_point_map, error_curve,
                                expected_geodesic_error, expected_point_map, gt_pairs,
                                point_map_errors, pointmap_to_softmap, read_vts,
                                scaled_sharpness, sharpness_ratio, validation_score,
                                validation_scores)
+from softmaps.patches import farthest_point_sampling, patches_from_samples
 from softmaps.softmap import SoftMap
 from softmaps.transfer import (transfer_patch_function, transfer_segmentation,
                                transfer_vertex_function)
@@ -28,7 +29,9 @@ def mesh(pair):
 
 @pytest.fixture(scope="module")
 def patches(mesh):
-    return compute_patches(mesh, 60, seed=0)
+    # plain farthest-point samples (compute_patches pairs the symmetric figure's samples)
+    solver = softmaps.patches.GeodesicSolver(mesh)
+    return patches_from_samples(mesh, *farthest_point_sampling(solver, 60, seed=0))
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,9 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from softmaps import ParameterError, compute_patches, preprocess
-from softmaps.mesh import mesh_edges
-from softmaps.patches import GeodesicSolver, farthest_point_sampling
+from softmaps.mesh import make_mesh, mesh_edges
+from softmaps.patches import (PAIR_GAP, GeodesicSolver, farthest_point_sampling,
+                               mirror_symmetry)
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +52,7 @@ def test_patch_graph_connected_and_lengths_positive(mesh):
 
 def test_patch_edges_are_the_touching_cells(mesh):
     solver = GeodesicSolver(mesh)
-    samples = farthest_point_sampling(solver, 25, seed=4)
+    samples = farthest_point_sampling(solver, 25, seed=4, symmetry=mirror_symmetry(mesh))
     p = compute_patches(mesh, 25, seed=4, solver=solver)
     np.testing.assert_array_equal(p.centers, samples.centers)
     e = mesh_edges(mesh.F)
@@ -79,3 +80,43 @@ def test_patch_count_checked(mesh):
         compute_patches(mesh, 10, seed=-1)
     with pytest.raises(ParameterError, match="exceeds the vertex count"):
         preprocess(mesh, mesh.n_vertices + 1)
+
+
+def test_mirror_symmetry_is_exact_or_none(mesh):
+    s = mirror_symmetry(mesh)
+    # the figure is mirror-symmetric in x: s is an involution onto the reflected positions
+    assert s is not None and np.array_equal(s[s], np.arange(mesh.n_vertices))
+    np.testing.assert_allclose(mesh.V[s], mesh.V * [-1.0, 1.0, 1.0], atol=1e-6)
+    assert np.all(s != np.arange(mesh.n_vertices))
+    # a rigid motion keeps it; moving one vertex by 1e-4 of the size does not
+    R = np.linalg.qr(np.random.default_rng(0).normal(size=(3, 3)))[0]
+    moved = make_mesh(mesh.V @ R.T + 3.0, mesh.F)
+    np.testing.assert_array_equal(mirror_symmetry(moved), s)
+    V = mesh.V.copy()
+    V[7] += 1e-4
+    assert mirror_symmetry(make_mesh(V, mesh.F)) is None
+
+
+def test_symmetric_surfaces_get_mirror_pairs_of_samples(mesh):
+    s = mirror_symmetry(mesh)
+    solver = GeodesicSolver(mesh)
+    n = 30
+    centers, dists = farthest_point_sampling(solver, n, seed=0, symmetry=s)
+    # consecutive mirror pairs, none near the plane, all distinct
+    np.testing.assert_array_equal(centers[1::2], s[centers[0::2]])
+    assert len(set(centers.tolist())) == n
+    gap = PAIR_GAP * np.sqrt(mesh.vertex_areas().sum() / n)
+    assert np.all(np.linalg.norm(mesh.V[centers] - mesh.V[s[centers]], axis=1) >= gap)
+    # the distances are the centres' own, and the covering stays near the plain samples'
+    np.testing.assert_allclose(dists[3], solver.distance(int(centers[3])))
+    plain = farthest_point_sampling(solver, n, seed=0)
+    assert dists.min(axis=0).max() <= 1.5 * plain.dists.min(axis=0).max()
+    # compute_patches and preprocess use them; their cells are mirror images (up to ties)
+    p = compute_patches(mesh, n, seed=0, solver=solver)
+    np.testing.assert_array_equal(p.centers, centers)
+    twin = np.empty(n, dtype=np.int64)
+    twin[0::2], twin[1::2] = np.arange(1, n, 2), np.arange(0, n, 2)
+    assert np.mean(p.labels[s] == twin[p.labels]) > 0.98
+    # an odd count ends with a single sample
+    odd = farthest_point_sampling(solver, 7, seed=0, symmetry=s).centers
+    np.testing.assert_array_equal(odd[1:6:2], s[odd[0:6:2]])

@@ -175,13 +175,68 @@ class GeodesicSolver:
         return np.maximum(d, 0.0)
 
 
+#: :func:`mirror_symmetry` accepts a reflection that moves every vertex onto another within
+#: this fraction of the bounding-box diagonal: exact symmetry up to rounding (a synthetic or
+#: CAD model); a scan's left and right sides differ by far more.
+MIRROR_TOL = 1e-6
+
+#: Symmetric farthest-point sampling picks no vertex nearer to its mirror image than this
+#: times ``sqrt(area / N)`` (about the samples' final spacing): a pair of centres that close
+#: would make two slivers of patches along the symmetry plane.
+PAIR_GAP = 0.5
+
+
+def mirror_symmetry(mesh: Mesh, tol: float = MIRROR_TOL) -> np.ndarray | None:
+    """The vertex permutation of an exact mirror symmetry of the vertex positions, if any.
+
+    Reflections across the planes through the centroid normal to the principal axes of the
+    vertex positions are tried in turn; one is accepted when it sends every vertex within
+    ``tol`` times the bounding-box diagonal of a vertex, and no two vertices to the same one.
+    Only the positions are compared (the triangulation of a symmetric surface need not be
+    symmetric).
+
+    Parameters
+    ----------
+    mesh : Mesh
+        A surface or point cloud.
+    tol : float
+        Relative tolerance, ``> 0``.
+
+    Returns
+    -------
+    (n,) int64 or None
+        ``s[v]``: the vertex at the mirror image of vertex ``v`` (an involution); None when
+        no principal plane is an exact symmetry plane.
+    """
+    from scipy.spatial import cKDTree
+
+    tol = check_positive("tol", tol)
+    X = np.asarray(mesh.V, dtype=np.float64)
+    X = X - X.mean(axis=0)
+    diagonal = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0)))
+    _, axes = np.linalg.eigh(X.T @ X)
+    tree = cKDTree(X)
+    for k in range(3):
+        normal = axes[:, k]
+        dist, image = tree.query(X - 2.0 * np.outer(X @ normal, normal))
+        if (dist.max() <= tol * diagonal and np.unique(image).size == image.size
+                and np.array_equal(image[image], np.arange(image.size))):
+            return image.astype(np.int64)
+    return None
+
+
 def farthest_point_sampling(
-    solver: GeodesicSolver, n: int, *, seed: int = 0
+    solver: GeodesicSolver, n: int, *, seed: int = 0, symmetry: np.ndarray | None = None
 ) -> Samples:
     """Geodesic farthest-point samples.
 
     The first sample is the vertex farthest from a seeded random vertex; each further sample is
-    the vertex farthest from all samples so far.
+    the vertex farthest from all samples so far. With a ``symmetry`` (:func:`mirror_symmetry`)
+    the samples come in mirror pairs: each sample is followed by its mirror image, and no
+    vertex within ``PAIR_GAP * sqrt(area / n)`` of its image (measured in space) is picked, so
+    that the layout is itself mirror-symmetric (the last sample is single when ``n`` is odd).
+    A soft map between symmetric surfaces then sees its two mirror branches alike; with an
+    ordinary layout, whichever branch happens to match the patch boundaries better wins.
 
     Parameters
     ----------
@@ -191,6 +246,8 @@ def farthest_point_sampling(
         Number of samples, ``2 <= n <= n_vertices``.
     seed : int, default 0
         Seed of the random start vertex.
+    symmetry : (n_vertices,) int or None
+        An involution of the vertices (the mirror image of each), or None: plain samples.
 
     Returns
     -------
@@ -211,18 +268,29 @@ def farthest_point_sampling(
         raise ParameterError(f"number of patches ({n}) exceeds the vertex count ({nv})")
     rng = np.random.default_rng(seed)
     start = int(rng.integers(nv))
-    first = int(np.argmax(solver.distance(start)))
+    allowed = np.ones(nv, dtype=bool)
+    if symmetry is not None:
+        symmetry = np.asarray(symmetry, dtype=np.int64)
+        V = np.asarray(solver.mesh.V)
+        gap = PAIR_GAP * np.sqrt(float(solver.mesh.vertex_areas().sum()) / n)
+        allowed = np.linalg.norm(V - V[symmetry], axis=1) >= gap
+        if allowed.sum() < n:     # too few vertices off the plane: plain samples
+            symmetry, allowed = None, np.ones(nv, dtype=bool)
     centers = np.empty(n, dtype=np.int64)
     dists = np.empty((n, nv))
-    centers[0] = first
-    dists[0] = solver.distance(first)
-    nearest = dists[0].copy()
-    for k in range(1, n):
+    nearest = np.where(allowed, solver.distance(start), -1.0)
+    k = 0
+    while k < n:
         nearest[centers[:k]] = -1.0  # never pick a centre twice, even with inexact distances
-        c = int(np.argmax(nearest))
-        centers[k] = c
-        dists[k] = solver.distance(c)
-        np.minimum(nearest, dists[k], out=nearest)
+        picks = [int(np.argmax(nearest if k else np.where(allowed, nearest, -1.0)))]
+        if symmetry is not None and k + 1 < n:
+            picks.append(int(symmetry[picks[0]]))
+        for c in picks:
+            centers[k] = c
+            dists[k] = solver.distance(c)
+            nearest = dists[k].copy() if k == 0 else np.minimum(nearest, dists[k])
+            k += 1
+        nearest[~allowed] = -1.0
     return Samples(centers, dists)
 
 
@@ -341,6 +409,9 @@ def compute_patches(
 ) -> Patches:
     """Farthest-point samples, Voronoi cells and patch graph of a mesh.
 
+    The samples come in mirror pairs when the vertex positions are exactly mirror-symmetric
+    (:func:`mirror_symmetry`, :func:`farthest_point_sampling`).
+
     Parameters
     ----------
     mesh : Mesh
@@ -362,5 +433,6 @@ def compute_patches(
         ``n_patches`` is not an integer in ``[2, n_vertices]``, or a bad ``seed``.
     """
     solver = solver or GeodesicSolver(mesh)
-    centers, dists = farthest_point_sampling(solver, n_patches, seed=seed)
+    centers, dists = farthest_point_sampling(solver, n_patches, seed=seed,
+                                             symmetry=mirror_symmetry(mesh))
     return patches_from_samples(mesh, centers, dists)

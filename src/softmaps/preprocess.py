@@ -13,7 +13,8 @@ from .descriptors_geodesic import (DEFAULT_GEODESIC_WEIGHT, combine_distances, d
 from .errors import ParameterError
 from .mesh import Mesh, MeshLike, as_mesh
 from .params import DEFAULT_N_DESCRIPTOR, DEFAULT_N_EIGS
-from .patches import GeodesicSolver, Patches, farthest_point_sampling, patches_from_samples
+from .patches import (GeodesicSolver, Patches, farthest_point_sampling, mirror_symmetry,
+                      patches_from_samples)
 from .spectral import Spectrum, eigenpairs, spectrum
 from .validate import check_bool, check_choice, check_float, check_int, check_seed, renamed
 
@@ -168,7 +169,9 @@ def preprocess(
     timings["descriptor"] = time.perf_counter() - t
     t = time.perf_counter()
     solver = GeodesicSolver(mesh)
-    centers, dists = farthest_point_sampling(solver, n_patches, seed=seed)
+    # an exactly mirror-symmetric surface gets a mirror-symmetric layout
+    centers, dists = farthest_point_sampling(solver, n_patches, seed=seed,
+                                             symmetry=mirror_symmetry(mesh))
     patches = patches_from_samples(mesh, centers, dists)
     timings["patches"] = time.perf_counter() - t
     t = time.perf_counter()
