@@ -83,7 +83,7 @@ def main() -> int:
                                                    name="mirrored a"), n)
         xs, xt = S.mesh.V[S.patches.centers, 0], T.mesh.V[T.patches.centers, 0]
         limb = np.abs(xs) > 0.1
-        maps = {"unrefined": softmaps.soft_map(S, T)}
+        maps = {"unrefined": softmaps.soft_map(S, T, refine=0)}
         maps.update((v, refined(S, T, p)) for v, p in variants)
         for v, sm in maps.items():
             mean, low = mirror_shares(sm.A, xs, xt, limb)
@@ -100,7 +100,7 @@ def main() -> int:
                         for x in (a, b))
                 direct, sym, dist = ground_truth(data / folder / "gt", a, b, S, T)
                 t = time.perf_counter()
-                maps = {"unrefined": (softmaps.soft_map(S, T), time.perf_counter() - t)}
+                maps = {"unrefined": (softmaps.soft_map(S, T, refine=0), time.perf_counter() - t)}
                 for v, p in variants:
                     t = time.perf_counter()
                     maps[v] = (refined(S, T, p), time.perf_counter() - t)

@@ -6,7 +6,9 @@ ZoomOut from the signs of the descriptor-projection test alone
 (:func:`softmaps.fmap.symmetry_signs`). For each: how many of the first ``K_START`` signs
 differ from the ground truth's (the sign of the correlation of each eigenfunction with itself
 composed with the ground-truth symmetry), and the geodesic distance, in units of
-sqrt(area), from the image of every ``--every``-th ground-truth point to its symmetric twin.
+sqrt(area), from the image of every ``--every``-th ground-truth point to its symmetric twin;
+also whether the shape's vertices are exactly mirror-symmetric, so that its patches come in
+mirror pairs (:func:`softmaps.patches.mirror_symmetry`).
 Needs ``$SOFTMAPS_DATA``.
 
     python benchmarks/study_symmetry.py [-n 80] [--every 50] [--data DIR]
@@ -29,7 +31,7 @@ sys.path.insert(0, str(HERE))
 import softmaps  # noqa: E402
 from softmaps.evaluate.groundtruth import read_vts, to_mesh_indices  # noqa: E402
 from softmaps.fmap import K_START, self_symmetry, symmetry_signs, zoomout  # noqa: E402
-from softmaps.patches import GeodesicSolver  # noqa: E402
+from softmaps.patches import GeodesicSolver, mirror_symmetry  # noqa: E402
 from table1 import FAUST, NONISO, RESULTS, TOSCA, write_results  # noqa: E402
 
 
@@ -91,7 +93,8 @@ def main() -> int:
         row = dict(set=label, shape=name, n=args.patches, points=len(sub),
                    wrong_plain=int((signs != truth).sum()), wrong=int((found != truth).sum()),
                    err_plain=float(err_plain.mean()), q90_plain=float(np.quantile(err_plain, 0.9)),
-                   err=float(err.mean()), q90=float(np.quantile(err, 0.9)), seconds=seconds)
+                   err=float(err.mean()), q90=float(np.quantile(err, 0.9)), seconds=seconds,
+                   mirror_pairs=mirror_symmetry(S.mesh) is not None)
         rows.append(row)
         print(f"{label:18s} {name:14s} signs wrong {row['wrong_plain']:2d} -> {row['wrong']:2d}  "
               f"error {row['err_plain']:.4f} -> {row['err']:.4f} (q90 {row['q90_plain']:.4f} -> "
@@ -101,12 +104,14 @@ def main() -> int:
              "sqrt(area) units, every {}-th point".format(args.every), "",
              "| set | shape | signs wrong: projection test | signs wrong: self_symmetry | "
              "mean error: projection test | mean error: self_symmetry | 90 % quantile: "
-             "projection test | 90 % quantile: self_symmetry | seconds |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "projection test | 90 % quantile: self_symmetry | seconds | "
+             "mirror-pair patches |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['set']} | {r['shape']} | {r['wrong_plain']} | {r['wrong']} | "
                      f"{r['err_plain']:.4f} | {r['err']:.4f} | {r['q90_plain']:.4f} | "
-                     f"{r['q90']:.4f} | {r['seconds']:.2f} |")
+                     f"{r['q90']:.4f} | {r['seconds']:.2f} | "
+                     f"{'yes' if r['mirror_pairs'] else 'no'} |")
     for p in write_results(Path(args.out).with_suffix(""), rows, "\n".join(lines)):
         print(f"wrote {p}")
     return 0

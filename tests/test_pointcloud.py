@@ -12,7 +12,7 @@ from softmaps import MeshError, ParameterError, load_mesh
 from softmaps._files import show_path
 from softmaps.cli.main import main
 from softmaps.evaluate import expected_geodesic_error
-from softmaps.mesh import as_mesh
+from softmaps.mesh import as_mesh, make_mesh
 from softmaps.mesh_files import read_mesh_file
 from softmaps.patches import GeodesicSolver
 from softmaps.pointcloud import MIN_POINTS, knn_edges, make_point_cloud, validate_points
@@ -311,8 +311,15 @@ def test_mesh_to_its_cloud_is_a_good_map(cloud_to_mesh):
 
 
 @pytest.mark.slow
-def test_map_invariant_to_rigid_motion(cloud_to_mesh):
-    cloud, mesh, sm = cloud_to_mesh
+def test_map_invariant_to_rigid_motion(coarse):
+    # the figure stretched on one side: an exactly mirror-symmetric shape has two equally
+    # good branches, whose split the triangulation's rounding decides (quality.md, study 6)
+    m = coarse[0]
+    V = m.V * np.where(m.V[:, [0]] > 0, [1.03, 1.0, 1.0], 1.0)
+    mesh = make_mesh(V, m.F, name="stretched")
+    assert softmaps.patches.mirror_symmetry(mesh) is None
+    cloud = make_point_cloud(mesh.V, name="cloud")
+    sm = softmaps.soft_map(cloud, mesh, n_patches=12, n_eigs=30, progress=False)
     R = Rotation.from_euler("xyz", [0.3, -1.1, 2.0]).as_matrix()
     moved = make_point_cloud(mesh.V @ R.T * 3.0 + [1.0, -2.0, 3.0], name="moved")
     sm2 = softmaps.soft_map(moved, mesh, n_patches=12, n_eigs=30, progress=False)

@@ -232,7 +232,7 @@ def farthest_point_sampling(
 
     The first sample is the vertex farthest from a seeded random vertex; each further sample is
     the vertex farthest from all samples so far. With a ``symmetry`` (:func:`mirror_symmetry`)
-    the samples come in mirror pairs: each sample is followed by its mirror image, and no
+    the samples come in mirror pairs (a vertex and its mirror image, the lower id first), and no
     vertex within ``PAIR_GAP * sqrt(area / n)`` of its image (measured in space) is picked, so
     that the layout is itself mirror-symmetric (the last sample is single when ``n`` is odd).
     A soft map between symmetric surfaces then sees its two mirror branches alike; with an
@@ -284,7 +284,9 @@ def farthest_point_sampling(
         nearest[centers[:k]] = -1.0  # never pick a centre twice, even with inexact distances
         picks = [int(np.argmax(nearest if k else np.where(allowed, nearest, -1.0)))]
         if symmetry is not None and k + 1 < n:
-            picks.append(int(symmetry[picks[0]]))
+            # a vertex and its image tie up to rounding: the lower id first, so that the
+            # order does not depend on how the surface is placed
+            picks = sorted([picks[0], int(symmetry[picks[0]])])
         for c in picks:
             centers[k] = c
             dists[k] = solver.distance(c)
