@@ -65,10 +65,14 @@ def test_patch_edges_are_the_touching_cells(mesh):
 def test_seeded_and_deterministic(mesh):
     a = compute_patches(mesh, 20, seed=5)
     b = compute_patches(mesh, 20, seed=5)
-    c = compute_patches(mesh, 20, seed=6)
     np.testing.assert_array_equal(a.labels, b.labels)
     np.testing.assert_array_equal(a.centers, b.centers)
-    assert not np.array_equal(a.centers, c.centers)
+    # the seed picks the first sample (on the exactly symmetric figure the first mirror pair,
+    # often the same one: the farthest points from most vertices are a hand and its twin)
+    V = mesh.V * np.where(mesh.V[:, [0]] > 0, [1.03, 1.0, 1.0], 1.0)
+    stretched = make_mesh(V, mesh.F)
+    c, d = (compute_patches(stretched, 20, seed=k) for k in (5, 6))
+    assert not np.array_equal(c.centers, d.centers)
 
 
 def test_patch_count_checked(mesh):
