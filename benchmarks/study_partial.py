@@ -9,7 +9,8 @@ ids are written to a cache folder outside the repository (``$SOFTMAPS_CACHE/part
 ``~/.cache/softmaps/partial``); ground truth follows the kept vertices by id.
 
 Four soft maps per pair, at the package defaults (``--refine K``: K refinement rounds for
-every map instead; a whole map's rounds are spectral, a partial map's consistency rounds):
+every map instead; a whole map's rounds are spectral, a partial map's first round is a
+consistency round and its later ones spectral):
 the whole source -> target (the reference),
 the partial source -> target as if whole (``partial=None``), with ``partial="source"`` (its
 area relative to the target read from the two files' units, the default) and with
@@ -201,6 +202,10 @@ def run_pair(data, set_name, folder, a, b, kind, n, source_patches, remove, meth
         on, off = descriptor_errors(m.phi, src, gtp[0], gtp[1], dist,
                                     cut_patches if src is P else np.array([], dtype=np.int64))
         r.update(phi_err_cut=on, phi_err_inside=off)
+        # the spectral rounds' distortion checks (None: not a spectral round)
+        ref = m.metadata.get("refine") or {}
+        r["distortions"] = [rec.get("distortion") for rec in ref.get("rounds", [])[1:]
+                            + ref.get("skipped", [])]
         if full_err is None:
             full_err = r["err"] if method == "whole source" else float("nan")
         r["err_vs_whole"] = r["err"] / full_err
@@ -208,7 +213,7 @@ def run_pair(data, set_name, folder, a, b, kind, n, source_patches, remove, meth
         print(f"{set_name} {a}->{b} {kind} removed {removed:.2f} N_src {n_p}: {method:34s} "
               f"err {r['err']:.4f} ratio {r['ratio']:.3f} removed mass {r['removed_mass']:.3f} "
               f"vs whole {r['err_vs_whole']:.3f} phi err cut/inside {on:.3f}/{off:.3f} "
-              f"{sec:.1f} s {m.status}", flush=True)
+              f"{sec:.1f} s {m.status} distortions {r['distortions']}", flush=True)
     return rows
 
 

@@ -353,11 +353,11 @@ def test_partial_map_rounds_start_with_consistency_then_spectral(cut_shapes, mon
     meta = m.metadata["refine"]
     done = [r["method"] for r in meta["rounds"][1:]] + [r["method"] for r in meta["skipped"]]
     assert done == schedule[:len(done)] and len(done) >= 2
-    assert len(meta["rounds"]) - 1 + len(meta["skipped"]) == len(done)
     for rec in meta["skipped"]:
         assert rec["distortion"] > refine_mod.SPECTRAL_DISTORTION_LIMIT
         assert any("not solved" in n for n in m.notes)
-    # every round solved
+    # every round solved (on this 20-patch figure the spectral round's check is near the
+    # limit; the rest of the test lifts it)
     monkeypatch.setattr(refine_mod, "SPECTRAL_DISTORTION_LIMIT", np.inf)
     m = softmaps.soft_map(part, whole, partial="source")
     meta = m.metadata["refine"]

@@ -106,8 +106,9 @@ def test_symmetric_surfaces_get_mirror_pairs_of_samples(mesh):
     solver = GeodesicSolver(mesh)
     n = 30
     centers, dists = farthest_point_sampling(solver, n, seed=0, symmetry=s)
-    # consecutive mirror pairs, none near the plane, all distinct
+    # consecutive mirror pairs, the lower id first, none near the plane, all distinct
     np.testing.assert_array_equal(centers[1::2], s[centers[0::2]])
+    assert np.all(centers[0::2] < centers[1::2])
     assert len(set(centers.tolist())) == n
     gap = PAIR_GAP * np.sqrt(mesh.vertex_areas().sum() / n)
     assert np.all(np.linalg.norm(mesh.V[centers] - mesh.V[s[centers]], axis=1) >= gap)
@@ -124,3 +125,25 @@ def test_symmetric_surfaces_get_mirror_pairs_of_samples(mesh):
     # an odd count ends with a single sample
     odd = farthest_point_sampling(solver, 7, seed=0, symmetry=s).centers
     np.testing.assert_array_equal(odd[1:6:2], s[odd[0:6:2]])
+    assert odd[6] not in odd[:6] and s[odd[6]] not in odd[:6]
+
+
+def test_symmetric_sampling_falls_back_when_too_few_vertices_are_off_the_plane():
+    # a flat 21 x 11 grid, mirror-symmetric in y with its middle row on the plane (its own
+    # plane, the identity, does not count)
+    x, y = np.meshgrid(np.linspace(-1, 1, 21), np.linspace(-0.5, 0.5, 11))
+    V = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    q = np.arange(21 * 11).reshape(11, 21)[:-1, :-1].ravel()
+    F = np.concatenate([np.stack([q, q + 1, q + 22], 1), np.stack([q, q + 22, q + 21], 1)])
+    mesh = make_mesh(V, F)
+    s = mirror_symmetry(mesh)
+    assert s is not None and (s == np.arange(mesh.n_vertices)).sum() == 21
+    np.testing.assert_allclose(mesh.V[s][:, 1], -mesh.V[:, 1], atol=1e-9)
+    solver = GeodesicSolver(mesh)
+    # a few samples: mirror pairs, none on the middle row
+    few = farthest_point_sampling(solver, 10, seed=0, symmetry=s).centers
+    np.testing.assert_array_equal(few[1::2], s[few[0::2]])
+    # every vertex a sample: the middle row must be sampled too, so the samples are plain
+    n = mesh.n_vertices
+    np.testing.assert_array_equal(farthest_point_sampling(solver, n, seed=1, symmetry=s).centers,
+                                  farthest_point_sampling(solver, n, seed=1).centers)

@@ -160,8 +160,8 @@ class MapParams:
         0: the unrefined map. None (default): automatic, :data:`AUTO_REFINE` rounds where the
         map allows them (lambda from ``lambda*``; shapes with eigenvectors for the spectral
         method), :data:`AUTO_PARTIAL_REFINE` for a partial map (whose first round is a
-        consistency round; one round when the shapes do not allow the spectral method;
-        :meth:`resolved_refine`), else 0.
+        consistency round; one round with ``refine_method="consistency"`` or when the shapes
+        do not allow the spectral method; :meth:`resolved_refine`), else 0.
     refine_method : {"consistency", "spectral"}
         How a round derives that distance (:data:`REFINE_METHODS`): the geodesic consistency
         of the map along the patch graphs, or the map's functional map refined by ZoomOut,

@@ -205,8 +205,8 @@ def mirror_symmetry(mesh: Mesh, tol: float = MIRROR_TOL) -> np.ndarray | None:
     Returns
     -------
     (n,) int64 or None
-        ``s[v]``: the vertex at the mirror image of vertex ``v`` (an involution); None when
-        no principal plane is an exact symmetry plane.
+        ``s[v]``: the vertex at the mirror image of vertex ``v`` (an involution other than the
+        identity); None when no principal plane is an exact symmetry plane.
     """
     from scipy.spatial import cKDTree
 
@@ -219,8 +219,10 @@ def mirror_symmetry(mesh: Mesh, tol: float = MIRROR_TOL) -> np.ndarray | None:
     for k in range(3):
         normal = axes[:, k]
         dist, image = tree.query(X - 2.0 * np.outer(X @ normal, normal))
+        ids = np.arange(image.size)
+        # (the identity: the reflection of a flat surface across its own plane)
         if (dist.max() <= tol * diagonal and np.unique(image).size == image.size
-                and np.array_equal(image[image], np.arange(image.size))):
+                and np.array_equal(image[image], ids) and not np.array_equal(image, ids)):
             return image.astype(np.int64)
     return None
 

@@ -485,8 +485,9 @@ def soft_map(
         0 returns the unrefined map. None (default): one round
         (:data:`softmaps.params.AUTO_REFINE`) for a map at a lambda from ``lambda*`` between
         shapes that carry what the method needs (a partial map:
-        :data:`~softmaps.params.AUTO_PARTIAL_REFINE` rounds, the first a consistency round),
-        none for a fixed ``lam`` or compact shapes
+        :data:`~softmaps.params.AUTO_PARTIAL_REFINE` rounds, the first a consistency round;
+        one round with ``refine_method="consistency"``), none for a fixed ``lam`` or compact
+        shapes
         (:meth:`MapParams.resolved_refine <softmaps.params.MapParams.resolved_refine>`); the
         rounds run are in ``metadata["params"]["refine"]``. The time limit applies to each
         round.
