@@ -560,10 +560,11 @@ def symmetry_sign_candidates(spectrum: Spectrum, descriptor: np.ndarray, k: int 
 
 
 def centre_distortion(D1: np.ndarray, D2: np.ndarray, back: np.ndarray,
-                      fore: np.ndarray) -> float:
+                      fore: np.ndarray, weights: np.ndarray | None = None) -> float:
     """How far point maps between two surfaces are from inverse isometries, at their centres.
 
-    ``mean_ij |D1[i, back_j] - D2[j, fore_i]| / mean_ij D1[i, back_j]``.
+    ``mean_ij |D1[i, back_j] - D2[j, fore_i]| / mean_ij D1[i, back_j]``, or with ``weights``
+    ``w`` the same with both means weighted by ``w_ij``.
 
     Parameters
     ----------
@@ -575,6 +576,8 @@ def centre_distortion(D1: np.ndarray, D2: np.ndarray, back: np.ndarray,
         ``t(c'_j)``: the source vertex each target centre is sent to.
     fore : (N1,) int
         ``f(c_i)``: the target vertex each source centre is sent to.
+    weights : (N1, N2) float, optional
+        Non-negative weights of the pairs of centres; None: equal.
 
     Returns
     -------
@@ -582,7 +585,10 @@ def centre_distortion(D1: np.ndarray, D2: np.ndarray, back: np.ndarray,
     """
     d1 = np.asarray(D1)[:, back]
     d2 = np.asarray(D2)[:, fore].T
-    return float(np.mean(np.abs(d1 - d2)) / max(float(np.mean(d1)), 1e-300))
+    if weights is None:
+        return float(np.mean(np.abs(d1 - d2)) / max(float(np.mean(d1)), 1e-300))
+    w = np.asarray(weights, dtype=np.float64)
+    return float((w * np.abs(d1 - d2)).sum() / max(float((w * d1).sum()), 1e-300))
 
 
 def self_symmetry(spectrum: Spectrum, descriptor: np.ndarray, centers: np.ndarray,

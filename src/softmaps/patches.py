@@ -284,7 +284,7 @@ def farthest_point_sampling(
     k = 0
     while k < n:
         nearest[centers[:k]] = -1.0  # never pick a centre twice, even with inexact distances
-        picks = [int(np.argmax(nearest if k else np.where(allowed, nearest, -1.0)))]
+        picks = [int(np.argmax(nearest))]
         if symmetry is not None and k + 1 < n:
             # a vertex and its image tie up to rounding: the lower id first, so that the
             # order does not depend on how the surface is placed
@@ -292,9 +292,13 @@ def farthest_point_sampling(
         for c in picks:
             centers[k] = c
             dists[k] = solver.distance(c)
-            nearest = dists[k].copy() if k == 0 else np.minimum(nearest, dists[k])
+            if k == 0:
+                nearest = dists[0].copy()
+            else:
+                np.minimum(nearest, dists[k], out=nearest)
             k += 1
-        nearest[~allowed] = -1.0
+        if symmetry is not None:
+            nearest[~allowed] = -1.0
     return Samples(centers, dists)
 
 

@@ -578,12 +578,13 @@ def partial_point_map_distortion(part, whole, forward: np.ndarray, backward: np.
     -------
     float
     """
-    dp = np.sqrt(area) * np.asarray(part.center_distances)[:, np.asarray(backward)[
-        np.asarray(whole.patches.centers)]]                               # (N_p, N_w)
-    dw = np.asarray(whole.center_distances)[:, np.asarray(forward)[
-        np.asarray(part.patches.centers)]].T                              # (N_p, N_w)
-    w = np.outer(part_weights, whole_weights)
-    return float((w * np.abs(dp - dw)).sum() / max(float((w * dp).sum()), 1e-300))
+    from .fmap import centre_distortion
+
+    return centre_distortion(np.sqrt(area) * np.asarray(part.center_distances),
+                             whole.center_distances,
+                             np.asarray(backward)[np.asarray(whole.patches.centers)],
+                             np.asarray(forward)[np.asarray(part.patches.centers)],
+                             np.outer(part_weights, whole_weights))
 
 
 def partial_spectral_start(A: np.ndarray, source, target, partial: str, area: float,
@@ -894,8 +895,10 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         _check_spectral(source, target)
         if partial is None:
             descriptor_maps = descriptor_point_maps(source, target)
-        else:
-            whole = target if partial.partial == "source" else source
+        # the side whose symmetry a spectral round's distance is taken modulo: the source
+        # of a whole map, the whole side of a partial one
+        sym_side = source if partial is None else _part_whole(source, target,
+                                                              partial.partial)[1]
 
     def probe(round_method_: str, Pr):
         if round_method_ != "spectral":
@@ -910,17 +913,13 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
     def distances(round_method_: str, st, Pr):
         if round_method_ != "spectral":
             return consistency_distances(joint(Pr), D1, D2, *weights(Pr), tau)
-        # only a round that is solved needs the symmetry (remembered across rounds); a
-        # partial map's is the whole side's
+        # only a round that is solved needs the symmetry (remembered across rounds)
+        symmetry = self_symmetry(sym_side.spectrum, sym_side.descriptor,
+                                 sym_side.patches.centers, sym_side.center_distances)
         if partial is not None:
-            return partial_spectral_cost(
-                st.point_map, source, target, partial.partial,
-                self_symmetry(whole.spectrum, whole.descriptor, whole.patches.centers,
-                              whole.center_distances), tau)
-        return spectral_cost(st.backward, source, target,
-                             self_symmetry(source.spectrum, source.descriptor,
-                                           source.patches.centers,
-                                           source.center_distances), tau)
+            return partial_spectral_cost(st.point_map, source, target, partial.partial,
+                                         symmetry, tau)
+        return spectral_cost(st.backward, source, target, symmetry, tau)
 
     # every round's cycle error with the unrefined map's weights, so that they compare
     cycle_weights = weights(P)
