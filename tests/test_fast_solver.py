@@ -470,6 +470,76 @@ def test_compiled_threads_do_not_change_the_result(qp, monkeypatch):
     assert np.array_equal(one.A, two.A) and one.objective == two.objective
 
 
+@pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
+def test_parallel_edge_rows_do_not_change_the_result(qp, monkeypatch):
+    """Below MIN_PATCHES_THREADS two threads split each edge block's rows (Numba's threads)
+    instead of running the blocks in two Python threads: the same iterates either way."""
+    import softmaps.solvers.admm.solver as admm_solver
+
+    one = solve_fast(qp, 0.05, n_threads=1)
+    two = solve_fast(qp, 0.05, n_threads=2)
+    monkeypatch.setattr(admm_solver, "MIN_PATCHES_THREADS", 1)
+    pool = solve_fast(qp, 0.05, n_threads=2)
+    assert one.iterations == two.iterations == pool.iterations
+    for r in (two, pool):
+        assert np.array_equal(one.A, r.A) and one.objective == r.objective
+
+
+@pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
+@pytest.mark.parametrize("n_parts", [2, 3, 30])
+def test_edge_step_in_parts_is_the_whole_step(n_parts):
+    import scipy.sparse as sp
+
+    from softmaps.solvers.admm import _kernels
+
+    rng = np.random.default_rng(3)
+    n_rows, n_v = 29, 8
+    edges = np.array([(i, (i + 1) % n_v) for i in range(n_v)] + [(0, 5), (1, 6)])
+    n_e = len(edges)
+    C = sp.csr_matrix((np.r_[np.ones(n_e), -np.ones(n_e)],
+                       (np.r_[np.arange(n_e), np.arange(n_e)], np.r_[edges[:, 0], edges[:, 1]])),
+                      shape=(n_e, n_v))
+    ends = _kernels.edge_ends(C)
+    Z, W = rng.normal(size=(2, n_rows, n_e + n_v))
+    Yp, R = rng.normal(size=(2, n_rows, n_v))
+    w, t0 = rng.uniform(0.5, 2.0, n_e + n_v), rng.uniform(-0.5, 2.0, n_rows)
+    om = rng.uniform(0.5, 1.5, n_rows)
+    outs = []
+    for parts in (1, n_parts):
+        Zi, Wi = Z.copy(), W.copy()
+        outs.append((Zi, Wi) + _kernels.edge_step(Zi, Wi, Yp, R, ends, 1.8, w, t0, True, None,
+                                                  om, True, n_parts=parts))
+    for a, b in zip(*outs):
+        assert np.array_equal(a, b)
+    assert not np.array_equal(outs[0][0], Z)       # (the step did move the rows)
+
+
+@pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
+def test_compiled_simplex_projection_and_nonneg_block():
+    from softmaps.solvers.admm import _kernels
+    from softmaps.solvers.admm.projections import proj_simplex
+
+    rng = np.random.default_rng(5)
+    for shape, total, spread in (((7, 9), 1.0, 1.0), ((50,), 3.0, 0.01), ((4, 4), 1.0, 100.0)):
+        v = rng.normal(size=shape) * spread
+        ref = proj_simplex(v, total)
+        got = proj_simplex(v, total, compiled=True)
+        assert got.shape == shape
+        assert np.abs(got - ref).max() <= 1e-14 * max(1.0, np.abs(v).max())
+        assert got.min() >= 0 and abs(got.sum() - total) <= 1e-12 * max(1.0, total)
+    A, Z0, W0 = rng.normal(size=(3, 6, 5)) / 30
+    for simplex in (True, False):
+        V = 1.7 * A + (1 - 1.7) * Z0 + W0
+        Zref = proj_simplex(V) if simplex else np.maximum(V, 0.0)
+        Wref = V - Zref
+        Zn, Wn = Z0.copy(), W0.copy()          # in place, as the solver calls it
+        res = _kernels.nonneg_step(A, Zn, Wn, 1.7, simplex, Zn, Wn)
+        assert np.allclose(Zn, Zref, rtol=0, atol=1e-15)
+        assert np.allclose(Wn, Wref, rtol=0, atol=1e-15)
+        assert res == pytest.approx(((Zref - Z0) ** 2).sum() + ((Wref - W0) ** 2).sum(),
+                                    rel=1e-12)
+
+
 def test_bad_thread_count_raises(lp):
     from softmaps.errors import ParameterError
 

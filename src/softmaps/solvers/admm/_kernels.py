@@ -19,13 +19,16 @@ caches them on disk.
 from __future__ import annotations
 
 import os
+import threading
 
 import numpy as np
 
-__all__ = ["available", "edge_ends", "edge_step", "proj_l1_rows", "split_sum"]
+__all__ = ["available", "edge_ends", "edge_step", "nonneg_step", "proj_l1_rows", "proj_simplex",
+           "split_sum"]
 
 _compiled = None
 _failed = False
+_PARALLEL = threading.Lock()    # held while a thread runs a parallel kernel
 
 
 def available() -> bool:
@@ -51,7 +54,10 @@ def _load():
         _failed = True
         return None
     _compiled = dict(proj_rows=_numba_kernels.proj_rows, split_sum=_numba_kernels.split_sum,
-                     edge_step=_numba_kernels.edge_step)
+                     edge_step=_numba_kernels.edge_step,
+                     edge_step_parallel=_numba_kernels.edge_step_parallel,
+                     proj_simplex=_numba_kernels.proj_simplex,
+                     nonneg_step=_numba_kernels.nonneg_step)
     return _compiled
 
 
@@ -156,7 +162,7 @@ def split_sum(Z: np.ndarray, W: np.ndarray, ends, n_v: int) -> np.ndarray:
 
 def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
               relax: float, w: np.ndarray, t0: np.ndarray, cone: bool,
-              tau0: np.ndarray | None, om: np.ndarray, want_x: bool):
+              tau0: np.ndarray | None, om: np.ndarray, want_x: bool, n_parts: int = 1):
     """Flows, over-relaxation, row projections and multiplier update of one edge block, in
     place, fused with the :func:`split_sum` of the next step.
 
@@ -184,6 +190,11 @@ def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
     want_x : bool
         Also return the flows ``G`` and ``Ux = (R - G C) - Z_h + W_h`` (the disposal
         multipliers of the x-step up to the factor ``kappa rho omega``), for the bounds.
+    n_parts : int
+        Split the rows into this many ranges, updated side by side by Numba's threads (the
+        result is the same). Only one thread of the process at a time runs the parallel
+        kernel (Numba's default threading layer is not thread-safe); a concurrent call runs
+        its rows in one piece.
 
     Returns
     -------
@@ -210,9 +221,73 @@ def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
     res = np.empty(n_rows)
     Ynext = np.empty((n_rows, n_v))
     warm = tau0 is not None
-    _get()["edge_step"](Z, W, Yp, R, *ends, float(relax), w, t0, bool(cone),
-                        tau0 if warm else tau, warm, om, bool(want_x), G, Ux, tau, res, Ynext)
+    args = (Z, W, Yp, R, *ends, float(relax), w, t0, bool(cone), tau0 if warm else tau, warm,
+            om, bool(want_x), G, Ux, tau, res, Ynext)
+    if n_parts > 1 and _PARALLEL.acquire(blocking=False):
+        try:
+            _get()["edge_step_parallel"](int(n_parts), *args)
+        finally:
+            _PARALLEL.release()
+    else:
+        _get()["edge_step"](*args)
     return (G if want_x else None), tau, float(res.sum()), (Ux if want_x else None), Ynext
+
+
+def proj_simplex(v: np.ndarray, total: float = 1.0) -> np.ndarray:
+    """Compiled :func:`softmaps.solvers.admm.projections.proj_simplex` (same iteration).
+
+    Parameters
+    ----------
+    v : float64 array, any shape
+        The point (all entries one vector).
+    total : float
+        Sum of the simplex.
+
+    Returns
+    -------
+    float64 array, shaped like ``v``
+
+    Raises
+    ------
+    RuntimeError
+        The compiled kernels are unavailable (see :func:`available`).
+    """
+    flat = np.ascontiguousarray(v, dtype=np.float64).reshape(-1)
+    out = np.empty_like(flat)
+    _get()["proj_simplex"](flat, float(total), out)
+    return out.reshape(np.shape(v))
+
+
+def nonneg_step(A: np.ndarray, Z0: np.ndarray, W0: np.ndarray, relax: float, simplex: bool,
+                Z0n: np.ndarray, W0n: np.ndarray) -> float:
+    """The ``A >= 0`` block of a step: ``V = relax A + (1 - relax) Z0 + W0``, ``Z0n`` = its
+    projection on the simplex (``simplex``) or the orthant, ``W0n = V - Z0n``.
+
+    Parameters
+    ----------
+    A, Z0, W0 : (N1, N2) float64 arrays, C-contiguous
+        The x-step's map, the block's split variable and its scaled multiplier.
+    relax : float
+        Over-relaxation factor.
+    simplex : bool
+        The simplex of sum 1 (fixed form) instead of the orthant.
+    Z0n, W0n : (N1, N2) float64 arrays, C-contiguous
+        Output (may be ``Z0, W0``: updated in place).
+
+    Returns
+    -------
+    float
+        ``||Z0n - Z0||^2 + ||W0n - W0||^2``.
+
+    Raises
+    ------
+    RuntimeError
+        The compiled kernels are unavailable (see :func:`available`).
+    """
+    V = np.empty(A.size)
+    return float(_get()["nonneg_step"](A.reshape(-1), Z0.reshape(-1), W0.reshape(-1),
+                                        float(relax), 1.0, bool(simplex), V,
+                                        Z0n.reshape(-1), W0n.reshape(-1)))
 
 
 def _get():

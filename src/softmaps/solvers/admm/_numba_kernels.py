@@ -154,9 +154,10 @@ def split_sum(Z, W, ia, ib, ca, cb, Y):  # pragma: no cover - compiled
 
 
 @_njit
-def edge_step(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x,
+def edge_rows(lo, hi, Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x,
               G, Ux, tau_out, res, Ynext):  # pragma: no cover - compiled
-    """Second half of the ADMM step for one block of edge rows, in place.
+    """Second half of the ADMM step for the rows ``lo:hi`` of one block of edge rows, in
+    place.
 
     ``G = P + Yp C^T`` (the flows of the x-step, ``P = (Z - W)[:, :Ee]``), ``K = [G, R - G
     C]``, ``V = relax K + (1 - relax) Z + W``; each row of ``V`` is projected into ``Z`` and
@@ -168,6 +169,8 @@ def edge_step(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, w
 
     Parameters
     ----------
+    lo, hi : int
+        The rows to update.
     Z, W : (R, Ee + ne) float64 arrays
         Split variable and scaled multiplier; overwritten by the new ones.
     Yp : (R, ne) float64 array
@@ -195,7 +198,7 @@ def edge_step(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, w
     Ynext : (R, ne) float64 array
         Output: ``Q + P C`` of the new state.
     """
-    n_rows, n_v = R.shape
+    n_v = R.shape[1]
     n_e = ia.shape[0]
     n = n_e + n_v
     ww = w * w
@@ -207,7 +210,7 @@ def edge_step(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, w
     zb = np.empty(n)
     gb = np.empty(n_e)
     h = np.empty(n_v)
-    for i in range(n_rows):
+    for i in range(lo, hi):
         for k in range(n_v):
             h[k] = R[i, k]
         for e in range(n_e):
@@ -243,3 +246,129 @@ def edge_step(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, w
             d = v[e]
             Ynext[i, ia[e]] += ca[e] * d
             Ynext[i, ib[e]] += cb[e] * d
+
+
+@_njit
+def edge_step(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x,
+              G, Ux, tau_out, res, Ynext):  # pragma: no cover - compiled
+    """:func:`edge_rows` of every row."""
+    edge_rows(0, R.shape[0], Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om,
+              want_x, G, Ux, tau_out, res, Ynext)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+def edge_step_parallel(n_parts, Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm,
+                       om, want_x, G, Ux, tau_out, res, Ynext):  # pragma: no cover - compiled
+    """:func:`edge_rows` of ``n_parts`` consecutive ranges of rows, side by side (Numba's
+    threads).
+
+    Each row is computed as in :func:`edge_step` (the rows are independent, and the
+    residual is returned per row), so the result does not depend on ``n_parts`` or on the
+    number of threads.
+    """
+    n_rows = R.shape[0]
+    for p in numba.prange(n_parts):
+        edge_rows((n_rows * p) // n_parts, (n_rows * (p + 1)) // n_parts, Z, W, Yp, R, ia, ib,
+                  ca, cb, relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out, res,
+                  Ynext)
+
+
+@_njit
+def simplex_threshold(v, total):  # pragma: no cover - compiled
+    """Threshold ``tau`` of the projection ``max(v - tau, 0)`` of ``v`` on the simplex.
+
+    The same finite iteration as :func:`softmaps.solvers.admm.projections.proj_simplex`
+    (Michelot's, from the mean): ``tau`` increases to the root and stops once the active set
+    no longer changes.
+
+    Parameters
+    ----------
+    v : (n,) float64 array
+        The point (one vector).
+    total : float
+        Sum of the simplex.
+
+    Returns
+    -------
+    float
+    """
+    n = v.shape[0]
+    s = 0.0
+    for j in range(n):
+        s += v[j]
+    tau = (s - total) / n
+    for _ in range(500):
+        num = 0.0
+        cnt = 0.0
+        for j in range(n):
+            act = v[j] > tau
+            num += v[j] if act else 0.0
+            cnt += 1.0 if act else 0.0
+        new = (num - total) / cnt
+        if new <= tau + 1e-15 * abs(tau):
+            tau = max(new, tau)
+            break
+        tau = new
+    return tau
+
+
+@_njit
+def proj_simplex(v, total, out):  # pragma: no cover - compiled
+    """``out = max(v - tau, 0)``, the projection of ``v`` on ``{x >= 0, sum x = total}``.
+
+    Parameters
+    ----------
+    v : (n,) float64 array
+        The point.
+    total : float
+        Sum of the simplex.
+    out : (n,) float64 array
+        Output (may be ``v``).
+    """
+    tau = simplex_threshold(v, total)
+    for j in range(v.shape[0]):
+        out[j] = max(v[j] - tau, 0.0)
+
+
+@_njit
+def nonneg_step(A, Z0, W0, relax, total, simplex, V, Z0n, W0n):  # pragma: no cover
+    """The ``A >= 0`` block of the ADMM step: ``V = relax A + (1 - relax) Z0 + W0``, ``Z0n``
+    its projection on the simplex of sum ``total`` (``simplex``) or the orthant, and
+    ``W0n = V - Z0n``; ``Z0n, W0n`` may be ``Z0, W0`` (each entry is read before it is
+    written).
+
+    Parameters
+    ----------
+    A, Z0, W0 : (n,) float64 arrays
+        The x-step's map and the block's split variable and scaled multiplier.
+    relax : float
+        Over-relaxation factor.
+    total : float
+        Sum of the simplex.
+    simplex : bool
+        Project on the simplex (fixed form) instead of the orthant.
+    V : (n,) float64 array
+        Buffer.
+    Z0n, W0n : (n,) float64 arrays
+        Output: the new split variable and multiplier.
+
+    Returns
+    -------
+    float
+        ``||Z0n - Z0||^2 + ||W0n - W0||^2`` (unweighted).
+    """
+    n = A.shape[0]
+    c = 1.0 - relax
+    for j in range(n):
+        V[j] = relax * A[j] + c * Z0[j] + W0[j]
+    tau = simplex_threshold(V, total) if simplex else 0.0
+    r = 0.0
+    for j in range(n):
+        z = max(V[j] - tau, 0.0)
+        wn = V[j] - z
+        dz = z - Z0[j]
+        dw = wn - W0[j]
+        r += dz * dz + dw * dw
+        Z0n[j] = z
+        W0n[j] = wn
+    return r

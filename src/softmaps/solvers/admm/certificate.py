@@ -248,7 +248,7 @@ def dual_auto(S, phi0, beta: float, U1, U2, partial: str | None = None) -> float
 
 
 def dual_fixed(S, phi, beta: float, lam: float, U1, U2, partial: str | None = None,
-               marginal: float = 1.0) -> float:
+               marginal: float = 1.0, compiled: bool = False) -> float:
     """Lower bound of the fixed form from edge potentials (scaled into the budget ``lam``).
 
     Parameters
@@ -270,6 +270,8 @@ def dual_fixed(S, phi, beta: float, lam: float, U1, U2, partial: str | None = No
         ``marginal``.
     marginal : float
         The row (column) sum of a partial program.
+    compiled : bool
+        Project on the simplex with the compiled kernel.
 
     Returns
     -------
@@ -285,7 +287,7 @@ def dual_fixed(S, phi, beta: float, lam: float, U1, U2, partial: str | None = No
     G = phi + th * S.T(U1, U2)
     if partial is not None:
         return rows_simplex_min(marginal_rows(G, partial, xp=xp), beta, marginal, xp=xp)
-    return simplex_min(G, beta, xp=xp)
+    return simplex_min(G, beta, xp=xp, compiled=compiled)
 
 
 class Certificate:
@@ -309,10 +311,14 @@ class Certificate:
         Whether the state has an ``A >= 0`` block (its ``Z0`` is a second candidate map).
     settings : Settings
         The solve's settings (``tol``, ``exact_check``, ``exact_factor``, ``exact_share``).
+    compiled : bool
+        Project on the simplex with the compiled kernel (NumPy backend).
     """
 
-    def __init__(self, program, S, exact_max, phi, phi0, beta, lam, nonneg_block, settings):
+    def __init__(self, program, S, exact_max, phi, phi0, beta, lam, nonneg_block, settings,
+                 compiled: bool = False):
         self.program, self.S, self.exact_max = program, S, exact_max
+        self.compiled = compiled
         self.bk, self.xp = S.bk, S.xp
         self.phi, self.phi0, self.beta, self.lam = phi, phi0, beta, lam
         # objective values this small are rounding noise of the problem's own scale
@@ -355,7 +361,8 @@ class Certificate:
                                   self.marginal)
             return dual_auto(self.S, self.phi0, self.beta, U1, U2, self.partial)
         if self.fixed:
-            return dual_fixed(self.S, self.phi, self.beta, self.lam, U1, U2)
+            return dual_fixed(self.S, self.phi, self.beta, self.lam, U1, U2,
+                              compiled=self.compiled)
         return dual_auto(self.S, self.phi0, self.beta, U1, U2)
 
     def _feasible(self, A):
@@ -402,7 +409,7 @@ class Certificate:
             if self.nonneg_block and Z0 is not None:   # (averaged candidates carry no Z0)
                 cands.append(Z0 if self.fixed else Z0 - xp.min(Z0))
         elif self.fixed:
-            cands = [proj_simplex(A, xp=xp)]
+            cands = [proj_simplex(A, xp=xp, compiled=self.compiled)]
             if Z0 is not None:
                 cands.append(Z0)
         else:

@@ -59,6 +59,7 @@ class StateLayout:
             pos += size
         self.size = pos
         self.tail0 = self.offsets["W2"][1]    # entries after the edge blocks
+        self.budget0 = self.offsets["T1"][0] if fixed else pos   # the budgets' entries
         self.xp = np
 
     def __contains__(self, name: str) -> bool:
@@ -172,11 +173,14 @@ class Iteration:
         fixed form and a common free sum in the automatic form.
     marginal : float
         The fixed form's row (column) sum of a partial program.
+    edge_parts : int
+        Compiled path: update the rows of each edge block in this many ranges side by side
+        (Numba's threads; the iterates do not depend on it).
     """
 
     def __init__(self, S, layout, phi0, beta, lam, nonneg_block, relax, compiled, in_place,
-                 kernel_residual, both, partial=None, marginal=1.0) -> None:
-        self.partial, self.marginal = partial, marginal
+                 kernel_residual, both, partial=None, marginal=1.0, edge_parts=1) -> None:
+        self.partial, self.marginal, self.edge_parts = partial, marginal, edge_parts
         self.S, self.layout, self.phi0, self.beta, self.lam = S, layout, phi0, beta, lam
         self.fixed = lam is not None
         self.nonneg_block, self.relax, self.compiled = nonneg_block, relax, compiled
@@ -322,7 +326,7 @@ class Iteration:
         def half(b, Zn_, Wn_, R_, Y_, ends_, t0_, key):
             return _kernels.edge_step(Zn_, Wn_, (R_ - Y_) @ b.M, R_, ends_, self.relax, b.w,
                                       t0_, self.fixed, self.tau_prev.get(key), b.omega,
-                                      want_ux)
+                                      want_ux, self.edge_parts)
 
         (G1, tau1, res1, K1, Yn1), (G2, tau2, res2, K2, Yn2) = self.both(
             lambda: half(b1, Z1n, W1n, b1.kappa * S.R1(A), Y1, self.ends1, t01, 1),
@@ -368,6 +372,10 @@ class Iteration:
         tail0 = self.layout.tail0
         Y1, Y2, P1, P2 = self._edge_sums(u)
         A = self._solve_A(u, Y1, Y2)
+        # the compiled A >= 0 block forms its own part of the residual
+        fused0 = self.compiled and self.nonneg_block and self.partial is None
+        if fused0:
+            tail0 = self.layout.budget0
         if self.compiled:
             # the kernels update the edge blocks in place (on a copy when the accelerated
             # variants still need the old iterate)
@@ -389,7 +397,12 @@ class Iteration:
             view(un, "T2")[...] = t02 + tau2
             view(un, "WT1")[...] = -tau1
             view(un, "WT2")[...] = -tau2
-        if self.nonneg_block:
+        res0 = 0.0
+        if fused0:
+            res0 = _kernels.nonneg_step(A, view(u, "Z0"), view(u, "W0"), relax, self.fixed,
+                                        view(un, "Z0"), view(un, "W0"))
+            res0 *= self.rho0 / self.rho     # the block's squared residual weight
+        elif self.nonneg_block:
             Z0, W0 = view(u, "Z0"), view(u, "W0")
             V0 = relax * A + (1 - relax) * Z0 + W0
             if self.partial is not None:
@@ -399,6 +412,7 @@ class Iteration:
             view(un, "Z0")[...] = Z0n
             view(un, "W0")[...] = V0 - Z0n
         if tail_old is not None:   # (Anderson forms the whole residual itself)
-            self.x["res_tail"] = float(self.bk.norm((un[tail0:] - tail_old) * self.sw[tail0:])
-                                       ** 2)
+            self.x["res_tail"] = res0 + (
+                float(self.bk.norm((un[tail0:] - tail_old) * self.sw[tail0:]) ** 2)
+                if tail_old.shape[0] else 0.0)
         return un

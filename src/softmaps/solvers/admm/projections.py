@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _kernels
+
 __all__ = ["proj_l1_rows", "proj_simplex", "simplex_min", "marginal_rows", "proj_rows_simplex",
            "proj_equal_rows_cone", "rows_simplex_min", "equal_rows_cone_min"]
 
@@ -108,8 +110,11 @@ def proj_l1_rows(X, w, t0, cone: bool, tau0=None, *, xp=np, maxit: int = 200):
     return Z, tau
 
 
-def proj_simplex(v, total: float = 1.0, *, xp=np):
+def proj_simplex(v, total: float = 1.0, *, xp=np, compiled: bool = False):
     """Euclidean projection of an array (any shape) on ``{x >= 0, sum x = total}``.
+
+    Michelot's finite iteration: the threshold starts at the mean excess and rises to the
+    root, stopping once the active set no longer changes.
 
     Parameters
     ----------
@@ -119,11 +124,15 @@ def proj_simplex(v, total: float = 1.0, *, xp=np):
         Sum of the simplex.
     xp : module
         Array namespace of ``v``.
+    compiled : bool
+        Run the same iteration in the compiled kernel (NumPy arrays, Numba installed).
 
     Returns
     -------
     array, shaped like ``v``
     """
+    if compiled:
+        return _kernels.proj_simplex(v, total)
     x = xp.reshape(v, (-1,))
     tau = (float(xp.sum(x)) - total) / x.shape[0]
     for _ in range(500):
@@ -137,7 +146,7 @@ def proj_simplex(v, total: float = 1.0, *, xp=np):
     return xp.clip(v - tau, min=0.0)
 
 
-def simplex_min(G, beta: float, *, xp=np) -> float:
+def simplex_min(G, beta: float, *, xp=np, compiled: bool = False) -> float:
     """``min_{A in simplex} <G, A> + beta ||A||_F^2``.
 
     Parameters
@@ -148,6 +157,8 @@ def simplex_min(G, beta: float, *, xp=np) -> float:
         ``>= 0``; 0 gives ``min G``.
     xp : module
         Array namespace of ``G``.
+    compiled : bool
+        Project with the compiled kernel (see :func:`proj_simplex`).
 
     Returns
     -------
@@ -155,7 +166,7 @@ def simplex_min(G, beta: float, *, xp=np) -> float:
     """
     if beta <= 0:
         return float(xp.min(G))
-    A = proj_simplex(-G / (2.0 * beta), xp=xp)
+    A = proj_simplex(-G / (2.0 * beta), xp=xp, compiled=compiled)
     return float(xp.sum(G * A) + beta * xp.sum(A * A))
 
 

@@ -137,9 +137,20 @@ class Solver:
     def _threads(self) -> int:
         """Threads of the compiled path for this program (1 or 2)."""
         n = self.settings.n_threads
-        if not self.compiled or self.n_eff < MIN_PATCHES_THREADS:
+        if not self.compiled:
             return 1
         return 2 if (usable_cores() if n is None else n) >= 2 else 1
+
+    def _pool_threads(self) -> int:
+        """Python threads of a step: 2 (the edge blocks, the halves of the dense products
+        side by side) with two threads from ``MIN_PATCHES_THREADS`` patches on, else 1."""
+        return self._threads() if self.n_eff >= MIN_PATCHES_THREADS else 1
+
+    def _edge_parts(self) -> int:
+        """Row ranges of each edge block run side by side by Numba's threads: 2 with two
+        threads below ``MIN_PATCHES_THREADS`` patches (where Python threads' hand-offs cost
+        more than they save), else 1."""
+        return self._threads() if self.n_eff < MIN_PATCHES_THREADS else 1
 
     def solve(self, lam: float | None = None, *, warm_start: dict | None = None,
               tol: float | None = None, time_limit: float | None = None,
@@ -188,7 +199,7 @@ class Solver:
                 ExitStack() as stack:
             t_start = time.perf_counter()
             pool = None
-            if self._threads() == 2:
+            if self._pool_threads() == 2:
                 # the two edge blocks are independent: their dense products and kernels
                 # (GIL released) run side by side
                 pool = stack.enter_context(ThreadPoolExecutor(1, thread_name_prefix="softmaps"))
@@ -241,11 +252,12 @@ class _Run:
                              solver.compiled, in_place=s.anderson == 0 and not s.halpern,
                              kernel_residual=s.anderson == 0, both=both,
                              partial=program.partial,
-                             marginal=program.marginal if program.partial else 1.0)
+                             marginal=program.marginal if program.partial else 1.0,
+                             edge_parts=solver._edge_parts())
         self.it_.sw = self.sw
         self.it_.set_penalty(rho, rho0)
         self.cert = Certificate(program, S, solver.exact_max, solver.phi, solver.phi0, beta,
-                                lam, nonneg, s)
+                                lam, nonneg, s, compiled=solver.compiled)
         self.anderson = Anderson(s.anderson, s.safeguard, bk)
         self.halpern = Halpern(s.restart_beta, bk) if s.halpern else None
         self.balancer = ResidualBalancer(s.balance_every, s.balance_ratio, s.balance_factor)
