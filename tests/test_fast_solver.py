@@ -589,9 +589,15 @@ def test_settings_are_validated_in_one_place(lp):
                 dict(compiled="yes"), dict(max_iter=1.5), dict(no_such_option=1)):
         with pytest.raises(ParameterError):
             Solver(lp, **bad)
-    assert Settings(halpern=True).relaxation == 1.9 and Settings().relaxation == 1.8
+    assert Settings(halpern=True).relaxation(False) == 1.9
+    assert Settings().relaxation(False) == 1.8 and Settings().relaxation(True) == 1.9
+    assert Settings(relax=1.5).relaxation(True) == 1.5
     # a replaced variant takes its own default relaxation
-    assert Settings.from_options(None, halpern=True).relaxation == 1.9
+    assert Settings.from_options(None, halpern=True).relaxation(False) == 1.9
+    assert Settings().nonneg_penalty(False) < Settings().nonneg_penalty(True)
+    assert Settings(nonneg_weight=0.2).nonneg_penalty(False) == 0.2
+    with pytest.raises(ParameterError):
+        Settings(nonneg_weight=0)
 
 
 def test_per_solve_tolerance_and_reference_objects(lp):

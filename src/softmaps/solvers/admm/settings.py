@@ -17,6 +17,13 @@ __all__ = ["Settings", "initial_rho", "auto_rho_scale", "MIN_PATCHES_THREADS"]
 RHO_PER_LAM = 60.0
 #: Below this many patches (``sqrt(N1 N2)``) two threads cost more in hand-offs than they save.
 MIN_PATCHES_THREADS = 120
+#: Default penalty of the ``A >= 0`` block relative to ``rho``: (automatic form, fixed form).
+#: The automatic form's block only keeps the unnormalised map non-negative, the fixed form's
+#: carries the simplex; the values are the best of a scan over six FAUST and TOSCA pairs
+#: at 40 and 80 patches (``docs/performance.md``).
+NONNEG_WEIGHT = (0.01, 0.3)
+#: Default over-relaxation factor: (automatic form, fixed form); 1.9 for both with Halpern.
+RELAX = (1.8, 1.9)
 
 
 def auto_rho_scale(n_eff: float) -> float:
@@ -96,7 +103,8 @@ class Settings:
     rho_scale : float, optional
         Penalty per unit of ``max |Phi - mean Phi|`` (see :func:`initial_rho`).
     relax : float, optional
-        Over-relaxation factor in ``(0, 2)``; default 1.9 with ``halpern``, else 1.8.
+        Over-relaxation factor in ``(0, 2)``; default :data:`RELAX` of the form (1.9 with
+        ``halpern``).
     check_every : int
         Iterations between bound evaluations (each costs a fraction of an iteration).
     flow_power, kappa_factor : float
@@ -107,8 +115,9 @@ class Settings:
     nonneg_block : bool, optional
         Split ``A >= 0`` off as its own block (always for ``beta > 0`` and the fixed form;
         for the automatic LP the constraint is redundant and dropped by default).
-    nonneg_weight : float
-        Penalty of the ``A >= 0`` block relative to ``rho`` (kept through balancing).
+    nonneg_weight : float, optional
+        Penalty of the ``A >= 0`` block relative to ``rho`` (kept through balancing); default
+        :data:`NONNEG_WEIGHT` of the form.
     exact_check : bool
         Evaluate exact edge GEMDs (POT) for the upper bound once the cheap bound is within
         ``exact_factor * tol``, and for the returned map.
@@ -171,7 +180,7 @@ class Settings:
     kappa_factor: float = 1.0
     block_weight: float = 1.0
     nonneg_block: bool | None = None
-    nonneg_weight: float = 0.1
+    nonneg_weight: float | None = None
     exact_check: bool = True
     exact_factor: float = 20.0
     exact_share: float = 0.2
@@ -203,9 +212,11 @@ class Settings:
                                              low_open=True, high_open=True))
         check(self, "check_every", check_int("check_every", self.check_every, 1))
         check(self, "flow_power", check_float("flow_power", self.flow_power))
-        for name in ("kappa_factor", "block_weight", "nonneg_weight", "exact_factor",
-                     "safeguard", "balance_ratio"):
+        for name in ("kappa_factor", "block_weight", "exact_factor", "safeguard",
+                     "balance_ratio"):
             check(self, name, check_positive(name, getattr(self, name)))
+        if self.nonneg_weight is not None:
+            check(self, "nonneg_weight", check_positive("nonneg_weight", self.nonneg_weight))
         check(self, "balance_factor", check_float("balance_factor", self.balance_factor,
                                                   low=1.0, low_open=True))
         check(self, "exact_share", check_float("exact_share", self.exact_share, low=0.0,
@@ -258,12 +269,37 @@ class Settings:
             raise ParameterError(f"settings must be a {cls.__name__}, got {type(base).__name__}")
         return replace(base, **options) if options else base
 
-    @property
-    def relaxation(self) -> float:
-        """The over-relaxation factor used: ``relax``, or its default for the variant."""
+    def relaxation(self, fixed: bool) -> float:
+        """The over-relaxation factor of a solve: ``relax``, or the default of its form.
+
+        Parameters
+        ----------
+        fixed : bool
+            The fixed-lambda form (else the automatic one).
+
+        Returns
+        -------
+        float
+        """
         if self.relax is not None:
             return self.relax
-        return 1.9 if self.halpern else 1.8
+        return 1.9 if self.halpern else RELAX[bool(fixed)]
+
+    def nonneg_penalty(self, fixed: bool) -> float:
+        """The ``A >= 0`` block's penalty relative to ``rho`` in a solve of the given form.
+
+        Parameters
+        ----------
+        fixed : bool
+            The fixed-lambda form (else the automatic one).
+
+        Returns
+        -------
+        float
+        """
+        if self.nonneg_weight is not None:
+            return self.nonneg_weight
+        return NONNEG_WEIGHT[bool(fixed)]
 
     def as_dict(self) -> dict:
         """The settings as a plain dict.
