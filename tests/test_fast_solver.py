@@ -589,15 +589,18 @@ def test_settings_are_validated_in_one_place(lp):
                 dict(compiled="yes"), dict(max_iter=1.5), dict(no_such_option=1)):
         with pytest.raises(ParameterError):
             Solver(lp, **bad)
-    assert Settings(halpern=True).relaxation(False) == 1.9
-    assert Settings().relaxation(False) == 1.8 and Settings().relaxation(True) == 1.9
-    assert Settings(relax=1.5).relaxation(True) == 1.5
+    assert Settings(halpern=True).relaxation == 1.9 and Settings().relaxation == 1.8
     # a replaced variant takes its own default relaxation
-    assert Settings.from_options(None, halpern=True).relaxation(False) == 1.9
-    assert Settings().nonneg_penalty(False) < Settings().nonneg_penalty(True)
-    assert Settings(nonneg_weight=0.2).nonneg_penalty(False) == 0.2
-    with pytest.raises(ParameterError):
-        Settings(nonneg_weight=0)
+    assert Settings.from_options(None, halpern=True).relaxation == 1.9
+    auto, fixed = Settings().for_form(False), Settings().for_form(True)
+    assert (auto.relax, fixed.relax) == (1.8, 1.9)
+    assert auto.nonneg_weight < fixed.nonneg_weight
+    assert auto.check_every * auto.average_window == fixed.check_every * fixed.average_window
+    given = Settings(relax=1.5, nonneg_weight=0.2, check_every=7, average_window=0)
+    assert given.for_form(True) == given.for_form(False) == given
+    for bad in (dict(nonneg_weight=0), dict(check_every=0), dict(average_window=-1)):
+        with pytest.raises(ParameterError):
+            Settings(**bad)
 
 
 def test_per_solve_tolerance_and_reference_objects(lp):

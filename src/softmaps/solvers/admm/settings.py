@@ -24,6 +24,12 @@ MIN_PATCHES_THREADS = 120
 NONNEG_WEIGHT = (0.01, 0.3)
 #: Default over-relaxation factor: (automatic form, fixed form); 1.9 for both with Halpern.
 RELAX = (1.8, 1.9)
+#: Default iterations between bound checks and checks per averaging window: (automatic form,
+#: fixed form). Both windows span 200 iterations; the fixed form's long tail needs fewer
+#: checks (half the certificate's cost, the same iteration counts), while the automatic
+#: form's short solve for lambda* stops sooner with the finer checks.
+CHECK_EVERY = (20, 40)
+AVERAGE_WINDOW = (10, 5)
 
 
 def auto_rho_scale(n_eff: float) -> float:
@@ -105,8 +111,9 @@ class Settings:
     relax : float, optional
         Over-relaxation factor in ``(0, 2)``; default :data:`RELAX` of the form (1.9 with
         ``halpern``).
-    check_every : int
-        Iterations between bound evaluations (each costs a fraction of an iteration).
+    check_every : int, optional
+        Iterations between bound evaluations (each costs a few iterations); default
+        :data:`CHECK_EVERY` of the form.
     flow_power, kappa_factor : float
         Metric of the splitting: flows scaled by ``l^flow_power``, disposal by
         ``kappa_factor * d``.
@@ -136,8 +143,9 @@ class Settings:
         Halpern (anchored) iterations with adaptive restarts (replaces Anderson when on).
     restart_beta : (float, float, float)
         Sufficient, necessary and artificial restart factors of ``halpern``.
-    average_window : int
-        Bound checks per window of averaged iterates (map, flows, x-step potentials),
+    average_window : int, optional
+        Bound checks per window of averaged iterates (default :data:`AVERAGE_WINDOW` of the
+        form) (map, flows, x-step potentials),
         tried as further candidates of both bounds about every ``average_window / 2`` checks
         (0: none).
     balance_every : int
@@ -175,7 +183,7 @@ class Settings:
     rho: float | None = None
     rho_scale: float | None = None
     relax: float | None = None
-    check_every: int = 20
+    check_every: int | None = None
     flow_power: float = 0.0
     kappa_factor: float = 1.0
     block_weight: float = 1.0
@@ -188,7 +196,7 @@ class Settings:
     safeguard: float = 2.0
     halpern: bool = False
     restart_beta: tuple = (0.2, 0.8, 0.36)
-    average_window: int = 10
+    average_window: int | None = None
     balance_every: int = 50
     balance_ratio: float = 10.0
     balance_factor: float = 2.0
@@ -210,7 +218,8 @@ class Settings:
         if self.relax is not None:
             check(self, "relax", check_float("relax", self.relax, low=0.0, high=2.0,
                                              low_open=True, high_open=True))
-        check(self, "check_every", check_int("check_every", self.check_every, 1))
+        if self.check_every is not None:
+            check(self, "check_every", check_int("check_every", self.check_every, 1))
         check(self, "flow_power", check_float("flow_power", self.flow_power))
         for name in ("kappa_factor", "block_weight", "exact_factor", "safeguard",
                      "balance_ratio"):
@@ -228,7 +237,8 @@ class Settings:
                 check(self, name, check_bool(name, getattr(self, name)))
         check(self, "anderson", check_int("anderson", self.anderson, 0))
         check(self, "balance_every", check_int("balance_every", self.balance_every, 0))
-        check(self, "average_window", check_int("average_window", self.average_window, 0))
+        if self.average_window is not None:
+            check(self, "average_window", check_int("average_window", self.average_window, 0))
         rb = tuple(self.restart_beta)
         if len(rb) != 3:
             raise ParameterError(f"restart_beta must be three numbers, got {self.restart_beta!r}")
@@ -269,8 +279,9 @@ class Settings:
             raise ParameterError(f"settings must be a {cls.__name__}, got {type(base).__name__}")
         return replace(base, **options) if options else base
 
-    def relaxation(self, fixed: bool) -> float:
-        """The over-relaxation factor of a solve: ``relax``, or the default of its form.
+    def for_form(self, fixed: bool) -> "Settings":
+        """These settings with the defaults of one form filled in (``relax``,
+        ``nonneg_weight``, ``check_every``, ``average_window``: the fields left None).
 
         Parameters
         ----------
@@ -279,27 +290,20 @@ class Settings:
 
         Returns
         -------
-        float
+        Settings
         """
-        if self.relax is not None:
-            return self.relax
-        return 1.9 if self.halpern else RELAX[bool(fixed)]
+        f = bool(fixed)
+        given = dict(relax=self.relax, nonneg_weight=self.nonneg_weight,
+                     check_every=self.check_every, average_window=self.average_window)
+        default = dict(relax=1.9 if self.halpern else RELAX[f],
+                       nonneg_weight=NONNEG_WEIGHT[f], check_every=CHECK_EVERY[f],
+                       average_window=AVERAGE_WINDOW[f])
+        return replace(self, **{k: default[k] if v is None else v for k, v in given.items()})
 
-    def nonneg_penalty(self, fixed: bool) -> float:
-        """The ``A >= 0`` block's penalty relative to ``rho`` in a solve of the given form.
-
-        Parameters
-        ----------
-        fixed : bool
-            The fixed-lambda form (else the automatic one).
-
-        Returns
-        -------
-        float
-        """
-        if self.nonneg_weight is not None:
-            return self.nonneg_weight
-        return NONNEG_WEIGHT[bool(fixed)]
+    @property
+    def relaxation(self) -> float:
+        """The over-relaxation factor: ``relax``, or the automatic form's default."""
+        return self.for_form(False).relax
 
     def as_dict(self) -> dict:
         """The settings as a plain dict.

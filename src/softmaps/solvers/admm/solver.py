@@ -224,9 +224,9 @@ class _Run:
 
     def __init__(self, solver: Solver, settings: Settings, lam, warm_start, both,
                  t_start, callback: Callable[[Check], None] | None = None) -> None:
-        s = self.settings = settings
-        self.solver, self.lam, self.t_start = solver, lam, t_start
         self.fixed = fixed = lam is not None
+        s = self.settings = settings.for_form(fixed)
+        self.solver, self.lam, self.t_start = solver, lam, t_start
         S, bk, program = solver.structure, solver.backend, solver.program
         self.S, self.bk, self.xp = S, bk, bk.xp
         beta = self.beta = program.beta_fixed if fixed else program.beta_auto
@@ -239,7 +239,7 @@ class _Run:
         u = layout.initial(fixed)
         rho = s.rho if s.rho is not None else initial_rho(solver.scale, solver.n_eff, lam,
                                                           s.rho_scale)
-        rho0 = s.nonneg_penalty(fixed) * rho if nonneg else 0.0
+        rho0 = s.nonneg_weight * rho if nonneg else 0.0
         if warm_start is not None:
             if warm_start.get("n_state") != layout.size:
                 raise ParameterError("warm start state does not match this program/form")
@@ -248,7 +248,7 @@ class _Run:
         self.rho, self.rho0 = rho, rho0
         self.sw = bk.asarray(layout.residual_weights(S, rho, rho0))
         self.u = bk.asarray(u)
-        self.it_ = Iteration(S, layout, solver.phi0, beta, lam, nonneg, s.relaxation(fixed),
+        self.it_ = Iteration(S, layout, solver.phi0, beta, lam, nonneg, s.relax,
                              solver.compiled, in_place=s.anderson == 0 and not s.halpern,
                              kernel_residual=s.anderson == 0, both=both,
                              partial=program.partial,
