@@ -1,0 +1,138 @@
+"""Iteration counts of the fast solver under alternative settings (run by hand, not a test).
+
+Usage::
+
+    python benchmarks/bench_settings.py                      # the defaults only
+    python benchmarks/bench_settings.py --variant nonneg_weight=0.1,relax=1.8
+    python benchmarks/bench_settings.py --sizes 40 80 --variant kappa_factor=0.8 \
+        --variant check_every=20,average_window=10
+
+For every pair and patch count, the unrefined default map's two solves: the automatic
+program to a gap of 1e-2 (lambda*), then the fixed program at ``0.2 lambda*`` to 1e-4, first
+with the package defaults, then with each ``--variant`` (comma-separated fields of
+``softmaps.solvers.admm.Settings``, applied to both solves). Iteration counts do not depend
+on the machine or its load, which is why this compares counts and not seconds; the seconds
+of a solve are about proportional to its iterations (``bench_solver.py`` times them).
+
+Writes a markdown table (pair, N, variant, iterations of each solve and their sum, lambda*,
+the fixed objective) with the command line to ``benchmarks/results/bench_settings.md`` and
+the rows to ``bench_settings.json`` (``--out DIR`` for another folder).
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import os
+import pickle
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+DATA = Path(os.environ.get("SOFTMAPS_DATA",
+                           Path(__file__).resolve().parents[2] / "shared" / "data"))
+RESULTS = Path(__file__).resolve().parent / "results"
+PAIRS = {
+    "FAUST 000-005": ("faust_r5k/meshes/tr_reg_000.off", "faust_r5k/meshes/tr_reg_005.off"),
+    "FAUST 010-015": ("faust_r5k/meshes/tr_reg_010.off", "faust_r5k/meshes/tr_reg_015.off"),
+    "TOSCA cat0-cat1": ("tosca_r5k/meshes/cat0.off", "tosca_r5k/meshes/cat1.off"),
+    "TOSCA dog0-dog2": ("tosca_r5k/meshes/dog0.off", "tosca_r5k/meshes/dog2.off"),
+    "TOSCA horse0-horse5": ("tosca_r5k/meshes/horse0.off", "tosca_r5k/meshes/horse5.off"),
+    "TOSCA gorilla-man": ("tosca_r5k/meshes/8_gorilla_01.off", "tosca_r5k/meshes/8_man_01.off"),
+}
+
+
+def parse_variant(text: str) -> dict:
+    """``"a=1,b=x"`` -> ``{"a": 1, "b": "x"}`` (values as Python literals when they parse)."""
+    out = {}
+    for item in filter(None, text.split(",")):
+        name, _, value = item.partition("=")
+        try:
+            out[name.strip()] = ast.literal_eval(value.strip())
+        except (ValueError, SyntaxError):
+            out[name.strip()] = value.strip()
+    return out
+
+
+def program(pair: str, n: int, cache: Path):
+    import softmaps
+    from softmaps.mesh import load_mesh
+
+    path = cache / f"{pair.replace(' ', '_')}_{n}.pkl"
+    if path.exists():
+        return pickle.loads(path.read_bytes())
+    a, b = PAIRS[pair]
+    prog = softmaps.build_program(softmaps.preprocess(load_mesh(str(DATA / a)), n),
+                                  softmaps.preprocess(load_mesh(str(DATA / b)), n))
+    path.write_bytes(pickle.dumps(prog))
+    return prog
+
+
+def run(prog, options: dict, scale: float) -> dict:
+    from softmaps.pipeline import map_from_solution
+    from softmaps.solvers.admm import Solver
+
+    solver = Solver(prog, **options)
+    auto = solver.solve(None, tol=1e-2)
+    _, lam_star, _ = map_from_solution(prog, auto, None)
+    fixed = solver.solve(scale * lam_star)
+    return dict(auto=auto.iterations, fixed=fixed.iterations,
+                total=auto.iterations + fixed.iterations, lambda_star=float(lam_star),
+                objective=float(fixed.objective), gap=float(fixed.gap),
+                status=str(fixed.status), seconds=auto.seconds + fixed.seconds)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[40, 80])
+    ap.add_argument("--pairs", nargs="+", default=list(PAIRS), choices=list(PAIRS))
+    ap.add_argument("--variant", action="append", default=[],
+                    help="comma-separated Settings fields, e.g. nonneg_weight=0.1,relax=1.8")
+    ap.add_argument("--scale", type=float, default=0.2, help="lambda / lambda* (0.2)")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--cache", type=Path,
+                    default=Path(tempfile.gettempdir()) / "softmaps_bench_settings",
+                    help="folder of the built programs (default: in the temporary folder)")
+    args = ap.parse_args(argv)
+    if not DATA.is_dir():
+        print(f"data folder {DATA} not found (set SOFTMAPS_DATA)", file=sys.stderr)
+        return 2
+    os.environ.setdefault("POT_BACKEND_DISABLE_PYTORCH", "1")
+    variants = [("defaults", {})] + [(v, parse_variant(v)) for v in args.variant]
+    cache = args.cache
+    cache.mkdir(parents=True, exist_ok=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    header = ("| pair | N | settings | automatic 1e-2 | fixed 1e-4 | total | lambda* | "
+              "fixed objective |\n|---|---|---|---|---|---|---|---|")
+    print(header)
+    t0 = time.perf_counter()
+    for pair in args.pairs:
+        for n in args.sizes:
+            prog = program(pair, n, cache)
+            for name, options in variants:
+                r = dict(pair=pair, n=n, settings=name, **run(prog, options, args.scale))
+                rows.append(r)
+                print(f"| {pair} | {n} | {name} | {r['auto']} | {r['fixed']} | {r['total']} | "
+                      f"{r['lambda_star']:.6g} | {r['objective']:.6g} |", flush=True)
+    sums = {name: sum(r["total"] for r in rows if r["settings"] == name) for name, _ in variants}
+    summary = "\n".join(f"- {name}: {total} iterations in all" for name, total in sums.items())
+    print(summary)
+    command = "python benchmarks/bench_settings.py " + " ".join(
+        a if " " not in a else repr(a) for a in (argv if argv is not None else sys.argv[1:]))
+    lines = [header] + [f"| {r['pair']} | {r['n']} | {r['settings']} | {r['auto']} | "
+                        f"{r['fixed']} | {r['total']} | {r['lambda_star']:.6g} | "
+                        f"{r['objective']:.6g} |" for r in rows]
+    text = (f"# bench_settings.py\n\n`{command.strip()}`\n\n" + "\n".join(lines) + "\n\n"
+            + summary + f"\n\n({time.perf_counter() - t0:.0f} s in all)\n")
+    for path, content in ((args.out / "bench_settings.md", text),
+                          (args.out / "bench_settings.json", json.dumps(rows, indent=1))):
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(content)
+        tmp.replace(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
