@@ -486,31 +486,46 @@ def test_parallel_edge_rows_do_not_change_the_result(qp, monkeypatch):
 
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
-@pytest.mark.parametrize("n_parts", [2, 3, 30])
-def test_edge_step_in_parts_is_the_whole_step(n_parts):
+@pytest.mark.parametrize("n_rows", [29, 1])
+def test_edge_block_from_the_map_is_the_edge_step(n_rows):
+    """``edge_block`` forms ``R = kappa D A`` and ``Yp = (R - Y) M`` itself, by row ranges:
+    against ``edge_step`` given both from NumPy, and the same bits on one thread or two."""
     import scipy.sparse as sp
 
     from softmaps.solvers.admm import _kernels
 
     rng = np.random.default_rng(3)
-    n_rows, n_v = 29, 8
-    edges = np.array([(i, (i + 1) % n_v) for i in range(n_v)] + [(0, 5), (1, 6)])
-    n_e = len(edges)
-    C = sp.csr_matrix((np.r_[np.ones(n_e), -np.ones(n_e)],
-                       (np.r_[np.arange(n_e), np.arange(n_e)], np.r_[edges[:, 0], edges[:, 1]])),
-                      shape=(n_e, n_v))
-    ends = _kernels.edge_ends(C)
+    n_v, n_map, kappa = 8, 6, 1.7
+
+    def incidence(pairs, n):
+        pairs = np.asarray(pairs)
+        k = len(pairs)
+        return sp.csr_matrix((np.r_[np.ones(k), -np.ones(k)],
+                              (np.r_[np.arange(k), np.arange(k)], np.r_[pairs[:, 0], pairs[:, 1]])),
+                             shape=(k, n))
+
+    C = incidence([(i, (i + 1) % n_v) for i in range(n_v)] + [(0, 5), (1, 6)], n_v)
+    D = incidence([(i % n_map, (i * 3 + 1) % n_map) if i % n_map != (i * 3 + 1) % n_map
+                   else (0, 1) for i in range(n_rows)], n_map)
+    n_e = C.shape[0]
+    ends, d_ends = _kernels.edge_ends(C), _kernels.edge_ends(D)
     Z, W = rng.normal(size=(2, n_rows, n_e + n_v))
-    Yp, R = rng.normal(size=(2, n_rows, n_v))
+    A, Y = rng.normal(size=(n_map, n_v)), rng.normal(size=(n_rows, n_v))
+    M = np.linalg.inv(np.eye(n_v) + (C.T @ C).toarray())
     w, t0 = rng.uniform(0.5, 2.0, n_e + n_v), rng.uniform(-0.5, 2.0, n_rows)
     om = rng.uniform(0.5, 1.5, n_rows)
+    R = kappa * (D @ A)
+    Zr, Wr = Z.copy(), W.copy()
+    ref = _kernels.edge_step(Zr, Wr, (R - Y) @ M, R, ends, 1.8, w, t0, True, None, om, True)
     outs = []
-    for parts in (1, n_parts):
+    for parallel in (False, True):
         Zi, Wi = Z.copy(), W.copy()
-        outs.append((Zi, Wi) + _kernels.edge_step(Zi, Wi, Yp, R, ends, 1.8, w, t0, True, None,
-                                                  om, True, n_parts=parts))
+        outs.append((Zi, Wi) + _kernels.edge_block(Zi, Wi, A, d_ends, kappa, Y, M, ends, 1.8,
+                                                   w, t0, True, None, om, True, parallel))
     for a, b in zip(*outs):
         assert np.array_equal(a, b)
+    for a, b in zip(outs[0], (Zr, Wr) + ref):
+        assert np.allclose(a, b, rtol=0, atol=1e-12)
     assert not np.array_equal(outs[0][0], Z)       # (the step did move the rows)
 
 

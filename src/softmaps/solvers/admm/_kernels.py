@@ -23,12 +23,15 @@ import threading
 
 import numpy as np
 
-__all__ = ["available", "edge_ends", "edge_step", "nonneg_step", "proj_l1_rows", "proj_simplex",
-           "split_sum"]
+__all__ = ["available", "edge_block", "edge_ends", "edge_step", "nonneg_step", "proj_l1_rows",
+           "proj_simplex", "split_sum", "EDGE_PARTS"]
 
 _compiled = None
 _failed = False
 _PARALLEL = threading.Lock()    # held while a thread runs a parallel kernel
+#: Row ranges of an edge block in :func:`edge_block` (fixed, so that the dense products, and
+#: with them the iterates, are the same on one thread or two).
+EDGE_PARTS = 2
 
 
 def available() -> bool:
@@ -55,7 +58,8 @@ def _load():
         return None
     _compiled = dict(proj_rows=_numba_kernels.proj_rows, split_sum=_numba_kernels.split_sum,
                      edge_step=_numba_kernels.edge_step,
-                     edge_step_parallel=_numba_kernels.edge_step_parallel,
+                     edge_block=_numba_kernels.edge_block,
+                     edge_block_parallel=_numba_kernels.edge_block_parallel,
                      proj_simplex=_numba_kernels.proj_simplex,
                      nonneg_step=_numba_kernels.nonneg_step)
     return _compiled
@@ -162,7 +166,7 @@ def split_sum(Z: np.ndarray, W: np.ndarray, ends, n_v: int) -> np.ndarray:
 
 def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
               relax: float, w: np.ndarray, t0: np.ndarray, cone: bool,
-              tau0: np.ndarray | None, om: np.ndarray, want_x: bool, n_parts: int = 1):
+              tau0: np.ndarray | None, om: np.ndarray, want_x: bool):
     """Flows, over-relaxation, row projections and multiplier update of one edge block, in
     place, fused with the :func:`split_sum` of the next step.
 
@@ -190,11 +194,6 @@ def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
     want_x : bool
         Also return the flows ``G`` and ``Ux = (R - G C) - Z_h + W_h`` (the disposal
         multipliers of the x-step up to the factor ``kappa rho omega``), for the bounds.
-    n_parts : int
-        Split the rows into this many ranges, updated side by side by Numba's threads (the
-        result is the same). Only one thread of the process at a time runs the parallel
-        kernel (Numba's default threading layer is not thread-safe); a concurrent call runs
-        its rows in one piece.
 
     Returns
     -------
@@ -221,15 +220,71 @@ def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
     res = np.empty(n_rows)
     Ynext = np.empty((n_rows, n_v))
     warm = tau0 is not None
-    args = (Z, W, Yp, R, *ends, float(relax), w, t0, bool(cone), tau0 if warm else tau, warm,
-            om, bool(want_x), G, Ux, tau, res, Ynext)
-    if n_parts > 1 and _PARALLEL.acquire(blocking=False):
+    _get()["edge_step"](Z, W, Yp, R, *ends, float(relax), w, t0, bool(cone),
+                        tau0 if warm else tau, warm, om, bool(want_x), G, Ux, tau, res, Ynext)
+    return (G if want_x else None), tau, float(res.sum()), (Ux if want_x else None), Ynext
+
+
+def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: float,
+               Y: np.ndarray, M: np.ndarray, ends, relax: float, w: np.ndarray,
+               t0: np.ndarray, cone: bool, tau0: np.ndarray | None, om: np.ndarray,
+               want_x: bool, parallel: bool = False):
+    """:func:`edge_step` of one edge block from the x-step's map, with its ``R = kappa D A``
+    and ``Yp = (R - Y) M`` formed row range by row range inside the kernel.
+
+    The rows are always taken in :data:`EDGE_PARTS` ranges (each with its own dense
+    product), so the result is the same whether the ranges run one after another or side by
+    side.
+
+    Parameters
+    ----------
+    Z, W : (R, Ee + ne) float64 arrays, C-contiguous
+        The block's split variable and scaled multiplier; overwritten by the new ones.
+    Amap : (n, ne) float64 array, C-contiguous
+        The map ``A`` (source-edge block) or ``A^T`` (target-edge block).
+    d_ends : tuple
+        :func:`edge_ends` of the incidence ``D`` ``(R, n)`` of the block's rows.
+    kappa : float
+        The block's disposal scale.
+    Y : (R, ne) float64 array
+        ``Q + P C`` of the state.
+    M : (ne, ne) float64 array, C-contiguous
+        ``(I + kappa^2 L_w)^{-1}`` of the other graph.
+    ends, relax, w, t0, cone, tau0, om, want_x
+        As in :func:`edge_step`.
+    parallel : bool
+        Run the ranges side by side in Numba's threads. Only one thread of the process at a
+        time runs the parallel kernel (Numba's default threading layer is not thread-safe);
+        a concurrent call runs its ranges one after another.
+
+    Returns
+    -------
+    G, tau, res, Ux, Ynext
+        As in :func:`edge_step`.
+
+    Raises
+    ------
+    RuntimeError
+        The compiled kernels are unavailable (see :func:`available`).
+    """
+    n_rows, n_e, n_v = Z.shape[0], len(ends[0]), Y.shape[1]
+    G = np.empty((n_rows, n_e)) if want_x else np.empty((1, 1))
+    Ux = np.empty((n_rows, n_v)) if want_x else np.empty((1, 1))
+    tau = np.empty(n_rows)
+    res = np.empty(n_rows)
+    Ynext = np.empty((n_rows, n_v))
+    R, T, Yp = (np.empty((n_rows, n_v)) for _ in range(3))
+    warm = tau0 is not None
+    args = (EDGE_PARTS, Amap, *d_ends, float(kappa), Y, M, R, T, Z, W, Yp, *ends, float(relax),
+            w, t0, bool(cone), tau0 if warm else tau, warm, om, bool(want_x), G, Ux, tau, res,
+            Ynext)
+    if parallel and _PARALLEL.acquire(blocking=False):
         try:
-            _get()["edge_step_parallel"](int(n_parts), *args)
+            _get()["edge_block_parallel"](*args)
         finally:
             _PARALLEL.release()
     else:
-        _get()["edge_step"](*args)
+        _get()["edge_block"](*args)
     return (G if want_x else None), tau, float(res.sum()), (Ux if want_x else None), Ynext
 
 

@@ -256,21 +256,72 @@ def edge_step(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, w
               want_x, G, Ux, tau_out, res, Ynext)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
-def edge_step_parallel(n_parts, Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm,
-                       om, want_x, G, Ux, tau_out, res, Ynext):  # pragma: no cover - compiled
-    """:func:`edge_rows` of ``n_parts`` consecutive ranges of rows, side by side (Numba's
-    threads).
+@_njit
+def edge_range(lo, hi, Amap, ja, jb, da, db, kappa, Y, M, R, T, Z, W, Yp, ia, ib, ca, cb,
+               relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out, res,
+               Ynext):  # pragma: no cover - compiled
+    """The rows ``lo:hi`` of one edge block's step from the x-step's map.
 
-    Each row is computed as in :func:`edge_step` (the rows are independent, and the
-    residual is returned per row), so the result does not depend on ``n_parts`` or on the
-    number of threads.
+    ``R = kappa D A`` (row ``i``: ``kappa (da_i A[ja_i] + db_i A[jb_i])``, the difference of
+    the map's rows at the edge's two ends; pass ``A^T`` for the block of the target edges),
+    ``Yp = (R - Y) M`` by a dense product of these rows, then :func:`edge_rows`.
+
+    Parameters
+    ----------
+    lo, hi : int
+        The rows.
+    Amap : (n, ne) float64 array
+        ``A`` (block 1) or ``A^T`` (block 2), C-contiguous.
+    ja, jb, da, db : (R,) arrays
+        The two entries of each row of the incidence ``D`` (as :func:`split_sum`'s ``C``).
+    kappa : float
+        The block's disposal scale.
+    Y : (R, ne) float64 array
+        ``Q + P C`` of the state.
+    M : (ne, ne) float64 array
+        The block's ``(I + kappa^2 L_w)^{-1}``, C-contiguous.
+    R, T, Yp : (R, ne) float64 arrays
+        Buffers (``R`` and ``Yp`` hold the rows' ``R`` and ``(R - Y) M`` afterwards).
+    Z, W, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out, res, Ynext
+        As in :func:`edge_rows`.
     """
+    n_v = R.shape[1]
+    for i in range(lo, hi):
+        a = ja[i]
+        b = jb[i]
+        for k in range(n_v):
+            r = kappa * (da[i] * Amap[a, k] + db[i] * Amap[b, k])
+            R[i, k] = r
+            T[i, k] = r - Y[i, k]
+    if hi > lo:
+        np.dot(T[lo:hi], M, Yp[lo:hi])
+    edge_rows(lo, hi, Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x,
+              G, Ux, tau_out, res, Ynext)
+
+
+@_njit
+def edge_block(n_parts, Amap, ja, jb, da, db, kappa, Y, M, R, T, Z, W, Yp, ia, ib, ca, cb,
+               relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out, res,
+               Ynext):  # pragma: no cover - compiled
+    """:func:`edge_range` of ``n_parts`` consecutive ranges of the rows, one after another."""
+    n_rows = R.shape[0]
+    for p in range(n_parts):
+        edge_range((n_rows * p) // n_parts, (n_rows * (p + 1)) // n_parts, Amap, ja, jb, da, db,
+                   kappa, Y, M, R, T, Z, W, Yp, ia, ib, ca, cb, relax, w, t0, cone, tau0,
+                   warm, om, want_x, G, Ux, tau_out, res, Ynext)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+def edge_block_parallel(n_parts, Amap, ja, jb, da, db, kappa, Y, M, R, T, Z, W, Yp, ia, ib,
+                        ca, cb, relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out,
+                        res, Ynext):  # pragma: no cover - compiled
+    """:func:`edge_block` with the ranges side by side in Numba's threads: every range is
+    computed as there, so the result does not depend on the number of threads."""
     n_rows = R.shape[0]
     for p in numba.prange(n_parts):
-        edge_rows((n_rows * p) // n_parts, (n_rows * (p + 1)) // n_parts, Z, W, Yp, R, ia, ib,
-                  ca, cb, relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out, res,
-                  Ynext)
+        edge_range((n_rows * p) // n_parts, (n_rows * (p + 1)) // n_parts, Amap, ja, jb, da, db,
+                   kappa, Y, M, R, T, Z, W, Yp, ia, ib, ca, cb, relax, w, t0, cone, tau0,
+                   warm, om, want_x, G, Ux, tau_out, res, Ynext)
 
 
 @_njit

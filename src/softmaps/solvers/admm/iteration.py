@@ -193,6 +193,9 @@ class Iteration:
         self.ones2 = self.bk.asarray(np.ones(b2.Er))
         if compiled:
             self.ends1, self.ends2 = _kernels.edge_ends(b1.C), _kernels.edge_ends(b2.C)
+            self.d_ends1, self.d_ends2 = _kernels.edge_ends(S.D1), _kernels.edge_ends(S.D2)
+            self.M1 = np.ascontiguousarray(b1.M, dtype=np.float64)
+            self.M2 = np.ascontiguousarray(b2.M, dtype=np.float64)
             self.h1 = S.N1 // 2
         self.tau_prev: dict = {}   # thresholds of the previous projections: warm starts
         self.x: dict = {}
@@ -323,14 +326,17 @@ class Iteration:
         b1, b2 = S.b1, S.b2
         Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
 
-        def half(b, Zn_, Wn_, R_, Y_, ends_, t0_, key):
-            return _kernels.edge_step(Zn_, Wn_, (R_ - Y_) @ b.M, R_, ends_, self.relax, b.w,
-                                      t0_, self.fixed, self.tau_prev.get(key), b.omega,
-                                      want_ux, self.edge_parts)
+        parallel = self.edge_parts > 1
 
+        def half(b, Zn_, Wn_, Amap, d_ends, M, Y_, ends_, t0_, key):
+            return _kernels.edge_block(Zn_, Wn_, Amap, d_ends, b.kappa, Y_, M, ends_,
+                                       self.relax, b.w, t0_, self.fixed,
+                                       self.tau_prev.get(key), b.omega, want_ux, parallel)
+
+        AT = np.ascontiguousarray(A.T)    # block 2's rows are differences of A's columns
         (G1, tau1, res1, K1, Yn1), (G2, tau2, res2, K2, Yn2) = self.both(
-            lambda: half(b1, Z1n, W1n, b1.kappa * S.R1(A), Y1, self.ends1, t01, 1),
-            lambda: half(b2, Z2n, W2n, b2.kappa * S.R2(A), Y2, self.ends2, t02, 2))
+            lambda: half(b1, Z1n, W1n, A, self.d_ends1, self.M1, Y1, self.ends1, t01, 1),
+            lambda: half(b2, Z2n, W2n, AT, self.d_ends2, self.M2, Y2, self.ends2, t02, 2))
         self.tau_prev[1], self.tau_prev[2] = tau1, tau2
         self.x["res_edges"] = res1 + res2
         self.x["Ynext"] = (un, Yn1, Yn2)
