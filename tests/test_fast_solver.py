@@ -530,6 +530,45 @@ def test_edge_block_from_the_map_is_the_edge_step(n_rows):
 
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
+@pytest.mark.parametrize("zero_mode", [False, True])
+def test_compiled_x_step_is_the_sylvester_solve(zero_mode):
+    """The x-step kernel against its formula in NumPy, and the same bits on two threads."""
+    import scipy.sparse as sp
+
+    from softmaps.solvers.admm import _kernels
+
+    rng = np.random.default_rng(11)
+    N1, N2, E1, E2 = 7, 5, 9, 6
+
+    def incidence(k, n):
+        a = rng.integers(0, n, k)
+        b = (a + rng.integers(1, n, k)) % n
+        return sp.csr_matrix((np.r_[np.ones(k), -np.ones(k)],
+                              (np.r_[np.arange(k), np.arange(k)], np.r_[a, b])), shape=(k, n))
+
+    D1, D2 = incidence(E1, N1), incidence(E2, N2)
+    Y1, Y2 = rng.normal(size=(E1, N2)), rng.normal(size=(E2, N1))
+    om1, om2 = rng.uniform(0.5, 2, E1), rng.uniform(0.5, 2, E2)
+    M1, M2 = (np.linalg.inv(np.eye(n) + np.diag(rng.uniform(0, 1, n))) for n in (N2, N1))
+    V1 = np.linalg.qr(rng.normal(size=(N1, N1)))[0]
+    V2 = np.linalg.qr(rng.normal(size=(N2, N2)))[0]
+    base, dg = rng.normal(size=(N1, N2)), rng.uniform(1, 3, (N1, N2))
+    rhs = base + 0.7 * (D1.T @ (om1[:, None] * Y1)) @ M1 + 1.3 * ((D2.T @ (om2[:, None] * Y2))
+                                                                   @ M2).T
+    H = V1.T @ rhs @ V2 / dg
+    if zero_mode:
+        H[0, 0] = 0.0
+    ref = V1 @ H @ V2.T
+    args = (Y1, Y2, _kernels.edge_ends(D1), _kernels.edge_ends(D2), om1, om2, M1, M2, 0.7,
+            1.3, base, V1, np.ascontiguousarray(V1.T), V2, np.ascontiguousarray(V2.T), dg,
+            zero_mode)
+    one = _kernels.x_step(*args)
+    two = _kernels.x_step(*args, parallel=True)
+    assert np.allclose(one, ref, rtol=0, atol=1e-12)
+    assert np.array_equal(one, two)
+
+
+@pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
 def test_compiled_simplex_projection_and_nonneg_block():
     from softmaps.solvers.admm import _kernels
     from softmaps.solvers.admm.projections import proj_simplex

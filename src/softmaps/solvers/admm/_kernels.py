@@ -24,7 +24,7 @@ import threading
 import numpy as np
 
 __all__ = ["available", "edge_block", "edge_ends", "edge_step", "nonneg_step", "proj_l1_rows",
-           "proj_simplex", "split_sum", "EDGE_PARTS"]
+           "proj_simplex", "split_sum", "x_step", "EDGE_PARTS"]
 
 _compiled = None
 _failed = False
@@ -60,6 +60,8 @@ def _load():
                      edge_step=_numba_kernels.edge_step,
                      edge_block=_numba_kernels.edge_block,
                      edge_block_parallel=_numba_kernels.edge_block_parallel,
+                     x_step=_numba_kernels.x_step,
+                     x_step_parallel=_numba_kernels.x_step_parallel,
                      proj_simplex=_numba_kernels.proj_simplex,
                      nonneg_step=_numba_kernels.nonneg_step)
     return _compiled
@@ -286,6 +288,66 @@ def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: fl
     else:
         _get()["edge_block"](*args)
     return (G if want_x else None), tau, float(res.sum()), (Ux if want_x else None), Ynext
+
+
+def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
+           om2: np.ndarray, M1: np.ndarray, M2: np.ndarray, c1: float, c2: float,
+           base: np.ndarray, V1: np.ndarray, V1T: np.ndarray, V2: np.ndarray,
+           V2T: np.ndarray, dg: np.ndarray, zero_mode: bool,
+           parallel: bool = False) -> np.ndarray:
+    """The map of the x-step: ``A = V1 [(V1^T rhs V2) / dg] V2^T`` with
+    ``rhs = base + c1 (D1^T (om1 Y1)) M1 + c2 [(D2^T (om2 Y2)) M2]^T``.
+
+    The work is done in fixed halves (the two right-hand side terms, then the two halves of
+    the rows of each transform), side by side in Numba's threads when ``parallel`` (and no
+    other thread runs a parallel kernel): the same result either way.
+
+    Parameters
+    ----------
+    Y1, Y2 : (E1, N2), (E2, N1) float64 arrays
+        ``Q + P C`` of the two edge blocks.
+    d_ends1, d_ends2 : tuple
+        :func:`edge_ends` of the incidences ``D1`` ``(E1, N1)`` and ``D2`` ``(E2, N2)``.
+    om1, om2 : (E1,), (E2,) float64 arrays
+        The blocks' row weights.
+    M1, M2 : (N2, N2), (N1, N1) float64 arrays, C-contiguous
+        The blocks' ``(I + kappa^2 L_w)^{-1}``.
+    c1, c2 : float
+        ``rho kappa`` of each block.
+    base : (N1, N2) float64 array, C-contiguous
+        The rest of the right-hand side.
+    V1, V1T, V2, V2T : float64 arrays, C-contiguous
+        The eigenbases of the two weighted Laplacians and their transposes.
+    dg : (N1, N2) float64 array
+        The system's diagonal in the eigenbasis.
+    zero_mode : bool
+        Keep the ``(0, 0)`` mode at zero.
+    parallel : bool
+        Use Numba's threads.
+
+    Returns
+    -------
+    A : (N1, N2) float64 array
+
+    Raises
+    ------
+    RuntimeError
+        The compiled kernels are unavailable (see :func:`available`).
+    """
+    N1, N2 = base.shape
+    A = np.empty((N1, N2))
+    bufs = (np.empty((N1, N2)), np.empty((N2, N1)), np.empty((N1, N2)), np.empty((N2, N1)),
+            np.empty((N1, N2)), np.empty((N1, N2)), np.empty((N1, N2)))
+    args = (Y1, om1, *d_ends1, M1, Y2, om2, *d_ends2, M2, float(c1), float(c2), base, V1, V1T,
+            V2, V2T, dg, bool(zero_mode), *bufs, A)
+    if parallel and _PARALLEL.acquire(blocking=False):
+        try:
+            _get()["x_step_parallel"](*args)
+        finally:
+            _PARALLEL.release()
+    else:
+        _get()["x_step"](*args)
+    return A
 
 
 def proj_simplex(v: np.ndarray, total: float = 1.0) -> np.ndarray:

@@ -325,6 +325,104 @@ def edge_block_parallel(n_parts, Amap, ja, jb, da, db, kappa, Y, M, R, T, Z, W, 
 
 
 @_njit
+def _adjoint_times(Y, om, ja, jb, da, db, M, Sb, out):  # pragma: no cover - compiled
+    """``out = (D^T (om Y)) M`` (``D`` by the two entries of its rows, ``Sb`` a buffer)."""
+    Sb[:] = 0.0
+    for e in range(Y.shape[0]):
+        a = ja[e]
+        b = jb[e]
+        ca = da[e] * om[e]
+        cb = db[e] * om[e]
+        for k in range(Y.shape[1]):
+            y = Y[e, k]
+            Sb[a, k] += ca * y
+            Sb[b, k] += cb * y
+    np.dot(Sb, M, out)
+
+
+@_njit
+def _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, M1, Y2, om2, ja2, jb2, da2, db2, M2, c1, c2,
+            base, V1, V1T, V2, V2T, dg, S1, S2, rhs1, rhs2, rhs, tmp, H, A):  # pragma: no cover
+    """Part ``p`` (0 or 1) of a phase of :func:`x_step`."""
+    h = A.shape[0] // 2
+    lo, hi = (0, h) if p == 0 else (h, A.shape[0])
+    if phase == 0:
+        if p == 0:
+            _adjoint_times(Y1, om1, ja1, jb1, da1, db1, M1, S1, rhs1)
+        else:
+            _adjoint_times(Y2, om2, ja2, jb2, da2, db2, M2, S2, rhs2)
+    elif phase == 1:
+        for i in range(lo, hi):
+            for j in range(A.shape[1]):
+                rhs[i, j] = base[i, j] + c1 * rhs1[i, j] + c2 * rhs2[j, i]
+    elif phase == 2:
+        if hi > lo:
+            np.dot(V1T[lo:hi], rhs, tmp[lo:hi])
+            np.dot(tmp[lo:hi], V2, H[lo:hi])
+        for i in range(lo, hi):
+            for j in range(A.shape[1]):
+                H[i, j] /= dg[i, j]
+    elif hi > lo:
+        np.dot(V1[lo:hi], H, tmp[lo:hi])
+        np.dot(tmp[lo:hi], V2T, A[lo:hi])
+
+
+@_njit
+def x_step(Y1, om1, ja1, jb1, da1, db1, M1, Y2, om2, ja2, jb2, da2, db2, M2, c1, c2, base, V1,
+           V1T, V2, V2T, dg, zero_mode, S1, S2, rhs1, rhs2, rhs, tmp, H,
+           A):  # pragma: no cover - compiled
+    """The map of the x-step, ``A = V1 [(V1^T rhs V2) / dg] V2^T`` with
+    ``rhs = base + c1 (D1^T (om1 Y1)) M1 + c2 [(D2^T (om2 Y2)) M2]^T``, in fixed halves of
+    the rows (see :func:`x_step_parallel`); ``zero_mode`` sets ``H[0, 0] = 0``.
+
+    Parameters
+    ----------
+    Y1, Y2 : (E1, N2), (E2, N1) float64 arrays
+        ``Q + P C`` of the two edge blocks.
+    om1, om2 : (E1,), (E2,) float64 arrays
+        Row weights.
+    ja1, jb1, da1, db1, ja2, jb2, da2, db2 : arrays
+        The two entries of each row of the incidences ``D1, D2``.
+    M1, M2 : (N2, N2), (N1, N1) float64 arrays
+        The blocks' ``(I + kappa^2 L_w)^{-1}``.
+    c1, c2 : float
+        ``rho kappa`` of each block.
+    base : (N1, N2) float64 array
+        The rest of the right-hand side (``-Phi0`` and the ``A >= 0`` block's part).
+    V1, V1T, V2, V2T : float64 arrays
+        The eigenbases and their transposes (C-contiguous).
+    dg : (N1, N2) float64 array
+        The diagonal of the system in the eigenbasis.
+    zero_mode : bool
+        Keep the ``(0, 0)`` mode at zero (the automatic LP's offset ray).
+    S1, S2, rhs1, rhs2, rhs, tmp, H : float64 arrays
+        Buffers (``(N1, N2)``, ``(N2, N1)``, ``(N1, N2)``, ``(N2, N1)``, then ``(N1, N2)``).
+    A : (N1, N2) float64 array
+        Output.
+    """
+    for phase in range(4):
+        for p in range(2):
+            _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, M1, Y2, om2, ja2, jb2, da2, db2, M2,
+                    c1, c2, base, V1, V1T, V2, V2T, dg, S1, S2, rhs1, rhs2, rhs, tmp, H, A)
+        if phase == 2 and zero_mode:
+            H[0, 0] = 0.0
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+def x_step_parallel(Y1, om1, ja1, jb1, da1, db1, M1, Y2, om2, ja2, jb2, da2, db2, M2, c1, c2,
+                    base, V1, V1T, V2, V2T, dg, zero_mode, S1, S2, rhs1, rhs2, rhs, tmp, H,
+                    A):  # pragma: no cover - compiled
+    """:func:`x_step` with the two parts of each phase side by side in Numba's threads (the
+    same products on the same halves: the result does not depend on the thread count)."""
+    for phase in range(4):
+        for p in numba.prange(2):
+            _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, M1, Y2, om2, ja2, jb2, da2, db2, M2,
+                    c1, c2, base, V1, V1T, V2, V2T, dg, S1, S2, rhs1, rhs2, rhs, tmp, H, A)
+        if phase == 2 and zero_mode:
+            H[0, 0] = 0.0
+
+
+@_njit
 def simplex_threshold(v, total):  # pragma: no cover - compiled
     """Threshold ``tau`` of the projection ``max(v - tau, 0)`` of ``v`` on the simplex.
 

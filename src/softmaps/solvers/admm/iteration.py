@@ -173,14 +173,17 @@ class Iteration:
         fixed form and a common free sum in the automatic form.
     marginal : float
         The fixed form's row (column) sum of a partial program.
-    edge_parts : int
-        Compiled path: update the rows of each edge block in this many ranges side by side
-        (Numba's threads; the iterates do not depend on it).
+    parallel_edges, parallel_x : bool
+        Compiled path: run the two row ranges of each edge block (``parallel_edges``) and the
+        two halves of the x-step's products (``parallel_x``) side by side in Numba's threads
+        (the iterates do not depend on it).
     """
 
     def __init__(self, S, layout, phi0, beta, lam, nonneg_block, relax, compiled, in_place,
-                 kernel_residual, both, partial=None, marginal=1.0, edge_parts=1) -> None:
-        self.partial, self.marginal, self.edge_parts = partial, marginal, edge_parts
+                 kernel_residual, both, partial=None, marginal=1.0, parallel_edges=False,
+                 parallel_x=False) -> None:
+        self.partial, self.marginal = partial, marginal
+        self.parallel_edges, self.parallel_x = parallel_edges, parallel_x
         self.S, self.layout, self.phi0, self.beta, self.lam = S, layout, phi0, beta, lam
         self.fixed = lam is not None
         self.nonneg_block, self.relax, self.compiled = nonneg_block, relax, compiled
@@ -196,7 +199,8 @@ class Iteration:
             self.d_ends1, self.d_ends2 = _kernels.edge_ends(S.D1), _kernels.edge_ends(S.D2)
             self.M1 = np.ascontiguousarray(b1.M, dtype=np.float64)
             self.M2 = np.ascontiguousarray(b2.M, dtype=np.float64)
-            self.h1 = S.N1 // 2
+            # the x-step kernel's operands, C-contiguous
+            self.V = tuple(np.ascontiguousarray(a) for a in (S.V1, S.V1T, S.V2, S.V2T))
         self.tau_prev: dict = {}   # thresholds of the previous projections: warm starts
         self.x: dict = {}
         self.rho = self.rho0 = None
@@ -245,6 +249,14 @@ class Iteration:
         """The map of the x-step from the edge sums (the Sylvester solve in eigenbases)."""
         S, rho, view = self.S, self.rho, self.layout.view
         b1, b2 = S.b1, S.b2
+        if self.compiled:
+            base = -self.phi0
+            if self.nonneg_block:
+                base = base + self.rho0 * (view(u, "Z0") - view(u, "W0"))
+            return _kernels.x_step(Y1, Y2, self.d_ends1, self.d_ends2, b1.omega, b2.omega,
+                                   self.M1, self.M2, rho * b1.kappa, rho * b2.kappa,
+                                   np.ascontiguousarray(base), *self.V, self.dg,
+                                   not self.dg_finite, self.parallel_x)
         rhs1, rhs2 = self.both(lambda: (S.D1T @ (self.om1 * Y1)) @ b1.M,
                                lambda: (S.D2T @ (self.om2 * Y2)) @ b2.M)
         rhs = -(self.phi0)
@@ -252,24 +264,10 @@ class Iteration:
         rhs = rhs + rho * b2.kappa * rhs2.T
         if self.nonneg_block:
             rhs = rhs + self.rho0 * (view(u, "Z0") - view(u, "W0"))
-        if not self.compiled:
-            H = S.to_eig(rhs) / self.dg
-            if not self.dg_finite:
-                H[0, 0] = 0.0
-            return S.from_eig(H)
-        # the eigenbasis transforms by halves of the rows: the same products whatever the
-        # thread count, the halves side by side when there are two threads
-        h1 = self.h1
-        H = np.empty_like(rhs)
-        self.both(lambda: np.matmul(S.V1T[:h1] @ rhs, S.V2, out=H[:h1]),
-                  lambda: np.matmul(S.V1T[h1:] @ rhs, S.V2, out=H[h1:]))
-        H /= self.dg
+        H = S.to_eig(rhs) / self.dg
         if not self.dg_finite:
             H[0, 0] = 0.0
-        A = np.empty_like(H)
-        self.both(lambda: np.matmul(S.V1[:h1] @ H, S.V2T, out=A[:h1]),
-                  lambda: np.matmul(S.V1[h1:] @ H, S.V2T, out=A[h1:]))
-        return A
+        return S.from_eig(H)
 
     def _budgets(self, u):
         """Ball radii (automatic form) or over-relaxed cone heights (fixed form)."""
@@ -326,7 +324,7 @@ class Iteration:
         b1, b2 = S.b1, S.b2
         Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
 
-        parallel = self.edge_parts > 1
+        parallel = self.parallel_edges
 
         def half(b, Zn_, Wn_, Amap, d_ends, M, Y_, ends_, t0_, key):
             return _kernels.edge_block(Zn_, Wn_, Amap, d_ends, b.kappa, Y_, M, ends_,

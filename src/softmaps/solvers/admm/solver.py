@@ -146,11 +146,11 @@ class Solver:
         side by side) with two threads from ``MIN_PATCHES_THREADS`` patches on, else 1."""
         return self._threads() if self.n_eff >= MIN_PATCHES_THREADS else 1
 
-    def _edge_parts(self) -> int:
-        """Row ranges of each edge block run side by side by Numba's threads: 2 with two
-        threads below ``MIN_PATCHES_THREADS`` patches (where Python threads' hand-offs cost
-        more than they save), else 1."""
-        return self._threads() if self.n_eff < MIN_PATCHES_THREADS else 1
+    def _parallel_edges(self) -> bool:
+        """Whether each edge block's two row ranges run in Numba's threads: with two threads
+        below ``MIN_PATCHES_THREADS`` patches (where a Python thread's hand-off costs more
+        than a block)."""
+        return self._threads() == 2 and self.n_eff < MIN_PATCHES_THREADS
 
     def solve(self, lam: float | None = None, *, warm_start: dict | None = None,
               tol: float | None = None, time_limit: float | None = None,
@@ -253,7 +253,8 @@ class _Run:
                              kernel_residual=s.anderson == 0, both=both,
                              partial=program.partial,
                              marginal=program.marginal if program.partial else 1.0,
-                             edge_parts=solver._edge_parts())
+                             parallel_edges=solver._parallel_edges(),
+                             parallel_x=solver._threads() == 2)
         self.it_.sw = self.sw
         self.it_.set_penalty(rho, rho0)
         self.cert = Certificate(program, S, solver.exact_max, solver.phi, solver.phi0, beta,
