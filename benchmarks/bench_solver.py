@@ -25,7 +25,8 @@ settings run for run.
 run in the same invocation for a side-by-side speed-up.
 
 Seconds are the solve's own: each child process first imports POT and loads the compiled
-kernels (one-time costs of a process, 1-3 s; reported in ``import_s`` of ``--json``), and runs
+kernels by two steps of each form (one-time costs of a process, 1-3 s; reported in
+``import_s`` of ``--json``), and runs
 with ``POT_BACKEND_DISABLE_PYTORCH=1`` so that an installed PyTorch does not count in the peak
 memory.
 
@@ -89,9 +90,17 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
     importlib.import_module("ot")   # the exact GEMDs
     from softmaps.solvers.admm import _kernels
     compiled = _kernels.available()
-    import_s = time.perf_counter() - t_imp
     threads = int(os.environ.get("SOFTMAPS_BENCH_THREADS", "1"))   # set by --threads
     options = json.loads(os.environ.get("SOFTMAPS_BENCH_OPTIONS", "{}"))   # set by --option
+    if solver in ("fast", "fast-numpy") or solver.startswith("fixed:"):
+        # two steps of each form load every compiled kernel the timed solves will use
+        from softmaps.solvers.admm import Solver
+
+        warm = Solver(prog, max_iter=2, n_threads=threads,
+                      compiled=compiled and solver != "fast-numpy", **options)
+        warm.solve()
+        warm.solve(1.0)
+    import_s = time.perf_counter() - t_imp
     t0 = time.perf_counter()
     row = dict(solver=solver, N=N1, lp_vars=lp_vars, import_s=import_s, threads=threads)
     try:

@@ -6,8 +6,12 @@ row-wise weighted-l1 projections (each Michelot-Newton step a handful of full pa
 temporaries) and the multiplier update. :func:`edge_step` does all of it row by row with
 the row in cache, in place, and forms the ``Q + P C`` of the next x-step on the way
 (:func:`split_sum` does that alone, for a step that starts from a changed state); each
-edge's two endpoints replace the sparse matrix. The kernels release the GIL: the solver
-runs its two edge blocks in two threads (``Solver(program, n_threads=2)``).
+edge's two endpoints replace the sparse matrix. :func:`edge_block` runs it from the x-step's
+map (forming the block's differences and their dense product itself), :func:`x_step` the
+x-step's Sylvester solve, :func:`nonneg_step` the ``A >= 0`` block. The kernels release the
+GIL and work in fixed halves: with ``Solver(program, n_threads=2)`` the halves run side by
+side in Numba's threads (or, from ``MIN_PATCHES_THREADS`` patches on, the two edge blocks in
+two Python threads), with the same result as on one thread.
 
 Both paths compute the same exact projection (the same finite Newton iteration on the
 threshold, started from the caller's guess), so they agree to rounding.

@@ -11,9 +11,11 @@ and of the fixed form's per-edge budgets. A step is
    (automatic form) or cone (fixed form), and the multiplier update;
 3. the ``A >= 0`` block (orthant, or simplex for the fixed form) and the budgets.
 
-With Numba (extra ``softmaps[fast]``) step 2 runs in :func:`softmaps.solvers._kernels.edge_step`,
-in place and fused with the next step's ``Q + P C``; with two threads the two edge blocks,
-the halves of the right-hand side and the eigenbasis transforms run side by side.
+With Numba (extra ``softmaps[fast]``) every step runs in compiled kernels
+(:mod:`softmaps.solvers.admm._kernels`): the x-step (:func:`~._kernels.x_step`), each edge
+block from the x-step's map, in place and fused with the next step's ``Q + P C``
+(:func:`~._kernels.edge_block`), and the ``A >= 0`` block. Each kernel works in fixed halves,
+run side by side with two threads, so the iterates do not depend on the thread count.
 """
 from __future__ import annotations
 
