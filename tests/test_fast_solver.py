@@ -459,30 +459,13 @@ def test_fixed_form_tiny_lambda_converges(qp):
 
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
-def test_compiled_threads_do_not_change_the_result(qp, monkeypatch):
-    import softmaps.solvers.admm.solver as admm_solver
-
-    # two threads are used from 120 patches on; this program is smaller
-    monkeypatch.setattr(admm_solver, "MIN_PATCHES_THREADS", 1)
-    one = solve_fast(qp, None, n_threads=1)
-    two = solve_fast(qp, None, n_threads=2)
+@pytest.mark.parametrize("lam", [None, 0.05])
+def test_compiled_threads_do_not_change_the_result(qp, lam):
+    """Two threads run the fixed halves of every kernel side by side: the same iterates."""
+    one = solve_fast(qp, lam, n_threads=1)
+    two = solve_fast(qp, lam, n_threads=2)
     assert one.iterations == two.iterations
     assert np.array_equal(one.A, two.A) and one.objective == two.objective
-
-
-@pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
-def test_parallel_edge_rows_do_not_change_the_result(qp, monkeypatch):
-    """Below MIN_PATCHES_THREADS two threads split each edge block's rows (Numba's threads)
-    instead of running the blocks in two Python threads: the same iterates either way."""
-    import softmaps.solvers.admm.solver as admm_solver
-
-    one = solve_fast(qp, 0.05, n_threads=1)
-    two = solve_fast(qp, 0.05, n_threads=2)
-    monkeypatch.setattr(admm_solver, "MIN_PATCHES_THREADS", 1)
-    pool = solve_fast(qp, 0.05, n_threads=2)
-    assert one.iterations == two.iterations == pool.iterations
-    for r in (two, pool):
-        assert np.array_equal(one.A, r.A) and one.objective == r.objective
 
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")

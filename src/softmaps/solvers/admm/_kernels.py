@@ -10,8 +10,7 @@ edge's two endpoints replace the sparse matrix. :func:`edge_block` runs it from 
 map (forming the block's differences and their dense product itself), :func:`x_step` the
 x-step's Sylvester solve, :func:`nonneg_step` the ``A >= 0`` block. The kernels release the
 GIL and work in fixed halves: with ``Solver(program, n_threads=2)`` the halves run side by
-side in Numba's threads (or, from ``MIN_PATCHES_THREADS`` patches on, the two edge blocks in
-two Python threads), with the same result as on one thread.
+side in Numba's threads, with the same result as on one thread.
 
 Both paths compute the same exact projection (the same finite Newton iteration on the
 threshold, started from the caller's guess), so they agree to rounding.

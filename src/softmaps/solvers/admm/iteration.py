@@ -167,8 +167,6 @@ class Iteration:
     kernel_residual : bool
         The compiled path also forms the fixed-point residual (without Anderson, which
         forms it itself).
-    both : callable
-        ``both(f1, f2) -> (f1(), f2())``, possibly side by side in two threads.
     partial : {None, "source", "target"}
         A partial program's fixed marginal (:attr:`softmaps.program.Program.partial`): the
         ``A >= 0`` block then projects on equal row (column) sums, ``marginal`` each in the
@@ -182,14 +180,14 @@ class Iteration:
     """
 
     def __init__(self, S, layout, phi0, beta, lam, nonneg_block, relax, compiled, in_place,
-                 kernel_residual, both, partial=None, marginal=1.0, parallel_edges=False,
+                 kernel_residual, partial=None, marginal=1.0, parallel_edges=False,
                  parallel_x=False) -> None:
         self.partial, self.marginal = partial, marginal
         self.parallel_edges, self.parallel_x = parallel_edges, parallel_x
         self.S, self.layout, self.phi0, self.beta, self.lam = S, layout, phi0, beta, lam
         self.fixed = lam is not None
         self.nonneg_block, self.relax, self.compiled = nonneg_block, relax, compiled
-        self.in_place, self.kernel_residual, self.both = in_place, kernel_residual, both
+        self.in_place, self.kernel_residual = in_place, kernel_residual
         self.xp, self.bk = S.xp, S.bk
         b1, b2 = S.b1, S.b2
         self.om1, self.om2 = b1.omega[:, None], b2.omega[:, None]
@@ -238,8 +236,8 @@ class Iteration:
             if cached is not None and cached[0] is u:
                 # formed by the previous step's kernels while its rows were in cache
                 return cached[1], cached[2], None, None
-            Y1, Y2 = self.both(lambda: _kernels.split_sum(Z1, W1, self.ends1, S.N2),
-                               lambda: _kernels.split_sum(Z2, W2, self.ends2, S.N1))
+            Y1 = _kernels.split_sum(Z1, W1, self.ends1, S.N2)
+            Y2 = _kernels.split_sum(Z2, W2, self.ends2, S.N1)
             return Y1, Y2, None, None
         P1 = Z1[:, : b1.Ee] - W1[:, : b1.Ee]
         Q1 = Z1[:, b1.Ee:] - W1[:, b1.Ee:]
@@ -259,8 +257,8 @@ class Iteration:
                                    self.M1, self.M2, rho * b1.kappa, rho * b2.kappa,
                                    np.ascontiguousarray(base), *self.V, self.dg,
                                    not self.dg_finite, self.parallel_x)
-        rhs1, rhs2 = self.both(lambda: (S.D1T @ (self.om1 * Y1)) @ b1.M,
-                               lambda: (S.D2T @ (self.om2 * Y2)) @ b2.M)
+        rhs1 = (S.D1T @ (self.om1 * Y1)) @ b1.M
+        rhs2 = (S.D2T @ (self.om2 * Y2)) @ b2.M
         rhs = -(self.phi0)
         rhs = rhs + rho * b1.kappa * rhs1
         rhs = rhs + rho * b2.kappa * rhs2.T
@@ -334,9 +332,10 @@ class Iteration:
                                        self.tau_prev.get(key), b.omega, want_ux, parallel)
 
         AT = np.ascontiguousarray(A.T)    # block 2's rows are differences of A's columns
-        (G1, tau1, res1, K1, Yn1), (G2, tau2, res2, K2, Yn2) = self.both(
-            lambda: half(b1, Z1n, W1n, A, self.d_ends1, self.M1, Y1, self.ends1, t01, 1),
-            lambda: half(b2, Z2n, W2n, AT, self.d_ends2, self.M2, Y2, self.ends2, t02, 2))
+        G1, tau1, res1, K1, Yn1 = half(b1, Z1n, W1n, A, self.d_ends1, self.M1, Y1, self.ends1,
+                                       t01, 1)
+        G2, tau2, res2, K2, Yn2 = half(b2, Z2n, W2n, AT, self.d_ends2, self.M2, Y2, self.ends2,
+                                       t02, 2)
         self.tau_prev[1], self.tau_prev[2] = tau1, tau2
         self.x["res_edges"] = res1 + res2
         self.x["Ynext"] = (un, Yn1, Yn2)

@@ -11,14 +11,10 @@ from ...params import DEFAULT_TIME_LIMIT
 from ...validate import (check_bool, check_choice, check_float, check_int, check_positive,
                          check_threads, check_time_limit)
 
-__all__ = ["Settings", "initial_rho", "auto_rho_scale", "MIN_PATCHES_THREADS"]
+__all__ = ["Settings", "initial_rho", "auto_rho_scale"]
 
 #: Penalty per unit of lambda of the fixed form (its edge multipliers' dual norms sum to lambda).
 RHO_PER_LAM = 60.0
-#: From this many patches (``sqrt(N1 N2)``) on, two threads run the two edge blocks side by
-#: side; below it a Python thread's hand-off costs more than it saves, and the two halves of
-#: each block's rows run in Numba's threads instead.
-MIN_PATCHES_THREADS = 120
 #: Default penalty of the ``A >= 0`` block relative to ``rho``: (automatic form, fixed form).
 #: The automatic form's block only keeps the unnormalised map non-negative, the fixed form's
 #: carries the simplex; the values are the best of a scan over six FAUST and TOSCA pairs
@@ -161,11 +157,10 @@ class Settings:
         leave the setting alone. The dense products are small: threaded BLAS costs more in
         synchronisation than it saves, most of all on a busy machine.
     n_threads : int or None
-        Threads of the compiled path (at most two are used: the halves of the x-step's
-        products in Numba's threads; the two edge blocks in two Python threads from
-        ``sqrt(N1 N2) = MIN_PATCHES_THREADS`` patches on, below it the two halves of each
-        block's rows in Numba's threads). The result does not depend on it. None: two when
-        the process may use two cores or more.
+        Threads of the compiled path: at most two are used, running the fixed halves of
+        each kernel (the x-step's products, each edge block's rows) side by side in Numba's
+        threads. The result does not depend on it. None: two when the process may use two
+        cores or more.
     compiled : bool, optional
         Use the compiled Numba kernels for the edge blocks (NumPy backend only); None: when
         Numba is installed. Same iterates as the NumPy code up to rounding.

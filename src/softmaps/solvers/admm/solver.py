@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor
-from contextlib import ExitStack
 from dataclasses import replace
 from typing import Callable, NamedTuple
 
@@ -27,7 +25,7 @@ from ..result import SolverResult, Status
 from .acceleration import Anderson, Halpern, ResidualBalancer, WindowAverage
 from .certificate import Certificate, ExactMax
 from .iteration import Iteration, StateLayout
-from .settings import MIN_PATCHES_THREADS, Settings, initial_rho
+from .settings import Settings, initial_rho
 from .structure import Structure
 
 __all__ = ["Check", "Solver", "usable_cores"]
@@ -141,17 +139,6 @@ class Solver:
             return 1
         return 2 if (usable_cores() if n is None else n) >= 2 else 1
 
-    def _pool_threads(self) -> int:
-        """Python threads of a step: 2 (the edge blocks, the halves of the dense products
-        side by side) with two threads from ``MIN_PATCHES_THREADS`` patches on, else 1."""
-        return self._threads() if self.n_eff >= MIN_PATCHES_THREADS else 1
-
-    def _parallel_edges(self) -> bool:
-        """Whether each edge block's two row ranges run in Numba's threads: with two threads
-        below ``MIN_PATCHES_THREADS`` patches (where a Python thread's hand-off costs more
-        than a block)."""
-        return self._threads() == 2 and self.n_eff < MIN_PATCHES_THREADS
-
     def solve(self, lam: float | None = None, *, warm_start: dict | None = None,
               tol: float | None = None, time_limit: float | None = None,
               callback: Callable[[Check], None] | None = None) -> SolverResult:
@@ -195,34 +182,15 @@ class Solver:
         changes = {k: v for k, v in (("tol", tol), ("time_limit", time_limit)) if v is not None}
         if changes:
             s = replace(s, **changes)     # validated again
-        with blas_threads(s.n_blas_threads), bk.cpu_threads(s.n_blas_threads), \
-                ExitStack() as stack:
+        with blas_threads(s.n_blas_threads), bk.cpu_threads(s.n_blas_threads):
             t_start = time.perf_counter()
-            pool = None
-            if self._pool_threads() == 2:
-                # the two edge blocks are independent: their dense products and kernels
-                # (GIL released) run side by side
-                pool = stack.enter_context(ThreadPoolExecutor(1, thread_name_prefix="softmaps"))
-
-            def both(f1, f2):
-                """``(f1(), f2())``, the second in the pool's thread when there is one."""
-                if pool is None:
-                    return f1(), f2()
-                fut = pool.submit(f2)
-                try:
-                    r1 = f1()
-                except BaseException:
-                    fut.exception()     # wait for the other half; the caller's error wins
-                    raise
-                return r1, fut.result()
-
-            return _Run(self, s, lam, warm_start, both, t_start, callback).loop()
+            return _Run(self, s, lam, warm_start, t_start, callback).loop()
 
 
 class _Run:
     """The state of one solve (one form, one start): the loop and the result."""
 
-    def __init__(self, solver: Solver, settings: Settings, lam, warm_start, both,
+    def __init__(self, solver: Solver, settings: Settings, lam, warm_start,
                  t_start, callback: Callable[[Check], None] | None = None) -> None:
         self.fixed = fixed = lam is not None
         s = self.settings = settings.for_form(fixed)
@@ -250,10 +218,10 @@ class _Run:
         self.u = bk.asarray(u)
         self.it_ = Iteration(S, layout, solver.phi0, beta, lam, nonneg, s.relax,
                              solver.compiled, in_place=s.anderson == 0 and not s.halpern,
-                             kernel_residual=s.anderson == 0, both=both,
+                             kernel_residual=s.anderson == 0,
                              partial=program.partial,
                              marginal=program.marginal if program.partial else 1.0,
-                             parallel_edges=solver._parallel_edges(),
+                             parallel_edges=solver._threads() == 2,
                              parallel_x=solver._threads() == 2)
         self.it_.sw = self.sw
         self.it_.set_penalty(rho, rho0)
