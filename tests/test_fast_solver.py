@@ -721,3 +721,24 @@ def test_progress_reports_solver_bounds():
     cb(Check(40, 0.5, 2.0, 1.0, 0.5, True))
     assert len(lines) == 1 and "iteration 40" in lines[0] and "gap 5.0e-01" in lines[0]
     assert Progress(False).solver_callback("x") is None
+
+
+@pytest.mark.parametrize("fast_mode", [True, False])
+def test_thread_chooser_keeps_the_faster_mode(fast_mode):
+    """Steps of the faster mode take 1 ms, of the other 20 ms (two threads on busy cores):
+    the chooser ends up on the faster one and runs most steps there, whichever it is."""
+    from softmaps.solvers.admm.acceleration import ThreadChooser
+
+    chooser = ThreadChooser(True)
+    chooser.start()
+    modes = []
+    for step in range(1, 2001):
+        m = chooser.mode(step)
+        modes.append(m)
+        chooser.record(1e-3 if m == fast_mode else 20e-3)
+    assert chooser.parallel == fast_mode
+    assert np.mean(np.array(modes) == fast_mode) > 0.97
+    chooser.start()                          # the next solve starts where this one ended
+    assert chooser.mode(1) == fast_mode
+    never = ThreadChooser(False)
+    assert not any(never.mode(k) for k in range(1, 50))

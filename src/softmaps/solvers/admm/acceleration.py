@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ResidualBalancer", "Anderson", "Halpern", "WindowAverage"]
+__all__ = ["ResidualBalancer", "Anderson", "Halpern", "WindowAverage", "ThreadChooser"]
 
 
 class ResidualBalancer:
@@ -353,3 +353,102 @@ class WindowAverage:
                 self.sums[k], self.counts[k] = None, 0
         self.pushed += 1
         return done
+
+
+class ThreadChooser:
+    """Runs the steps on one thread or two, whichever is faster now.
+
+    The kernels split their work in fixed halves, so a step gives the same iterate on one
+    thread or two; only its duration differs. Two threads are faster on cores that are free
+    and far slower on busy ones (a parallel kernel waits for a thread that the system has not
+    scheduled yet, now and then for milliseconds), so the mode is measured rather than
+    assumed. The solve starts on two threads. At step ``probe_every``, then at doubling
+    intervals up to ``max_every`` (``after_switch`` steps after a switch), and whenever the current mode's mean step time over the
+    last ``window`` steps exceeds the other mode's last measured mean by a quarter, it runs
+    ``probe`` steps in the other mode and switches when their mean is a tenth below the
+    current mode's. Means, not medians: the rare long waits are what make two threads slow.
+    The first four steps of a solve, which may load the kernels and start the threads, are
+    not timed. One chooser serves the solves of a :class:`~softmaps.solvers.admm.Solver`,
+    so a solve starts in the mode the previous one ended in.
+
+    Parameters
+    ----------
+    allowed : bool
+        Whether two threads may be used at all (else every step runs on one).
+    probe, probe_every, max_every, window, after_switch : int
+        Steps per probe; steps before the first probe and most steps between two; steps of
+        the current mode averaged; steps from a switch to the next probe.
+    """
+
+    def __init__(self, allowed: bool, probe: int = 4, probe_every: int = 8,
+                 max_every: int = 4096, window: int = 8, after_switch: int = 64) -> None:
+        self.allowed = allowed
+        self.parallel = allowed
+        self.probe, self.every, self.max_every, self.window = (probe, probe_every, max_every,
+                                                               window)
+        self.after_switch = after_switch
+        self.warm_up = 4
+        self.next = probe_every
+        self.recent: list = []        # durations of the current mode's last steps
+        self.known = {True: None, False: None}   # last measured mean step time per mode
+        self.trial: list | None = None
+        self.step = 0
+        self.switches = 0
+
+    def start(self) -> None:
+        """Begin another solve (steps counted from 1 again), keeping what was measured."""
+        self.trial = None
+        self.step = 0
+        self.next = self.every
+
+    def _current_mean(self) -> float | None:
+        return (float(np.mean(self.recent)) if len(self.recent) >= self.window else None)
+
+    def mode(self, step: int) -> bool:
+        """Whether step ``step`` (counted from 1) runs on two threads.
+
+        Parameters
+        ----------
+        step : int
+
+        Returns
+        -------
+        bool
+        """
+        if not self.allowed:
+            return False
+        self.step = step
+        if self.trial is None:
+            cur, other = self._current_mean(), self.known[not self.parallel]
+            if cur is not None and (step >= self.next
+                                    or (other is not None and cur > 1.25 * other)):
+                self.trial = []
+        return (not self.parallel) if self.trial is not None else self.parallel
+
+    def record(self, seconds: float) -> None:
+        """Record the duration of the step just run in the mode :meth:`mode` gave.
+
+        Parameters
+        ----------
+        seconds : float
+        """
+        if not self.allowed or self.step <= self.warm_up:
+            return      # (the first steps load the kernels and start the threads)
+        if self.trial is None:
+            self.recent = (self.recent + [seconds])[-self.window:]
+            return
+        self.trial.append(seconds)
+        if len(self.trial) < self.probe:
+            return
+        other, current = float(np.mean(self.trial)), self._current_mean()
+        self.known[not self.parallel] = other
+        self.known[self.parallel] = current
+        self.trial = None
+        if other < 0.9 * current:
+            self.parallel = not self.parallel
+            self.recent = []
+            self.switches += 1
+            self.every = self.after_switch     # confirm the new mode soon
+        else:
+            self.every = min(2 * self.every, self.max_every)
+        self.next = self.step + self.every

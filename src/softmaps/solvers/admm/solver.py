@@ -22,7 +22,7 @@ from . import _kernels
 from .backends import get_backend
 from .blas import blas_threads
 from ..result import SolverResult, Status
-from .acceleration import Anderson, Halpern, ResidualBalancer, WindowAverage
+from .acceleration import Anderson, Halpern, ResidualBalancer, ThreadChooser, WindowAverage
 from .certificate import Certificate, ExactMax
 from .iteration import Iteration, StateLayout
 from .settings import Settings, initial_rho
@@ -131,6 +131,8 @@ class Solver:
         N1, N2 = program.shape
         self.n_eff = np.sqrt(N1 * N2)
         self.setup_seconds = time.perf_counter() - t0
+        # one thread or two, measured as the solves go (the results do not depend on it)
+        self._chooser = ThreadChooser(self._threads() == 2)
 
     def _threads(self) -> int:
         """Threads of the compiled path for this program (1 or 2)."""
@@ -221,8 +223,7 @@ class _Run:
                              kernel_residual=s.anderson == 0,
                              partial=program.partial,
                              marginal=program.marginal if program.partial else 1.0,
-                             parallel_edges=solver._threads() == 2,
-                             parallel_x=solver._threads() == 2)
+                             parallel_edges=False, parallel_x=False)
         self.it_.sw = self.sw
         self.it_.set_penalty(rho, rho0)
         self.cert = Certificate(program, S, solver.exact_max, solver.phi, solver.phi0, beta,
@@ -231,6 +232,8 @@ class _Run:
         self.halpern = Halpern(s.restart_beta, bk) if s.halpern else None
         self.balancer = ResidualBalancer(s.balance_every, s.balance_ratio, s.balance_factor)
         self.average = WindowAverage(s.average_window)
+        self.threads = solver._chooser
+        self.threads.start()
         self.exact_start = solver.exact_max.evaluated
         self.history: list = []
         self.callback = callback
@@ -331,7 +334,11 @@ class _Run:
             # time-limit stop (the final bounds then use flows of the same iterate)
             want_ux = ((it + 1) % s.check_every == 0 or it + 1 >= s.max_iter
                        or self._elapsed() >= s.time_limit)
+            two = self.threads.mode(it + 1)
+            self.it_.parallel_edges = self.it_.parallel_x = two
+            t_step = time.perf_counter()
             gu = self.it_.step(u, want_ux)
+            self.threads.record(time.perf_counter() - t_step)
             it += 1
             f, fn = self._residual(u, gu)
             if not np.isfinite(fn):
@@ -376,6 +383,7 @@ class _Run:
             exact_edges=solver.exact_max.evaluated - self.exact_start, history=self.history,
             n_variables=int(N1 * N2 + b1.Er * b1.Ee + b2.Er * b2.Ee + (1 if self.fixed else 0)),
             anderson_steps=self.anderson.steps, anderson_rejected=self.anderson.rejected,
+            two_threads=bool(self.threads.parallel), thread_switches=self.threads.switches,
             restarts=0 if self.halpern is None else self.halpern.restarts,
             y=cert.y, backend=bk.name, setup_seconds=solver.setup_seconds,
             dual=None if cert.dual is None else tuple(bk.to_numpy(d) for d in cert.dual),
