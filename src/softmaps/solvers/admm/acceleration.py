@@ -365,8 +365,8 @@ class ThreadChooser:
     assumed. The solve starts on two threads. At step ``probe_every``, then at doubling
     intervals up to ``max_every`` (``after_switch`` steps after a switch), and whenever the current mode's mean step time over the
     last ``window`` steps exceeds the other mode's last measured mean by a quarter, it runs
-    ``probe`` steps in the other mode and switches when their mean is a tenth below the
-    current mode's. Means, not medians: the rare long waits are what make two threads slow.
+    ``probe`` steps in the other mode and switches when their mean is below the current
+    mode's by two fifths (from two threads to one) or a tenth (from one to two). Means, not medians: the rare long waits are what make two threads slow.
     The first four steps of a solve, which may load the kernels and start the threads, are
     not timed. One chooser serves the solves of a :class:`~softmaps.solvers.admm.Solver`,
     so a solve starts in the mode the previous one ended in.
@@ -444,7 +444,9 @@ class ThreadChooser:
         self.known[not self.parallel] = other
         self.known[self.parallel] = current
         self.trial = None
-        if other < 0.9 * current:
+        # two threads are left only for a clearly faster one: on busy cores they are many
+        # times slower, while a noisy probe should not undo their gain on free ones
+        if other < (0.6 if self.parallel else 0.9) * current:
             self.parallel = not self.parallel
             self.recent = []
             self.switches += 1
