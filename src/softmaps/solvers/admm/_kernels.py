@@ -219,11 +219,7 @@ def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
         The compiled kernels are unavailable (see :func:`available`).
     """
     n_rows, n_e, n_v = Z.shape[0], len(ends[0]), R.shape[1]
-    G = np.empty((n_rows, n_e)) if want_x else np.empty((1, 1))
-    Ux = np.empty((n_rows, n_v)) if want_x else np.empty((1, 1))
-    tau = np.empty(n_rows)
-    res = np.empty(n_rows)
-    Ynext = np.empty((n_rows, n_v))
+    G, Ux, tau, res, Ynext = _edge_outputs(n_rows, n_e, n_v, want_x)
     warm = tau0 is not None
     _get()["edge_step"](Z, W, Yp, R, *ends, float(relax), w, t0, bool(cone),
                         tau0 if warm else tau, warm, om, bool(want_x), G, Ux, tau, res, Ynext)
@@ -273,23 +269,13 @@ def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: fl
         The compiled kernels are unavailable (see :func:`available`).
     """
     n_rows, n_e, n_v = Z.shape[0], len(ends[0]), Y.shape[1]
-    G = np.empty((n_rows, n_e)) if want_x else np.empty((1, 1))
-    Ux = np.empty((n_rows, n_v)) if want_x else np.empty((1, 1))
-    tau = np.empty(n_rows)
-    res = np.empty(n_rows)
-    Ynext = np.empty((n_rows, n_v))
+    G, Ux, tau, res, Ynext = _edge_outputs(n_rows, n_e, n_v, want_x)
     R, T, Yp = (np.empty((n_rows, n_v)) for _ in range(3))
     warm = tau0 is not None
     args = (EDGE_PARTS, Amap, *d_ends, float(kappa), Y, M, R, T, Z, W, Yp, *ends, float(relax),
             w, t0, bool(cone), tau0 if warm else tau, warm, om, bool(want_x), G, Ux, tau, res,
             Ynext)
-    if parallel and _PARALLEL.acquire(blocking=False):
-        try:
-            _get()["edge_block_parallel"](*args)
-        finally:
-            _PARALLEL.release()
-    else:
-        _get()["edge_block"](*args)
+    _run("edge_block", args, parallel)
     return (G if want_x else None), tau, float(res.sum()), (Ux if want_x else None), Ynext
 
 
@@ -343,13 +329,7 @@ def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
             np.empty((N1, N2)), np.empty((N1, N2)), np.empty((N1, N2)))
     args = (Y1, om1, *d_ends1, M1, Y2, om2, *d_ends2, M2, float(c1), float(c2), base, V1, V1T,
             V2, V2T, dg, bool(zero_mode), *bufs, A)
-    if parallel and _PARALLEL.acquire(blocking=False):
-        try:
-            _get()["x_step_parallel"](*args)
-        finally:
-            _PARALLEL.release()
-    else:
-        _get()["x_step"](*args)
+    _run("x_step", args, parallel)
     return A
 
 
@@ -408,6 +388,27 @@ def nonneg_step(A: np.ndarray, Z0: np.ndarray, W0: np.ndarray, relax: float, sim
     return float(_get()["nonneg_step"](A.reshape(-1), Z0.reshape(-1), W0.reshape(-1),
                                         float(relax), 1.0, bool(simplex), V,
                                         Z0n.reshape(-1), W0n.reshape(-1)))
+
+
+def _edge_outputs(n_rows: int, n_e: int, n_v: int, want_x: bool):
+    """Output arrays of an edge kernel: ``G, Ux`` (placeholders unless ``want_x``), the
+    thresholds, the rows' residuals and the next ``Q + P C``."""
+    G = np.empty((n_rows, n_e)) if want_x else np.empty((1, 1))
+    Ux = np.empty((n_rows, n_v)) if want_x else np.empty((1, 1))
+    return G, Ux, np.empty(n_rows), np.empty(n_rows), np.empty((n_rows, n_v))
+
+
+def _run(name: str, args: tuple, parallel: bool) -> None:
+    """Kernel ``name`` on ``args``: its parallel form when asked for and no other thread of
+    the process runs one (Numba's default threading layer is not thread-safe), else the
+    serial one (the same result)."""
+    if parallel and _PARALLEL.acquire(blocking=False):
+        try:
+            _get()[name + "_parallel"](*args)
+        finally:
+            _PARALLEL.release()
+    else:
+        _get()[name](*args)
 
 
 def _get():

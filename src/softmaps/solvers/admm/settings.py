@@ -159,8 +159,9 @@ class Settings:
     n_threads : int or None
         Threads of the compiled path: at most two are used, running the fixed halves of
         each kernel (the x-step's products, each edge block's rows) side by side in Numba's
-        threads. The result does not depend on it. None: two when the process may use two
-        cores or more.
+        threads, and only while measured faster than one (see
+        :class:`~softmaps.solvers.admm.acceleration.ThreadChooser`). The result does not
+        depend on it. None: two when the process may use two cores or more.
     compiled : bool, optional
         Use the compiled Numba kernels for the edge blocks (NumPy backend only); None: when
         Numba is installed. Same iterates as the NumPy code up to rounding.
