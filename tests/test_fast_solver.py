@@ -742,3 +742,26 @@ def test_thread_chooser_keeps_the_faster_mode(fast_mode):
     assert chooser.mode(1) == fast_mode
     never = ThreadChooser(False)
     assert not any(never.mode(k) for k in range(1, 50))
+
+
+@pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
+def test_two_thread_solves_in_concurrent_threads(qp):
+    """Numba's default threading layer is not thread-safe: solves on two threads started
+    from several Python threads at once must neither crash nor change (a solve whose
+    parallel kernel is busy elsewhere runs that kernel on one thread)."""
+    import threading
+
+    ref = solve_fast(qp, 0.05, n_threads=1)
+    out = {}
+
+    def work(k):
+        out[k] = solve_fast(qp, 0.05, n_threads=2)
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(out) == [0, 1, 2]
+    for r in out.values():
+        assert r.iterations == ref.iterations and np.array_equal(r.A, ref.A)
