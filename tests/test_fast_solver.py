@@ -392,28 +392,38 @@ def test_compiled_solver_matches_numpy(case, lp, qp):
 
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
-@pytest.mark.parametrize("cone", [False, True])
-def test_fused_edge_step_matches_numpy(cone):
-    """The in-place kernel against the step written out in NumPy: flows ``G = P + Yp C^T``,
+@pytest.mark.parametrize("cone, n_rows", [(False, 23), (True, 23), (True, 1)])
+def test_fused_edge_step_matches_numpy(cone, n_rows):
+    """The in-place edge kernel against the step written out in NumPy: the block's
+    differences ``R = kappa D A`` and ``Yp = (R - Y) M``, flows ``G = P + Yp C^T``,
     ``V = relax [G, R - G C] + (1 - relax) Z + W`` projected by rows, the new multiplier, the
-    residual, and the next step's ``Q + P C``."""
+    residual, and the next step's ``Q + P C``; the same bits with its row ranges on one
+    thread or two."""
     import scipy.sparse as sp
 
     from softmaps.solvers.admm import _kernels
 
     rng = np.random.default_rng(7)
-    n_rows, n_v, relax = 23, 9, 1.8
+    n_v, n_map, relax, kappa = 9, 6, 1.8, 1.7
     edges = np.array([(i, (i + 1) % n_v) for i in range(n_v)] + [(0, 4), (2, 7), (3, 8)])
     n_e = len(edges)
     C = sp.csr_matrix((np.r_[rng.uniform(1, 2, n_e), -rng.uniform(1, 2, n_e)],
                        (np.r_[np.arange(n_e), np.arange(n_e)], np.r_[edges[:, 0], edges[:, 1]])),
                       shape=(n_e, n_v))
+    a = rng.integers(0, n_map, n_rows)
+    b = (a + rng.integers(1, n_map, n_rows)) % n_map
+    D = sp.csr_matrix((np.r_[np.ones(n_rows), -np.ones(n_rows)],
+                       (np.r_[np.arange(n_rows), np.arange(n_rows)], np.r_[a, b])),
+                      shape=(n_rows, n_map))
     Z, W = rng.normal(size=(2, n_rows, n_e + n_v))
-    Yp, R = rng.normal(size=(2, n_rows, n_v))
+    A, Y = rng.normal(size=(n_map, n_v)), rng.normal(size=(n_rows, n_v))
+    M = np.linalg.inv(np.eye(n_v) + (C.T @ C).toarray())
     w = rng.uniform(0.5, 2.0, n_e + n_v)
     t0 = rng.uniform(-0.5, 2.0, n_rows) if cone else rng.uniform(0.1, 2.0, n_rows)
     tau0, om = rng.uniform(0, 1, n_rows), rng.uniform(0.5, 1.5, n_rows)
 
+    R = kappa * (D @ A)
+    Yp = (R - Y) @ M
     G = (Z - W)[:, :n_e] + Yp @ C.T.toarray()
     H = R - G @ C.toarray()
     V = relax * np.hstack([G, H]) + (1 - relax) * Z + W
@@ -423,17 +433,23 @@ def test_fused_edge_step_matches_numpy(cone):
     Ux = H - Z[:, n_e:] + W[:, n_e:]
     Ynext = (Zn - Wn)[:, n_e:] + (Zn - Wn)[:, :n_e] @ C.toarray()
 
-    ends = _kernels.edge_ends(C)
-    Zi, Wi = Z.copy(), W.copy()
-    Gi, taui, resi, Uxi, Yi = _kernels.edge_step(Zi, Wi, Yp, R, ends, relax, w, t0, cone, tau0,
-                                                 om, True)
-    for a, b in ((Zi, Zn), (Wi, Wn), (Gi, G), (taui, tau), (Uxi, Ux), (Yi, Ynext)):
-        assert np.allclose(a, b, rtol=0, atol=1e-12)
+    ends, d_ends = _kernels.edge_ends(C), _kernels.edge_ends(D)
+    outs = []
+    for parallel in (False, True):
+        Zi, Wi = Z.copy(), W.copy()
+        outs.append((Zi, Wi) + _kernels.edge_block(Zi, Wi, A, d_ends, kappa, Y, M, ends, relax,
+                                                   w, t0, cone, tau0, om, True, parallel))
+    for x, y in zip(*outs):
+        assert np.array_equal(x, y)
+    Zi, Wi, Gi, taui, resi, Uxi, Yi = outs[0]
+    for x, y in ((Zi, Zn), (Wi, Wn), (Gi, G), (taui, tau), (Uxi, Ux), (Yi, Ynext)):
+        assert np.allclose(x, y, rtol=0, atol=1e-12)
     assert abs(resi - res) <= 1e-12 * res
+    assert not np.array_equal(Zi, Z)       # (the step did move the rows)
     assert np.allclose(_kernels.split_sum(Zi, Wi, ends, n_v), Ynext, rtol=0, atol=1e-12)
     Zj, Wj = Z.copy(), W.copy()
-    Gj, _, _, Uxj, Yj = _kernels.edge_step(Zj, Wj, Yp, R, ends, relax, w, t0, cone, tau0, om,
-                                           False)
+    Gj, _, _, Uxj, Yj = _kernels.edge_block(Zj, Wj, A, d_ends, kappa, Y, M, ends, relax, w, t0,
+                                            cone, tau0, om, False)
     assert Gj is None and Uxj is None      # the flows are formed only when asked for
     assert np.array_equal(Zj, Zi) and np.array_equal(Yj, Yi)
 
@@ -466,50 +482,6 @@ def test_compiled_threads_do_not_change_the_result(qp, lam):
     two = solve_fast(qp, lam, n_threads=2)
     assert one.iterations == two.iterations
     assert np.array_equal(one.A, two.A) and one.objective == two.objective
-
-
-@pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
-@pytest.mark.parametrize("n_rows", [29, 1])
-def test_edge_block_from_the_map_is_the_edge_step(n_rows):
-    """``edge_block`` forms ``R = kappa D A`` and ``Yp = (R - Y) M`` itself, by row ranges:
-    against ``edge_step`` given both from NumPy, and the same bits on one thread or two."""
-    import scipy.sparse as sp
-
-    from softmaps.solvers.admm import _kernels
-
-    rng = np.random.default_rng(3)
-    n_v, n_map, kappa = 8, 6, 1.7
-
-    def incidence(pairs, n):
-        pairs = np.asarray(pairs)
-        k = len(pairs)
-        return sp.csr_matrix((np.r_[np.ones(k), -np.ones(k)],
-                              (np.r_[np.arange(k), np.arange(k)], np.r_[pairs[:, 0], pairs[:, 1]])),
-                             shape=(k, n))
-
-    C = incidence([(i, (i + 1) % n_v) for i in range(n_v)] + [(0, 5), (1, 6)], n_v)
-    D = incidence([(i % n_map, (i * 3 + 1) % n_map) if i % n_map != (i * 3 + 1) % n_map
-                   else (0, 1) for i in range(n_rows)], n_map)
-    n_e = C.shape[0]
-    ends, d_ends = _kernels.edge_ends(C), _kernels.edge_ends(D)
-    Z, W = rng.normal(size=(2, n_rows, n_e + n_v))
-    A, Y = rng.normal(size=(n_map, n_v)), rng.normal(size=(n_rows, n_v))
-    M = np.linalg.inv(np.eye(n_v) + (C.T @ C).toarray())
-    w, t0 = rng.uniform(0.5, 2.0, n_e + n_v), rng.uniform(-0.5, 2.0, n_rows)
-    om = rng.uniform(0.5, 1.5, n_rows)
-    R = kappa * (D @ A)
-    Zr, Wr = Z.copy(), W.copy()
-    ref = _kernels.edge_step(Zr, Wr, (R - Y) @ M, R, ends, 1.8, w, t0, True, None, om, True)
-    outs = []
-    for parallel in (False, True):
-        Zi, Wi = Z.copy(), W.copy()
-        outs.append((Zi, Wi) + _kernels.edge_block(Zi, Wi, A, d_ends, kappa, Y, M, ends, 1.8,
-                                                   w, t0, True, None, om, True, parallel))
-    for a, b in zip(*outs):
-        assert np.array_equal(a, b)
-    for a, b in zip(outs[0], (Zr, Wr) + ref):
-        assert np.allclose(a, b, rtol=0, atol=1e-12)
-    assert not np.array_equal(outs[0][0], Z)       # (the step did move the rows)
 
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
@@ -626,9 +598,10 @@ def test_settings_are_validated_in_one_place(lp):
                 dict(compiled="yes"), dict(max_iter=1.5), dict(no_such_option=1)):
         with pytest.raises(ParameterError):
             Solver(lp, **bad)
-    assert Settings(halpern=True).relaxation == 1.9 and Settings().relaxation == 1.8
+    assert Settings(halpern=True).for_form(False).relax == 1.9
+    assert Settings().for_form(False).relax == 1.8
     # a replaced variant takes its own default relaxation
-    assert Settings.from_options(None, halpern=True).relaxation == 1.9
+    assert Settings.from_options(None, halpern=True).for_form(False).relax == 1.9
     auto, fixed = Settings().for_form(False), Settings().for_form(True)
     assert (auto.relax, fixed.relax) == (1.8, 1.9)
     assert auto.nonneg_weight < fixed.nonneg_weight

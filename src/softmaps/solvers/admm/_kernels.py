@@ -3,11 +3,11 @@
 In NumPy, most of an ADMM iteration is spent on the two edge blocks ``(E, E' + N')``: the
 flows of the x-step (a product with the scaled incidence ``C``), the over-relaxed point, the
 row-wise weighted-l1 projections (each Michelot-Newton step a handful of full passes with
-temporaries) and the multiplier update. :func:`edge_step` does all of it row by row with
-the row in cache, in place, and forms the ``Q + P C`` of the next x-step on the way
+temporaries) and the multiplier update. :func:`edge_block` does all of it row by row with
+the row in cache, in place, from the x-step's map (forming the block's differences and
+their dense product itself), and forms the ``Q + P C`` of the next x-step on the way
 (:func:`split_sum` does that alone, for a step that starts from a changed state); each
-edge's two endpoints replace the sparse matrix. :func:`edge_block` runs it from the x-step's
-map (forming the block's differences and their dense product itself), :func:`x_step` the
+edge's two endpoints replace the sparse matrix. :func:`x_step` runs the
 x-step's Sylvester solve, :func:`nonneg_step` the ``A >= 0`` block. The kernels release the
 GIL and work in fixed halves: with ``Solver(program, n_threads=2)`` the halves run side by
 side in Numba's threads, with the same result as on one thread.
@@ -26,8 +26,8 @@ import threading
 
 import numpy as np
 
-__all__ = ["available", "edge_block", "edge_ends", "edge_step", "nonneg_step", "proj_l1_rows",
-           "proj_simplex", "split_sum", "x_step", "EDGE_PARTS"]
+__all__ = ["available", "edge_block", "edge_ends", "nonneg_step", "proj_l1_rows", "proj_simplex",
+           "split_sum", "x_step", "EDGE_PARTS"]
 
 _compiled = None
 _failed = False
@@ -60,7 +60,6 @@ def _load():
         _failed = True
         return None
     _compiled = dict(proj_rows=_numba_kernels.proj_rows, split_sum=_numba_kernels.split_sum,
-                     edge_step=_numba_kernels.edge_step,
                      edge_block=_numba_kernels.edge_block,
                      edge_block_parallel=_numba_kernels.edge_block_parallel,
                      x_step=_numba_kernels.x_step,
@@ -74,7 +73,7 @@ def proj_l1_rows(X: np.ndarray, w: np.ndarray, t0: np.ndarray, cone: bool,
                  tau0: np.ndarray | None = None, out: np.ndarray | None = None):
     """Compiled :func:`softmaps.solvers.admm.projections.proj_l1_rows` with a warm start.
 
-    The solver runs the same row projection inside :func:`edge_step`; this entry point
+    The solver runs the same row projection inside :func:`edge_block`; this entry point
     checks it on its own against the NumPy one (tests).
 
     Parameters
@@ -169,73 +168,19 @@ def split_sum(Z: np.ndarray, W: np.ndarray, ends, n_v: int) -> np.ndarray:
     return Y
 
 
-def edge_step(Z: np.ndarray, W: np.ndarray, Yp: np.ndarray, R: np.ndarray, ends,
-              relax: float, w: np.ndarray, t0: np.ndarray, cone: bool,
-              tau0: np.ndarray | None, om: np.ndarray, want_x: bool):
-    """Flows, over-relaxation, row projections and multiplier update of one edge block, in
-    place, fused with the :func:`split_sum` of the next step.
-
-    ``G = P + Yp C^T`` with ``P = (Z - W)[:, :Ee]``, ``K = [G, R - G C]``,
-    ``V = relax K + (1 - relax) Z + W``; each row of ``V`` is projected (as
-    :func:`proj_l1_rows`, warm-started at ``tau0``) into ``Z``, and ``W = V - Z``.
-
-    Parameters
-    ----------
-    Z, W : (R, Ee + ne) float64 arrays, C-contiguous
-        Split variable and scaled multiplier of the previous iterate; overwritten by the new
-        one.
-    Yp : (R, ne) float64 array
-        ``(R - Y) M`` of the x-step.
-    R : (R, ne) float64 array
-        Scaled differences ``kappa D A`` of the x-step.
-    ends : tuple
-        :func:`edge_ends` of ``C`` ``(Ee, ne)``.
-    relax : float
-        Over-relaxation factor.
-    w, t0, cone, tau0
-        As in :func:`proj_l1_rows`.
-    om : (R,) float64 array
-        Row weights of the residual norm.
-    want_x : bool
-        Also return the flows ``G`` and ``Ux = (R - G C) - Z_h + W_h`` (the disposal
-        multipliers of the x-step up to the factor ``kappa rho omega``), for the bounds.
-
-    Returns
-    -------
-    G : (R, Ee) float64 array or None
-        The flows (``want_x`` only).
-    tau : (R,) float64 array
-        The projection thresholds.
-    res : float
-        ``sum_i om_i ||(Zn, Wn)_i - (Z, W)_i||^2``.
-    Ux : (R, ne) float64 array or None
-        The x-step's disposal multipliers, unscaled (``want_x`` only).
-    Ynext : (R, ne) float64 array
-        ``Q + P C`` of the new iterate.
-
-    Raises
-    ------
-    RuntimeError
-        The compiled kernels are unavailable (see :func:`available`).
-    """
-    n_rows, n_e, n_v = Z.shape[0], len(ends[0]), R.shape[1]
-    G, Ux, tau, res, Ynext = _edge_outputs(n_rows, n_e, n_v, want_x)
-    warm = tau0 is not None
-    _get()["edge_step"](Z, W, Yp, R, *ends, float(relax), w, t0, bool(cone),
-                        tau0 if warm else tau, warm, om, bool(want_x), G, Ux, tau, res, Ynext)
-    return (G if want_x else None), tau, float(res.sum()), (Ux if want_x else None), Ynext
-
-
 def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: float,
                Y: np.ndarray, M: np.ndarray, ends, relax: float, w: np.ndarray,
                t0: np.ndarray, cone: bool, tau0: np.ndarray | None, om: np.ndarray,
                want_x: bool, parallel: bool = False):
-    """:func:`edge_step` of one edge block from the x-step's map, with its ``R = kappa D A``
-    and ``Yp = (R - Y) M`` formed row range by row range inside the kernel.
+    """Flows, over-relaxation, row projections and multiplier update of one edge block from
+    the x-step's map, in place, fused with the :func:`split_sum` of the next step.
 
-    The rows are always taken in :data:`EDGE_PARTS` ranges (each with its own dense
-    product), so the result is the same whether the ranges run one after another or side by
-    side.
+    ``R = kappa D A`` and ``Yp = (R - Y) M`` are formed row range by row range inside the
+    kernel; then ``G = P + Yp C^T`` with ``P = (Z - W)[:, :Ee]``, ``K = [G, R - G C]``,
+    ``V = relax K + (1 - relax) Z + W``; each row of ``V`` is projected (as
+    :func:`proj_l1_rows`, warm-started at ``tau0``) into ``Z``, and ``W = V - Z``. The rows
+    are always taken in :data:`EDGE_PARTS` ranges (each with its own dense product), so the
+    result is the same whether the ranges run one after another or side by side.
 
     Parameters
     ----------
@@ -251,8 +196,17 @@ def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: fl
         ``Q + P C`` of the state.
     M : (ne, ne) float64 array, C-contiguous
         ``(I + kappa^2 L_w)^{-1}`` of the other graph.
-    ends, relax, w, t0, cone, tau0, om, want_x
-        As in :func:`edge_step`.
+    ends : tuple
+        :func:`edge_ends` of ``C`` ``(Ee, ne)``.
+    relax : float
+        Over-relaxation factor.
+    w, t0, cone, tau0
+        As in :func:`proj_l1_rows`.
+    om : (R,) float64 array
+        Row weights of the residual norm.
+    want_x : bool
+        Also return the flows ``G`` and ``Ux = (R - G C) - Z_h + W_h`` (the disposal
+        multipliers of the x-step up to the factor ``kappa rho omega``), for the bounds.
     parallel : bool
         Run the ranges side by side in Numba's threads. Only one thread of the process at a
         time runs the parallel kernel (Numba's default threading layer is not thread-safe);
@@ -260,8 +214,16 @@ def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: fl
 
     Returns
     -------
-    G, tau, res, Ux, Ynext
-        As in :func:`edge_step`.
+    G : (R, Ee) float64 array or None
+        The flows (``want_x`` only).
+    tau : (R,) float64 array
+        The projection thresholds.
+    res : float
+        ``sum_i om_i ||(Zn, Wn)_i - (Z, W)_i||^2``.
+    Ux : (R, ne) float64 array or None
+        The x-step's disposal multipliers, unscaled (``want_x`` only).
+    Ynext : (R, ne) float64 array
+        ``Q + P C`` of the new iterate.
 
     Raises
     ------

@@ -249,14 +249,6 @@ def edge_rows(lo, hi, Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, war
 
 
 @_njit
-def edge_step(Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x,
-              G, Ux, tau_out, res, Ynext):  # pragma: no cover - compiled
-    """:func:`edge_rows` of every row."""
-    edge_rows(0, R.shape[0], Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om,
-              want_x, G, Ux, tau_out, res, Ynext)
-
-
-@_njit
 def edge_range(lo, hi, Amap, ja, jb, da, db, kappa, Y, M, R, T, Z, W, Yp, ia, ib, ca, cb,
                relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out, res,
                Ynext):  # pragma: no cover - compiled

@@ -363,13 +363,15 @@ class ThreadChooser:
     and far slower on busy ones (a parallel kernel waits for a thread that the system has not
     scheduled yet, now and then for milliseconds), so the mode is measured rather than
     assumed. The solve starts on two threads. At step ``probe_every``, then at doubling
-    intervals up to ``max_every`` (``after_switch`` steps after a switch), and whenever the current mode's mean step time over the
-    last ``window`` steps exceeds the other mode's last measured mean by a quarter, it runs
-    ``probe`` steps in the other mode and switches when their mean is below the current
-    mode's by two fifths (from two threads to one) or a tenth (from one to two). Means, not medians: the rare long waits are what make two threads slow.
-    The first four steps of a solve, which may load the kernels and start the threads, are
-    not timed. One chooser serves the solves of a :class:`~softmaps.solvers.admm.Solver`,
-    so a solve starts in the mode the previous one ended in.
+    intervals up to ``max_every`` (``after_switch`` steps after a switch), and whenever the
+    current mode's mean step time over the last ``window`` steps exceeds the other mode's
+    last measured mean by a quarter, it runs ``probe`` steps in the other mode and switches
+    when their mean is below the current mode's by two fifths (from two threads to one) or a
+    tenth (from one to two). Means, not medians: the rare long waits are what make two
+    threads slow. The first four steps of a solve, which may load the kernels and start the
+    threads, are not timed. One chooser serves the solves of a
+    :class:`~softmaps.solvers.admm.Solver`, so a solve starts in the mode the previous one
+    ended in.
 
     Parameters
     ----------

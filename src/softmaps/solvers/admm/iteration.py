@@ -173,17 +173,11 @@ class Iteration:
         fixed form and a common free sum in the automatic form.
     marginal : float
         The fixed form's row (column) sum of a partial program.
-    parallel_edges, parallel_x : bool
-        Compiled path: run the two row ranges of each edge block (``parallel_edges``) and the
-        two halves of the x-step's products (``parallel_x``) side by side in Numba's threads
-        (the iterates do not depend on it).
     """
 
     def __init__(self, S, layout, phi0, beta, lam, nonneg_block, relax, compiled, in_place,
-                 kernel_residual, partial=None, marginal=1.0, parallel_edges=False,
-                 parallel_x=False) -> None:
+                 kernel_residual, partial=None, marginal=1.0) -> None:
         self.partial, self.marginal = partial, marginal
-        self.parallel_edges, self.parallel_x = parallel_edges, parallel_x
         self.S, self.layout, self.phi0, self.beta, self.lam = S, layout, phi0, beta, lam
         self.fixed = lam is not None
         self.nonneg_block, self.relax, self.compiled = nonneg_block, relax, compiled
@@ -245,7 +239,7 @@ class Iteration:
         Q2 = Z2[:, b2.Ee:] - W2[:, b2.Ee:]
         return Q1 + b1.right(P1), Q2 + b2.right(P2), P1, P2
 
-    def _solve_A(self, u, Y1, Y2):
+    def _solve_A(self, u, Y1, Y2, parallel=False):
         """The map of the x-step from the edge sums (the Sylvester solve in eigenbases)."""
         S, rho, view = self.S, self.rho, self.layout.view
         b1, b2 = S.b1, S.b2
@@ -256,7 +250,7 @@ class Iteration:
             return _kernels.x_step(Y1, Y2, self.d_ends1, self.d_ends2, b1.omega, b2.omega,
                                    self.M1, self.M2, rho * b1.kappa, rho * b2.kappa,
                                    np.ascontiguousarray(base), *self.V, self.dg,
-                                   not self.dg_finite, self.parallel_x)
+                                   not self.dg_finite, parallel)
         rhs1 = (S.D1T @ (self.om1 * Y1)) @ b1.M
         rhs2 = (S.D2T @ (self.om2 * Y2)) @ b2.M
         rhs = -(self.phi0)
@@ -318,13 +312,11 @@ class Iteration:
         self.x.update(G1=G1, G2=G2)
         return tau1, tau2
 
-    def _edges_compiled(self, u, un, A, Y1, Y2, t01, t02, want_ux):
+    def _edges_compiled(self, u, un, A, Y1, Y2, t01, t02, want_ux, parallel):
         """The same in the fused kernels, in place in ``un``; the residual of the blocks."""
         S, view, rho = self.S, self.layout.view, self.rho
         b1, b2 = S.b1, S.b2
         Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
-
-        parallel = self.parallel_edges
 
         def half(b, Zn_, Wn_, Amap, d_ends, M, Y_, ends_, t0_, key):
             return _kernels.edge_block(Zn_, Wn_, Amap, d_ends, b.kappa, Y_, M, ends_,
@@ -358,7 +350,7 @@ class Iteration:
         return marginal_rows(out, self.partial, xp=xp)
 
     # ------------------------------------------------------------------ the step
-    def step(self, u, want_ux: bool):
+    def step(self, u, want_ux: bool, parallel: bool = False):
         """One step ``u -> g(u)``; the x-iterate goes to :attr:`x`.
 
         Parameters
@@ -367,6 +359,9 @@ class Iteration:
             The state; overwritten on the compiled path when ``in_place``.
         want_ux : bool
             Also form the flows and the x-step multipliers (for a bound check).
+        parallel : bool
+            Compiled path: run the fixed halves of the kernels side by side in Numba's threads
+            (the new state does not depend on it).
 
         Returns
         -------
@@ -376,7 +371,7 @@ class Iteration:
         xp, view, relax = self.xp, self.layout.view, self.relax
         tail0 = self.layout.tail0
         Y1, Y2, P1, P2 = self._edge_sums(u)
-        A = self._solve_A(u, Y1, Y2)
+        A = self._solve_A(u, Y1, Y2, parallel)
         # the compiled A >= 0 block forms its own part of the residual
         fused0 = self.compiled and self.nonneg_block and self.partial is None
         if fused0:
@@ -391,7 +386,7 @@ class Iteration:
             tail_old = None
         t01, t02 = self._budgets(u)
         if self.compiled:
-            tau1, tau2 = self._edges_compiled(u, un, A, Y1, Y2, t01, t02, want_ux)
+            tau1, tau2 = self._edges_compiled(u, un, A, Y1, Y2, t01, t02, want_ux, parallel)
         else:
             tau1, tau2 = self._edges_numpy(u, un, A, Y1, Y2, P1, P2, t01, t02, want_ux)
         self.x["A"] = A

@@ -142,10 +142,9 @@ class Settings:
     restart_beta : (float, float, float)
         Sufficient, necessary and artificial restart factors of ``halpern``.
     average_window : int, optional
-        Bound checks per window of averaged iterates (default :data:`AVERAGE_WINDOW` of the
-        form) (map, flows, x-step potentials),
-        tried as further candidates of both bounds about every ``average_window / 2`` checks
-        (0: none).
+        Bound checks per window of averaged iterates (map, flows, x-step potentials), tried
+        as further candidates of both bounds about every ``average_window / 2`` checks (0:
+        none); default :data:`AVERAGE_WINDOW` of the form.
     balance_every : int
         Iterations between residual-balancing checks of ``rho`` (0: never balance); the
         interval doubles whenever ``rho`` reverses direction.
@@ -299,11 +298,6 @@ class Settings:
                        nonneg_weight=NONNEG_WEIGHT[f], check_every=CHECK_EVERY[f],
                        average_window=AVERAGE_WINDOW[f])
         return replace(self, **{k: default[k] if v is None else v for k, v in given.items()})
-
-    @property
-    def relaxation(self) -> float:
-        """The over-relaxation factor: ``relax``, or the automatic form's default."""
-        return self.for_form(False).relax
 
     def as_dict(self) -> dict:
         """The settings as a plain dict.

@@ -222,8 +222,7 @@ class _Run:
                              solver.compiled, in_place=s.anderson == 0 and not s.halpern,
                              kernel_residual=s.anderson == 0,
                              partial=program.partial,
-                             marginal=program.marginal if program.partial else 1.0,
-                             parallel_edges=False, parallel_x=False)
+                             marginal=program.marginal if program.partial else 1.0)
         self.it_.sw = self.sw
         self.it_.set_penalty(rho, rho0)
         self.cert = Certificate(program, S, solver.exact_max, solver.phi, solver.phi0, beta,
@@ -335,9 +334,8 @@ class _Run:
             want_ux = ((it + 1) % s.check_every == 0 or it + 1 >= s.max_iter
                        or self._elapsed() >= s.time_limit)
             two = self.threads.mode(it + 1)
-            self.it_.parallel_edges = self.it_.parallel_x = two
             t_step = time.perf_counter()
-            gu = self.it_.step(u, want_ux)
+            gu = self.it_.step(u, want_ux, two)
             self.threads.record(time.perf_counter() - t_step)
             it += 1
             f, fn = self._residual(u, gu)
