@@ -24,11 +24,9 @@ settings run for run.
 ``--numpy`` adds the fast solver without its Numba kernels (``compiled=False``) as its own rows,
 run in the same invocation for a side-by-side speed-up.
 
-Seconds are the solve's own: each child process first imports POT and loads the compiled
-kernels by two steps of each form (one-time costs of a process, 1-3 s; reported in
-``import_s`` of ``--json``), and runs
-with ``POT_BACKEND_DISABLE_PYTORCH=1`` so that an installed PyTorch does not count in the peak
-memory.
+Seconds are the solve's own: each child process first loads the compiled kernels by two
+steps of each form (one-time costs of a process, about a second; reported in ``import_s`` of
+``--json``).
 
 Prints a markdown table: pair, N, variables (of the fast solver's split / of the sparse LP),
 seconds, iterations, peak memory, certified relative gap, objective, and status, and writes it
@@ -233,9 +231,7 @@ def main(argv=None) -> None:
         except json.JSONDecodeError:
             options[name] = value      # a plain string, e.g. a backend name
     cache = Path(tempfile.mkdtemp(prefix="softmaps_bench_"))
-    # POT imports PyTorch when it is installed (+290 MB resident): not the solver's memory
-    env = dict(os.environ, POT_BACKEND_DISABLE_PYTORCH="1",
-               SOFTMAPS_BENCH_THREADS=str(args.threads),
+    env = dict(os.environ, SOFTMAPS_BENCH_THREADS=str(args.threads),
                SOFTMAPS_BENCH_OPTIONS=json.dumps(options))
     rows, lines = [], []
 

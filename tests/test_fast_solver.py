@@ -9,7 +9,7 @@ import pytest
 
 from softmaps.errors import SolverError
 from softmaps.program import Program, make_graph
-from softmaps.solvers import SOLVERS, solve
+from softmaps.solvers import SOLVERS, make_solver, solve
 from softmaps.solvers.admm import solve_fast
 from softmaps.solvers.admm.projections import proj_l1_rows, proj_simplex
 from softmaps.gemd import continuity_energies
@@ -260,6 +260,24 @@ def test_exact_max_skips_edges_but_keeps_the_max(lp):
     got = float(em(A, b1, b2)[0])
     assert abs(got - max(r.max(), c.max())) <= 1e-12 * max(r.max(), c.max())
     assert em.evaluated < len(r) + len(c)
+
+
+@pytest.mark.parametrize("form", ["auto", "fixed"])
+def test_edge_bounds_bound_every_edge_and_give_the_exact_energy(lp, qp, form):
+    from softmaps.pipeline import map_from_solution
+
+    for prog in (lp, qp):
+        solver = make_solver(prog, "fast")
+        lam = None if form == "auto" else 0.5 * lambda_star(prog, solver.solve(None).A)
+        res = solver.solve(lam)
+        b1, b2 = res.edge_bounds
+        r, c = continuity_energies(res.A, prog.source.as_tuple(), prog.target.as_tuple())
+        assert np.all(r <= b1 * (1 + 1e-12)) and np.all(c <= b2 * (1 + 1e-12))
+        P, _, e = map_from_solution(prog, res, lam)
+        full = prog.energies(P)
+        assert e.E_cont == pytest.approx(full.E_cont, rel=1e-12)
+        assert np.isnan(np.concatenate([e.row_gemd, e.col_gemd])).any() or \
+            np.allclose(e.row_gemd, full.row_gemd)
 
 
 # ----------------------------------------------------------------------------- array backends

@@ -89,3 +89,78 @@ def test_gemd_caps_the_ground_distance():
     assert g(np.array([1.0, 0, 0]), np.array([0, 0, 1.0])) == pytest.approx(1.5)
     with pytest.raises(ParameterError, match="garbage cost must be > 0"):
         GEMD(3, edges, np.array([1.0, 1.0]), 0.0)
+
+
+def bipartite_emd(c, c2, ground, leave):
+    """Independent oracle: the bipartite form with a garbage bin, by POT's network simplex."""
+    import ot
+
+    n = len(c)
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n], M[n, :n] = ground, leave, leave
+    return float(ot.emd2(np.append(c, c2.sum()), np.append(c2, c.sum()), M))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_gemd_equals_the_bipartite_form(seed):
+    from softmaps.gemd import ground_distance, node_ground_distance
+
+    rng = np.random.default_rng(100 + seed)
+    n = int(rng.integers(20, 60))
+    edges, lengths = random_graph(rng, n)
+    d = garbage_cost(lengths)
+    per_node = rng.uniform(0.5, 2.0, n) * d
+    g, gn = GEMD(n, edges, lengths, d), GEMD(n, edges, lengths, per_node)
+    ground = ground_distance(n, edges, lengths, d)
+    ground_n, leave_n = node_ground_distance(n, edges, lengths, per_node)
+    for _ in range(6):
+        # tiny masses (a map's entries are about 1 / (N1 N2)) and unequal totals
+        c = rng.random(n) * (rng.random(n) < 0.6) * 1e-4
+        c2 = rng.random(n) * rng.uniform(0.3, 2.0) * 1e-4
+        assert g(c, c2) == pytest.approx(bipartite_emd(c, c2, ground, d), rel=1e-9)
+        assert gn(c, c2) == pytest.approx(bipartite_emd(c, c2, ground_n, leave_n), rel=1e-9)
+
+
+def test_gemd_rejects_non_finite_input_and_survives_pickling():
+    import copy
+    import pickle
+
+    rng = np.random.default_rng(3)
+    edges, lengths = random_graph(rng, 12)
+    g = GEMD(12, edges, lengths, garbage_cost(lengths))
+    c, c2 = rng.random(12), rng.random(12)
+    value = g(c, c2)
+    with pytest.raises(ParameterError, match="finite"):
+        g(np.full(12, np.nan), c2)
+    with pytest.raises(ParameterError, match="length"):
+        GEMD(12, edges, -lengths, 1.0)
+    for other in (pickle.loads(pickle.dumps(g)), copy.deepcopy(g)):
+        assert other(c, c2) == pytest.approx(value, rel=1e-12)
+    assert g(c, c) == 0.0
+
+
+def test_edge_gemds_with_bounds_find_the_exact_largest():
+    from softmaps.gemd import EdgeGEMDs
+
+    rng = np.random.default_rng(8)
+    n1, n2 = 18, 22
+    (e1, l1), (e2, l2) = random_graph(rng, n1), random_graph(rng, n2)
+    src, tgt = (e1, l1, garbage_cost(l1)), (e2, l2, garbage_cost(l2))
+    A = rng.random((n1, n2)) ** 4
+    full = continuity_energies(A, src, tgt)
+    largest = max(full.row_gemd.max(), full.col_gemd.max())
+    # valid but loose upper bounds: the exact values inflated by up to 30 %
+    b1 = full.row_gemd * rng.uniform(1.0, 1.3, len(e1))
+    b2 = full.col_gemd * rng.uniform(1.0, 1.3, len(e2))
+    edges = EdgeGEMDs(n1, n2, src, tgt)
+    rows, cols = edges(A, (b1, b2))
+    both = np.concatenate([rows, cols])
+    assert np.nanmax(both) == pytest.approx(largest, rel=1e-12)
+    done = ~np.isnan(both)
+    assert 0 < done.sum() < len(both) == edges.evaluated + (~done).sum()
+    np.testing.assert_allclose(both[done], np.concatenate([full.row_gemd, full.col_gemd])[done],
+                               rtol=1e-12)
+    # every skipped edge's bound is below the largest
+    assert np.all(np.concatenate([b1, b2])[~done] <= largest)
+    with pytest.raises(ParameterError, match="bounds"):
+        edges(A, (b1[:-1], b2))

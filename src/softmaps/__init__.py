@@ -30,7 +30,7 @@ from .pipeline import build_program, soft_map
 from .softmap import SoftMap
 
 #: Submodules reachable as attributes of the package, imported on first use: they pull in
-#: plotting, POT or Dask, which ``import softmaps`` does not need.
+#: plotting, HiGHS or Dask, which ``import softmaps`` does not need.
 _LAZY_SUBMODULES = ("analysis", "evaluate", "transfer", "viz", "collection", "sweep",
                     "solvers", "params", "pipeline", "validate", "npz")
 

@@ -6,24 +6,28 @@ cost ``d``, GEMD is the transshipment problem with disposal
     GEMD(c, c') = min_{x, h}  sum_e l_e |x_e| + d sum_v |h_v|   s.t.  B x + h = c - c'
 
 (``B`` the node-by-edge incidence). It equals the bipartite EMD of (2) with the shortest-path
-ground distance capped at ``2 d`` and a garbage bin at cost ``d``. Evaluation here uses that
-bipartite form with POT's exact network simplex (:func:`ot.emd2`).
+ground distance capped at ``2 d`` and a garbage bin at cost ``d`` (:func:`ground_distance`).
+Evaluation solves the transshipment LP itself, one row per node and a column per edge
+direction and disposal sign (far smaller than the bipartite problem's ``n^2`` plans):
+:class:`GEMD` sets it up once per graph with HiGHS and re-solves it from the previous optimal
+basis for every new right-hand side.
 
 A graph may also dispose of mass at a cost per node, ``sum_v d_v |h_v|`` (a partial shape's
 cut, :mod:`softmaps.partial`). Mass at ``u`` then leaves at the cheapest node reachable,
 ``g_u = min_w (sp(u, w) + d_w)``, and the bipartite form has ground cost
-``min(sp(u, v), g_u + g_v)`` and garbage cost ``g_u``; one cost ``d`` everywhere gives back
-``g = d`` and the cap ``2 d``.
+``min(sp(u, v), g_u + g_v)`` and garbage cost ``g_u`` (:func:`node_ground_distance`); one
+cost ``d`` everywhere gives back ``g = d`` and the cap ``2 d``.
 """
 from __future__ import annotations
 
+import threading
 from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from .errors import ParameterError
+from .errors import ParameterError, SolverError
 from .validate import check_float, check_positive
 
 #: Garbage cost relative to the longest patch-graph edge (paper §4.3).
@@ -155,8 +159,16 @@ def node_ground_distance(n: int, edges: np.ndarray, lengths: np.ndarray,
     return np.minimum(D, leave[:, None] + leave[None, :]), leave
 
 
+#: Feasibility tolerances of the transshipment solves, whose right-hand sides are scaled to a
+#: largest entry of 1 (HiGHS's defaults, ``1e-7``, leave GEMDs good to about ``1e-7`` only).
+LP_TOLERANCE = 1e-10
+#: Relative margin below the largest exact GEMD found under which an edge's upper bound
+#: rules it out (rounding in the bounds themselves).
+BOUND_MARGIN = 1e-12
+
+
 class GEMD:
-    """Exact GEMD on one graph, with the ground distance computed once.
+    """Exact GEMD on one graph: its transshipment LP, set up once.
 
     Parameters
     ----------
@@ -165,72 +177,140 @@ class GEMD:
     edges : (E, 2) int64
         Undirected edges.
     lengths : (E,) float64
-        Positive edge lengths.
+        Edge lengths, finite and ``>= 0``.
     garbage : float or (n,) float64
         Disposal cost ``d`` per unit mass, ``> 0``, or one per node.
 
     Raises
     ------
     ParameterError
-        ``garbage`` is not a finite number ``> 0``, or not one per node.
+        ``garbage`` is not a finite number ``> 0``, or not one per node; a negative or
+        non-finite edge length.
 
     Notes
     -----
-    The value is the bipartite EMD between ``(c, sum c')`` and ``(c', sum c)`` with ground
-    cost :func:`ground_distance` between nodes and ``d`` to the extra (garbage) node, solved
-    exactly with :func:`ot.emd2`.
+    The LP's variables are the flow on every edge in each direction and the disposal at every
+    node with each sign, all ``>= 0``; its rows are the node balances ``B x + h = c - c'``.
+    A call scales ``c - c'`` to a largest entry of 1, makes it the right-hand side and lets
+    HiGHS re-solve from an optimal basis of an earlier call (only the right-hand side
+    changes, so that basis stays dual feasible): the previous call's, or the one kept under
+    the call's ``key`` (the GEMDs of one edge of successive iterates of a solve need few
+    pivots from their own last basis). The optimum, scaled back, is the GEMD. The bipartite
+    form (:func:`ground_distance`, solved with POT) gives the same values to ``1e-9``
+    relative (tests). One instance solves one LP at a time: calls from several threads wait
+    for each other. Copies and unpickled instances set up their own LP.
     """
 
     def __init__(self, n: int, edges: np.ndarray, lengths: np.ndarray,
                  garbage: float | np.ndarray) -> None:
         self.n = int(n)
+        edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+        lengths = np.asarray(lengths, dtype=np.float64).reshape(-1)
+        if len(lengths) != len(edges) or not np.all(np.isfinite(lengths)) \
+                or (lengths < 0).any():
+            raise ParameterError(f"GEMD needs one finite length >= 0 for each of the "
+                                 f"{len(edges)} edges")
         if np.ndim(garbage) == 0:
             garbage = check_positive("garbage cost", garbage)
-            G = ground_distance(self.n, np.asarray(edges), np.asarray(lengths, dtype=float),
-                                garbage)
-            leave = garbage
+            node_cost = np.full(self.n, garbage)
         else:
-            G, leave = node_ground_distance(self.n, np.asarray(edges),
-                                            np.asarray(lengths, dtype=float), garbage)
+            node_cost = np.asarray(garbage, dtype=np.float64)
+            if node_cost.shape != (self.n,) or not np.all(np.isfinite(node_cost)) \
+                    or (node_cost <= 0).any():
+                raise ParameterError(f"node garbage costs must be {self.n} finite numbers > 0")
         self.garbage = garbage
-        self._M = np.zeros((self.n + 1, self.n + 1))
-        self._M[: self.n, : self.n] = G
-        self._M[: self.n, self.n] = leave
-        self._M[self.n, : self.n] = leave
+        B = incidence(self.n, edges).T.tocsc()
+        eye = sp.identity(self.n, format="csc")
+        self._matrix = sp.hstack([B, -B, eye, -eye], format="csc")
+        self._cost = np.concatenate([lengths, lengths, node_cost, node_cost])
+        self._rows = np.arange(self.n, dtype=np.int32)
+        self._highs = None
+        self._bases: dict = {}
+        self._lock = threading.Lock()
 
-    def __call__(self, c: np.ndarray, c2: np.ndarray) -> float:
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_highs"] = state["_lock"] = None
+        state["_bases"] = {}
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
+    def _setup(self):
+        import highspy
+
+        h = highspy.Highs()
+        for key, value in (("output_flag", False), ("presolve", "off"), ("threads", 1),
+                           ("random_seed", 0), ("primal_feasibility_tolerance", LP_TOLERANCE),
+                           ("dual_feasibility_tolerance", LP_TOLERANCE)):
+            h.setOptionValue(key, value)
+        K = self._matrix
+        lp = highspy.HighsLp()
+        lp.num_col_, lp.num_row_ = K.shape[1], K.shape[0]
+        lp.col_cost_ = self._cost
+        lp.col_lower_ = np.zeros(K.shape[1])
+        lp.col_upper_ = np.full(K.shape[1], highspy.kHighsInf)
+        lp.row_lower_ = lp.row_upper_ = np.zeros(K.shape[0])
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_, lp.a_matrix_.index_ = K.indptr, K.indices
+        lp.a_matrix_.value_ = K.data
+        h.passModel(lp)
+        self._optimal = highspy.HighsModelStatus.kOptimal
+        return h
+
+    def __call__(self, c: np.ndarray, c2: np.ndarray, key=None) -> float:
         """GEMD between two non-negative node vectors.
 
         Parameters
         ----------
         c, c2 : (n,) float64
-            Non-negative masses; their totals may differ.
+            Finite non-negative masses; their totals may differ.
+        key : hashable, optional
+            Start from the optimal basis of the last call with this key, and keep this
+            call's under it (a start only: the value does not depend on it beyond rounding).
 
         Returns
         -------
         float
-            ``GEMD(c, c2)``; 0 when both are zero.
+            ``GEMD(c, c2)``; 0 when they are equal.
 
         Raises
         ------
         ParameterError
-            Wrong shape or a negative entry.
+            Wrong shape, or a negative or non-finite entry.
+        SolverError
+            HiGHS did not end optimal (not seen: the LP is always feasible and bounded).
         """
-        import ot
-
         c = np.asarray(c, dtype=np.float64)
         c2 = np.asarray(c2, dtype=np.float64)
         if c.shape != (self.n,) or c2.shape != (self.n,):
             raise ParameterError(f"GEMD vectors must have shape ({self.n},)")
+        r = c - c2
+        if not np.all(np.isfinite(r)):
+            raise ParameterError("GEMD is defined for finite vectors")
         if (c < 0).any() or (c2 < 0).any():
             raise ParameterError("GEMD is defined for non-negative vectors")
-        s, s2 = c.sum(), c2.sum()
-        if s + s2 <= 0:
+        scale = float(np.max(np.abs(r)))
+        if scale == 0.0:
             return 0.0
-        # Each side gets a dummy node holding the other side's mass, so both totals are s + s2.
-        a = np.append(c, s2)
-        b = np.append(c2, s)
-        return float(ot.emd2(a, b, self._M, numItermax=10_000_000))
+        r /= scale
+        with self._lock:
+            if self._highs is None:
+                self._highs = self._setup()
+            h = self._highs
+            if key is not None and key in self._bases:
+                h.setBasis(self._bases[key])
+            h.changeRowsBounds(self.n, self._rows, r, r)
+            h.run()
+            if h.getModelStatus() != self._optimal:
+                raise SolverError(f"HiGHS ended the GEMD transshipment with status "
+                                  f"{h.modelStatusToString(h.getModelStatus())}")
+            value = h.getInfo().objective_function_value
+            if key is not None:
+                self._bases[key] = h.getBasis()
+        return max(0.0, float(value)) * scale
 
     def pairs(self, X: np.ndarray, pairs: np.ndarray) -> np.ndarray:
         """GEMD between pairs of rows of a matrix.
@@ -250,10 +330,80 @@ class GEMD:
         return np.array([self(X[p], X[q]) for p, q in np.asarray(pairs)])
 
 
+class EdgeGEMDs:
+    """The GEMDs of a map's edges on both patch graphs (their LPs set up once).
+
+    Parameters
+    ----------
+    n_source, n_target : int
+        Patches of the two graphs.
+    source, target : (edges, lengths, garbage)
+        ``(E, 2) int64`` edges, ``(E,) float64`` lengths and the garbage cost of each patch
+        graph, a number or one per node (:meth:`softmaps.program.Graph.as_tuple`).
+
+    Attributes
+    ----------
+    evaluated : int
+        GEMDs evaluated so far.
+    """
+
+    def __init__(self, n_source: int, n_target: int, source: tuple, target: tuple) -> None:
+        self.source_edges = np.asarray(source[0], dtype=np.int64).reshape(-1, 2)
+        self.target_edges = np.asarray(target[0], dtype=np.int64).reshape(-1, 2)
+        self.on_target = GEMD(n_target, *target)    # rows of A, one per source edge
+        self.on_source = GEMD(n_source, *source)    # columns of A, one per target edge
+        self.evaluated = 0
+
+    def __call__(self, A: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None = None
+                 ) -> ContinuityEnergies:
+        """Exact GEMD of every edge, or of the edges that can attain the largest.
+
+        Parameters
+        ----------
+        A : (N1, N2) float64
+            The map; negative entries are read as 0.
+        bounds : ((E1,), (E2,)) float64, optional
+            Upper bounds of every source-edge and target-edge GEMD of ``A`` (for example
+            from a solver's flows). Edges are then evaluated in order of decreasing bound
+            until the next bound is below the largest exact value found: the largest is
+            exact, usually after a few edges.
+
+        Returns
+        -------
+        ContinuityEnergies
+            ``(row_gemd, col_gemd)``; with ``bounds``, NaN for the edges not evaluated.
+        """
+        A = np.maximum(np.asarray(A, dtype=np.float64), 0.0)
+        AT = A.T
+        E1, E2 = len(self.source_edges), len(self.target_edges)
+        out = np.full(E1 + E2, np.nan)
+        if bounds is None:
+            order, ub = np.arange(E1 + E2), None
+        else:
+            ub = np.concatenate([np.asarray(b, dtype=np.float64).reshape(-1) for b in bounds])
+            if ub.shape != (E1 + E2,):
+                raise ParameterError(f"edge GEMD bounds must be ({E1},) and ({E2},)")
+            order = np.argsort(-ub, kind="stable")
+        best = -np.inf
+        for k in order:
+            if ub is not None and best >= 0 and ub[k] <= best * (1.0 - BOUND_MARGIN):
+                break
+            if k < E1:
+                p, q = self.source_edges[k]
+                out[k] = self.on_target(A[p], A[q], key=k)
+            else:
+                p, q = self.target_edges[k - E1]
+                out[k] = self.on_source(AT[p], AT[q], key=k)
+            self.evaluated += 1
+            best = max(best, out[k])
+        return ContinuityEnergies(out[:E1], out[E1:])
+
+
 def continuity_energies(
     A: np.ndarray,
     source: tuple[np.ndarray, np.ndarray, float],
     target: tuple[np.ndarray, np.ndarray, float],
+    bounds: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> ContinuityEnergies:
     """Exact GEMD of every source edge and every target edge of a map (paper §4.1).
 
@@ -268,14 +418,15 @@ def continuity_energies(
     source, target : (edges, lengths, garbage)
         ``(E, 2) int64`` edges, ``(E,) float64`` lengths and the garbage cost of each patch
         graph, a number or one per node (:meth:`softmaps.program.Graph.as_tuple`).
+    bounds : ((E1,), (E2,)) float64, optional
+        Upper bounds of the edges' GEMDs: only the edges that can attain the largest are
+        evaluated (:class:`EdgeGEMDs`).
 
     Returns
     -------
     ContinuityEnergies
-        ``(row_gemd, col_gemd)``, ``(E1,)`` and ``(E2,) float64``.
+        ``(row_gemd, col_gemd)``, ``(E1,)`` and ``(E2,) float64`` (with ``bounds``, NaN for
+        the edges not evaluated).
     """
-    A = np.maximum(np.asarray(A, dtype=np.float64), 0.0)
-    N1, N2 = A.shape
-    g2 = GEMD(N2, target[0], target[1], target[2])
-    g1 = GEMD(N1, source[0], source[1], source[2])
-    return ContinuityEnergies(g2.pairs(A, source[0]), g1.pairs(A.T, target[0]))
+    N1, N2 = np.shape(A)
+    return EdgeGEMDs(N1, N2, source, target)(A, bounds)

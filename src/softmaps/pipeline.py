@@ -103,7 +103,9 @@ def map_from_solution(program: Program, result: SolverResult,
     lam : float
         ``lam``, or ``lambda*`` for the automatic form.
     energies : Energies
-        ``E_phi``, ``E_cont`` and ``E_s`` of ``P`` (see :meth:`Program.energies`).
+        ``E_phi``, ``E_cont`` and ``E_s`` of ``P`` (see :meth:`Program.energies`; with the
+        solver's :attr:`~softmaps.solvers.SolverResult.edge_bounds`, only the edges that can
+        attain ``E_cont`` are evaluated).
     """
     A = np.maximum(result.A, 0.0)
     total = A.sum()
@@ -113,7 +115,11 @@ def map_from_solution(program: Program, result: SolverResult,
         e = program.energies(P)
         return P, 0.0 if lam is None else lam, e
     P = A / total
-    e = program.energies(P)
+    bounds = None
+    if result.edge_bounds is not None and np.min(result.A) >= 0:
+        # bounds of the GEMDs of the solver's A scale with it
+        bounds = tuple(b / total for b in result.edge_bounds)
+    e = program.energies(P, bounds)
     if lam is None:
         phit = program.phi - program.phi.mean()
         lam = 0.0 if e.E_cont <= 0 else float(-(phit * P).sum() / e.E_cont)

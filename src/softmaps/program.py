@@ -173,9 +173,11 @@ class Energies(KeyAccess):
     E_s : float
         Sharpness ``||P||_F^2``.
     row_gemd : (E1,) float64
-        GEMD of each source edge (rows of ``P`` on the target graph).
+        GEMD of each source edge (rows of ``P`` on the target graph); NaN for an edge not
+        evaluated (energies found from edge bounds evaluate only the edges that can attain
+        ``E_cont``).
     col_gemd : (E2,) float64
-        GEMD of each target edge (columns of ``P`` on the source graph).
+        GEMD of each target edge (columns of ``P`` on the source graph), likewise.
 
     Notes
     -----
@@ -258,26 +260,32 @@ class Program:
                        + self.target.lengths.mean() / self.target.n)
         return self.beta_fixed * float(e_ref)
 
-    def energies(self, P: np.ndarray) -> Energies:
+    def energies(self, P: np.ndarray,
+                 edge_bounds: tuple[np.ndarray, np.ndarray] | None = None) -> Energies:
         """The descriptor, continuity and sharpness terms at a map.
 
         Parameters
         ----------
         P : (N1, N2) float64
             A map (normally a probability matrix).
+        edge_bounds : ((E1,), (E2,)) float64, optional
+            Upper bounds of the GEMD of every source and target edge of ``P`` (a solver's
+            :attr:`~softmaps.solvers.SolverResult.edge_bounds`, rescaled with the map): only
+            the edges that can attain ``E_cont`` are evaluated, and ``E_cont`` is as exact.
 
         Returns
         -------
         Energies
             ``E_phi = <Phi, P>``, ``E_cont`` = the largest exact GEMD over the edges of both
             graphs (:func:`softmaps.gemd.continuity_energies`), ``E_s = ||P||_F^2``, and the
-            per-edge GEMDs.
+            per-edge GEMDs (with ``edge_bounds``, NaN for the edges not evaluated).
         """
         from .gemd import continuity_energies
 
-        rows, cols = continuity_energies(P, self.source.as_tuple(), self.target.as_tuple())
+        rows, cols = continuity_energies(P, self.source.as_tuple(), self.target.as_tuple(),
+                                         edge_bounds)
         return Energies(E_phi=float((self.phi * P).sum()),
-                        E_cont=float(max(rows.max(), cols.max())),
+                        E_cont=float(np.nanmax(np.concatenate([rows, cols]))),
                         E_s=float((P**2).sum()),
                         row_gemd=rows, col_gemd=cols)
 

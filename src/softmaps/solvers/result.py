@@ -82,6 +82,10 @@ class SolverResult:
         Name of the solver that produced ``A`` (``"fast"``, ``"highs"``, ``"clarabel"``).
     info : dict
         Solver-specific extras (see each solver).
+    edge_bounds : ((E1,), (E2,)) float64 or None
+        Upper bounds of the GEMD of every source edge and every target edge of ``A`` (the
+        fast solver's flows), which let :meth:`~softmaps.program.Program.energies` evaluate
+        only the edges that can attain ``E_cont``; None where the solver gives none.
     """
 
     A: np.ndarray
@@ -92,6 +96,7 @@ class SolverResult:
     iterations: int
     solver: str
     info: dict = field(default_factory=dict)
+    edge_bounds: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def optimal(self) -> bool:

@@ -1,7 +1,7 @@
 """Array backends of the fast solver (NumPy by default; PyTorch / CuPy through the array API).
 
 :func:`get_backend` returns a :class:`Backend`: the array namespace ``xp`` the ADMM loop runs
-in, the device, and the conversions at the CPU boundaries (POT, SciPy, the one-time
+in, the device, and the conversions at the CPU boundaries (the exact GEMDs, SciPy, the one-time
 eigendecompositions stay on NumPy).
 
 The NumPy backend uses the ``numpy`` module itself as ``xp`` and keeps SciPy sparse

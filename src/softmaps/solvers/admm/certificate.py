@@ -10,8 +10,8 @@ correction that moves the reduced cost to its stationary value, which turns a ne
 *Upper bound.* The current map is made exactly feasible (automatic form: shifted to
 ``min A = 0`` and scaled by its largest edge GEMD, with the optimal scale for ``beta > 0``;
 fixed form: projected on the simplex with ``y`` = its largest GEMD). Edge GEMDs are bounded
-by the iterate's own flows (cheap) and, near the end, evaluated exactly with POT on the edges
-whose flow bound can attain the maximum (:class:`ExactMax`).
+by the iterate's own flows (cheap) and, near the end, evaluated exactly (transshipment LPs,
+:mod:`softmaps.gemd`) on the edges whose flow bound can attain the maximum (:class:`ExactMax`).
 
 ``docs/method.md`` derives both bounds.
 """
@@ -51,7 +51,7 @@ def rel_gap(upper: float, lower: float, floor: float = 1e-300) -> float:
 
 
 def exact_gemds(prog, A: np.ndarray):
-    """Exact GEMDs of every edge of both graphs for the map ``A`` (POT).
+    """Exact GEMDs of every edge of both graphs for the map ``A``.
 
     Parameters
     ----------
@@ -75,10 +75,10 @@ def exact_gemds(prog, A: np.ndarray):
 class ExactMax:
     """Exact largest edge GEMD of a map, evaluating only the edges that can attain it.
 
-    Every edge's GEMD is at most its flow bound, so edges are evaluated (POT, exact) in order
-    of decreasing bound until the next bound is below the largest exact value found: the
-    result is the exact maximum over all edges, usually after a fraction of them (the ones
-    whose constraints are nearly active).
+    Every edge's GEMD is at most its flow bound, so edges are evaluated exactly in order of
+    decreasing bound until the next bound is below the largest exact value found
+    (:class:`softmaps.gemd.EdgeGEMDs`): the result is the exact maximum over all edges,
+    usually after a fraction of them (the ones whose constraints are nearly active).
 
     Parameters
     ----------
@@ -87,12 +87,15 @@ class ExactMax:
     """
 
     def __init__(self, prog) -> None:
-        from ...gemd import GEMD
+        from ...gemd import EdgeGEMDs
 
-        self.src_edges, self.tgt_edges = prog.source.edges, prog.target.edges
-        self.g_tgt = GEMD(prog.target.n, *prog.target.as_tuple())   # rows of A
-        self.g_src = GEMD(prog.source.n, *prog.source.as_tuple())   # columns of A
-        self.evaluated = 0
+        self.edges = EdgeGEMDs(prog.source.n, prog.target.n, prog.source.as_tuple(),
+                               prog.target.as_tuple())
+
+    @property
+    def evaluated(self) -> int:
+        """Edge GEMDs evaluated so far."""
+        return self.edges.evaluated
 
     def __call__(self, A: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
         """Largest exact edge GEMD of ``A`` given upper bounds of every edge's GEMD.
@@ -111,25 +114,8 @@ class ExactMax:
         (1,) float64 array
             The largest exact edge GEMD (at least 0).
         """
-        A = np.maximum(A, 0.0)
-        AT = A.T
-        E1 = len(b1)
-        bounds = np.concatenate([b1, b2])
-        order = np.argsort(-bounds, kind="stable")
-        best = -np.inf
-        for k in order:
-            # exact <= bound; stop with a margin for rounding in the bound itself
-            if bounds[k] <= best * (1.0 - 1e-12) and best > 0:
-                break
-            if k < E1:
-                p, q = self.src_edges[k]
-                val = self.g_tgt(A[p], A[q])
-            else:
-                p, q = self.tgt_edges[k - E1]
-                val = self.g_src(AT[p], AT[q])
-            self.evaluated += 1
-            best = max(best, val)
-        return np.array([max(best, 0.0)])
+        rows, cols = self.edges(A, (b1, b2))
+        return np.array([max(float(np.nanmax(np.concatenate([rows, cols]))), 0.0)])
 
 
 def primal_auto(phi0, beta: float, A, e1, e2, xp=np):
@@ -434,14 +420,16 @@ class Certificate:
         cur_np = bk.to_numpy(cur)
         if self.bounds is not None:
             e1 = bk.asarray(self.exact_max(cur_np, *map(bk.to_numpy, self.bounds)))
-            e2 = e1
+            e2, b1, b2 = e1, *self.bounds
         else:
             e1, e2 = map(bk.asarray, exact_gemds(self.program, cur_np))
+            b1, b2 = e1, e2
         self.n_exact += 1
-        val, Pf, yy, _ = self._primal(cur, e1, e2)
+        val, Pf, yy, ts = self._primal(cur, e1, e2)
         self.upper, self.exact = min(val, self.upper), True
         if val <= self.upper:
-            self.A, self.y = Pf, yy
+            # (the bounds follow the map's scale: GEMD is positively homogeneous)
+            self.A, self.y, self.bounds = Pf, yy, (ts * b1, ts * b2)
 
     def _exact_latest(self, latest) -> None:
         """Exact GEMDs of the newest map, whose flow bound is looser than the best's."""
@@ -449,9 +437,10 @@ class Certificate:
         _, cur, c1, c2 = latest
         em = bk.asarray(self.exact_max(bk.to_numpy(cur), bk.to_numpy(c1), bk.to_numpy(c2)))
         self.n_exact += 1
-        val, Pf, yy, _ = self._primal(cur, em, em)
+        val, Pf, yy, ts = self._primal(cur, em, em)
         if val < self.upper:
             self.upper, self.A, self.y, self.exact = val, bk.copy(Pf), yy, True
+            self.bounds = (ts * c1, ts * c2)
 
     def update(self, A, G1, G2, Z0, duals, force_exact: bool = False,
                averaged=None) -> float:

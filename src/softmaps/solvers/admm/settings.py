@@ -124,7 +124,7 @@ class Settings:
         Penalty of the ``A >= 0`` block relative to ``rho`` (kept through balancing); default
         :data:`NONNEG_WEIGHT` of the form.
     exact_check : bool
-        Evaluate exact edge GEMDs (POT) for the upper bound once the cheap bound is within
+        Evaluate exact edge GEMDs (:mod:`softmaps.gemd`) for the upper bound once the cheap bound is within
         ``exact_factor * tol``, and for the returned map.
     exact_factor : float
         Gap, in units of ``tol``, below which exact GEMDs are evaluated.

@@ -390,4 +390,26 @@ class _Run:
             last_x={k: bk.to_numpy(x[k]) for k in ("A", "G1", "G2")})
         return SolverResult(A=Aout, objective=float(cert.upper), status=status,
                             gap=float(gap), seconds=self._elapsed(), iterations=it,
-                            solver="fast", info=info)
+                            solver="fast", info=info, edge_bounds=self._edge_bounds())
+
+    def _edge_bounds(self):
+        """The best map's edge GEMD bounds in the scale of the returned map, where that map
+        is the best one scaled (always, but for a partial program or a fixed-form map with
+        negative entries, whose clipping the bounds would not follow)."""
+        cert, bk = self.cert, self.bk
+        if cert.bounds is None or cert.partial is not None:
+            return None
+        A = bk.to_numpy(cert.A)
+        low, total = float(np.min(A)), float(np.sum(A))
+        if self.fixed:
+            if low < 0 or total <= 0:
+                return None
+            scale = 1.0 / total
+        elif low != 0.0:
+            return None
+        else:
+            scale = 1.0
+        # a relative margin for the rounding of the rescaled map
+        scale *= 1.0 + 1e-9
+        return tuple(scale * np.asarray(bk.to_numpy(b), dtype=np.float64).reshape(-1)
+                     for b in cert.bounds)
