@@ -164,3 +164,31 @@ def test_edge_gemds_with_bounds_find_the_exact_largest():
     assert np.all(np.concatenate([b1, b2])[~done] <= largest)
     with pytest.raises(ParameterError, match="bounds"):
         edges(A, (b1[:-1], b2))
+
+
+def test_gemd_from_several_threads_at_once():
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(21)
+    edges, lengths = random_graph(rng, 30)
+    g = GEMD(30, edges, lengths, garbage_cost(lengths))
+    pairs = [(rng.random(30), rng.random(30)) for _ in range(40)]
+    serial = [GEMD(30, edges, lengths, garbage_cost(lengths))(a, b) for a, b in pairs]
+    with ThreadPoolExecutor(4) as pool:
+        # keys shared between threads: a kept basis is a start only
+        got = list(pool.map(lambda k: g(*pairs[k], key=k % 3), range(len(pairs))))
+    np.testing.assert_allclose(got, serial, rtol=1e-9)
+
+
+def test_a_map_imports_no_optimal_transport_library():
+    """The exact GEMDs are HiGHS LPs: a map never imports POT (nor scikit-learn through it)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, softmaps; "
+            "m = softmaps.soft_map(*softmaps.example_pair(0.08), n_patches=12, n_eigs=20, "
+            "refine=0); "
+            "print(sorted({k.split('.')[0] for k in sys.modules} & {'ot', 'sklearn'}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip().splitlines()[-1] == "[]"
