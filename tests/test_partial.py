@@ -135,6 +135,8 @@ def test_fast_solver_agrees_with_highs_on_partial_lp(partial, lam, shapes):
     fast = solve(prog, lam, "fast", tol=1e-4, time_limit=30)
     check_partial_feasible(prog, ref.A, lam)
     check_partial_feasible(prog, fast.A, lam)
+    # edge bounds come with whole-shape programs only (energies then evaluate every edge)
+    assert fast.edge_bounds is None
     assert fast.objective >= ref.objective - 1e-9 * abs(ref.objective)
     assert abs(fast.objective - ref.objective) <= 2e-4 * abs(ref.objective)
     # the objective the fast solver reports is attained: exact GEMDs of its map

@@ -393,9 +393,9 @@ class _Run:
                             solver="fast", info=info, edge_bounds=self._edge_bounds())
 
     def _edge_bounds(self):
-        """The best map's edge GEMD bounds in the scale of the returned map, where that map
-        is the best one scaled (always, but for a partial program or a fixed-form map with
-        negative entries, whose clipping the bounds would not follow)."""
+        """The best map's edge GEMD bounds in the scale of the returned map, or None: for a
+        partial program (its energies evaluate every edge) and where the returned map is
+        not the best one scaled (a fixed-form map with negative entries is clipped)."""
         cert, bk = self.cert, self.bk
         if cert.bounds is None or cert.partial is not None:
             return None
