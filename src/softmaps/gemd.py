@@ -388,12 +388,15 @@ class EdgeGEMDs:
         for k in order:
             if ub is not None and best >= 0 and ub[k] <= best * (1.0 - BOUND_MARGIN):
                 break
+            # a bounded evaluation is a solver's check, repeated on nearby maps: each edge
+            # starts from its own last basis (a full one visits every edge once)
+            key = None if ub is None else k
             if k < E1:
                 p, q = self.source_edges[k]
-                out[k] = self.on_target(A[p], A[q], key=k)
+                out[k] = self.on_target(A[p], A[q], key=key)
             else:
                 p, q = self.target_edges[k - E1]
-                out[k] = self.on_source(AT[p], AT[q], key=k)
+                out[k] = self.on_source(AT[p], AT[q], key=key)
             self.evaluated += 1
             best = max(best, out[k])
         return ContinuityEnergies(out[:E1], out[E1:])
