@@ -50,28 +50,6 @@ def rel_gap(upper: float, lower: float, floor: float = 1e-300) -> float:
     return max(0.0, (upper - lower) / den)
 
 
-def exact_gemds(prog, A: np.ndarray):
-    """Exact GEMDs of every edge of both graphs for the map ``A``.
-
-    Parameters
-    ----------
-    prog : Program
-        The program whose patch graphs the GEMDs are measured on.
-    A : (N1, N2) float64 array
-        The map; negative entries are read as 0.
-
-    Returns
-    -------
-    ContinuityEnergies
-        ``(row_gemd, col_gemd)``: ``(E1,)`` GEMDs of the source edges (rows of ``A``
-        compared on the target graph) and ``(E2,)`` of the target edges.
-    """
-    from ...gemd import continuity_energies
-
-    return continuity_energies(np.maximum(A, 0.0), prog.source.as_tuple(),
-                               prog.target.as_tuple())
-
-
 class ExactMax:
     """Exact largest edge GEMD of a map, evaluating only the edges that can attain it.
 
@@ -422,7 +400,8 @@ class Certificate:
             e1 = bk.asarray(self.exact_max(cur_np, *map(bk.to_numpy, self.bounds)))
             e2, b1, b2 = e1, *self.bounds
         else:
-            e1, e2 = map(bk.asarray, exact_gemds(self.program, cur_np))
+            # every edge, on the solver's own LPs (set up once, warm from their last basis)
+            e1, e2 = map(bk.asarray, self.exact_max.edges(cur_np))
             b1, b2 = e1, e2
         self.n_exact += 1
         val, Pf, yy, ts = self._primal(cur, e1, e2)
