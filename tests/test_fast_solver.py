@@ -756,3 +756,28 @@ def test_two_thread_solves_in_concurrent_threads(qp):
     assert sorted(out) == [0, 1, 2]
     for r in out.values():
         assert r.iterations == ref.iterations and np.array_equal(r.A, ref.A)
+
+
+@pytest.mark.parametrize("case", ["lp", "qp"])
+@pytest.mark.parametrize("form", ["auto", "fixed"])
+def test_a_run_in_stages_has_the_iterates_of_one_solve(lp, qp, case, form):
+    from softmaps.solvers.admm import Solver
+
+    prog = lp if case == "lp" else qp
+    lam = None if form == "auto" else 0.5 * lambda_star(prog, solve_fast(prog, None).A)
+    # a short residual-balancing interval, so that a stage stops at a check where the
+    # penalty changes; the iteration cap ends both solves at the same step
+    solver = Solver(prog, max_iter=600, tol=1e-12, balance_every=20, balance_ratio=2.0)
+    whole = solver.solve(lam)
+    run = solver.start(lam)
+    first = run.solve(tol=1e-2)
+    assert first.status == "optimal" and first.gap <= 1e-2 and first.iterations < 600
+    last = run.solve()
+    assert run.iterations == last.iterations == whole.iterations == 600
+    np.testing.assert_array_equal(last.info["last_x"]["A"], whole.info["last_x"]["A"])
+    assert last.info["rho"] == whole.info["rho"]
+    assert [h[0] for h in last.info["history"]] == [h[0] for h in whole.info["history"]]
+    # the first result is not changed by the second stage
+    assert len(first.info["history"]) < len(last.info["history"])
+    assert last.seconds >= first.seconds
+    assert last.gap < first.gap and last.info["lower"] >= first.info["lower"]

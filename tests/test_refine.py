@@ -474,8 +474,30 @@ def test_a_spectral_round_on_distorted_evidence_is_not_solved_and_said(figure, b
     with pytest.warns(RuntimeWarning, match="round 1 was not solved"):
         sm = softmaps.soft_map(figure, figure, refine=2, refine_method="spectral")
     np.testing.assert_array_equal(sm.A, base_self.A)
+    # the unrefined map's solve, stopped early for a seed, went on to the full tolerance
+    def untimed(solves):
+        return [{k: v for k, v in s.items() if k != "seconds"} for s in solves]
+
+    assert untimed(sm.metadata["solves"]) == untimed(base_self.metadata["solves"])
+    assert "tol" not in sm.metadata["solves"][1] and sm.gap <= 1e-4
     meta = sm.metadata["refine"]
     assert [r["round"] for r in meta["rounds"]] == [0]
+    assert meta["rounds"][0]["gap"] == sm.gap
     assert len(meta["skipped"]) == 1 and meta["skipped"][0]["round"] == 1
     assert meta["skipped"][0]["distortion"] >= 0
     assert any("round 1 was not solved" in n and "distorts" in n for n in sm.notes)
+
+
+def test_the_map_that_seeds_a_spectral_round_stops_at_the_seed_tolerance(figure, base_self):
+    from softmaps.pipeline import SEED_TOL
+
+    sm = softmaps.soft_map(figure, figure, refine=1, refine_method="spectral")
+    seed, final = sm.metadata["solves"][1], sm.metadata["solves"][-1]
+    assert seed["form"] == "fixed" and seed["tol"] == SEED_TOL and "round" not in seed
+    assert seed["status"] == "optimal" and 1e-4 < seed["gap"] <= SEED_TOL
+    assert seed["iterations"] < base_self.metadata["solves"][1]["iterations"]
+    assert final["round"] == 1 and "tol" not in final and final["gap"] <= 1e-4
+    assert sm.status == "optimal" and sm.gap == final["gap"]
+    # the consistency method's distances follow the map itself: no seed tolerance
+    cons = softmaps.soft_map(figure, figure, refine=1, refine_method="consistency")
+    assert all("tol" not in s for s in cons.metadata["solves"])

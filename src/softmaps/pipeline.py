@@ -31,11 +31,17 @@ from .solvers import SolverResult, make_solver
 from .solvers.highs import DELEGATED
 
 __all__ = ["soft_map", "build_program", "map_from_solution", "result_notes", "LAMBDA_STAR_TOL",
-           "UNIFORM_TOL", "FLATTENING_BETA", "NEAR_UNIFORM"]
+           "SEED_TOL", "UNIFORM_TOL", "FLATTENING_BETA", "NEAR_UNIFORM"]
 
 #: Relative gap to which lambda* is found before a scaled solve: the rule needs lambda* only
 #: to about a percent, and the automatic program's last digits are its slowest.
 LAMBDA_STAR_TOL = 1e-2
+#: Relative gap of the unrefined map's fixed solve (fast solver) when a spectral refinement
+#: round follows: that map only seeds the round's ZoomOut, whose point maps are discrete, so
+#: its last digits rarely reach the refined map, and they cost most of the solve's
+#: iterations. When the round is not solved the unrefined map is the answer, and its solve
+#: goes on to the solver's tolerance (:meth:`softmaps.solvers.admm.Run.solve`).
+SEED_TOL = 1e-3
 #: A map whose sharpness relative to the uniform map (``N1 N2 ||A||^2``, 1 for the uniform map
 #: and above it for any other) is within this of 1 is reported as uniform.
 UNIFORM_TOL = 1e-6
@@ -139,6 +145,8 @@ class _Solution:
     solves: list[dict]
     solve_seconds: float
     energy_seconds: float
+    #: the fast solver's Run of a fixed solve stopped at a seed tolerance (see :func:`_finish`)
+    run: object = None
 
     @property
     def status(self) -> str:
@@ -190,16 +198,23 @@ def _warn_stops(stops: list[tuple[str, SolverResult]]) -> None:
                       stacklevel=4)
 
 
-def _solve_record(form: str, result: SolverResult) -> dict:
-    """One solve of a map as JSON-serialisable metadata."""
-    return dict(form=form, status=str(result.status),
-                gap=None if result.gap is None else float(result.gap),
-                iterations=int(result.iterations), seconds=float(result.seconds))
+def _solve_record(form: str, result: SolverResult, tol: float | None = None) -> dict:
+    """One solve of a map as JSON-serialisable metadata (``tol``: a solve stopped at a
+    tolerance of its own, :data:`SEED_TOL`)."""
+    record = dict(form=form, status=str(result.status),
+                  gap=None if result.gap is None else float(result.gap),
+                  iterations=int(result.iterations), seconds=float(result.seconds))
+    if tol is not None:
+        record["tol"] = float(tol)
+    return record
 
 
-def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
+def _solve(program: Program, params: MapParams, report: Progress,
+           fixed_tol: float | None = None) -> _Solution:
     """The automatic program for ``lambda*`` (modes auto, scaled), then the fixed program
-    (modes scaled, fixed), within one time limit, by one solver object (set up once)."""
+    (modes scaled, fixed), within one time limit, by one solver object (set up once).
+    ``fixed_tol``: the fast solver's fixed solve stops at this gap, and can go on
+    (:func:`_finish`)."""
     name, mode, lam = params.solver, params.mode, params.lam
     N1, N2 = program.shape
     # the condition on which solve_highs hands the program to Clarabel
@@ -210,6 +225,7 @@ def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
     solver = make_solver(program, name, time_limit=params.time_limit, **options)
     setup_time = time.perf_counter() - t
     lam_star, solve_time, energy_time, stops, solves = None, setup_time, 0.0, [], []
+    run = None
     if lam is None:
         report(f"solving the automatic-lambda program ({N1} x {N2} patches) with {name}{via}"
                + ("" if mode == "auto" else " for lambda*"))
@@ -236,10 +252,18 @@ def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
         if mode == "fixed":
             report(f"solving the fixed-lambda program ({N1} x {N2} patches) with {name}{via}")
         # at least a second, even when the automatic solve used up the time limit
-        result = solver.solve(lam, time_limit=max(params.time_limit - solve_time, 1.0),
-                              callback=report.solver_callback("fixed program"))
+        limits = dict(time_limit=max(params.time_limit - solve_time, 1.0),
+                      callback=report.solver_callback("fixed program"))
+        if fixed_tol is not None and name == "fast":
+            run = solver.start(lam)
+            result = run.solve(tol=fixed_tol, **limits)
+            if result.status != "optimal":
+                run = None
+        else:
+            run, fixed_tol = None, None
+            result = solver.solve(lam, **limits)
         solve_time += result.seconds
-        solves.append(_solve_record("fixed", result))
+        solves.append(_solve_record("fixed", result, fixed_tol))
         if result.status != "optimal":
             stops.append(("fixed program", result))
         t = time.perf_counter()
@@ -249,7 +273,27 @@ def _solve(program: Program, params: MapParams, report: Progress) -> _Solution:
     return _Solution(P=P, lam=lam_star if mode == "auto" else lam, lambda_star=lam_star,
                      mode=mode, energies=e, result=result, solves=solves,
                      solve_seconds=solve_time,
-                     energy_seconds=energy_time)
+                     energy_seconds=energy_time, run=run)
+
+
+def _finish(program: Program, sol: _Solution, params: MapParams,
+            report: Progress) -> _Solution:
+    """``sol`` with its fixed solve, stopped at a seed tolerance, gone on to the solver's."""
+    if sol.run is None:
+        return sol
+    report("solving the unrefined map on to the solver's tolerance")
+    before = sol.result.seconds
+    result = sol.run.solve(time_limit=max(params.time_limit - sol.solve_seconds, 1.0),
+                           callback=report.solver_callback("fixed program"))
+    t = time.perf_counter()
+    P, _, e = map_from_solution(program, result, sol.lam)
+    energy_time = time.perf_counter() - t
+    if result.status != "optimal":
+        _warn_stops([("fixed program", result)])
+    return replace(sol, P=P, energies=e, result=result,
+                   solves=sol.solves[:-1] + [_solve_record("fixed", result)],
+                   solve_seconds=sol.solve_seconds + result.seconds - before,
+                   energy_seconds=sol.energy_seconds + energy_time, run=None)
 
 
 def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapParams,
@@ -278,15 +322,20 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
                             lam=float(s.lam), lambda_star=s.lambda_star,
                             E_cont=float(s.energies.E_cont))
 
-    base = dict(objective=float(sol.result.objective),
-                gap=None if sol.gap is None else float(sol.gap), status=sol.status,
-                lam=float(sol.lam), lambda_star=sol.lambda_star,
-                E_cont=float(sol.energies.E_cont))
+    def finish(s0: _Solution):
+        s0 = _finish(program, s0, params, report)
+        return s0.P, s0, s0.energies.E_cont
+
     rounds, skipped = refine_rounds(program, sol, sol.P, s1, s2, params.refine, solve,
                            weight=params.refine_weight, original_objective=original,
                            E_cont=sol.energies.E_cont,
                            method=params.refine_method, report=report,
-                           partial=partial)
+                           partial=partial, finish=finish if sol.run is not None else None)
+    sol = rounds[0].solution
+    base = dict(objective=float(sol.result.objective),
+                gap=None if sol.gap is None else float(sol.gap), status=sol.status,
+                lam=float(sol.lam), lambda_star=sol.lambda_star,
+                E_cont=float(sol.energies.E_cont))
     records = [dict(base, **rounds[0].record)] + [r.record for r in rounds[1:]]
     records[0]["seconds"] = float(sol.solve_seconds)
     solves = list(sol.solves)
@@ -544,7 +593,10 @@ def soft_map(
         (also :attr:`SoftMap.notes`) the findings of :func:`result_notes`. A refined map
         (``refine > 0``) is the last round's: its ``phi``, lambda and energies are those of
         that round's program, ``metadata["solves"]`` lists the solves of every round (those
-        of refinement rounds with their ``round``), and ``metadata["refine"]`` holds the
+        of refinement rounds with their ``round``; with the fast solver, the unrefined map
+        that seeds a spectral round is solved to :data:`SEED_TOL` only, and its record says
+        so with ``tol``, unless the round is not solved and that map is returned), and
+        ``metadata["refine"]`` holds the
         method, the weight and one record per round, round 0 the unrefined map: seconds,
         certified objective and gap, lambda, sharpness (``N1 N2 ||A||^2``), the cycle error
         and the original program's objective at the map (both ground-truth free, see
@@ -614,7 +666,13 @@ def soft_map(
 
         # (a fixed lambda is the caller's and stays as given)
         solve_params = params.replace(lambda_scale=PARTIAL_LAMBDA_FACTOR * params.lambda_scale)
-    sol = _solve(program, solve_params, report)
+    seed_tol = None
+    if params.refine and params.solver == "fast" and partial is None:
+        from .refine import round_method
+
+        if round_method(params.refine_method, False, 1) == "spectral":
+            seed_tol = SEED_TOL   # the map only seeds the round (solved on if it is not)
+    sol = _solve(program, solve_params, report, fixed_tol=seed_tol)
     refined, refine_notes = None, []
     if params.refine:
         t = time.perf_counter()

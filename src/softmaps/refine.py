@@ -789,7 +789,8 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
                   rounds: int, solve: Callable[[Program], tuple], *, weight: float,
                   original_objective: Callable[[np.ndarray, float], float], E_cont: float,
                   method: str = DEFAULT_REFINE_METHOD,
-                  report=None, partial=None) -> tuple[list[RefineRound], list[dict]]:
+                  report=None, partial=None,
+                  finish: Callable | None = None) -> tuple[list[RefineRound], list[dict]]:
     """Rounds of refinement, each a solve of the program with a new ``Phi``.
 
     Parameters
@@ -831,6 +832,11 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         regions weigh nothing); later rounds use ``method`` (a spectral round through the
         partial side's point map, :func:`partial_spectral_cost`); every ``Phi'`` keeps the
         partial side's area scaling and ``program``'s partial form.
+    finish : callable, optional
+        ``finish(solution) -> (P, solution, E_cont)``: the unrefined map completed, for when
+        it is the answer (the first round not solved), its solve having stopped short for
+        a map that only seeds the round (:data:`softmaps.pipeline.SEED_TOL`); round 0's
+        record then describes the completed map. None: the unrefined map is final.
 
     Returns
     -------
@@ -946,6 +952,10 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
                        f"{facts['distortion']:.3f}")
             skipped.append(dict(round=r, seconds=float(time.perf_counter() - t), method=m,
                                 **facts))
+            if r == 1 and finish is not None:
+                P0, solution0, e0 = finish(out[0].solution)
+                out[0] = RefineRound(P0, program, solution0,
+                                     summary(0, P0, 0.0, {}, None, e0, program.beta))
             break
         G = distances(m, st, out[-1].P)
         prog = Program(round_phi(G, settings), program.source, program.target,

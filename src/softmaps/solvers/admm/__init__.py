@@ -9,7 +9,8 @@ The solver works on the matrix form of the program without assembling the sparse
 * :mod:`.iteration` - one over-relaxed ADMM step (NumPy or the compiled kernels);
 * :mod:`.acceleration` - residual balancing, Anderson, Halpern;
 * :mod:`.certificate` - the dual lower bound and the exactly feasible upper bound;
-* :mod:`.solver` - :class:`Solver`, set up once, ``solve(lam)`` for either form;
+* :mod:`.solver` - :class:`Solver`, set up once, ``solve(lam)`` for either form
+  (:meth:`Solver.start` for a :class:`Run` in stages);
 * :mod:`._kernels` / :mod:`._numba_kernels` - the compiled edge-block kernels (Numba,
   optional extra ``softmaps[fast]``);
 * :mod:`.backends` - the array backends (NumPy; PyTorch, CuPy through the array API);
@@ -23,10 +24,10 @@ import warnings
 
 from ..result import SolverResult, Status
 from .settings import Settings, auto_rho_scale, initial_rho
-from .solver import Check, Solver
+from .solver import Check, Run, Solver
 
-__all__ = ["Check", "Solver", "Settings", "SolverResult", "Status", "solve_fast", "initial_rho",
-           "auto_rho_scale"]
+__all__ = ["Check", "Run", "Solver", "Settings", "SolverResult", "Status", "solve_fast",
+           "initial_rho", "auto_rho_scale"]
 
 
 def solve_fast(program, lam: float | None = None, *, warm_start: dict | None = None,

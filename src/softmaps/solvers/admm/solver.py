@@ -9,6 +9,7 @@ gives the mathematics.
 """
 from __future__ import annotations
 
+import copy
 import os
 import time
 from dataclasses import replace
@@ -28,7 +29,7 @@ from .iteration import Iteration, StateLayout
 from .settings import Settings, initial_rho
 from .structure import Structure
 
-__all__ = ["Check", "Solver", "usable_cores"]
+__all__ = ["Check", "Run", "Solver", "usable_cores"]
 
 _W_PARTS = ("W1", "W2", "W0", "WT1", "WT2")
 
@@ -178,25 +179,56 @@ class Solver:
         ParameterError
             A bad ``lam`` or a warm start of another program or form.
         """
+        return self.start(lam, warm_start=warm_start).solve(tol=tol, time_limit=time_limit,
+                                                            callback=callback)
+
+    def start(self, lam: float | None = None, *, warm_start: dict | None = None) -> "Run":
+        """A solve of one form that can stop at a loose tolerance and go on later.
+
+        ``run = solver.start(lam)``, then ``run.solve(tol=1e-3)`` and, when that map turns
+        out to be wanted at full precision, ``run.solve()``: the second call continues the
+        first one's iterates, penalty and certificate (its best bounds) instead of starting
+        again.
+
+        Parameters
+        ----------
+        lam : float, optional
+            Continuity weight of program (4); None for the automatic-lambda program.
+        warm_start : dict, optional
+            ``result.info["state"]`` of an earlier solve of the same form of this program.
+
+        Returns
+        -------
+        Run
+
+        Raises
+        ------
+        ParameterError
+            A bad ``lam`` or a warm start of another program or form.
+        """
         if lam is not None:
             lam = check_lambda(lam)
         s, bk = self.settings, self.backend
-        changes = {k: v for k, v in (("tol", tol), ("time_limit", time_limit)) if v is not None}
-        if changes:
-            s = replace(s, **changes)     # validated again
         with blas_threads(s.n_blas_threads), bk.cpu_threads(s.n_blas_threads):
-            t_start = time.perf_counter()
-            return _Run(self, s, lam, warm_start, t_start, callback).loop()
+            return Run(self, s, lam, warm_start)
 
 
-class _Run:
-    """The state of one solve (one form, one start): the loop and the result."""
+class Run:
+    """One solve of one form of a program (:meth:`Solver.start`), run in stages.
 
-    def __init__(self, solver: Solver, settings: Settings, lam, warm_start,
-                 t_start, callback: Callable[[Check], None] | None = None) -> None:
+    Each :meth:`solve` goes on from where the previous one stopped: the iterates, the
+    penalty, the averaging windows and the certificate's best bounds carry over, so the
+    iterates are those of one uninterrupted solve. The certificate evaluates exact GEMDs
+    once the gap is within ``exact_factor`` times the tolerance of the stage running, so a
+    loose first stage starts them sooner, and the stop of a later stage can differ from the
+    uninterrupted solve's by a few bound checks either way.
+    """
+
+    def __init__(self, solver: Solver, settings: Settings, lam, warm_start) -> None:
         self.fixed = fixed = lam is not None
-        s = self.settings = settings.for_form(fixed)
-        self.solver, self.lam, self.t_start = solver, lam, t_start
+        s = self.settings = self.base_settings = settings.for_form(fixed)
+        self.solver, self.lam = solver, lam
+        self.t_start, self.seconds_before, self.callback = time.perf_counter(), 0.0, None
         S, bk, program = solver.structure, solver.backend, solver.program
         self.S, self.bk, self.xp = S, bk, bk.xp
         beta = self.beta = program.beta_fixed if fixed else program.beta_auto
@@ -235,10 +267,58 @@ class _Run:
         self.threads.start()
         self.exact_start = solver.exact_max.evaluated
         self.history: list = []
+        # where the loop stands between stages; ``pending``: the last stage stopped at a
+        # bound check before that check's penalty update
+        self.u_plain, self.res_plain, self.it, self.pending = None, np.inf, 0, False
+        self.resume_cert = None
+
+    @property
+    def iterations(self) -> int:
+        """ADMM iterations of every stage so far."""
+        return self.it
+
+    def solve(self, *, tol: float | None = None, time_limit: float | None = None,
+              callback: Callable[[Check], None] | None = None) -> SolverResult:
+        """Run until the certified gap is within ``tol`` (or a limit), from where the last
+        call stopped.
+
+        Parameters
+        ----------
+        tol, time_limit : float, optional
+            This stage's gap and time limit (seconds of this call), in place of the
+            solver's settings.
+        callback : callable, optional
+            As for :meth:`Solver.solve`.
+
+        Returns
+        -------
+        SolverResult
+            As for :meth:`Solver.solve`; ``iterations``, ``seconds`` and ``info["history"]``
+            count every stage so far.
+
+        Raises
+        ------
+        SolverError
+            Non-finite iterates (divergence).
+        ParameterError
+            A bad ``tol`` or ``time_limit``.
+        """
+        changes = {k: v for k, v in (("tol", tol), ("time_limit", time_limit)) if v is not None}
+        s = self.settings = replace(self.base_settings, **changes)   # validated again
         self.callback = callback
+        with blas_threads(s.n_blas_threads), self.bk.cpu_threads(s.n_blas_threads):
+            self.t_start = time.perf_counter()
+            try:
+                return self.loop()
+            finally:
+                self.seconds_before += time.perf_counter() - self.t_start
 
     def _elapsed(self) -> float:
         return time.perf_counter() - self.t_start
+
+    def _seconds(self) -> float:
+        """Seconds of every stage so far."""
+        return self.seconds_before + self._elapsed()
 
     def _own_duals(self, u):
         """The edge potentials held by the state ``u`` (and the ``A >= 0`` multiplier)."""
@@ -306,14 +386,14 @@ class _Run:
             extra.append((avg["U1"], avg["U2"], avg.get("M0"), avg["A"]))
             averaged = (avg["A"], avg["G1"], avg["G2"])
         gap = self._certify(gu, extra=extra, averaged=averaged)
-        elapsed = self._elapsed()
+        elapsed, seconds = self._elapsed(), self._seconds()
         cert = self.cert
-        self.history.append((it, elapsed, cert.upper, cert.lower, gap, self.rho))
+        self.history.append((it, seconds, cert.upper, cert.lower, gap, self.rho))
         if self.callback is not None:
-            self.callback(Check(it, elapsed, float(cert.upper), float(cert.lower), float(gap),
+            self.callback(Check(it, seconds, float(cert.upper), float(cert.lower), float(gap),
                                 self.fixed))
         if s.verbose:
-            print(f"[fast] it {it:6d} t {elapsed:7.2f}s  up {cert.upper:.8e} "
+            print(f"[fast] it {it:6d} t {seconds:7.2f}s  up {cert.upper:.8e} "
                   f"lo {cert.lower:.8e} gap {gap:.2e} rho {self.rho:.3e} res {fn:.2e} "
                   f"aa {self.anderson.steps} rej {self.anderson.rejected}", flush=True)
         if gap <= s.tol:
@@ -325,9 +405,17 @@ class _Run:
         return None
 
     def loop(self) -> SolverResult:
+        """Iterate from the stored state until a stop; store the state again."""
         s = self.settings
-        u, u_plain, res_plain = self.u, None, np.inf
-        it, stop = 0, None
+        u, u_plain, res_plain, it, stop = self.u, self.u_plain, self.res_plain, self.it, None
+        if self.pending and self.balancer.due(it):
+            self._rebalance(it, u, u_plain)   # (as the uninterrupted loop would have)
+        self.pending = False
+        if self.resume_cert is not None:
+            # the certificate as the loop left it (see below), with the counts of every stage
+            closed, self.cert, self.resume_cert = self.cert, self.resume_cert, None
+            self.cert.n_exact, self.cert.exact_seconds = closed.n_exact, closed.exact_seconds
+        self.cert.tol = s.tol
         while True:
             # flows and x-step multipliers at bound checks, and for the last step before a
             # time-limit stop (the final bounds then use flows of the same iterate)
@@ -349,13 +437,19 @@ class _Run:
             if it % s.check_every == 0 or it >= s.max_iter:
                 stop = self._check(it, u, gu, fn)
                 if stop is not None:
+                    self.pending = True
                     break
                 if self.balancer.due(it):
                     self._rebalance(it, u, u_plain)
             elif self._elapsed() >= s.time_limit and self.cert.A is not None and want_ux:
                 stop = "time_limit"   # (the step that formed the flows, see above)
                 break
+        self.u, self.u_plain, self.res_plain, self.it = u, u_plain, res_plain, it
         if not self.cert.exact:
+            # A later stage goes on from the certificate as the loop left it: an exact best
+            # bound hides newer maps behind their looser flow bounds, so this closing exact
+            # evaluation would change where that stage stops.
+            self.resume_cert = copy.copy(self.cert)
             self._certify(u_plain, force_exact=s.exact_check)
         return self._result(it, stop, u_plain)
 
@@ -378,7 +472,8 @@ class _Run:
         info = dict(
             lower=cert.lower, upper=cert.upper, stop=stop, exact_bound=cert.exact,
             rho=self.rho, n_exact=cert.n_exact, exact_seconds=cert.exact_seconds,
-            exact_edges=solver.exact_max.evaluated - self.exact_start, history=self.history,
+            exact_edges=solver.exact_max.evaluated - self.exact_start,
+            history=list(self.history),
             n_variables=int(N1 * N2 + b1.Er * b1.Ee + b2.Er * b2.Ee + (1 if self.fixed else 0)),
             anderson_steps=self.anderson.steps, anderson_rejected=self.anderson.rejected,
             two_threads=bool(self.threads.parallel), thread_switches=self.threads.switches,
@@ -389,7 +484,7 @@ class _Run:
                        n_state=self.layout.size),
             last_x={k: bk.to_numpy(x[k]) for k in ("A", "G1", "G2")})
         return SolverResult(A=Aout, objective=float(cert.upper), status=status,
-                            gap=float(gap), seconds=self._elapsed(), iterations=it,
+                            gap=float(gap), seconds=self._seconds(), iterations=it,
                             solver="fast", info=info, edge_bounds=self._edge_bounds())
 
     def _edge_bounds(self):
