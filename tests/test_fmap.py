@@ -25,6 +25,19 @@ def test_nearest_rows_is_the_exhaustive_nearest_neighbour():
     np.testing.assert_array_equal(nearest_rows(ref[::3], ref), np.arange(0, 300, 3))
 
 
+def test_nearest_rows_decides_in_double_precision_what_single_cannot_tell():
+    # far from the origin the single-precision screen ties almost every row: the candidates
+    # are decided in double precision, as an exhaustive search would
+    rng = np.random.default_rng(5)
+    ref = 30.0 + rng.normal(scale=1e-2, size=(200, 5))
+    query = 30.0 + rng.normal(scale=1e-2, size=(150, 5))
+    want = cdist(query, ref).argmin(axis=1)
+    np.testing.assert_array_equal(nearest_rows(query, ref, chunk=64), want)
+    # exact ties (a repeated reference) go to the lowest index
+    np.testing.assert_array_equal(nearest_rows(query, np.vstack([ref, ref])), want)
+    assert nearest_rows(query[:0], ref).shape == (0,)
+
+
 def test_patch_integrals_sum_to_the_integrals_over_the_surface(figure):
     sp = figure.spectrum
     I = patch_integrals(sp, figure.patches, 5)

@@ -326,7 +326,11 @@ def nearest_rows(query: np.ndarray, reference: np.ndarray, chunk: int = 1024) ->
     """Index of the nearest row of ``reference`` (Euclidean) for every row of ``query``.
 
     Exhaustive, in blocks of ``chunk`` query rows: spectral coordinates have tens of
-    dimensions, where tree searches visit most of the points anyway.
+    dimensions, where tree searches visit most of the points anyway. The scores
+    ``|r|^2 - 2 q.r`` are screened in single precision (twice the matrix-product speed),
+    with a rigorous bound on their rounding error; a query whose screen leaves more than one
+    candidate within twice that bound of its best is decided on the candidates' scores in
+    double precision, so the result is the double-precision nearest row.
 
     Parameters
     ----------
@@ -339,15 +343,35 @@ def nearest_rows(query: np.ndarray, reference: np.ndarray, chunk: int = 1024) ->
     (q,) int64
         Ties go to the lowest index.
     """
+    query = np.asarray(query, dtype=np.float64)
+    reference = np.asarray(reference, dtype=np.float64)
     sq = np.einsum("ij,ij->i", reference, reference)
     out = np.empty(len(query), dtype=np.int64)
-    ref_t = reference.T
+    if len(query) == 0:
+        return out
+    d = reference.shape[1]
+    # -2 r is exact in binary; the rounding of each single-precision score is at most
+    # u ((2d + 10) |q| max|r| + 2 max|r|^2): the inputs' rounding, a length-d dot product in
+    # any order (with or without FMA), the rounding of |r|^2 and of the sum
+    u = float(np.finfo(np.float32).eps) / 2
+    ref32 = np.ascontiguousarray((-2.0 * reference).T, dtype=np.float32)
+    sq32 = sq.astype(np.float32)
+    rmax, sqmax = float(np.sqrt(sq.max(initial=0.0))), float(sq.max(initial=0.0))
+    qnorm = np.sqrt(np.einsum("ij,ij->i", query, query))
+    slack = 2.0 * 1.01 * u * ((2 * d + 10) * qnorm * rmax + 2.0 * sqmax)
     for s in range(0, len(query), chunk):
-        # |r|^2 - 2 q.r in place (the same floats as the plain expression, one block fewer)
-        block = query[s:s + chunk] @ ref_t
-        block *= -2.0
-        block += sq
-        out[s:s + chunk] = np.argmin(block, axis=1)
+        rows = slice(s, s + chunk)
+        block = query[rows].astype(np.float32) @ ref32
+        block += sq32
+        best = np.argmin(block, axis=1)
+        level = block[np.arange(len(best)), best] + slack[rows].astype(np.float32) * 1.01
+        near = block <= level[:, None]
+        ambiguous = np.flatnonzero(np.count_nonzero(near, axis=1) > 1)
+        for i in ambiguous:
+            cand = np.flatnonzero(near[i])
+            exact = sq[cand] - 2.0 * (reference[cand] @ query[s + i])
+            best[i] = cand[np.argmin(exact)]
+        out[rows] = best
     return out
 
 
