@@ -350,21 +350,23 @@ def nearest_rows(query: np.ndarray, reference: np.ndarray, chunk: int = 1024) ->
     if len(query) == 0:
         return out
     d = reference.shape[1]
-    # -2 r is exact in binary; the rounding of each single-precision score is at most
-    # u ((2d + 10) |q| max|r| + 2 max|r|^2): the inputs' rounding, a length-d dot product in
-    # any order (with or without FMA), the rounding of |r|^2 and of the sum
+    # -2 r is exact in binary; the rounding of a single-precision score is at most
+    # u ((2d + 6) |q| max|r| + 2 max|r|^2) (the inputs' rounding, a length-d dot product in
+    # any order, with or without FMA, the rounding of |r|^2 and of the sum): the exact best
+    # lies within twice that of the screen's best, and the threshold's own rounding in
+    # single precision adds u (2 |q| max|r| + max|r|^2)
     u = float(np.finfo(np.float32).eps) / 2
     ref32 = np.ascontiguousarray((-2.0 * reference).T, dtype=np.float32)
     sq32 = sq.astype(np.float32)
     rmax, sqmax = float(np.sqrt(sq.max(initial=0.0))), float(sq.max(initial=0.0))
     qnorm = np.sqrt(np.einsum("ij,ij->i", query, query))
-    slack = 2.0 * 1.01 * u * ((2 * d + 10) * qnorm * rmax + 2.0 * sqmax)
+    slack = 1.01 * u * ((4 * d + 20) * qnorm * rmax + 6.0 * sqmax)
     for s in range(0, len(query), chunk):
         rows = slice(s, s + chunk)
         block = query[rows].astype(np.float32) @ ref32
         block += sq32
         best = np.argmin(block, axis=1)
-        level = block[np.arange(len(best)), best] + slack[rows].astype(np.float32) * 1.01
+        level = block[np.arange(len(best)), best] + slack[rows].astype(np.float32)
         near = block <= level[:, None]
         ambiguous = np.flatnonzero(np.count_nonzero(near, axis=1) > 1)
         for i in ambiguous:
