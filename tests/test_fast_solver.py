@@ -624,11 +624,38 @@ def test_settings_are_validated_in_one_place(lp):
     assert (auto.relax, fixed.relax) == (1.8, 1.9)
     assert auto.nonneg_weight < fixed.nonneg_weight
     assert auto.check_every * auto.average_window == fixed.check_every * fixed.average_window
-    given = Settings(relax=1.5, nonneg_weight=0.2, check_every=7, average_window=0)
+    assert auto.stall_window == 0 and fixed.stall_window > 0
+    given = Settings(relax=1.5, nonneg_weight=0.2, check_every=7, average_window=0,
+                     stall_window=100)
     assert given.for_form(True) == given.for_form(False) == given
-    for bad in (dict(nonneg_weight=0), dict(check_every=0), dict(average_window=-1)):
+    for bad in (dict(nonneg_weight=0), dict(check_every=0), dict(average_window=-1),
+                dict(stall_window=-1), dict(stall_fraction=0), dict(stall_limit=1.5)):
         with pytest.raises(ParameterError):
             Settings(**bad)
+
+
+def test_stall_rule_raises_rho_only_after_a_window_without_progress():
+    from softmaps.solvers.admm.acceleration import StallRule
+
+    rule = StallRule(window=100, fraction=0.1, limit=2)
+    lower = 7.8
+    # the upper bound gains 0.2 per 50 iterations against a gap of 1-2: progress
+    assert [rule.factor_for(it, 10.0 - 0.004 * it, lower) for it in range(50, 301, 50)] \
+        == [None] * 6
+    # then it stalls: the first check a full window after the last progress raises rho,
+    # and the next window counts from the raise; then the limit holds
+    facts = [rule.factor_for(it, 8.8, lower) for it in range(350, 701, 50)]
+    assert facts == [None, StallRule.FACTOR, None, StallRule.FACTOR] + [None] * 4
+    assert rule.raises == 2
+    # progress of at least the fraction of the gap is progress
+    other = StallRule(window=100, fraction=0.1, limit=5)
+    assert [other.factor_for(it, 9.0 - 0.001 * it, 8.0) for it in range(50, 1001, 50)] \
+        == [None] * 20
+    # an upper bound that stalls while the lower bound moves: the dual side is behind
+    dual = StallRule(window=100, fraction=0.1, limit=5)
+    assert [dual.factor_for(it, 9.0, 7.0 + 0.002 * it) for it in range(50, 501, 50)] \
+        == [None] * 10
+    assert StallRule(window=0, fraction=0.1, limit=2).factor_for(1000, 1.0, 0.0) is None
 
 
 def test_per_solve_tolerance_and_reference_objects(lp):

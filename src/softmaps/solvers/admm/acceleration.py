@@ -4,6 +4,10 @@
   relative primal and dual residuals differ by more than a ratio; the interval between
   checks doubles whenever ``rho`` reverses direction (this stops ``rho`` from cycling
   between two values).
+* The stall rule (fixed form) doubles ``rho`` when neither bound has moved for a while: in
+  the fixed form's tail the exactly feasible upper bound can stay put for thousands of
+  iterations, the iterate's edge constraints slightly violated, and a larger penalty pushes
+  the iterate to them.
 * Anderson acceleration (type II, safeguarded): extrapolate from the last few fixed-point
   residuals; an extrapolated point whose residual grows too much is rejected.
 * Halpern anchoring with adaptive restarts (as in r2HPDHG / PDLP):
@@ -23,7 +27,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ResidualBalancer", "Anderson", "Halpern", "WindowAverage", "ThreadChooser"]
+__all__ = ["ResidualBalancer", "StallRule", "Anderson", "Halpern", "WindowAverage",
+           "ThreadChooser"]
 
 
 class ResidualBalancer:
@@ -122,6 +127,61 @@ class ResidualBalancer:
             self.last_fac = fac
             self.z_last = None        # the scaled state starts a new comparison
         return fac
+
+
+class StallRule:
+    """Doubles ``rho`` when both bounds stall.
+
+    At a bound check, when neither best bound has moved by ``fraction`` of the current gap
+    ``upper - lower`` since the check ``window`` iterations ago (counted since the last
+    change), ``rho`` is doubled (the scaled multipliers halved), at most ``limit`` times in a
+    solve. A lower bound still moving means the dual side is the one behind, where a larger
+    penalty would slow it. Only the iteration counts and the bounds decide, never the clock.
+
+    Parameters
+    ----------
+    window : int
+        Iterations without progress of either bound before ``rho`` is raised (0: off).
+    fraction : float
+        Progress below this fraction of the gap is no progress.
+    limit : int
+        Most raises in one solve.
+    """
+
+    FACTOR = 2.0
+
+    def __init__(self, window: int, fraction: float, limit: int) -> None:
+        self.window, self.fraction, self.limit = window, fraction, limit
+        self.raises = 0
+        self.seen: list = []      # (iteration, best upper bound) since the last change
+
+    def factor_for(self, it: int, upper: float, lower: float) -> float | None:
+        """The factor to multiply ``rho`` by at the bound check of iteration ``it``.
+
+        Parameters
+        ----------
+        it : int
+            Iteration count.
+        upper, lower : float
+            The best bounds after the check.
+
+        Returns
+        -------
+        float or None
+            :attr:`FACTOR`, or None to keep ``rho``.
+        """
+        if not self.window or self.raises >= self.limit or not np.isfinite(upper - lower):
+            return None
+        self.seen.append((it, upper, lower))
+        old = [(u, lo) for i, u, lo in self.seen if i <= it - self.window]
+        if not old:
+            return None
+        least = self.fraction * (upper - lower)
+        if old[-1][0] - upper >= least or lower - old[-1][1] >= least:
+            return None
+        self.raises += 1
+        self.seen = [(it, upper, lower)]
+        return self.FACTOR
 
 
 class Anderson:

@@ -28,6 +28,10 @@ RELAX = (1.8, 1.9)
 #: form's short solve for lambda* stops sooner with the finer checks.
 CHECK_EVERY = (20, 40)
 AVERAGE_WINDOW = (10, 5)
+#: Default stall window of the penalty (iterations; :class:`~.acceleration.StallRule`):
+#: (automatic form, fixed form). Off in the automatic form, whose residual balancing moves
+#: ``rho`` itself and where raising it on a stall made some solves much longer.
+STALL_WINDOW = (0, 400)
 
 
 def auto_rho_scale(n_eff: float) -> float:
@@ -151,6 +155,14 @@ class Settings:
     balance_ratio, balance_factor : float
         ``rho`` is multiplied / divided by ``balance_factor`` when the relative primal and
         dual residuals differ by more than ``balance_ratio``.
+    stall_window : int, optional
+        Double ``rho`` when neither bound has moved by ``stall_fraction`` of the gap in this
+        many iterations (:class:`~.acceleration.StallRule`; 0: never); default
+        :data:`STALL_WINDOW` of the form.
+    stall_fraction : float
+        See ``stall_window``.
+    stall_limit : int
+        Most doublings of ``rho`` by the stall rule in one solve.
     n_blas_threads : int or None
         BLAS threads (and PyTorch CPU threads) during the solve, restored afterwards; None:
         leave the setting alone. The dense products are small: threaded BLAS costs more in
@@ -199,6 +211,9 @@ class Settings:
     balance_every: int = 50
     balance_ratio: float = 10.0
     balance_factor: float = 2.0
+    stall_window: int | None = None
+    stall_fraction: float = 0.05
+    stall_limit: int = 4
     n_blas_threads: int | None = 1
     n_threads: int | None = 1
     compiled: bool | None = None
@@ -238,6 +253,10 @@ class Settings:
         check(self, "balance_every", check_int("balance_every", self.balance_every, 0))
         if self.average_window is not None:
             check(self, "average_window", check_int("average_window", self.average_window, 0))
+        if self.stall_window is not None:
+            check(self, "stall_window", check_int("stall_window", self.stall_window, 0))
+        check(self, "stall_fraction", check_positive("stall_fraction", self.stall_fraction))
+        check(self, "stall_limit", check_int("stall_limit", self.stall_limit, 0))
         rb = tuple(self.restart_beta)
         if len(rb) != 3:
             raise ParameterError(f"restart_beta must be three numbers, got {self.restart_beta!r}")
@@ -280,7 +299,8 @@ class Settings:
 
     def for_form(self, fixed: bool) -> "Settings":
         """These settings with the defaults of one form filled in (``relax``,
-        ``nonneg_weight``, ``check_every``, ``average_window``: the fields left None).
+        ``nonneg_weight``, ``check_every``, ``average_window``, ``stall_window``: the fields
+        left None).
 
         Parameters
         ----------
@@ -293,10 +313,11 @@ class Settings:
         """
         f = bool(fixed)
         given = dict(relax=self.relax, nonneg_weight=self.nonneg_weight,
-                     check_every=self.check_every, average_window=self.average_window)
+                     check_every=self.check_every, average_window=self.average_window,
+                     stall_window=self.stall_window)
         default = dict(relax=1.9 if self.halpern else RELAX[f],
                        nonneg_weight=NONNEG_WEIGHT[f], check_every=CHECK_EVERY[f],
-                       average_window=AVERAGE_WINDOW[f])
+                       average_window=AVERAGE_WINDOW[f], stall_window=STALL_WINDOW[f])
         return replace(self, **{k: default[k] if v is None else v for k, v in given.items()})
 
     def as_dict(self) -> dict:

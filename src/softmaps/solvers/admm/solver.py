@@ -23,7 +23,8 @@ from . import _kernels
 from .backends import get_backend
 from .blas import blas_threads
 from ..result import SolverResult, Status
-from .acceleration import Anderson, Halpern, ResidualBalancer, ThreadChooser, WindowAverage
+from .acceleration import (Anderson, Halpern, ResidualBalancer, StallRule, ThreadChooser,
+                           WindowAverage)
 from .certificate import Certificate, ExactMax
 from .iteration import Iteration, StateLayout
 from .settings import Settings, initial_rho
@@ -262,6 +263,7 @@ class Run:
         self.anderson = Anderson(s.anderson, s.safeguard, bk)
         self.halpern = Halpern(s.restart_beta, bk) if s.halpern else None
         self.balancer = ResidualBalancer(s.balance_every, s.balance_ratio, s.balance_factor)
+        self.stall = StallRule(s.stall_window, s.stall_fraction, s.stall_limit)
         self.average = WindowAverage(s.average_window)
         self.threads = solver._chooser
         self.threads.start()
@@ -352,13 +354,23 @@ class Run:
                  else u_plain)
         return u
 
-    def _rebalance(self, it, u, u_plain) -> None:
-        """Residual balancing of ``rho`` at a bound check."""
-        view, x = self.layout.view, self.it_.x
-        fac = self.balancer.factor_for(it, self.S, x["A"], x["G1"], x["G2"],
-                                       *(view(u_plain, k) for k in ("Z1", "W1", "Z2", "W2")))
-        if fac is None:
-            return
+    def _after_check(self, it, u, u_plain) -> None:
+        """The penalty updates of a bound check that did not stop the solve: residual
+        balancing when due, then the stall rule."""
+        if self.balancer.due(it):
+            view, x = self.layout.view, self.it_.x
+            fac = self.balancer.factor_for(
+                it, self.S, x["A"], x["G1"], x["G2"],
+                *(view(u_plain, k) for k in ("Z1", "W1", "Z2", "W2")))
+            if fac is not None:
+                self._scale_rho(fac, u, u_plain)
+        fac = self.stall.factor_for(it, self.cert.upper, self.cert.lower)
+        if fac is not None:
+            self._scale_rho(fac, u, u_plain)
+
+    def _scale_rho(self, fac, u, u_plain) -> None:
+        """Multiply ``rho`` (and ``rho0``) by ``fac``, the scaled multipliers following."""
+        view = self.layout.view
         self.rho *= fac
         self.rho0 *= fac
         # the scaled multipliers follow rho (u and u_plain are often the same array)
@@ -408,8 +420,8 @@ class Run:
         """Iterate from the stored state until a stop; store the state again."""
         s = self.settings
         u, u_plain, res_plain, it, stop = self.u, self.u_plain, self.res_plain, self.it, None
-        if self.pending and self.balancer.due(it):
-            self._rebalance(it, u, u_plain)   # (as the uninterrupted loop would have)
+        if self.pending:
+            self._after_check(it, u, u_plain)   # (as the uninterrupted loop would have)
         self.pending = False
         if self.resume_cert is not None:
             # the certificate as the loop left it (see below), with the counts of every stage
@@ -439,8 +451,7 @@ class Run:
                 if stop is not None:
                     self.pending = True
                     break
-                if self.balancer.due(it):
-                    self._rebalance(it, u, u_plain)
+                self._after_check(it, u, u_plain)
             elif self._elapsed() >= s.time_limit and self.cert.A is not None and want_ux:
                 stop = "time_limit"   # (the step that formed the flows, see above)
                 break
