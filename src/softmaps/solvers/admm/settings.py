@@ -158,7 +158,7 @@ class Settings:
     stall_window : int, optional
         Double ``rho`` when neither bound has moved by ``stall_fraction`` of the gap in this
         many iterations (:class:`~.acceleration.StallRule`; 0: never); default
-        :data:`STALL_WINDOW` of the form.
+        :data:`STALL_WINDOW` of the form. Never for a partial program.
     stall_fraction : float
         See ``stall_window``.
     stall_limit : int

@@ -263,7 +263,10 @@ class Run:
         self.anderson = Anderson(s.anderson, s.safeguard, bk)
         self.halpern = Halpern(s.restart_beta, bk) if s.halpern else None
         self.balancer = ResidualBalancer(s.balance_every, s.balance_ratio, s.balance_factor)
-        self.stall = StallRule(s.stall_window, s.stall_fraction, s.stall_limit)
+        # (a partial program's residual balancing undoes the rule's raises, and holding them
+        # made its solves several times longer)
+        self.stall = StallRule(0 if program.partial is not None else s.stall_window,
+                               s.stall_fraction, s.stall_limit)
         self.average = WindowAverage(s.average_window)
         self.threads = solver._chooser
         self.threads.start()
