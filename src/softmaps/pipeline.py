@@ -28,6 +28,7 @@ from .preprocess import Shape, descriptor_distances, preprocess
 from .program import DEFAULT_BETA, Energies, Program, check_partial, make_graph
 from .softmap import SoftMap, mesh_digest
 from .solvers import SolverResult, make_solver
+from .solvers.admm.blas import blas_threads
 from .solvers.highs import DELEGATED
 
 __all__ = ["soft_map", "build_program", "map_from_solution", "result_notes", "LAMBDA_STAR_TOL",
@@ -326,11 +327,17 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
         s0 = _finish(program, s0, params, report)
         return s0.P, s0, s0.energies.E_cont
 
-    rounds, skipped = refine_rounds(program, sol, sol.P, s1, s2, params.refine, solve,
-                           weight=params.refine_weight, original_objective=original,
-                           E_cont=sol.energies.E_cont,
-                           method=params.refine_method, report=report,
-                           partial=partial, finish=finish if sol.run is not None else None)
+    # One BLAS thread: the rounds' dense work (ZoomOut's searches and least squares, the
+    # descriptor functional maps) is small, and a second BLAS thread made the round about 1.5
+    # times slower on a quiet 2-core machine and several times slower on a busy one.
+    with blas_threads(1):
+        rounds, skipped = refine_rounds(program, sol, sol.P, s1, s2, params.refine, solve,
+                                        weight=params.refine_weight,
+                                        original_objective=original,
+                                        E_cont=sol.energies.E_cont,
+                                        method=params.refine_method, report=report,
+                                        partial=partial,
+                                        finish=finish if sol.run is not None else None)
     sol = rounds[0].solution
     base = dict(objective=float(sol.result.objective),
                 gap=None if sol.gap is None else float(sol.gap), status=sol.status,
