@@ -28,7 +28,6 @@ from .preprocess import Shape, descriptor_distances, preprocess
 from .program import DEFAULT_BETA, Energies, Program, check_partial, make_graph
 from .softmap import SoftMap, mesh_digest
 from .solvers import SolverResult, make_solver
-from .solvers.admm.blas import blas_threads
 from .solvers.highs import DELEGATED
 
 __all__ = ["soft_map", "build_program", "map_from_solution", "result_notes", "LAMBDA_STAR_TOL",
@@ -304,6 +303,7 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
     given): the last round's program and solution (its solves and seconds those of every
     round), the refinement's metadata and its notes."""
     from .refine import SPECTRAL_DISTORTION_LIMIT, refine_rounds
+    from .solvers.admm.blas import blas_threads
 
     lam0, beta_f = sol.lam, program.beta_fixed
     # Rounds choose lambda from their own lambda*: a fixed lambda is in the units of the

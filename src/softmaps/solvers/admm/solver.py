@@ -423,14 +423,14 @@ class Run:
         """Iterate from the stored state until a stop; store the state again."""
         s = self.settings
         u, u_plain, res_plain, it, stop = self.u, self.u_plain, self.res_plain, self.it, None
-        if self.pending:
-            self._after_check(it, u, u_plain)   # (as the uninterrupted loop would have)
-        self.pending = False
         if self.resume_cert is not None:
             # the certificate as the loop left it (see below), with the counts of every stage
             closed, self.cert, self.resume_cert = self.cert, self.resume_cert, None
             self.cert.n_exact, self.cert.exact_seconds = closed.n_exact, closed.exact_seconds
         self.cert.tol = s.tol
+        if self.pending:
+            self._after_check(it, u, u_plain)   # (as the uninterrupted loop would have)
+        self.pending = False
         while True:
             # flows and x-step multipliers at bound checks, and for the last step before a
             # time-limit stop (the final bounds then use flows of the same iterate)
