@@ -674,11 +674,12 @@ def soft_map(
         # (a fixed lambda is the caller's and stays as given)
         solve_params = params.replace(lambda_scale=PARTIAL_LAMBDA_FACTOR * params.lambda_scale)
     seed_tol = None
-    if params.refine and params.solver == "fast" and partial is None:
+    if params.refine and partial is None:
         from .refine import round_method
 
         if round_method(params.refine_method, False, 1) == "spectral":
-            seed_tol = SEED_TOL   # the map only seeds the round (solved on if it is not)
+            # the map only seeds the round (solved on if it is not; fast solver only)
+            seed_tol = SEED_TOL
     sol = _solve(program, solve_params, report, fixed_tol=seed_tol)
     refined, refine_notes = None, []
     if params.refine:

@@ -25,6 +25,8 @@ References
 """
 from __future__ import annotations
 
+import collections
+
 import numpy as np
 
 __all__ = ["ResidualBalancer", "StallRule", "Anderson", "Halpern", "WindowAverage",
@@ -153,7 +155,9 @@ class StallRule:
     def __init__(self, window: int, fraction: float, limit: int) -> None:
         self.window, self.fraction, self.limit = window, fraction, limit
         self.raises = 0
-        self.seen: list = []      # (iteration, best upper bound) since the last change
+        # (iteration, upper, lower) of the checks since the last change, from the latest
+        # one at least a window old
+        self.seen: collections.deque = collections.deque()
 
     def factor_for(self, it: int, upper: float, lower: float) -> float | None:
         """The factor to multiply ``rho`` by at the bound check of iteration ``it``.
@@ -172,15 +176,19 @@ class StallRule:
         """
         if not self.window or self.raises >= self.limit or not np.isfinite(upper - lower):
             return None
-        self.seen.append((it, upper, lower))
-        old = [(u, lo) for i, u, lo in self.seen if i <= it - self.window]
-        if not old:
+        seen = self.seen
+        seen.append((it, upper, lower))
+        while len(seen) > 1 and seen[1][0] <= it - self.window:
+            seen.popleft()
+        i0, upper0, lower0 = seen[0]
+        if i0 > it - self.window:
             return None
         least = self.fraction * (upper - lower)
-        if old[-1][0] - upper >= least or lower - old[-1][1] >= least:
+        if upper0 - upper >= least or lower - lower0 >= least:
             return None
         self.raises += 1
-        self.seen = [(it, upper, lower)]
+        seen.clear()
+        seen.append((it, upper, lower))
         return self.FACTOR
 
 
