@@ -471,6 +471,24 @@ def test_fused_edge_step_matches_numpy(cone, n_rows):
     assert Gj is None and Uxj is None      # the flows are formed only when asked for
     assert np.array_equal(Zj, Zi) and np.array_equal(Yj, Yi)
 
+    # reused buffers: the same step, and a call's thresholds and Q + P C (read by the next
+    # call as tau0 and Y) are not overwritten by that next call
+    work = _kernels.EdgeWork(n_rows, n_v)
+    Zk, Wk = Z.copy(), W.copy()
+    _, tau_k, res_k, _, Yk = _kernels.edge_block(Zk, Wk, A, d_ends, kappa, Y, M, ends, relax,
+                                                 w, t0, cone, tau0, om, False, work=work)
+    assert np.array_equal(Zk, Zi) and np.array_equal(Yk, Yi) and np.array_equal(tau_k, taui)
+    assert res_k == resi
+    tau_keep, Y_keep = tau_k.copy(), Yk.copy()
+    Zl, Wl = Zk.copy(), Wk.copy()
+    _, tau_l, _, _, Yl = _kernels.edge_block(Zl, Wl, A, d_ends, kappa, Yk, M, ends, relax, w,
+                                             t0, cone, tau_k, om, False, work=work)
+    assert np.array_equal(tau_k, tau_keep) and np.array_equal(Yk, Y_keep)
+    Zm, Wm = Zk.copy(), Wk.copy()
+    _, tau_m, _, _, Ym = _kernels.edge_block(Zm, Wm, A, d_ends, kappa, Y_keep, M, ends, relax,
+                                             w, t0, cone, tau_keep, om, False)
+    assert np.array_equal(Zl, Zm) and np.array_equal(tau_l, tau_m) and np.array_equal(Yl, Ym)
+
 
 def test_compiled_required_but_unavailable(lp, monkeypatch):
     from softmaps.errors import ParameterError

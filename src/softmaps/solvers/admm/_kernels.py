@@ -27,7 +27,7 @@ import threading
 import numpy as np
 
 __all__ = ["available", "edge_block", "edge_ends", "nonneg_step", "proj_l1_rows", "proj_simplex",
-           "split_sum", "x_step", "EDGE_PARTS"]
+           "split_sum", "x_step", "EdgeWork", "XWork", "EDGE_PARTS"]
 
 _compiled = None
 _failed = False
@@ -171,7 +171,7 @@ def split_sum(Z: np.ndarray, W: np.ndarray, ends, n_v: int) -> np.ndarray:
 def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: float,
                Y: np.ndarray, M: np.ndarray, ends, relax: float, w: np.ndarray,
                t0: np.ndarray, cone: bool, tau0: np.ndarray | None, om: np.ndarray,
-               want_x: bool, parallel: bool = False):
+               want_x: bool, parallel: bool = False, work: EdgeWork | None = None):
     """Flows, over-relaxation, row projections and multiplier update of one edge block from
     the x-step's map, in place, fused with the :func:`split_sum` of the next step.
 
@@ -211,6 +211,9 @@ def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: fl
         Run the ranges side by side in Numba's threads. Only one thread of the process at a
         time runs the parallel kernel (Numba's default threading layer is not thread-safe);
         a concurrent call runs its ranges one after another.
+    work : EdgeWork, optional
+        Buffers to reuse (a solver's steps): the returned ``tau`` and ``Ynext`` are then
+        two of its arrays, overwritten by the call after next.
 
     Returns
     -------
@@ -231,8 +234,11 @@ def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: fl
         The compiled kernels are unavailable (see :func:`available`).
     """
     n_rows, n_e, n_v = Z.shape[0], len(ends[0]), Y.shape[1]
-    G, Ux, tau, res, Ynext = _edge_outputs(n_rows, n_e, n_v, want_x)
-    R, T, Yp = (np.empty((n_rows, n_v)) for _ in range(3))
+    if work is None:
+        work = EdgeWork(n_rows, n_v)
+    G, Ux = _edge_outputs(n_rows, n_e, n_v, want_x)
+    R, T, Yp, res = work.R, work.T, work.Yp, work.res
+    tau, Ynext = work.next()
     warm = tau0 is not None
     args = (EDGE_PARTS, Amap, *d_ends, float(kappa), Y, M, R, T, Z, W, Yp, *ends, float(relax),
             w, t0, bool(cone), tau0 if warm else tau, warm, om, bool(want_x), G, Ux, tau, res,
@@ -245,7 +251,7 @@ def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
            om2: np.ndarray, M1: np.ndarray, M2: np.ndarray, c1: float, c2: float,
            base: np.ndarray, V1: np.ndarray, V1T: np.ndarray, V2: np.ndarray,
            V2T: np.ndarray, dg: np.ndarray, zero_mode: bool,
-           parallel: bool = False) -> np.ndarray:
+           parallel: bool = False, work: XWork | None = None) -> np.ndarray:
     """The map of the x-step: ``A = V1 [(V1^T rhs V2) / dg] V2^T`` with
     ``rhs = base + c1 (D1^T (om1 Y1)) M1 + c2 [(D2^T (om2 Y2)) M2]^T``.
 
@@ -275,6 +281,8 @@ def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
         Keep the ``(0, 0)`` mode at zero.
     parallel : bool
         Use Numba's threads.
+    work : XWork, optional
+        Scratch buffers to reuse (a solver's steps).
 
     Returns
     -------
@@ -287,8 +295,7 @@ def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
     """
     N1, N2 = base.shape
     A = np.empty((N1, N2))
-    bufs = (np.empty((N1, N2)), np.empty((N2, N1)), np.empty((N1, N2)), np.empty((N2, N1)),
-            np.empty((N1, N2)), np.empty((N1, N2)), np.empty((N1, N2)))
+    bufs = (work if work is not None else XWork(N1, N2)).bufs
     args = (Y1, om1, *d_ends1, M1, Y2, om2, *d_ends2, M2, float(c1), float(c2), base, V1, V1T,
             V2, V2T, dg, bool(zero_mode), *bufs, A)
     _run("x_step", args, parallel)
@@ -353,11 +360,53 @@ def nonneg_step(A: np.ndarray, Z0: np.ndarray, W0: np.ndarray, relax: float, sim
 
 
 def _edge_outputs(n_rows: int, n_e: int, n_v: int, want_x: bool):
-    """Output arrays of an edge kernel: ``G, Ux`` (placeholders unless ``want_x``), the
-    thresholds, the rows' residuals and the next ``Q + P C``."""
+    """The flows and multipliers an edge kernel writes: ``G, Ux`` (placeholders unless
+    ``want_x``; new arrays, since a bound check keeps them)."""
     G = np.empty((n_rows, n_e)) if want_x else np.empty((1, 1))
     Ux = np.empty((n_rows, n_v)) if want_x else np.empty((1, 1))
-    return G, Ux, np.empty(n_rows), np.empty(n_rows), np.empty((n_rows, n_v))
+    return G, Ux
+
+
+class EdgeWork:
+    """Buffers of :func:`edge_block` for one edge block, reused from step to step.
+
+    The kernel's scratch (``R``, ``T``, ``Yp``, the rows' residuals) is overwritten by every
+    call. The thresholds and the next ``Q + P C`` that a call returns are read by the next
+    call (as ``tau0`` and ``Y``), so they alternate between two arrays each.
+
+    Parameters
+    ----------
+    n_rows : int
+        Rows of the block (its edges).
+    n_v : int
+        Patches of the other surface.
+    """
+
+    def __init__(self, n_rows: int, n_v: int) -> None:
+        self.R, self.T, self.Yp = (np.empty((n_rows, n_v)) for _ in range(3))
+        self.res = np.empty(n_rows)
+        self._pairs = [(np.empty(n_rows), np.empty((n_rows, n_v))) for _ in range(2)]
+        self._turn = 0
+
+    def next(self) -> tuple[np.ndarray, np.ndarray]:
+        """The thresholds and ``Q + P C`` arrays for the next call (not the last call's)."""
+        self._turn ^= 1
+        return self._pairs[self._turn]
+
+
+class XWork:
+    """Scratch buffers of :func:`x_step` for one program's sizes, reused from step to step.
+
+    Parameters
+    ----------
+    N1, N2 : int
+        Patches of the two surfaces.
+    """
+
+    def __init__(self, N1: int, N2: int) -> None:
+        self.bufs = (np.empty((N1, N2)), np.empty((N2, N1)), np.empty((N1, N2)),
+                     np.empty((N2, N1)), np.empty((N1, N2)), np.empty((N1, N2)),
+                     np.empty((N1, N2)))
 
 
 def _run(name: str, args: tuple, parallel: bool) -> None:

@@ -195,6 +195,15 @@ class Iteration:
             self.M2 = np.ascontiguousarray(b2.M, dtype=np.float64)
             # the x-step kernel's operands, C-contiguous
             self.V = tuple(np.ascontiguousarray(a) for a in (S.V1, S.V1T, S.V2, S.V2T))
+            # buffers reused by every step (a step's Python work is a sizeable share of it
+            # at 40-80 patches)
+            self.work1 = _kernels.EdgeWork(b1.Er, S.N2)
+            self.work2 = _kernels.EdgeWork(b2.Er, S.N1)
+            self.xwork = _kernels.XWork(S.N1, S.N2)
+            self.base = np.empty((S.N1, S.N2))
+            if self.fixed:
+                self.bud = tuple(np.empty(b.Er) for b in (b1, b2) for _ in range(2))
+        self._parts = ((None, None), (None, None))   # state arrays and their named views
         self.tau_prev: dict = {}   # thresholds of the previous projections: warm starts
         self.x: dict = {}
         self.rho = self.rho0 = None
@@ -219,20 +228,45 @@ class Iteration:
         self.dg, self.dg_finite = self.bk.asarray(dg), bool(np.isfinite(dg[0, 0]))
         self.x.pop("Ynext", None)   # the cached Q + P C was formed with the old multipliers
 
+    def parts(self, u) -> dict:
+        """The named parts of the state ``u`` (views, as :meth:`StateLayout.view`).
+
+        Kept for the last two arrays asked about: the compiled path steps one state array
+        in place, so its views are made once.
+
+        Parameters
+        ----------
+        u : (size,) array
+            A state vector.
+
+        Returns
+        -------
+        dict
+            Part name -> view of ``u``.
+        """
+        for arr, views in self._parts:
+            if arr is u:
+                return views
+        views = {k: self.layout.view(u, k) for k in self.layout.offsets}
+        # the last two arrays: a step that is not in place reads one and writes another
+        self._parts = (self._parts[-1], (u, views))
+        return views
+
     # ------------------------------------------------------------------ x-step
     def _edge_sums(self, u):
         """``Y = Q + P C`` of both edge blocks (and ``P``, on the NumPy path)."""
         S, view = self.S, self.layout.view
         b1, b2 = S.b1, S.b2
-        Z1, W1, Z2, W2 = (view(u, k) for k in ("Z1", "W1", "Z2", "W2"))
         if self.compiled:
             cached = self.x.get("Ynext")
             if cached is not None and cached[0] is u:
                 # formed by the previous step's kernels while its rows were in cache
                 return cached[1], cached[2], None, None
-            Y1 = _kernels.split_sum(Z1, W1, self.ends1, S.N2)
-            Y2 = _kernels.split_sum(Z2, W2, self.ends2, S.N1)
+            p = self.parts(u)
+            Y1 = _kernels.split_sum(p["Z1"], p["W1"], self.ends1, S.N2)
+            Y2 = _kernels.split_sum(p["Z2"], p["W2"], self.ends2, S.N1)
             return Y1, Y2, None, None
+        Z1, W1, Z2, W2 = (view(u, k) for k in ("Z1", "W1", "Z2", "W2"))
         P1 = Z1[:, : b1.Ee] - W1[:, : b1.Ee]
         Q1 = Z1[:, b1.Ee:] - W1[:, b1.Ee:]
         P2 = Z2[:, : b2.Ee] - W2[:, : b2.Ee]
@@ -244,13 +278,19 @@ class Iteration:
         S, rho, view = self.S, self.rho, self.layout.view
         b1, b2 = S.b1, S.b2
         if self.compiled:
-            base = -self.phi0
+            # base = -Phi0 + rho0 (Z0 - W0), in place (the same floating-point operations)
+            base = self.base
             if self.nonneg_block:
-                base = base + self.rho0 * (view(u, "Z0") - view(u, "W0"))
+                p = self.parts(u)
+                np.subtract(p["Z0"], p["W0"], out=base)
+                base *= self.rho0
+                base -= self.phi0
+            else:
+                np.negative(self.phi0, out=base)
             return _kernels.x_step(Y1, Y2, self.d_ends1, self.d_ends2, b1.omega, b2.omega,
                                    self.M1, self.M2, rho * b1.kappa, rho * b2.kappa,
-                                   np.ascontiguousarray(base), *self.V, self.dg,
-                                   not self.dg_finite, parallel)
+                                   base, *self.V, self.dg, not self.dg_finite, parallel,
+                                   work=self.xwork)
         rhs1 = (S.D1T @ (self.om1 * Y1)) @ b1.M
         rhs2 = (S.D2T @ (self.om2 * Y2)) @ b2.M
         rhs = -(self.phi0)
@@ -268,11 +308,30 @@ class Iteration:
         if not self.fixed:
             return self.ones1, self.ones2
         xp, view, b1, b2, relax = self.xp, self.layout.view, self.S.b1, self.S.b2, self.relax
+        if self.compiled:
+            return self._budgets_in_place(u)
         T1, WT1, T2, WT2 = (view(u, k) for k in ("T1", "WT1", "T2", "WT2"))
         y = (float(xp.sum(b1.omega * (T1 - WT1)) + xp.sum(b2.omega * (T2 - WT2)))
              - self.lam / self.rho) / self.omsum
         self.x["y"] = y
         return relax * y + (1 - relax) * T1 + WT1, relax * y + (1 - relax) * T2 + WT2
+
+    def _budgets_in_place(self, u):
+        """:meth:`_budgets` of the compiled path, in reused buffers (the same operations)."""
+        p, b1, b2, relax = self.parts(u), self.S.b1, self.S.b2, self.relax
+        d1, t1, d2, t2 = self.bud
+        sums = []
+        for b, T, WT, d in ((b1, p["T1"], p["WT1"], d1), (b2, p["T2"], p["WT2"], d2)):
+            np.subtract(T, WT, out=d)
+            d *= b.omega
+            sums.append(d.sum())
+        y = (float(sums[0]) + sums[1] - self.lam / self.rho) / self.omsum
+        self.x["y"] = y
+        for T, WT, t in ((p["T1"], p["WT1"], t1), (p["T2"], p["WT2"], t2)):
+            np.multiply(T, 1 - relax, out=t)
+            t += relax * y
+            t += WT
+        return t1, t2
 
     # ------------------------------------------------------------------ edge blocks
     def _project(self, X, w, t0, out, key):
@@ -314,20 +373,21 @@ class Iteration:
 
     def _edges_compiled(self, u, un, A, Y1, Y2, t01, t02, want_ux, parallel):
         """The same in the fused kernels, in place in ``un``; the residual of the blocks."""
-        S, view, rho = self.S, self.layout.view, self.rho
+        S, rho = self.S, self.rho
         b1, b2 = S.b1, S.b2
-        Z1n, W1n, Z2n, W2n = (view(un, k) for k in ("Z1", "W1", "Z2", "W2"))
+        p = self.parts(un)
 
-        def half(b, Zn_, Wn_, Amap, d_ends, M, Y_, ends_, t0_, key):
+        def half(b, Zn_, Wn_, Amap, d_ends, M, Y_, ends_, t0_, key, work):
             return _kernels.edge_block(Zn_, Wn_, Amap, d_ends, b.kappa, Y_, M, ends_,
                                        self.relax, b.w, t0_, self.fixed,
-                                       self.tau_prev.get(key), b.omega, want_ux, parallel)
+                                       self.tau_prev.get(key), b.omega, want_ux, parallel,
+                                       work=work)
 
         AT = np.ascontiguousarray(A.T)    # block 2's rows are differences of A's columns
-        G1, tau1, res1, K1, Yn1 = half(b1, Z1n, W1n, A, self.d_ends1, self.M1, Y1, self.ends1,
-                                       t01, 1)
-        G2, tau2, res2, K2, Yn2 = half(b2, Z2n, W2n, AT, self.d_ends2, self.M2, Y2, self.ends2,
-                                       t02, 2)
+        G1, tau1, res1, K1, Yn1 = half(b1, p["Z1"], p["W1"], A, self.d_ends1, self.M1, Y1,
+                                       self.ends1, t01, 1, self.work1)
+        G2, tau2, res2, K2, Yn2 = half(b2, p["Z2"], p["W2"], AT, self.d_ends2, self.M2, Y2,
+                                       self.ends2, t02, 2, self.work2)
         self.tau_prev[1], self.tau_prev[2] = tau1, tau2
         self.x["res_edges"] = res1 + res2
         self.x["Ynext"] = (un, Yn1, Yn2)
@@ -390,17 +450,23 @@ class Iteration:
         else:
             tau1, tau2 = self._edges_numpy(u, un, A, Y1, Y2, P1, P2, t01, t02, want_ux)
         self.x["A"] = A
+        pu, pn = (self.parts(u), self.parts(un)) if self.compiled else (None, None)
         if want_ux and self.nonneg_block:
             self.x["M0x"] = self.rho0 * (A - view(u, "Z0") + view(u, "W0"))
-        if self.fixed:
+        if self.fixed and self.compiled:
+            np.add(t01, tau1, out=pn["T1"])
+            np.add(t02, tau2, out=pn["T2"])
+            np.negative(tau1, out=pn["WT1"])
+            np.negative(tau2, out=pn["WT2"])
+        elif self.fixed:
             view(un, "T1")[...] = t01 + tau1
             view(un, "T2")[...] = t02 + tau2
             view(un, "WT1")[...] = -tau1
             view(un, "WT2")[...] = -tau2
         res0 = 0.0
         if fused0:
-            res0 = _kernels.nonneg_step(A, view(u, "Z0"), view(u, "W0"), relax, self.fixed,
-                                        view(un, "Z0"), view(un, "W0"))
+            res0 = _kernels.nonneg_step(A, pu["Z0"], pu["W0"], relax, self.fixed, pn["Z0"],
+                                        pn["W0"])
             res0 *= self.rho0 / self.rho     # the block's squared residual weight
         elif self.nonneg_block:
             Z0, W0 = view(u, "Z0"), view(u, "W0")
