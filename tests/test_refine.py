@@ -501,3 +501,43 @@ def test_the_map_that_seeds_a_spectral_round_stops_at_the_seed_tolerance(figure,
     # the consistency method's distances follow the map itself: no seed tolerance
     cons = softmaps.soft_map(figure, figure, refine=1, refine_method="consistency")
     assert all("tol" not in s for s in cons.metadata["solves"])
+
+
+def test_a_later_round_that_seeds_a_spectral_round_stops_early_and_is_completed_if_last(
+        figure, monkeypatch):
+    from softmaps.pipeline import SEED_TOL
+
+    # refine=2: round 1's map only seeds the spectral round 2
+    two = softmaps.soft_map(figure, figure, refine=2, refine_method="spectral")
+    rounds = [s.get("round", 0) for s in two.metadata["solves"]]
+    assert rounds == [0, 0, 1, 1, 2, 2]
+    seeds = [s for s in two.metadata["solves"] if s["form"] == "fixed" and "tol" in s]
+    assert [s.get("round", 0) for s in seeds] == [0, 1]
+    assert all(s["tol"] == SEED_TOL and 1e-4 < s["gap"] <= SEED_TOL for s in seeds)
+    final = two.metadata["solves"][-1]
+    assert "tol" not in final and final["gap"] <= 1e-4 and two.gap == final["gap"]
+
+    # round 2 not solved: round 1's map is the answer, its solve gone on to the full
+    # tolerance, the same map as when round 1 is the last round
+    one = softmaps.soft_map(figure, figure, refine=1, refine_method="spectral")
+    real, calls = refine_mod.spectral_start, []
+
+    def second_distorted(*args, **kwargs):
+        st = real(*args, **kwargs)
+        calls.append(1)
+        return st._replace(distortion=np.inf) if len(calls) == 2 else st
+
+    monkeypatch.setattr(refine_mod, "spectral_start", second_distorted)
+    with pytest.warns(RuntimeWarning, match="round 2 was not solved"):
+        sm = softmaps.soft_map(figure, figure, refine=2, refine_method="spectral")
+    assert len(calls) == 2
+    np.testing.assert_array_equal(sm.A, one.A)
+
+    def untimed(solves):
+        return [{k: v for k, v in s.items() if k != "seconds"} for s in solves]
+
+    assert untimed(sm.metadata["solves"]) == untimed(one.metadata["solves"])
+    meta = sm.metadata["refine"]
+    assert [r["round"] for r in meta["rounds"]] == [0, 1]
+    assert meta["rounds"][1]["gap"] == sm.gap <= 1e-4
+    assert [r["round"] for r in meta["skipped"]] == [2]

@@ -36,11 +36,12 @@ __all__ = ["soft_map", "build_program", "map_from_solution", "result_notes", "LA
 #: Relative gap to which lambda* is found before a scaled solve: the rule needs lambda* only
 #: to about a percent, and the automatic program's last digits are its slowest.
 LAMBDA_STAR_TOL = 1e-2
-#: Relative gap of the unrefined map's fixed solve (fast solver) when a spectral refinement
-#: round follows: that map only seeds the round's ZoomOut, whose point maps are discrete, so
-#: its last digits rarely reach the refined map, and they cost most of the solve's
-#: iterations. When the round is not solved the unrefined map is the answer, and its solve
-#: goes on to the solver's tolerance (:meth:`softmaps.solvers.admm.Run.solve`).
+#: Relative gap of a map's fixed solve (fast solver) when a spectral refinement round follows
+#: (the unrefined map, or a round's map before another round): that map only seeds the
+#: round's ZoomOut, whose point maps are discrete, so its last digits rarely reach the refined
+#: map, and they cost most of the solve's iterations. When the round is not solved the map is
+#: the answer, and its solve goes on to the solver's tolerance
+#: (:meth:`softmaps.solvers.admm.Run.solve`).
 SEED_TOL = 1e-3
 #: A map whose sharpness relative to the uniform map (``N1 N2 ||A||^2``, 1 for the uniform map
 #: and above it for any other) is within this of 1 is reported as uniform.
@@ -281,7 +282,7 @@ def _finish(program: Program, sol: _Solution, params: MapParams,
     """``sol`` with its fixed solve, stopped at a seed tolerance, gone on to the solver's."""
     if sol.run is None:
         return sol
-    report("solving the unrefined map on to the solver's tolerance")
+    report("solving the map on to the solver's tolerance (it is the answer)")
     before = sol.result.seconds
     result = sol.run.solve(time_limit=max(params.time_limit - sol.solve_seconds, 1.0),
                            callback=report.solver_callback("fixed program"))
@@ -316,16 +317,21 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
         E_phi, E_s = float((program.phi * P).sum()), float((P**2).sum())
         return float(E_phi + lam0 * E_cont + beta_f * E_s)
 
-    def solve(prog: Program, factor: float):
-        s = _solve(prog, params.replace(lam=None, lambda_scale=factor * scale), report)
-        return s.P, s, dict(objective=float(s.result.objective),
-                            gap=None if s.gap is None else float(s.gap), status=s.status,
-                            lam=float(s.lam), lambda_star=s.lambda_star,
-                            E_cont=float(s.energies.E_cont))
+    def record(s: _Solution) -> dict:
+        return dict(objective=float(s.result.objective),
+                    gap=None if s.gap is None else float(s.gap), status=s.status,
+                    lam=float(s.lam), lambda_star=s.lambda_star, E_cont=float(s.energies.E_cont))
 
-    def finish(s0: _Solution):
-        s0 = _finish(program, s0, params, report)
-        return s0.P, s0, s0.energies.E_cont
+    def solve(prog: Program, factor: float, seed: bool):
+        s = _solve(prog, params.replace(lam=None, lambda_scale=factor * scale), report,
+                   fixed_tol=SEED_TOL if seed else None)
+        return s.P, s, record(s)
+
+    def finish(prog: Program, s: _Solution):
+        if s.run is None:
+            return None
+        s = _finish(prog, s, params, report)
+        return s.P, s, record(s)
 
     # One BLAS thread: the rounds' dense work (ZoomOut's searches and least squares, the
     # descriptor functional maps) is small, and a second BLAS thread made the round about 1.5
@@ -336,14 +342,9 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
                                         original_objective=original,
                                         E_cont=sol.energies.E_cont,
                                         method=params.refine_method, report=report,
-                                        partial=partial,
-                                        finish=finish if sol.run is not None else None)
+                                        partial=partial, finish=finish)
     sol = rounds[0].solution
-    base = dict(objective=float(sol.result.objective),
-                gap=None if sol.gap is None else float(sol.gap), status=sol.status,
-                lam=float(sol.lam), lambda_star=sol.lambda_star,
-                E_cont=float(sol.energies.E_cont))
-    records = [dict(base, **rounds[0].record)] + [r.record for r in rounds[1:]]
+    records = [dict(record(sol), **rounds[0].record)] + [r.record for r in rounds[1:]]
     records[0]["seconds"] = float(sol.solve_seconds)
     solves = list(sol.solves)
     for r in rounds[1:]:
@@ -600,8 +601,8 @@ def soft_map(
         (also :attr:`SoftMap.notes`) the findings of :func:`result_notes`. A refined map
         (``refine > 0``) is the last round's: its ``phi``, lambda and energies are those of
         that round's program, ``metadata["solves"]`` lists the solves of every round (those
-        of refinement rounds with their ``round``; with the fast solver, the unrefined map
-        that seeds a spectral round is solved to :data:`SEED_TOL` only, and its record says
+        of refinement rounds with their ``round``; with the fast solver, a map that only
+        seeds a spectral round is solved to :data:`SEED_TOL` only, and its record says
         so with ``tol``, unless the round is not solved and that map is returned), and
         ``metadata["refine"]`` holds the
         method, the weight and one record per round, round 0 the unrefined map: seconds,

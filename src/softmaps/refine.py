@@ -806,12 +806,15 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
     rounds : int
         Number of refinement rounds ``K >= 1``.
     solve : callable
-        ``solve(program, lambda_factor) -> (P, solution, record)``: the map of a program at
-        ``lambda_factor`` (the round's :attr:`RoundSettings.lambda_factor`) times the map's
-        ``lambda_scale`` times its own ``lambda*``, whatever the caller
+        ``solve(program, lambda_factor, seed) -> (P, solution, record)``: the map of a
+        program at ``lambda_factor`` (the round's :attr:`RoundSettings.lambda_factor`) times
+        the map's ``lambda_scale`` times its own ``lambda*``, whatever the caller
         keeps of the solve, and a dict of per-round facts (objective, gap, seconds...) that
         holds ``"E_cont"``, the map's continuity energy (:meth:`Program.energies`; every
         round has the original program's patch graphs, so it is also the original one's).
+        ``seed`` is True when the map only seeds a spectral round (the next one): its solve
+        may then stop short (:data:`softmaps.pipeline.SEED_TOL`), for ``finish`` to complete
+        should that round not be solved.
     weight : float
         Weight of the round's distance (times the method's
         :attr:`RoundSettings.weight_factor`).
@@ -833,10 +836,11 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         partial side's point map, :func:`partial_spectral_cost`); every ``Phi'`` keeps the
         partial side's area scaling and ``program``'s partial form.
     finish : callable, optional
-        ``finish(solution) -> (P, solution, E_cont)``: the unrefined map completed, for when
-        it is the answer (the first round not solved), its solve having stopped short for
-        a map that only seeds the round (:data:`softmaps.pipeline.SEED_TOL`); round 0's
-        record then describes the completed map. None: the unrefined map is final.
+        ``finish(program, solution) -> (P, solution, record)`` (as ``solve``'s) or None: the
+        map of a round (round 0: ``solution``) completed, for when it is the answer (the next
+        round not solved) and its solve stopped short for a map that only seeds that round;
+        None when the solve is complete. The round's record then describes the completed
+        map. Without ``finish`` every map is taken as complete.
 
     Returns
     -------
@@ -939,7 +943,26 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
                     worse=bool(prev is not None and cyc > prev))
 
     out = [RefineRound(P, program, solution, summary(0, P, 0.0, {}, None, E_cont, program.beta))]
+    round_facts: list[dict] = [{}]     # each solved round's method and probe facts
     skipped: list[dict] = []
+
+    def completed(k: int) -> None:
+        # the map of round k is the answer: its solve, if it stopped short, goes on
+        t_k = time.perf_counter()
+        done = None if finish is None else finish(out[k].program, out[k].solution)
+        if done is None:
+            return
+        Pk, sol_k, rec = done
+        prev = out[k - 1].record["cycle_error"] if k else None
+        if k == 0:
+            extra, seconds = {}, 0.0
+        else:
+            extra = dict(rec, **round_facts[k])
+            seconds = out[k].record["seconds"] + time.perf_counter() - t_k
+        out[k] = RefineRound(Pk, out[k].program, sol_k,
+                             summary(k, Pk, seconds, extra, prev, rec["E_cont"],
+                                     out[k].program.beta))
+
     for r, m in enumerate(methods, start=1):
         t = time.perf_counter()
         settings = round_settings(m, is_partial)
@@ -952,19 +975,19 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
                        f"{facts['distortion']:.3f}")
             skipped.append(dict(round=r, seconds=float(time.perf_counter() - t), method=m,
                                 **facts))
-            if r == 1 and finish is not None:
-                P0, solution0, e0 = finish(out[0].solution)
-                out[0] = RefineRound(P0, program, solution0,
-                                     summary(0, P0, 0.0, {}, None, e0, program.beta))
+            completed(r - 1)
             break
         G = distances(m, st, out[-1].P)
         prog = Program(round_phi(G, settings), program.source, program.target,
                        max(program.beta, settings.min_beta), partial=program.partial)
-        Pr, sol, extra = solve(prog, settings.lambda_factor)
+        # (a map that only seeds the next, spectral, round)
+        seed = r < rounds and methods[r] == "spectral"
+        Pr, sol, extra = solve(prog, settings.lambda_factor, seed)
         if not np.all(np.isfinite(Pr)):
             raise SolverError(f"refinement round {r} produced a non-finite map")
+        round_facts.append(dict(method=m, **facts))
         out.append(RefineRound(Pr, prog, sol, summary(r, Pr, time.perf_counter() - t,
-                                                      dict(extra, method=m, **facts),
+                                                      dict(extra, **round_facts[r]),
                                                       out[-1].record["cycle_error"],
                                                       extra["E_cont"], prog.beta)))
     return out, skipped
