@@ -6,6 +6,7 @@ Usage::
     python benchmarks/bench_settings.py --variant nonneg_weight=0.1,relax=1.8
     python benchmarks/bench_settings.py --sizes 40 80 --variant kappa_factor=0.8 \
         --variant check_every=20,average_window=10
+    python benchmarks/bench_settings.py --partial --sizes 40 80 160 --variant rule=whole
 
 For every pair and patch count, the unrefined default map's two solves: the automatic
 program to a gap of 1e-2 (lambda*), then the fixed program at ``0.2 lambda*`` to 1e-4, first
@@ -14,9 +15,18 @@ with the package defaults, then with each ``--variant`` (comma-separated fields 
 on the machine or its load, which is why this compares counts and not seconds; the seconds
 of a solve are about proportional to its iterations (``bench_solver.py`` times them).
 
+``--partial`` solves partial programs instead (``softmaps.partial``): the source of each of
+``PARTIAL_PAIRS`` with 30 % of its area cut away as in ``study_partial.py`` (the cut mesh is
+cached there), ``round(0.7 N)`` patches on it and ``N`` on the whole target, the fixed program
+at ``PARTIAL_LAMBDA_FACTOR * 0.2 lambda*`` (a partial map's default). The variant
+``rule=whole`` starts both solves from the penalty rule of whole programs
+(``softmaps.solvers.admm.settings.initial_rho`` with ``partial=False``) instead of the
+partial one.
+
 Writes a markdown table (pair, N, variant, iterations of each solve and their sum, lambda*,
 the fixed objective) with the command line to ``benchmarks/results/bench_settings.md`` and
-the rows to ``bench_settings.json`` (``--out DIR`` for another folder).
+the rows to ``bench_settings.json`` (``--out DIR`` for another folder; ``--partial``:
+``bench_settings_partial.*``).
 """
 from __future__ import annotations
 
@@ -41,6 +51,14 @@ PAIRS = {
     "TOSCA horse0-horse5": ("tosca_r5k/meshes/horse0.off", "tosca_r5k/meshes/horse5.off"),
     "TOSCA gorilla-man": ("tosca_r5k/meshes/8_gorilla_01.off", "tosca_r5k/meshes/8_man_01.off"),
 }
+#: Pairs of ``--partial``: (folder, source, target, cut of the source).
+PARTIAL_PAIRS = {
+    "FAUST 000-005 plane": ("faust_r5k", "tr_reg_000", "tr_reg_005", "plane"),
+    "TOSCA cat0-cat1 plane": ("tosca_r5k", "cat0", "cat1", "plane"),
+    "TOSCA dog0-dog1 ball": ("tosca_r5k", "dog0", "dog1", "ball"),
+}
+#: Area removed from a partial pair's source.
+PARTIAL_REMOVE = 0.3
 
 
 def parse_variant(text: str) -> dict:
@@ -69,14 +87,43 @@ def program(pair: str, n: int, cache: Path):
     return prog
 
 
+def partial_program(pair: str, n: int, cache: Path):
+    import softmaps
+    from softmaps.partial import build_partial_program
+    from study_partial import partial_mesh
+
+    path = cache / f"partial_{pair.replace(' ', '_')}_{n}.pkl"
+    if path.exists():
+        return pickle.loads(path.read_bytes())
+    folder, a, b, kind = PARTIAL_PAIRS[pair]
+    mesh, _, removed = partial_mesh(DATA, folder, a, kind, PARTIAL_REMOVE)
+    part = softmaps.preprocess(mesh, max(4, int(round(n * (1.0 - removed)))))
+    whole = softmaps.preprocess(DATA / folder / "meshes" / f"{b}.off", n)
+    prog = build_partial_program(part, whole, "source").program
+    path.write_bytes(pickle.dumps(prog))
+    return prog
+
+
 def run(prog, options: dict, scale: float) -> dict:
     from softmaps.pipeline import map_from_solution
     from softmaps.solvers.admm import Solver
+    from softmaps.solvers.admm.settings import initial_rho
 
+    options = dict(options)
+    whole_rule = options.pop("rule", None) == "whole"
     solver = Solver(prog, **options)
-    auto = solver.solve(None, tol=1e-2)
+    if whole_rule:
+        def rho(lam=None):
+            return dict(rho=initial_rho(solver.scale, solver.n_eff, lam, partial=False))
+
+        auto = Solver(prog, **options, **rho()).solve(None, tol=1e-2)
+    else:
+        auto = solver.solve(None, tol=1e-2)
     _, lam_star, _ = map_from_solution(prog, auto, None)
-    fixed = solver.solve(scale * lam_star)
+    if whole_rule:
+        fixed = Solver(prog, **options, **rho(scale * lam_star)).solve(scale * lam_star)
+    else:
+        fixed = solver.solve(scale * lam_star)
     return dict(auto=auto.iterations, fixed=fixed.iterations,
                 total=auto.iterations + fixed.iterations, lambda_star=float(lam_star),
                 objective=float(fixed.objective), gap=float(fixed.gap),
@@ -89,7 +136,10 @@ def main(argv=None) -> int:
     ap.add_argument("--pairs", nargs="+", default=list(PAIRS), choices=list(PAIRS))
     ap.add_argument("--variant", action="append", default=[],
                     help="comma-separated Settings fields, e.g. nonneg_weight=0.1,relax=1.8")
-    ap.add_argument("--scale", type=float, default=0.2, help="lambda / lambda* (0.2)")
+    ap.add_argument("--scale", type=float, default=None,
+                    help="lambda / lambda* (0.2; partial programs 0.2 PARTIAL_LAMBDA_FACTOR)")
+    ap.add_argument("--partial", action="store_true",
+                    help="partial programs of PARTIAL_PAIRS instead of whole ones")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--cache", type=Path,
                     default=Path(tempfile.gettempdir()) / "softmaps_bench_settings",
@@ -100,6 +150,12 @@ def main(argv=None) -> int:
         return 2
     os.environ.setdefault("POT_BACKEND_DISABLE_PYTORCH", "1")
     variants = [("defaults", {})] + [(v, parse_variant(v)) for v in args.variant]
+    if args.scale is None:
+        from softmaps.partial import PARTIAL_LAMBDA_FACTOR
+
+        args.scale = 0.2 * (PARTIAL_LAMBDA_FACTOR if args.partial else 1.0)
+    pairs = list(PARTIAL_PAIRS) if args.partial else args.pairs
+    build = partial_program if args.partial else program
     cache = args.cache
     cache.mkdir(parents=True, exist_ok=True)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -108,9 +164,9 @@ def main(argv=None) -> int:
               "fixed objective |\n|---|---|---|---|---|---|---|---|")
     print(header)
     t0 = time.perf_counter()
-    for pair in args.pairs:
+    for pair in pairs:
         for n in args.sizes:
-            prog = program(pair, n, cache)
+            prog = build(pair, n, cache)
             for name, options in variants:
                 r = dict(pair=pair, n=n, settings=name, **run(prog, options, args.scale))
                 rows.append(r)
@@ -126,8 +182,9 @@ def main(argv=None) -> int:
                         f"{r['objective']:.6g} |" for r in rows]
     text = (f"# bench_settings.py\n\n`{command.strip()}`\n\n" + "\n".join(lines) + "\n\n"
             + summary + f"\n\n({time.perf_counter() - t0:.0f} s in all)\n")
-    for path, content in ((args.out / "bench_settings.md", text),
-                          (args.out / "bench_settings.json", json.dumps(rows, indent=1))):
+    stem = "bench_settings_partial" if args.partial else "bench_settings"
+    for path, content in ((args.out / f"{stem}.md", text),
+                          (args.out / f"{stem}.json", json.dumps(rows, indent=1))):
         tmp = path.with_suffix(path.suffix + ".tmp")
         tmp.write_text(content)
         tmp.replace(path)

@@ -652,6 +652,31 @@ def test_settings_are_validated_in_one_place(lp):
             Settings(**bad)
 
 
+def test_partial_programs_start_from_their_own_penalty_rule(lp):
+    from dataclasses import replace
+
+    from softmaps.solvers.admm import Solver
+    from softmaps.solvers.admm.settings import initial_rho
+
+    s, lam = 3.0, 10.0
+    for n, factor in ((10.0, 1 / 16), (33.5, 1 / 16), (50.0, (50 / 134) ** 2), (160.0, 0.25)):
+        assert initial_rho(s, n, partial=True) == pytest.approx(s * n / 50)
+        assert initial_rho(s, n, lam, partial=True) == pytest.approx(
+            factor * initial_rho(s, n, lam))
+    # whole programs keep their rule; an explicit rho_scale is the caller's in either case
+    assert initial_rho(s, 80.0) == pytest.approx(30 * s)
+    assert initial_rho(s, 80.0, lam) == pytest.approx(60 * lam)
+    assert initial_rho(s, 80.0, None, 5.0, partial=True) == initial_rho(s, 80.0, None, 5.0) == 15
+    # a solve of a partial program starts from the partial rule, of a whole one from the other
+    part = replace(lp, partial="source")
+    for prog, is_partial in ((part, True), (lp, False)):
+        solver = Solver(prog)
+        for form in (None, 0.5):
+            want = initial_rho(solver.scale, solver.n_eff, form, partial=is_partial)
+            assert solver.start(form).rho == pytest.approx(want)
+    assert Solver(part).start(None).rho < Solver(lp).start(None).rho
+
+
 def test_stall_rule_raises_rho_only_after_a_window_without_progress():
     from softmaps.solvers.admm.acceleration import StallRule
 

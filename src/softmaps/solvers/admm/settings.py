@@ -11,7 +11,8 @@ from ...params import DEFAULT_TIME_LIMIT
 from ...validate import (check_bool, check_choice, check_float, check_int, check_positive,
                          check_threads, check_time_limit)
 
-__all__ = ["Settings", "initial_rho", "auto_rho_scale"]
+__all__ = ["Settings", "initial_rho", "auto_rho_scale", "partial_auto_rho_scale",
+           "partial_fixed_rho_factor"]
 
 #: Penalty per unit of lambda of the fixed form (its edge multipliers' dual norms sum to lambda).
 RHO_PER_LAM = 60.0
@@ -58,15 +59,55 @@ def auto_rho_scale(n_eff: float) -> float:
     return 240.0 * (n_eff / 160.0) ** 2
 
 
+def partial_auto_rho_scale(n_eff: float) -> float:
+    """Initial penalty of a partial program's automatic form per unit of
+    ``max |Phi - mean Phi|``: ``n / 50`` (``n = sqrt(N1 N2)``).
+
+    A partial program (:mod:`softmaps.partial`) settles at a much smaller penalty than a whole
+    one of the same size, and residual balancing brings a penalty down only slowly: from the
+    whole program's rule its solve for ``lambda*`` took 3-5 times the iterations
+    (``docs/performance.md``, "Penalty of partial programs").
+
+    Parameters
+    ----------
+    n_eff : float
+        ``sqrt(N1 N2)``.
+
+    Returns
+    -------
+    float
+    """
+    return n_eff / 50.0
+
+
+def partial_fixed_rho_factor(n_eff: float) -> float:
+    """A partial program's fixed-form penalty relative to a whole program's rule:
+    ``(n / 134)^2`` (``n = sqrt(N1 N2)``) clipped to ``[1/16, 1/4]`` (``docs/performance.md``,
+    "Penalty of partial programs").
+
+    Parameters
+    ----------
+    n_eff : float
+        ``sqrt(N1 N2)``.
+
+    Returns
+    -------
+    float
+    """
+    return min(0.25, max(0.0625, (n_eff / 134.0) ** 2))
+
+
 def initial_rho(scale: float, n_eff: float, lam: float | None = None,
-                rho_scale: float | None = None) -> float:
+                rho_scale: float | None = None, partial: bool = False) -> float:
     """Initial ADMM penalty ``rho`` (residual balancing adapts it afterwards).
 
     Automatic form (``lam`` None), or any form with ``rho_scale`` given:
-    ``rho = rho_scale * scale`` with :func:`auto_rho_scale` as the default scale. Fixed form:
+    ``rho = rho_scale * scale`` with :func:`auto_rho_scale` (a partial program:
+    :func:`partial_auto_rho_scale`) as the default scale. Fixed form:
     ``rho = max(60 lam, 20 scale) * 3^max(0, log2(n / 80))``: its edge multipliers have dual
     norms summing to ``lam`` while the map sums to one, so the penalty follows ``lam``, and it
-    grows with the size as in the automatic form.
+    grows with the size as in the automatic form; a partial program's is that times
+    :func:`partial_fixed_rho_factor`.
 
     Parameters
     ----------
@@ -78,16 +119,18 @@ def initial_rho(scale: float, n_eff: float, lam: float | None = None,
         Continuity weight of the fixed form; None for the automatic form.
     rho_scale : float, optional
         Explicit penalty per unit of ``scale``.
+    partial : bool
+        The program is a partial one (:attr:`softmaps.program.Program.partial`).
 
     Returns
     -------
     float
     """
     if lam is not None and rho_scale is None:
-        return (max(RHO_PER_LAM * lam, 20.0 * scale)
-                * 3.0 ** max(0.0, np.log2(n_eff / 80.0)))
+        rho = max(RHO_PER_LAM * lam, 20.0 * scale) * 3.0 ** max(0.0, np.log2(n_eff / 80.0))
+        return rho * partial_fixed_rho_factor(n_eff) if partial else rho
     if rho_scale is None:
-        rho_scale = auto_rho_scale(n_eff)
+        rho_scale = partial_auto_rho_scale(n_eff) if partial else auto_rho_scale(n_eff)
     return rho_scale * scale
 
 

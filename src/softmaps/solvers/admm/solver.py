@@ -240,8 +240,8 @@ class Run:
         layout = self.layout = StateLayout(S, nonneg, fixed)
         layout.xp = bk.xp
         u = layout.initial(fixed)
-        rho = s.rho if s.rho is not None else initial_rho(solver.scale, solver.n_eff, lam,
-                                                          s.rho_scale)
+        rho = s.rho if s.rho is not None else initial_rho(
+            solver.scale, solver.n_eff, lam, s.rho_scale, partial=program.partial is not None)
         rho0 = s.nonneg_weight * rho if nonneg else 0.0
         if warm_start is not None:
             if warm_start.get("n_state") != layout.size:
