@@ -851,3 +851,40 @@ def test_a_run_in_stages_has_the_iterates_of_one_solve(lp, qp, case, form):
     assert len(first.info["history"]) < len(last.info["history"])
     assert last.seconds >= first.seconds
     assert last.gap < first.gap and last.info["lower"] >= first.info["lower"]
+
+
+def test_compiled_sparse_products_are_scipys_bit_for_bit(qp):
+    import scipy.sparse as sp
+
+    from softmaps.solvers.admm import _kernels
+    from softmaps.solvers.admm.structure import Structure
+
+    if not _kernels.available():
+        pytest.skip("Numba not installed")
+    rng = np.random.default_rng(5)
+    M = sp.random(9, 7, density=0.4, random_state=6, format="csr") * 3.7
+    X = rng.normal(size=(7, 5))
+    for Xi in (X, np.asfortranarray(X), rng.normal(size=(5, 7)).T):
+        assert np.array_equal(_kernels.csr_times(_kernels.CSR(M), Xi), M @ Xi)
+    # the certificate's products on a program, with and without the kernels
+    plain = Structure(qp, 1.0, 1.0)
+    fast = Structure(qp, 1.0, 1.0)
+    fast.use_compiled()
+    N1, N2 = qp.shape
+    A = rng.normal(size=(N1, N2))
+    U1, U2 = rng.normal(size=(plain.D1.shape[0], N2)), rng.normal(size=(plain.D2.shape[0], N1))
+    for name in ("R1", "R2"):
+        assert np.array_equal(getattr(fast, name)(A), getattr(plain, name)(A))
+    assert np.array_equal(fast.T(U1, U2), plain.T(U1, U2))
+    for a, b in zip(fast.dual_norms(U1, U2), plain.dual_norms(U1, U2)):
+        assert np.array_equal(a, b)
+    Delta = A - A.mean()
+    for a, b in zip(fast.correction(Delta), plain.correction(Delta)):
+        assert np.array_equal(a, b)
+    G1 = rng.normal(size=(U1.shape[0], U2.shape[0]))
+    G2 = rng.normal(size=(U2.shape[0], U1.shape[0]))
+    for a, b in zip(fast.flow_gemd_bounds(A, G1, G2), plain.flow_gemd_bounds(A, G1, G2)):
+        assert np.array_equal(a, b)
+    # a NaN potential gives a NaN norm, as NumPy's maximum does
+    U1[1, 2] = np.nan
+    assert np.isnan(fast.dual_norms(U1, U2)[0][1]) and np.isnan(plain.dual_norms(U1, U2)[0][1])

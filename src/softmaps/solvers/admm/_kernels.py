@@ -27,7 +27,8 @@ import threading
 import numpy as np
 
 __all__ = ["available", "edge_block", "edge_ends", "nonneg_step", "proj_l1_rows", "proj_simplex",
-           "split_sum", "x_step", "EdgeWork", "XWork", "EDGE_PARTS"]
+           "split_sum", "x_step", "EdgeWork", "XWork", "CSR", "csr_times", "dual_norm_rows",
+           "EDGE_PARTS"]
 
 _compiled = None
 _failed = False
@@ -65,7 +66,9 @@ def _load():
                      x_step=_numba_kernels.x_step,
                      x_step_parallel=_numba_kernels.x_step_parallel,
                      proj_simplex=_numba_kernels.proj_simplex,
-                     nonneg_step=_numba_kernels.nonneg_step)
+                     nonneg_step=_numba_kernels.nonneg_step,
+                     csr_times=_numba_kernels.csr_times,
+                     dual_norm_rows=_numba_kernels.dual_norm_rows)
     return _compiled
 
 
@@ -357,6 +360,77 @@ def nonneg_step(A: np.ndarray, Z0: np.ndarray, W0: np.ndarray, relax: float, sim
     return float(_get()["nonneg_step"](A.reshape(-1), Z0.reshape(-1), W0.reshape(-1),
                                         float(relax), 1.0, bool(simplex), V,
                                         Z0n.reshape(-1), W0n.reshape(-1)))
+
+
+class CSR:
+    """A SciPy sparse matrix for the compiled sparse products (:func:`csr_times`).
+
+    Parameters
+    ----------
+    M : (R, n) scipy.sparse matrix
+    """
+
+    def __init__(self, M) -> None:
+        M = M.tocsr()
+        self.shape = M.shape
+        self.indptr = M.indptr.astype(np.int64)
+        self.indices = M.indices.astype(np.int64)
+        self.data = np.asarray(M.data, dtype=np.float64)
+
+
+def csr_times(M: CSR, X: np.ndarray) -> np.ndarray:
+    """``M @ X`` for a :class:`CSR` ``M`` and a dense ``X``: the same floating-point operations,
+    in the same order, as SciPy's product of the matrix ``M`` was made from.
+
+    Parameters
+    ----------
+    M : CSR
+        ``(R, n)``.
+    X : (n, k) float64 array
+        Any layout.
+
+    Returns
+    -------
+    (R, k) float64 array
+
+    Raises
+    ------
+    RuntimeError
+        The compiled kernels are unavailable (see :func:`available`).
+    """
+    out = np.empty((M.shape[0], X.shape[1]))
+    _get()["csr_times"](M.indptr, M.indices, M.data, X, out)
+    return out
+
+
+def dual_norm_rows(U: np.ndarray, D: CSR, lengths: np.ndarray,
+                   node_cost: np.ndarray) -> np.ndarray:
+    """The GEMD dual norm of every row of ``U``: ``max(max_j |U_ij| / c_j,
+    max_f |(D U_i)_f| / l_f)`` (the products as :func:`csr_times`; NaN where a row has NaN).
+
+    Parameters
+    ----------
+    U : (R, n) float64 array
+        Potentials.
+    D : CSR
+        Incidence ``(F, n)`` of the graph.
+    lengths : (F,) float64 array
+        Its edge lengths.
+    node_cost : (n,) float64 array
+        Disposal cost of each node.
+
+    Returns
+    -------
+    (R,) float64 array
+
+    Raises
+    ------
+    RuntimeError
+        The compiled kernels are unavailable (see :func:`available`).
+    """
+    out = np.empty(U.shape[0])
+    _get()["dual_norm_rows"](U, D.indptr, D.indices, D.data, lengths, node_cost, out)
+    return out
 
 
 def _edge_outputs(n_rows: int, n_e: int, n_v: int, want_x: bool):

@@ -513,3 +513,75 @@ def nonneg_step(A, Z0, W0, relax, total, simplex, V, Z0n, W0n):  # pragma: no co
         Z0n[j] = z
         W0n[j] = wn
     return r
+
+
+# The certificate's sparse products, in the order of SciPy's CSR kernel (no fastmath: each
+# entry is the same sum of the same products, so the bounds are those of the SciPy path).
+_njit_exact = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_njit_exact
+def csr_times(indptr, indices, data, X, out):  # pragma: no cover - compiled
+    """``out = M X`` for the CSR matrix ``M`` (``indptr, indices, data``) and a dense ``X``.
+
+    Each row of ``out`` starts at 0 and adds ``data[p] X[indices[p]]`` in storage order.
+
+    Parameters
+    ----------
+    indptr, indices : int arrays
+        The CSR structure of ``M`` ``(R, n)``.
+    data : float64 array
+        Its values.
+    X : (n, k) float64 array
+        Any layout.
+    out : (R, k) float64 array
+        Output.
+    """
+    for i in range(out.shape[0]):
+        for k in range(out.shape[1]):
+            out[i, k] = 0.0
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            a = data[p]
+            for k in range(out.shape[1]):
+                out[i, k] += a * X[j, k]
+
+
+@_njit_exact
+def dual_norm_rows(U, indptr, indices, data, lengths, node_cost, out):  # pragma: no cover
+    """``out[i] = max(max_j |U_ij| / c_j, max_f |(D U_i)_f| / l_f)``: the GEMD dual norm of
+    every row of ``U`` on a graph with incidence ``D`` (CSR ``indptr, indices, data``, one row
+    per edge ``f``), edge lengths ``l`` and disposal costs ``c`` per node.
+
+    ``(D U_i)_f`` is formed as :func:`csr_times` forms it; the maxima do not depend on the
+    order. A NaN entry gives NaN.
+
+    Parameters
+    ----------
+    U : (R, n) float64 array
+        Potentials, one row per edge of the other graph.
+    indptr, indices, data : arrays
+        ``D`` ``(F, n)`` in CSR form.
+    lengths : (F,) float64 array
+        Edge lengths.
+    node_cost : (n,) float64 array
+        Disposal cost of each node.
+    out : (R,) float64 array
+        Output.
+    """
+    n_f = lengths.shape[0]
+    for i in range(U.shape[0]):
+        m = 0.0
+        bad = False
+        for j in range(U.shape[1]):
+            v = abs(U[i, j]) / node_cost[j]
+            bad = bad or v != v
+            m = max(m, v)
+        for f in range(n_f):
+            y = 0.0
+            for p in range(indptr[f], indptr[f + 1]):
+                y += data[p] * U[i, indices[p]]
+            v = abs(y / lengths[f])
+            bad = bad or v != v
+            m = max(m, v)
+        out[i] = np.nan if bad else m

@@ -124,6 +124,8 @@ class Solver:
         with blas_threads(s.n_blas_threads), bk.cpu_threads(s.n_blas_threads):
             self.structure = Structure(program, s.flow_power, s.kappa_factor, s.block_weight)
             self.structure.to_backend(bk)
+            if self.compiled:
+                self.structure.use_compiled()
         self.exact_max = ExactMax(program)
         phi0 = phi - phi.mean()
         scale = float(np.abs(phi0).max())

@@ -205,6 +205,34 @@ class Structure:
         self.grid_np = self.grid
         self.xp = np
         self.bk = get_backend("numpy")
+        self._csr = None   # the compiled sparse products' matrices (use_compiled)
+
+    def use_compiled(self) -> None:
+        """Form the sparse products of the bounds (:meth:`R1`, :meth:`R2`, :meth:`T`,
+        :meth:`dual_norms`, :meth:`correction`, :meth:`flow_gemd_bounds`) with the compiled
+        kernels (NumPy backend, Numba installed): the same values, without SciPy's per-call
+        overhead, which is most of their cost at these sizes.
+        """
+        from . import _kernels
+
+        CSR = _kernels.CSR
+        self._csr = dict(D1=CSR(self.D1), D2=CSR(self.D2), D1T=CSR(self.D1T),
+                         D2T=CSR(self.D2T), Be1=CSR(self.b1.Be), Be2=CSR(self.b2.Be))
+        n2 = np.full(self.N2, float(self.d2)) if self.b1.de_nodes is None \
+            else np.asarray(self.b1.de_nodes, dtype=np.float64)
+        n1 = np.full(self.N1, float(self.d1)) if self.b2.de_nodes is None \
+            else np.asarray(self.b2.de_nodes, dtype=np.float64)
+        self._node_costs = (n2, n1)
+
+    def _times(self, name: str, X):
+        """The sparse matrix ``name`` times the dense ``X`` (compiled when set up)."""
+        if self._csr is not None:
+            from ._kernels import csr_times
+
+            return csr_times(self._csr[name], X)
+        M = dict(D1=self.D1, D2=self.D2, D1T=self.D1T, D2T=self.D2T, Be1=self.b1.Be,
+                 Be2=self.b2.Be)[name]
+        return M @ X
 
     _ARRAYS = ("V1", "V2", "grid", "corr_grid", "D1", "D2", "D1T", "D2T", "B1", "B2",
                "l1", "l2")
@@ -264,7 +292,7 @@ class Structure:
         -------
         (E1, N2) array
         """
-        return self.D1 @ A
+        return self._times("D1", A)
 
     def R2(self, A):
         """``D2 A^T``: differences of the columns of ``A`` along the target edges.
@@ -277,7 +305,7 @@ class Structure:
         -------
         (E2, N1) array
         """
-        return self.D2 @ A.T
+        return self._times("D2", A.T)
 
     def T(self, U1, U2):
         """``D1^T U1 + U2^T D2``, the adjoint of ``A -> (R1(A), R2(A))``.
@@ -293,7 +321,7 @@ class Structure:
         -------
         (N1, N2) array
         """
-        return self.D1T @ U1 + (self.D2T @ U2).T
+        return self._times("D1T", U1) + self._times("D2T", U2).T
 
     def dual_norms(self, U1, U2):
         """``N_2^*`` of the rows of ``U1`` and ``N_1^*`` of the rows of ``U2``.
@@ -312,6 +340,12 @@ class Structure:
         n2 : (E2,) array
         """
         xp = self.xp
+        if self._csr is not None:
+            from ._kernels import dual_norm_rows
+
+            c = self._csr
+            return (dual_norm_rows(U1, c["D2"], self.l2, self._node_costs[0]),
+                    dual_norm_rows(U2, c["D1"], self.l1, self._node_costs[1]))
         # (with disposal costs per node, the potential's bound at node v is its cost)
         g1 = self.b1.de_nodes
         g2 = self.b2.de_nodes
@@ -345,8 +379,8 @@ class Structure:
         H = H / g
         H[0, 0] = 0.0
         X = self.from_eig(H)
-        dU1 = self.b1.omega[:, None] * (self.D1 @ X) * 1.0
-        dU2 = self.b2.omega[:, None] * (self.D2 @ X.T)
+        dU1 = self.b1.omega[:, None] * self._times("D1", X) * 1.0
+        dU2 = self.b2.omega[:, None] * self._times("D2", X.T)
         # omega = c / sigma^2 and Lw = D^T diag(1/sigma^2) D: T(dU) = c1 Lw1 X + X c2 Lw2.
         return dU1, dU2
 
@@ -370,9 +404,9 @@ class Structure:
             ``[e1, e2]``: ``(E1,)`` bounds of the source edges, ``(E2,)`` of the target edges.
         """
         out = []
-        for b, R, G in ((self.b1, self.R1(A), G1), (self.b2, self.R2(A), G2)):
+        for b, R, G, Be in ((self.b1, self.R1(A), G1, "Be1"), (self.b2, self.R2(A), G2, "Be2")):
             f = G / b.sigma
-            h = R - (b.Be @ f.T).T
+            h = R - self._times(Be, f.T).T
             disposal = (b.de * self.xp.sum(self.xp.abs(h), axis=1) if b.de_nodes is None
                         else self.xp.abs(h) @ b.de_nodes)
             out.append(self.xp.abs(f) @ b.le + disposal)
