@@ -65,8 +65,8 @@ def partial_auto_rho_scale(n_eff: float) -> float:
 
     A partial program (:mod:`softmaps.partial`) settles at a much smaller penalty than a whole
     one of the same size, and residual balancing brings a penalty down only slowly: from the
-    whole program's rule its solve for ``lambda*`` took 3-5 times the iterations
-    (``docs/performance.md``, "Penalty of partial programs").
+    whole program's rule its solve for ``lambda*`` took 1.4-5.5 times the iterations on three
+    cut pairs at 20-160 patches (``docs/performance.md``, "Penalty of partial programs").
 
     Parameters
     ----------
