@@ -943,7 +943,6 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
                     worse=bool(prev is not None and cyc > prev))
 
     out = [RefineRound(P, program, solution, summary(0, P, 0.0, {}, None, E_cont, program.beta))]
-    round_facts: list[dict] = [{}]     # each solved round's method and probe facts
     skipped: list[dict] = []
 
     def completed(k: int) -> None:
@@ -957,7 +956,9 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         if k == 0:
             extra, seconds = {}, 0.0
         else:
-            extra = dict(rec, **round_facts[k])
+            # the round's method and probe facts kept, its solve's facts and the summary's
+            # measures of the completed map new
+            extra = dict(out[k].record, **rec)
             seconds = out[k].record["seconds"] + time.perf_counter() - t_k
         out[k] = RefineRound(Pk, out[k].program, sol_k,
                              summary(k, Pk, seconds, extra, prev, rec["E_cont"],
@@ -985,9 +986,8 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         Pr, sol, extra = solve(prog, settings.lambda_factor, seed)
         if not np.all(np.isfinite(Pr)):
             raise SolverError(f"refinement round {r} produced a non-finite map")
-        round_facts.append(dict(method=m, **facts))
         out.append(RefineRound(Pr, prog, sol, summary(r, Pr, time.perf_counter() - t,
-                                                      dict(extra, **round_facts[r]),
+                                                      dict(extra, method=m, **facts),
                                                       out[-1].record["cycle_error"],
                                                       extra["E_cont"], prog.beta)))
     return out, skipped

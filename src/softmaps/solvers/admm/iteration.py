@@ -428,7 +428,7 @@ class Iteration:
         (size,) array
             The new state ``g(u)`` (``u`` itself when updated in place).
         """
-        xp, view, relax = self.xp, self.layout.view, self.relax
+        xp, relax = self.xp, self.relax
         tail0 = self.layout.tail0
         Y1, Y2, P1, P2 = self._edge_sums(u)
         A = self._solve_A(u, Y1, Y2, parallel)
@@ -450,33 +450,28 @@ class Iteration:
         else:
             tau1, tau2 = self._edges_numpy(u, un, A, Y1, Y2, P1, P2, t01, t02, want_ux)
         self.x["A"] = A
-        pu, pn = (self.parts(u), self.parts(un)) if self.compiled else (None, None)
+        pu, pn = self.parts(u), self.parts(un)
         if want_ux and self.nonneg_block:
-            self.x["M0x"] = self.rho0 * (A - view(u, "Z0") + view(u, "W0"))
-        if self.fixed and self.compiled:
-            np.add(t01, tau1, out=pn["T1"])
-            np.add(t02, tau2, out=pn["T2"])
-            np.negative(tau1, out=pn["WT1"])
-            np.negative(tau2, out=pn["WT2"])
-        elif self.fixed:
-            view(un, "T1")[...] = t01 + tau1
-            view(un, "T2")[...] = t02 + tau2
-            view(un, "WT1")[...] = -tau1
-            view(un, "WT2")[...] = -tau2
+            self.x["M0x"] = self.rho0 * (A - pu["Z0"] + pu["W0"])
+        if self.fixed:
+            pn["T1"][...] = t01 + tau1
+            pn["T2"][...] = t02 + tau2
+            pn["WT1"][...] = -tau1
+            pn["WT2"][...] = -tau2
         res0 = 0.0
         if fused0:
             res0 = _kernels.nonneg_step(A, pu["Z0"], pu["W0"], relax, self.fixed, pn["Z0"],
                                         pn["W0"])
             res0 *= self.rho0 / self.rho     # the block's squared residual weight
         elif self.nonneg_block:
-            Z0, W0 = view(u, "Z0"), view(u, "W0")
+            Z0, W0 = pu["Z0"], pu["W0"]
             V0 = relax * A + (1 - relax) * Z0 + W0
             if self.partial is not None:
                 Z0n = self._marginal_set(V0)
             else:
                 Z0n = proj_simplex(V0, xp=xp) if self.fixed else self.bk.relu(V0)
-            view(un, "Z0")[...] = Z0n
-            view(un, "W0")[...] = V0 - Z0n
+            pn["Z0"][...] = Z0n
+            pn["W0"][...] = V0 - Z0n
         if tail_old is not None:   # (Anderson forms the whole residual itself)
             self.x["res_tail"] = res0 + (
                 float(self.bk.norm((un[tail0:] - tail_old) * self.sw[tail0:]) ** 2)

@@ -11,6 +11,7 @@ import scipy.sparse as sp
 
 from ...gemd import incidence
 from ...program import Program
+from . import _kernels
 from .backends import Backend, get_backend
 
 __all__ = ["EdgeBlock", "Structure", "laplacian"]
@@ -213,11 +214,10 @@ class Structure:
         kernels (NumPy backend, Numba installed): the same values, without SciPy's per-call
         overhead, which is most of their cost at these sizes.
         """
-        from . import _kernels
-
         CSR = _kernels.CSR
+        # (the blocks' node-by-edge incidences Be are D2^T and D1^T)
         self._csr = dict(D1=CSR(self.D1), D2=CSR(self.D2), D1T=CSR(self.D1T),
-                         D2T=CSR(self.D2T), Be1=CSR(self.b1.Be), Be2=CSR(self.b2.Be))
+                         D2T=CSR(self.D2T))
         n2 = np.full(self.N2, float(self.d2)) if self.b1.de_nodes is None \
             else np.asarray(self.b1.de_nodes, dtype=np.float64)
         n1 = np.full(self.N1, float(self.d1)) if self.b2.de_nodes is None \
@@ -227,12 +227,8 @@ class Structure:
     def _times(self, name: str, X):
         """The sparse matrix ``name`` times the dense ``X`` (compiled when set up)."""
         if self._csr is not None:
-            from ._kernels import csr_times
-
-            return csr_times(self._csr[name], X)
-        M = dict(D1=self.D1, D2=self.D2, D1T=self.D1T, D2T=self.D2T, Be1=self.b1.Be,
-                 Be2=self.b2.Be)[name]
-        return M @ X
+            return _kernels.csr_times(self._csr[name], X)
+        return getattr(self, name) @ X
 
     _ARRAYS = ("V1", "V2", "grid", "corr_grid", "D1", "D2", "D1T", "D2T", "B1", "B2",
                "l1", "l2")
@@ -341,11 +337,9 @@ class Structure:
         """
         xp = self.xp
         if self._csr is not None:
-            from ._kernels import dual_norm_rows
-
             c = self._csr
-            return (dual_norm_rows(U1, c["D2"], self.l2, self._node_costs[0]),
-                    dual_norm_rows(U2, c["D1"], self.l1, self._node_costs[1]))
+            return (_kernels.dual_norm_rows(U1, c["D2"], self.l2, self._node_costs[0]),
+                    _kernels.dual_norm_rows(U2, c["D1"], self.l1, self._node_costs[1]))
         # (with disposal costs per node, the potential's bound at node v is its cost)
         g1 = self.b1.de_nodes
         g2 = self.b2.de_nodes
@@ -404,7 +398,8 @@ class Structure:
             ``[e1, e2]``: ``(E1,)`` bounds of the source edges, ``(E2,)`` of the target edges.
         """
         out = []
-        for b, R, G, Be in ((self.b1, self.R1(A), G1, "Be1"), (self.b2, self.R2(A), G2, "Be2")):
+        # (block 1's node-by-edge incidence Be is D2^T, block 2's D1^T)
+        for b, R, G, Be in ((self.b1, self.R1(A), G1, "D2T"), (self.b2, self.R2(A), G2, "D1T")):
             f = G / b.sigma
             h = R - self._times(Be, f.T).T
             disposal = (b.de * self.xp.sum(self.xp.abs(h), axis=1) if b.de_nodes is None
