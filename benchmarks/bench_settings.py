@@ -112,18 +112,16 @@ def run(prog, options: dict, scale: float) -> dict:
     options = dict(options)
     whole_rule = options.pop("rule", None) == "whole"
     solver = Solver(prog, **options)
+    solve = solver.solve
     if whole_rule:
-        def rho(lam=None):
-            return dict(rho=initial_rho(solver.scale, solver.n_eff, lam, partial=False))
+        # rho is a solver setting: a solver per form, started from the whole programs' rule
+        def solve(lam, **kw):
+            rho = initial_rho(solver.scale, solver.n_eff, lam, partial=False)
+            return Solver(prog, **options, rho=rho).solve(lam, **kw)
 
-        auto = Solver(prog, **options, **rho()).solve(None, tol=1e-2)
-    else:
-        auto = solver.solve(None, tol=1e-2)
+    auto = solve(None, tol=1e-2)
     _, lam_star, _ = map_from_solution(prog, auto, None)
-    if whole_rule:
-        fixed = Solver(prog, **options, **rho(scale * lam_star)).solve(scale * lam_star)
-    else:
-        fixed = solver.solve(scale * lam_star)
+    fixed = solve(scale * lam_star)
     return dict(auto=auto.iterations, fixed=fixed.iterations,
                 total=auto.iterations + fixed.iterations, lambda_star=float(lam_star),
                 objective=float(fixed.objective), gap=float(fixed.gap),
