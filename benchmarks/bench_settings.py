@@ -7,6 +7,7 @@ Usage::
     python benchmarks/bench_settings.py --sizes 40 80 --variant kappa_factor=0.8 \
         --variant check_every=20,average_window=10
     python benchmarks/bench_settings.py --partial --sizes 40 80 160 --variant rule=whole
+    python benchmarks/bench_settings.py --automatic --sizes 30 40 60 --variant rho_scale=30
 
 For every pair and patch count, the unrefined default map's two solves: the automatic
 program to a gap of 1e-2 (lambda*), then the fixed program at ``0.2 lambda*`` to 1e-4, first
@@ -21,12 +22,17 @@ cached there), ``round(0.7 N)`` patches on it and ``N`` on the whole target, the
 at ``PARTIAL_LAMBDA_FACTOR * 0.2 lambda*`` (a partial map's default). The variant
 ``rule=whole`` starts both solves from the penalty rule of whole programs
 (``softmaps.solvers.admm.settings.initial_rho`` with ``partial=False``) instead of the
-partial one.
+partial one. The variant ``auto_rho_scale=R`` starts the automatic solve alone from
+``rho_scale=R`` (``rho_scale`` itself sets both solves' penalty).
+
+``--automatic`` solves the automatic program alone to a gap of 1e-4 instead (the paper's
+map, ``lambda = lambda*``) and also gives the iteration at which its gap first reached 1e-2
+(where the default map's solve for ``lambda*`` stops, up to that solve's closing check).
 
 Writes a markdown table (pair, N, variant, iterations of each solve and their sum, lambda*,
 the fixed objective) with the command line to ``benchmarks/results/bench_settings.md`` and
 the rows to ``bench_settings.json`` (``--out DIR`` for another folder; ``--partial``:
-``bench_settings_partial.*``).
+``bench_settings_partial.*``; ``--automatic``: ``bench_settings_automatic.*``).
 """
 from __future__ import annotations
 
@@ -111,6 +117,7 @@ def run(prog, options: dict, scale: float) -> dict:
 
     options = dict(options)
     whole_rule = options.pop("rule", None) == "whole"
+    auto_scale = options.pop("auto_rho_scale", None)
     solver = Solver(prog, **options)
     solve = solver.solve
     if whole_rule:
@@ -119,13 +126,25 @@ def run(prog, options: dict, scale: float) -> dict:
             rho = initial_rho(solver.scale, solver.n_eff, lam, partial=False)
             return Solver(prog, **options, rho=rho).solve(lam, **kw)
 
-    auto = solve(None, tol=1e-2)
+    if auto_scale is None:
+        auto = solve(None, tol=1e-2)
+    else:
+        auto = Solver(prog, **options, rho_scale=auto_scale).solve(None, tol=1e-2)
     _, lam_star, _ = map_from_solution(prog, auto, None)
     fixed = solve(scale * lam_star)
     return dict(auto=auto.iterations, fixed=fixed.iterations,
                 total=auto.iterations + fixed.iterations, lambda_star=float(lam_star),
                 objective=float(fixed.objective), gap=float(fixed.gap),
                 status=str(fixed.status), seconds=auto.seconds + fixed.seconds)
+
+
+def run_automatic(prog, options: dict) -> dict:
+    from softmaps.solvers.admm import Solver
+
+    auto = Solver(prog, **options).solve(None, tol=1e-4)
+    coarse = next((h[0] for h in auto.info["history"] if h[4] <= 1e-2), None)
+    return dict(auto=auto.iterations, coarse=coarse, objective=float(auto.objective),
+                gap=float(auto.gap), status=str(auto.status), seconds=auto.seconds)
 
 
 def main(argv=None) -> int:
@@ -138,11 +157,15 @@ def main(argv=None) -> int:
                     help="lambda / lambda* (0.2; partial programs 0.2 PARTIAL_LAMBDA_FACTOR)")
     ap.add_argument("--partial", action="store_true",
                     help="partial programs of PARTIAL_PAIRS instead of whole ones")
+    ap.add_argument("--automatic", action="store_true",
+                    help="the automatic program alone, to a gap of 1e-4")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--cache", type=Path,
                     default=Path(tempfile.gettempdir()) / "softmaps_bench_settings",
                     help="folder of the built programs (default: in the temporary folder)")
     args = ap.parse_args(argv)
+    if args.automatic and args.partial:
+        ap.error("--automatic and --partial exclude each other")
     if not DATA.is_dir():
         print(f"data folder {DATA} not found (set SOFTMAPS_DATA)", file=sys.stderr)
         return 2
@@ -158,29 +181,44 @@ def main(argv=None) -> int:
     cache.mkdir(parents=True, exist_ok=True)
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
-    header = ("| pair | N | settings | automatic 1e-2 | fixed 1e-4 | total | lambda* | "
-              "fixed objective |\n|---|---|---|---|---|---|---|---|")
+    if args.automatic:
+        header = ("| pair | N | settings | automatic 1e-4 | of which to 1e-2 | gap | "
+                  "objective |\n|---|---|---|---|---|---|---|")
+
+        def line(r):
+            return (f"| {r['pair']} | {r['n']} | {r['settings']} | {r['auto']} | "
+                    f"{r['coarse']} | {r['gap']:.1e} | {r['objective']:.6g} |")
+        total = "auto"
+    else:
+        header = ("| pair | N | settings | automatic 1e-2 | fixed 1e-4 | total | lambda* | "
+                  "fixed objective |\n|---|---|---|---|---|---|---|---|")
+
+        def line(r):
+            return (f"| {r['pair']} | {r['n']} | {r['settings']} | {r['auto']} | "
+                    f"{r['fixed']} | {r['total']} | {r['lambda_star']:.6g} | "
+                    f"{r['objective']:.6g} |")
+        total = "total"
     print(header)
     t0 = time.perf_counter()
     for pair in pairs:
         for n in args.sizes:
             prog = build(pair, n, cache)
             for name, options in variants:
-                r = dict(pair=pair, n=n, settings=name, **run(prog, options, args.scale))
+                res = (run_automatic(prog, options) if args.automatic
+                       else run(prog, options, args.scale))
+                r = dict(pair=pair, n=n, settings=name, **res)
                 rows.append(r)
-                print(f"| {pair} | {n} | {name} | {r['auto']} | {r['fixed']} | {r['total']} | "
-                      f"{r['lambda_star']:.6g} | {r['objective']:.6g} |", flush=True)
-    sums = {name: sum(r["total"] for r in rows if r["settings"] == name) for name, _ in variants}
+                print(line(r), flush=True)
+    sums = {name: sum(r[total] for r in rows if r["settings"] == name) for name, _ in variants}
     summary = "\n".join(f"- {name}: {total} iterations in all" for name, total in sums.items())
     print(summary)
     command = "python benchmarks/bench_settings.py " + " ".join(
         a if " " not in a else repr(a) for a in (argv if argv is not None else sys.argv[1:]))
-    lines = [header] + [f"| {r['pair']} | {r['n']} | {r['settings']} | {r['auto']} | "
-                        f"{r['fixed']} | {r['total']} | {r['lambda_star']:.6g} | "
-                        f"{r['objective']:.6g} |" for r in rows]
+    lines = [header] + [line(r) for r in rows]
     text = (f"# bench_settings.py\n\n`{command.strip()}`\n\n" + "\n".join(lines) + "\n\n"
             + summary + f"\n\n({time.perf_counter() - t0:.0f} s in all)\n")
-    stem = "bench_settings_partial" if args.partial else "bench_settings"
+    stem = ("bench_settings_partial" if args.partial
+            else "bench_settings_automatic" if args.automatic else "bench_settings")
     for path, content in ((args.out / f"{stem}.md", text),
                           (args.out / f"{stem}.json", json.dumps(rows, indent=1))):
         tmp = path.with_suffix(path.suffix + ".tmp")

@@ -652,6 +652,22 @@ def test_settings_are_validated_in_one_place(lp):
             Settings(**bad)
 
 
+def test_automatic_penalty_rule_is_continuous_and_grows_with_the_size():
+    from softmaps.solvers.admm.settings import auto_rho_scale
+
+    # the three pieces meet at 80 and 160 patches, and the floor 2 below about 26
+    for join in (80.0, 160.0):
+        assert auto_rho_scale(join - 1e-9) == pytest.approx(auto_rho_scale(join + 1e-9))
+    assert auto_rho_scale(20.0) == auto_rho_scale(10.0) == 2.0
+    assert auto_rho_scale(40.0) == pytest.approx(7.5)
+    assert auto_rho_scale(80.0) == pytest.approx(30.0)
+    sizes = np.linspace(5.0, 700.0, 2000)
+    values = np.array([auto_rho_scale(n) for n in sizes])
+    assert np.all(np.diff(values) >= 0)
+    # no jump anywhere: each piece grows at most as n^3
+    assert np.all(np.diff(np.log(values)) <= 3.0 * np.diff(np.log(sizes)) + 1e-12)
+
+
 def test_partial_programs_start_from_their_own_penalty_rule(lp):
     from dataclasses import replace
 

@@ -39,9 +39,12 @@ def auto_rho_scale(n_eff: float) -> float:
     """Initial penalty of the automatic form per unit of ``max |Phi - mean Phi|``.
 
     The penalty that residual balancing settles at grows with the size of the program; the
-    rule follows the best values found by scanning it on FAUST and TOSCA pairs
-    (``docs/performance.md``): 2 below ``n = sqrt(N1 N2) = 30`` patches,
-    ``30 max(1, n / 80)^3`` up to 160 and ``240 (n / 160)^2`` above.
+    rule follows the best values found by scanning it on six FAUST and TOSCA pairs
+    (``docs/performance.md``, "Penalty rule"): with ``n = sqrt(N1 N2)``,
+    ``max(2, 30 (n / 80)^2)`` up to 80 patches, ``30 (n / 80)^3`` up to 160 and
+    ``240 (n / 160)^2`` above (continuous at both joins). Residual balancing moves a penalty
+    that is too large only slowly: the automatic program to a gap of 1e-4 took 1.6 times
+    the iterations at 30-40 patches from the value 30.
 
     Parameters
     ----------
@@ -52,10 +55,10 @@ def auto_rho_scale(n_eff: float) -> float:
     -------
     float
     """
-    if n_eff < 30:
-        return 2.0
+    if n_eff <= 80:
+        return max(2.0, 30.0 * (n_eff / 80.0) ** 2)
     if n_eff <= 160:
-        return 30.0 * max(1.0, n_eff / 80.0) ** 3
+        return 30.0 * (n_eff / 80.0) ** 3
     return 240.0 * (n_eff / 160.0) ** 2
 
 
