@@ -23,7 +23,8 @@ at ``PARTIAL_LAMBDA_FACTOR * 0.2 lambda*`` (a partial map's default). The varian
 ``rule=whole`` starts both solves from the penalty rule of whole programs
 (``softmaps.solvers.admm.settings.initial_rho`` with ``partial=False``) instead of the
 partial one. The variant ``auto_rho_scale=R`` starts the automatic solve alone from
-``rho_scale=R`` (``rho_scale`` itself sets both solves' penalty).
+``rho_scale=R`` (``rho_scale`` itself sets both solves' penalty), and
+``fixed_rho_factor=C`` the fixed solve alone from ``C`` times its rule.
 
 ``--automatic`` solves the automatic program alone to a gap of 1e-4 instead (the paper's
 map, ``lambda = lambda*``) and also gives the iteration at which its gap first reached 1e-2
@@ -118,6 +119,7 @@ def run(prog, options: dict, scale: float) -> dict:
     options = dict(options)
     whole_rule = options.pop("rule", None) == "whole"
     auto_scale = options.pop("auto_rho_scale", None)
+    fixed_factor = options.pop("fixed_rho_factor", None)
     solver = Solver(prog, **options)
     solve = solver.solve
     if whole_rule:
@@ -131,7 +133,12 @@ def run(prog, options: dict, scale: float) -> dict:
     else:
         auto = Solver(prog, **options, rho_scale=auto_scale).solve(None, tol=1e-2)
     _, lam_star, _ = map_from_solution(prog, auto, None)
-    fixed = solve(scale * lam_star)
+    if fixed_factor is None:
+        fixed = solve(scale * lam_star)
+    else:
+        rho = fixed_factor * initial_rho(solver.scale, solver.n_eff, scale * lam_star,
+                                         partial=prog.partial is not None)
+        fixed = Solver(prog, **options, rho=rho).solve(scale * lam_star)
     return dict(auto=auto.iterations, fixed=fixed.iterations,
                 total=auto.iterations + fixed.iterations, lambda_star=float(lam_star),
                 objective=float(fixed.objective), gap=float(fixed.gap),

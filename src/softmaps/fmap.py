@@ -322,7 +322,7 @@ commutativity_weight, every, meshes, orientation_weight
     return _fit_descriptor_fmap(s, t, *weights), _fit_descriptor_fmap(t, s, *weights)
 
 
-def nearest_rows(query: np.ndarray, reference: np.ndarray, chunk: int = 1024) -> np.ndarray:
+def nearest_rows(query: np.ndarray, reference: np.ndarray, chunk: int = 128) -> np.ndarray:
     """Index of the nearest row of ``reference`` (Euclidean) for every row of ``query``.
 
     Exhaustive, in blocks of ``chunk`` query rows: spectral coordinates have tens of
@@ -337,6 +337,8 @@ def nearest_rows(query: np.ndarray, reference: np.ndarray, chunk: int = 1024) ->
     query : (q, d) float
     reference : (r, d) float
     chunk : int
+        Query rows per block: small blocks of scores stay in cache for the three passes
+        over them (minimum, screen, count), large ones go through main memory.
 
     Returns
     -------
