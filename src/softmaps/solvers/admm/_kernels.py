@@ -368,6 +368,12 @@ class CSR:
     Parameters
     ----------
     M : (R, n) scipy.sparse matrix
+
+    Attributes
+    ----------
+    pairs : tuple of four (R,) arrays or None
+        Where every row has exactly two stored entries (an incidence): their columns and
+        values in storage order, ``(ia, ib, da, db)`` (:func:`dual_norm_rows`).
     """
 
     def __init__(self, M) -> None:
@@ -376,6 +382,10 @@ class CSR:
         self.indptr = M.indptr.astype(np.int64)
         self.indices = M.indices.astype(np.int64)
         self.data = np.asarray(M.data, dtype=np.float64)
+        self.pairs = None
+        if np.all(np.diff(self.indptr) == 2):
+            self.pairs = (self.indices[0::2].copy(), self.indices[1::2].copy(),
+                          self.data[0::2].copy(), self.data[1::2].copy())
 
 
 def csr_times(M: CSR, X: np.ndarray) -> np.ndarray:
@@ -413,7 +423,7 @@ def dual_norm_rows(U: np.ndarray, D: CSR, lengths: np.ndarray,
     U : (R, n) float64 array
         Potentials.
     D : CSR
-        Incidence ``(F, n)`` of the graph.
+        Incidence ``(F, n)`` of the graph (two entries in every row: :attr:`CSR.pairs`).
     lengths : (F,) float64 array
         Its edge lengths.
     node_cost : (n,) float64 array
@@ -425,11 +435,16 @@ def dual_norm_rows(U: np.ndarray, D: CSR, lengths: np.ndarray,
 
     Raises
     ------
+    ValueError
+        A row of ``D`` without exactly two entries.
     RuntimeError
         The compiled kernels are unavailable (see :func:`available`).
     """
+    if D.pairs is None:
+        raise ValueError("dual_norm_rows needs an incidence: two entries in every row")
     out = np.empty(U.shape[0])
-    _get()["dual_norm_rows"](U, D.indptr, D.indices, D.data, lengths, node_cost, out)
+    work = np.empty(U.shape[1] + len(lengths))
+    _get()["dual_norm_rows"](U, *D.pairs, lengths, node_cost, out, work)
     return out
 
 

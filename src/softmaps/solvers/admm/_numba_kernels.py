@@ -548,40 +548,42 @@ def csr_times(indptr, indices, data, X, out):  # pragma: no cover - compiled
 
 
 @_njit_exact
-def dual_norm_rows(U, indptr, indices, data, lengths, node_cost, out):  # pragma: no cover
+def dual_norm_rows(U, ia, ib, da, db, lengths, node_cost, out, q):  # pragma: no cover
     """``out[i] = max(max_j |U_ij| / c_j, max_f |(D U_i)_f| / l_f)``: the GEMD dual norm of
-    every row of ``U`` on a graph with incidence ``D`` (CSR ``indptr, indices, data``, one row
-    per edge ``f``), edge lengths ``l`` and disposal costs ``c`` per node.
+    every row of ``U`` on a graph with incidence ``D`` (row ``f``: ``da[f]`` at column
+    ``ia[f]``, then ``db[f]`` at ``ib[f]``, in storage order), edge lengths ``l`` and disposal
+    costs ``c`` per node.
 
-    ``(D U_i)_f`` is formed as :func:`csr_times` forms it; the maxima do not depend on the
-    order. A NaN entry gives NaN.
+    ``(D U_i)_f`` is the sum :func:`csr_times` forms; each row's quotients go to a buffer
+    first, so that the divisions run back to back, and the maximum (which does not depend
+    on the order) comes after. A NaN entry gives NaN.
 
     Parameters
     ----------
     U : (R, n) float64 array
         Potentials, one row per edge of the other graph.
-    indptr, indices, data : arrays
-        ``D`` ``(F, n)`` in CSR form.
+    ia, ib, da, db : (F,) arrays
+        The two entries of each row of ``D`` (:attr:`softmaps.solvers.admm._kernels.CSR.pairs`).
     lengths : (F,) float64 array
         Edge lengths.
     node_cost : (n,) float64 array
         Disposal cost of each node.
     out : (R,) float64 array
         Output.
+    q : (n + F,) float64 array
+        Buffer.
     """
+    n = U.shape[1]
     n_f = lengths.shape[0]
     for i in range(U.shape[0]):
+        for j in range(n):
+            q[j] = abs(U[i, j]) / node_cost[j]
+        for f in range(n_f):
+            q[n + f] = abs((da[f] * U[i, ia[f]] + db[f] * U[i, ib[f]]) / lengths[f])
         m = 0.0
         bad = False
-        for j in range(U.shape[1]):
-            v = abs(U[i, j]) / node_cost[j]
-            bad = bad or v != v
-            m = max(m, v)
-        for f in range(n_f):
-            y = 0.0
-            for p in range(indptr[f], indptr[f + 1]):
-                y += data[p] * U[i, indices[p]]
-            v = abs(y / lengths[f])
-            bad = bad or v != v
+        for j in range(n + n_f):
+            v = q[j]
+            bad |= v != v
             m = max(m, v)
         out[i] = np.nan if bad else m
