@@ -195,7 +195,7 @@ def main(argv=None) -> int:
         def line(r):
             return (f"| {r['pair']} | {r['n']} | {r['settings']} | {r['auto']} | "
                     f"{r['coarse']} | {r['gap']:.1e} | {r['objective']:.6g} |")
-        total = "auto"
+        count = "auto"
     else:
         header = ("| pair | N | settings | automatic 1e-2 | fixed 1e-4 | total | lambda* | "
                   "fixed objective |\n|---|---|---|---|---|---|---|---|")
@@ -204,7 +204,7 @@ def main(argv=None) -> int:
             return (f"| {r['pair']} | {r['n']} | {r['settings']} | {r['auto']} | "
                     f"{r['fixed']} | {r['total']} | {r['lambda_star']:.6g} | "
                     f"{r['objective']:.6g} |")
-        total = "total"
+        count = "total"
     print(header)
     t0 = time.perf_counter()
     for pair in pairs:
@@ -216,7 +216,7 @@ def main(argv=None) -> int:
                 r = dict(pair=pair, n=n, settings=name, **res)
                 rows.append(r)
                 print(line(r), flush=True)
-    sums = {name: sum(r[total] for r in rows if r["settings"] == name) for name, _ in variants}
+    sums = {name: sum(r[count] for r in rows if r["settings"] == name) for name, _ in variants}
     summary = "\n".join(f"- {name}: {total} iterations in all" for name, total in sums.items())
     print(summary)
     command = "python benchmarks/bench_settings.py " + " ".join(
