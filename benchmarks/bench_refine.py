@@ -4,7 +4,8 @@ For FAUST tr_reg_000 -> tr_reg_005 and TOSCA cat0 -> cat1 at N patches, preproce
 interleaved over repeats: ``soft_map(refine=0)`` (the unrefined map) and ``soft_map()`` (the
 package default, one spectral round where the map allows it). Per run: wall time, the map's
 own ``timings`` (``solve``: every solve of the map, the round's included; ``refine``: the
-round, its solves included) and the rounds run. Writes the table to ``--out`` (default
+round, its solves included), the rounds run and the ADMM iterations of each solve (from
+``metadata["solves"]``, which do not depend on the machine). Writes the table to ``--out`` (default
 ``benchmarks/results/bench_refine.md``) and the numbers beside it (``.json``), each replaced
 atomically.
 
@@ -55,20 +56,25 @@ def main() -> int:
                 rows.append(dict(pair=name, map=label, repeat=rep, n=args.patches,
                                  seconds=wall, solve=m.timings.get("solve", 0.0),
                                  refine_seconds=m.timings.get("refine", 0.0),
-                                 rounds=m.metadata["params"].get("refine", 0)))
+                                 rounds=m.metadata["params"].get("refine", 0),
+                                 iterations=[int(x["iterations"])
+                                             for x in m.metadata["solves"]]))
                 print(f"{name:16s} {label:22s} {wall:6.1f} s  solve {rows[-1]['solve']:.1f} s  "
                       f"round {rows[-1]['refine_seconds']:.1f} s  rounds {rows[-1]['rounds']}",
                       flush=True)
     lines = [f"N = {args.patches} patches, preprocessed shapes, `soft_map` wall time per run "
              f"({args.repeats} runs, interleaved)", "",
-             "| pair | map | rounds | wall seconds | all solves | the round (its solves included) |",
-             "|---|---|---|---|---|---|"]
+             "| pair | map | rounds | wall seconds | all solves | the round (its solves included) "
+             "| iterations of the solves |",
+             "|---|---|---|---|---|---|---|"]
     for name, *_ in PAIRS:
         for label in ("unrefined (refine=0)", "default"):
             sel = [r for r in rows if r["pair"] == name and r["map"] == label]
             fmt = lambda key: ", ".join(f"{r[key]:.1f}" for r in sel)  # noqa: E731
+            its = " + ".join(str(i) for i in sel[0]["iterations"])
             lines.append(f"| {name} | {label} | {sel[0]['rounds']} | {fmt('seconds')} | "
-                         f"{fmt('solve')} | {fmt('refine_seconds') if sel[0]['rounds'] else '-'} |")
+                         f"{fmt('solve')} | {fmt('refine_seconds') if sel[0]['rounds'] else '-'} "
+                         f"| {its} = {sum(sel[0]['iterations'])} |")
     text = "\n".join(lines) + "\n"
     print("\n" + text)
     for path in write_results(Path(args.out).with_suffix(""), rows, text):

@@ -505,7 +505,7 @@ def test_the_map_that_seeds_a_spectral_round_stops_at_the_seed_tolerance(figure,
 
 def test_a_later_round_that_seeds_a_spectral_round_stops_early_and_is_completed_if_last(
         figure, monkeypatch):
-    from softmaps.pipeline import SEED_TOL
+    from softmaps.pipeline import ROUND_SEED_TOL, SEED_TOL
 
     # refine=2: round 1's map only seeds the spectral round 2
     two = softmaps.soft_map(figure, figure, refine=2, refine_method="spectral")
@@ -513,7 +513,8 @@ def test_a_later_round_that_seeds_a_spectral_round_stops_early_and_is_completed_
     assert rounds == [0, 0, 1, 1, 2, 2]
     seeds = [s for s in two.metadata["solves"] if s["form"] == "fixed" and "tol" in s]
     assert [s.get("round", 0) for s in seeds] == [0, 1]
-    assert all(s["tol"] == SEED_TOL and 1e-4 < s["gap"] <= SEED_TOL for s in seeds)
+    assert [s["tol"] for s in seeds] == [SEED_TOL, ROUND_SEED_TOL]
+    assert all(1e-4 < s["gap"] <= s["tol"] for s in seeds)
     final = two.metadata["solves"][-1]
     assert "tol" not in final and final["gap"] <= 1e-4 and two.gap == final["gap"]
 

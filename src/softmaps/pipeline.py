@@ -31,18 +31,22 @@ from .solvers import SolverResult, make_solver
 from .solvers.highs import DELEGATED
 
 __all__ = ["soft_map", "build_program", "map_from_solution", "result_notes", "LAMBDA_STAR_TOL",
-           "SEED_TOL", "UNIFORM_TOL", "FLATTENING_BETA", "NEAR_UNIFORM"]
+           "SEED_TOL", "ROUND_SEED_TOL", "UNIFORM_TOL", "FLATTENING_BETA", "NEAR_UNIFORM"]
 
 #: Relative gap to which lambda* is found before a scaled solve: the rule needs lambda* only
 #: to about a percent, and the automatic program's last digits are its slowest.
 LAMBDA_STAR_TOL = 1e-2
-#: Relative gap of a map's fixed solve (fast solver) when a spectral refinement round follows
-#: (the unrefined map, or a round's map before another round): that map only seeds the
-#: round's ZoomOut, whose point maps are discrete, so its last digits rarely reach the refined
-#: map, and they cost most of the solve's iterations. When the round is not solved the map is
-#: the answer, and its solve goes on to the solver's tolerance
-#: (:meth:`softmaps.solvers.admm.Run.solve`).
-SEED_TOL = 1e-3
+#: Relative gap of the unrefined map's fixed solve (fast solver) when a spectral refinement
+#: round follows: that map only seeds the round's ZoomOut, whose point maps are discrete, so
+#: its last digits rarely reach the refined map, and they cost most of the solve's
+#: iterations (on 13 FAUST and TOSCA pairs at 80 patches the refined maps' measures matched
+#: those from a seed solved to 1e-3 to three decimals, ``docs/method.md`` §8). When the
+#: round is not solved the map is the answer, and its solve goes on to the solver's
+#: tolerance (:meth:`softmaps.solvers.admm.Run.solve`).
+SEED_TOL = 1e-2
+#: The same for a refinement round's map that seeds a further spectral round (a partial
+#: map's consistency round and first spectral round; ``refine >= 2``).
+ROUND_SEED_TOL = 1e-3
 #: A map whose sharpness relative to the uniform map (``N1 N2 ||A||^2``, 1 for the uniform map
 #: and above it for any other) is within this of 1 is reported as uniform.
 UNIFORM_TOL = 1e-6
@@ -201,7 +205,7 @@ def _warn_stops(stops: list[tuple[str, SolverResult]]) -> None:
 
 def _solve_record(form: str, result: SolverResult, tol: float | None = None) -> dict:
     """One solve of a map as JSON-serialisable metadata (``tol``: a solve stopped at a
-    tolerance of its own, :data:`SEED_TOL`)."""
+    tolerance of its own, :data:`SEED_TOL` or :data:`ROUND_SEED_TOL`)."""
     record = dict(form=form, status=str(result.status),
                   gap=None if result.gap is None else float(result.gap),
                   iterations=int(result.iterations), seconds=float(result.seconds))
@@ -324,7 +328,7 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
 
     def solve(prog: Program, factor: float, seed: bool):
         s = _solve(prog, params.replace(lam=None, lambda_scale=factor * scale), report,
-                   fixed_tol=SEED_TOL if seed else None)
+                   fixed_tol=ROUND_SEED_TOL if seed else None)
         return s.P, s, record(s)
 
     def finish(prog: Program, s: _Solution):
@@ -602,8 +606,9 @@ def soft_map(
         (``refine > 0``) is the last round's: its ``phi``, lambda and energies are those of
         that round's program, ``metadata["solves"]`` lists the solves of every round (those
         of refinement rounds with their ``round``; with the fast solver, a map that only
-        seeds a spectral round is solved to :data:`SEED_TOL` only, and its record says
-        so with ``tol``, unless the round is not solved and that map is returned), and
+        seeds a spectral round is solved to :data:`SEED_TOL` (a round's map:
+        :data:`ROUND_SEED_TOL`) only, and its record says so with ``tol``, unless the round
+        is not solved and that map is returned), and
         ``metadata["refine"]`` holds the
         method, the weight and one record per round, round 0 the unrefined map: seconds,
         certified objective and gap, lambda, sharpness (``N1 N2 ||A||^2``), the cycle error

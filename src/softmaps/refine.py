@@ -813,8 +813,8 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         holds ``"E_cont"``, the map's continuity energy (:meth:`Program.energies`; every
         round has the original program's patch graphs, so it is also the original one's).
         ``seed`` is True when the map only seeds a spectral round (the next one): its solve
-        may then stop short (:data:`softmaps.pipeline.SEED_TOL`), for ``finish`` to complete
-        should that round not be solved.
+        may then stop short (:data:`softmaps.pipeline.ROUND_SEED_TOL`), for ``finish`` to
+        complete should that round not be solved.
     weight : float
         Weight of the round's distance (times the method's
         :attr:`RoundSettings.weight_factor`).
