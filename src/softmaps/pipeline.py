@@ -39,8 +39,8 @@ LAMBDA_STAR_TOL = 1e-2
 #: Relative gap of the unrefined map's fixed solve (fast solver) when a spectral refinement
 #: round follows: that map only seeds the round's ZoomOut, whose point maps are discrete, so
 #: its last digits rarely reach the refined map, and they cost most of the solve's
-#: iterations (on 13 FAUST and TOSCA pairs at 80 patches the refined maps' measures matched
-#: those from a seed solved to 1e-3 to three decimals, ``docs/method.md`` §8). When the
+#: iterations (on 13 FAUST and TOSCA pairs at 80 patches the set means of the refined maps'
+#: measures are within 0.001 of those from a seed solved to 1e-3, ``docs/method.md`` §8). When the
 #: round is not solved the map is the answer, and its solve goes on to the solver's
 #: tolerance (:meth:`softmaps.solvers.admm.Run.solve`).
 SEED_TOL = 1e-2
