@@ -372,8 +372,9 @@ class CSR:
     Attributes
     ----------
     pairs : tuple of four (R,) arrays or None
-        Where every row has exactly two stored entries (an incidence): their columns and
-        values in storage order, ``(ia, ib, da, db)`` (:func:`dual_norm_rows`).
+        Where every row has exactly two stored entries (an incidence) and the storage is
+        canonical: :func:`edge_ends` of ``M``, whose order is then the storage order
+        (:func:`dual_norm_rows`).
     """
 
     def __init__(self, M) -> None:
@@ -382,10 +383,8 @@ class CSR:
         self.indptr = M.indptr.astype(np.int64)
         self.indices = M.indices.astype(np.int64)
         self.data = np.asarray(M.data, dtype=np.float64)
-        self.pairs = None
-        if np.all(np.diff(self.indptr) == 2):
-            self.pairs = (self.indices[0::2].copy(), self.indices[1::2].copy(),
-                          self.data[0::2].copy(), self.data[1::2].copy())
+        two = M.has_canonical_format and np.all(np.diff(self.indptr) == 2)
+        self.pairs = edge_ends(M) if two else None
 
 
 def csr_times(M: CSR, X: np.ndarray) -> np.ndarray:
@@ -436,12 +435,12 @@ def dual_norm_rows(U: np.ndarray, D: CSR, lengths: np.ndarray,
     Raises
     ------
     ValueError
-        A row of ``D`` without exactly two entries.
+        ``D`` is not an incidence in canonical storage (:attr:`CSR.pairs` is None).
     RuntimeError
         The compiled kernels are unavailable (see :func:`available`).
     """
     if D.pairs is None:
-        raise ValueError("dual_norm_rows needs an incidence: two entries in every row")
+        raise ValueError("dual_norm_rows needs an incidence in canonical CSR storage")
     out = np.empty(U.shape[0])
     work = np.empty(U.shape[1] + len(lengths))
     _get()["dual_norm_rows"](U, *D.pairs, lengths, node_cost, out, work)
