@@ -121,24 +121,26 @@ def run(prog, options: dict, scale: float) -> dict:
     auto_scale = options.pop("auto_rho_scale", None)
     fixed_factor = options.pop("fixed_rho_factor", None)
     solver = Solver(prog, **options)
-    solve = solver.solve
-    if whole_rule:
-        # rho is a solver setting: a solver per form, started from the whole programs' rule
-        def solve(lam, **kw):
-            rho = initial_rho(solver.scale, solver.n_eff, lam, partial=False)
-            return Solver(prog, **options, rho=rho).solve(lam, **kw)
+    partial = prog.partial is not None and not whole_rule
 
-    if auto_scale is None:
-        auto = solve(None, tol=1e-2)
-    else:
-        auto = Solver(prog, **options, rho_scale=auto_scale).solve(None, tol=1e-2)
+    def start(lam):
+        """The penalty a variant starts the solve of form ``lam`` from (None: the rule)."""
+        if lam is None and auto_scale is not None:
+            return auto_scale * solver.scale
+        if lam is not None and fixed_factor is not None:
+            return fixed_factor * initial_rho(solver.scale, solver.n_eff, lam, partial=partial)
+        return initial_rho(solver.scale, solver.n_eff, lam, partial=False) if whole_rule else None
+
+    def solve(lam, **kw):
+        # rho is a solver setting: a solver of its own for a solve that starts elsewhere
+        rho = start(lam)
+        if rho is None:
+            return solver.solve(lam, **kw)
+        return Solver(prog, **options, rho=rho).solve(lam, **kw)
+
+    auto = solve(None, tol=1e-2)
     _, lam_star, _ = map_from_solution(prog, auto, None)
-    if fixed_factor is None:
-        fixed = solve(scale * lam_star)
-    else:
-        rho = fixed_factor * initial_rho(solver.scale, solver.n_eff, scale * lam_star,
-                                         partial=prog.partial is not None)
-        fixed = Solver(prog, **options, rho=rho).solve(scale * lam_star)
+    fixed = solve(scale * lam_star)
     return dict(auto=auto.iterations, fixed=fixed.iterations,
                 total=auto.iterations + fixed.iterations, lambda_star=float(lam_star),
                 objective=float(fixed.objective), gap=float(fixed.gap),
