@@ -542,3 +542,31 @@ def test_a_later_round_that_seeds_a_spectral_round_stops_early_and_is_completed_
     assert [r["round"] for r in meta["rounds"]] == [0, 1]
     assert meta["rounds"][1]["gap"] == sm.gap <= 1e-4
     assert [r["round"] for r in meta["skipped"]] == [2]
+
+
+def test_a_spectral_round_is_the_same_with_two_threads(figure, monkeypatch):
+    # the round's independent pieces (ZoomOuts, descriptor functional maps, the symmetry)
+    # run side by side with a second thread: the same point maps, distances and map
+    import softmaps.fmap as fmap_mod
+    from softmaps._memo import Memo
+
+    other = softmaps.preprocess(softmaps.example_shape("b", 0.1), N, n_eigs=30)
+    assert other.mesh.n_vertices != figure.mesh.n_vertices
+    one = refine_mod.descriptor_point_maps(figure, other)
+    two = refine_mod.descriptor_point_maps(figure, other, n_threads=2)
+    for a, b in zip(one, two):
+        np.testing.assert_array_equal(a, b)
+    A = softmaps.soft_map(figure, other, refine=0).A
+    st1 = refine_mod.spectral_start(A, figure, other, one)
+    st2 = refine_mod.spectral_start(A, figure, other, two, n_threads=2)
+    np.testing.assert_array_equal(st1.backward, st2.backward)
+    assert st1.distortions == st2.distortions and st1.start == st2.start
+    maps = []
+    for n in (1, 2):
+        monkeypatch.setattr(fmap_mod, "_symmetries", Memo())   # the symmetry found anew
+        maps.append(softmaps.soft_map(figure, other, refine=1, refine_method="spectral",
+                                      n_threads=n))
+    np.testing.assert_array_equal(maps[0].A, maps[1].A)
+    r1, r2 = (m.metadata["refine"]["rounds"][1] for m in maps)
+    assert {k: v for k, v in r1.items() if k != "seconds"} == \
+        {k: v for k, v in r2.items() if k != "seconds"}

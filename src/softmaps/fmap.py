@@ -54,6 +54,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ._memo import Memo, arrays_sha256
+from ._threads import side_by_side
 from .errors import ParameterError
 from .patches import Patches
 from .spectral import Spectrum
@@ -269,9 +270,10 @@ def _fit_descriptor_fmap(s: _DescriptorTerms, t: _DescriptorTerms, laplacian_wei
 def _descriptor_problem(source: Spectrum, source_descriptor: np.ndarray, target: Spectrum,
                         target_descriptor: np.ndarray, k: int, laplacian_weight: float,
                         commutativity_weight: float, every: int, meshes: tuple | None,
-                        orientation_weight: float
+                        orientation_weight: float, n_threads: int | None = 1
                         ) -> tuple[_DescriptorTerms, _DescriptorTerms]:
-    """The checked inputs of :func:`fmap_from_descriptors` as the terms of its two surfaces."""
+    """The checked inputs of :func:`fmap_from_descriptors` as the terms of its two surfaces
+    (computed side by side with ``n_threads``)."""
     D1 = np.asarray(source_descriptor, dtype=np.float64)
     D2 = np.asarray(target_descriptor, dtype=np.float64)
     if D1.ndim != 2 or D2.ndim != 2 or D1.shape[1] != D2.shape[1]:
@@ -283,8 +285,11 @@ def _descriptor_problem(source: Spectrum, source_descriptor: np.ndarray, target:
     oriented = (orientation_weight > 0 and meshes is not None
                 and all(len(np.asarray(m.F)) for m in meshes))
     m1, m2 = meshes if oriented else (None, None)
-    return (_descriptor_terms(source, D1, k, int(every), m1, commutativity_weight > 0),
-            _descriptor_terms(target, D2, k, int(every), m2, commutativity_weight > 0))
+    mult = commutativity_weight > 0
+    s, t = side_by_side([lambda: _descriptor_terms(source, D1, k, int(every), m1, mult),
+                         lambda: _descriptor_terms(target, D2, k, int(every), m2, mult)],
+                        n_threads)
+    return s, t
 
 
 def descriptor_fmaps(source: Spectrum, source_descriptor: np.ndarray, target: Spectrum,
@@ -292,8 +297,8 @@ def descriptor_fmaps(source: Spectrum, source_descriptor: np.ndarray, target: Sp
                      laplacian_weight: float = LAPLACIAN_WEIGHT,
                      commutativity_weight: float = COMMUTATIVITY_WEIGHT,
                      every: int = DESCRIPTOR_EVERY, *, meshes: tuple | None = None,
-                     orientation_weight: float = ORIENTATION_WEIGHT
-                     ) -> tuple[np.ndarray, np.ndarray]:
+                     orientation_weight: float = ORIENTATION_WEIGHT,
+                     n_threads: int | None = 1) -> tuple[np.ndarray, np.ndarray]:
     """:func:`fmap_from_descriptors` from the source to the target and back, each surface's
     operators computed once.
 
@@ -302,6 +307,9 @@ def descriptor_fmaps(source: Spectrum, source_descriptor: np.ndarray, target: Sp
     source, target, source_descriptor, target_descriptor, k, laplacian_weight, \
 commutativity_weight, every, meshes, orientation_weight
         As for :func:`fmap_from_descriptors`.
+    n_threads : int or None
+        Threads for the two surfaces' operators and the two fits, which are independent
+        (the same maps with any count; None: the machine's cores).
 
     Returns
     -------
@@ -317,9 +325,11 @@ commutativity_weight, every, meshes, orientation_weight
     """
     s, t = _descriptor_problem(source, source_descriptor, target, target_descriptor, k,
                                laplacian_weight, commutativity_weight, every, meshes,
-                               orientation_weight)
+                               orientation_weight, n_threads)
     weights = (laplacian_weight, commutativity_weight, orientation_weight)
-    return _fit_descriptor_fmap(s, t, *weights), _fit_descriptor_fmap(t, s, *weights)
+    forward, backward = side_by_side([lambda: _fit_descriptor_fmap(s, t, *weights),
+                                      lambda: _fit_descriptor_fmap(t, s, *weights)], n_threads)
+    return forward, backward
 
 
 def nearest_rows(query: np.ndarray, reference: np.ndarray, chunk: int = 128) -> np.ndarray:

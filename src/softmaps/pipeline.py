@@ -339,14 +339,16 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
 
     # One BLAS thread: the rounds' dense work (ZoomOut's searches and least squares, the
     # descriptor functional maps) is small, and a second BLAS thread made the round about 1.5
-    # times slower on a quiet 2-core machine and several times slower on a busy one.
+    # times slower on a quiet 2-core machine and several times slower on a busy one; its
+    # independent pieces run side by side in the map's threads instead.
     with blas_threads(1):
         rounds, skipped = refine_rounds(program, sol, sol.P, s1, s2, params.refine, solve,
                                         weight=params.refine_weight,
                                         original_objective=original,
                                         E_cont=sol.energies.E_cont,
                                         method=params.refine_method, report=report,
-                                        partial=partial, finish=finish)
+                                        partial=partial, finish=finish,
+                                        n_threads=params.n_threads)
     sol = rounds[0].solution
     records = [dict(record(sol), **rounds[0].record)] + [r.record for r in rounds[1:]]
     records[0]["seconds"] = float(sol.solve_seconds)

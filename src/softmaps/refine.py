@@ -101,6 +101,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import shortest_path
 from scipy.special import logsumexp
 
+from ._threads import Beside, side_by_side
 from .errors import SolverError
 from .params import (DEFAULT_REFINE, DEFAULT_REFINE_METHOD, DEFAULT_REFINE_WEIGHT,
                      REFINE_METHODS)
@@ -383,13 +384,17 @@ def point_map_distortion(source, target, backward: np.ndarray, forward: np.ndarr
                              np.asarray(forward)[np.asarray(source.patches.centers)])
 
 
-def descriptor_point_maps(source, target) -> tuple[np.ndarray, np.ndarray]:
+def descriptor_point_maps(source, target,
+                          n_threads: int | None = 1) -> tuple[np.ndarray, np.ndarray]:
     """ZoomOut from the descriptor-preserving functional maps, both directions.
 
     Parameters
     ----------
     source, target : Shape
         Preprocessed surfaces carrying the same descriptor.
+    n_threads : int or None
+        Threads for the two directions, which are independent (the same maps with any
+        count; None: the machine's cores).
 
     Returns
     -------
@@ -402,9 +407,11 @@ def descriptor_point_maps(source, target) -> tuple[np.ndarray, np.ndarray]:
 
     s, t = source, target
     C, Cr = descriptor_fmaps(s.spectrum, s.descriptor, t.spectrum, t.descriptor,
-                             meshes=(s.mesh, t.mesh))
-    return (zoomout(C, s.spectrum, t.spectrum).backward,
-            zoomout(Cr, t.spectrum, s.spectrum).backward)
+                             meshes=(s.mesh, t.mesh), n_threads=n_threads)
+    backward, forward = side_by_side([lambda: zoomout(C, s.spectrum, t.spectrum).backward,
+                                      lambda: zoomout(Cr, t.spectrum, s.spectrum).backward],
+                                     n_threads)
+    return backward, forward
 
 
 class SpectralStart(NamedTuple):
@@ -428,8 +435,8 @@ class SpectralStart(NamedTuple):
     distortions: dict
 
 
-def spectral_start(A: np.ndarray, source, target,
-                   descriptor_maps: tuple | None = None) -> SpectralStart:
+def spectral_start(A: np.ndarray, source, target, descriptor_maps: tuple | None = None,
+                   n_threads: int | None = 1) -> SpectralStart:
     """The point maps a spectral round measures its distance with (module notes).
 
     ZoomOut from the soft map's functional maps (both directions) and, when given, from the
@@ -445,6 +452,9 @@ def spectral_start(A: np.ndarray, source, target,
     descriptor_maps : (backward, forward) or None
         :func:`descriptor_point_maps` of the pair, a second start; None: the soft map's
         functional maps only.
+    n_threads : int or None
+        Threads for the two ZoomOuts, which are independent (the same maps with any count;
+        None: the machine's cores).
 
     Returns
     -------
@@ -463,8 +473,9 @@ def spectral_start(A: np.ndarray, source, target,
                            (target.spectrum, target.patches), k)
     Cr = fmap_from_soft_map(A.T, (target.spectrum, target.patches),
                             (source.spectrum, source.patches), k)
-    starts = {"soft map": (zoomout(C, source.spectrum, target.spectrum).backward,
-                           zoomout(Cr, target.spectrum, source.spectrum).backward)}
+    starts = {"soft map": tuple(side_by_side(
+        [lambda: zoomout(C, source.spectrum, target.spectrum).backward,
+         lambda: zoomout(Cr, target.spectrum, source.spectrum).backward], n_threads))}
     if descriptor_maps is not None:
         starts["descriptors"] = descriptor_maps
     distortions = {name: point_map_distortion(source, target, *maps)
@@ -789,8 +800,8 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
                   rounds: int, solve: Callable[[Program], tuple], *, weight: float,
                   original_objective: Callable[[np.ndarray, float], float], E_cont: float,
                   method: str = DEFAULT_REFINE_METHOD,
-                  report=None, partial=None,
-                  finish: Callable | None = None) -> tuple[list[RefineRound], list[dict]]:
+                  report=None, partial=None, finish: Callable | None = None,
+                  n_threads: int | None = 1) -> tuple[list[RefineRound], list[dict]]:
     """Rounds of refinement, each a solve of the program with a new ``Phi``.
 
     Parameters
@@ -841,6 +852,10 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         round not solved) and its solve stopped short for a map that only seeds that round;
         None when the solve is complete. The round's record then describes the completed
         map. Without ``finish`` every map is taken as complete.
+    n_threads : int or None
+        Threads for the independent dense work of a spectral round (its ZoomOuts, the
+        descriptor functional maps and, beside them, the self-symmetry); the same rounds
+        with any count (None: the machine's cores). The solves keep their own count.
 
     Returns
     -------
@@ -900,15 +915,21 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         return partial.cost(refined_phi(partial.phi, G, w))
 
     methods = [round_method(method, is_partial, r) for r in range(1, rounds + 1)]
+    symmetry = None
     if "spectral" in methods:
         from .fmap import self_symmetry
         _check_spectral(source, target)
-        if partial is None:
-            descriptor_maps = descriptor_point_maps(source, target)
         # the side whose symmetry a spectral round's distance is taken modulo: the source
         # of a whole map, the whole side of a partial one
         sym_side = source if partial is None else _part_whole(source, target,
                                                               partial.partial)[1]
+        # Only a round that is solved needs the symmetry (remembered across rounds and
+        # maps); with a second thread it is found beside the point maps.
+        symmetry = Beside(lambda: self_symmetry(sym_side.spectrum, sym_side.descriptor,
+                                                sym_side.patches.centers,
+                                                sym_side.center_distances), n_threads)
+        if partial is None:
+            descriptor_maps = descriptor_point_maps(source, target, n_threads)
 
     def probe(round_method_: str, Pr):
         if round_method_ != "spectral":
@@ -917,19 +938,16 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
             st = partial_spectral_start(joint(Pr), source, target, partial.partial,
                                         partial.area, partial.weights)
             return st, dict(distortion=st.distortion, start="soft map")
-        st = spectral_start(Pr, source, target, descriptor_maps)
+        st = spectral_start(Pr, source, target, descriptor_maps, n_threads)
         return st, dict(distortion=st.distortion, start=st.start, distortions=st.distortions)
 
     def distances(round_method_: str, st, Pr):
         if round_method_ != "spectral":
             return consistency_distances(joint(Pr), D1, D2, *weights(Pr), tau)
-        # only a round that is solved needs the symmetry (remembered across rounds)
-        symmetry = self_symmetry(sym_side.spectrum, sym_side.descriptor,
-                                 sym_side.patches.centers, sym_side.center_distances)
         if partial is not None:
             return partial_spectral_cost(st.point_map, source, target, partial.partial,
-                                         symmetry, tau)
-        return spectral_cost(st.backward, source, target, symmetry, tau)
+                                         symmetry.result(), tau)
+        return spectral_cost(st.backward, source, target, symmetry.result(), tau)
 
     # every round's cycle error with the unrefined map's weights, so that they compare
     cycle_weights = weights(P)
@@ -964,30 +982,36 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
                              summary(k, Pk, seconds, extra, prev, rec["E_cont"],
                                      out[k].program.beta))
 
-    for r, m in enumerate(methods, start=1):
-        t = time.perf_counter()
-        settings = round_settings(m, is_partial)
-        if report is not None:
-            report(f"refinement round {r} of {rounds} ({m})")
-        st, facts = probe(m, out[-1].P)
-        if facts.get("distortion", 0.0) > SPECTRAL_DISTORTION_LIMIT:
+    try:
+        for r, m in enumerate(methods, start=1):
+            t = time.perf_counter()
+            settings = round_settings(m, is_partial)
             if report is not None:
-                report(f"refinement round {r} not solved: its point map distorts distances by "
-                       f"{facts['distortion']:.3f}")
-            skipped.append(dict(round=r, seconds=float(time.perf_counter() - t), method=m,
-                                **facts))
-            completed(r - 1)
-            break
-        G = distances(m, st, out[-1].P)
-        prog = Program(round_phi(G, settings), program.source, program.target,
-                       max(program.beta, settings.min_beta), partial=program.partial)
-        # (a map that only seeds the next, spectral, round)
-        seed = r < rounds and methods[r] == "spectral"
-        Pr, sol, extra = solve(prog, settings.lambda_factor, seed)
-        if not np.all(np.isfinite(Pr)):
-            raise SolverError(f"refinement round {r} produced a non-finite map")
-        out.append(RefineRound(Pr, prog, sol, summary(r, Pr, time.perf_counter() - t,
-                                                      dict(extra, method=m, **facts),
-                                                      out[-1].record["cycle_error"],
-                                                      extra["E_cont"], prog.beta)))
+                report(f"refinement round {r} of {rounds} ({m})")
+            st, facts = probe(m, out[-1].P)
+            if facts.get("distortion", 0.0) > SPECTRAL_DISTORTION_LIMIT:
+                if report is not None:
+                    report(f"refinement round {r} not solved: its point map distorts distances by "
+                           f"{facts['distortion']:.3f}")
+                skipped.append(dict(round=r, seconds=float(time.perf_counter() - t), method=m,
+                                    **facts))
+                completed(r - 1)
+                break
+            G = distances(m, st, out[-1].P)
+            prog = Program(round_phi(G, settings), program.source, program.target,
+                           max(program.beta, settings.min_beta), partial=program.partial)
+            # (a map that only seeds the next, spectral, round)
+            seed = r < rounds and methods[r] == "spectral"
+            Pr, sol, extra = solve(prog, settings.lambda_factor, seed)
+            if not np.all(np.isfinite(Pr)):
+                raise SolverError(f"refinement round {r} produced a non-finite map")
+            out.append(RefineRound(Pr, prog, sol, summary(r, Pr, time.perf_counter() - t,
+                                                          dict(extra, method=m, **facts),
+                                                          out[-1].record["cycle_error"],
+                                                          extra["E_cont"], prog.beta)))
+    finally:
+        # (the symmetry found beside is in the memo for later maps: under this call's
+        # BLAS limit)
+        if symmetry is not None:
+            symmetry.wait()
     return out, skipped
