@@ -800,25 +800,71 @@ def test_progress_reports_solver_bounds():
     assert Progress(False).solver_callback("x") is None
 
 
-@pytest.mark.parametrize("fast_mode", [True, False])
-def test_thread_chooser_keeps_the_faster_mode(fast_mode):
-    """Steps of the faster mode take 1 ms, of the other 20 ms (two threads on busy cores):
-    the chooser ends up on the faster one and runs most steps there, whichever it is."""
-    from softmaps.solvers.admm.acceleration import ThreadChooser
-
-    chooser = ThreadChooser(True)
-    chooser.start()
+def _run_chooser(chooser, fast_mode, steps, slow=20e-3):
     modes = []
-    for step in range(1, 2001):
+    for step in range(1, steps + 1):
         m = chooser.mode(step)
         modes.append(m)
-        chooser.record(1e-3 if m == fast_mode else 20e-3)
+        chooser.record(1e-3 if m == fast_mode else slow)
+    return np.array(modes)
+
+
+@pytest.mark.parametrize("fast_mode", [True, False])
+def test_thread_chooser_keeps_the_faster_mode(fast_mode, monkeypatch):
+    """Steps of the faster mode take 1 ms, of the other 20 ms (two threads on busy cores):
+    the chooser ends up on the faster one and runs most steps there, whichever it is."""
+    from softmaps.solvers.admm import acceleration as acc
+
+    monkeypatch.setattr(acc, "_LAST_MODE", {})
+    chooser = acc.ThreadChooser(True)
+    chooser.start()
+    modes = _run_chooser(chooser, fast_mode, 2000)
     assert chooser.parallel == fast_mode
-    assert np.mean(np.array(modes) == fast_mode) > 0.97
+    assert np.mean(modes == fast_mode) > 0.97
     chooser.start()                          # the next solve starts where this one ended
     assert chooser.mode(1) == fast_mode
-    never = ThreadChooser(False)
+    never = acc.ThreadChooser(False)
     assert not any(never.mode(k) for k in range(1, 50))
+
+
+def test_thread_chooser_warm_up_loads_both_modes_and_a_slow_probe_ends_at_once(monkeypatch):
+    from softmaps.solvers.admm import acceleration as acc
+
+    monkeypatch.setattr(acc, "_LAST_MODE", {})
+    chooser = acc.ThreadChooser(True)
+    assert not chooser.parallel              # a process's first chooser starts on one
+    modes = _run_chooser(chooser, False, 3000, slow=50e-3)
+    assert list(modes[:4]) == [False, False, True, True]
+    assert not chooser.parallel and chooser.switches == 0
+    # every probe of two threads ran one step only (the first longer than twice the mean)
+    timed = modes[4:]
+    probes = np.count_nonzero(timed[1:] & ~timed[:-1]) + int(timed[0])
+    assert probes >= 5 and np.count_nonzero(timed) == probes
+    # without the early end every probe would run its four steps
+    monkeypatch.setattr(acc, "_LAST_MODE", {})
+    slow = acc.ThreadChooser(True, abort=np.inf)
+    again = _run_chooser(slow, False, 3000, slow=50e-3)[4:]
+    assert np.count_nonzero(again) == 4 * (np.count_nonzero(again[1:] & ~again[:-1])
+                                           + int(again[0]))
+
+
+def test_a_new_thread_chooser_starts_in_the_last_mode(monkeypatch):
+    from softmaps.solvers.admm import acceleration as acc
+
+    monkeypatch.setattr(acc, "_LAST_MODE", {})
+    first = acc.ThreadChooser(True)
+    _run_chooser(first, True, 500)
+    assert first.parallel
+    later = acc.ThreadChooser(True)
+    assert later.parallel and later.every <= acc.NEW_EVERY
+    assert later.mode(1) and later.mode(2) and not later.mode(3)   # (warm-up)
+    # a chooser that may not use two threads neither reads nor writes the process's mode
+    never = acc.ThreadChooser(False)
+    assert not never.parallel
+    _run_chooser(never, False, 100)
+    assert acc._LAST_MODE["parallel"]
+    _run_chooser(later, False, 2000)
+    assert not later.parallel and not acc.ThreadChooser(True).parallel
 
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")

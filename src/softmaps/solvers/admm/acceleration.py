@@ -423,23 +423,38 @@ class WindowAverage:
         return done
 
 
+#: The mode and probe interval of the process's last :class:`ThreadChooser` decision, where a
+#: new chooser starts (a machine busy for one solve is most likely busy for the next).
+#: Timing state only: a step's iterate is the same in either mode.
+_LAST_MODE: dict = {}
+#: Largest probe interval a chooser starts with.
+NEW_EVERY = 256
+
+
 class ThreadChooser:
     """Runs the steps on one thread or two, whichever is faster now.
 
     The kernels split their work in fixed halves, so a step gives the same iterate on one
     thread or two; only its duration differs. Two threads are faster on cores that are free
     and far slower on busy ones (a parallel kernel waits for a thread that the system has not
-    scheduled yet, now and then for milliseconds), so the mode is measured rather than
-    assumed. The solve starts on two threads. At step ``probe_every``, then at doubling
-    intervals up to ``max_every`` (``after_switch`` steps after a switch), and whenever the
-    current mode's mean step time over the last ``window`` steps exceeds the other mode's
-    last measured mean by a quarter, it runs ``probe`` steps in the other mode and switches
-    when their mean is below the current mode's by two fifths (from two threads to one) or a
-    tenth (from one to two). Means, not medians: the rare long waits are what make two
-    threads slow. The first four steps of a solve, which may load the kernels and start the
-    threads, are not timed. One chooser serves the solves of a
-    :class:`~softmaps.solvers.admm.Solver`, so a solve starts in the mode the previous one
-    ended in.
+    scheduled yet, now and then for tens of milliseconds), so the mode is measured rather
+    than assumed. The first chooser of a process starts on one thread (on free cores its
+    first probe moves it to two a few steps later; on busy ones it never pays for steps on
+    two), a later one in the mode (and at the probe interval, up to :data:`NEW_EVERY`) the
+    last one was in. At step
+    ``probe_every``, then at doubling intervals up to ``max_every`` (``after_switch`` steps
+    after a switch), and whenever the current mode's mean step time over the last
+    ``window`` steps exceeds the other mode's last measured mean by a quarter, it runs
+    ``probe`` steps in the other mode and switches when their mean is below the current
+    mode's by two fifths (from two threads to one) or a tenth (from one to two). A probe
+    ends after a step that took more than ``abort`` times the current mode's mean: on busy
+    cores one step on two threads can cost as much as fifty on one. Means, not medians: the
+    rare long waits are what make two threads slow. The first four steps of a solve, which
+    may load the kernels and start the threads, are not timed; the first two run in the
+    starting mode, the next two in the other, so that both modes' kernels are loaded before
+    any step is timed. One chooser serves the solves of a
+    :class:`~softmaps.solvers.admm.Solver`, so a solve starts in the
+    mode the previous one ended in.
 
     Parameters
     ----------
@@ -448,17 +463,22 @@ class ThreadChooser:
     probe, probe_every, max_every, window, after_switch : int
         Steps per probe; steps before the first probe and most steps between two; steps of
         the current mode averaged; steps from a switch to the next probe.
+    abort : float
+        A probe step slower than this many times the current mode's mean ends the probe.
     """
 
     def __init__(self, allowed: bool, probe: int = 4, probe_every: int = 8,
-                 max_every: int = 4096, window: int = 8, after_switch: int = 64) -> None:
+                 max_every: int = 4096, window: int = 8, after_switch: int = 64,
+                 abort: float = 2.0) -> None:
+        last = _LAST_MODE if allowed else {}
         self.allowed = allowed
-        self.parallel = allowed
-        self.probe, self.every, self.max_every, self.window = (probe, probe_every, max_every,
-                                                               window)
-        self.after_switch = after_switch
+        self.parallel = allowed and last.get("parallel", False)
+        self.probe, self.max_every, self.window = probe, max_every, window
+        # (a later chooser probes within NEW_EVERY steps, should the load have changed)
+        self.every = min(max(last.get("every", probe_every), probe_every), NEW_EVERY, max_every)
+        self.after_switch, self.abort = after_switch, abort
         self.warm_up = 4
-        self.next = probe_every
+        self.next = self.every
         self.recent: list = []        # durations of the current mode's last steps
         self.known = {True: None, False: None}   # last measured mean step time per mode
         self.trial: list | None = None
@@ -488,6 +508,9 @@ class ThreadChooser:
         if not self.allowed:
             return False
         self.step = step
+        if step <= self.warm_up:
+            # (the last two load the other mode's kernels)
+            return self.parallel if step <= self.warm_up // 2 else not self.parallel
         if self.trial is None:
             cur, other = self._current_mean(), self.known[not self.parallel]
             if cur is not None and (step >= self.next
@@ -508,9 +531,10 @@ class ThreadChooser:
             self.recent = (self.recent + [seconds])[-self.window:]
             return
         self.trial.append(seconds)
-        if len(self.trial) < self.probe:
+        current = self._current_mean()
+        if len(self.trial) < self.probe and not seconds > self.abort * current:
             return
-        other, current = float(np.mean(self.trial)), self._current_mean()
+        other = float(np.mean(self.trial))
         self.known[not self.parallel] = other
         self.known[self.parallel] = current
         self.trial = None
@@ -524,3 +548,4 @@ class ThreadChooser:
         else:
             self.every = min(2 * self.every, self.max_every)
         self.next = self.step + self.every
+        _LAST_MODE.update(parallel=self.parallel, every=self.every)
