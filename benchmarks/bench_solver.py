@@ -91,10 +91,11 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
     threads = int(os.environ.get("SOFTMAPS_BENCH_THREADS", "1"))   # set by --threads
     options = json.loads(os.environ.get("SOFTMAPS_BENCH_OPTIONS", "{}"))   # set by --option
     if solver in ("fast", "fast-numpy") or solver.startswith("fixed:"):
-        # two steps of each form load every compiled kernel the timed solves will use
+        # four steps of each form load every compiled kernel the timed solves will use (the
+        # thread chooser runs two steps in each mode first)
         from softmaps.solvers.admm import Solver
 
-        warm = Solver(prog, max_iter=2, n_threads=threads,
+        warm = Solver(prog, max_iter=4, n_threads=threads,
                       compiled=compiled and solver != "fast-numpy", **options)
         warm.solve()
         warm.solve(1.0)

@@ -570,3 +570,18 @@ def test_a_spectral_round_is_the_same_with_two_threads(figure, monkeypatch):
     r1, r2 = (m.metadata["refine"]["rounds"][1] for m in maps)
     assert {k: v for k, v in r1.items() if k != "seconds"} == \
         {k: v for k, v in r2.items() if k != "seconds"}
+
+
+def test_a_partial_maps_spectral_round_is_the_same_with_two_threads(figure, monkeypatch):
+    # (the symmetry of the whole side is found beside the partial side's point map)
+    import softmaps.fmap as fmap_mod
+    from softmaps._memo import Memo
+
+    maps = []
+    for n in (1, 2):
+        monkeypatch.setattr(fmap_mod, "_symmetries", Memo())
+        maps.append(softmaps.soft_map(figure, figure, partial="source", refine=2,
+                                      refine_method="spectral", n_threads=n))
+    assert [r["method"] for r in maps[0].metadata["refine"]["rounds"][1:]] == \
+        ["consistency", "spectral"]
+    np.testing.assert_array_equal(maps[0].A, maps[1].A)

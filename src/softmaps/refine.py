@@ -923,17 +923,24 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         # of a whole map, the whole side of a partial one
         sym_side = source if partial is None else _part_whole(source, target,
                                                               partial.partial)[1]
-        # Only a round that is solved needs the symmetry (remembered across rounds and
-        # maps); with a second thread it is found beside the point maps.
-        symmetry = Beside(lambda: self_symmetry(sym_side.spectrum, sym_side.descriptor,
-                                                sym_side.patches.centers,
-                                                sym_side.center_distances), n_threads)
+
+        def find_symmetry():
+            return self_symmetry(sym_side.spectrum, sym_side.descriptor,
+                                 sym_side.patches.centers, sym_side.center_distances)
+
         if partial is None:
+            # Only a round that is solved needs the symmetry (remembered across rounds and
+            # maps); with a second thread it is found beside the point maps.
+            symmetry = Beside(find_symmetry, n_threads)
             descriptor_maps = descriptor_point_maps(source, target, n_threads)
 
     def probe(round_method_: str, Pr):
+        nonlocal symmetry
         if round_method_ != "spectral":
             return None, {}
+        if symmetry is None:
+            # (a partial map's first spectral round: beside its point map)
+            symmetry = Beside(find_symmetry, n_threads)
         if partial is not None:
             st = partial_spectral_start(joint(Pr), source, target, partial.partial,
                                         partial.area, partial.weights)
