@@ -150,7 +150,8 @@ class MapParams:
     time_limit : float
         Solver time limit in seconds, ``> 0``, shared by the solves of one map.
     n_threads : int or None
-        Threads of the fast solver (``>= 1``; None: as many as it can use).
+        Threads of the fast solver and of a spectral refinement round's independent pieces
+        (``>= 1``; None: as many as they can use). The map does not depend on it.
     geodesic_weight : float
         Weight ``>= 0`` of the geodesic-distribution distance in the combined ``phi_mode``
         values (``"mean+geodesic"``, ``"energy+geodesic"``); ignored by the others.

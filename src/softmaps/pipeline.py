@@ -542,8 +542,9 @@ def soft_map(
         solve gets what the automatic solve left, but at least one second, so a map may
         take up to a second longer than the limit.
     n_threads : int or None
-        Threads of the fast solver (None: as many as it can use). Default 1, for callers
-        that run several maps at once.
+        Threads of the fast solver and of a spectral refinement round's independent pieces
+        (None: as many as they can use; the map does not depend on it). Default 1, for
+        callers that run several maps at once.
     geodesic_weight : float
         Weight of the geodesic term of a combined ``phi_mode`` (``"mean+geodesic"``,
         ``"energy+geodesic"``), ``>= 0``.

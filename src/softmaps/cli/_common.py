@@ -186,7 +186,7 @@ def add_program_args(p: argparse.ArgumentParser, *, choose_lambda: bool = True) 
 
 
 def add_threads_arg(p: argparse.ArgumentParser) -> None:
-    """``--threads`` / ``--n-threads``: threads of the fast solver.
+    """``--threads`` / ``--n-threads``: threads of the fast solver (and of a refinement round).
 
     Parameters
     ----------
@@ -195,7 +195,8 @@ def add_threads_arg(p: argparse.ArgumentParser) -> None:
     """
     p.add_argument("--threads", "--n-threads", dest="n_threads", type=int, default=None,
                    metavar="N",
-                   help="threads of the fast solver (default: as many as it can use)")
+                   help="threads of the fast solver and of the refinement round's "
+                        "independent pieces (default: as many as they can use)")
 
 
 def check_distinct_paths(outputs: dict[str, str | None],
