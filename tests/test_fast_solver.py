@@ -857,7 +857,9 @@ def test_a_new_thread_chooser_starts_in_the_last_mode(monkeypatch):
     assert first.parallel
     later = acc.ThreadChooser(True)
     assert later.parallel and later.every <= acc.NEW_EVERY
-    assert later.mode(1) and later.mode(2) and not later.mode(3)   # (warm-up)
+    # (both modes' kernels ran in the first chooser's warm-up: this one stays in its mode)
+    assert all(later.mode(k) for k in range(1, 5))
+    later.start()
     # a chooser that may not use two threads neither reads nor writes the process's mode
     never = acc.ThreadChooser(False)
     assert not never.parallel

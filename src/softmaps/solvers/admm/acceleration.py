@@ -424,8 +424,9 @@ class WindowAverage:
 
 
 #: The mode and probe interval of the process's last :class:`ThreadChooser` decision, where a
-#: new chooser starts (a machine busy for one solve is most likely busy for the next).
-#: Timing state only: a step's iterate is the same in either mode.
+#: new chooser starts (a machine busy for one solve is most likely busy for the next), and
+#: whether both modes' kernels have run. Timing state only: a step's iterate is the same in
+#: either mode.
 _LAST_MODE: dict = {}
 #: Largest probe interval a chooser starts with.
 NEW_EVERY = 256
@@ -441,20 +442,19 @@ class ThreadChooser:
     than assumed. The first chooser of a process starts on one thread (on free cores its
     first probe moves it to two a few steps later; on busy ones it never pays for steps on
     two), a later one in the mode (and at the probe interval, up to :data:`NEW_EVERY`) the
-    last one was in. At step
-    ``probe_every``, then at doubling intervals up to ``max_every`` (``after_switch`` steps
-    after a switch), and whenever the current mode's mean step time over the last
-    ``window`` steps exceeds the other mode's last measured mean by a quarter, it runs
-    ``probe`` steps in the other mode and switches when their mean is below the current
-    mode's by two fifths (from two threads to one) or a tenth (from one to two). A probe
-    ends after a step that took more than ``abort`` times the current mode's mean: on busy
-    cores one step on two threads can cost as much as fifty on one. Means, not medians: the
-    rare long waits are what make two threads slow. The first four steps of a solve, which
-    may load the kernels and start the threads, are not timed; the first two run in the
-    starting mode, the next two in the other, so that both modes' kernels are loaded before
-    any step is timed. One chooser serves the solves of a
-    :class:`~softmaps.solvers.admm.Solver`, so a solve starts in the
-    mode the previous one ended in.
+    last one was in. At step ``probe_every``, then at doubling intervals up to ``max_every``
+    (``after_switch`` steps after a switch), and whenever the current mode's mean step time
+    over the last ``window`` steps exceeds the other mode's last measured mean by a quarter,
+    it runs ``probe`` steps in the other mode and switches when their mean is below the
+    current mode's by two fifths (from two threads to one) or a tenth (from one to two). A
+    probe ends after a step that took more than ``abort`` times the current mode's mean: on
+    busy cores one step on two threads can cost as much as fifty on one. Means, not
+    medians: the rare long waits are what make two threads slow. The first four steps of a
+    solve, which may load the kernels and start the threads, are not timed; in the first
+    solve of a process the last two of them run in the other mode, so that both modes'
+    kernels are loaded before any step is timed. One chooser serves the solves of a
+    :class:`~softmaps.solvers.admm.Solver`, so a solve starts in the mode the previous one
+    ended in.
 
     Parameters
     ----------
@@ -509,8 +509,12 @@ class ThreadChooser:
             return False
         self.step = step
         if step <= self.warm_up:
-            # (the last two load the other mode's kernels)
-            return self.parallel if step <= self.warm_up // 2 else not self.parallel
+            # (in a process's first solve the last two load the other mode's kernels)
+            if step > self.warm_up // 2 and not _LAST_MODE.get("loaded", False):
+                if step == self.warm_up:
+                    _LAST_MODE["loaded"] = True
+                return not self.parallel
+            return self.parallel
         if self.trial is None:
             cur, other = self._current_mean(), self.known[not self.parallel]
             if cur is not None and (step >= self.next
