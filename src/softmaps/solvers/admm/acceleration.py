@@ -448,7 +448,7 @@ class ThreadChooser:
     it runs ``probe`` steps in the other mode and switches when their mean is below the
     current mode's by two fifths (from two threads to one) or a tenth (from one to two). A
     probe ends after a step that took more than ``abort`` times the current mode's mean: on
-    busy cores one step on two threads can cost as much as fifty on one. Means, not
+    busy cores one step on two threads can cost as much as tens on one. Means, not
     medians: the rare long waits are what make two threads slow. The first four steps of a
     solve, which may load the kernels and start the threads, are not timed; in the first
     solve of a process the last two of them run in the other mode, so that both modes'
