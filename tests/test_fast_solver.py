@@ -646,6 +646,16 @@ def test_settings_are_validated_in_one_place(lp):
     given = Settings(relax=1.5, nonneg_weight=0.2, check_every=7, average_window=0,
                      stall_window=100)
     assert given.for_form(True) == given.for_form(False) == given
+    assert given.for_form(True, 640.0) == given          # a given window stays as given
+    # the fixed form's default window grows with the size above STALL_WINDOW_FROM patches
+    from softmaps.solvers.admm.settings import STALL_WINDOW_FROM, stall_window
+
+    w = fixed.stall_window
+    assert [Settings().for_form(True, n).stall_window for n in (40, 80, STALL_WINDOW_FROM)] \
+        == [w, w, w]
+    assert Settings().for_form(True, 2 * STALL_WINDOW_FROM).stall_window == 2 * w
+    assert Settings().for_form(False, 640.0).stall_window == 0 == stall_window(0, 640.0)
+    assert stall_window(400, 240.0) == 600
     for bad in (dict(nonneg_weight=0), dict(check_every=0), dict(average_window=-1),
                 dict(stall_window=-1), dict(stall_fraction=0), dict(stall_limit=1.5)):
         with pytest.raises(ParameterError):

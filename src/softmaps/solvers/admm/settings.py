@@ -12,7 +12,7 @@ from ...validate import (check_bool, check_choice, check_float, check_int, check
                          check_threads, check_time_limit)
 
 __all__ = ["Settings", "initial_rho", "auto_rho_scale", "partial_auto_rho_scale",
-           "partial_fixed_rho_factor"]
+           "partial_fixed_rho_factor", "stall_window"]
 
 #: Penalty per unit of lambda of the fixed form (its edge multipliers' dual norms sum to lambda).
 RHO_PER_LAM = 60.0
@@ -33,6 +33,31 @@ AVERAGE_WINDOW = (10, 5)
 #: (automatic form, fixed form). Off in the automatic form, whose residual balancing moves
 #: ``rho`` itself and where raising it on a stall made some solves much longer.
 STALL_WINDOW = (0, 400)
+#: Above this ``n = sqrt(N1 N2)`` the fixed form's stall window grows as ``n`` (the fixed
+#: solves' iterations grow with the size: 1600, 3400 and 5680-6880 at 80, 160 and 320
+#: patches, so a fixed window judges a larger solve's slow stretches as stalls: at 320
+#: patches the cat pair's fixed solve took 9080 iterations with a window of 400 and 6880
+#: with 800 or none, FAUST's 5680 with 400, 800 or none).
+STALL_WINDOW_FROM = 160
+
+
+def stall_window(window: int, n_eff: float) -> int:
+    """The stall window of a program of size ``n_eff`` from the window at
+    :data:`STALL_WINDOW_FROM` patches.
+
+    Parameters
+    ----------
+    window : int
+        The window (iterations) up to :data:`STALL_WINDOW_FROM` patches; 0: no stall rule.
+    n_eff : float
+        ``sqrt(N1 N2)``.
+
+    Returns
+    -------
+    int
+        ``window`` times ``max(1, n_eff / STALL_WINDOW_FROM)``, rounded.
+    """
+    return int(round(window * max(1.0, float(n_eff) / STALL_WINDOW_FROM)))
 
 
 def auto_rho_scale(n_eff: float) -> float:
@@ -204,7 +229,8 @@ class Settings:
     stall_window : int, optional
         Double ``rho`` when neither bound has moved by ``stall_fraction`` of the gap in this
         many iterations (:class:`~.acceleration.StallRule`; 0: never); default
-        :data:`STALL_WINDOW` of the form. Never for a partial program.
+        :data:`STALL_WINDOW` of the form, longer above :data:`STALL_WINDOW_FROM` patches
+        (:func:`stall_window`). Never for a partial program.
     stall_fraction : float
         See ``stall_window``.
     stall_limit : int
@@ -343,7 +369,7 @@ class Settings:
             raise ParameterError(f"settings must be a {cls.__name__}, got {type(base).__name__}")
         return replace(base, **options) if options else base
 
-    def for_form(self, fixed: bool) -> "Settings":
+    def for_form(self, fixed: bool, n_eff: float | None = None) -> "Settings":
         """These settings with the defaults of one form filled in (``relax``,
         ``nonneg_weight``, ``check_every``, ``average_window``, ``stall_window``: the fields
         left None).
@@ -352,6 +378,9 @@ class Settings:
         ----------
         fixed : bool
             The fixed-lambda form (else the automatic one).
+        n_eff : float, optional
+            ``sqrt(N1 N2)`` of the program: the default stall window grows with it above
+            :data:`STALL_WINDOW_FROM` (:func:`stall_window`); None: the window as it is.
 
         Returns
         -------
@@ -363,7 +392,9 @@ class Settings:
                      stall_window=self.stall_window)
         default = dict(relax=1.9 if self.halpern else RELAX[f],
                        nonneg_weight=NONNEG_WEIGHT[f], check_every=CHECK_EVERY[f],
-                       average_window=AVERAGE_WINDOW[f], stall_window=STALL_WINDOW[f])
+                       average_window=AVERAGE_WINDOW[f],
+                       stall_window=(STALL_WINDOW[f] if n_eff is None
+                                     else stall_window(STALL_WINDOW[f], n_eff)))
         return replace(self, **{k: default[k] if v is None else v for k, v in given.items()})
 
     def as_dict(self) -> dict:

@@ -229,7 +229,7 @@ class Run:
 
     def __init__(self, solver: Solver, settings: Settings, lam, warm_start) -> None:
         self.fixed = fixed = lam is not None
-        s = self.settings = self.base_settings = settings.for_form(fixed)
+        s = self.settings = self.base_settings = settings.for_form(fixed, solver.n_eff)
         self.solver, self.lam = solver, lam
         self.t_start, self.seconds_before, self.callback = time.perf_counter(), 0.0, None
         S, bk, program = solver.structure, solver.backend, solver.program
