@@ -14,13 +14,28 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 
+def usable_cores() -> int:
+    """Cores this process may run on (its affinity mask where the OS has one).
+
+    Returns
+    -------
+    int
+        At least 1.
+    """
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 def workers(n_threads: int | None, n_tasks: int) -> int:
     """Threads for ``n_tasks`` pieces of work given a thread budget.
 
     Parameters
     ----------
     n_threads : int or None
-        The budget (``>= 1``); None: the machine's cores.
+        The budget (``>= 1``); None: the cores this process may run on
+        (:func:`usable_cores`).
     n_tasks : int
 
     Returns
@@ -28,7 +43,7 @@ def workers(n_threads: int | None, n_tasks: int) -> int:
     int
         ``>= 1`` and at most ``n_tasks`` (1 when there is nothing to run).
     """
-    budget = (os.cpu_count() or 1) if n_threads is None else int(n_threads)
+    budget = usable_cores() if n_threads is None else int(n_threads)
     return max(1, min(budget, n_tasks))
 
 

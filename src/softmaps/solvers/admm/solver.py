@@ -10,13 +10,13 @@ gives the mathematics.
 from __future__ import annotations
 
 import copy
-import os
 import time
 from dataclasses import replace
 from typing import Callable, NamedTuple
 
 import numpy as np
 
+from ..._threads import usable_cores
 from ...errors import ParameterError, SolverError
 from ...program import Program, check_lambda
 from . import _kernels
@@ -58,20 +58,6 @@ class Check(NamedTuple):
     lower: float
     gap: float
     fixed: bool
-
-
-def usable_cores() -> int:
-    """Cores this process may run on (its affinity mask where the OS has one).
-
-    Returns
-    -------
-    int
-        At least 1.
-    """
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
 
 
 class Solver:
