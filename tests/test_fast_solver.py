@@ -410,6 +410,43 @@ def test_compiled_solver_matches_numpy(case, lp, qp):
 
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
+@pytest.mark.parametrize("n, n_rows", [(40, 7), (60, 600)])
+def test_sparse_factor_solves_the_system(n, n_rows):
+    """``Factor(K).solve_rows(T)`` is ``T K^{-1}`` for ``K = I + kappa^2 L_w`` of a patch-like
+    graph (a triangulated grid), its factor sparse; a row's solution has the same bits
+    whatever rows it is solved with (more rows than one block of the kernel, too)."""
+    import scipy.sparse as sp
+
+    from softmaps.solvers.admm import _kernels
+
+    rng = np.random.default_rng(3)
+    side = int(np.sqrt(n))
+    n = side * side
+    idx = np.arange(n).reshape(side, side)
+    edges = np.vstack([np.c_[idx[:, :-1].ravel(), idx[:, 1:].ravel()],
+                       np.c_[idx[:-1].ravel(), idx[1:].ravel()],
+                       np.c_[idx[:-1, :-1].ravel(), idx[1:, 1:].ravel()]])
+    E = len(edges)
+    D = sp.csr_matrix((np.r_[np.ones(E), -np.ones(E)],
+                       (np.r_[np.arange(E), np.arange(E)], np.r_[edges[:, 0], edges[:, 1]])),
+                      shape=(E, n))
+    K = sp.identity(n) + 2.5 * (D.T @ sp.diags(rng.uniform(0.5, 2.0, E)) @ D)
+    f = _kernels.Factor(K)
+    assert f.nnz < 0.5 * n * n            # (a dense inverse has n^2 entries)
+    T = rng.normal(size=(n_rows, n))
+    X = f.solve_rows(T)
+    ref = np.linalg.solve(K.toarray(), T.T).T
+    assert np.allclose(X, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    assert np.allclose(X @ K.toarray(), T, rtol=0, atol=1e-11)
+    for rows in (slice(0, 1), slice(n_rows // 3, n_rows)):
+        assert np.array_equal(f.solve_rows(T[rows]), X[rows])
+    with pytest.raises(ValueError, match="positive definite"):
+        _kernels.Factor(sp.identity(n) - 3.0 * K)
+    with pytest.raises(ValueError, match="square"):
+        _kernels.Factor(sp.random(3, 4, density=0.5, random_state=0))
+
+
+@pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
 @pytest.mark.parametrize("cone, n_rows", [(False, 23), (True, 23), (True, 1)])
 def test_fused_edge_step_matches_numpy(cone, n_rows):
     """The in-place edge kernel against the step written out in NumPy: the block's
@@ -435,7 +472,9 @@ def test_fused_edge_step_matches_numpy(cone, n_rows):
                       shape=(n_rows, n_map))
     Z, W = rng.normal(size=(2, n_rows, n_e + n_v))
     A, Y = rng.normal(size=(n_map, n_v)), rng.normal(size=(n_rows, n_v))
-    M = np.linalg.inv(np.eye(n_v) + (C.T @ C).toarray())
+    K = sp.identity(n_v) + C.T @ C
+    M = np.linalg.inv(K.toarray())
+    Kf = _kernels.Factor(K)
     w = rng.uniform(0.5, 2.0, n_e + n_v)
     t0 = rng.uniform(-0.5, 2.0, n_rows) if cone else rng.uniform(0.1, 2.0, n_rows)
     tau0, om = rng.uniform(0, 1, n_rows), rng.uniform(0.5, 1.5, n_rows)
@@ -455,7 +494,7 @@ def test_fused_edge_step_matches_numpy(cone, n_rows):
     outs = []
     for parallel in (False, True):
         Zi, Wi = Z.copy(), W.copy()
-        outs.append((Zi, Wi) + _kernels.edge_block(Zi, Wi, A, d_ends, kappa, Y, M, ends, relax,
+        outs.append((Zi, Wi) + _kernels.edge_block(Zi, Wi, A, d_ends, kappa, Y, Kf, ends, relax,
                                                    w, t0, cone, tau0, om, True, parallel))
     for x, y in zip(*outs):
         assert np.array_equal(x, y)
@@ -466,7 +505,7 @@ def test_fused_edge_step_matches_numpy(cone, n_rows):
     assert not np.array_equal(Zi, Z)       # (the step did move the rows)
     assert np.allclose(_kernels.split_sum(Zi, Wi, ends, n_v), Ynext, rtol=0, atol=1e-12)
     Zj, Wj = Z.copy(), W.copy()
-    Gj, _, _, Uxj, Yj = _kernels.edge_block(Zj, Wj, A, d_ends, kappa, Y, M, ends, relax, w, t0,
+    Gj, _, _, Uxj, Yj = _kernels.edge_block(Zj, Wj, A, d_ends, kappa, Y, Kf, ends, relax, w, t0,
                                             cone, tau0, om, False)
     assert Gj is None and Uxj is None      # the flows are formed only when asked for
     assert np.array_equal(Zj, Zi) and np.array_equal(Yj, Yi)
@@ -475,17 +514,17 @@ def test_fused_edge_step_matches_numpy(cone, n_rows):
     # call as tau0 and Y) are not overwritten by that next call
     work = _kernels.EdgeWork(n_rows, n_v)
     Zk, Wk = Z.copy(), W.copy()
-    _, tau_k, res_k, _, Yk = _kernels.edge_block(Zk, Wk, A, d_ends, kappa, Y, M, ends, relax,
+    _, tau_k, res_k, _, Yk = _kernels.edge_block(Zk, Wk, A, d_ends, kappa, Y, Kf, ends, relax,
                                                  w, t0, cone, tau0, om, False, work=work)
     assert np.array_equal(Zk, Zi) and np.array_equal(Yk, Yi) and np.array_equal(tau_k, taui)
     assert res_k == resi
     tau_keep, Y_keep = tau_k.copy(), Yk.copy()
     Zl, Wl = Zk.copy(), Wk.copy()
-    _, tau_l, _, _, Yl = _kernels.edge_block(Zl, Wl, A, d_ends, kappa, Yk, M, ends, relax, w,
+    _, tau_l, _, _, Yl = _kernels.edge_block(Zl, Wl, A, d_ends, kappa, Yk, Kf, ends, relax, w,
                                              t0, cone, tau_k, om, False, work=work)
     assert np.array_equal(tau_k, tau_keep) and np.array_equal(Yk, Y_keep)
     Zm, Wm = Zk.copy(), Wk.copy()
-    _, tau_m, _, _, Ym = _kernels.edge_block(Zm, Wm, A, d_ends, kappa, Y_keep, M, ends, relax,
+    _, tau_m, _, _, Ym = _kernels.edge_block(Zm, Wm, A, d_ends, kappa, Y_keep, Kf, ends, relax,
                                              w, t0, cone, tau_keep, om, False)
     assert np.array_equal(Zl, Zm) and np.array_equal(tau_l, tau_m) and np.array_equal(Yl, Ym)
 
@@ -540,7 +579,10 @@ def test_compiled_x_step_is_the_sylvester_solve(zero_mode):
     D1, D2 = incidence(E1, N1), incidence(E2, N2)
     Y1, Y2 = rng.normal(size=(E1, N2)), rng.normal(size=(E2, N1))
     om1, om2 = rng.uniform(0.5, 2, E1), rng.uniform(0.5, 2, E2)
-    M1, M2 = (np.linalg.inv(np.eye(n) + np.diag(rng.uniform(0, 1, n))) for n in (N2, N1))
+    # (K = I + a random graph's weighted Laplacian: a sparse factor with fill-in)
+    K1, K2 = (sp.identity(n) + D.T @ sp.diags(rng.uniform(0.5, 2, 2 * n)) @ D
+              for n, D in ((N2, incidence(2 * N2, N2)), (N1, incidence(2 * N1, N1))))
+    M1, M2 = (np.linalg.inv(K.toarray()) for K in (K1, K2))
     V1 = np.linalg.qr(rng.normal(size=(N1, N1)))[0]
     V2 = np.linalg.qr(rng.normal(size=(N2, N2)))[0]
     base, dg = rng.normal(size=(N1, N2)), rng.uniform(1, 3, (N1, N2))
@@ -550,7 +592,8 @@ def test_compiled_x_step_is_the_sylvester_solve(zero_mode):
     if zero_mode:
         H[0, 0] = 0.0
     ref = V1 @ H @ V2.T
-    args = (Y1, Y2, _kernels.edge_ends(D1), _kernels.edge_ends(D2), om1, om2, M1, M2, 0.7,
+    args = (Y1, Y2, _kernels.edge_ends(D1), _kernels.edge_ends(D2), om1, om2,
+            _kernels.Factor(K1), _kernels.Factor(K2), 0.7,
             1.3, base, V1, np.ascontiguousarray(V1.T), V2, np.ascontiguousarray(V2.T), dg,
             zero_mode)
     one = _kernels.x_step(*args)

@@ -5,7 +5,8 @@ flows of the x-step (a product with the scaled incidence ``C``), the over-relaxe
 row-wise weighted-l1 projections (each Michelot-Newton step a handful of full passes with
 temporaries) and the multiplier update. :func:`edge_block` does all of it row by row with
 the row in cache, in place, from the x-step's map (forming the block's differences and
-their dense product itself), and forms the ``Q + P C`` of the next x-step on the way
+their product with ``(I + kappa^2 L_w)^{-1}`` itself, by the sparse :class:`Factor` of
+``I + kappa^2 L_w``), and forms the ``Q + P C`` of the next x-step on the way
 (:func:`split_sum` does that alone, for a step that starts from a changed state); each
 edge's two endpoints replace the sparse matrix. :func:`x_step` runs the
 x-step's Sylvester solve, :func:`nonneg_step` the ``A >= 0`` block. The kernels release the
@@ -27,14 +28,14 @@ import threading
 import numpy as np
 
 __all__ = ["available", "edge_block", "edge_ends", "nonneg_step", "proj_l1_rows", "proj_simplex",
-           "split_sum", "x_step", "EdgeWork", "XWork", "CSR", "csr_times", "dual_norm_rows",
-           "EDGE_PARTS"]
+           "split_sum", "x_step", "EdgeWork", "XWork", "CSR", "Factor", "csr_times",
+           "dual_norm_rows", "EDGE_PARTS"]
 
 _compiled = None
 _failed = False
 _PARALLEL = threading.Lock()    # held while a thread runs a parallel kernel
-#: Row ranges of an edge block in :func:`edge_block` (fixed, so that the dense products, and
-#: with them the iterates, are the same on one thread or two).
+#: Row ranges of an edge block in :func:`edge_block` (fixed, so that the iterates are the same
+#: on one thread or two).
 EDGE_PARTS = 2
 
 
@@ -68,6 +69,7 @@ def _load():
                      proj_simplex=_numba_kernels.proj_simplex,
                      nonneg_step=_numba_kernels.nonneg_step,
                      csr_times=_numba_kernels.csr_times,
+                     factor_solve_rows=_numba_kernels.factor_solve_rows,
                      dual_norm_rows=_numba_kernels.dual_norm_rows)
     return _compiled
 
@@ -172,14 +174,15 @@ def split_sum(Z: np.ndarray, W: np.ndarray, ends, n_v: int) -> np.ndarray:
 
 
 def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: float,
-               Y: np.ndarray, M: np.ndarray, ends, relax: float, w: np.ndarray,
+               Y: np.ndarray, K: Factor, ends, relax: float, w: np.ndarray,
                t0: np.ndarray, cone: bool, tau0: np.ndarray | None, om: np.ndarray,
                want_x: bool, parallel: bool = False, work: EdgeWork | None = None):
     """Flows, over-relaxation, row projections and multiplier update of one edge block from
     the x-step's map, in place, fused with the :func:`split_sum` of the next step.
 
-    ``R = kappa D A`` and ``Yp = (R - Y) M`` are formed row range by row range inside the
-    kernel; then ``G = P + Yp C^T`` with ``P = (Z - W)[:, :Ee]``, ``K = [G, R - G C]``,
+    ``R = kappa D A`` and ``Yp = (R - Y) M``, ``M = (I + kappa^2 L_w)^{-1}`` (by the sparse
+    factor ``K`` of ``I + kappa^2 L_w``) are formed row range by row range inside the kernel;
+    then ``G = P + Yp C^T`` with ``P = (Z - W)[:, :Ee]``, ``K = [G, R - G C]``,
     ``V = relax K + (1 - relax) Z + W``; each row of ``V`` is projected (as
     :func:`proj_l1_rows`, warm-started at ``tau0``) into ``Z``, and ``W = V - Z``. The rows
     are always taken in :data:`EDGE_PARTS` ranges (each with its own dense product), so the
@@ -197,8 +200,9 @@ def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: fl
         The block's disposal scale.
     Y : (R, ne) float64 array
         ``Q + P C`` of the state.
-    M : (ne, ne) float64 array, C-contiguous
-        ``(I + kappa^2 L_w)^{-1}`` of the other graph.
+    K : Factor
+        The factor of ``I + kappa^2 L_w`` ``(ne, ne)``, ``L_w`` the other graph's weighted
+        Laplacian.
     ends : tuple
         :func:`edge_ends` of ``C`` ``(Ee, ne)``.
     relax : float
@@ -243,7 +247,8 @@ def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: fl
     R, T, Yp, res = work.R, work.T, work.Yp, work.res
     tau, Ynext = work.next()
     warm = tau0 is not None
-    args = (EDGE_PARTS, Amap, *d_ends, float(kappa), Y, M, R, T, Z, W, Yp, *ends, float(relax),
+    args = (EDGE_PARTS, Amap, *d_ends, float(kappa), Y, K.parts, R, T, Z, W, Yp, *ends,
+            float(relax),
             w, t0, bool(cone), tau0 if warm else tau, warm, om, bool(want_x), G, Ux, tau, res,
             Ynext)
     _run("edge_block", args, parallel)
@@ -251,12 +256,13 @@ def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: fl
 
 
 def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
-           om2: np.ndarray, M1: np.ndarray, M2: np.ndarray, c1: float, c2: float,
+           om2: np.ndarray, K1: Factor, K2: Factor, c1: float, c2: float,
            base: np.ndarray, V1: np.ndarray, V1T: np.ndarray, V2: np.ndarray,
            V2T: np.ndarray, dg: np.ndarray, zero_mode: bool,
            parallel: bool = False, work: XWork | None = None) -> np.ndarray:
     """The map of the x-step: ``A = V1 [(V1^T rhs V2) / dg] V2^T`` with
-    ``rhs = base + c1 (D1^T (om1 Y1)) M1 + c2 [(D2^T (om2 Y2)) M2]^T``.
+    ``rhs = base + c1 (D1^T (om1 Y1)) M1 + c2 [(D2^T (om2 Y2)) M2]^T``, ``M1, M2`` the
+    inverses of the blocks' ``I + kappa^2 L_w`` (by their sparse factors ``K1, K2``).
 
     The work is done in fixed halves (the two right-hand side terms, then the two halves of
     the rows of each transform), side by side in Numba's threads when ``parallel`` (and no
@@ -270,8 +276,8 @@ def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
         :func:`edge_ends` of the incidences ``D1`` ``(E1, N1)`` and ``D2`` ``(E2, N2)``.
     om1, om2 : (E1,), (E2,) float64 arrays
         The blocks' row weights.
-    M1, M2 : (N2, N2), (N1, N1) float64 arrays, C-contiguous
-        The blocks' ``(I + kappa^2 L_w)^{-1}``.
+    K1, K2 : Factor
+        The factors of the blocks' ``I + kappa^2 L_w`` (``(N2, N2)`` and ``(N1, N1)``).
     c1, c2 : float
         ``rho kappa`` of each block.
     base : (N1, N2) float64 array, C-contiguous
@@ -299,8 +305,8 @@ def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
     N1, N2 = base.shape
     A = np.empty((N1, N2))
     bufs = (work if work is not None else XWork(N1, N2)).bufs
-    args = (Y1, om1, *d_ends1, M1, Y2, om2, *d_ends2, M2, float(c1), float(c2), base, V1, V1T,
-            V2, V2T, dg, bool(zero_mode), *bufs, A)
+    args = (Y1, om1, *d_ends1, K1.parts, Y2, om2, *d_ends2, K2.parts, float(c1), float(c2),
+            base, V1, V1T, V2, V2T, dg, bool(zero_mode), *bufs, A)
     _run("x_step", args, parallel)
     return A
 
@@ -385,6 +391,87 @@ class CSR:
         self.data = np.asarray(M.data, dtype=np.float64)
         two = M.has_canonical_format and np.all(np.diff(self.indptr) == 2)
         self.pairs = edge_ends(M) if two else None
+
+
+class Factor:
+    """Sparse factor of a symmetric positive definite matrix ``K``, for the kernels' products
+    with ``K^{-1}``.
+
+    The edge blocks and the x-step multiply by ``M = (I + kappa^2 L_w)^{-1}`` (``L_w`` a
+    patch graph's weighted Laplacian). ``M`` is dense, but ``K = I + kappa^2 L_w`` has the
+    sparsity of the patch graph and, in a fill-reducing order, so does its factor: at 320
+    patches about 2,200 entries against ``M``'s 102,400. Solving with the factor costs
+    ``4 nnz(L)`` operations per right-hand side against ``2 n^2`` for the product with
+    ``M``, and is closer to ``K^{-1}`` than ``M`` formed from an eigendecomposition.
+
+    SuperLU (``scipy.sparse.linalg.splu``) factors ``K`` in its symmetric mode (minimum
+    degree on ``K``, diagonal pivots): ``K[g][:, c] = L U``.
+
+    Parameters
+    ----------
+    K : (n, n) scipy.sparse matrix
+        Symmetric positive definite.
+
+    Attributes
+    ----------
+    parts : tuple
+        ``(gather, scatter, Lp, Li, Lx, Up, Ui, Ux, dinv)``: ``g``, ``c``, the strictly lower
+        part of ``L`` and the strictly upper part of ``U`` (CSC), ``1 / diag(U)``.
+    nnz : int
+        Entries of the two triangular factors.
+
+    Raises
+    ------
+    ValueError
+        ``K`` is not square, or its factor has a pivot that is not positive and finite.
+    """
+
+    def __init__(self, K) -> None:
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import splu
+
+        K = sp.csc_matrix(K, dtype=np.float64)
+        if K.shape[0] != K.shape[1]:
+            raise ValueError(f"Factor needs a square matrix, got shape {K.shape}")
+        lu = splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                  options=dict(SymmetricMode=True))
+        U = lu.U.tocsc()
+        d = U.diagonal()
+        if not np.all(np.isfinite(d) & (d > 0)):
+            raise ValueError("Factor needs a symmetric positive definite matrix")
+        L = sp.tril(lu.L, -1, format="csc")
+        U = sp.triu(U, 1, format="csc")
+        self.shape = K.shape
+        self.nnz = int(L.nnz + U.nnz + len(d))
+
+        def ints(a):
+            return np.ascontiguousarray(a, dtype=np.int64)
+
+        self.parts = (ints(np.argsort(lu.perm_r)), ints(np.argsort(lu.perm_c)),
+                      ints(L.indptr), ints(L.indices), np.ascontiguousarray(L.data),
+                      ints(U.indptr), ints(U.indices), np.ascontiguousarray(U.data),
+                      1.0 / d)
+
+    def solve_rows(self, T: np.ndarray) -> np.ndarray:
+        """``T K^{-1}`` (``K`` is symmetric: each row of ``T`` solved), as in the kernels.
+
+        Parameters
+        ----------
+        T : (R, n) float64 array
+
+        Returns
+        -------
+        (R, n) float64 array
+
+        Raises
+        ------
+        RuntimeError
+            The compiled kernels are unavailable (see :func:`available`).
+        """
+        T = np.ascontiguousarray(T, dtype=np.float64)
+        out = np.empty_like(T)
+        _get()["factor_solve_rows"](T, 0, T.shape[0], self.parts, out)
+        return out
 
 
 def csr_times(M: CSR, X: np.ndarray) -> np.ndarray:

@@ -11,6 +11,8 @@ import numpy as np
 # error_model="numpy": NaN input gives NaN (caught by the solver), not an exception
 _njit = numba.njit(cache=True, nogil=True, error_model="numpy",
                    fastmath={"reassoc", "contract"})
+#: Rows solved together by :func:`factor_solve_rows` (their block stays in the core's cache).
+_SOLVE_ROWS = 256
 
 
 @_njit
@@ -124,6 +126,59 @@ def proj_rows(X, w, t0, cone, tau0, warm, Z, tau_out):  # pragma: no cover - com
     q = np.empty(n)
     for i in range(X.shape[0]):
         tau_out[i] = proj_row(X[i], w, ww, iw, t0[i], cone, tau0[i], warm, Z[i], wa, q)
+
+
+@_njit
+def factor_solve_rows(T, lo, hi, fac, out):  # pragma: no cover - compiled
+    """``out[i] = K^{-1} T[i]`` for the rows ``lo:hi``, ``K`` given by its sparse factor.
+
+    ``K[g][:, c] = L U`` with ``g = gather``, ``c = scatter`` (``L`` unit lower, ``U``
+    upper triangular): ``x = K^{-1} t`` is ``z = U^{-1} L^{-1} t[g]``, ``x[c] = z``. The
+    rows are solved together, each step of the two triangular solves an update of whole
+    rows of the transposed block ``X`` (``(n, rows)``, in cache), so the work is a few
+    ``nnz(L) * rows`` multiply-adds. Every right-hand side goes through the same operations
+    whatever rows it is solved with: the result does not depend on ``lo, hi``.
+
+    Parameters
+    ----------
+    T : (R, n) float64 array
+        Right-hand sides, one per row.
+    lo, hi : int
+        The rows to solve.
+    fac : tuple
+        ``(gather, scatter, Lp, Li, Lx, Up, Ui, Ux, dinv)``: the two permutations, the
+        strictly lower part of ``L`` and the strictly upper part of ``U`` in CSC storage,
+        and the inverse of ``U``'s diagonal (:class:`softmaps.solvers.admm._kernels.Factor`).
+    out : (R, n) float64 array
+        Output (its rows ``lo:hi``).
+    """
+    gather, scatter, Lp, Li, Lx, Up, Ui, Ux, dinv = fac
+    n = T.shape[1]
+    for c0 in range(lo, hi, _SOLVE_ROWS):
+        m = min(_SOLVE_ROWS, hi - c0)
+        # (a row stride of a multiple of 256 bytes maps X's rows onto few cache sets)
+        X = np.empty((n, m + 4 if m % 32 == 0 else m))
+        for i in range(m):
+            for p in range(n):
+                X[p, i] = T[c0 + i, gather[p]]
+        for j in range(n):
+            for k in range(Lp[j], Lp[j + 1]):
+                r = Li[k]
+                a = Lx[k]
+                for q in range(m):
+                    X[r, q] -= a * X[j, q]
+        for j in range(n - 1, -1, -1):
+            d = dinv[j]
+            for q in range(m):
+                X[j, q] *= d
+            for k in range(Up[j], Up[j + 1]):
+                r = Ui[k]
+                a = Ux[k]
+                for q in range(m):
+                    X[r, q] -= a * X[j, q]
+        for i in range(m):
+            for p in range(n):
+                out[c0 + i, scatter[p]] = X[p, i]
 
 
 @_njit
@@ -249,14 +304,15 @@ def edge_rows(lo, hi, Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, war
 
 
 @_njit
-def edge_range(lo, hi, Amap, ja, jb, da, db, kappa, Y, M, R, T, Z, W, Yp, ia, ib, ca, cb,
+def edge_range(lo, hi, Amap, ja, jb, da, db, kappa, Y, K, R, T, Z, W, Yp, ia, ib, ca, cb,
                relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out, res,
                Ynext):  # pragma: no cover - compiled
     """The rows ``lo:hi`` of one edge block's step from the x-step's map.
 
     ``R = kappa D A`` (row ``i``: ``kappa (da_i A[ja_i] + db_i A[jb_i])``, the difference of
     the map's rows at the edge's two ends; pass ``A^T`` for the block of the target edges),
-    ``Yp = (R - Y) M`` by a dense product of these rows, then :func:`edge_rows`.
+    ``Yp = (R - Y) M`` with ``M = K^{-1}`` (:func:`factor_solve_rows`), then
+    :func:`edge_rows`.
 
     Parameters
     ----------
@@ -270,8 +326,8 @@ def edge_range(lo, hi, Amap, ja, jb, da, db, kappa, Y, M, R, T, Z, W, Yp, ia, ib
         The block's disposal scale.
     Y : (R, ne) float64 array
         ``Q + P C`` of the state.
-    M : (ne, ne) float64 array
-        The block's ``(I + kappa^2 L_w)^{-1}``, C-contiguous.
+    K : tuple
+        The factor of the block's ``I + kappa^2 L_w`` (as :func:`factor_solve_rows`).
     R, T, Yp : (R, ne) float64 arrays
         Buffers (``R`` and ``Yp`` hold the rows' ``R`` and ``(R - Y) M`` afterwards).
     Z, W, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out, res, Ynext
@@ -285,26 +341,25 @@ def edge_range(lo, hi, Amap, ja, jb, da, db, kappa, Y, M, R, T, Z, W, Yp, ia, ib
             r = kappa * (da[i] * Amap[a, k] + db[i] * Amap[b, k])
             R[i, k] = r
             T[i, k] = r - Y[i, k]
-    if hi > lo:
-        np.dot(T[lo:hi], M, Yp[lo:hi])
+    factor_solve_rows(T, lo, hi, K, Yp)
     edge_rows(lo, hi, Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x,
               G, Ux, tau_out, res, Ynext)
 
 
 @_njit
-def edge_block(n_parts, Amap, ja, jb, da, db, kappa, Y, M, R, T, Z, W, Yp, ia, ib, ca, cb,
+def edge_block(n_parts, Amap, ja, jb, da, db, kappa, Y, K, R, T, Z, W, Yp, ia, ib, ca, cb,
                relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out, res,
                Ynext):  # pragma: no cover - compiled
     """:func:`edge_range` of ``n_parts`` consecutive ranges of the rows, one after another."""
     n_rows = R.shape[0]
     for p in range(n_parts):
         edge_range((n_rows * p) // n_parts, (n_rows * (p + 1)) // n_parts, Amap, ja, jb, da, db,
-                   kappa, Y, M, R, T, Z, W, Yp, ia, ib, ca, cb, relax, w, t0, cone, tau0,
+                   kappa, Y, K, R, T, Z, W, Yp, ia, ib, ca, cb, relax, w, t0, cone, tau0,
                    warm, om, want_x, G, Ux, tau_out, res, Ynext)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
-def edge_block_parallel(n_parts, Amap, ja, jb, da, db, kappa, Y, M, R, T, Z, W, Yp, ia, ib,
+def edge_block_parallel(n_parts, Amap, ja, jb, da, db, kappa, Y, K, R, T, Z, W, Yp, ia, ib,
                         ca, cb, relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out,
                         res, Ynext):  # pragma: no cover - compiled
     """:func:`edge_block` with the ranges side by side in Numba's threads: every range is
@@ -312,13 +367,14 @@ def edge_block_parallel(n_parts, Amap, ja, jb, da, db, kappa, Y, M, R, T, Z, W, 
     n_rows = R.shape[0]
     for p in numba.prange(n_parts):
         edge_range((n_rows * p) // n_parts, (n_rows * (p + 1)) // n_parts, Amap, ja, jb, da, db,
-                   kappa, Y, M, R, T, Z, W, Yp, ia, ib, ca, cb, relax, w, t0, cone, tau0,
+                   kappa, Y, K, R, T, Z, W, Yp, ia, ib, ca, cb, relax, w, t0, cone, tau0,
                    warm, om, want_x, G, Ux, tau_out, res, Ynext)
 
 
 @_njit
-def _adjoint_times(Y, om, ja, jb, da, db, M, Sb, out):  # pragma: no cover - compiled
-    """``out = (D^T (om Y)) M`` (``D`` by the two entries of its rows, ``Sb`` a buffer)."""
+def _adjoint_times(Y, om, ja, jb, da, db, K, Sb, out):  # pragma: no cover - compiled
+    """``out = (D^T (om Y)) K^{-1}`` (``D`` by the two entries of its rows, ``K`` by its
+    factor, ``Sb`` a buffer)."""
     Sb[:] = 0.0
     for e in range(Y.shape[0]):
         a = ja[e]
@@ -329,20 +385,20 @@ def _adjoint_times(Y, om, ja, jb, da, db, M, Sb, out):  # pragma: no cover - com
             y = Y[e, k]
             Sb[a, k] += ca * y
             Sb[b, k] += cb * y
-    np.dot(Sb, M, out)
+    factor_solve_rows(Sb, 0, Sb.shape[0], K, out)
 
 
 @_njit
-def _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, M1, Y2, om2, ja2, jb2, da2, db2, M2, c1, c2,
+def _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, db2, K2, c1, c2,
             base, V1, V1T, V2, V2T, dg, S1, S2, rhs1, rhs2, rhs, tmp, H, A):  # pragma: no cover
     """Part ``p`` (0 or 1) of a phase of :func:`x_step`."""
     h = A.shape[0] // 2
     lo, hi = (0, h) if p == 0 else (h, A.shape[0])
     if phase == 0:
         if p == 0:
-            _adjoint_times(Y1, om1, ja1, jb1, da1, db1, M1, S1, rhs1)
+            _adjoint_times(Y1, om1, ja1, jb1, da1, db1, K1, S1, rhs1)
         else:
-            _adjoint_times(Y2, om2, ja2, jb2, da2, db2, M2, S2, rhs2)
+            _adjoint_times(Y2, om2, ja2, jb2, da2, db2, K2, S2, rhs2)
     elif phase == 1:
         for i in range(lo, hi):
             for j in range(A.shape[1]):
@@ -360,12 +416,13 @@ def _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, M1, Y2, om2, ja2, jb2, da2, d
 
 
 @_njit
-def x_step(Y1, om1, ja1, jb1, da1, db1, M1, Y2, om2, ja2, jb2, da2, db2, M2, c1, c2, base, V1,
+def x_step(Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, db2, K2, c1, c2, base, V1,
            V1T, V2, V2T, dg, zero_mode, S1, S2, rhs1, rhs2, rhs, tmp, H,
            A):  # pragma: no cover - compiled
     """The map of the x-step, ``A = V1 [(V1^T rhs V2) / dg] V2^T`` with
-    ``rhs = base + c1 (D1^T (om1 Y1)) M1 + c2 [(D2^T (om2 Y2)) M2]^T``, in fixed halves of
-    the rows (see :func:`x_step_parallel`); ``zero_mode`` sets ``H[0, 0] = 0``.
+    ``rhs = base + c1 (D1^T (om1 Y1)) M1 + c2 [(D2^T (om2 Y2)) M2]^T``, ``M = K^{-1}``, in
+    fixed halves of the rows (see :func:`x_step_parallel`); ``zero_mode`` sets
+    ``H[0, 0] = 0``.
 
     Parameters
     ----------
@@ -375,8 +432,9 @@ def x_step(Y1, om1, ja1, jb1, da1, db1, M1, Y2, om2, ja2, jb2, da2, db2, M2, c1,
         Row weights.
     ja1, jb1, da1, db1, ja2, jb2, da2, db2 : arrays
         The two entries of each row of the incidences ``D1, D2``.
-    M1, M2 : (N2, N2), (N1, N1) float64 arrays
-        The blocks' ``(I + kappa^2 L_w)^{-1}``.
+    K1, K2 : tuple
+        The factors of the blocks' ``I + kappa^2 L_w`` (``N2`` and ``N1`` nodes; as
+        :func:`factor_solve_rows`).
     c1, c2 : float
         ``rho kappa`` of each block.
     base : (N1, N2) float64 array
@@ -394,21 +452,21 @@ def x_step(Y1, om1, ja1, jb1, da1, db1, M1, Y2, om2, ja2, jb2, da2, db2, M2, c1,
     """
     for phase in range(4):
         for p in range(2):
-            _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, M1, Y2, om2, ja2, jb2, da2, db2, M2,
+            _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, db2, K2,
                     c1, c2, base, V1, V1T, V2, V2T, dg, S1, S2, rhs1, rhs2, rhs, tmp, H, A)
         if phase == 2 and zero_mode:
             H[0, 0] = 0.0
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
-def x_step_parallel(Y1, om1, ja1, jb1, da1, db1, M1, Y2, om2, ja2, jb2, da2, db2, M2, c1, c2,
+def x_step_parallel(Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, db2, K2, c1, c2,
                     base, V1, V1T, V2, V2T, dg, zero_mode, S1, S2, rhs1, rhs2, rhs, tmp, H,
                     A):  # pragma: no cover - compiled
     """:func:`x_step` with the two parts of each phase side by side in Numba's threads (the
     same products on the same halves: the result does not depend on the thread count)."""
     for phase in range(4):
         for p in numba.prange(2):
-            _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, M1, Y2, om2, ja2, jb2, da2, db2, M2,
+            _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, db2, K2,
                     c1, c2, base, V1, V1T, V2, V2T, dg, S1, S2, rhs1, rhs2, rhs, tmp, H, A)
         if phase == 2 and zero_mode:
             H[0, 0] = 0.0

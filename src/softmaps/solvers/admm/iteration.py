@@ -191,8 +191,9 @@ class Iteration:
         if compiled:
             self.ends1, self.ends2 = _kernels.edge_ends(b1.C), _kernels.edge_ends(b2.C)
             self.d_ends1, self.d_ends2 = _kernels.edge_ends(S.D1), _kernels.edge_ends(S.D2)
-            self.M1 = np.ascontiguousarray(b1.M, dtype=np.float64)
-            self.M2 = np.ascontiguousarray(b2.M, dtype=np.float64)
+            # products with (I + kappa^2 L_w)^{-1} by sparse solves (a few percent of the
+            # dense product's work)
+            self.M1, self.M2 = _kernels.Factor(b1.K), _kernels.Factor(b2.K)
             # the x-step kernel's operands, C-contiguous
             self.V = tuple(np.ascontiguousarray(a) for a in (S.V1, S.V1T, S.V2, S.V2T))
             # buffers reused by every step (a step's Python work is a sizeable share of it

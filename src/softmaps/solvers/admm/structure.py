@@ -43,12 +43,14 @@ class EdgeBlock:
         Scaling of the disposal part.
     Me : (ne, ne) float64 array
         ``(I + kappa^2 L_w,e)^{-1}``, ``L_w,e`` the other graph's weighted Laplacian.
+    Ke : (ne, ne) scipy.sparse matrix
+        ``I + kappa^2 L_w,e`` itself (the compiled kernels solve with its sparse factor).
     de_nodes : (ne,) float64 array, optional
         Disposal cost of each node of the other graph (a partial shape's cut), at most
         ``de``; None: ``de`` everywhere.
     """
 
-    def __init__(self, Drow, omega, Be, le, de, sigma_e, kappa, Me, de_nodes=None):
+    def __init__(self, Drow, omega, Be, le, de, sigma_e, kappa, Me, Ke, de_nodes=None):
         self.Drow = Drow                      # (Er, nr) sparse
         self.DrowT = Drow.T.tocsr()
         self.omega = omega                    # (Er,) row penalty weights
@@ -62,6 +64,7 @@ class EdgeBlock:
         self.C = sp.csr_matrix(self.C)
         self.CT = self.C.T.tocsr()
         self.M = Me                           # (ne, ne) = (I + kappa^2 L_w,e)^{-1}
+        self.K = sp.csc_matrix(Ke)            # (ne, ne) = I + kappa^2 L_w,e, sparse
         self.wf = le / sigma_e                # ball weights of f'
         self.wh = np.full(Be.shape[0], de / self.kappa)  # ball weights of h'
         self.de_nodes = de_nodes
@@ -190,8 +193,12 @@ class Structure:
         k2 = kappa_factor * g2.garbage
         M1 = (V1 / (1.0 + k1**2 * lam1)) @ V1.T
         M2 = (V2 / (1.0 + k2**2 * lam2)) @ V2.T
-        self.b1 = EdgeBlock(D1, om1, D2.T.tocsr(), l2, g2.garbage, s2, k2, M2, g2.node_garbage)
-        self.b2 = EdgeBlock(D2, om2, D1.T.tocsr(), l1, g1.garbage, s1, k1, M1, g1.node_garbage)
+        K1 = sp.identity(N1) + k1**2 * (D1.T @ sp.diags(1.0 / s1**2) @ D1)
+        K2 = sp.identity(N2) + k2**2 * (D2.T @ sp.diags(1.0 / s2**2) @ D2)
+        self.b1 = EdgeBlock(D1, om1, D2.T.tocsr(), l2, g2.garbage, s2, k2, M2, K2,
+                            g2.node_garbage)
+        self.b2 = EdgeBlock(D2, om2, D1.T.tocsr(), l1, g1.garbage, s1, k1, M1, K1,
+                            g1.node_garbage)
         # Eigenvalue grid of the A-system (without rho and the diagonal part).
         self.grid = (k2**2 * c1 * lam1[:, None] / (1.0 + k2**2 * lam2[None, :])
                      + k1**2 * c2 * lam2[None, :] / (1.0 + k1**2 * lam1[:, None]))
