@@ -471,7 +471,8 @@ def test_fused_edge_step_matches_numpy(cone, n_rows):
                        (np.r_[np.arange(n_rows), np.arange(n_rows)], np.r_[a, b])),
                       shape=(n_rows, n_map))
     Z, W = rng.normal(size=(2, n_rows, n_e + n_v))
-    A, Y = rng.normal(size=(n_map, n_v)), rng.normal(size=(n_rows, n_v))
+    A = rng.normal(size=(n_map, n_v))
+    Y = (Z - W)[:, n_e:] + (Z - W)[:, :n_e] @ C.toarray()   # the state's Q + P C
     K = sp.identity(n_v) + C.T @ C
     M = np.linalg.inv(K.toarray())
     Kf = _kernels.Factor(K)

@@ -244,10 +244,10 @@ def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: fl
     if work is None:
         work = EdgeWork(n_rows, n_v)
     G, Ux = _edge_outputs(n_rows, n_e, n_v, want_x)
-    R, T, Yp, res = work.R, work.T, work.Yp, work.res
+    T, Yp, res = work.T, work.Yp, work.res
     tau, Ynext = work.next()
     warm = tau0 is not None
-    args = (EDGE_PARTS, Amap, *d_ends, float(kappa), Y, K.parts, R, T, Z, W, Yp, *ends,
+    args = (EDGE_PARTS, Amap, *d_ends, float(kappa), Y, K.parts, T, Z, W, Yp, *ends,
             float(relax),
             w, t0, bool(cone), tau0 if warm else tau, warm, om, bool(want_x), G, Ux, tau, res,
             Ynext)
@@ -545,7 +545,7 @@ def _edge_outputs(n_rows: int, n_e: int, n_v: int, want_x: bool):
 class EdgeWork:
     """Buffers of :func:`edge_block` for one edge block, reused from step to step.
 
-    The kernel's scratch (``R``, ``T``, ``Yp``, the rows' residuals) is overwritten by every
+    The kernel's scratch (``T``, ``Yp``, the rows' residuals) is overwritten by every
     call. The thresholds and the next ``Q + P C`` that a call returns are read by the next
     call (as ``tau0`` and ``Y``), so they alternate between two arrays each.
 
@@ -558,7 +558,7 @@ class EdgeWork:
     """
 
     def __init__(self, n_rows: int, n_v: int) -> None:
-        self.R, self.T, self.Yp = (np.empty((n_rows, n_v)) for _ in range(3))
+        self.T, self.Yp = np.empty((n_rows, n_v)), np.empty((n_rows, n_v))
         self.res = np.empty(n_rows)
         self._pairs = [(np.empty(n_rows), np.empty((n_rows, n_v))) for _ in range(2)]
         self._turn = 0

@@ -209,15 +209,18 @@ def split_sum(Z, W, ia, ib, ca, cb, Y):  # pragma: no cover - compiled
 
 
 @_njit
-def edge_rows(lo, hi, Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x,
-              G, Ux, tau_out, res, Ynext):  # pragma: no cover - compiled
+def edge_rows(lo, hi, Z, W, Yp, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x, G,
+              Ux, tau_out, res, Ynext):  # pragma: no cover - compiled
     """Second half of the ADMM step for the rows ``lo:hi`` of one block of edge rows, in
     place.
 
     ``G = P + Yp C^T`` (the flows of the x-step, ``P = (Z - W)[:, :Ee]``), ``K = [G, R - G
     C]``, ``V = relax K + (1 - relax) Z + W``; each row of ``V`` is projected into ``Z`` and
-    ``W = V - Z``. ``res[i] = om_i ||(Zn, Wn)_i - (Z, W)_i||^2`` (summed by the caller, in a
-    fixed order); ``G`` and ``Ux = (R - G C) - Z_h + W_h`` are written only when ``want_x``;
+    ``W = V - Z``. The disposals ``R - G C`` are formed as ``Q + Yp`` (``Q = (Z - W)[:, Ee:]``),
+    equal in exact arithmetic: ``G C = P C + Yp C^T C`` with ``C^T C = M^{-1} - I`` and
+    ``Yp M^{-1} = R - Y``, ``Y = Q + P C``; so the x-step's disposal multipliers
+    ``Ux = (R - G C) - Z_h + W_h`` are ``Yp``. ``res[i] = om_i ||(Zn, Wn)_i - (Z, W)_i||^2``
+    (summed by the caller, in a fixed order); ``G`` and ``Ux`` are written only when ``want_x``;
     ``Ynext = Q + P C`` of the new state (the :func:`split_sum` of the next step) is formed
     while its row is in cache. Each row is read completely before it is written; the state
     is read and written once per step (the edge blocks are most of the memory traffic).
@@ -230,8 +233,6 @@ def edge_rows(lo, hi, Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, war
         Split variable and scaled multiplier; overwritten by the new ones.
     Yp : (R, ne) float64 array
         ``(R - Y) M`` of the x-step.
-    R : (R, ne) float64 array
-        Scaled differences ``kappa D A`` of the x-step.
     ia, ib, ca, cb : (Ee,) arrays
         ``C`` as in :func:`split_sum`.
     relax : float
@@ -253,7 +254,7 @@ def edge_rows(lo, hi, Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, war
     Ynext : (R, ne) float64 array
         Output: ``Q + P C`` of the new state.
     """
-    n_v = R.shape[1]
+    n_v = Yp.shape[1]
     n_e = ia.shape[0]
     n = n_e + n_v
     ww = w * w
@@ -263,27 +264,18 @@ def edge_rows(lo, hi, Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, war
     q = np.empty(n)
     v = np.empty(n)
     zb = np.empty(n)
-    gb = np.empty(n_e)
-    h = np.empty(n_v)
     for i in range(lo, hi):
-        for k in range(n_v):
-            h[k] = R[i, k]
         for e in range(n_e):
             g = Z[i, e] - W[i, e] + ca[e] * Yp[i, ia[e]] + cb[e] * Yp[i, ib[e]]
-            gb[e] = g
+            if want_x:
+                G[i, e] = g
             v[e] = relax * g + c * Z[i, e] + W[i, e]
-        for e in range(n_e):
-            g = gb[e]
-            h[ia[e]] -= ca[e] * g
-            h[ib[e]] -= cb[e] * g
         for k in range(n_v):
+            # R - G C = Q + Yp: G C = P C + Yp C^T C and C^T C = M^{-1} - I, Yp M^{-1} = R - Y
             j = n_e + k
             if want_x:
-                Ux[i, k] = h[k] - Z[i, j] + W[i, j]
-            v[j] = relax * h[k] + c * Z[i, j] + W[i, j]
-        if want_x:
-            for e in range(n_e):
-                G[i, e] = gb[e]
+                Ux[i, k] = Yp[i, k]
+            v[j] = relax * (Z[i, j] - W[i, j] + Yp[i, k]) + c * Z[i, j] + W[i, j]
         tau_out[i] = proj_row(v, w, ww, iw, t0[i], cone, tau0[i], warm, zb, wa, q)
         r = 0.0
         for j in range(n):
@@ -304,7 +296,7 @@ def edge_rows(lo, hi, Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, war
 
 
 @_njit
-def edge_range(lo, hi, Amap, ja, jb, da, db, kappa, Y, K, R, T, Z, W, Yp, ia, ib, ca, cb,
+def edge_range(lo, hi, Amap, ja, jb, da, db, kappa, Y, K, T, Z, W, Yp, ia, ib, ca, cb,
                relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out, res,
                Ynext):  # pragma: no cover - compiled
     """The rows ``lo:hi`` of one edge block's step from the x-step's map.
@@ -328,46 +320,44 @@ def edge_range(lo, hi, Amap, ja, jb, da, db, kappa, Y, K, R, T, Z, W, Yp, ia, ib
         ``Q + P C`` of the state.
     K : tuple
         The factor of the block's ``I + kappa^2 L_w`` (as :func:`factor_solve_rows`).
-    R, T, Yp : (R, ne) float64 arrays
-        Buffers (``R`` and ``Yp`` hold the rows' ``R`` and ``(R - Y) M`` afterwards).
+    T, Yp : (R, ne) float64 arrays
+        Buffers (``Yp`` holds the rows' ``(R - Y) M`` afterwards).
     Z, W, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out, res, Ynext
         As in :func:`edge_rows`.
     """
-    n_v = R.shape[1]
+    n_v = T.shape[1]
     for i in range(lo, hi):
         a = ja[i]
         b = jb[i]
         for k in range(n_v):
-            r = kappa * (da[i] * Amap[a, k] + db[i] * Amap[b, k])
-            R[i, k] = r
-            T[i, k] = r - Y[i, k]
+            T[i, k] = kappa * (da[i] * Amap[a, k] + db[i] * Amap[b, k]) - Y[i, k]
     factor_solve_rows(T, lo, hi, K, Yp)
-    edge_rows(lo, hi, Z, W, Yp, R, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x,
-              G, Ux, tau_out, res, Ynext)
+    edge_rows(lo, hi, Z, W, Yp, ia, ib, ca, cb, relax, w, t0, cone, tau0, warm, om, want_x, G,
+              Ux, tau_out, res, Ynext)
 
 
 @_njit
-def edge_block(n_parts, Amap, ja, jb, da, db, kappa, Y, K, R, T, Z, W, Yp, ia, ib, ca, cb,
+def edge_block(n_parts, Amap, ja, jb, da, db, kappa, Y, K, T, Z, W, Yp, ia, ib, ca, cb,
                relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out, res,
                Ynext):  # pragma: no cover - compiled
     """:func:`edge_range` of ``n_parts`` consecutive ranges of the rows, one after another."""
-    n_rows = R.shape[0]
+    n_rows = T.shape[0]
     for p in range(n_parts):
         edge_range((n_rows * p) // n_parts, (n_rows * (p + 1)) // n_parts, Amap, ja, jb, da, db,
-                   kappa, Y, K, R, T, Z, W, Yp, ia, ib, ca, cb, relax, w, t0, cone, tau0,
+                   kappa, Y, K, T, Z, W, Yp, ia, ib, ca, cb, relax, w, t0, cone, tau0,
                    warm, om, want_x, G, Ux, tau_out, res, Ynext)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
-def edge_block_parallel(n_parts, Amap, ja, jb, da, db, kappa, Y, K, R, T, Z, W, Yp, ia, ib,
+def edge_block_parallel(n_parts, Amap, ja, jb, da, db, kappa, Y, K, T, Z, W, Yp, ia, ib,
                         ca, cb, relax, w, t0, cone, tau0, warm, om, want_x, G, Ux, tau_out,
                         res, Ynext):  # pragma: no cover - compiled
     """:func:`edge_block` with the ranges side by side in Numba's threads: every range is
     computed as there, so the result does not depend on the number of threads."""
-    n_rows = R.shape[0]
+    n_rows = T.shape[0]
     for p in numba.prange(n_parts):
         edge_range((n_rows * p) // n_parts, (n_rows * (p + 1)) // n_parts, Amap, ja, jb, da, db,
-                   kappa, Y, K, R, T, Z, W, Yp, ia, ib, ca, cb, relax, w, t0, cone, tau0,
+                   kappa, Y, K, T, Z, W, Yp, ia, ib, ca, cb, relax, w, t0, cone, tau0,
                    warm, om, want_x, G, Ux, tau_out, res, Ynext)
 
 
