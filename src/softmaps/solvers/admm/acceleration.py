@@ -492,7 +492,9 @@ class ThreadChooser:
         self.next = self.every
 
     def _current_mean(self) -> float | None:
-        return (float(np.mean(self.recent)) if len(self.recent) >= self.window else None)
+        # (asked at every step: a plain sum of a few floats, not NumPy's per-call overhead)
+        n = len(self.recent)
+        return sum(self.recent) / n if n >= self.window else None
 
     def mode(self, step: int) -> bool:
         """Whether step ``step`` (counted from 1) runs on two threads.
@@ -538,7 +540,7 @@ class ThreadChooser:
         current = self._current_mean()
         if len(self.trial) < self.probe and not seconds > self.abort * current:
             return
-        other = float(np.mean(self.trial))
+        other = sum(self.trial) / len(self.trial)
         self.known[not self.parallel] = other
         self.known[self.parallel] = current
         self.trial = None
