@@ -12,6 +12,7 @@ Each solve runs in its own subprocess so that the peak resident memory (``ru_max
 solve's alone. The program is the automatic-lambda form with the default beta (1e-3), i.e. the
 QP that the reference hands to Clarabel (HiGHS for beta = 0 with ``--beta 0``). OR-tools PDLP
 (generic first-order, LP only) runs when ``ortools`` is installed and beta = 0.
+``--reference-threads T`` gives Clarabel ``T`` threads (its default is every core).
 
 ``--fixed-scale S`` also times the default two-step path of ``soft_map`` (fast solver only): the
 automatic program to a gap of 1e-2 for lambda*, then the fixed program at ``S * lambda*`` to
@@ -133,8 +134,14 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
             elif solver == "reference":
                 from softmaps.solvers import solve
 
-                r = solve(prog, None, solver="highs", time_limit=time_limit)
-                name = r.solver
+                ref_threads = os.environ.get("SOFTMAPS_BENCH_REF_THREADS", "")
+                if ref_threads and prog.beta > 0:   # (set by --reference-threads)
+                    r = solve(prog, None, solver="clarabel", time_limit=time_limit,
+                              n_threads=int(ref_threads))
+                    name = f"{r.solver}, {ref_threads} thread" + ("s" * (ref_threads != "1"))
+                else:
+                    r = solve(prog, None, solver="highs", time_limit=time_limit)
+                    name = r.solver
                 row.update(vars=lp_vars, gap=r.gap, objective=r.objective, status=r.status,
                            solver=f"reference ({name})", iterations=r.iterations)
             elif solver == "pdlp":
@@ -188,6 +195,8 @@ def main(argv=None) -> None:
     ap.add_argument("--no-reference", action="store_true", help="skip HiGHS/Clarabel")
     ap.add_argument("--reference-max-n", type=int, default=40,
                     help="largest N given to the reference (it needs minutes at 40)")
+    ap.add_argument("--reference-threads", type=int, default=None, metavar="T",
+                    help="Clarabel's threads (beta > 0; default: Clarabel's own, every core)")
     ap.add_argument("--fixed-scale", type=float, default=None, metavar="S",
                     help="also time auto (tol 1e-2) + fixed at S x lambda* (fast solver)")
     ap.add_argument("--threads", type=int, default=1,
@@ -233,7 +242,9 @@ def main(argv=None) -> None:
             options[name] = value      # a plain string, e.g. a backend name
     cache = Path(tempfile.mkdtemp(prefix="softmaps_bench_"))
     env = dict(os.environ, SOFTMAPS_BENCH_THREADS=str(args.threads),
-               SOFTMAPS_BENCH_OPTIONS=json.dumps(options))
+               SOFTMAPS_BENCH_OPTIONS=json.dumps(options),
+               SOFTMAPS_BENCH_REF_THREADS=("" if args.reference_threads is None
+                                           else str(args.reference_threads)))
     rows, lines = [], []
 
     def emit(line):

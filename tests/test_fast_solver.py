@@ -790,6 +790,29 @@ def test_highs_says_when_clarabel_solved_the_qp(qp):
     assert res.info["requested"] == "highs" and res.info["delegated"] == DELEGATED
 
 
+def test_clarabel_thread_count_is_passed_and_checked(qp, monkeypatch):
+    import clarabel
+
+    from softmaps.errors import ParameterError
+    from softmaps.solvers import make_solver
+
+    seen = []
+    real = clarabel.DefaultSolver
+
+    def spy(*args):
+        seen.append(args[-1].max_threads)    # (the settings are the last argument)
+        return real(*args)
+
+    monkeypatch.setattr(clarabel, "DefaultSolver", spy)
+    one = make_solver(qp, "clarabel", n_threads=1).solve()
+    every = make_solver(qp, "clarabel").solve()
+    assert seen == [1, 0]                    # (0: Clarabel's default, every core)
+    assert rel(one.objective, every.objective) <= 1e-7
+    for bad in (0, 1.5, "2"):
+        with pytest.raises(ParameterError, match="n_threads"):
+            make_solver(qp, "clarabel", n_threads=bad).solve()
+
+
 def test_clarabel_reduced_accuracy_is_not_optimal(lp, monkeypatch):
     import clarabel
 

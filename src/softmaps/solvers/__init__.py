@@ -96,7 +96,7 @@ def make_solver(program, solver: str = DEFAULT_SOLVER, **options):
     **options
         Options of that solver (:class:`softmaps.solvers.admm.Settings` fields for
         ``"fast"``; ``time_limit``, ``method``, ``verbose`` for HiGHS; ``time_limit``,
-        ``tol``, ``verbose`` for Clarabel).
+        ``tol``, ``verbose``, ``n_threads`` for Clarabel).
 
     Returns
     -------

@@ -14,7 +14,7 @@ import scipy.sparse as sp
 from ..errors import SolverError
 from ..program import Program, check_lambda, linear_form
 from ..params import DEFAULT_TIME_LIMIT
-from ..validate import check_positive, check_time_limit
+from ..validate import check_positive, check_threads, check_time_limit
 from .result import SolverResult, Status, solver_error
 
 
@@ -25,6 +25,7 @@ def solve_clarabel(
     time_limit: float = DEFAULT_TIME_LIMIT,
     tol: float = 1e-9,
     verbose: bool = False,
+    n_threads: int | None = None,
 ) -> SolverResult:
     """Solve the automatic (``lam=None``) or fixed-lambda program with Clarabel.
 
@@ -40,6 +41,10 @@ def solve_clarabel(
         Clarabel's absolute and relative gap and feasibility tolerances.
     verbose : bool
         Print Clarabel's log.
+    n_threads : int or None
+        Threads of Clarabel's factorisation (its ``max_threads``); None: Clarabel's default
+        (every core). On a machine with few cores one thread can be faster
+        (``docs/performance.md``).
 
     Returns
     -------
@@ -52,7 +57,7 @@ def solve_clarabel(
     Raises
     ------
     ParameterError
-        A bad ``lam``, ``time_limit`` or ``tol``.
+        A bad ``lam``, ``time_limit``, ``tol`` or ``n_threads``.
     SolverError
         Time limit, infeasibility or numerical failure (its ``status`` says which).
     """
@@ -62,6 +67,7 @@ def solve_clarabel(
         lam = check_lambda(lam)
     time_limit = check_time_limit(time_limit)
     tol = check_positive("tol", tol)
+    n_threads = check_threads(n_threads)
     t0 = time.perf_counter()
     f = linear_form(program, lam)
     n = f.M.shape[1]
@@ -80,6 +86,7 @@ def solve_clarabel(
     st.tol_gap_abs = tol
     st.tol_gap_rel = tol
     st.tol_feas = tol
+    st.max_threads = 0 if n_threads is None else int(n_threads)   # (0: Clarabel's default)
     solver = clarabel.DefaultSolver(sp.diags(f.q).tocsc(), f.c, A, b, cones, st)
     sol = solver.solve()
     seconds = time.perf_counter() - t0

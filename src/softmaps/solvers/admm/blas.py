@@ -1,6 +1,7 @@
 """Limit the BLAS thread count for the duration of a solve (through threadpoolctl).
 
-The fast solver's dense products are small (``(E, N) @ (N, N)`` with N <= a few hundred). A
+The fast solver's dense products are small (the eigenbasis transforms ``(N/2, N) @ (N, N)``, and
+on the NumPy path ``(E, N) @ (N, N)``, with N <= a few hundred). A
 threaded OpenBLAS wakes its worker threads for each of them; on a machine whose cores are busy
 that synchronisation costs far more than the product (``docs/performance.md``).
 :func:`blas_threads` limits the BLAS pools with :mod:`threadpoolctl` and restores them on
