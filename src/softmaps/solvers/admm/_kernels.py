@@ -185,7 +185,7 @@ def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: fl
     then ``G = P + Yp C^T`` with ``P = (Z - W)[:, :Ee]``, ``K = [G, R - G C]``,
     ``V = relax K + (1 - relax) Z + W``; each row of ``V`` is projected (as
     :func:`proj_l1_rows`, warm-started at ``tau0``) into ``Z``, and ``W = V - Z``. The rows
-    are always taken in :data:`EDGE_PARTS` ranges (each with its own dense product), so the
+    are always taken in :data:`EDGE_PARTS` ranges (each with its own solves), so the
     result is the same whether the ranges run one after another or side by side.
 
     Parameters
