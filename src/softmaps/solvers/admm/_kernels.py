@@ -182,8 +182,8 @@ def edge_block(Z: np.ndarray, W: np.ndarray, Amap: np.ndarray, d_ends, kappa: fl
 
     ``R = kappa D A`` and ``Yp = (R - Y) M``, ``M = (I + kappa^2 L_w)^{-1}`` (by the sparse
     factor ``K`` of ``I + kappa^2 L_w``) are formed row range by row range inside the kernel;
-    then ``G = P + Yp C^T`` with ``P = (Z - W)[:, :Ee]``, ``K = [G, R - G C]``,
-    ``V = relax K + (1 - relax) Z + W``; each row of ``V`` is projected (as
+    then ``G = P + Yp C^T`` with ``P = (Z - W)[:, :Ee]``, ``Kx = [G, R - G C]``,
+    ``V = relax Kx + (1 - relax) Z + W``; each row of ``V`` is projected (as
     :func:`proj_l1_rows`, warm-started at ``tau0``) into ``Z``, and ``W = V - Z``. The rows
     are always taken in :data:`EDGE_PARTS` ranges (each with its own solves), so the
     result is the same whether the ranges run one after another or side by side.
