@@ -96,8 +96,8 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
         # thread chooser runs two steps in each mode first)
         from softmaps.solvers.admm import Solver
 
-        warm = Solver(prog, max_iter=4, n_threads=threads,
-                      compiled=compiled and solver != "fast-numpy", **options)
+        warm = Solver(prog, **{**options, "max_iter": 4, "n_threads": threads,
+                               "compiled": compiled and solver != "fast-numpy"})
         warm.solve()
         warm.solve(1.0)
     import_s = time.perf_counter() - t_imp

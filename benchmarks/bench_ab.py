@@ -1,0 +1,128 @@
+"""Side-by-side timing of the fast solver at two commits (run by hand, not a test).
+
+Usage::
+
+    python benchmarks/bench_ab.py --base HEAD~1                 # FAUST and cat, 80 patches
+    python benchmarks/bench_ab.py --base v0.1 --sizes 320 --max-iter 400 --repeats 2
+    python benchmarks/bench_ab.py --base HEAD~3 --solve unrefined --threads 1
+
+On a shared machine the speed drifts by tens of percent within minutes, so two tables taken
+at different times do not say whether a change made the solver faster. This script checks
+out ``--base`` into a temporary git worktree and times the same solves with its code and
+with the working tree's, alternating the order (base, work, then work, base, ...), each solve
+in its own process exactly as ``bench_solver.py`` runs it (the same warm-up, the solve's own
+seconds). It reports every run's seconds, the median of the per-repeat ratios work / base,
+and the iteration counts of both (equal when the change keeps the iterates).
+
+``--solve automatic`` is the automatic program to ``--tol`` (``bench_solver.py``'s fast
+row), ``--solve unrefined`` the default map's two solves (lambda* to 1e-2, then the fixed
+program at 0.2 lambda*; the seconds are both solves'). ``--max-iter K`` stops each solve
+after K iterations (a fixed amount of work at large sizes). The programs are built once,
+with the working tree's code. Writes ``bench_ab.md`` into ``--out`` (default
+``benchmarks/results``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from bench_solver import DATA, PAIRS, RESULTS, _write, build  # noqa: E402
+
+REPO = HERE.parent
+
+
+def _child(tree_src: Path, path: Path, solver: str, tol: float, threads: int,
+           options: dict) -> dict:
+    """One solve in a fresh process with the code under ``tree_src``."""
+    env = dict(os.environ, PYTHONPATH=str(tree_src), SOFTMAPS_BENCH_THREADS=str(threads),
+               SOFTMAPS_BENCH_OPTIONS=json.dumps(options))
+    out = subprocess.run([sys.executable, str(HERE / "bench_solver.py"), "--one", str(path),
+                          solver, str(tol), "600"], capture_output=True, text=True, env=env)
+    try:
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+    except (IndexError, json.JSONDecodeError):
+        sys.exit(f"a solve with {tree_src} failed:\n{out.stderr[-2000:]}")
+    if str(row.get("status", "")).startswith("failed"):
+        sys.exit(f"a solve with {tree_src} failed: {row['status']}")
+    if "auto" in row:      # the unrefined map: both solves
+        row["seconds"] = row["auto"]["seconds"] + row["seconds_fixed"]
+        row["iterations"] = f"{row['auto']['iterations']} + {row['iterations']}"
+    return row
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--base", required=True, help="the commit to compare against")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[80])
+    ap.add_argument("--pairs", nargs="+", default=list(PAIRS), choices=list(PAIRS))
+    ap.add_argument("--solve", choices=("automatic", "unrefined"), default="automatic")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--tol", type=float, default=1e-4)
+    ap.add_argument("--max-iter", type=int, default=None, metavar="K")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    args = ap.parse_args(argv)
+    if not DATA.is_dir():
+        sys.exit(f"data folder {DATA} not found (set SOFTMAPS_DATA)")
+    if args.repeats < 1:
+        sys.exit("--repeats must be at least 1")
+    solver = "fast" if args.solve == "automatic" else "fixed:0.2"
+    options = {} if args.max_iter is None else {"max_iter": args.max_iter}
+    tmp = Path(tempfile.mkdtemp(prefix="softmaps_ab_"))
+    worktree = tmp / "base"
+    made = subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach",
+                           str(worktree), args.base], capture_output=True, text=True)
+    if made.returncode != 0:
+        sys.exit(f"cannot check out {args.base!r}: {made.stderr.strip()}")
+    trees = {"base": worktree / "src", "work": REPO / "src"}
+    lines = ["| pair | N | solve | base seconds | work seconds | work / base (median) "
+             "| iterations (base / work) |", "|---|---|---|---|---|---|---|"]
+    try:
+        cache = tmp / "programs"
+        cache.mkdir()
+        for pair in args.pairs:
+            for n in args.sizes:
+                path = build(pair, n, 1e-3, cache)
+                # (first use of each tree's kernels compiles them: not timed)
+                for src in trees.values():
+                    _child(src, path, "fast", args.tol, args.threads, {"max_iter": 8})
+                secs = {"base": [], "work": []}
+                its = {}
+                for r in range(args.repeats):
+                    for name in (("base", "work") if r % 2 == 0 else ("work", "base")):
+                        row = _child(trees[name], path, solver, args.tol, args.threads,
+                                     options)
+                        secs[name].append(row["seconds"])
+                        its[name] = row["iterations"]
+                        print(f"{pair} {n} {name}: {row['seconds']:.3f} s, "
+                              f"{row['iterations']} iterations", flush=True)
+                ratio = statistics.median(w / b for w, b in zip(secs["work"], secs["base"]))
+                lines.append(
+                    f"| {pair} | {n} | {args.solve} | "
+                    f"{', '.join(f'{s:.2f}' for s in secs['base'])} | "
+                    f"{', '.join(f'{s:.2f}' for s in secs['work'])} | {ratio:.3f} | "
+                    f"{its['base']} / {its['work']} |")
+    finally:
+        subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force",
+                        str(worktree)], capture_output=True)
+    command = "python benchmarks/bench_ab.py " + shlex.join(argv if argv is not None
+                                                             else sys.argv[1:])
+    text = (f"# bench_ab.py\n\n`{command.strip()}` (base: {args.base}; work: the working "
+            f"tree; {args.threads} thread(s), each solve in its own process, alternating)\n\n"
+            + "\n".join(lines) + "\n")
+    print(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    _write(args.out / "bench_ab.md", text)
+
+
+if __name__ == "__main__":
+    main()
