@@ -192,8 +192,8 @@ class Iteration:
             self.ends1, self.ends2 = _kernels.edge_ends(b1.C), _kernels.edge_ends(b2.C)
             self.d_ends1, self.d_ends2 = _kernels.edge_ends(S.D1), _kernels.edge_ends(S.D2)
             # products with (I + kappa^2 L_w)^{-1} by sparse solves (a few percent of the
-            # dense product's work)
-            self.M1, self.M2 = _kernels.Factor(b1.K), _kernels.Factor(b2.K)
+            # dense product's work), factored once per structure
+            self.K1, self.K2 = S.factors
             # the x-step kernel's operands, C-contiguous
             self.V = tuple(np.ascontiguousarray(a) for a in (S.V1, S.V1T, S.V2, S.V2T))
             # buffers reused by every step (a step's Python work is a sizeable share of it
@@ -289,7 +289,7 @@ class Iteration:
             else:
                 np.negative(self.phi0, out=base)
             return _kernels.x_step(Y1, Y2, self.d_ends1, self.d_ends2, b1.omega, b2.omega,
-                                   self.M1, self.M2, rho * b1.kappa, rho * b2.kappa,
+                                   self.K1, self.K2, rho * b1.kappa, rho * b2.kappa,
                                    base, *self.V, self.dg, not self.dg_finite, parallel,
                                    work=self.xwork)
         rhs1 = (S.D1T @ (self.om1 * Y1)) @ b1.M
@@ -378,16 +378,16 @@ class Iteration:
         b1, b2 = S.b1, S.b2
         p = self.parts(un)
 
-        def half(b, Zn_, Wn_, Amap, d_ends, M, Y_, ends_, t0_, key, work):
-            return _kernels.edge_block(Zn_, Wn_, Amap, d_ends, b.kappa, Y_, M, ends_,
+        def half(b, Zn_, Wn_, Amap, d_ends, fac, Y_, ends_, t0_, key, work):
+            return _kernels.edge_block(Zn_, Wn_, Amap, d_ends, b.kappa, Y_, fac, ends_,
                                        self.relax, b.w, t0_, self.fixed,
                                        self.tau_prev.get(key), b.omega, want_ux, parallel,
                                        work=work)
 
         AT = np.ascontiguousarray(A.T)    # block 2's rows are differences of A's columns
-        G1, tau1, res1, K1, Yn1 = half(b1, p["Z1"], p["W1"], A, self.d_ends1, self.M1, Y1,
+        G1, tau1, res1, K1, Yn1 = half(b1, p["Z1"], p["W1"], A, self.d_ends1, self.K1, Y1,
                                        self.ends1, t01, 1, self.work1)
-        G2, tau2, res2, K2, Yn2 = half(b2, p["Z2"], p["W2"], AT, self.d_ends2, self.M2, Y2,
+        G2, tau2, res2, K2, Yn2 = half(b2, p["Z2"], p["W2"], AT, self.d_ends2, self.K2, Y2,
                                        self.ends2, t02, 2, self.work2)
         self.tau_prev[1], self.tau_prev[2] = tau1, tau2
         self.x["res_edges"] = res1 + res2

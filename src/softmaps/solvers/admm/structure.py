@@ -193,8 +193,9 @@ class Structure:
         k2 = kappa_factor * g2.garbage
         M1 = (V1 / (1.0 + k1**2 * lam1)) @ V1.T
         M2 = (V2 / (1.0 + k2**2 * lam2)) @ V2.T
-        K1 = sp.identity(N1) + k1**2 * (D1.T @ sp.diags(1.0 / s1**2) @ D1)
-        K2 = sp.identity(N2) + k2**2 * (D2.T @ sp.diags(1.0 / s2**2) @ D2)
+        # (the Laplacians' nonzeros: the patch graphs' sparsity)
+        K1 = sp.identity(N1) + k1**2 * sp.csc_matrix(Lw1)
+        K2 = sp.identity(N2) + k2**2 * sp.csc_matrix(Lw2)
         self.b1 = EdgeBlock(D1, om1, D2.T.tocsr(), l2, g2.garbage, s2, k2, M2, K2,
                             g2.node_garbage)
         self.b2 = EdgeBlock(D2, om2, D1.T.tocsr(), l1, g1.garbage, s1, k1, M1, K1,
@@ -214,14 +215,17 @@ class Structure:
         self.xp = np
         self.bk = get_backend("numpy")
         self._csr = None   # the compiled sparse products' matrices (use_compiled)
+        self.factors = None   # the blocks' Factor of I + kappa^2 L_w (use_compiled)
 
     def use_compiled(self) -> None:
         """Form the sparse products of the bounds (:meth:`R1`, :meth:`R2`, :meth:`T`,
         :meth:`dual_norms`, :meth:`correction`, :meth:`flow_gemd_bounds`) with the compiled
         kernels (NumPy backend, Numba installed): the same values, without SciPy's per-call
-        overhead, which is most of their cost at these sizes.
+        overhead, which is most of their cost at these sizes. Also factors each block's
+        ``I + kappa^2 L_w`` once for every solve's kernels (:attr:`factors`).
         """
         CSR = _kernels.CSR
+        self.factors = (_kernels.Factor(self.b1.K), _kernels.Factor(self.b2.K))
         # (the blocks' node-by-edge incidences Be are D2^T and D1^T)
         self._csr = dict(D1=CSR(self.D1), D2=CSR(self.D2), D1T=CSR(self.D1T),
                          D2T=CSR(self.D2T))
