@@ -24,8 +24,6 @@ with the working tree's code. Writes ``bench_ab.md`` into ``--out`` (default
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import shlex
 import statistics
 import subprocess
@@ -35,7 +33,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from bench_solver import DATA, PAIRS, RESULTS, _write, build  # noqa: E402
+from bench_solver import DATA, PAIRS, RESULTS, _write, build, child_env, run_child  # noqa: E402
 
 REPO = HERE.parent
 
@@ -43,14 +41,10 @@ REPO = HERE.parent
 def _child(tree_src: Path, path: Path, solver: str, tol: float, threads: int,
            options: dict) -> dict:
     """One solve in a fresh process with the code under ``tree_src``."""
-    env = dict(os.environ, PYTHONPATH=str(tree_src), SOFTMAPS_BENCH_THREADS=str(threads),
-               SOFTMAPS_BENCH_OPTIONS=json.dumps(options))
-    out = subprocess.run([sys.executable, str(HERE / "bench_solver.py"), "--one", str(path),
-                          solver, str(tol), "600"], capture_output=True, text=True, env=env)
-    try:
-        row = json.loads(out.stdout.strip().splitlines()[-1])
-    except (IndexError, json.JSONDecodeError):
-        sys.exit(f"a solve with {tree_src} failed:\n{out.stderr[-2000:]}")
+    row, err = run_child(path, solver, tol, 600.0,
+                         child_env(threads, options, pythonpath=str(tree_src)))
+    if row is None:
+        sys.exit(f"a solve with {tree_src} failed:\n{err[-2000:]}")
     if str(row.get("status", "")).startswith("failed"):
         sys.exit(f"a solve with {tree_src} failed: {row['status']}")
     if "auto" in row:      # the unrefined map: both solves

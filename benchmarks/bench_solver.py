@@ -153,6 +153,29 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
     return row
 
 
+def child_env(threads: int, options: dict, ref_threads: int | None = None,
+              pythonpath: str | None = None) -> dict:
+    """The environment of a :func:`run_child` process (the settings :func:`run_one` reads)."""
+    env = dict(os.environ, SOFTMAPS_BENCH_THREADS=str(threads),
+               SOFTMAPS_BENCH_OPTIONS=json.dumps(options),
+               SOFTMAPS_BENCH_REF_THREADS="" if ref_threads is None else str(ref_threads))
+    if pythonpath is not None:
+        env["PYTHONPATH"] = pythonpath
+    return env
+
+
+def run_child(path: Path, solver: str, tol: float, time_limit: float,
+              env: dict) -> tuple[dict | None, str]:
+    """:func:`run_one` in a fresh process: its row (None if it crashed) and its stderr."""
+    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--one", str(path),
+                          solver, str(tol), str(time_limit)],
+                         capture_output=True, text=True, env=env)
+    try:
+        return json.loads(out.stdout.strip().splitlines()[-1]), out.stderr
+    except (IndexError, json.JSONDecodeError):
+        return None, out.stderr
+
+
 def run_pdlp(prog, tol: float, time_limit: float) -> dict:
     """OR-tools PDLP on the sparse LP (beta = 0 only)."""
     import numpy as np
@@ -241,10 +264,7 @@ def main(argv=None) -> None:
         except json.JSONDecodeError:
             options[name] = value      # a plain string, e.g. a backend name
     cache = Path(tempfile.mkdtemp(prefix="softmaps_bench_"))
-    env = dict(os.environ, SOFTMAPS_BENCH_THREADS=str(args.threads),
-               SOFTMAPS_BENCH_OPTIONS=json.dumps(options),
-               SOFTMAPS_BENCH_REF_THREADS=("" if args.reference_threads is None
-                                           else str(args.reference_threads)))
+    env = child_env(args.threads, options, args.reference_threads)
     rows, lines = [], []
 
     def emit(line):
@@ -260,13 +280,9 @@ def main(argv=None) -> None:
             for solver in solvers:
                 if solver in ("reference", "pdlp") and n > args.reference_max_n:
                     continue
-                out = subprocess.run(
-                    [sys.executable, __file__, "--one", str(path), solver, str(args.tol),
-                     str(args.time_limit)], capture_output=True, text=True, env=env)
-                try:
-                    row = json.loads(out.stdout.strip().splitlines()[-1])
-                except (IndexError, json.JSONDecodeError):
-                    row = dict(solver=solver, N=n, status="crashed: " + out.stderr[-80:])
+                row, err = run_child(path, solver, args.tol, args.time_limit, env)
+                if row is None:
+                    row = dict(solver=solver, N=n, status="crashed: " + err[-80:])
                 rows.append(row)
                 if "auto" in row:
                     a = row["auto"]
