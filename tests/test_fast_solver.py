@@ -417,6 +417,7 @@ def test_sparse_factor_solves_the_system(n, n_rows):
     whatever rows it is solved with (more rows than one block of the kernel, too)."""
     import scipy.sparse as sp
 
+    from softmaps.gemd import incidence
     from softmaps.solvers.admm import _kernels
 
     rng = np.random.default_rng(3)
@@ -426,11 +427,8 @@ def test_sparse_factor_solves_the_system(n, n_rows):
     edges = np.vstack([np.c_[idx[:, :-1].ravel(), idx[:, 1:].ravel()],
                        np.c_[idx[:-1].ravel(), idx[1:].ravel()],
                        np.c_[idx[:-1, :-1].ravel(), idx[1:, 1:].ravel()]])
-    E = len(edges)
-    D = sp.csr_matrix((np.r_[np.ones(E), -np.ones(E)],
-                       (np.r_[np.arange(E), np.arange(E)], np.r_[edges[:, 0], edges[:, 1]])),
-                      shape=(E, n))
-    K = sp.identity(n) + 2.5 * (D.T @ sp.diags(rng.uniform(0.5, 2.0, E)) @ D)
+    D = incidence(n, edges)
+    K = sp.identity(n) + 2.5 * (D.T @ sp.diags(rng.uniform(0.5, 2.0, len(edges))) @ D)
     f = _kernels.Factor(K)
     assert f.nnz < 0.5 * n * n            # (a dense inverse has n^2 entries)
     T = rng.normal(size=(n_rows, n))
