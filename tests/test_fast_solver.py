@@ -685,8 +685,9 @@ def test_settings_are_validated_in_one_place(lp):
     assert auto.nonneg_weight < fixed.nonneg_weight
     assert auto.check_every * auto.average_window == fixed.check_every * fixed.average_window
     assert auto.stall_window == 0 and fixed.stall_window > 0
+    assert auto.bound_window > 0 and fixed.bound_window == 0
     given = Settings(relax=1.5, nonneg_weight=0.2, check_every=7, average_window=0,
-                     stall_window=100)
+                     stall_window=100, bound_window=300)
     assert given.for_form(True) == given.for_form(False) == given
     assert given.for_form(True, 640.0) == given          # a given window stays as given
     # the fixed form's default window grows with the size above STALL_WINDOW_FROM patches
@@ -699,7 +700,9 @@ def test_settings_are_validated_in_one_place(lp):
     assert Settings().for_form(False, 640.0).stall_window == 0 == stall_window(0, 640.0)
     assert stall_window(400, 240.0) == 600
     for bad in (dict(nonneg_weight=0), dict(check_every=0), dict(average_window=-1),
-                dict(stall_window=-1), dict(stall_fraction=0), dict(stall_limit=1.5)):
+                dict(stall_window=-1), dict(stall_fraction=0), dict(stall_limit=1.5),
+                dict(bound_window=-1), dict(bound_ratio=0), dict(bound_start=-1.0),
+                dict(bound_limit=0.5)):
         with pytest.raises(ParameterError):
             Settings(**bad)
 
@@ -767,6 +770,51 @@ def test_stall_rule_raises_rho_only_after_a_window_without_progress():
     assert [dual.factor_for(it, 9.0, 7.0 + 0.002 * it) for it in range(50, 501, 50)] \
         == [None] * 10
     assert StallRule(window=0, fraction=0.1, limit=2).factor_for(1000, 1.0, 0.0) is None
+
+
+def test_bound_balance_moves_rho_towards_the_bound_that_lags():
+    from softmaps.solvers.admm.acceleration import BoundBalance
+
+    tol = 1e-4
+    # the lower bound still rises while the upper bound has stopped: halve rho, once per
+    # window, counted from the change, and at most `limit` times
+    rule = BoundBalance(window=100, ratio=10.0, start=20.0, limit=2)
+    facts = [rule.factor_for(it, 1.0, 1.0 - 1e-3 + 1e-6 * it, 1e-3, tol)
+             for it in range(20, 501, 20)]
+    half = 1.0 / BoundBalance.FACTOR
+    # first at 120, the first check a full window after one (20), then 100 after the change
+    assert facts[:5] == [None] * 5 and facts[5] == half
+    assert facts[6:10] == [None] * 4 and facts[10] == half
+    assert facts[11:] == [None] * 14 and rule.changes == 2
+    # the upper bound falling alone: double rho
+    up = BoundBalance(window=100, ratio=10.0, start=20.0, limit=2)
+    facts = [up.factor_for(it, 1.0 - 1e-6 * it, 0.999, 1e-3, tol) for it in range(20, 201, 20)]
+    assert facts.count(BoundBalance.FACTOR) == 1 and facts.count(None) == 9
+    # both moving alike: no change
+    both = BoundBalance(window=100, ratio=10.0, start=20.0, limit=5)
+    assert [both.factor_for(it, 1.0 - 1e-6 * it, 0.998 + 2e-6 * it, 1e-3, tol)
+            for it in range(20, 1001, 20)] == [None] * 50
+    # a gap above start * tol: no change, however the bounds move; and off with window 0
+    far = BoundBalance(window=100, ratio=10.0, start=20.0, limit=5)
+    assert [far.factor_for(it, 1.0, 0.9 + 1e-6 * it, 0.1, tol)
+            for it in range(20, 1001, 20)] == [None] * 50
+    assert BoundBalance(0, 10.0, 20.0, 2).factor_for(1000, 1.0, 0.0, 1e-4, tol) is None
+
+
+def test_bound_balance_ends_residual_balancing_and_keeps_the_certificate(lp):
+    from softmaps.solvers.admm import Solver
+
+    # a window short enough to act on this small program, from any gap
+    opts = dict(bound_window=60, bound_start=1e6, check_every=20)
+    run = Solver(lp, **opts).start(None)
+    res = run.solve()
+    assert res.gap <= 1e-4
+    # it acted, and residual balancing did not check again after its first change
+    assert run.bounds.changes >= 1 and run.balancer.every == 0
+    off = Solver(lp, **dict(opts, bound_window=0)).start(None)
+    ref = off.solve()
+    assert off.bounds.changes == 0 and ref.gap <= 1e-4
+    assert rel(res.objective, ref.objective) <= 2e-4
 
 
 def test_per_solve_tolerance_and_reference_objects(lp):

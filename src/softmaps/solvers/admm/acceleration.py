@@ -29,7 +29,7 @@ import collections
 
 import numpy as np
 
-__all__ = ["ResidualBalancer", "StallRule", "Anderson", "Halpern", "WindowAverage",
+__all__ = ["ResidualBalancer", "StallRule", "BoundBalance", "Anderson", "Halpern", "WindowAverage",
            "ThreadChooser"]
 
 
@@ -62,6 +62,10 @@ class ResidualBalancer:
         bool
         """
         return bool(self.every) and it >= self.next
+
+    def stop(self) -> None:
+        """No more checks in this solve."""
+        self.every = 0
 
     def factor_for(self, it: int, S, A, G1, G2, Z1, W1, Z2, W2) -> float | None:
         """The factor to multiply ``rho`` by at iteration ``it`` (None: keep it).
@@ -190,6 +194,83 @@ class StallRule:
         seen.clear()
         seen.append((it, upper, lower))
         return self.FACTOR
+
+
+class BoundBalance:
+    """Halves or doubles ``rho`` once one bound has stopped moving while the other goes on.
+
+    Residual balancing equalises the primal and dual residuals, not the two bounds'
+    distances to the optimum: near the end of a solve one best bound can sit at the
+    optimum while the other creeps towards it for thousands of iterations. The bound that
+    still moves is the one behind, so once the gap is within ``start`` times the solve's
+    tolerance, at a bound check where the lower bound has risen by more than ``ratio``
+    times what the upper bound has fallen since the check ``window`` iterations ago, ``rho``
+    is halved (the multipliers, hence the lower bound, move faster under a smaller
+    penalty), and in the opposite case doubled; at most ``limit`` times in a solve, the
+    window restarting after each change. The first change ends residual balancing for the
+    solve (it would bring the penalty back). Only iteration counts and bounds decide.
+
+    Parameters
+    ----------
+    window : int
+        Iterations over which the bounds' progress is compared (0: off).
+    ratio : float
+        One bound's progress must exceed ``ratio`` times the other's.
+    start : float
+        Acts only once the gap is at most ``start * tol``.
+    limit : int
+        Most changes in one solve.
+    """
+
+    FACTOR = 2.0
+
+    def __init__(self, window: int, ratio: float, start: float, limit: int) -> None:
+        self.window, self.ratio, self.start, self.limit = window, ratio, start, limit
+        self.changes = 0
+        self.seen: collections.deque = collections.deque()
+
+    def factor_for(self, it: int, upper: float, lower: float, gap: float,
+                   tol: float) -> float | None:
+        """The factor to multiply ``rho`` by at the bound check of iteration ``it``.
+
+        Parameters
+        ----------
+        it : int
+            Iteration count.
+        upper, lower : float
+            The best bounds after the check.
+        gap : float
+            Their relative gap.
+        tol : float
+            The solve's tolerance.
+
+        Returns
+        -------
+        float or None
+            ``1 / FACTOR`` (the lower bound behind), :attr:`FACTOR` (the upper bound
+            behind) or None to keep ``rho``.
+        """
+        if (not self.window or self.changes >= self.limit or not np.isfinite(upper - lower)
+                or gap > self.start * tol):
+            return None
+        seen = self.seen
+        seen.append((it, upper, lower))
+        while len(seen) > 1 and seen[1][0] <= it - self.window:
+            seen.popleft()
+        i0, upper0, lower0 = seen[0]
+        if i0 > it - self.window:
+            return None
+        fell, rose = upper0 - upper, lower - lower0
+        if rose > self.ratio * fell:
+            fac = 1.0 / self.FACTOR
+        elif fell > self.ratio * rose:
+            fac = self.FACTOR
+        else:
+            return None
+        self.changes += 1
+        seen.clear()
+        seen.append((it, upper, lower))
+        return fac
 
 
 class Anderson:

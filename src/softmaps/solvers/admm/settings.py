@@ -39,6 +39,12 @@ STALL_WINDOW = (0, 400)
 #: patches the cat pair's fixed solve took 9080 iterations with a window of 400 and 6880
 #: with 800 or none, FAUST's 5680 with 400, 800 or none).
 STALL_WINDOW_FROM = 160
+#: Default window of the bound-balance rule (iterations; :class:`~.acceleration.BoundBalance`):
+#: (automatic form, fixed form). In the automatic form residual balancing settles at a
+#: penalty under which the lower bound converges last; halving the penalty once that shows
+#: cut the iterations to a gap of 1e-4 by a third at 160 patches (``docs/performance.md``,
+#: "Which bound decides the stop"). Off in the fixed form, where the stall rule raises it.
+BOUND_WINDOW = (400, 0)
 
 
 def stall_window(window: int, n_eff: float) -> int:
@@ -235,6 +241,16 @@ class Settings:
         See ``stall_window``.
     stall_limit : int
         Most doublings of ``rho`` by the stall rule in one solve.
+    bound_window : int, optional
+        Halve (double) ``rho`` when, over this many iterations, the lower (upper) bound has
+        moved more than ``bound_ratio`` times the other, once the gap is within
+        ``bound_start * tol`` (:class:`~.acceleration.BoundBalance`; 0: never); the first
+        change ends residual balancing. Default :data:`BOUND_WINDOW` of the form. Never for
+        a partial program.
+    bound_ratio, bound_start : float
+        See ``bound_window``.
+    bound_limit : int
+        Most changes of ``rho`` by the bound-balance rule in one solve.
     n_blas_threads : int or None
         BLAS threads (and PyTorch CPU threads) during the solve, restored afterwards; None:
         leave the setting alone. The dense products are small: threaded BLAS costs more in
@@ -286,6 +302,10 @@ class Settings:
     stall_window: int | None = None
     stall_fraction: float = 0.05
     stall_limit: int = 4
+    bound_window: int | None = None
+    bound_ratio: float = 10.0
+    bound_start: float = 20.0
+    bound_limit: int = 2
     n_blas_threads: int | None = 1
     n_threads: int | None = 1
     compiled: bool | None = None
@@ -329,6 +349,11 @@ class Settings:
             check(self, "stall_window", check_int("stall_window", self.stall_window, 0))
         check(self, "stall_fraction", check_positive("stall_fraction", self.stall_fraction))
         check(self, "stall_limit", check_int("stall_limit", self.stall_limit, 0))
+        if self.bound_window is not None:
+            check(self, "bound_window", check_int("bound_window", self.bound_window, 0))
+        for name in ("bound_ratio", "bound_start"):
+            check(self, name, check_positive(name, getattr(self, name)))
+        check(self, "bound_limit", check_int("bound_limit", self.bound_limit, 0))
         rb = tuple(self.restart_beta)
         if len(rb) != 3:
             raise ParameterError(f"restart_beta must be three numbers, got {self.restart_beta!r}")
@@ -371,8 +396,8 @@ class Settings:
 
     def for_form(self, fixed: bool, n_eff: float | None = None) -> "Settings":
         """These settings with the defaults of one form filled in (``relax``,
-        ``nonneg_weight``, ``check_every``, ``average_window``, ``stall_window``: the fields
-        left None).
+        ``nonneg_weight``, ``check_every``, ``average_window``, ``stall_window``,
+        ``bound_window``: the fields left None).
 
         Parameters
         ----------
@@ -389,12 +414,13 @@ class Settings:
         f = bool(fixed)
         given = dict(relax=self.relax, nonneg_weight=self.nonneg_weight,
                      check_every=self.check_every, average_window=self.average_window,
-                     stall_window=self.stall_window)
+                     stall_window=self.stall_window, bound_window=self.bound_window)
         default = dict(relax=1.9 if self.halpern else RELAX[f],
                        nonneg_weight=NONNEG_WEIGHT[f], check_every=CHECK_EVERY[f],
                        average_window=AVERAGE_WINDOW[f],
                        stall_window=(STALL_WINDOW[f] if n_eff is None
-                                     else stall_window(STALL_WINDOW[f], n_eff)))
+                                     else stall_window(STALL_WINDOW[f], n_eff)),
+                       bound_window=BOUND_WINDOW[f])
         return replace(self, **{k: default[k] if v is None else v for k, v in given.items()})
 
     def as_dict(self) -> dict:

@@ -23,8 +23,8 @@ from . import _kernels
 from .backends import get_backend
 from .blas import blas_threads
 from ..result import SolverResult, Status
-from .acceleration import (Anderson, Halpern, ResidualBalancer, StallRule, ThreadChooser,
-                           WindowAverage)
+from .acceleration import (Anderson, BoundBalance, Halpern, ResidualBalancer, StallRule,
+                           ThreadChooser, WindowAverage)
 from .certificate import Certificate, ExactMax
 from .iteration import Iteration, StateLayout
 from .settings import Settings, initial_rho
@@ -255,6 +255,8 @@ class Run:
         # made its solves several times longer)
         self.stall = StallRule(0 if program.partial is not None else s.stall_window,
                                s.stall_fraction, s.stall_limit)
+        self.bounds = BoundBalance(0 if program.partial is not None else s.bound_window,
+                                   s.bound_ratio, s.bound_start, s.bound_limit)
         self.average = WindowAverage(s.average_window)
         self.threads = solver._chooser
         self.threads.start()
@@ -347,7 +349,8 @@ class Run:
 
     def _after_check(self, it, u, u_plain) -> None:
         """The penalty updates of a bound check that did not stop the solve: residual
-        balancing when due, then the stall rule."""
+        balancing when due, then the stall rule, then the bound-balance rule (whose first
+        change ends residual balancing, which would undo it)."""
         if self.balancer.due(it):
             view, x = self.layout.view, self.it_.x
             fac = self.balancer.factor_for(
@@ -355,8 +358,13 @@ class Run:
                 *(view(u_plain, k) for k in ("Z1", "W1", "Z2", "W2")))
             if fac is not None:
                 self._scale_rho(fac, u, u_plain)
-        fac = self.stall.factor_for(it, self.cert.upper, self.cert.lower)
+        cert = self.cert
+        fac = self.stall.factor_for(it, cert.upper, cert.lower)
         if fac is not None:
+            self._scale_rho(fac, u, u_plain)
+        fac = self.bounds.factor_for(it, cert.upper, cert.lower, cert.gap, self.settings.tol)
+        if fac is not None:
+            self.balancer.stop()
             self._scale_rho(fac, u, u_plain)
 
     def _scale_rho(self, fac, u, u_plain) -> None:
