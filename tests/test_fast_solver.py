@@ -702,7 +702,7 @@ def test_settings_are_validated_in_one_place(lp):
     for bad in (dict(nonneg_weight=0), dict(check_every=0), dict(average_window=-1),
                 dict(stall_window=-1), dict(stall_fraction=0), dict(stall_limit=1.5),
                 dict(bound_window=-1), dict(bound_ratio=0), dict(bound_start=-1.0),
-                dict(bound_limit=0.5)):
+                dict(bound_limit=0.5), dict(bound_keep=-0.1)):
         with pytest.raises(ParameterError):
             Settings(**bad)
 
@@ -799,6 +799,36 @@ def test_bound_balance_moves_rho_towards_the_bound_that_lags():
     assert [far.factor_for(it, 1.0, 0.9 + 1e-6 * it, 0.1, tol)
             for it in range(20, 1001, 20)] == [None] * 50
     assert BoundBalance(0, 10.0, 20.0, 2).factor_for(1000, 1.0, 0.0, 1e-4, tol) is None
+
+
+def test_bound_balance_undoes_a_change_after_which_the_gap_closes_more_slowly():
+    from softmaps.solvers.admm.acceleration import BoundBalance
+
+    tol = 1e-4
+    rule = BoundBalance(window=100, ratio=10.0, start=20.0, limit=3)
+    # the lower bound rises, the gap halving every 100 iterations up to the change at 120 ...
+    facts = [rule.factor_for(it, 1.0, 1.0 - 1e-3 * 2.0 ** (-it / 100), 1e-3 * 2.0 ** (-it / 100),
+                             tol) for it in range(20, 121, 20)]
+    assert facts == [None] * 5 + [1.0 / BoundBalance.FACTOR]
+    # ... and closing more slowly after it: the change is undone a window later, and the
+    # rule stops for the solve
+    gap = 1e-3 * 2.0 ** -1.2
+    facts = [rule.factor_for(it, 1.0, 1.0 - gap * 0.999 ** ((it - 120) / 20), gap *
+                             0.999 ** ((it - 120) / 20), tol) for it in range(140, 601, 20)]
+    assert facts[:4] == [None] * 4 and facts[4] == BoundBalance.FACTOR
+    assert facts[5:] == [None] * (len(facts) - 5)
+    assert rule.undone == 1 and rule.changes == rule.limit
+    # a change after which the gap closes faster is kept
+    kept = BoundBalance(window=100, ratio=10.0, start=20.0, limit=1)
+    for it in range(20, 121, 20):
+        g = 1e-3 * 0.999 ** (it / 20)
+        kept.factor_for(it, 1.0, 1.0 - g, g, tol)
+    assert kept.changes == 1
+    g0 = 1e-3 * 0.999 ** 6
+    assert [kept.factor_for(it, 1.0, 1.0 - g0 * 0.5 ** ((it - 120) / 100),
+                            g0 * 0.5 ** ((it - 120) / 100), tol)
+            for it in range(140, 401, 20)] == [None] * 14
+    assert kept.undone == 0
 
 
 def test_bound_balance_ends_residual_balancing_and_keeps_the_certificate(lp):

@@ -197,18 +197,23 @@ class StallRule:
 
 
 class BoundBalance:
-    """Halves or doubles ``rho`` once one bound has stopped moving while the other goes on.
+    """Halves or doubles ``rho`` once one bound has stopped moving while the other goes on,
+    and takes the change back when the gap then closes more slowly.
 
     Residual balancing equalises the primal and dual residuals, not the two bounds'
     distances to the optimum: near the end of a solve one best bound can sit at the
     optimum while the other creeps towards it for thousands of iterations. The bound that
-    still moves is the one behind, so once the gap is within ``start`` times the solve's
-    tolerance, at a bound check where the lower bound has risen by more than ``ratio``
-    times what the upper bound has fallen since the check ``window`` iterations ago, ``rho``
-    is halved (the multipliers, hence the lower bound, move faster under a smaller
-    penalty), and in the opposite case doubled; at most ``limit`` times in a solve, the
-    window restarting after each change. The first change ends residual balancing for the
-    solve (it would bring the penalty back). Only iteration counts and bounds decide.
+    still moves is usually the one behind, so once the gap is within ``start`` times the
+    solve's tolerance, at a bound check where the lower bound has risen by more than
+    ``ratio`` times what the upper bound has fallen since the check ``window`` iterations
+    ago, ``rho`` is halved (the multipliers, hence the lower bound, move faster under a
+    smaller penalty), and in the opposite case doubled. Each change is a trial: at the
+    first check ``window`` iterations after it, the gap's rate of decrease since the change
+    (of ``log gap`` per iteration) is compared with its rate over the window before; when it
+    is below ``keep`` times that rate the change is undone and the rule stops for the
+    solve, otherwise the rule goes on, at most ``limit`` changes in a solve. (The rates
+    fluctuate from window to window with the upper bound's jumps, hence ``keep < 1``.) The first change ends residual balancing for
+    the solve (it would bring the penalty back). Only iteration counts and bounds decide.
 
     Parameters
     ----------
@@ -217,17 +222,30 @@ class BoundBalance:
     ratio : float
         One bound's progress must exceed ``ratio`` times the other's.
     start : float
-        Acts only once the gap is at most ``start * tol``.
+        Changes only once the gap is at most ``start * tol``.
     limit : int
-        Most changes in one solve.
+        Most changes in one solve (a change undone counts).
+    keep : float
+        A change is kept when the gap closes at least ``keep`` times as fast after it as
+        before it.
     """
 
     FACTOR = 2.0
 
-    def __init__(self, window: int, ratio: float, start: float, limit: int) -> None:
+    def __init__(self, window: int, ratio: float, start: float, limit: int,
+                 keep: float = 0.75) -> None:
         self.window, self.ratio, self.start, self.limit = window, ratio, start, limit
-        self.changes = 0
+        self.keep = keep
+        self.changes = self.undone = 0
+        # (iteration, upper, lower, gap) of the checks since the last change, from the
+        # latest one at least a window old
         self.seen: collections.deque = collections.deque()
+        # the change on trial: (iteration, gap, rate of the window before, factor)
+        self.trial: tuple | None = None
+
+    def _restart(self, it: int, upper: float, lower: float, gap: float) -> None:
+        self.seen.clear()
+        self.seen.append((it, upper, lower, gap))
 
     def factor_for(self, it: int, upper: float, lower: float, gap: float,
                    tol: float) -> float | None:
@@ -247,17 +265,28 @@ class BoundBalance:
         Returns
         -------
         float or None
-            ``1 / FACTOR`` (the lower bound behind), :attr:`FACTOR` (the upper bound
-            behind) or None to keep ``rho``.
+            ``1 / FACTOR`` (the lower bound behind, or a doubling undone), :attr:`FACTOR`
+            (the upper bound behind, or a halving undone) or None to keep ``rho``.
         """
-        if (not self.window or self.changes >= self.limit or not np.isfinite(upper - lower)
-                or gap > self.start * tol):
+        if not self.window or not np.isfinite(upper - lower) or not gap > 0:
             return None
         seen = self.seen
-        seen.append((it, upper, lower))
+        seen.append((it, upper, lower, gap))
         while len(seen) > 1 and seen[1][0] <= it - self.window:
             seen.popleft()
-        i0, upper0, lower0 = seen[0]
+        if self.trial is not None:
+            it_c, gap_c, before, fac = self.trial
+            if it - it_c < self.window:
+                return None
+            self.trial = None
+            if np.log(gap_c / gap) / (it - it_c) < self.keep * before:
+                self.undone += 1
+                self.changes = self.limit
+                self._restart(it, upper, lower, gap)
+                return 1.0 / fac
+        if self.changes >= self.limit or gap > self.start * tol:
+            return None
+        i0, upper0, lower0, gap0 = seen[0]
         if i0 > it - self.window:
             return None
         fell, rose = upper0 - upper, lower - lower0
@@ -268,8 +297,8 @@ class BoundBalance:
         else:
             return None
         self.changes += 1
-        seen.clear()
-        seen.append((it, upper, lower))
+        self.trial = (it, gap, np.log(gap0 / gap) / (it - i0), fac)
+        self._restart(it, upper, lower, gap)
         return fac
 
 

@@ -245,12 +245,16 @@ class Settings:
         Halve (double) ``rho`` when, over this many iterations, the lower (upper) bound has
         moved more than ``bound_ratio`` times the other, once the gap is within
         ``bound_start * tol`` (:class:`~.acceleration.BoundBalance`; 0: never); the first
-        change ends residual balancing. Default :data:`BOUND_WINDOW` of the form. Never for
+        change ends residual balancing, and a change after which the gap closes more slowly
+        is undone (``bound_keep``). Default :data:`BOUND_WINDOW` of the form. Never for
         a partial program.
     bound_ratio, bound_start : float
         See ``bound_window``.
     bound_limit : int
         Most changes of ``rho`` by the bound-balance rule in one solve.
+    bound_keep : float
+        A change of the bound-balance rule is undone (and the rule stops) when the gap then
+        closes at less than ``bound_keep`` times its rate before the change.
     n_blas_threads : int or None
         BLAS threads (and PyTorch CPU threads) during the solve, restored afterwards; None:
         leave the setting alone. The dense products are small: threaded BLAS costs more in
@@ -306,6 +310,7 @@ class Settings:
     bound_ratio: float = 10.0
     bound_start: float = 20.0
     bound_limit: int = 2
+    bound_keep: float = 0.75
     n_blas_threads: int | None = 1
     n_threads: int | None = 1
     compiled: bool | None = None
@@ -354,6 +359,7 @@ class Settings:
         for name in ("bound_ratio", "bound_start"):
             check(self, name, check_positive(name, getattr(self, name)))
         check(self, "bound_limit", check_int("bound_limit", self.bound_limit, 0))
+        check(self, "bound_keep", check_float("bound_keep", self.bound_keep, low=0.0))
         rb = tuple(self.restart_beta)
         if len(rb) != 3:
             raise ParameterError(f"restart_beta must be three numbers, got {self.restart_beta!r}")

@@ -256,7 +256,8 @@ class Run:
         self.stall = StallRule(0 if program.partial is not None else s.stall_window,
                                s.stall_fraction, s.stall_limit)
         self.bounds = BoundBalance(0 if program.partial is not None else s.bound_window,
-                                   s.bound_ratio, s.bound_start, s.bound_limit)
+                                   s.bound_ratio, s.bound_start, s.bound_limit,
+                                   s.bound_keep)
         self.average = WindowAverage(s.average_window)
         self.threads = solver._chooser
         self.threads.start()
