@@ -135,6 +135,27 @@ class ResidualBalancer:
         return fac
 
 
+class _Window:
+    """The bound checks of the last ``window`` iterations: :meth:`push` records one and
+    returns the latest earlier check at least ``window`` iterations old (None while there is
+    none since the last :meth:`restart`)."""
+
+    def __init__(self, window: int) -> None:
+        self.window = window
+        self.seen: collections.deque = collections.deque()
+
+    def push(self, it: int, *values: float) -> tuple | None:
+        seen = self.seen
+        seen.append((it,) + values)
+        while len(seen) > 1 and seen[1][0] <= it - self.window:
+            seen.popleft()
+        return seen[0] if seen[0][0] <= it - self.window else None
+
+    def restart(self, it: int, *values: float) -> None:
+        self.seen.clear()
+        self.seen.append((it,) + values)
+
+
 class StallRule:
     """Doubles ``rho`` when both bounds stall.
 
@@ -159,9 +180,7 @@ class StallRule:
     def __init__(self, window: int, fraction: float, limit: int) -> None:
         self.window, self.fraction, self.limit = window, fraction, limit
         self.raises = 0
-        # (iteration, upper, lower) of the checks since the last change, from the latest
-        # one at least a window old
-        self.seen: collections.deque = collections.deque()
+        self.checks = _Window(window)   # (iteration, upper, lower) since the last change
 
     def factor_for(self, it: int, upper: float, lower: float) -> float | None:
         """The factor to multiply ``rho`` by at the bound check of iteration ``it``.
@@ -180,19 +199,15 @@ class StallRule:
         """
         if not self.window or self.raises >= self.limit or not np.isfinite(upper - lower):
             return None
-        seen = self.seen
-        seen.append((it, upper, lower))
-        while len(seen) > 1 and seen[1][0] <= it - self.window:
-            seen.popleft()
-        i0, upper0, lower0 = seen[0]
-        if i0 > it - self.window:
+        old = self.checks.push(it, upper, lower)
+        if old is None:
             return None
+        _, upper0, lower0 = old
         least = self.fraction * (upper - lower)
         if upper0 - upper >= least or lower - lower0 >= least:
             return None
         self.raises += 1
-        seen.clear()
-        seen.append((it, upper, lower))
+        self.checks.restart(it, upper, lower)
         return self.FACTOR
 
 
@@ -237,15 +252,9 @@ class BoundBalance:
         self.window, self.ratio, self.start, self.limit = window, ratio, start, limit
         self.keep = keep
         self.changes = self.undone = 0
-        # (iteration, upper, lower, gap) of the checks since the last change, from the
-        # latest one at least a window old
-        self.seen: collections.deque = collections.deque()
+        self.checks = _Window(window)   # (iteration, upper, lower, gap) since the last change
         # the change on trial: (iteration, gap, rate of the window before, factor)
         self.trial: tuple | None = None
-
-    def _restart(self, it: int, upper: float, lower: float, gap: float) -> None:
-        self.seen.clear()
-        self.seen.append((it, upper, lower, gap))
 
     def factor_for(self, it: int, upper: float, lower: float, gap: float,
                    tol: float) -> float | None:
@@ -270,10 +279,7 @@ class BoundBalance:
         """
         if not self.window or not np.isfinite(upper - lower) or not gap > 0:
             return None
-        seen = self.seen
-        seen.append((it, upper, lower, gap))
-        while len(seen) > 1 and seen[1][0] <= it - self.window:
-            seen.popleft()
+        old = self.checks.push(it, upper, lower, gap)
         if self.trial is not None:
             it_c, gap_c, before, fac = self.trial
             if it - it_c < self.window:
@@ -282,13 +288,11 @@ class BoundBalance:
             if np.log(gap_c / gap) / (it - it_c) < self.keep * before:
                 self.undone += 1
                 self.changes = self.limit
-                self._restart(it, upper, lower, gap)
+                self.checks.restart(it, upper, lower, gap)
                 return 1.0 / fac
-        if self.changes >= self.limit or gap > self.start * tol:
+        if self.changes >= self.limit or gap > self.start * tol or old is None:
             return None
-        i0, upper0, lower0, gap0 = seen[0]
-        if i0 > it - self.window:
-            return None
+        i0, upper0, lower0, gap0 = old
         fell, rose = upper0 - upper, lower - lower0
         if rose > self.ratio * fell:
             fac = 1.0 / self.FACTOR
@@ -298,7 +302,7 @@ class BoundBalance:
             return None
         self.changes += 1
         self.trial = (it, gap, np.log(gap0 / gap) / (it - i0), fac)
-        self._restart(it, upper, lower, gap)
+        self.checks.restart(it, upper, lower, gap)
         return fac
 
 
