@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import shlex
+import shutil
 import statistics
 import subprocess
 import sys
@@ -108,6 +109,7 @@ def main(argv=None) -> None:
     finally:
         subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force",
                         str(worktree)], capture_output=True)
+        shutil.rmtree(tmp, ignore_errors=True)   # the built programs
     command = "python benchmarks/bench_ab.py " + shlex.join(argv if argv is not None
                                                              else sys.argv[1:])
     text = (f"# bench_ab.py\n\n`{command.strip()}` (base: {args.base}; work: the working "

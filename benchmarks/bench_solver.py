@@ -42,6 +42,7 @@ import json
 import os
 import pickle
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -274,6 +275,23 @@ def main(argv=None) -> None:
     emit("| pair | N | solver | variables | seconds | iterations | peak MB | gap | objective "
          "| status |")
     emit("|---|---|---|---|---|---|---|---|---|---|")
+    try:
+        _rows(args, sizes, solvers, cache, env, rows, emit)
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)   # the built programs (100s of MB at 320)
+    command = "python benchmarks/bench_solver.py " + " ".join(argv if argv is not None
+                                                               else sys.argv[1:])
+    text = (f"# bench_solver.py\n\n`{command.strip()}` ({os.cpu_count()} cores, one solve "
+            "at a time)\n\n" + "\n".join(lines) + "\n")
+    args.out.mkdir(parents=True, exist_ok=True)
+    _write(args.out / "bench_solver.md", text)
+    _write(args.out / "bench_solver.json", json.dumps(rows, indent=1))
+    if args.json is not None:
+        _write(args.json, json.dumps(rows, indent=1))
+
+
+def _rows(args, sizes, solvers, cache: Path, env: dict, rows: list, emit) -> None:
+    """Build each program into ``cache`` and run its solves, appending to ``rows``."""
     for pair in args.pairs:
         for n in sizes:
             path = build(pair, n, args.beta, cache)
@@ -297,15 +315,6 @@ def main(argv=None) -> None:
                      f"{row.get('iterations', '-')} | "
                      f"{row.get('peak_mb', float('nan')):.0f} | {gap_s} | "
                      f"{'-' if obj is None else f'{obj:.6g}'} | {row.get('status')} |")
-    command = "python benchmarks/bench_solver.py " + " ".join(argv if argv is not None
-                                                               else sys.argv[1:])
-    text = (f"# bench_solver.py\n\n`{command.strip()}` ({os.cpu_count()} cores, one solve "
-            "at a time)\n\n" + "\n".join(lines) + "\n")
-    args.out.mkdir(parents=True, exist_ok=True)
-    _write(args.out / "bench_solver.md", text)
-    _write(args.out / "bench_solver.json", json.dumps(rows, indent=1))
-    if args.json is not None:
-        _write(args.json, json.dumps(rows, indent=1))
 
 
 def _write(path: Path, text: str) -> None:

@@ -41,9 +41,10 @@ STALL_WINDOW = (0, 400)
 STALL_WINDOW_FROM = 160
 #: Default window of the bound-balance rule (iterations; :class:`~.acceleration.BoundBalance`):
 #: (automatic form, fixed form). In the automatic form residual balancing settles at a
-#: penalty under which the lower bound converges last; halving the penalty once that shows
-#: cut the iterations to a gap of 1e-4 by a third at 160 patches (``docs/performance.md``,
-#: "Which bound decides the stop"). Off in the fixed form, where the stall rule raises it.
+#: penalty under which the lower bound often converges last; halving the penalty once that
+#: shows took 28 % fewer iterations to a gap of 1e-4 over six pairs at 160 patches and 6 %
+#: at 80 (``docs/performance.md``, "Which bound decides the stop"). Off in the fixed form,
+#: where it gained nothing and the stall rule raises the penalty.
 BOUND_WINDOW = (400, 0)
 
 
