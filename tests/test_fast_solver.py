@@ -841,6 +841,8 @@ def test_bound_balance_ends_residual_balancing_and_keeps_the_certificate(lp):
     assert res.gap <= 1e-4
     # it acted, and residual balancing did not check again after its first change
     assert run.bounds.changes >= 1 and run.balancer.every == 0
+    assert res.info["bound_changes"] == run.bounds.changes
+    assert res.info["bound_undone"] == run.bounds.undone
     off = Solver(lp, **dict(opts, bound_window=0)).start(None)
     ref = off.solve()
     assert off.bounds.changes == 0 and ref.gap <= 1e-4
