@@ -16,7 +16,8 @@ bound that arrives last is the one the iterations are spent on.
 
 Every solve runs on one thread. Iteration counts and bounds do not depend on the machine's
 load. Writes the table to ``--out`` and its rows beside it (``.json``), each replaced
-atomically; the reference brackets are kept in the ``--cache`` folder for the next run. Needs the meshes of ``$SOFTMAPS_DATA`` (see ``bench_settings.py``).
+atomically; the reference brackets are kept in the ``--cache`` folder for the next run.
+Needs the meshes of ``$SOFTMAPS_DATA`` (see ``bench_settings.py``).
 """
 from __future__ import annotations
 
@@ -116,8 +117,8 @@ def main(argv=None) -> int:
     for n in args.sizes:
         for pair in args.pairs:
             prog = program(pair, n, cache)
-            ref = reference(prog, cache / f"ref_{pair.replace(' ', '_')}_{n}_{args.ref_tol:g}.json",
-                            args.ref_tol, args.ref_max_iter)
+            ref_path = cache / f"ref_{pair.replace(' ', '_')}_{n}_{args.ref_tol:g}.json"
+            ref = reference(prog, ref_path, args.ref_tol, args.ref_max_iter)
             bracket = (ref["lower"], ref["upper"])
             for name, options in variants:
                 r = study(prog, options, args.tol, bracket)

@@ -8,6 +8,9 @@
   the fixed form's tail the exactly feasible upper bound can stay put for thousands of
   iterations, the iterate's edge constraints slightly violated, and a larger penalty pushes
   the iterate to them.
+* The bound-balance rule (automatic form) halves ``rho`` when, near the end, the lower bound
+  still rises while the upper bound has stopped falling (doubles it in the opposite case),
+  and undoes a change after which the gap closes more slowly.
 * Anderson acceleration (type II, safeguarded): extrapolate from the last few fixed-point
   residuals; an extrapolated point whose residual grows too much is rejected.
 * Halpern anchoring with adaptive restarts (as in r2HPDHG / PDLP):
@@ -227,8 +230,9 @@ class BoundBalance:
     (of ``log gap`` per iteration) is compared with its rate over the window before; when it
     is below ``keep`` times that rate the change is undone and the rule stops for the
     solve, otherwise the rule goes on, at most ``limit`` changes in a solve. (The rates
-    fluctuate from window to window with the upper bound's jumps, hence ``keep < 1``.) The first change ends residual balancing for
-    the solve (it would bring the penalty back). Only iteration counts and bounds decide.
+    fluctuate from window to window with the upper bound's jumps, hence ``keep < 1``.)
+    The first change ends residual balancing for the solve (it would bring the penalty
+    back). Only iteration counts and bounds decide.
 
     Parameters
     ----------
