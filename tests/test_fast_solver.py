@@ -849,6 +849,52 @@ def test_bound_balance_ends_residual_balancing_and_keeps_the_certificate(lp):
     assert rel(res.objective, ref.objective) <= 2e-4
 
 
+def test_check_schedule_skips_checks_far_from_the_tolerance():
+    from softmaps.solvers.admm.acceleration import CheckSchedule
+
+    tol = 1e-4
+    sched = CheckSchedule(horizon=100)
+    # the gap closes by a factor 10 every 1000 iterations and reaches tol at iteration 3010
+    gap = lambda it: 1e-1 * 10.0 ** (-(it - 10) / 1000.0)   # noqa: E731
+    evaluated = []
+    for it in range(20, 4001, 20):
+        if sched.due(it, tol):
+            evaluated.append(it)
+            sched.record(it, gap(it))
+            if gap(it) <= tol:
+                break
+    # every check until the rate is measured over a full window, then those that the rate
+    # puts within the horizon (100 iterations) of the stop
+    assert evaluated == list(range(20, 221, 20)) + list(range(2920, 3021, 20))
+    assert sched.skipped == 3020 // 20 - len(evaluated)
+    # a gap that has not moved over the window predicts nothing: wait
+    flat = CheckSchedule(horizon=100)
+    for it in (100, 200, 300, 400):
+        flat.record(it, 1e-2)
+    assert not flat.due(420, tol)
+    # a horizon of 0, or a gap within the tolerance: every check
+    assert CheckSchedule(horizon=0).due(20, tol)
+    flat.record(440, 5e-5)
+    assert flat.due(460, tol)
+
+
+@pytest.mark.parametrize("lam", [None, 5.0])
+def test_check_schedule_certifies_the_same_optimum_with_fewer_bound_evaluations(lp, lam):
+    from softmaps.solvers.admm import Solver
+
+    every = Solver(lp, check_horizon=0).solve(lam)
+    sched = Solver(lp).solve(lam)
+    assert every.info["checks_skipped"] == 0 and sched.info["checks_skipped"] > 0
+    assert sched.gap <= 1e-4 and every.gap <= 1e-4
+    assert rel(sched.objective, every.objective) <= 2e-4
+    hist = sched.info["history"]
+    assert len(hist) < len(every.info["history"])
+    step = 20 if lam is None else 40
+    assert all(h[0] % step == 0 for h in hist)
+    # the checks that were not evaluated are those between the evaluated ones
+    assert len(hist) + sched.info["checks_skipped"] == sched.iterations // step
+
+
 def test_per_solve_tolerance_and_reference_objects(lp):
     from softmaps.solvers import make_solver
 
@@ -1055,8 +1101,10 @@ def test_a_run_in_stages_has_the_iterates_of_one_solve(lp, qp, case, form):
     prog = lp if case == "lp" else qp
     lam = None if form == "auto" else 0.5 * lambda_star(prog, solve_fast(prog, None).A)
     # a short residual-balancing interval, so that a stage stops at a check where the
-    # penalty changes; the iteration cap ends both solves at the same step
-    solver = Solver(prog, max_iter=600, tol=1e-12, balance_every=20, balance_ratio=2.0)
+    # penalty changes; the iteration cap ends both solves at the same step; every check
+    # evaluates the bounds (the check schedule follows each stage's tolerance)
+    solver = Solver(prog, max_iter=600, tol=1e-12, balance_every=20, balance_ratio=2.0,
+                    check_horizon=0)
     whole = solver.solve(lam)
     run = solver.start(lam)
     first = run.solve(tol=1e-2)

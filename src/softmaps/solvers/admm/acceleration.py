@@ -11,6 +11,8 @@
 * The bound-balance rule (automatic form) halves ``rho`` when, near the end, the lower bound
   still rises while the upper bound has stopped falling (doubles it in the opposite case),
   and undoes a change after which the gap closes more slowly.
+* The check schedule evaluates the bounds at a bound check only when that check can stop
+  the solve or completes an average (:class:`CheckSchedule`).
 * Anderson acceleration (type II, safeguarded): extrapolate from the last few fixed-point
   residuals; an extrapolated point whose residual grows too much is rejected.
 * Halpern anchoring with adaptive restarts (as in r2HPDHG / PDLP):
@@ -32,7 +34,7 @@ import collections
 
 import numpy as np
 
-__all__ = ["ResidualBalancer", "StallRule", "BoundBalance", "Anderson", "Halpern", "WindowAverage",
+__all__ = ["ResidualBalancer", "StallRule", "BoundBalance", "CheckSchedule", "Anderson", "Halpern", "WindowAverage",
            "ThreadChooser"]
 
 
@@ -157,6 +159,72 @@ class _Window:
     def restart(self, it: int, *values: float) -> None:
         self.seen.clear()
         self.seen.append((it,) + values)
+
+
+class CheckSchedule:
+    """Which bound checks evaluate the bounds.
+
+    The bounds cost a few iterations' work, and most checks of a long solve cannot stop it:
+    the gap closes at a steady log-rate, far from the tolerance. A check evaluates them
+    when :meth:`due` says so: while the last evaluated check has no earlier one at least
+    :attr:`RATE_WINDOW` iterations before it (the start of a solve, where the short
+    ``lambda*`` solves end), or when the log-rate of the gap between those two checks puts
+    the tolerance within ``horizon`` iterations of this check,
+
+    ``log(gap / tol) / rate <= (it - it_last) + horizon``, ``rate = log(gap_ref / gap) /
+    (it_last - it_ref)``.
+
+    A gap that has not moved over the window predicts nothing: the check waits. The caller
+    also evaluates the checks that complete an average (their candidates need the bounds)
+    and the last one of a solve, so a gap that closes by a jump is seen at the next average.
+    Only iteration counts and gaps decide, never the clock.
+
+    Parameters
+    ----------
+    horizon : int
+        Iterations of look-ahead (0: every check is due).
+    """
+
+    #: Iterations over which the gap's rate is measured.
+    RATE_WINDOW = 200
+
+    def __init__(self, horizon: int) -> None:
+        self.horizon = horizon
+        self.evaluated = _Window(self.RATE_WINDOW)
+        self.last: tuple | None = None
+        self.ref: tuple | None = None
+        self.skipped = 0
+
+    def record(self, it: int, gap: float) -> None:
+        """Note the gap of an evaluated check at iteration ``it``."""
+        self.last = (it, gap)
+        self.ref = self.evaluated.push(it, gap)
+
+    def due(self, it: int, tol: float) -> bool:
+        """Whether the check at iteration ``it`` should evaluate the bounds (counted in
+        :attr:`skipped` when not).
+
+        Parameters
+        ----------
+        it : int
+            Iteration count.
+        tol : float
+            The gap at which the solve stops.
+
+        Returns
+        -------
+        bool
+        """
+        if self.horizon <= 0 or self.last is None or self.ref is None:
+            return True
+        (it1, g1), (it0, g0) = self.last, self.ref[:2]
+        if not (np.isfinite(g0) and np.isfinite(g1)) or g1 <= tol or it1 <= it0:
+            return True
+        rate = np.log(g0 / g1) / (it1 - it0) if g1 > 0 else np.inf
+        if rate > 0 and np.log(g1 / tol) / rate <= (it - it1) + self.horizon:
+            return True
+        self.skipped += 1
+        return False
 
 
 class StallRule:

@@ -422,7 +422,7 @@ class Certificate:
             self.bounds = (ts * c1, ts * c2)
 
     def update(self, A, G1, G2, Z0, duals, force_exact: bool = False,
-               averaged=None) -> float:
+               averaged=None, checks: int = 1) -> float:
         """Update both bounds at the iterate ``(A, G1, G2)``; return the relative gap.
 
         Parameters
@@ -444,6 +444,10 @@ class Certificate:
             An average of iterates (map and its flows, shaped as above): one more
             candidate map, whose exact GEMDs are evaluated near the end whenever its flow
             bound is not the best.
+        checks : int
+            Bound checks this update stands for (the solver's checks since its last
+            update, :class:`~.acceleration.CheckSchedule`): the newest map's exact GEMDs
+            are paced by checks.
 
         Returns
         -------
@@ -466,8 +470,9 @@ class Certificate:
         elif near and latest is not None and latest[0] > self.upper and self.exact_period:
             # the newest map's flow bound is looser than the best exact bound, but its
             # exact GEMDs may be tighter: evaluate them every exact_period such checks
-            self.n_near += 1
-            if self.n_near % self.exact_period == 0:
+            self.n_near += checks
+            if self.n_near >= self.exact_period:
+                self.n_near = 0
                 t0 = time.perf_counter()
                 self._exact_latest(latest)
                 self.exact_seconds += time.perf_counter() - t0

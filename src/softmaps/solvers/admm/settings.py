@@ -29,6 +29,12 @@ RELAX = (1.8, 1.9)
 #: form's short solve for lambda* stops sooner with the finer checks.
 CHECK_EVERY = (20, 40)
 AVERAGE_WINDOW = (10, 5)
+#: Default horizon of the bound checks (iterations; :class:`~.acceleration.CheckSchedule`).
+#: Between two averaged candidates a check evaluates the bounds only when the gap's recent
+#: rate puts the tolerance within this many iterations; the other checks only sample the
+#: iterate for the averages. A check costs about three iterations, so evaluating every one
+#: spent 15-20 % of an automatic solve on bounds that could not stop it.
+CHECK_HORIZON = 100
 #: Default stall window of the penalty (iterations; :class:`~.acceleration.StallRule`):
 #: (automatic form, fixed form). Off in the automatic form, whose residual balancing moves
 #: ``rho`` itself and where raising it on a stall made some solves much longer.
@@ -192,8 +198,14 @@ class Settings:
         Over-relaxation factor in ``(0, 2)``; default :data:`RELAX` of the form (1.9 with
         ``halpern``).
     check_every : int, optional
-        Iterations between bound evaluations (each costs a few iterations); default
-        :data:`CHECK_EVERY` of the form.
+        Iterations between bound checks; default :data:`CHECK_EVERY` of the form. Every
+        check samples the iterate for the averages (``average_window``); it evaluates the
+        bounds (a few iterations' work) when it completes an average, when the gap's recent
+        rate puts the tolerance within ``check_horizon`` iterations, and for the last
+        iterate of a solve.
+    check_horizon : int
+        See ``check_every`` (:class:`~.acceleration.CheckSchedule`); 0: the bounds at every
+        check.
     flow_power, kappa_factor : float
         Metric of the splitting: flows scaled by ``l^flow_power``, disposal by
         ``kappa_factor * d``.
@@ -288,6 +300,7 @@ class Settings:
     rho_scale: float | None = None
     relax: float | None = None
     check_every: int | None = None
+    check_horizon: int = CHECK_HORIZON
     flow_power: float = 0.0
     kappa_factor: float = 1.0
     block_weight: float = 1.0
@@ -332,6 +345,7 @@ class Settings:
                                              low_open=True, high_open=True))
         if self.check_every is not None:
             check(self, "check_every", check_int("check_every", self.check_every, 1))
+        check(self, "check_horizon", check_int("check_horizon", self.check_horizon, 0))
         check(self, "flow_power", check_float("flow_power", self.flow_power))
         for name in ("kappa_factor", "block_weight", "exact_factor", "safeguard",
                      "balance_ratio"):

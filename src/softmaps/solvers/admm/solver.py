@@ -23,8 +23,8 @@ from . import _kernels
 from .backends import get_backend
 from .blas import blas_threads
 from ..result import SolverResult, Status
-from .acceleration import (Anderson, BoundBalance, Halpern, ResidualBalancer, StallRule,
-                           ThreadChooser, WindowAverage)
+from .acceleration import (Anderson, BoundBalance, CheckSchedule, Halpern, ResidualBalancer,
+                           StallRule, ThreadChooser, WindowAverage)
 from .certificate import Certificate, ExactMax
 from .iteration import Iteration, StateLayout
 from .settings import Settings, initial_rho
@@ -158,7 +158,9 @@ class Solver:
             ``A``, ``gap`` = the certified relative gap, ``status`` ``optimal``,
             ``time_limit`` or ``max_iter``; ``info`` with ``lower``, ``upper``, ``y`` (fixed
             form: the largest edge GEMD), ``stop``, ``history`` (iteration, seconds, upper,
-            lower, gap, rho at each bound check), ``state`` (for a warm start) and counts.
+            lower, gap, rho at each bound check that evaluated the bounds), ``state`` (for a
+            warm start), ``check_seconds`` (spent in bound checks and penalty rules),
+            ``checks_skipped`` (checks that only sampled the iterate) and counts.
             Never warns: the caller decides what a non-optimal stop means.
 
         Raises
@@ -210,7 +212,11 @@ class Run:
     iterates are those of one uninterrupted solve. The certificate evaluates exact GEMDs
     once the gap is within ``exact_factor`` times the tolerance of the stage running, so a
     loose first stage starts them sooner, and the stop of a later stage can differ from the
-    uninterrupted solve's by a few bound checks either way.
+    uninterrupted solve's by a few bound checks either way. Which checks evaluate the bounds
+    also follows the stage's tolerance (:class:`~.acceleration.CheckSchedule`), and the
+    stall and bound-balance rules act at those checks only: where they change the penalty,
+    the iterates of the stages can differ from the uninterrupted solve's as well
+    (``check_horizon=0`` evaluates every check).
     """
 
     def __init__(self, solver: Solver, settings: Settings, lam, warm_start) -> None:
@@ -259,6 +265,9 @@ class Run:
                                    s.bound_ratio, s.bound_start, s.bound_limit,
                                    s.bound_keep)
         self.average = WindowAverage(s.average_window)
+        self.schedule = CheckSchedule(s.check_horizon)
+        self.samples = 0   # checks since the last one that evaluated the bounds
+        self.check_seconds = 0.0
         self.threads = solver._chooser
         self.threads.start()
         self.exact_start = solver.exact_max.evaluated
@@ -324,11 +333,12 @@ class Run:
                 b2.kappa * rho * b2.omega[:, None] * W2[:, b2.Ee:],
                 self.rho0 * view(u, "W0") if self.nonneg_block else None)
 
-    def _certify(self, u, extra=(), force_exact=False, averaged=None) -> float:
+    def _certify(self, u, extra=(), force_exact=False, averaged=None, checks=1) -> float:
         x = self.it_.x
         Z0 = self.layout.view(u, "Z0") if self.nonneg_block else None
         return self.cert.update(x["A"], x["G1"], x["G2"], Z0,
-                                (self._own_duals(u),) + tuple(extra), force_exact, averaged)
+                                (self._own_duals(u),) + tuple(extra), force_exact, averaged,
+                                checks=checks)
 
     def _residual(self, u, gu):
         """The fixed-point residual ``(g(u) - u)`` (weighted) and its norm."""
@@ -348,10 +358,11 @@ class Run:
                  else u_plain)
         return u
 
-    def _after_check(self, it, u, u_plain) -> None:
+    def _after_check(self, it, u, u_plain, evaluated: bool = True) -> None:
         """The penalty updates of a bound check that did not stop the solve: residual
-        balancing when due, then the stall rule, then the bound-balance rule (whose first
-        change ends residual balancing, which would undo it)."""
+        balancing when due, then, when the check evaluated the bounds, the stall rule and
+        the bound-balance rule (whose first change ends residual balancing, which would
+        undo it)."""
         if self.balancer.due(it):
             view, x = self.layout.view, self.it_.x
             fac = self.balancer.factor_for(
@@ -359,6 +370,8 @@ class Run:
                 *(view(u_plain, k) for k in ("Z1", "W1", "Z2", "W2")))
             if fac is not None:
                 self._scale_rho(fac, u, u_plain)
+        if not evaluated:
+            return
         cert = self.cert
         fac = self.stall.factor_for(it, cert.upper, cert.lower)
         if fac is not None:
@@ -383,21 +396,29 @@ class Run:
         if self.halpern is not None:
             self.halpern.reset()
 
-    def _check(self, it, u, gu, fn) -> str | None:
-        """Bound check at iteration ``it``: the stop reason, or None to go on."""
+    def _check(self, it, u, gu, fn) -> tuple[str | None, bool]:
+        """Bound check at iteration ``it``: the stop reason (None to go on), and whether the
+        check evaluated the bounds (:class:`~.acceleration.CheckSchedule`)."""
         s, xp, x = self.settings, self.xp, self.it_.x
-        if not (bool(xp.all(xp.isfinite(x["A"]))) and bool(xp.all(xp.isfinite(u)))):
-            raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
         extra = [(x["Ux1"], x["Ux2"], x.get("M0x"))]
         parts = dict(A=x["A"], G1=x["G1"], G2=x["G2"], U1=x["Ux1"], U2=x["Ux2"])
         if self.nonneg_block:
             parts["M0"] = x["M0x"]
         avg = self.average.push(parts)
+        self.samples += 1
+        last = self._elapsed() >= s.time_limit or it >= s.max_iter
+        if avg is None and not last and not self.schedule.due(it, s.tol):
+            return None, False
+        # (every step's residual is checked; the iterate itself at evaluated checks)
+        if not (bool(xp.all(xp.isfinite(x["A"]))) and bool(xp.all(xp.isfinite(u)))):
+            raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
         averaged = None
         if avg is not None:
             extra.append((avg["U1"], avg["U2"], avg.get("M0"), avg["A"]))
             averaged = (avg["A"], avg["G1"], avg["G2"])
-        gap = self._certify(gu, extra=extra, averaged=averaged)
+        gap = self._certify(gu, extra=extra, averaged=averaged, checks=self.samples)
+        self.samples = 0
+        self.schedule.record(it, gap)
         elapsed, seconds = self._elapsed(), self._seconds()
         cert = self.cert
         self.history.append((it, seconds, cert.upper, cert.lower, gap, self.rho))
@@ -409,12 +430,12 @@ class Run:
                   f"lo {cert.lower:.8e} gap {gap:.2e} rho {self.rho:.3e} res {fn:.2e} "
                   f"aa {self.anderson.steps} rej {self.anderson.rejected}", flush=True)
         if gap <= s.tol:
-            return "tolerance"
+            return "tolerance", True
         if elapsed >= s.time_limit:
-            return "time_limit"
+            return "time_limit", True
         if it >= s.max_iter:
-            return "max_iter"
-        return None
+            return "max_iter", True
+        return None, True
 
     def loop(self) -> SolverResult:
         """Iterate from the stored state until a stop; store the state again."""
@@ -447,11 +468,14 @@ class Run:
             res_plain, u_plain = fn, gu
             u = self._accelerate(gu, f, fn, it)
             if it % s.check_every == 0 or it >= s.max_iter:
-                stop = self._check(it, u, gu, fn)
+                t_check = time.perf_counter()
+                stop, evaluated = self._check(it, u, gu, fn)
+                if stop is None:
+                    self._after_check(it, u, u_plain, evaluated)
+                self.check_seconds += time.perf_counter() - t_check
                 if stop is not None:
                     self.pending = True
                     break
-                self._after_check(it, u, u_plain)
             elif self._elapsed() >= s.time_limit and self.cert.A is not None and want_ux:
                 stop = "time_limit"   # (the step that formed the flows, see above)
                 break
@@ -490,7 +514,9 @@ class Run:
             two_threads=bool(self.threads.parallel), thread_switches=self.threads.switches,
             restarts=0 if self.halpern is None else self.halpern.restarts,
             stall_raises=self.stall.raises, bound_changes=self.bounds.changes,
-            bound_undone=self.bounds.undone, y=cert.y, backend=bk.name,
+            bound_undone=self.bounds.undone, checks_skipped=self.schedule.skipped,
+            check_seconds=self.check_seconds,
+            y=cert.y, backend=bk.name,
             setup_seconds=solver.setup_seconds,
             dual=None if cert.dual is None else tuple(bk.to_numpy(d) for d in cert.dual),
             state=dict(u=bk.to_numpy(u_plain), rho=self.rho, rho0=self.rho0,
