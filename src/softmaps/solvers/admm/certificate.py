@@ -421,26 +421,6 @@ class Certificate:
             self.upper, self.A, self.y, self.exact = val, bk.copy(Pf), yy, True
             self.bounds = (ts * c1, ts * c2)
 
-    def sample_upper(self, A, G1, G2, Z0) -> float:
-        """Only the flow-bounded upper bound at the iterate (a check that does not evaluate
-        the lower bound; :class:`~.acceleration.CheckSchedule`); return the relative gap.
-
-        The tail's iterates oscillate around the optimum, so the best upper bound gains
-        from every iterate it sees, while the lower bound creeps steadily up.
-
-        Parameters
-        ----------
-        A, G1, G2, Z0
-            As for :meth:`update`.
-
-        Returns
-        -------
-        float
-            The relative gap of the best bounds.
-        """
-        self._upper(A, G1, G2, Z0 if self.nonneg_block else None)
-        return self.gap
-
     def update(self, A, G1, G2, Z0, duals, force_exact: bool = False,
                averaged=None, checks: int = 1) -> float:
         """Update both bounds at the iterate ``(A, G1, G2)``; return the relative gap.

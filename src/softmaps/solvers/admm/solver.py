@@ -370,6 +370,8 @@ class Run:
                 *(view(u_plain, k) for k in ("Z1", "W1", "Z2", "W2")))
             if fac is not None:
                 self._scale_rho(fac, u, u_plain)
+        if not evaluated:
+            return
         cert = self.cert
         fac = self.stall.factor_for(it, cert.upper, cert.lower)
         if fac is not None:
@@ -406,9 +408,7 @@ class Run:
         self.samples += 1
         last = self._elapsed() >= s.time_limit or it >= s.max_iter
         if avg is None and not last and not self.schedule.due(it, s.tol):
-            Z0 = self.layout.view(gu, "Z0") if self.nonneg_block else None
-            if self.cert.sample_upper(x["A"], x["G1"], x["G2"], Z0) > s.tol:
-                return None, False
+            return None, False
         # (every step's residual is checked; the iterate itself at evaluated checks)
         if not (bool(xp.all(xp.isfinite(x["A"]))) and bool(xp.all(xp.isfinite(u)))):
             raise SolverError(f"fast solver diverged (non-finite iterate at iteration {it})")
