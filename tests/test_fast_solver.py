@@ -979,9 +979,11 @@ def test_callback_sees_every_bound_check(lp):
     checks = []
     res = Solver(lp, check_every=20).solve(None, callback=checks.append)
     hist = res.info["history"]
-    assert len(checks) == len(hist) >= 1
-    assert [c.iteration for c in checks] == [h[0] for h in hist]
+    # every check, the ones that evaluated the bounds (the history) among them
+    assert len(checks) == res.iterations // 20 >= len(hist) >= 1
+    assert {h[0] for h in hist} <= {c.iteration for c in checks}
     assert all(c.iteration % 20 == 0 or c.iteration == res.iterations for c in checks)
+    assert all(b.lower >= a.lower and b.upper <= a.upper for a, b in zip(checks, checks[1:]))
     # the bounds bracket the certified optimum at every check
     assert all(c.lower <= res.objective + 1e-9 * abs(res.objective) for c in checks)
     assert not any(c.fixed for c in checks)

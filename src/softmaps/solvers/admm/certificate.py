@@ -255,7 +255,7 @@ def dual_fixed(S, phi, beta: float, lam: float, U1, U2, partial: str | None = No
 
 
 class Certificate:
-    """Best bounds of one solve, updated at every bound check.
+    """Best bounds of one solve, updated at the bound checks that evaluate them.
 
     Parameters
     ----------

@@ -2,8 +2,9 @@
 
 ``Solver(program).solve(lam)`` solves the automatic-lambda program (``lam=None``, the
 paper's Appendix A) or the fixed-lambda program (4) to a certified relative gap: ADMM on the
-splitting of :mod:`.iteration` [BPCPE11], with the bounds of :mod:`.certificate` every
-``check_every`` iterations. The structure (eigendecompositions of the two weighted
+splitting of :mod:`.iteration` [BPCPE11], with a bound check every ``check_every``
+iterations that evaluates the bounds of :mod:`.certificate` when it can matter
+(:class:`~.acceleration.CheckSchedule`). The structure (eigendecompositions of the two weighted
 Laplacians, exact-GEMD ground distances) is built once and serves every solve; ``docs/method.md``
 gives the mathematics.
 """
@@ -146,8 +147,10 @@ class Solver:
             This solve's gap and time limit, in place of the settings' (e.g. a coarse
             ``lambda*`` before a fixed solve).
         callback : callable, optional
-            Called with a :class:`Check` (iteration, seconds, bounds, gap) at every bound check
-            (every ``check_every`` iterations); for progress displays. It must not raise: an
+            Called with a :class:`Check` (iteration, seconds, best bounds so far, gap) at
+            every bound check (every ``check_every`` iterations; a check that does not
+            evaluate the bounds passes them as they stand); for progress displays. It must
+            not raise: an
             exception it raises ends the solve and propagates.
 
         Returns
@@ -408,6 +411,10 @@ class Run:
         self.samples += 1
         last = self._elapsed() >= s.time_limit or it >= s.max_iter
         if avg is None and not last and not self.schedule.due(it, s.tol):
+            if self.callback is not None:   # the best bounds so far, as they stand
+                cert = self.cert
+                self.callback(Check(it, self._seconds(), float(cert.upper), float(cert.lower),
+                                    float(cert.gap), self.fixed))
             return None, False
         # (every step's residual is checked; the iterate itself at evaluated checks)
         if not (bool(xp.all(xp.isfinite(x["A"]))) and bool(xp.all(xp.isfinite(u)))):
