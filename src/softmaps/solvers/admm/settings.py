@@ -200,9 +200,9 @@ class Settings:
     check_every : int, optional
         Iterations between bound checks; default :data:`CHECK_EVERY` of the form. Every
         check samples the iterate for the averages (``average_window``); it evaluates the
-        bounds (a few iterations' work) when it completes an average, when the gap's recent
-        rate puts the tolerance within ``check_horizon`` iterations, and for the last
-        iterate of a solve.
+        bounds (a few iterations' work) in the first 200 iterations, when it completes an
+        average, when the gap's recent rate puts the tolerance within ``check_horizon``
+        iterations, and for the last iterate of a solve.
     check_horizon : int
         See ``check_every`` (:class:`~.acceleration.CheckSchedule`); 0: the bounds at every
         check.
