@@ -34,8 +34,8 @@ import collections
 
 import numpy as np
 
-__all__ = ["ResidualBalancer", "StallRule", "BoundBalance", "CheckSchedule", "Anderson", "Halpern", "WindowAverage",
-           "ThreadChooser"]
+__all__ = ["ResidualBalancer", "StallRule", "BoundBalance", "CheckSchedule", "Anderson",
+           "Halpern", "WindowAverage", "ThreadChooser"]
 
 
 class ResidualBalancer:
@@ -194,11 +194,13 @@ class CheckSchedule:
         self.last: tuple | None = None
         self.ref: tuple | None = None
         self.skipped = 0
+        self.waiting = 0   # checks skipped since the last evaluated one
 
     def record(self, it: int, gap: float) -> None:
         """Note the gap of an evaluated check at iteration ``it``."""
         self.last = (it, gap)
         self.ref = self.evaluated.push(it, gap)
+        self.waiting = 0
 
     def due(self, it: int, tol: float) -> bool:
         """Whether the check at iteration ``it`` should evaluate the bounds (counted in
@@ -224,6 +226,7 @@ class CheckSchedule:
         if rate > 0 and np.log(g1 / tol) / rate <= (it - it1) + self.horizon:
             return True
         self.skipped += 1
+        self.waiting += 1
         return False
 
 

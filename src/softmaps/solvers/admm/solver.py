@@ -150,8 +150,7 @@ class Solver:
             Called with a :class:`Check` (iteration, seconds, best bounds so far, gap) at
             every bound check (every ``check_every`` iterations; a check that does not
             evaluate the bounds passes them as they stand); for progress displays. It must
-            not raise: an
-            exception it raises ends the solve and propagates.
+            not raise: an exception it raises ends the solve and propagates.
 
         Returns
         -------
@@ -269,7 +268,6 @@ class Run:
                                    s.bound_keep)
         self.average = WindowAverage(s.average_window)
         self.schedule = CheckSchedule(s.check_horizon)
-        self.samples = 0   # checks since the last one that evaluated the bounds
         self.check_seconds = 0.0
         self.threads = solver._chooser
         self.threads.start()
@@ -399,6 +397,13 @@ class Run:
         if self.halpern is not None:
             self.halpern.reset()
 
+    def _notify(self, it: int, seconds: float) -> None:
+        """The callback, if any, with the certificate's best bounds."""
+        if self.callback is not None:
+            cert = self.cert
+            self.callback(Check(it, seconds, float(cert.upper), float(cert.lower),
+                                float(cert.gap), self.fixed))
+
     def _check(self, it, u, gu, fn) -> tuple[str | None, bool]:
         """Bound check at iteration ``it``: the stop reason (None to go on), and whether the
         check evaluated the bounds (:class:`~.acceleration.CheckSchedule`)."""
@@ -408,13 +413,9 @@ class Run:
         if self.nonneg_block:
             parts["M0"] = x["M0x"]
         avg = self.average.push(parts)
-        self.samples += 1
         last = self._elapsed() >= s.time_limit or it >= s.max_iter
         if avg is None and not last and not self.schedule.due(it, s.tol):
-            if self.callback is not None:   # the best bounds so far, as they stand
-                cert = self.cert
-                self.callback(Check(it, self._seconds(), float(cert.upper), float(cert.lower),
-                                    float(cert.gap), self.fixed))
+            self._notify(it, self._seconds())   # the best bounds so far, as they stand
             return None, False
         # (every step's residual is checked; the iterate itself at evaluated checks)
         if not (bool(xp.all(xp.isfinite(x["A"]))) and bool(xp.all(xp.isfinite(u)))):
@@ -423,15 +424,13 @@ class Run:
         if avg is not None:
             extra.append((avg["U1"], avg["U2"], avg.get("M0"), avg["A"]))
             averaged = (avg["A"], avg["G1"], avg["G2"])
-        gap = self._certify(gu, extra=extra, averaged=averaged, checks=self.samples)
-        self.samples = 0
+        gap = self._certify(gu, extra=extra, averaged=averaged,
+                            checks=self.schedule.waiting + 1)
         self.schedule.record(it, gap)
         elapsed, seconds = self._elapsed(), self._seconds()
         cert = self.cert
         self.history.append((it, seconds, cert.upper, cert.lower, gap, self.rho))
-        if self.callback is not None:
-            self.callback(Check(it, seconds, float(cert.upper), float(cert.lower), float(gap),
-                                self.fixed))
+        self._notify(it, seconds)
         if s.verbose:
             print(f"[fast] it {it:6d} t {seconds:7.2f}s  up {cert.upper:.8e} "
                   f"lo {cert.lower:.8e} gap {gap:.2e} rho {self.rho:.3e} res {fn:.2e} "
@@ -522,8 +521,7 @@ class Run:
             restarts=0 if self.halpern is None else self.halpern.restarts,
             stall_raises=self.stall.raises, bound_changes=self.bounds.changes,
             bound_undone=self.bounds.undone, checks_skipped=self.schedule.skipped,
-            check_seconds=self.check_seconds,
-            y=cert.y, backend=bk.name,
+            check_seconds=self.check_seconds, y=cert.y, backend=bk.name,
             setup_seconds=solver.setup_seconds,
             dual=None if cert.dual is None else tuple(bk.to_numpy(d) for d in cert.dual),
             state=dict(u=bk.to_numpy(u_plain), rho=self.rho, rho0=self.rho0,
