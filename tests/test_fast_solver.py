@@ -558,6 +558,24 @@ def test_compiled_threads_do_not_change_the_result(qp, lam):
     assert np.array_equal(one.A, two.A) and one.objective == two.objective
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+@pytest.mark.parametrize("lam", [None, 0.05])
+def test_single_precision_transforms_follow_the_double_iteration(qp, lam, compiled):
+    """Incremental single-precision x-steps (the default) stay on the double-precision
+    iteration's path: the same certified optimum to a tight gap, nearly the same steps."""
+    if compiled and not _compiled():
+        pytest.skip("Numba not installed (extra softmaps[fast])")
+    double = solve_fast(qp, lam, tol=1e-6, transforms="double", compiled=compiled)
+    single = solve_fast(qp, lam, tol=1e-6, transforms="single", compiled=compiled)
+    assert double.status == single.status == "optimal"
+    assert abs(single.iterations - double.iterations) <= 0.05 * double.iterations
+    assert rel(single.objective, double.objective) <= 2e-6
+    assert np.abs(single.A - double.A).sum() <= 1e-3 * np.abs(double.A).sum()
+    # (each certificate holds on its own: the other's optimum is within its bounds)
+    for a, b in ((single, double), (double, single)):
+        assert a.info["lower"] <= b.objective + 1e-12 * abs(b.objective)
+
+
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
 @pytest.mark.parametrize("zero_mode", [False, True])
 def test_compiled_x_step_is_the_sylvester_solve(zero_mode):
@@ -599,6 +617,34 @@ def test_compiled_x_step_is_the_sylvester_solve(zero_mode):
     two = _kernels.x_step(*args, parallel=True)
     assert np.allclose(one, ref, rtol=0, atol=1e-12)
     assert np.array_equal(one, two)
+
+    # an incremental step: single-precision products on the change of rhs since the last
+    # step with the same buffers, added to its map; its error is relative to the change
+    def solve(Y1, Y2):
+        r = base + 0.7 * (D1.T @ (om1[:, None] * Y1)) @ M1 + 1.3 * (
+            (D2.T @ (om2[:, None] * Y2)) @ M2).T
+        H = V1.T @ r @ V2 / dg
+        if zero_mode:
+            H[0, 0] = 0.0
+        return V1 @ H @ V2.T
+
+    single = tuple(np.ascontiguousarray(a, dtype=np.float32)
+                   for a in (V1, V1.T, V2, V2.T, dg))
+    with pytest.raises(ValueError, match="incremental"):
+        _kernels.x_step(*args[:11], *single, zero_mode, incremental=True)
+    Y1b, Y2b = Y1 + 1e-3 * rng.normal(size=Y1.shape), Y2 + 1e-3 * rng.normal(size=Y2.shape)
+    out = []
+    for parallel in (False, True):
+        work = _kernels.XWork(N1, N2, single=True)
+        full = _kernels.x_step(*args, work=work, parallel=parallel)
+        assert np.array_equal(full, one)
+        out.append(_kernels.x_step(Y1b, Y2b, *args[2:11], *single, zero_mode,
+                                   work=work, parallel=parallel, incremental=True))
+    new = solve(Y1b, Y2b)
+    change = np.abs(new - ref).max()
+    assert change > 1e-5
+    assert np.abs(out[0] - new).max() <= 1e-5 * change   # (single precision: 6e-8 relative)
+    assert np.array_equal(out[0], out[1])
 
 
 @pytest.mark.skipif(not _compiled(), reason="Numba not installed (extra softmaps[fast])")
@@ -702,7 +748,7 @@ def test_settings_are_validated_in_one_place(lp):
     for bad in (dict(nonneg_weight=0), dict(check_every=0), dict(average_window=-1),
                 dict(stall_window=-1), dict(stall_fraction=0), dict(stall_limit=1.5),
                 dict(bound_window=-1), dict(bound_ratio=0), dict(bound_start=-1.0),
-                dict(bound_limit=0.5), dict(bound_keep=-0.1)):
+                dict(bound_limit=0.5), dict(bound_keep=-0.1), dict(transforms="half")):
         with pytest.raises(ParameterError):
             Settings(**bad)
 

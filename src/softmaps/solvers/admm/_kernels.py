@@ -259,7 +259,8 @@ def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
            om2: np.ndarray, K1: Factor, K2: Factor, c1: float, c2: float,
            base: np.ndarray, V1: np.ndarray, V1T: np.ndarray, V2: np.ndarray,
            V2T: np.ndarray, dg: np.ndarray, zero_mode: bool,
-           parallel: bool = False, work: XWork | None = None) -> np.ndarray:
+           parallel: bool = False, work: XWork | None = None,
+           incremental: bool = False) -> np.ndarray:
     """The map of the x-step: ``A = V1 [(V1^T rhs V2) / dg] V2^T`` with
     ``rhs = base + c1 (D1^T (om1 Y1)) M1 + c2 [(D2^T (om2 Y2)) M2]^T``, ``M1, M2`` the
     inverses of the blocks' ``I + kappa^2 L_w`` (by their sparse factors ``K1, K2``).
@@ -267,6 +268,11 @@ def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
     The work is done in fixed halves (the two right-hand side terms, then the two halves of
     the rows of each transform), side by side in Numba's threads when ``parallel`` (and no
     other thread runs a parallel kernel): the same result either way.
+
+    An *incremental* step does the four products in single precision on the change of
+    ``rhs`` since the last step with ``work`` and adds the result to that step's map (the
+    map is linear in ``rhs``, and ``dg`` must be the same): twice as fast, and its rounding
+    is relative to the change, which vanishes as the iteration converges.
 
     Parameters
     ----------
@@ -282,16 +288,18 @@ def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
         ``rho kappa`` of each block.
     base : (N1, N2) float64 array, C-contiguous
         The rest of the right-hand side.
-    V1, V1T, V2, V2T : float64 arrays, C-contiguous
+    V1, V1T, V2, V2T : float64 arrays (float32: incremental), C-contiguous
         The eigenbases of the two weighted Laplacians and their transposes.
-    dg : (N1, N2) float64 array
+    dg : (N1, N2) float64 array (float32: incremental)
         The system's diagonal in the eigenbasis.
     zero_mode : bool
         Keep the ``(0, 0)`` mode at zero.
     parallel : bool
         Use Numba's threads.
     work : XWork, optional
-        Scratch buffers to reuse (a solver's steps).
+        Scratch buffers to reuse (a solver's steps), and the last step's data.
+    incremental : bool
+        An incremental step (``work`` single, after a step with the same ``dg``).
 
     Returns
     -------
@@ -301,13 +309,24 @@ def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
     ------
     RuntimeError
         The compiled kernels are unavailable (see :func:`available`).
+    ValueError
+        An incremental step without a single-precision ``work`` that holds a step, or
+        operands of the wrong precision.
     """
     N1, N2 = base.shape
     A = np.empty((N1, N2))
-    bufs = (work if work is not None else XWork(N1, N2)).bufs
+    work = work if work is not None else XWork(N1, N2)
+    want = np.float32 if incremental else np.float64
+    if incremental and (work.single is None or not work.ready):
+        raise ValueError("an incremental x-step needs single buffers after a step")
+    if any(a.dtype != want for a in (V1, V1T, V2, V2T, dg)):
+        raise ValueError(f"x_step: the eigenbases and dg must be {np.dtype(want).name}")
+    bufs = work.single if incremental else work.full + (A,)
     args = (Y1, om1, *d_ends1, K1.parts, Y2, om2, *d_ends2, K2.parts, float(c1), float(c2),
-            base, V1, V1T, V2, V2T, dg, bool(zero_mode), *bufs, A)
+            base, V1, V1T, V2, V2T, dg, bool(zero_mode), *work.bufs, *bufs,
+            bool(incremental), work.prev, work.Aprev, A)
     _run("x_step", args, parallel)
+    work.ready = True
     return A
 
 
@@ -570,18 +589,26 @@ class EdgeWork:
 
 
 class XWork:
-    """Scratch buffers of :func:`x_step` for one program's sizes, reused from step to step.
+    """Scratch buffers of :func:`x_step` for one program's sizes, reused from step to step,
+    and the last step's right-hand side and map (for an incremental step).
 
     Parameters
     ----------
     N1, N2 : int
         Patches of the two surfaces.
+    single : bool
+        Also hold the buffers of incremental steps in single precision.
     """
 
-    def __init__(self, N1: int, N2: int) -> None:
+    def __init__(self, N1: int, N2: int, single: bool = False) -> None:
         self.bufs = (np.empty((N1, N2)), np.empty((N2, N1)), np.empty((N1, N2)),
-                     np.empty((N2, N1)), np.empty((N1, N2)), np.empty((N1, N2)),
-                     np.empty((N1, N2)))
+                     np.empty((N2, N1)))
+        self.full = tuple(np.empty((N1, N2)) for _ in range(3))
+        self.single = (tuple(np.empty((N1, N2), np.float32) for _ in range(4)) if single
+                       else None)
+        self.prev, self.Aprev = np.empty((N1, N2)), np.empty((N1, N2))
+        #: ``prev`` and ``Aprev`` hold a step's (an incremental step may follow)
+        self.ready = False
 
 
 def _run(name: str, args: tuple, parallel: bool) -> None:

@@ -25,7 +25,12 @@ from . import _kernels
 from .projections import (marginal_rows, proj_equal_rows_cone, proj_l1_rows, proj_rows_simplex,
                           proj_simplex)
 
-__all__ = ["StateLayout", "Iteration"]
+__all__ = ["StateLayout", "Iteration", "RESYNC"]
+
+#: With single-precision transforms, every ``RESYNC``-th x-step (and the first after a change
+#: of the penalty) is a full one in double precision, the others incremental: the map drifts
+#: from the exact x-step by the increments' rounding only since the last full step.
+RESYNC = 50
 
 
 class StateLayout:
@@ -173,10 +178,13 @@ class Iteration:
         fixed form and a common free sum in the automatic form.
     marginal : float
         The fixed form's row (column) sum of a partial program.
+    transforms : {"single", "double"}
+        Precision of the x-step's products with the eigenbases on the NumPy backend
+        (:attr:`~.settings.Settings.transforms`; other backends: double).
     """
 
     def __init__(self, S, layout, phi0, beta, lam, nonneg_block, relax, compiled, in_place,
-                 kernel_residual, partial=None, marginal=1.0) -> None:
+                 kernel_residual, partial=None, marginal=1.0, transforms="double") -> None:
         self.partial, self.marginal = partial, marginal
         self.S, self.layout, self.phi0, self.beta, self.lam = S, layout, phi0, beta, lam
         self.fixed = lam is not None
@@ -188,6 +196,13 @@ class Iteration:
         self.omsum = float(b1.omega_np.sum() + b2.omega_np.sum())
         self.ones1 = self.bk.asarray(np.ones(b1.Er))
         self.ones2 = self.bk.asarray(np.ones(b2.Er))
+        # incremental x-steps in single precision (the dense products at twice the speed)
+        self.single = transforms == "single" and self.bk.is_numpy
+        if self.single:
+            self.V32 = tuple(np.ascontiguousarray(a, dtype=np.float32)
+                             for a in (S.V1, S.V1T, S.V2, S.V2T))
+        self.since_full = RESYNC   # x-steps since the last one in double precision
+        self.last = None      # NumPy path: the last x-step's right-hand side and map
         if compiled:
             self.ends1, self.ends2 = _kernels.edge_ends(b1.C), _kernels.edge_ends(b2.C)
             self.d_ends1, self.d_ends2 = _kernels.edge_ends(S.D1), _kernels.edge_ends(S.D2)
@@ -200,7 +215,7 @@ class Iteration:
             # at 40-80 patches)
             self.work1 = _kernels.EdgeWork(b1.Er, S.N2)
             self.work2 = _kernels.EdgeWork(b2.Er, S.N1)
-            self.xwork = _kernels.XWork(S.N1, S.N2)
+            self.xwork = _kernels.XWork(S.N1, S.N2, self.single)
             self.base = np.empty((S.N1, S.N2))
             if self.fixed:
                 self.bud = tuple(np.empty(b.Er) for b in (b1, b2) for _ in range(2))
@@ -209,6 +224,7 @@ class Iteration:
         self.x: dict = {}
         self.rho = self.rho0 = None
         self.dg, self.dg_finite = None, True
+        self.dg32 = None
         self.sw = None
 
     def set_penalty(self, rho: float, rho0: float) -> None:
@@ -227,6 +243,10 @@ class Iteration:
             dg = dg.copy()
             dg[0, 0] = np.inf   # shift mode of the automatic LP: keep A's mean at 0
         self.dg, self.dg_finite = self.bk.asarray(dg), bool(np.isfinite(dg[0, 0]))
+        if self.single:
+            self.dg32 = dg.astype(np.float32)
+            # (an incremental step needs the last one's dg: the next step is a full one)
+            self.since_full = RESYNC
         self.x.pop("Ynext", None)   # the cached Q + P C was formed with the old multipliers
 
     def parts(self, u) -> dict:
@@ -278,6 +298,8 @@ class Iteration:
         """The map of the x-step from the edge sums (the Sylvester solve in eigenbases)."""
         S, rho, view = self.S, self.rho, self.layout.view
         b1, b2 = S.b1, S.b2
+        inc = self.single and self.since_full < RESYNC
+        self.since_full = self.since_full + 1 if inc else 1
         if self.compiled:
             # base = -Phi0 + rho0 (Z0 - W0), in place (the same floating-point operations)
             base = self.base
@@ -290,8 +312,9 @@ class Iteration:
                 np.negative(self.phi0, out=base)
             return _kernels.x_step(Y1, Y2, self.d_ends1, self.d_ends2, b1.omega, b2.omega,
                                    self.K1, self.K2, rho * b1.kappa, rho * b2.kappa,
-                                   base, *self.V, self.dg, not self.dg_finite, parallel,
-                                   work=self.xwork)
+                                   base, *(self.V32 if inc else self.V),
+                                   self.dg32 if inc else self.dg, not self.dg_finite, parallel,
+                                   work=self.xwork, incremental=inc)
         rhs1 = (S.D1T @ (self.om1 * Y1)) @ b1.M
         rhs2 = (S.D2T @ (self.om2 * Y2)) @ b2.M
         rhs = -(self.phi0)
@@ -299,10 +322,17 @@ class Iteration:
         rhs = rhs + rho * b2.kappa * rhs2.T
         if self.nonneg_block:
             rhs = rhs + self.rho0 * (view(u, "Z0") - view(u, "W0"))
-        H = S.to_eig(rhs) / self.dg
+        if inc:
+            V1, V1T, V2, V2T = self.V32
+            H = (V1T @ (rhs - self.last[0]).astype(np.float32) @ V2) / self.dg32
+        else:
+            H = S.to_eig(rhs) / self.dg
         if not self.dg_finite:
             H[0, 0] = 0.0
-        return S.from_eig(H)
+        A = self.last[1] + (V1 @ H @ V2T).astype(np.float64) if inc else S.from_eig(H)
+        if self.single:
+            self.last = (rhs, A.copy())
+        return A
 
     def _budgets(self, u):
         """Ball radii (automatic form) or over-relaxed cone heights (fixed form)."""

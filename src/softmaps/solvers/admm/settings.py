@@ -11,7 +11,7 @@ from ...params import DEFAULT_TIME_LIMIT
 from ...validate import (check_bool, check_choice, check_float, check_int, check_positive,
                          check_threads, check_time_limit)
 
-__all__ = ["Settings", "initial_rho", "auto_rho_scale", "partial_auto_rho_scale",
+__all__ = ["Settings", "TRANSFORMS", "initial_rho", "auto_rho_scale", "partial_auto_rho_scale",
            "partial_fixed_rho_factor", "stall_window"]
 
 #: Penalty per unit of lambda of the fixed form (its edge multipliers' dual norms sum to lambda).
@@ -35,6 +35,8 @@ AVERAGE_WINDOW = (10, 5)
 #: iterate for the averages. A check costs about three iterations, so evaluating every one
 #: spent 15-20 % of an automatic solve on bounds that could not stop it.
 CHECK_HORIZON = 100
+#: Precisions of the x-step's four dense eigenbasis products (:attr:`Settings.transforms`).
+TRANSFORMS = ("single", "double")
 #: Default stall window of the penalty (iterations; :class:`~.acceleration.StallRule`):
 #: (automatic form, fixed form). Off in the automatic form, whose residual balancing moves
 #: ``rho`` itself and where raising it on a stall made some solves much longer.
@@ -281,6 +283,13 @@ class Settings:
     compiled : bool, optional
         Use the compiled Numba kernels for the edge blocks (NumPy backend only); None: when
         Numba is installed. Same iterates as the NumPy code up to rounding.
+    transforms : {"single", "double"}
+        Precision of the x-step's four dense products with the eigenbases (``N1^2 N2 +
+        N1 N2^2`` multiply-adds each, the iteration's dense work) on the NumPy backend:
+        ``"single"`` does them at twice the speed; the right-hand side is summed, and the map,
+        the edge blocks and both bounds are computed, in double precision, so the
+        certificate is as exact as with ``"double"`` and only the iterates' path changes (by
+        the products' rounding, relative 1e-7). Other backends always use double.
     backend : {"numpy", "torch", "cupy", "array_api_strict"}
         Array library of the iterations (the setup and the exact GEMDs stay on NumPy).
     device : str, optional
@@ -328,6 +337,7 @@ class Settings:
     n_blas_threads: int | None = 1
     n_threads: int | None = 1
     compiled: bool | None = None
+    transforms: str = "single"
     backend: str = "numpy"
     device: Any = None
 
@@ -382,6 +392,7 @@ class Settings:
         if self.n_blas_threads is not None:
             check(self, "n_blas_threads", check_int("n_blas_threads", self.n_blas_threads, 1))
         check(self, "n_threads", check_threads(self.n_threads))
+        check_choice("transforms", self.transforms, TRANSFORMS)
         check_choice("array backend", self.backend, BACKENDS)
 
     @classmethod

@@ -251,7 +251,8 @@ class Run:
                              solver.compiled, in_place=s.anderson == 0 and not s.halpern,
                              kernel_residual=s.anderson == 0,
                              partial=program.partial,
-                             marginal=program.marginal if program.partial else 1.0)
+                             marginal=program.marginal if program.partial else 1.0,
+                             transforms=s.transforms)
         self.it_.sw = self.sw
         self.it_.set_penalty(rho, rho0)
         self.cert = Certificate(program, S, solver.exact_max, solver.phi, solver.phi0, beta,
