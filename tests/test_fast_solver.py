@@ -299,9 +299,10 @@ def test_array_backend_matches_numpy(backend, case, lp, qp):
     """The array-API loop follows the NumPy one up to rounding: same certified optimum."""
     _backend_available(backend)
     prog = lp if case == "lp" else qp
-    auto = solve_fast(prog, None)
+    # (other backends transform in double precision: the NumPy reference too)
+    auto = solve_fast(prog, None, transforms="double")
     lam = 0.5 * lambda_star(prog, auto.A)
-    for lam_, ref in ((None, auto), (lam, solve_fast(prog, lam))):
+    for lam_, ref in ((None, auto), (lam, solve_fast(prog, lam, transforms="double"))):
         res = solve_fast(prog, lam_, backend=backend)
         assert res.info["backend"] == backend
         assert isinstance(res.A, np.ndarray) and isinstance(res.info["state"]["u"], np.ndarray)

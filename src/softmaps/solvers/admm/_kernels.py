@@ -271,8 +271,9 @@ def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
 
     An *incremental* step does the four products in single precision on the change of
     ``rhs`` since the last step with ``work`` and adds the result to that step's map (the
-    map is linear in ``rhs``, and ``dg`` must be the same): twice as fast, and its rounding
-    is relative to the change, which vanishes as the iteration converges.
+    map is linear in ``rhs``, and ``dg`` must be the same): the products about twice as
+    fast, and their rounding relative to the change, which vanishes as the iteration
+    converges.
 
     Parameters
     ----------
@@ -324,7 +325,7 @@ def x_step(Y1: np.ndarray, Y2: np.ndarray, d_ends1, d_ends2, om1: np.ndarray,
     bufs = work.single if incremental else work.full + (A,)
     args = (Y1, om1, *d_ends1, K1.parts, Y2, om2, *d_ends2, K2.parts, float(c1), float(c2),
             base, V1, V1T, V2, V2T, dg, bool(zero_mode), *work.bufs, *bufs,
-            bool(incremental), work.prev, work.Aprev, A)
+            bool(incremental), work.single is not None, work.prev, work.Aprev, A)
     _run("x_step", args, parallel)
     work.ready = True
     return A
@@ -606,7 +607,9 @@ class XWork:
         self.full = tuple(np.empty((N1, N2)) for _ in range(3))
         self.single = (tuple(np.empty((N1, N2), np.float32) for _ in range(4)) if single
                        else None)
-        self.prev, self.Aprev = np.empty((N1, N2)), np.empty((N1, N2))
+        # (only incremental steps need the last step's right-hand side and map)
+        shape = (N1, N2) if single else (0, 0)
+        self.prev, self.Aprev = np.empty(shape), np.empty(shape)
         #: ``prev`` and ``Aprev`` hold a step's (an incremental step may follow)
         self.ready = False
 

@@ -380,8 +380,8 @@ def _adjoint_times(Y, om, ja, jb, da, db, K, Sb, out):  # pragma: no cover - com
 
 @_njit
 def _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, db2, K2, c1, c2,
-            base, V1, V1T, V2, V2T, dg, S1, S2, rhs1, rhs2, rhs, tmp, H, Aw, inc, prev, Aprev,
-            A):  # pragma: no cover
+            base, V1, V1T, V2, V2T, dg, S1, S2, rhs1, rhs2, rhs, tmp, H, Aw, inc, keep, prev,
+            Aprev, A):  # pragma: no cover
     """Part ``p`` (0 or 1) of a phase of :func:`x_step`."""
     h = A.shape[0] // 2
     lo, hi = (0, h) if p == 0 else (h, A.shape[0])
@@ -396,7 +396,8 @@ def _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, d
                 r = base[i, j] + c1 * rhs1[i, j] + c2 * rhs2[j, i]
                 # (an increment: its rounding in single precision shrinks with it)
                 rhs[i, j] = r - prev[i, j] if inc else r
-                prev[i, j] = r
+                if keep:
+                    prev[i, j] = r
     elif phase == 2:
         if hi > lo:
             np.dot(V1T[lo:hi], rhs, tmp[lo:hi])
@@ -407,17 +408,18 @@ def _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, d
     elif hi > lo:
         np.dot(V1[lo:hi], H, tmp[lo:hi])
         np.dot(tmp[lo:hi], V2T, Aw[lo:hi])
-        for i in range(lo, hi):
-            for j in range(A.shape[1]):
-                if inc:
+        if inc:
+            for i in range(lo, hi):
+                for j in range(A.shape[1]):
                     A[i, j] = Aprev[i, j] + Aw[i, j]
-                Aprev[i, j] = A[i, j]
+        if keep:
+            Aprev[lo:hi] = A[lo:hi]
 
 
 @_njit
 def x_step(Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, db2, K2, c1, c2, base, V1,
-           V1T, V2, V2T, dg, zero_mode, S1, S2, rhs1, rhs2, rhs, tmp, H, Aw, inc, prev, Aprev,
-           A):  # pragma: no cover - compiled
+           V1T, V2, V2T, dg, zero_mode, S1, S2, rhs1, rhs2, rhs, tmp, H, Aw, inc, keep, prev,
+           Aprev, A):  # pragma: no cover - compiled
     """The map of the x-step, ``A = V1 [(V1^T rhs V2) / dg] V2^T`` with
     ``rhs = base + c1 (D1^T (om1 Y1)) M1 + c2 [(D2^T (om2 Y2)) M2]^T``, ``M = K^{-1}``, in
     fixed halves of the rows (see :func:`x_step_parallel`); ``zero_mode`` sets
@@ -451,8 +453,12 @@ def x_step(Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, db2, K2, c1,
         Buffers in the products' precision (``Aw`` is ``A`` itself for a full step).
     inc : bool
         An incremental step (else a full one, ``Aw`` being ``A``).
+    keep : bool
+        Store this call's right-hand side and map in ``prev`` and ``Aprev`` (for an
+        incremental step next).
     prev, Aprev : (N1, N2) float64 arrays
-        The last call's right-hand side and map, overwritten by this call's.
+        The last call's right-hand side and map, overwritten by this call's (``keep``; else
+        not used).
     A : (N1, N2) float64 array
         Output.
     """
@@ -460,7 +466,7 @@ def x_step(Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, db2, K2, c1,
         for p in range(2):
             _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, db2, K2,
                     c1, c2, base, V1, V1T, V2, V2T, dg, S1, S2, rhs1, rhs2, rhs, tmp, H, Aw,
-                    inc, prev, Aprev, A)
+                    inc, keep, prev, Aprev, A)
         if phase == 2 and zero_mode:
             H[0, 0] = 0.0
 
@@ -468,14 +474,14 @@ def x_step(Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, db2, K2, c1,
 @numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
 def x_step_parallel(Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, db2, K2, c1, c2,
                     base, V1, V1T, V2, V2T, dg, zero_mode, S1, S2, rhs1, rhs2, rhs, tmp, H,
-                    Aw, inc, prev, Aprev, A):  # pragma: no cover - compiled
+                    Aw, inc, keep, prev, Aprev, A):  # pragma: no cover - compiled
     """:func:`x_step` with the two parts of each phase side by side in Numba's threads (the
     same products on the same halves: the result does not depend on the thread count)."""
     for phase in range(4):
         for p in numba.prange(2):
             _x_part(phase, p, Y1, om1, ja1, jb1, da1, db1, K1, Y2, om2, ja2, jb2, da2, db2, K2,
                     c1, c2, base, V1, V1T, V2, V2T, dg, S1, S2, rhs1, rhs2, rhs, tmp, H, Aw,
-                    inc, prev, Aprev, A)
+                    inc, keep, prev, Aprev, A)
         if phase == 2 and zero_mode:
             H[0, 0] = 0.0
 

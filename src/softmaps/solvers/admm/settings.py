@@ -283,17 +283,21 @@ class Settings:
     compiled : bool, optional
         Use the compiled Numba kernels for the edge blocks (NumPy backend only); None: when
         Numba is installed. Same iterates as the NumPy code up to rounding.
-    transforms : {"single", "double"}
-        Precision of the x-step's four dense products with the eigenbases (``N1^2 N2 +
-        N1 N2^2`` multiply-adds each, the iteration's dense work) on the NumPy backend:
-        ``"single"`` does them at twice the speed; the right-hand side is summed, and the map,
-        the edge blocks and both bounds are computed, in double precision, so the
-        certificate is as exact as with ``"double"`` and only the iterates' path changes (by
-        the products' rounding, relative 1e-7). Other backends always use double.
     backend : {"numpy", "torch", "cupy", "array_api_strict"}
         Array library of the iterations (the setup and the exact GEMDs stay on NumPy).
     device : str, optional
         Device of a non-NumPy backend (e.g. ``"cuda"``).
+    transforms : {"single", "double"}
+        Precision of the x-step's four dense products with the eigenbases (``2 N1 N2 (N1 +
+        N2)`` multiply-adds, the iteration's dense work) on the NumPy backend. ``"single"``
+        (default): the products act on the change of the right-hand side since the last
+        x-step, in single precision (the x-step in 0.6-0.8 of its double-precision time at
+        80-320 patches), with a full double-precision x-step every
+        :data:`~.iteration.RESYNC` steps and after every change of the penalty; the
+        right-hand side is summed, and the map, the edge blocks and both bounds are
+        computed, in double precision, so the certificate is as exact as with ``"double"``
+        and only the iterates' path changes (by rounding of 1e-7 of each change, accumulated
+        over at most ``RESYNC - 1`` steps). Other backends always use double.
 
     Raises
     ------
@@ -337,9 +341,9 @@ class Settings:
     n_blas_threads: int | None = 1
     n_threads: int | None = 1
     compiled: bool | None = None
-    transforms: str = "single"
     backend: str = "numpy"
     device: Any = None
+    transforms: str = "single"
 
     def __post_init__(self) -> None:
         check = object.__setattr__
