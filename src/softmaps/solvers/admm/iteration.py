@@ -196,7 +196,7 @@ class Iteration:
         self.omsum = float(b1.omega_np.sum() + b2.omega_np.sum())
         self.ones1 = self.bk.asarray(np.ones(b1.Er))
         self.ones2 = self.bk.asarray(np.ones(b2.Er))
-        # incremental x-steps in single precision (the dense products at twice the speed)
+        # incremental x-steps in single precision (the dense products in about half the time)
         self.single = transforms == "single" and self.bk.is_numpy
         if self.single:
             self.V32 = tuple(np.ascontiguousarray(a, dtype=np.float32)
