@@ -68,6 +68,24 @@ PARTIAL_PAIRS = {
 PARTIAL_REMOVE = 0.3
 
 
+#: Default folder of the built programs, shared by the scripts that build them.
+CACHE = Path(tempfile.gettempdir()) / "softmaps_bench_settings"
+
+
+def add_study_arguments(ap: argparse.ArgumentParser, out_name: str) -> None:
+    """The options of the side-by-side studies (``study_checks.py``, ``study_transforms.py``):
+    sizes, pairs, tolerance, threads, repeats, output and program cache."""
+    ap.add_argument("--sizes", type=int, nargs="+", default=[80])
+    ap.add_argument("--pairs", nargs="+", default=["FAUST 000-005", "TOSCA cat0-cat1"],
+                    choices=sorted(PAIRS))
+    ap.add_argument("--tol", type=float, default=1e-4)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=RESULTS / out_name)
+    ap.add_argument("--cache", type=Path, default=CACHE,
+                    help="folder of the built programs (default: in the temporary folder)")
+
+
 def parse_variant(text: str) -> dict:
     """``"a=1,b=x"`` -> ``{"a": 1, "b": "x"}`` (values as Python literals when they parse)."""
     out = {}
@@ -169,8 +187,7 @@ def main(argv=None) -> int:
     ap.add_argument("--automatic", action="store_true",
                     help="the automatic program alone, to a gap of 1e-4")
     ap.add_argument("--out", type=Path, default=RESULTS)
-    ap.add_argument("--cache", type=Path,
-                    default=Path(tempfile.gettempdir()) / "softmaps_bench_settings",
+    ap.add_argument("--cache", type=Path, default=CACHE,
                     help="folder of the built programs (default: in the temporary folder)")
     args = ap.parse_args(argv)
     if args.automatic and args.partial:

@@ -23,13 +23,12 @@ import argparse
 import json
 import shlex
 import sys
-import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from bench_settings import PAIRS, RESULTS, program  # noqa: E402
+from bench_settings import add_study_arguments, program  # noqa: E402
 from bench_solver import _write  # noqa: E402
 
 VARIANTS = (("defaults", {}), ("check_horizon=0", {"check_horizon": 0}))
@@ -56,17 +55,9 @@ def solve(prog, options: dict, threads: int, tol: float, scale: float | None) ->
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[80])
-    ap.add_argument("--pairs", nargs="+", default=["FAUST 000-005", "TOSCA cat0-cat1"],
-                    choices=sorted(PAIRS))
+    add_study_arguments(ap, "study_checks.md")
     ap.add_argument("--fixed", type=float, default=None, metavar="S",
                     help="the fixed program at S x lambda* instead of the automatic one")
-    ap.add_argument("--tol", type=float, default=1e-4)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=RESULTS / "study_checks.md")
-    ap.add_argument("--cache", type=Path,
-                    default=Path(tempfile.gettempdir()) / "softmaps-bench-settings")
     args = ap.parse_args(argv)
     from softmaps.solvers.admm import Solver
 

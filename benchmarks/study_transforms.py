@@ -24,7 +24,6 @@ import json
 import shlex
 import statistics
 import sys
-import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -32,7 +31,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from bench_settings import PAIRS, RESULTS, program  # noqa: E402
+from bench_settings import add_study_arguments, program  # noqa: E402
 from bench_solver import _write  # noqa: E402
 
 TRANSFORMS = ("double", "single")
@@ -71,17 +70,9 @@ def solve(prog, transforms: str, threads: int, tol: float, max_iter: int | None)
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[80])
-    ap.add_argument("--pairs", nargs="+", default=["FAUST 000-005", "TOSCA cat0-cat1"],
-                    choices=sorted(PAIRS))
-    ap.add_argument("--tol", type=float, default=1e-4)
+    add_study_arguments(ap, "study_transforms.md")
     ap.add_argument("--max-iter", type=int, default=None, metavar="K",
                     help="stop each solve after K iterations")
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=RESULTS / "study_transforms.md")
-    ap.add_argument("--cache", type=Path,
-                    default=Path(tempfile.gettempdir()) / "softmaps-bench-settings")
     args = ap.parse_args(argv)
     from softmaps.solvers.admm import Solver
 
