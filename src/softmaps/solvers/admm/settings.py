@@ -336,7 +336,7 @@ class Settings:
     bound_window: int | None = None
     bound_ratio: float = 10.0
     bound_start: float = 20.0
-    bound_limit: int = 2
+    bound_limit: int = 3
     bound_keep: float = 0.75
     n_blas_threads: int | None = 1
     n_threads: int | None = 1
