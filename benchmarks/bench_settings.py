@@ -82,6 +82,11 @@ def add_study_arguments(ap: argparse.ArgumentParser, out_name: str) -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--out", type=Path, default=RESULTS / out_name)
+    add_cache_argument(ap)
+
+
+def add_cache_argument(ap: argparse.ArgumentParser) -> None:
+    """``--cache``: the folder of the built programs (default :data:`CACHE`)."""
     ap.add_argument("--cache", type=Path, default=CACHE,
                     help="folder of the built programs (default: in the temporary folder)")
 
@@ -187,8 +192,7 @@ def main(argv=None) -> int:
     ap.add_argument("--automatic", action="store_true",
                     help="the automatic program alone, to a gap of 1e-4")
     ap.add_argument("--out", type=Path, default=RESULTS)
-    ap.add_argument("--cache", type=Path, default=CACHE,
-                    help="folder of the built programs (default: in the temporary folder)")
+    add_cache_argument(ap)
     args = ap.parse_args(argv)
     if args.automatic and args.partial:
         ap.error("--automatic and --partial exclude each other")

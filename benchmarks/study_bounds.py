@@ -25,13 +25,12 @@ import argparse
 import json
 import shlex
 import sys
-import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from bench_settings import PAIRS, RESULTS, parse_variant, program  # noqa: E402
+from bench_settings import CACHE, PAIRS, RESULTS, parse_variant, program  # noqa: E402
 from bench_solver import _write  # noqa: E402
 
 
@@ -103,7 +102,7 @@ def main(argv=None) -> int:
                     help="folder of the built programs and the reference brackets (default: "
                          "in the temporary folder; delete it after a change of the solver)")
     args = ap.parse_args(argv)
-    cache = args.cache or Path(tempfile.gettempdir()) / "softmaps_bench_settings"
+    cache = args.cache or CACHE
     cache.mkdir(parents=True, exist_ok=True)
     variants = [("defaults", {})] + [(v, parse_variant(v)) for v in args.variant]
     rows = []
