@@ -323,3 +323,36 @@ def test_preprocess_refuses_a_non_finite_descriptor(example_files, capsys):
                    "with --n-descriptor 1000 and --n-eigs 3; give fewer descriptor values or "
                    "more eigenpairs"]
     assert captured.out == ""
+
+
+def _console(tmp_path, *argv):
+    """Run ``console()`` (the installed executable's entry) in a fresh process with an exit
+    handler that leaves a mark."""
+    import subprocess
+    import sys
+
+    mark = tmp_path / "mark"
+    code = ("import atexit, sys\n"
+            f"atexit.register(lambda: open({str(mark)!r}, 'w').write('ran'))\n"
+            f"sys.argv = ['softmaps'] + {list(argv)!r}\n"
+            "from softmaps.cli.main import console\n"
+            "print('printed before the exit', end='')\n"
+            "console()\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    return proc, mark
+
+
+def test_console_exit_keeps_output_exit_code_and_exit_handlers(tmp_path):
+    (tmp_path / "ex").mkdir()
+    proc, mark = _console(tmp_path, "example", "--out", str(tmp_path / "ex"))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("printed before the exit")   # buffered stdout flushed
+    assert mark.read_text() == "ran"
+    assert {p.name for p in (tmp_path / "ex").iterdir()} == {"figure_a.off", "figure_b.off"}
+    proc, mark = _console(tmp_path, "map", str(tmp_path / "missing.off"),
+                          str(tmp_path / "ex" / "figure_b.off"))
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith("softmaps: error: ")
+    assert mark.read_text() == "ran"
+

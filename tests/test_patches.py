@@ -147,3 +147,22 @@ def test_symmetric_sampling_falls_back_when_too_few_vertices_are_off_the_plane()
     n = mesh.n_vertices
     np.testing.assert_array_equal(farthest_point_sampling(solver, n, seed=1, symmetry=s).centers,
                                   farthest_point_sampling(solver, n, seed=1).centers)
+
+
+
+def test_the_height_test_only_skips_reflections_the_search_would_reject(mesh, monkeypatch):
+    import softmaps.patches as patches
+
+    rng = np.random.default_rng(1)
+    near = mesh.V.copy()   # still symmetric within the tolerance
+    near[rng.integers(len(near), size=5)] += 3e-7 * np.ptp(mesh.V, axis=0).max()
+    cases = [mesh, make_mesh(near, mesh.F), make_mesh(mesh.V * [1.0, 1.44, 0.64], mesh.F),
+             make_mesh(mesh.V + rng.normal(scale=1e-3, size=mesh.V.shape), mesh.F)]
+    with_test = [mirror_symmetry(m) for m in cases]
+    assert with_test[0] is not None and with_test[1] is not None and with_test[3] is None
+    assert not patches._heights_can_mirror(cases[3].V[:, 0] - cases[3].V[:, 0].mean(), 1e-6)
+    monkeypatch.setattr(patches, "_heights_can_mirror", lambda height, bound: True)
+    for a, b in zip(with_test, (mirror_symmetry(m) for m in cases)):
+        assert (a is None) == (b is None)
+        if a is not None:
+            np.testing.assert_array_equal(a, b)

@@ -186,6 +186,19 @@ MIRROR_TOL = 1e-6
 PAIR_GAP = 0.5
 
 
+def _heights_can_mirror(height: np.ndarray, bound: float) -> bool:
+    """Whether the heights ``h`` of the vertices above a plane can match ``-h`` one to one
+    within ``bound``.
+
+    A reflection that :func:`mirror_symmetry` accepts is a bijection moving every vertex
+    within ``bound`` of its image, so it matches ``-h`` to ``h`` within ``bound``; two sets of
+    numbers that match within a bound match within it in sorted order. A cheap necessary
+    test: it rejects the planes of a scanned surface without a nearest-neighbour search.
+    """
+    h = np.sort(height)
+    return bool(np.max(np.abs(h + h[::-1])) <= bound)
+
+
 def mirror_symmetry(mesh: Mesh, tol: float = MIRROR_TOL) -> np.ndarray | None:
     """The vertex permutation of an exact mirror symmetry of the vertex positions, if any.
 
@@ -208,17 +221,22 @@ def mirror_symmetry(mesh: Mesh, tol: float = MIRROR_TOL) -> np.ndarray | None:
         ``s[v]``: the vertex at the mirror image of vertex ``v`` (an involution other than the
         identity); None when no principal plane is an exact symmetry plane.
     """
-    from scipy.spatial import cKDTree
-
     tol = check_positive("tol", tol)
     X = np.asarray(mesh.V, dtype=np.float64)
     X = X - X.mean(axis=0)
     diagonal = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0)))
     _, axes = np.linalg.eigh(X.T @ X)
-    tree = cKDTree(X)
+    tree = None
     for k in range(3):
         normal = axes[:, k]
-        dist, image = tree.query(X - 2.0 * np.outer(X @ normal, normal))
+        height = X @ normal
+        if not _heights_can_mirror(height, 1.01 * tol * diagonal):
+            continue
+        if tree is None:
+            from scipy.spatial import cKDTree
+
+            tree = cKDTree(X)
+        dist, image = tree.query(X - 2.0 * np.outer(height, normal))
         ids = np.arange(image.size)
         # (the identity: the reflection of a flat surface across its own plane)
         if (dist.max() <= tol * diagonal and np.unique(image).size == image.size

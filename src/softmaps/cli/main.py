@@ -9,8 +9,11 @@ nothing is written on failure.
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
+import os
 import sys
+import threading
 import traceback
 import warnings
 from typing import Sequence
@@ -116,5 +119,31 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_INTERNAL
 
 
+def console() -> None:
+    """The ``softmaps`` executable: :func:`main`, then an exit that skips the interpreter's
+    teardown.
+
+    Finalising the modules a map loads (SciPy, Numba, HiGHS) takes 0.1-0.5 s once the work
+    is done and every output written and closed. The exit handlers registered with
+    :mod:`atexit` still run and stdout and stderr are flushed first (exit code 120, as
+    Python's own, when stdout cannot be flushed); a command that leaves a non-daemon thread
+    running exits the usual way, which waits for it.
+    """
+    code = main()
+    if any(t is not threading.main_thread() and not t.daemon and t.is_alive()
+           for t in threading.enumerate()):
+        sys.exit(code)
+    atexit._run_exitfuncs()
+    try:
+        sys.stdout.flush()
+    except (OSError, ValueError):
+        code = code or 120
+    try:
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console()

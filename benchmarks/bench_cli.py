@@ -1,0 +1,156 @@
+"""Wall time of the ``softmaps map`` command end to end (run by hand; not a test).
+
+Usage::
+
+    python benchmarks/bench_cli.py                      # FAUST 000-005 and cat0-cat1, 3 repeats
+    python benchmarks/bench_cli.py --repeats 5 --load 2 # beside two busy-loop processes
+    python benchmarks/bench_cli.py --refine 0           # also the unrefined map
+
+Each run is a fresh process of the installed ``softmaps`` executable (the one beside this
+Python, as a virtual environment has it, so no shell shim is timed), with the package's
+defaults and ``-q``, writing its map to a temporary folder. The variants of one repeat run
+one after another and the repeats alternate, so every variant sees the same machine:
+
+- ``softmaps map``: the command as installed (its exit skips the interpreter's teardown,
+  ``softmaps.cli.main.console``);
+- ``main() + teardown`` (with ``--teardown``): the same command through
+  ``sys.exit(softmaps.cli.main.main())``, which finalises every module at exit as a plain
+  Python program does;
+- ``--refine 0`` (with ``--refine 0``): the unrefined map.
+
+Before every run ``python -m timeit "sum(range(10**6))"``'s best loop is taken as a probe of
+the machine's single-thread speed (its range goes in the table: a quiet 2-core machine reads
+10-12 ms). ``--load K`` starts ``K`` processes of ``while True: pass`` for the whole series.
+Per variant: every wall time, their minimum and median, the largest peak resident memory
+(``wait4``'s ``ru_maxrss``), and the map's own ``solve`` seconds (its summary's ``times``
+line). Writes the table with the command line to ``benchmarks/results/bench_cli.md`` and
+the runs to ``bench_cli.json`` (``--out STEM`` for another name), replaced atomically.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import statistics
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from table1 import RESULTS, write_results  # noqa: E402
+
+DATA = Path(os.environ.get("SOFTMAPS_DATA", HERE.parents[1] / "shared" / "data"))
+PAIRS = {
+    "FAUST 000-005": ("faust_r5k/meshes/tr_reg_000.off", "faust_r5k/meshes/tr_reg_005.off"),
+    "TOSCA cat0-cat1": ("tosca_r5k/meshes/cat0.off", "tosca_r5k/meshes/cat1.off"),
+}
+_TEARDOWN = "import sys; from softmaps.cli.main import main; sys.exit(main())"
+
+
+def executable() -> str:
+    """The ``softmaps`` script installed beside this Python."""
+    path = Path(sysconfig.get_path("scripts")) / "softmaps"
+    if not path.exists():
+        raise SystemExit(f"bench_cli: no softmaps executable at {path} (pip install -e .)")
+    return str(path)
+
+
+def probe() -> float:
+    """Best loop of ``timeit "sum(range(10**6))"``, in ms."""
+    out = subprocess.run([sys.executable, "-m", "timeit", "sum(range(10**6))"],
+                         capture_output=True, text=True, check=True).stdout
+    value, unit = re.search(r"best of \d+: ([\d.]+) (\w+)", out).groups()
+    return float(value) * {"msec": 1.0, "usec": 1e-3, "sec": 1e3}[unit]
+
+
+def run(cmd: list[str]) -> tuple[float, float, float | None]:
+    """Wall seconds, peak resident MB (the child's own, ``os.wait4``) and the map's solve
+    seconds of one command."""
+    with tempfile.TemporaryFile() as fout, tempfile.TemporaryFile() as ferr:
+        t = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=fout, stderr=ferr)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        fout.seek(0), ferr.seek(0)
+        out, err = fout.read().decode(errors="replace"), ferr.read().decode(errors="replace")
+    if proc.returncode != 0:
+        raise SystemExit(f"bench_cli: {' '.join(cmd)} failed ({proc.returncode}): "
+                         f"{err.strip()[-500:]}")
+    found = re.search(r"solve ([\d.]+) s", out)
+    # ru_maxrss is in kilobytes on Linux
+    return wall, usage.ru_maxrss / 1024.0, float(found.group(1)) if found else None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--pairs", nargs="+", default=list(PAIRS), choices=list(PAIRS))
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--load", type=int, default=0,
+                    help="busy-loop processes beside the series (default 0)")
+    ap.add_argument("--teardown", action="store_true",
+                    help="also run the command through main() with the usual teardown")
+    ap.add_argument("--refine", type=int, choices=[0], default=None,
+                    help="--refine 0: also time the unrefined map")
+    ap.add_argument("--out", type=Path, default=RESULTS / "bench_cli")
+    args = ap.parse_args(argv)
+    if not DATA.exists():
+        print(f"bench_cli: no data at {DATA} (set SOFTMAPS_DATA)", file=sys.stderr)
+        return 2
+    exe = executable()
+    # each variant: its name, and the command's words before and after "map SRC TGT -o OUT"
+    variants = [("softmaps map", [exe], [])]
+    if args.teardown:
+        variants.append(("main() + teardown", [sys.executable, "-c", _TEARDOWN], []))
+    if args.refine == 0:
+        variants.append(("--refine 0", [exe], ["--refine", "0"]))
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+            for _ in range(args.load)]
+    rows = []
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for rep in range(args.repeats):
+                for pair in args.pairs:
+                    a, b = (str(DATA / p) for p in PAIRS[pair])
+                    for name, head, tail in variants:
+                        ms = probe()
+                        out = str(Path(tmp) / "map.npz")
+                        wall, mb, solve = run(head + ["map", a, b, "-o", out, "-q"] + tail)
+                        rows.append(dict(pair=pair, variant=name, repeat=rep, wall=wall,
+                                         peak_mb=mb, solve=solve, timeit_ms=ms,
+                                         load=args.load))
+                        print(f"{pair:16s} {name:18s} {wall:6.2f} s  solve {solve} s  "
+                              f"{mb:.0f} MB  (timeit {ms:.1f} ms)", flush=True)
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait()
+    lines = ["| pair | command | wall, each run (s) | min | median | of which solving, "
+             "median (s) | peak MB | timeit (ms) |", "|---|---|---|---|---|---|---|---|"]
+    for pair in args.pairs:
+        for name, *_ in variants:
+            rs = [r for r in rows if r["pair"] == pair and r["variant"] == name]
+            walls = [r["wall"] for r in rs]
+            solves = [r["solve"] for r in rs if r["solve"] is not None]
+            ms = [r["timeit_ms"] for r in rs]
+            lines.append(
+                f"| {pair} | {name} | {', '.join(f'{w:.2f}' for w in walls)} | "
+                f"{min(walls):.2f} | {statistics.median(walls):.2f} | "
+                f"{statistics.median(solves):.2f} | {max(r['peak_mb'] for r in rs):.0f} | "
+                f"{min(ms):.1f}-{max(ms):.1f} |")
+    table = "\n".join(lines)
+    print(table)
+    command = "python benchmarks/bench_cli.py " + " ".join(sys.argv[1:] if argv is None
+                                                           else argv)
+    write_results(args.out, rows, f"`{command.strip()}` ({args.load} busy-loop processes "
+                                  f"beside it)\n\n{table}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
