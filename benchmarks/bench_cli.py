@@ -21,9 +21,9 @@ one after another and the repeats alternate, so every variant sees the same mach
 Before every run ``python -m timeit "sum(range(10**6))"``'s best loop is taken as a probe of
 the machine's single-thread speed (its range goes in the table: a quiet 2-core machine reads
 10-12 ms). ``--load K`` starts ``K`` processes of ``while True: pass`` for the whole series.
-Per variant: every wall time, their minimum and median, the largest peak resident memory
-(``wait4``'s ``ru_maxrss``), and the map's own ``solve`` seconds (its summary's ``times``
-line). Writes the table with the command line to ``benchmarks/results/bench_cli.md`` and
+Per variant: every wall time, their minimum and median, the map's own ``solve`` seconds (its
+summary's ``times`` line), the seconds from the command's last output (stdout, flushed before
+any teardown) to its exit, and the largest peak resident memory (``wait4``'s ``ru_maxrss``). Writes the table with the command line to ``benchmarks/results/bench_cli.md`` and
 the runs to ``bench_cli.json`` (``--out STEM`` for another name), replaced atomically.
 """
 from __future__ import annotations
@@ -68,23 +68,29 @@ def probe() -> float:
     return float(value) * {"msec": 1.0, "usec": 1e-3, "sec": 1e3}[unit]
 
 
-def run(cmd: list[str]) -> tuple[float, float, float | None]:
-    """Wall seconds, peak resident MB (the child's own, ``os.wait4``) and the map's solve
-    seconds of one command."""
-    with tempfile.TemporaryFile() as fout, tempfile.TemporaryFile() as ferr:
+def run(cmd: list[str]) -> dict:
+    """One command: wall seconds, seconds from its last output to its exit (the flush of
+    stdout comes before any teardown), peak resident MB (the child's own, ``os.wait4``) and
+    the map's solve seconds."""
+    with tempfile.TemporaryFile() as ferr:
         t = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=fout, stderr=ferr)
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=ferr)
+        out, last = b"", t
+        for chunk in iter(lambda: proc.stdout.read1(1 << 16), b""):
+            out, last = out + chunk, time.perf_counter()
         _, status, usage = os.wait4(proc.pid, 0)
-        wall = time.perf_counter() - t
+        end = time.perf_counter()
+        proc.stdout.close()
         proc.returncode = os.waitstatus_to_exitcode(status)
-        fout.seek(0), ferr.seek(0)
-        out, err = fout.read().decode(errors="replace"), ferr.read().decode(errors="replace")
+        ferr.seek(0)
+        err = ferr.read().decode(errors="replace")
     if proc.returncode != 0:
         raise SystemExit(f"bench_cli: {' '.join(cmd)} failed ({proc.returncode}): "
                          f"{err.strip()[-500:]}")
-    found = re.search(r"solve ([\d.]+) s", out)
+    found = re.search(r"solve ([\d.]+) s", out.decode(errors="replace"))
     # ru_maxrss is in kilobytes on Linux
-    return wall, usage.ru_maxrss / 1024.0, float(found.group(1)) if found else None
+    return dict(wall=end - t, exit=end - last, peak_mb=usage.ru_maxrss / 1024.0,
+                solve=float(found.group(1)) if found else None)
 
 
 def main(argv=None) -> int:
@@ -120,18 +126,19 @@ def main(argv=None) -> int:
                     for name, head, tail in variants:
                         ms = probe()
                         out = str(Path(tmp) / "map.npz")
-                        wall, mb, solve = run(head + ["map", a, b, "-o", out, "-q"] + tail)
-                        rows.append(dict(pair=pair, variant=name, repeat=rep, wall=wall,
-                                         peak_mb=mb, solve=solve, timeit_ms=ms,
-                                         load=args.load))
-                        print(f"{pair:16s} {name:18s} {wall:6.2f} s  solve {solve} s  "
-                              f"{mb:.0f} MB  (timeit {ms:.1f} ms)", flush=True)
+                        r = run(head + ["map", a, b, "-o", out, "-q"] + tail)
+                        rows.append(dict(pair=pair, variant=name, repeat=rep, **r,
+                                         timeit_ms=ms, load=args.load))
+                        print(f"{pair:16s} {name:18s} {r['wall']:6.2f} s  exit {r['exit']:.2f} s"
+                              f"  solve {r['solve']} s  {r['peak_mb']:.0f} MB  (timeit {ms:.1f}"
+                              " ms)", flush=True)
     finally:
         for p in busy:
             p.kill()
             p.wait()
     lines = ["| pair | command | wall, each run (s) | min | median | of which solving, "
-             "median (s) | peak MB | timeit (ms) |", "|---|---|---|---|---|---|---|---|"]
+             "median (s) | last output to exit, median (s) | peak MB | timeit (ms) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for pair in args.pairs:
         for name, *_ in variants:
             rs = [r for r in rows if r["pair"] == pair and r["variant"] == name]
@@ -141,7 +148,9 @@ def main(argv=None) -> int:
             lines.append(
                 f"| {pair} | {name} | {', '.join(f'{w:.2f}' for w in walls)} | "
                 f"{min(walls):.2f} | {statistics.median(walls):.2f} | "
-                f"{statistics.median(solves):.2f} | {max(r['peak_mb'] for r in rs):.0f} | "
+                f"{statistics.median(solves):.2f} | "
+                f"{statistics.median(r['exit'] for r in rs):.2f} | "
+                f"{max(r['peak_mb'] for r in rs):.0f} | "
                 f"{min(ms):.1f}-{max(ms):.1f} |")
     table = "\n".join(lines)
     print(table)

@@ -25,6 +25,10 @@ settings run for run.
 ``--numpy`` adds the fast solver without its Numba kernels (``compiled=False``) as its own rows,
 run in the same invocation for a side-by-side speed-up.
 
+``--repeats R`` runs each fast solve R times in its process (the same iterations, checked):
+the table's seconds are then the range of the R runs and the JSON's ``seconds`` the fastest
+(the machine's load, not the solver, moves them on a shared machine).
+
 Seconds are the solve's own: each child process first loads the compiled kernels by two
 steps of each form (one-time costs of a process, about a second; reported in ``import_s`` of
 ``--json``).
@@ -91,6 +95,7 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
     from softmaps.solvers.admm import _kernels
     compiled = _kernels.available()
     threads = int(os.environ.get("SOFTMAPS_BENCH_THREADS", "1"))   # set by --threads
+    repeats = int(os.environ.get("SOFTMAPS_BENCH_REPEATS", "1"))   # set by --repeats
     options = json.loads(os.environ.get("SOFTMAPS_BENCH_OPTIONS", "{}"))   # set by --option
     if solver in ("fast", "fast-numpy") or solver.startswith("fixed:"):
         # four steps of each form load every compiled kernel the timed solves will use (the
@@ -111,8 +116,14 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
                 from softmaps.solvers.admm import Solver
 
                 use = compiled and solver == "fast"
-                r = Solver(prog, tol=tol, time_limit=time_limit, compiled=use,
-                           n_threads=threads, **options).solve()
+                runs = []
+                for _ in range(repeats):
+                    t1 = time.perf_counter()
+                    r = Solver(prog, tol=tol, time_limit=time_limit, compiled=use,
+                               n_threads=threads, **options).solve()
+                    runs.append((time.perf_counter() - t1, r.iterations))
+                _same_iterations(runs)
+                row["runs"] = [t for t, _ in runs]
                 if solver == "fast":
                     row["solver"] = "fast (Numba kernels)" if use else "fast (NumPy)"
                 row.update(vars=r.info["n_variables"], gap=r.gap, objective=r.objective,
@@ -122,16 +133,25 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
                 from softmaps.solvers.admm import Solver
 
                 fs = float(solver.split(":")[1])
-                # one set-up for both solves, as soft_map does
-                solver_obj = Solver(prog, tol=tol, time_limit=time_limit, n_threads=threads,
-                                    **options)
-                a = solver_obj.solve(tol=1e-2)
-                _, lam_star, _ = map_from_solution(prog, a, None)
-                r = solver_obj.solve(fs * lam_star, time_limit=max(time_limit - a.seconds, 1.0))
+                runs = []
+                for _ in range(repeats):
+                    # one set-up for both solves, as soft_map does
+                    solver_obj = Solver(prog, tol=tol, time_limit=time_limit,
+                                        n_threads=threads, **options)
+                    a = solver_obj.solve(tol=1e-2)
+                    _, lam_star, _ = map_from_solution(prog, a, None)
+                    r = solver_obj.solve(fs * lam_star,
+                                         time_limit=max(time_limit - a.seconds, 1.0))
+                    runs.append((a.seconds, r.seconds, (a.iterations, r.iterations)))
+                _same_iterations([(t, its) for t, _, its in runs])
                 row.update(vars=r.info["n_variables"], gap=r.gap, objective=r.objective,
-                           status=r.status, iterations=r.iterations, seconds_fixed=r.seconds,
+                           status=r.status, iterations=r.iterations,
+                           seconds_fixed=min(t for _, t, _ in runs),
+                           runs=[t for _, t, _ in runs],
                            solver=f"fast fixed {fs:g} x lambda*", lambda_star=lam_star,
-                           auto=dict(iterations=a.iterations, seconds=a.seconds, gap=a.gap))
+                           auto=dict(iterations=a.iterations, gap=a.gap,
+                                     seconds=min(t for t, _, _ in runs),
+                                     runs=[t for t, _, _ in runs]))
             elif solver == "reference":
                 from softmaps.solvers import solve
 
@@ -149,15 +169,29 @@ def run_one(path: str, solver: str, tol: float, time_limit: float) -> dict:
                 row.update(run_pdlp(prog, tol, time_limit), vars=lp_vars)
     except Exception as exc:  # noqa: BLE001 - reported in the table
         row.update(status=f"failed: {type(exc).__name__}: {str(exc)[:60]}")
-    row["seconds"] = time.perf_counter() - t0
+    row["seconds"] = min(row["runs"]) if "runs" in row else time.perf_counter() - t0
     row["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return row
 
 
+def _same_iterations(runs: list) -> None:
+    """Repeats of a deterministic solve must take the same iterations."""
+    if len({its for _, its in runs}) > 1:
+        raise RuntimeError(f"repeated solves took different iterations: {runs}")
+
+
+def _seconds(best: float, runs: list | None) -> str:
+    """A table's seconds: the fastest run, and the range of several."""
+    if not runs or len(runs) == 1:
+        return f"{best:.1f}"
+    return f"{min(runs):.2f}-{max(runs):.2f}"
+
+
 def child_env(threads: int, options: dict, ref_threads: int | None = None,
-              pythonpath: str | None = None) -> dict:
+              pythonpath: str | None = None, repeats: int = 1) -> dict:
     """The environment of a :func:`run_child` process (the settings :func:`run_one` reads)."""
     env = dict(os.environ, SOFTMAPS_BENCH_THREADS=str(threads),
+               SOFTMAPS_BENCH_REPEATS=str(repeats),
                SOFTMAPS_BENCH_OPTIONS=json.dumps(options),
                SOFTMAPS_BENCH_REF_THREADS="" if ref_threads is None else str(ref_threads))
     if pythonpath is not None:
@@ -226,6 +260,9 @@ def main(argv=None) -> None:
     ap.add_argument("--threads", type=int, default=1,
                     help="n_threads of the fast solver (default 1; 2 runs its two edge "
                          "blocks side by side)")
+    ap.add_argument("--repeats", type=int, default=1, metavar="R",
+                    help="run each fast solve R times in its process (same iterations); "
+                         "seconds: the fastest, or the range of the R runs")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
     ap.add_argument("--out", type=Path, default=RESULTS,
                     help="folder of bench_solver.md / .json (default: benchmarks/results)")
@@ -265,7 +302,9 @@ def main(argv=None) -> None:
         except json.JSONDecodeError:
             options[name] = value      # a plain string, e.g. a backend name
     cache = Path(tempfile.mkdtemp(prefix="softmaps_bench_"))
-    env = child_env(args.threads, options, args.reference_threads)
+    if args.repeats < 1:
+        sys.exit("--repeats must be >= 1")
+    env = child_env(args.threads, options, args.reference_threads, repeats=args.repeats)
     rows, lines = [], []
 
     def emit(line):
@@ -304,14 +343,16 @@ def _rows(args, sizes, solvers, cache: Path, env: dict, rows: list, emit) -> Non
                 rows.append(row)
                 if "auto" in row:
                     a = row["auto"]
-                    emit(f"| {pair} | {n} | fast auto 1e-2 | - | {a['seconds']:.1f} | "
+                    emit(f"| {pair} | {n} | fast auto 1e-2 | - | "
+                         f"{_seconds(a['seconds'], a.get('runs'))} | "
                          f"{a['iterations']} | - | {a['gap']:.1e} | - | lambda* = "
                          f"{row.get('lambda_star', float('nan')):.6g} |")
                 gap = row.get("gap")
                 gap_s = "-" if gap is None else f"{gap:.1e}"
+                seconds = row.get("seconds_fixed", row.get("seconds", float("nan")))
                 obj = row.get("objective")
                 emit(f"| {pair} | {n} | {row.get('solver')} | {row.get('vars', '-')} | "
-                     f"{row.get('seconds_fixed', row.get('seconds', float('nan'))):.1f} | "
+                     f"{_seconds(seconds, row.get('runs'))} | "
                      f"{row.get('iterations', '-')} | "
                      f"{row.get('peak_mb', float('nan')):.0f} | {gap_s} | "
                      f"{'-' if obj is None else f'{obj:.6g}'} | {row.get('status')} |")
