@@ -23,7 +23,9 @@ the machine's single-thread speed (its range goes in the table: a quiet 2-core m
 10-12 ms). ``--load K`` starts ``K`` processes of ``while True: pass`` for the whole series.
 Per variant: every wall time, their minimum and median, the map's own ``solve`` seconds (its
 summary's ``times`` line), the seconds from the command's last output (stdout, flushed before
-any teardown) to its exit, and the largest peak resident memory (``wait4``'s ``ru_maxrss``). Writes the table with the command line to ``benchmarks/results/bench_cli.md`` and
+any teardown) to its exit, and the largest peak resident memory (``wait4``'s ``ru_maxrss``);
+then the medians of the map's own timings (preprocessing of each shape, Phi, the refinement
+round with its solves, every solve) for the command as installed. Writes the table with the command line to ``benchmarks/results/bench_cli.md`` and
 the runs to ``bench_cli.json`` (``--out STEM`` for another name), replaced atomically.
 """
 from __future__ import annotations
@@ -87,10 +89,12 @@ def run(cmd: list[str]) -> dict:
     if proc.returncode != 0:
         raise SystemExit(f"bench_cli: {' '.join(cmd)} failed ({proc.returncode}): "
                          f"{err.strip()[-500:]}")
-    found = re.search(r"solve ([\d.]+) s", out.decode(errors="replace"))
+    line = re.search(r"^times +(.*)$", out.decode(errors="replace"), re.M)
+    found = re.findall(r"(\w+) ([\d.]+) s", line.group(1)) if line else []
+    times = {k: float(v) for k, v in found}
     # ru_maxrss is in kilobytes on Linux
     return dict(wall=end - t, exit=end - last, peak_mb=usage.ru_maxrss / 1024.0,
-                solve=float(found.group(1)) if found else None)
+                solve=times.get("solve"), times=times)
 
 
 def main(argv=None) -> int:
@@ -152,6 +156,16 @@ def main(argv=None) -> int:
                 f"{statistics.median(r['exit'] for r in rs):.2f} | "
                 f"{max(r['peak_mb'] for r in rs):.0f} | "
                 f"{min(ms):.1f}-{max(ms):.1f} |")
+    # the map's own timings of the first variant (the command as installed), medians
+    name = variants[0][0]
+    keys = [k for k in ("preprocess_source", "preprocess_target", "phi", "refine", "solve")
+            if any(k in r["times"] for r in rows)]
+    lines += ["", f"`{name}`, the map's own `times` (medians, s):", "",
+              "| pair | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
+    for pair in args.pairs:
+        rs = [r["times"] for r in rows if r["pair"] == pair and r["variant"] == name]
+        lines.append(f"| {pair} | " + " | ".join(
+            f"{statistics.median(t[k] for t in rs if k in t):.2f}" for k in keys) + " |")
     table = "\n".join(lines)
     print(table)
     command = "python benchmarks/bench_cli.py " + " ".join(sys.argv[1:] if argv is None
