@@ -123,8 +123,8 @@ def console() -> None:
     """The ``softmaps`` executable: :func:`main`, then an exit that skips the interpreter's
     teardown.
 
-    Finalising the modules a map loads (SciPy, Numba, HiGHS) takes 0.1-0.5 s once the work
-    is done and every output written and closed. The exit handlers registered with
+    Finalising the modules a map loads (SciPy, Numba, HiGHS) takes about half a second once
+    the work is done and every output written and closed. The exit handlers registered with
     :mod:`atexit` still run and stdout and stderr are flushed first (exit code 120, as
     Python's own, when stdout cannot be flushed); a command that leaves a non-daemon thread
     running exits the usual way, which waits for it.

@@ -52,7 +52,8 @@ STALL_WINDOW_FROM = 160
 #: penalty under which the lower bound often converges last; halving the penalty once that
 #: shows took 28 % fewer iterations to a gap of 1e-4 over six pairs at 160 patches and 6 %
 #: at 80 (``docs/performance.md``, "Which bound decides the stop"). Off in the fixed form,
-#: where it gained nothing and the stall rule raises the penalty.
+#: where the stall rule raises the penalty and the rule saved nothing in the default map's
+#: solves.
 BOUND_WINDOW = (400, 0)
 
 
