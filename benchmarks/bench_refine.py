@@ -9,7 +9,7 @@ round, its solves included), the rounds run and the ADMM iterations of each solv
 ``benchmarks/results/bench_refine.md``) and the numbers beside it (``.json``), each replaced
 atomically.
 
-    python benchmarks/bench_refine.py [--data DIR] [-n 80] [--repeats 2] [--out FILE.md]
+    python benchmarks/bench_refine.py [--data DIR] [-n 80] [--repeats 2] [--threads 1] [--out FILE.md]
 """
 from __future__ import annotations
 
@@ -36,6 +36,9 @@ def main() -> int:
                     help="folder with faust_r5k/ and tosca_r5k/ (default: $SOFTMAPS_DATA)")
     ap.add_argument("-n", "--patches", type=int, default=80)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="soft_map's n_threads (default 1, its own default; the command "
+                         "line's is the machine's cores)")
     ap.add_argument("--out", default=RESULTS / "bench_refine.md",
                     help="markdown table (default benchmarks/results/bench_refine.md); the "
                          "numbers go to the same name with .json")
@@ -51,9 +54,11 @@ def main() -> int:
         for rep in range(args.repeats):
             for label, refine in (("unrefined (refine=0)", 0), ("default", None)):
                 t = time.perf_counter()
-                m = softmaps.soft_map(S, T, refine=refine, progress=False)
+                m = softmaps.soft_map(S, T, refine=refine, progress=False,
+                                      n_threads=args.threads)
                 wall = time.perf_counter() - t
                 rows.append(dict(pair=name, map=label, repeat=rep, n=args.patches,
+                                 threads=args.threads,
                                  seconds=wall, solve=m.timings.get("solve", 0.0),
                                  refine_seconds=m.timings.get("refine", 0.0),
                                  rounds=m.metadata["params"].get("refine", 0),
@@ -63,7 +68,7 @@ def main() -> int:
                       f"round {rows[-1]['refine_seconds']:.1f} s  rounds {rows[-1]['rounds']}",
                       flush=True)
     lines = [f"N = {args.patches} patches, preprocessed shapes, `soft_map` wall time per run "
-             f"({args.repeats} runs, interleaved)", "",
+             f"({args.repeats} runs, interleaved; n_threads={args.threads})", "",
              "| pair | map | rounds | wall seconds | all solves | the round (its solves included) "
              "| iterations of the solves |",
              "|---|---|---|---|---|---|---|"]
