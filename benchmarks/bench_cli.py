@@ -25,8 +25,9 @@ Per variant: every wall time, their minimum and median, the map's own ``solve`` 
 summary's ``times`` line), the seconds from the command's last output (stdout, flushed before
 any teardown) to its exit, and the largest peak resident memory (``wait4``'s ``ru_maxrss``);
 then the medians of the map's own timings (preprocessing of each shape, Phi, the refinement
-round with its solves, every solve) for the command as installed. Writes the table with the command line to ``benchmarks/results/bench_cli.md`` and
-the runs to ``bench_cli.json`` (``--out STEM`` for another name), replaced atomically.
+round with its solves, every solve) for the command as installed. Writes the table with the
+command line to ``benchmarks/results/bench_cli.md`` and the runs to ``bench_cli.json``
+(``--out STEM`` for another name), replaced atomically.
 """
 from __future__ import annotations
 
@@ -44,13 +45,9 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+from bench_solver import DATA, PAIRS  # noqa: E402  (the same two pairs)
 from table1 import RESULTS, write_results  # noqa: E402
 
-DATA = Path(os.environ.get("SOFTMAPS_DATA", HERE.parents[1] / "shared" / "data"))
-PAIRS = {
-    "FAUST 000-005": ("faust_r5k/meshes/tr_reg_000.off", "faust_r5k/meshes/tr_reg_005.off"),
-    "TOSCA cat0-cat1": ("tosca_r5k/meshes/cat0.off", "tosca_r5k/meshes/cat1.off"),
-}
 _TEARDOWN = "import sys; from softmaps.cli.main import main; sys.exit(main())"
 
 

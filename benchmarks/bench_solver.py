@@ -301,9 +301,9 @@ def main(argv=None) -> None:
             options[name] = json.loads(value)
         except json.JSONDecodeError:
             options[name] = value      # a plain string, e.g. a backend name
-    cache = Path(tempfile.mkdtemp(prefix="softmaps_bench_"))
     if args.repeats < 1:
         sys.exit("--repeats must be >= 1")
+    cache = Path(tempfile.mkdtemp(prefix="softmaps_bench_"))
     env = child_env(args.threads, options, args.reference_threads, repeats=args.repeats)
     rows, lines = [], []
 

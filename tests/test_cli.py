@@ -355,4 +355,3 @@ def test_console_exit_keeps_output_exit_code_and_exit_handlers(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines()[-1].startswith("softmaps: error: ")
     assert mark.read_text() == "ran"
-

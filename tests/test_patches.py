@@ -149,7 +149,6 @@ def test_symmetric_sampling_falls_back_when_too_few_vertices_are_off_the_plane()
                                   farthest_point_sampling(solver, n, seed=1).centers)
 
 
-
 def test_the_height_test_only_skips_reflections_the_search_would_reject(mesh, monkeypatch):
     import softmaps.patches as patches
 
