@@ -60,8 +60,22 @@ def _refused(path, *contains):
 
 # -- damaged and hostile files -----------------------------------------------------------
 
+def _without_clock(value, key=""):
+    """``value`` with every number of seconds set to 0 (so that its file's bytes, and where a
+    seeded flip lands in them, do not depend on how fast the map was computed)."""
+    if isinstance(value, dict):
+        return {k: _without_clock(v, k) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_without_clock(v, key) for v in value]
+    return 0.0 if isinstance(value, float) and "seconds" in key else value
+
+
 def test_single_byte_flips(case, tmp_path):
-    raw = case["map"].read_bytes()
+    sm = case["sm"]
+    sm = dataclasses.replace(sm, timings={k: 0.0 for k in sm.timings},
+                             metadata=_without_clock(sm.metadata))
+    sm.save(tmp_path / "clockless.npz")
+    raw = (tmp_path / "clockless.npz").read_bytes()
     rng = np.random.default_rng(1)
     refused = 0
     for k, pos in enumerate(rng.choice(len(raw), size=40, replace=False)):
