@@ -5,6 +5,7 @@ Usage::
     python benchmarks/bench_cli.py                      # FAUST 000-005 and cat0-cat1, 3 repeats
     python benchmarks/bench_cli.py --repeats 5 --load 2 # beside two busy-loop processes
     python benchmarks/bench_cli.py --refine 0           # also the unrefined map
+    python benchmarks/bench_cli.py --no-helper          # also without the helper process
 
 Each run is a fresh process of the installed ``softmaps`` executable (the one beside this
 Python, as a virtual environment has it, so no shell shim is timed), with the package's
@@ -16,14 +17,18 @@ one after another and the repeats alternate, so every variant sees the same mach
 - ``main() + teardown`` (with ``--teardown``): the same command through
   ``sys.exit(softmaps.cli.main.main())``, which finalises every module at exit as a plain
   Python program does;
-- ``--refine 0`` (with ``--refine 0``): the unrefined map.
+- ``--refine 0`` (with ``--refine 0``): the unrefined map;
+- ``--no-helper`` (with ``--no-helper``): the map without its helper process
+  (:mod:`softmaps._helper`), all of its work in the one process.
 
 Before every run ``python -m timeit "sum(range(10**6))"``'s best loop is taken as a probe of
 the machine's single-thread speed (its range goes in the table: a quiet 2-core machine reads
 10-12 ms). ``--load K`` starts ``K`` processes of ``while True: pass`` for the whole series.
 Per variant: every wall time, their minimum and median, the map's own ``solve`` seconds (its
 summary's ``times`` line), the seconds from the command's last output (stdout, flushed before
-any teardown) to its exit, and the largest peak resident memory (``wait4``'s ``ru_maxrss``);
+any teardown) to its exit, the largest peak resident memory of the command's process
+(``wait4``'s ``ru_maxrss``) and of all its processes together (the sum of their resident
+memory in ``/proc``, sampled every 20 ms: a helper process counts too);
 then the medians of the map's own timings (preprocessing of each shape, Phi, the refinement
 round with its solves, every solve) for the command as installed. Writes the table with the
 command line to ``benchmarks/results/bench_cli.md`` and the runs to ``bench_cli.json``
@@ -39,6 +44,7 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -67,6 +73,23 @@ def probe() -> float:
     return float(value) * {"msec": 1.0, "usec": 1e-3, "sec": 1e3}[unit]
 
 
+def _tree_rss_mb(pid: int) -> float:
+    """Resident MB of process ``pid`` and its descendants now (Linux ``/proc``; 0 where
+    there is none)."""
+    total, todo, page = 0.0, [pid], os.sysconf("SC_PAGE_SIZE")
+    while todo:
+        p = todo.pop()
+        try:
+            with open(f"/proc/{p}/statm") as f:
+                total += int(f.read().split()[1]) * page / 2**20
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as f:
+                    todo += [int(c) for c in f.read().split()]
+        except (OSError, ValueError):
+            pass
+    return total
+
+
 def run(cmd: list[str]) -> dict:
     """One command: wall seconds, seconds from its last output to its exit (the flush of
     stdout comes before any teardown), peak resident MB (the child's own, ``os.wait4``) and
@@ -74,9 +97,20 @@ def run(cmd: list[str]) -> dict:
     with tempfile.TemporaryFile() as ferr:
         t = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=ferr)
+        # the whole process tree's resident memory (a helper process's too), sampled
+        tree, stop = [0.0], threading.Event()
+
+        def sample():
+            while not stop.wait(0.02):
+                tree[0] = max(tree[0], _tree_rss_mb(proc.pid))
+
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
         out, last = b"", t
         for chunk in iter(lambda: proc.stdout.read1(1 << 16), b""):
             out, last = out + chunk, time.perf_counter()
+        stop.set()
+        sampler.join()
         _, status, usage = os.wait4(proc.pid, 0)
         end = time.perf_counter()
         proc.stdout.close()
@@ -91,6 +125,7 @@ def run(cmd: list[str]) -> dict:
     times = {k: float(v) for k, v in found}
     # ru_maxrss is in kilobytes on Linux
     return dict(wall=end - t, exit=end - last, peak_mb=usage.ru_maxrss / 1024.0,
+                tree_peak_mb=tree[0],
                 solve=times.get("solve"), times=times)
 
 
@@ -104,6 +139,8 @@ def main(argv=None) -> int:
                     help="also run the command through main() with the usual teardown")
     ap.add_argument("--refine", type=int, choices=[0], default=None,
                     help="--refine 0: also time the unrefined map")
+    ap.add_argument("--no-helper", action="store_true",
+                    help="also time the command with --no-helper")
     ap.add_argument("--out", type=Path, default=RESULTS / "bench_cli")
     args = ap.parse_args(argv)
     if not DATA.exists():
@@ -116,6 +153,8 @@ def main(argv=None) -> int:
         variants.append(("main() + teardown", [sys.executable, "-c", _TEARDOWN], []))
     if args.refine == 0:
         variants.append(("--refine 0", [exe], ["--refine", "0"]))
+    if args.no_helper:
+        variants.append(("--no-helper", [exe], ["--no-helper"]))
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
             for _ in range(args.load)]
     rows = []
@@ -131,15 +170,16 @@ def main(argv=None) -> int:
                         rows.append(dict(pair=pair, variant=name, repeat=rep, **r,
                                          timeit_ms=ms, load=args.load))
                         print(f"{pair:16s} {name:18s} {r['wall']:6.2f} s  exit {r['exit']:.2f} s"
-                              f"  solve {r['solve']} s  {r['peak_mb']:.0f} MB  (timeit {ms:.1f}"
-                              " ms)", flush=True)
+                              f"  solve {r['solve']} s  {r['peak_mb']:.0f} MB (all processes "
+                              f"{r['tree_peak_mb']:.0f})  (timeit {ms:.1f} ms)", flush=True)
     finally:
         for p in busy:
             p.kill()
             p.wait()
     lines = ["| pair | command | wall, each run (s) | min | median | of which solving, "
-             "median (s) | last output to exit, median (s) | peak MB | timeit (ms) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "median (s) | last output to exit, median (s) | peak MB | peak MB, all "
+             "processes | timeit (ms) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for pair in args.pairs:
         for name, *_ in variants:
             rs = [r for r in rows if r["pair"] == pair and r["variant"] == name]
@@ -152,6 +192,7 @@ def main(argv=None) -> int:
                 f"{statistics.median(solves):.2f} | "
                 f"{statistics.median(r['exit'] for r in rs):.2f} | "
                 f"{max(r['peak_mb'] for r in rs):.0f} | "
+                f"{max(r['tree_peak_mb'] for r in rs):.0f} | "
                 f"{min(ms):.1f}-{max(ms):.1f} |")
     # the map's own timings of the first variant (the command as installed), medians
     name = variants[0][0]

@@ -34,6 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ._warn import user_level
 from .errors import ParameterError
 from .gemd import DEFAULT_GARBAGE_FACTOR
 from .program import DEFAULT_BETA, Graph, Program, check_partial, make_graph, with_node_garbage
@@ -83,18 +84,6 @@ def check_partial_area(area: float | str | None) -> float | str | None:
         except ValueError:
             raise ParameterError(f"partial_area must be a number or 'fit', got {area!r}") from None
     return check_float("partial_area", area, low=0.0, high=MAX_PARTIAL_AREA, low_open=True)
-
-
-def _caller_level() -> int:
-    """The ``stacklevel`` of the first frame outside this package (for warnings)."""
-    import os
-    import sys
-
-    here = os.path.dirname(os.path.abspath(__file__))
-    frame, level = sys._getframe(1), 1
-    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(here):
-        frame, level = frame.f_back, level + 1
-    return level
 
 
 def partial_area(part, whole, area: float | str | None = None) -> tuple[float, dict]:
@@ -148,7 +137,7 @@ def partial_area(part, whole, area: float | str | None = None) -> tuple[float, d
             f"the partial surface's area relative to the whole one is {units:.3g} by the inputs' "
             f"units but {fit:.3g} by its descriptors; if the inputs are in different units, "
             f"give partial_area ('fit' uses the descriptors' estimate)", RuntimeWarning,
-            stacklevel=_caller_level())
+            stacklevel=user_level())
     return units, facts
 
 

@@ -15,8 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ._helper import Helper, Kept
 from ._io import check_writable
 from ._progress import Progress, ProgressLike
+from ._warn import user_level
 from .errors import ParameterError
 from .gemd import DEFAULT_GARBAGE_FACTOR
 from .mesh import MeshLike
@@ -177,19 +179,44 @@ def _resolve_params(params: MapParams | None, given: dict, threads) -> MapParams
     return resolve_params(params, given)
 
 
-def _preprocess_pair(source, target, params: MapParams,
-                     report: Progress) -> tuple[Shape, Shape, dict]:
-    """Both shapes (the given Shapes as they are) and the seconds spent preprocessing."""
+def _load_compiled() -> None:
+    """Load the compiled descriptor sweep now (Numba's start-up, about half a second, is
+    paid once per process): for time that would otherwise be spent waiting."""
+    from .descriptors import _compiled_phi, patch_distance_matrix
+
+    if _compiled_phi() is not None:
+        x, labels = np.zeros((2, 2)), np.arange(2)
+        patch_distance_matrix(x, labels, x, labels)
+
+
+def _preprocess_pair(source, target, params: MapParams, report: Progress,
+                     helper=None) -> tuple[Shape, Shape, dict]:
+    """Both shapes (the given Shapes as they are) and the seconds spent preprocessing; with
+    a :class:`~softmaps._helper.Helper`, the target's in it (kept there as ``"target"``)
+    while the source's runs here."""
     n_patches = params.resolved_patches()
+    options = params.preprocess_options()
+    what = (f"spectrum ({params.n_eigs} eigenpairs), {params.descriptor.upper()}, "
+            f"{n_patches} patches")
+    pending = None
+    if helper is not None and not isinstance(target, Shape):
+        report(f"preprocessing target: {what} (in a helper process)")
+        pending = helper.submit(preprocess, target, n_patches, keep="target", **options)
     shapes, timings = [], {}
     for side, obj in (("source", source), ("target", target)):
         if isinstance(obj, Shape):
             shapes.append(obj)
             continue
-        report(f"preprocessing {side}: spectrum ({params.n_eigs} eigenpairs), "
-               f"{params.descriptor.upper()}, {n_patches} patches")
+        if side == "target" and pending is not None:
+            if not isinstance(source, Shape):
+                # (needed next, by the descriptor distances)
+                _load_compiled()
+            shapes.append(pending.result())
+            timings["preprocess_target"] = float(pending.seconds)
+            continue
+        report(f"preprocessing {side}: {what}")
         t = time.perf_counter()
-        shapes.append(preprocess(obj, n_patches, **params.preprocess_options()))
+        shapes.append(preprocess(obj, n_patches, **options))
         timings[f"preprocess_{side}"] = time.perf_counter() - t
     return shapes[0], shapes[1], timings
 
@@ -200,7 +227,7 @@ def _warn_stops(stops: list[tuple[str, SolverResult]]) -> None:
         parts = [f"{r.status} on the {what}" + ("" if r.gap is None else f" (gap {r.gap:.2e})")
                  for what, r in stops]
         warnings.warn("solver stopped with status " + " and ".join(parts), RuntimeWarning,
-                      stacklevel=4)
+                      stacklevel=user_level())
 
 
 def _solve_record(form: str, result: SolverResult, tol: float | None = None) -> dict:
@@ -302,7 +329,8 @@ def _finish(program: Program, sol: _Solution, params: MapParams,
 
 
 def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapParams,
-            report: Progress, partial=None) -> tuple[Program, _Solution, dict, list[str]]:
+            report: Progress, partial=None,
+            prepared=None) -> tuple[Program, _Solution, dict, list[str]]:
     """``params.refine`` rounds of :func:`softmaps.refine.refine_rounds` after the map ``sol``
     of ``program`` (of the :class:`~softmaps.partial.PartialProgram` ``partial``, when
     given): the last round's program and solution (its solves and seconds those of every
@@ -348,7 +376,7 @@ def _refine(program: Program, sol: _Solution, s1: Shape, s2: Shape, params: MapP
                                         E_cont=sol.energies.E_cont,
                                         method=params.refine_method, report=report,
                                         partial=partial, finish=finish,
-                                        n_threads=params.n_threads)
+                                        n_threads=params.n_threads, prepared=prepared)
     sol = rounds[0].solution
     records = [dict(record(sol), **rounds[0].record)] + [r.record for r in rounds[1:]]
     records[0]["seconds"] = float(sol.solve_seconds)
@@ -499,6 +527,7 @@ def soft_map(
     params: MapParams | None = None,
     progress: ProgressLike = False,
     output: str | os.PathLike | None = None,
+    helper: bool | Helper = False,
     threads=_UNSET,
 ) -> SoftMap:
     """Compute the soft map from ``source`` to ``target`` (paper §4).
@@ -593,6 +622,15 @@ def soft_map(
         Report stages on stderr (True) or to a callable taking a message.
     output : path, optional
         Also save the result there (checked for writability before any computation).
+    helper : bool or softmaps._helper.Helper
+        Run the pieces of the map that depend on its inputs alone in a second Python
+        process (:mod:`softmaps._helper`): the target's preprocessing beside the source's,
+        and a spectral refinement round's descriptor point maps and the source's
+        self-symmetry beside the descriptor distances and the first solves. True starts one
+        for this call (the process imports the package, about half a second of another
+        core) and ends it on return; a ``Helper`` is used as it is and left running, for a
+        caller that starts it early or maps several pairs one after another. The map is the
+        same either way; what the helper cannot run is computed here. Default False.
     threads : int or None
         Deprecated alias of ``n_threads``.
 
@@ -657,12 +695,47 @@ def soft_map(
         partial_area = check_partial_area(partial_area)
     output = _check_output(output)
     report = Progress(progress)
-    s1, s2, timings = _preprocess_pair(source, target, params, report)
+    own = helper is True
+    helper = _check_helper(helper)
+    try:
+        return _compute(source, target, params, partial, partial_area, output, report, helper)
+    finally:
+        if own and helper is not None:
+            helper.close()
+
+
+def _check_helper(helper):
+    """The :class:`~softmaps._helper.Helper` a map uses, or None (``True``: a new one)."""
+    if helper is None or helper is False:
+        return None
+    if helper is True:
+        return Helper()
+    if isinstance(helper, Helper):
+        return helper
+    raise ParameterError(f"helper must be True, False or a softmaps._helper.Helper, got "
+                         f"{type(helper).__name__}")
+
+
+def _compute(source, target, params: MapParams, partial, partial_area, output,
+             report: Progress, helper) -> SoftMap:
+    """The body of :func:`soft_map`, its inputs checked."""
+    s1, s2, timings = _preprocess_pair(source, target, params, report, helper)
     if params.refine is None:
         from .refine import has_spectral_data
 
         params = params.replace(refine=params.resolved_refine(
             partial is None, has_spectral_data(s1) and has_spectral_data(s2)))
+    prepared = None
+    if helper is not None and partial is None and params.refine:
+        from .refine import has_spectral_data, round_method, spectral_inputs
+
+        if (any(round_method(params.refine_method, False, r) == "spectral"
+                for r in range(1, params.refine + 1))
+                and has_spectral_data(s1) and has_spectral_data(s2)):
+            # beside the descriptor distances and the first solves
+            # (the target as the helper keeps it, when it preprocessed it)
+            prepared = helper.submit(spectral_inputs, s1,
+                                     s2 if isinstance(target, Shape) else Kept("target"))
     t = time.perf_counter()
     if partial is None:
         program = build_program(s1, s2, beta=params.beta, garbage_factor=params.garbage_factor,
@@ -694,14 +767,15 @@ def soft_map(
     if params.refine:
         t = time.perf_counter()
         program, sol, refined, refine_notes = _refine(program, sol, s1, s2, params, report,
-                                                      part if partial is not None else None)
+                                                      part if partial is not None else None,
+                                                      prepared)
         timings["refine"] = time.perf_counter() - t
     timings.update(energies=sol.energy_seconds, solve=sol.solve_seconds)
     e, res = sol.energies, sol.result
     notes = result_notes(sol.P.size * e.E_s, sol.mode, sol.lam, sol.lambda_star, params.beta,
                          float(np.std(program.phi))) + refine_notes
     if notes:
-        warnings.warn(" ".join(notes), RuntimeWarning, stacklevel=2)
+        warnings.warn(" ".join(notes), RuntimeWarning, stacklevel=user_level())
     A_map, phi_map, E_phi, E_s = sol.P, program.phi, e.E_phi, e.E_s
     if partial is not None:
         # the joint map of the area-normalised solution, and the descriptor distance of the

@@ -118,7 +118,8 @@ __all__ = ["REFINE_BETA", "REFINE_LAMBDA_FACTOR", "SPECTRAL_LAMBDA_FACTOR", "SPE
            "SPECTRAL_DISTORTION_LIMIT", "SpectralDistances", "spectral_distances",
            "SpectralStart", "spectral_start", "spectral_cost", "PartialSpectralStart",
            "partial_spectral_start", "partial_spectral_cost", "partial_point_map_distortion",
-           "point_map_distortion", "descriptor_point_maps", "has_spectral_data",
+           "point_map_distortion", "descriptor_point_maps", "spectral_inputs",
+           "has_spectral_data",
            "round_settings", "RoundSettings", "TAU_FACTOR", "REFINE_METHODS", "DEFAULT_REFINE",
            "DEFAULT_REFINE_METHOD", "DEFAULT_REFINE_WEIGHT",
            "patch_graph_distances", "consistency_distances", "refined_phi", "cycle_error",
@@ -412,6 +413,37 @@ def descriptor_point_maps(source, target,
                                       lambda: zoomout(Cr, t.spectrum, s.spectrum).backward],
                                      n_threads)
     return backward, forward
+
+
+def spectral_inputs(source, target) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """What the spectral rounds of a whole map take from its two shapes alone.
+
+    :func:`descriptor_point_maps` of the pair and the source's
+    :func:`~softmaps.fmap.self_symmetry`, one after the other on one BLAS thread (as
+    :func:`refine_rounds` computes them), for a caller that computes them elsewhere, beside
+    the map's first solves (:mod:`softmaps._helper`) and hands them to ``refine_rounds``.
+
+    Parameters
+    ----------
+    source, target : Shape
+        Preprocessed surfaces carrying the same descriptor, the source with its centre
+        distances.
+
+    Returns
+    -------
+    descriptor_maps : ((n2,) int64, (n1,) int64)
+        ``descriptor_point_maps(source, target)``.
+    symmetry : (n1,) int64
+        The source's self-symmetry.
+    """
+    from .fmap import self_symmetry
+    from .solvers.admm.blas import blas_threads
+
+    with blas_threads(1):
+        maps = descriptor_point_maps(source, target, 1)
+        symmetry = self_symmetry(source.spectrum, source.descriptor, source.patches.centers,
+                                 source.center_distances)
+    return maps, symmetry
 
 
 class SpectralStart(NamedTuple):
@@ -801,7 +833,8 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
                   original_objective: Callable[[np.ndarray, float], float], E_cont: float,
                   method: str = DEFAULT_REFINE_METHOD,
                   report=None, partial=None, finish: Callable | None = None,
-                  n_threads: int | None = 1) -> tuple[list[RefineRound], list[dict]]:
+                  n_threads: int | None = 1,
+                  prepared=None) -> tuple[list[RefineRound], list[dict]]:
     """Rounds of refinement, each a solve of the program with a new ``Phi``.
 
     Parameters
@@ -856,6 +889,11 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
         Threads for the independent dense work of a spectral round (its ZoomOuts, the
         descriptor functional maps and, beside them, the self-symmetry); the same rounds
         with any count (None: the machine's cores). The solves keep their own count.
+    prepared : object, optional
+        For a whole map whose rounds include a spectral one: :func:`spectral_inputs` of
+        ``(source, target)`` computed elsewhere, as an object whose ``result()`` gives it
+        (a :class:`softmaps._helper.Pending`); taken when the rounds start. None: computed
+        here.
 
     Returns
     -------
@@ -928,7 +966,10 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
             return self_symmetry(sym_side.spectrum, sym_side.descriptor,
                                  sym_side.patches.centers, sym_side.center_distances)
 
-        if partial is None:
+        if partial is None and prepared is not None:
+            descriptor_maps, found = prepared.result()
+            symmetry = Beside(lambda: found, 1)
+        elif partial is None:
             # Only a round that is solved needs the symmetry (remembered across rounds and
             # maps); with a second thread it is found beside the point maps.
             symmetry = Beside(find_symmetry, n_threads)

@@ -44,6 +44,11 @@ def add_parser(sub) -> None:
     add_point_cloud_args(p)
     add_program_args(p)
     add_threads_arg(p)
+    p.add_argument("--helper", action=argparse.BooleanOptionalAction, default=None,
+                   help="preprocess the target, and find a spectral refinement round's "
+                        "descriptor point maps, in a second process beside the main one "
+                        "(the same map, sooner; default: on when at least two cores are "
+                        "usable and --threads is not 1)")
     add_refine_args(p)
     p.add_argument("--partial", default=None, metavar="source|target",
                    help="SOURCE (or TARGET) is a partial shape, e.g. a scan of one side: its "
@@ -73,6 +78,27 @@ def write_point_map(path: str | os.PathLike, ids: np.ndarray) -> None:
         np.savetxt(tmp, np.asarray(ids, dtype=np.int64), fmt="%d")
 
 
+def use_helper(args: argparse.Namespace) -> bool:
+    """Whether the map runs with a helper process: ``--helper``/``--no-helper``, else when
+    two cores are usable and ``--threads`` allows more than one.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+
+    Returns
+    -------
+    bool
+    """
+    from .._threads import usable_cores
+
+    choice = getattr(args, "helper", None)
+    if choice is not None:
+        return bool(choice)
+    n = getattr(args, "n_threads", None)
+    return usable_cores() >= 2 and (n is None or n >= 2)
+
+
 def run(args: argparse.Namespace) -> int:
     """Compute the map, save it, and write the viewer, panel and point map asked for.
 
@@ -86,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
     int
         Exit code: 0 (errors are raised as SoftmapsError).
     """
+    from .._helper import Helper
     from .._io import check_writable
     from ..pipeline import soft_map
     from ..program import check_partial
@@ -111,10 +138,16 @@ def run(args: argparse.Namespace) -> int:
         from ..viz.figures import check_figure_path
 
         check_figure_path(args.png)
-    src = load_input(args.source, args, keep_largest=params.keep_largest)
-    tgt = load_input(args.target, args, keep_largest=params.keep_largest)
-    m = soft_map(src, tgt, params=params, progress=not args.quiet, output=args.output,
-                 partial=partial, partial_area=area)
+    # started first: the helper imports the package while the inputs are read
+    helper = Helper() if use_helper(args) else None
+    try:
+        src = load_input(args.source, args, keep_largest=params.keep_largest)
+        tgt = load_input(args.target, args, keep_largest=params.keep_largest)
+        m = soft_map(src, tgt, params=params, progress=not args.quiet, output=args.output,
+                     partial=partial, partial_area=area, helper=helper or False)
+    finally:
+        if helper is not None:
+            helper.close()
     print(m.summary())
     print(f"wrote {args.output}")
     if args.point_map:

@@ -1,0 +1,109 @@
+"""The helper process: calls give what they give in the parent, failures fall back."""
+import os
+import signal
+import warnings
+
+import numpy as np
+import pytest
+
+import softmaps
+from softmaps._helper import Helper, Kept
+from softmaps.errors import MeshError, ParameterError
+
+
+@pytest.fixture(scope="module")
+def helper():
+    with Helper() as h:
+        yield h
+
+
+def test_calls_run_in_the_child_in_order_with_kept_values(helper):
+    a = helper.submit(np.arange, 5, keep="a")
+    total = helper.submit(np.sum, Kept("a"))
+    pid = helper.submit(os.getpid)
+    assert total.result() == 10 and np.array_equal(a.result(), np.arange(5))
+    assert pid.result() != os.getpid()
+    assert a.remote and total.remote and pid.remote
+    assert total.seconds is not None and total.seconds >= 0
+
+
+def test_package_errors_come_back_others_are_computed_here(helper, tmp_path):
+    missing = helper.submit(softmaps.load_mesh, str(tmp_path / "none.off"))
+    with pytest.raises(MeshError, match="not found"):
+        missing.result()
+    assert missing.remote
+    # an error that is not the package's is not trusted: the call runs here and raises here
+    bad = helper.submit(int, "x")
+    with pytest.raises(ValueError):
+        bad.result()
+    assert not bad.remote
+    # not sent by name: computed here when taken
+    local = helper.submit(lambda: 3)
+    assert local.result() == 3 and not local.remote
+    assert helper.alive
+
+
+def test_warnings_of_the_child_are_emitted_again(helper):
+    pending = helper.submit(warnings.warn, "from the child", UserWarning)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        pending.result()
+    assert pending.remote
+    assert [(w.category, str(w.message)) for w in caught] == [(UserWarning, "from the child")]
+    assert caught[0].filename == __file__
+
+
+def test_a_killed_child_leaves_the_work_to_the_parent():
+    h = Helper()
+    try:
+        pid = h.submit(os.getpid).result()
+        kept = h.submit(np.arange, 4, keep="k")
+        assert kept.result().sum() == 6
+        os.kill(pid, signal.SIGKILL)
+        after = h.submit(np.sum, Kept("k"))
+        assert after.result() == 6 and not after.remote   # Kept resolved from the parent's copy
+        assert not h.alive
+    finally:
+        h.close()
+
+
+def test_close_ends_the_child_and_pending_calls_run_here():
+    h = Helper()
+    pending = h.submit(np.sum, np.ones((300, 300)))
+    h.close()
+    h.close()  # twice is harmless
+    assert not h.alive
+    assert pending.result() == 90000.0 and not pending.remote
+
+
+def test_soft_map_with_a_helper_is_the_same_map(tmp_path):
+    src, tgt = softmaps.example_pair(resolution=0.08)
+    plain = softmaps.soft_map(src, tgt, n_patches=12, n_threads=2)
+    with Helper() as h:
+        helped = softmaps.soft_map(src, tgt, n_patches=12, n_threads=2, helper=h)
+        # the target was preprocessed in the helper, and the spectral round's inputs too
+        assert h.submit(os.getpid).result() != os.getpid()
+    assert "refine" in helped.metadata and len(helped.metadata["refine"]["rounds"]) == 2
+    np.testing.assert_array_equal(helped.A, plain.A)
+    assert [s["iterations"] for s in helped.metadata["solves"]] == \
+        [s["iterations"] for s in plain.metadata["solves"]]
+    assert helped.timings["preprocess_target"] > 0
+
+
+def test_soft_map_helper_argument_is_checked():
+    src, tgt = softmaps.example_pair(resolution=0.08)
+    with pytest.raises(ParameterError, match="helper must be"):
+        softmaps.soft_map(src, tgt, n_patches=12, helper="yes")
+
+
+def test_cli_helper_choice():
+    import argparse
+
+    from softmaps.cli.map import use_helper
+    from softmaps._threads import usable_cores
+
+    ns = argparse.Namespace
+    assert use_helper(ns(helper=True, n_threads=1)) is True
+    assert use_helper(ns(helper=False, n_threads=None)) is False
+    assert use_helper(ns(helper=None, n_threads=1)) is False
+    assert use_helper(ns(helper=None, n_threads=None)) is (usable_cores() >= 2)
