@@ -107,3 +107,10 @@ def test_cli_helper_choice():
     assert use_helper(ns(helper=False, n_threads=None)) is False
     assert use_helper(ns(helper=None, n_threads=1)) is False
     assert use_helper(ns(helper=None, n_threads=None)) is (usable_cores() >= 2)
+
+
+def test_the_child_ignores_ctrl_c(helper):
+    pid = helper.submit(os.getpid).result()
+    os.kill(pid, signal.SIGINT)
+    later = helper.submit(np.sum, np.arange(3))
+    assert later.result() == 3 and later.remote and helper.alive

@@ -42,7 +42,9 @@ __all__ = ["Helper", "Kept", "Pending"]
 WARM_MODULES = ("softmaps.preprocess", "softmaps.fmap", "softmaps.refine", "potpourri3d",
                 "robust_laplacian", "scipy.sparse.linalg", "scipy.spatial")
 
-_BOOTSTRAP = ("import pickle, struct, sys; "
+# (Ctrl-C reaches the whole process group: the parent handles it and ends the child)
+_BOOTSTRAP = ("import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+              "import pickle, struct, sys; "
               "n = struct.unpack('<Q', sys.stdin.buffer.read(8))[0]; "
               "sys.path[:] = pickle.loads(sys.stdin.buffer.read(n)); "
               "from softmaps._helper import serve; serve()")
@@ -248,7 +250,7 @@ class Helper:
             paths = pickle.dumps(list(sys.path), protocol=pickle.HIGHEST_PROTOCOL)
             self._proc.stdin.write(_HEADER.pack(len(paths)) + paths)
             self._proc.stdin.flush()
-        except OSError:
+        except (OSError, ValueError, TypeError):  # no usable interpreter (embedded Python)
             _stop(self._proc)
             self._proc, self._broken = None, True
         else:
