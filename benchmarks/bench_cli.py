@@ -23,7 +23,9 @@ one after another and the repeats alternate, so every variant sees the same mach
 
 Before every run ``python -m timeit "sum(range(10**6))"``'s best loop is taken as a probe of
 the machine's single-thread speed (its range goes in the table: a quiet 2-core machine reads
-10-12 ms). ``--load K`` starts ``K`` processes of ``while True: pass`` for the whole series.
+10-12 ms). ``--load K`` starts ``K`` processes of ``while True: pass`` for the whole series;
+``--quiet-below MS`` waits before each run until the probe reads below ``MS`` (at most
+``--quiet-wait`` seconds), for a series taken in a shared machine's quiet moments.
 Per variant: every wall time, their minimum and median, the map's own ``solve`` seconds (its
 summary's ``times`` line), the seconds from the command's last output (stdout, flushed before
 any teardown) to its exit, the largest peak resident memory of the command's process
@@ -141,6 +143,12 @@ def main(argv=None) -> int:
                     help="--refine 0: also time the unrefined map")
     ap.add_argument("--no-helper", action="store_true",
                     help="also time the command with --no-helper")
+    ap.add_argument("--quiet-below", type=float, default=None, metavar="MS",
+                    help="before each run, wait (up to --quiet-wait seconds) until the timeit "
+                         "probe reads below MS ms: runs in the machine's quiet moments only")
+    ap.add_argument("--quiet-wait", type=float, default=900.0, metavar="S",
+                    help="longest wait for a quiet moment before a run (default 900 s; the "
+                         "run then goes ahead and its probe shows it)")
     ap.add_argument("--out", type=Path, default=RESULTS / "bench_cli")
     args = ap.parse_args(argv)
     if not DATA.exists():
@@ -165,6 +173,11 @@ def main(argv=None) -> int:
                     a, b = (str(DATA / p) for p in PAIRS[pair])
                     for name, head, tail in variants:
                         ms = probe()
+                        if args.quiet_below is not None:
+                            until = time.perf_counter() + args.quiet_wait
+                            while ms >= args.quiet_below and time.perf_counter() < until:
+                                time.sleep(5.0)
+                                ms = probe()
                         out = str(Path(tmp) / "map.npz")
                         r = run(head + ["map", a, b, "-o", out, "-q"] + tail)
                         rows.append(dict(pair=pair, variant=name, repeat=rep, **r,
