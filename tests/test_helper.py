@@ -114,3 +114,24 @@ def test_the_child_ignores_ctrl_c(helper):
     os.kill(pid, signal.SIGINT)
     later = helper.submit(np.sum, np.arange(3))
     assert later.result() == 3 and later.remote and helper.alive
+
+
+def test_cli_map_is_the_same_with_and_without_the_helper(tmp_path, capsys):
+    from softmaps.cli.example import write_off
+    from softmaps.cli.main import main
+    from softmaps.softmap import SoftMap
+
+    paths = []
+    for m in softmaps.example_pair(resolution=0.08):
+        paths.append(str(tmp_path / f"{m.name}.off"))
+        write_off(paths[-1], m.V, m.F)
+    outs = []
+    for flag in ("--helper", "--no-helper"):
+        out = tmp_path / f"map{flag}.npz"
+        assert main(["map", *paths, "-o", str(out), "-n", "12", "-q", flag]) == 0
+        outs.append(SoftMap.load(out))
+    capsys.readouterr()
+    np.testing.assert_array_equal(outs[0].A, outs[1].A)
+    assert outs[0].metadata["solves"] == [dict(s, seconds=t["seconds"]) for s, t in
+                                          zip(outs[1].metadata["solves"],
+                                              outs[0].metadata["solves"])]
