@@ -19,7 +19,7 @@ one after another and the repeats alternate, so every variant sees the same mach
   Python program does;
 - ``--refine 0`` (with ``--refine 0``): the unrefined map;
 - ``--no-helper`` (with ``--no-helper``): the map without its helper process
-  (:mod:`softmaps._helper`), all of its work in the one process.
+  (:mod:`softmaps.helper`), all of its work in the one process.
 
 Before every run ``python -m timeit "sum(range(10**6))"``'s best loop is taken as a probe of
 the machine's single-thread speed (its range goes in the table: a quiet 2-core machine reads

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import softmaps
-from softmaps._helper import Helper, Kept
+from softmaps.helper import Helper, Kept
 from softmaps.errors import MeshError, ParameterError
 
 

@@ -32,7 +32,7 @@ from .softmap import SoftMap
 #: Submodules reachable as attributes of the package, imported on first use: they pull in
 #: plotting, HiGHS or Dask, which ``import softmaps`` does not need.
 _LAZY_SUBMODULES = ("analysis", "evaluate", "transfer", "viz", "collection", "sweep",
-                    "solvers", "params", "pipeline", "validate", "npz")
+                    "solvers", "params", "pipeline", "validate", "npz", "helper")
 
 __all__ = [
     "__version__", "SoftmapsError", "MeshError", "ParameterError", "SolverError",

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._helper import Helper, Kept
+from .helper import Helper, Kept
 from ._io import check_writable
 from ._progress import Progress, ProgressLike
 from ._warn import user_level
@@ -192,7 +192,7 @@ def _load_compiled() -> None:
 def _preprocess_pair(source, target, params: MapParams, report: Progress,
                      helper=None) -> tuple[Shape, Shape, dict]:
     """Both shapes (the given Shapes as they are) and the seconds spent preprocessing; with
-    a :class:`~softmaps._helper.Helper`, the target's in it (kept there as ``"target"``)
+    a :class:`~softmaps.helper.Helper`, the target's in it (kept there as ``"target"``)
     while the source's runs here."""
     n_patches = params.resolved_patches()
     options = params.preprocess_options()
@@ -622,9 +622,9 @@ def soft_map(
         Report stages on stderr (True) or to a callable taking a message.
     output : path, optional
         Also save the result there (checked for writability before any computation).
-    helper : bool or softmaps._helper.Helper
+    helper : bool or softmaps.helper.Helper
         Run the pieces of the map that depend on its inputs alone in a second Python
-        process (:mod:`softmaps._helper`): the target's preprocessing beside the source's,
+        process (:mod:`softmaps.helper`): the target's preprocessing beside the source's,
         and a spectral refinement round's descriptor point maps and the source's
         self-symmetry beside the descriptor distances and the first solves. True starts one
         for this call (the process imports the package, about half a second of another
@@ -705,14 +705,14 @@ def soft_map(
 
 
 def _check_helper(helper):
-    """The :class:`~softmaps._helper.Helper` a map uses, or None (``True``: a new one)."""
+    """The :class:`~softmaps.helper.Helper` a map uses, or None (``True``: a new one)."""
     if helper is None or helper is False:
         return None
     if helper is True:
         return Helper()
     if isinstance(helper, Helper):
         return helper
-    raise ParameterError(f"helper must be True, False or a softmaps._helper.Helper, got "
+    raise ParameterError(f"helper must be True, False or a softmaps.helper.Helper, got "
                          f"{type(helper).__name__}")
 
 

@@ -421,7 +421,7 @@ def spectral_inputs(source, target) -> tuple[tuple[np.ndarray, np.ndarray], np.n
     :func:`descriptor_point_maps` of the pair and the source's
     :func:`~softmaps.fmap.self_symmetry`, one after the other on one BLAS thread (as
     :func:`refine_rounds` computes them), for a caller that computes them elsewhere, beside
-    the map's first solves (:mod:`softmaps._helper`) and hands them to ``refine_rounds``.
+    the map's first solves (:mod:`softmaps.helper`) and hands them to ``refine_rounds``.
 
     Parameters
     ----------
@@ -892,7 +892,7 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
     prepared : object, optional
         For a whole map whose rounds include a spectral one: :func:`spectral_inputs` of
         ``(source, target)`` computed elsewhere, as an object whose ``result()`` gives it
-        (a :class:`softmaps._helper.Pending`); taken when the rounds start. None: computed
+        (a :class:`softmaps.helper.Pending`); taken when the rounds start. None: computed
         here.
 
     Returns

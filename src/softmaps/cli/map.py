@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     int
         Exit code: 0 (errors are raised as SoftmapsError).
     """
-    from .._helper import Helper
+    from ..helper import Helper
     from .._io import check_writable
     from ..pipeline import soft_map
     from ..program import check_partial

@@ -47,7 +47,7 @@ _BOOTSTRAP = ("import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); "
               "import pickle, struct, sys; "
               "n = struct.unpack('<Q', sys.stdin.buffer.read(8))[0]; "
               "sys.path[:] = pickle.loads(sys.stdin.buffer.read(n)); "
-              "from softmaps._helper import serve; serve()")
+              "from softmaps.helper import serve; serve()")
 _HEADER = struct.Struct("<Q")
 
 
@@ -226,7 +226,7 @@ class Helper:
     Examples
     --------
     >>> import numpy as np
-    >>> from softmaps._helper import Helper, Kept
+    >>> from softmaps.helper import Helper, Kept
     >>> with Helper() as helper:
     ...     a = helper.submit(np.arange, 4, keep="a")
     ...     total = helper.submit(np.sum, Kept("a"))
