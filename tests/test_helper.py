@@ -18,8 +18,8 @@ def helper():
 
 
 def test_calls_run_in_the_child_in_order_with_kept_values(helper):
-    a = helper.submit(np.arange, 5, keep="a")
-    total = helper.submit(np.sum, Kept("a"))
+    a = helper.submit(np.arange, 5, keep=True)
+    total = helper.submit(np.sum, Kept(a))
     pid = helper.submit(os.getpid)
     assert total.result() == 10 and np.array_equal(a.result(), np.arange(5))
     assert pid.result() != os.getpid()
@@ -43,24 +43,37 @@ def test_package_errors_come_back_others_are_computed_here(helper, tmp_path):
     assert helper.alive
 
 
-def test_warnings_of_the_child_are_emitted_again(helper):
+def test_warnings_of_the_child_are_emitted_again_through_the_filters(helper):
     pending = helper.submit(warnings.warn, "from the child", UserWarning)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         pending.result()
+        pending.result()            # once, however often the result is taken
     assert pending.remote
     assert [(w.category, str(w.message)) for w in caught] == [(UserWarning, "from the child")]
-    assert caught[0].filename == __file__
+    # the parent's filters decide, as for a warning raised here
+    quiet = helper.submit(warnings.warn, "hidden", UserWarning)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("ignore", UserWarning)
+        quiet.result()
+    assert caught == []
+    # a warning turned into an error leaves a result that can still be taken
+    loud = helper.submit(warnings.warn, "an error here", UserWarning)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        with pytest.raises(UserWarning):
+            loud.result()
+    assert loud.result() is None
 
 
 def test_a_killed_child_leaves_the_work_to_the_parent():
     h = Helper()
     try:
         pid = h.submit(os.getpid).result()
-        kept = h.submit(np.arange, 4, keep="k")
+        kept = h.submit(np.arange, 4, keep=True)
         assert kept.result().sum() == 6
         os.kill(pid, signal.SIGKILL)
-        after = h.submit(np.sum, Kept("k"))
+        after = h.submit(np.sum, Kept(kept))
         assert after.result() == 6 and not after.remote   # Kept resolved from the parent's copy
         assert not h.alive
     finally:
@@ -135,3 +148,92 @@ def test_cli_map_is_the_same_with_and_without_the_helper(tmp_path, capsys):
     assert outs[0].metadata["solves"] == [dict(s, seconds=t["seconds"]) for s, t in
                                           zip(outs[1].metadata["solves"],
                                               outs[0].metadata["solves"])]
+
+
+def test_kept_values_belong_to_their_call(helper):
+    first = helper.submit(np.arange, 3, keep=True)
+    second = helper.submit(np.arange, 5, keep=True)
+    # not sent (a lambda): computed here, and a call on it cannot use a value of the child
+    local = helper.submit(lambda: np.arange(7))
+    assert helper.submit(np.sum, Kept(first)).result() == 3
+    on_local = helper.submit(np.sum, Kept(local))
+    assert on_local.result() == 21 and not on_local.remote
+    last = helper.submit(np.sum, Kept(second, release=True))
+    assert last.result() == 10 and last.remote
+    # released: the child no longer has it, the parent computes the call from its own copy
+    again = helper.submit(np.sum, Kept(second))
+    assert again.result() == 10 and not again.remote
+    helper.forget(first)
+    assert helper.submit(os.getpid).result() != os.getpid() and helper.alive
+
+
+def test_result_from_two_threads():
+    import threading
+
+    with Helper() as h:
+        pending = h.submit(np.sum, np.arange(10))
+        got = []
+        threads = [threading.Thread(target=lambda: got.append(pending.result()))
+                   for _ in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(10)
+        assert got == [45, 45]
+
+
+def test_a_dropped_helper_ends_its_child():
+    import gc
+    import time
+
+    h = Helper()
+    pid = h.submit(os.getpid).result()
+    del h
+    gc.collect()
+    for _ in range(50):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        pytest.fail("the child of a dropped helper is still running")
+
+
+def test_the_child_ends_when_its_parent_is_killed(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    code = ("import os, sys, time; from softmaps.helper import Helper; h = Helper(); "
+            "print(h.submit(os.getpid).result(), flush=True); "
+            "h.submit(time.sleep, 30); time.sleep(30)")
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    child = int(parent.stdout.readline())
+    parent.kill()
+    parent.wait()
+    for _ in range(50):
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(child, signal.SIGKILL)
+        pytest.fail("the helper outlived its killed parent")
+
+
+def test_relative_target_paths_are_read_where_the_caller_is(tmp_path, monkeypatch):
+    from softmaps.cli.example import write_off
+
+    src, tgt = softmaps.example_pair(resolution=0.08)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    write_off(tmp_path / "a" / "t.off", tgt.V, tgt.F)
+    write_off(tmp_path / "b" / "t.off", src.V, src.F)     # another mesh, the same name
+    monkeypatch.chdir(tmp_path / "a")
+    with Helper() as h:
+        monkeypatch.chdir(tmp_path / "b")
+        helped = softmaps.soft_map(src, "t.off", n_patches=12, refine=0, helper=h)
+    plain = softmaps.soft_map(src, "t.off", n_patches=12, refine=0)
+    np.testing.assert_array_equal(helped.A, plain.A)

@@ -4,9 +4,10 @@ Much of one map's work before and beside its solves depends only on the two surf
 target's preprocessing, the descriptor functional maps and ZoomOut point maps of a spectral
 refinement round, the source's self-symmetry. Most of it holds the GIL (ARPACK's Python
 loop, small NumPy calls), so threads cannot run it beside the main thread's work; a process
-can. :class:`Helper` starts one interpreter (``sys.executable``, the parent's ``sys.path``)
-that imports the package while the parent is busy, then runs calls of module-level
-functions sent to it, one at a time, in the order submitted.
+can. :class:`Helper` starts one interpreter (``sys.executable``, the parent's ``sys.path``,
+environment and working directory as they are at the start) that imports the package while
+the parent is busy, then runs calls of module-level functions sent to it, one at a time, in
+the order submitted.
 
 Nothing a map computes depends on the helper: a call gives the value the function gives in
 the parent (the same code on the same inputs). When the helper cannot run a call (it failed
@@ -14,11 +15,12 @@ to start, died, or raised anything but the package's own errors, say an import e
 memory error), :meth:`Pending.result` computes it in the parent instead; an error of the
 package (:class:`~softmaps.errors.SoftmapsError`, such as a degenerate mesh) is raised as
 the function would raise it. Warnings the call emits in the helper are emitted again in the
-parent when its result is taken.
+parent, from the place that emitted them, when its result is taken, so the parent's warning
+filters decide which are shown.
 
-Messages are pickles behind an 8-byte length on the child's stdin and stdout (its print
-output goes to stderr). The child ends when its stdin closes, so it never outlives its
-parent, and :meth:`Helper.close` ends it at once.
+Messages are a 16-byte header (length, call number) and a pickle, on the child's stdin and
+stdout (its print output goes to stderr). The child ends when its stdin closes or its
+parent goes away, and :meth:`Helper.close` ends it at once.
 """
 from __future__ import annotations
 
@@ -48,62 +50,100 @@ _BOOTSTRAP = ("import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); "
               "n = struct.unpack('<Q', sys.stdin.buffer.read(8))[0]; "
               "sys.path[:] = pickle.loads(sys.stdin.buffer.read(n)); "
               "from softmaps.helper import serve; serve()")
-_HEADER = struct.Struct("<Q")
+_HEADER = struct.Struct("<QQ")          # payload length, call number
+_PATHS = struct.Struct("<Q")
+
+
+class _Ref:
+    """What a :class:`Kept` is in the child: the call number whose value it stands for."""
+
+    __slots__ = ("tid", "release")
+
+    def __init__(self, tid: int, release: bool) -> None:
+        self.tid, self.release = tid, release
 
 
 class Kept:
-    """An argument that stands for the value of an earlier call submitted with ``keep=key``:
-    the child uses its own copy, so that value is not sent back to it."""
+    """An argument that stands for the value of an earlier call submitted with ``keep=True``:
+    the child uses its own copy, so that value is not sent back to it.
 
-    __slots__ = ("key",)
+    Parameters
+    ----------
+    pending : Pending
+        The earlier call.
+    release : bool
+        The child may forget the value once this call has it (its last use).
+    """
 
-    def __init__(self, key: str) -> None:
-        self.key = key
+    __slots__ = ("pending", "release")
+
+    def __init__(self, pending: "Pending", release: bool = False) -> None:
+        if not isinstance(pending, Pending):
+            raise TypeError("Kept stands for a Pending of an earlier call")
+        self.pending, self.release = pending, bool(release)
 
     def __reduce__(self):
-        return (Kept, (self.key,))
+        return (_Ref, (self.pending._tid, self.release))
 
 
-def _write(stream, obj) -> None:
+def _write(stream, tid: int, obj) -> None:
     data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    stream.write(_HEADER.pack(len(data)))
-    stream.write(data)
+    stream.write(_HEADER.pack(len(data), tid) + data)
     stream.flush()
 
 
-def _read(stream):
-    """The next message, or None at the end of the stream."""
+def _read(stream) -> tuple[int, bytes] | None:
+    """The next message's call number and payload, or None at the end of the stream."""
     head = stream.read(_HEADER.size)
     if len(head) < _HEADER.size:
         return None
-    (n,) = _HEADER.unpack(head)
+    n, tid = _HEADER.unpack(head)
     data = stream.read(n)
     if len(data) < n:
         return None
-    return pickle.loads(data)
+    return tid, data
 
 
-def _resolve(args: tuple, kwargs: dict, lookup: Callable[[str], Any]) -> tuple[tuple, dict]:
-    """``args`` and ``kwargs`` with every :class:`Kept` replaced by its value."""
-    def one(v):
-        return lookup(v.key) if isinstance(v, Kept) else v
-    return tuple(one(a) for a in args), {k: one(v) for k, v in kwargs.items()}
+def _watch_parent(parent: int) -> None:
+    """End the child when its parent has gone (killed before it could close the pipe)."""
+    while True:
+        time.sleep(0.5)
+        if os.getppid() != parent:
+            os._exit(0)
+
+
+def _module_of(filename: str) -> str | None:
+    """The dotted name of the loaded module whose file is ``filename`` (for warnings)."""
+    for name, mod in list(sys.modules.items()):
+        if getattr(mod, "__file__", None) == filename:
+            return name
+    return None
+
+
+def _caught(records) -> list[tuple]:
+    return [(w.category, str(w.message), w.filename, w.lineno, _module_of(w.filename))
+            for w in records]
 
 
 def serve() -> None:
     """The child's loop: run each call received on stdin, answer on stdout, until stdin
-    closes."""
+    closes or the parent goes away."""
     rfile = sys.stdin.buffer
     wfile = os.fdopen(os.dup(1), "wb")
     # anything the libraries print goes to stderr, never into the answers
     os.dup2(2, 1)
     sys.stdout = sys.stderr
+    threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
     for name in WARM_MODULES:
         try:
             importlib.import_module(name)
         except Exception:  # noqa: BLE001 - a call that needs it reports the failure
             pass
-    kept: dict[str, Any] = {}
+    kept: dict[int, Any] = {}
+
+    def value_of(v):
+        return kept[v.tid] if isinstance(v, _Ref) else v
+
     try:
         while True:
             msg = _read(rfile)
@@ -112,24 +152,33 @@ def serve() -> None:
                 # would otherwise wait for
                 sys.stderr.flush()
                 os._exit(0)
-            tid, module, name, args, kwargs, keep = msg
+            tid, data = msg
             t = time.perf_counter()
+            caught: list = []
             try:
+                module, name, args, kwargs, keep = pickle.loads(data)
                 fn = getattr(importlib.import_module(module), name)
-                args, kwargs = _resolve(args, kwargs, kept.__getitem__)
-                with warnings.catch_warnings(record=True) as caught:
+                refs = [v for v in (*args, *kwargs.values()) if isinstance(v, _Ref)]
+                args = tuple(value_of(a) for a in args)
+                kwargs = {k: value_of(v) for k, v in kwargs.items()}
+                for r in refs:
+                    if r.release:
+                        kept.pop(r.tid, None)
+                with warnings.catch_warnings(record=True) as records:
                     warnings.simplefilter("always")
-                    value = fn(*args, **kwargs)
-                if keep is not None:
-                    kept[keep] = value
-                reply = ("ok", tid, value, [(w.category, str(w.message)) for w in caught],
-                         time.perf_counter() - t)
+                    try:
+                        value = fn(*args, **kwargs)
+                    finally:
+                        caught = _caught(records)
+                if keep:
+                    kept[tid] = value
+                reply = ("ok", value, caught, time.perf_counter() - t)
             except Exception as exc:  # noqa: BLE001 - sent to the parent
-                reply = ("error", tid, exc, [], time.perf_counter() - t)
+                reply = ("error", exc, caught, time.perf_counter() - t)
             try:
-                _write(wfile, reply)
-            except (pickle.PicklingError, TypeError, AttributeError):
-                _write(wfile, ("error", tid, None, [], time.perf_counter() - t))
+                _write(wfile, tid, reply)
+            except (pickle.PicklingError, TypeError, AttributeError, ValueError):
+                _write(wfile, tid, ("error", None, caught, time.perf_counter() - t))
     except (KeyboardInterrupt, BrokenPipeError):
         pass                        # the parent is going away
     finally:
@@ -139,13 +188,102 @@ def serve() -> None:
             pass
 
 
-class Pending:
-    """The value of a call submitted to a :class:`Helper`, taken with :meth:`result`."""
+def _nothing(value) -> None:
+    """A call that only releases the kept value it is given (:meth:`Helper.forget`)."""
+    return None
 
-    def __init__(self, helper: "Helper", tid: int | None, fn: Callable, args: tuple,
+
+class _Channel:
+    """The parent's side of the pipes, shared by a :class:`Helper` and its two threads (which
+    hold this, not the Helper, so that a dropped Helper can be collected and end its child)."""
+
+    def __init__(self, proc: subprocess.Popen | None) -> None:
+        self.proc = proc
+        self.cond = threading.Condition()
+        self.replies: dict[int, tuple] = {}
+        self.broken = proc is None
+        self.outbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.dropped: set[int] = set()     # calls whose Pending is gone: answers not kept
+
+    def read_answers(self, stream) -> None:
+        while True:
+            try:
+                msg = _read(stream)
+            except (OSError, ValueError):
+                msg = None
+            if msg is None:
+                with self.cond:
+                    self.broken = True
+                    self.cond.notify_all()
+                return
+            tid, data = msg
+            try:
+                reply = pickle.loads(data)
+            except Exception:  # noqa: BLE001 - an answer that does not unpickle
+                reply = ("error", None, [], 0.0)
+            with self.cond:
+                if tid in self.dropped:
+                    self.dropped.discard(tid)
+                else:
+                    self.replies[tid] = reply
+                self.cond.notify_all()
+
+    def write_calls(self, stream) -> None:
+        while True:
+            data = self.outbox.get()
+            if data is None:
+                break
+            try:
+                stream.write(data)
+                stream.flush()
+            except (OSError, ValueError):
+                break                   # the child is gone: its calls are answered here
+        try:
+            stream.close()
+        except (OSError, ValueError):
+            pass
+
+    def reply(self, tid: int) -> tuple | None:
+        """The child's answer to call ``tid``, or None when it cannot give one."""
+        with self.cond:
+            while tid not in self.replies and not self.broken:
+                self.cond.wait()
+            return self.replies.pop(tid, None)
+
+    def drop(self, tid: int) -> None:
+        """Call ``tid``'s answer is not wanted (its Pending was collected)."""
+        with self.cond:
+            if self.replies.pop(tid, None) is None and not self.broken:
+                self.dropped.add(tid)
+
+    def stop(self) -> None:
+        """End the child at once (a closed helper's work is not wanted, and it writes no
+        files), reap it and close its pipes; the threads blocked on them then return."""
+        proc, self.proc = self.proc, None
+        self.outbox.put(None)
+        if proc is not None:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
+            for stream in (proc.stdin, proc.stdout):
+                try:
+                    stream.close()
+                except (OSError, ValueError):
+                    pass
+        with self.cond:
+            self.broken = True
+            self.cond.notify_all()
+
+
+class Pending:
+    """The value of a call submitted to a :class:`Helper`, taken with :meth:`result` (from
+    any thread, any number of times)."""
+
+    def __init__(self, channel: _Channel | None, tid: int | None, fn: Callable, args: tuple,
                  kwargs: dict) -> None:
-        self._helper, self._tid = helper, tid
+        self._channel, self._tid = channel, tid
         self._fn, self._args, self._kwargs = fn, args, kwargs
+        self._lock = threading.Lock()
         self._done = False
         self._value: Any = None
         self._error: BaseException | None = None
@@ -154,10 +292,16 @@ class Pending:
         #: Whether the value came from the helper process (else it was computed here); known
         #: once :meth:`result` has returned.
         self.remote = False
+        self._unwanted = None
+        if channel is not None and tid is not None:
+            # an answer never taken is not kept (a reused helper's calls that failed early)
+            self._unwanted = weakref.finalize(self, channel.drop, tid)
 
     def _local(self) -> None:
         t = time.perf_counter()
-        args, kwargs = _resolve(self._args, self._kwargs, self._helper._local_value)
+        args = tuple(a.pending.result() if isinstance(a, Kept) else a for a in self._args)
+        kwargs = {k: v.pending.result() if isinstance(v, Kept) else v
+                  for k, v in self._kwargs.items()}
         try:
             self._value = self._fn(*args, **kwargs)
         except Exception as exc:  # noqa: BLE001 - raised again by result()
@@ -177,113 +321,88 @@ class Pending:
             What the function raises (a :class:`~softmaps.errors.SoftmapsError` raised in the
             helper is raised here as it was).
         """
-        if not self._done:
-            reply = None if self._tid is None else self._helper._reply(self._tid)
-            from .errors import SoftmapsError
+        caught: list = []
+        with self._lock:
+            if not self._done:
+                from .errors import SoftmapsError
 
-            if reply is not None and reply[0] == "ok":
-                _, _, self._value, caught, self.seconds = reply
-                self.remote = True
-                from ._warn import user_level
-
-                for category, message in caught:
-                    warnings.warn(message, category, stacklevel=user_level())
-            elif reply is not None and isinstance(reply[2], SoftmapsError):
-                self._error, self.seconds, self.remote = reply[2], reply[4], True
-            else:
-                self._local()
-            self._done = True
-            self._args = self._kwargs = None
+                reply = None if self._tid is None else self._channel.reply(self._tid)
+                if self._unwanted is not None:
+                    self._unwanted.detach()
+                if reply is not None and reply[0] == "ok":
+                    _, self._value, caught, self.seconds = reply
+                    self.remote = True
+                elif reply is not None and isinstance(reply[1], SoftmapsError):
+                    _, self._error, caught, self.seconds = reply
+                    self.remote = True
+                else:
+                    self._local()
+                self._done = True
+                self._args = self._kwargs = ()
+        # (after the state is settled: a warning turned into an error by the caller's
+        # filters leaves a result that can still be taken)
+        for category, message, filename, lineno, module in caught:
+            warnings.warn_explicit(message, category, filename, lineno, module=module)
         if self._error is not None:
             raise self._error
         return self._value
 
 
-def _stop(proc: subprocess.Popen | None) -> None:
-    """End the child at once (a closed helper's work is not wanted, and it writes no
-    files), reap it and close its pipes; the threads blocked on them then return."""
-    if proc is None:
-        return
-    if proc.poll() is None:
-        proc.kill()
-    proc.wait()
-    for stream in (proc.stdin, proc.stdout):
-        try:
-            stream.close()
-        except (OSError, ValueError):
-            pass
-
-
 class Helper:
     """A second Python process that runs module-level functions for this one.
 
-    The child starts at once and imports :data:`WARM_MODULES` while the caller goes on.
-    Calls run one at a time, in the order submitted; :meth:`submit` sends the arguments
-    (pickled) and returns at once, :meth:`Pending.result` waits for the value. Close it
-    with :meth:`close` or a ``with`` block; a helper that is dropped or outlives the parent
-    ends too.
+    The child starts at once and imports :data:`WARM_MODULES` while the caller goes on; it
+    has the environment and working directory of this process at that moment. Calls run
+    one at a time, in the order submitted; :meth:`submit` sends the arguments (pickled) and
+    returns at once, :meth:`Pending.result` waits for the value. Close it with
+    :meth:`close` or a ``with`` block; a helper that is dropped, or whose parent exits or is
+    killed, ends too.
 
     Examples
     --------
     >>> import numpy as np
     >>> from softmaps.helper import Helper, Kept
     >>> with Helper() as helper:
-    ...     a = helper.submit(np.arange, 4, keep="a")
-    ...     total = helper.submit(np.sum, Kept("a"))
+    ...     a = helper.submit(np.arange, 4, keep=True)
+    ...     total = helper.submit(np.sum, Kept(a))
     ...     print(a.result(), total.result())
     [0 1 2 3] 6
     """
 
     def __init__(self) -> None:
         self._lock = threading.Lock()          # submissions, in order
-        self._cond = threading.Condition()     # answers, as the reader thread gets them
-        self._outbox: queue.SimpleQueue = queue.SimpleQueue()
         self._next = 0
-        self._replies: dict[int, tuple] = {}
-        self._broken = False
-        self._keys: dict[str, Pending] = {}
-        self._proc: subprocess.Popen | None = None
+        proc = None
         try:
-            self._proc = subprocess.Popen([sys.executable, "-c", _BOOTSTRAP],
-                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                          close_fds=True)
+            proc = subprocess.Popen([sys.executable, "-c", _BOOTSTRAP],
+                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                    close_fds=True)
             paths = pickle.dumps(list(sys.path), protocol=pickle.HIGHEST_PROTOCOL)
-            self._proc.stdin.write(_HEADER.pack(len(paths)) + paths)
-            self._proc.stdin.flush()
+            proc.stdin.write(_PATHS.pack(len(paths)) + paths)
+            proc.stdin.flush()
         except (OSError, ValueError, TypeError):  # no usable interpreter (embedded Python)
-            _stop(self._proc)
-            self._proc, self._broken = None, True
-        else:
+            if proc is not None:
+                _Channel(proc).stop()
+            proc = None
+        self._channel = channel = _Channel(proc)
+        if proc is not None:
             # Answers are read as they come, so that the child never waits on a full pipe
-            # while this process writes the next call's arguments.
-            threading.Thread(target=self._read_answers, args=(self._proc.stdout,),
+            # while this process writes the next call's arguments; calls are written by a
+            # thread of their own, since the child reads its first one only once it has
+            # imported the package.
+            threading.Thread(target=channel.read_answers, args=(proc.stdout,),
                              daemon=True).start()
-            # and calls are written by a thread of their own: the child reads its first one
-            # only once it has imported the package
-            threading.Thread(target=self._write_calls, args=(self._proc.stdin,),
+            threading.Thread(target=channel.write_calls, args=(proc.stdin,),
                              daemon=True).start()
-        self._finalizer = weakref.finalize(self, _stop, self._proc)
-
-    def _read_answers(self, stream) -> None:
-        while True:
-            try:
-                msg = _read(stream)
-            except Exception:  # noqa: BLE001 - a closed stream, an answer that does not unpickle
-                msg = None
-            with self._cond:
-                if msg is None:
-                    self._broken = True
-                    self._cond.notify_all()
-                    return
-                self._replies[msg[1]] = msg
-                self._cond.notify_all()
+        self._finalizer = weakref.finalize(self, channel.stop)
 
     @property
     def alive(self) -> bool:
         """Whether the child is running (calls submitted now go to it)."""
-        return self._proc is not None and self._proc.poll() is None
+        proc = self._channel.proc
+        return proc is not None and proc.poll() is None and not self._channel.broken
 
-    def submit(self, fn: Callable, *args, keep: str | None = None, **kwargs) -> Pending:
+    def submit(self, fn: Callable, *args, keep: bool = False, **kwargs) -> Pending:
         """Run ``fn(*args, **kwargs)`` in the helper.
 
         Parameters
@@ -292,66 +411,49 @@ class Helper:
             A module-level function (it is sent by name).
         *args, **kwargs
             Its arguments, pickled; a :class:`Kept` stands for an earlier kept value.
-        keep : str, optional
-            Keep the value in the helper under this key, for later calls' :class:`Kept`.
+        keep : bool
+            Keep the value in the helper, for later calls' :class:`Kept` (until one of them
+            releases it).
 
         Returns
         -------
         Pending
+            Computed here when taken, if it cannot go to the helper: ``fn`` is not found by
+            name, an argument does not pickle, or a :class:`Kept` stands for a value the
+            helper does not hold.
         """
         module, name = getattr(fn, "__module__", None), getattr(fn, "__qualname__", "")
+        refs = [v for v in (*args, *kwargs.values()) if isinstance(v, Kept)]
+        sendable = (bool(module and name) and "." not in name and "<" not in name
+                    and all(r.pending._tid is not None and r.pending._channel is self._channel
+                            for r in refs))
         tid = None
-        if module and name and "." not in name and "<" not in name:
-            with self._lock:
-                if self.alive and not self._broken:
-                    try:
-                        data = pickle.dumps((self._next, module, name, args, kwargs, keep),
-                                            protocol=pickle.HIGHEST_PROTOCOL)
-                    except (pickle.PicklingError, TypeError, AttributeError):
-                        pass                # (computed here when taken)
-                    else:
-                        tid, self._next = self._next, self._next + 1
-                        self._outbox.put(_HEADER.pack(len(data)) + data)
-        pending = Pending(self, tid, fn, args, kwargs)
-        if keep is not None:
-            self._keys[keep] = pending
-        return pending
+        with self._lock:
+            if sendable and self.alive:
+                try:
+                    data = pickle.dumps((module, name, args, kwargs, bool(keep)),
+                                        protocol=pickle.HIGHEST_PROTOCOL)
+                except (pickle.PicklingError, TypeError, AttributeError, ValueError):
+                    pass                # (computed here when taken)
+                else:
+                    tid, self._next = self._next, self._next + 1
+                    self._channel.outbox.put(_HEADER.pack(len(data), tid) + data)
+        return Pending(self._channel, tid, fn, args, kwargs)
 
-    def _write_calls(self, stream) -> None:
-        while True:
-            data = self._outbox.get()
-            if data is None:
-                break
-            try:
-                stream.write(data)
-                stream.flush()
-            except (OSError, ValueError):
-                break                   # the child is gone: its calls are answered here
-        try:
-            stream.close()
-        except OSError:
-            pass
+    def forget(self, pending: Pending) -> None:
+        """Let the child drop the value it keeps of ``pending`` (a call submitted with
+        ``keep=True`` that no later call is to use).
 
-    def _reply(self, tid: int) -> tuple | None:
-        """The child's answer to call ``tid``, or None when it cannot give one."""
-        with self._cond:
-            while tid not in self._replies and not self._broken:
-                self._cond.wait()
-            return self._replies.pop(tid, None)
-
-    def _local_value(self, key: str) -> Any:
-        return self._keys[key].result()
+        Parameters
+        ----------
+        pending : Pending
+        """
+        self.submit(_nothing, Kept(pending, release=True))
 
     def close(self) -> None:
         """End the child (calls still pending are then computed here when taken)."""
         with self._lock:
-            proc, self._proc = self._proc, None
-            self._outbox.put(None)
-        _stop(proc)
-        with self._cond:
-            self._broken = True
-            self._cond.notify_all()
-        self._finalizer.detach()
+            self._finalizer()
 
     def __enter__(self) -> "Helper":
         return self

@@ -190,9 +190,10 @@ def _load_compiled() -> None:
 
 
 def _preprocess_pair(source, target, params: MapParams, report: Progress,
-                     helper=None) -> tuple[Shape, Shape, dict]:
-    """Both shapes (the given Shapes as they are) and the seconds spent preprocessing; with
-    a :class:`~softmaps.helper.Helper`, the target's in it (kept there as ``"target"``)
+                     helper=None) -> tuple[Shape, Shape, dict, object]:
+    """Both shapes (the given Shapes as they are), the seconds spent preprocessing and, with
+    a :class:`~softmaps.helper.Helper`, the :class:`~softmaps.helper.Pending` of the
+    target's preprocessing (kept in the helper; None without one): the target's runs there
     while the source's runs here."""
     n_patches = params.resolved_patches()
     options = params.preprocess_options()
@@ -201,7 +202,10 @@ def _preprocess_pair(source, target, params: MapParams, report: Progress,
     pending = None
     if helper is not None and not isinstance(target, Shape):
         report(f"preprocessing target: {what} (in a helper process)")
-        pending = helper.submit(preprocess, target, n_patches, keep="target", **options)
+        if isinstance(target, (str, os.PathLike)):
+            # (the helper keeps the working directory it started in)
+            target = os.path.abspath(target)
+        pending = helper.submit(preprocess, target, n_patches, keep=True, **options)
     shapes, timings = [], {}
     for side, obj in (("source", source), ("target", target)):
         if isinstance(obj, Shape):
@@ -218,7 +222,7 @@ def _preprocess_pair(source, target, params: MapParams, report: Progress,
         t = time.perf_counter()
         shapes.append(preprocess(obj, n_patches, **options))
         timings[f"preprocess_{side}"] = time.perf_counter() - t
-    return shapes[0], shapes[1], timings
+    return shapes[0], shapes[1], timings, pending
 
 
 def _warn_stops(stops: list[tuple[str, SolverResult]]) -> None:
@@ -719,7 +723,7 @@ def _check_helper(helper):
 def _compute(source, target, params: MapParams, partial, partial_area, output,
              report: Progress, helper) -> SoftMap:
     """The body of :func:`soft_map`, its inputs checked."""
-    s1, s2, timings = _preprocess_pair(source, target, params, report, helper)
+    s1, s2, timings, target_pending = _preprocess_pair(source, target, params, report, helper)
     if params.refine is None:
         from .refine import has_spectral_data
 
@@ -733,9 +737,12 @@ def _compute(source, target, params: MapParams, partial, partial_area, output,
                 for r in range(1, params.refine + 1))
                 and has_spectral_data(s1) and has_spectral_data(s2)):
             # beside the descriptor distances and the first solves
-            # (the target as the helper keeps it, when it preprocessed it)
+            # (the target as the helper keeps it, when it preprocessed it; its last use)
             prepared = helper.submit(spectral_inputs, s1,
-                                     s2 if isinstance(target, Shape) else Kept("target"))
+                                     s2 if target_pending is None
+                                     else Kept(target_pending, release=True))
+    if prepared is None and target_pending is not None:
+        helper.forget(target_pending)
     t = time.perf_counter()
     if partial is None:
         program = build_program(s1, s2, beta=params.beta, garbage_factor=params.garbage_factor,
