@@ -102,7 +102,7 @@ from scipy.sparse.csgraph import shortest_path
 from scipy.special import logsumexp
 
 from ._threads import Beside, side_by_side
-from .errors import SolverError
+from .errors import SoftmapsError, SolverError
 from .params import (DEFAULT_REFINE, DEFAULT_REFINE_METHOD, DEFAULT_REFINE_WEIGHT,
                      REFINE_METHODS)
 from .patches import Patches
@@ -433,16 +433,20 @@ def spectral_inputs(source, target) -> tuple[tuple[np.ndarray, np.ndarray], np.n
     -------
     descriptor_maps : ((n2,) int64, (n1,) int64)
         ``descriptor_point_maps(source, target)``.
-    symmetry : (n1,) int64
-        The source's self-symmetry.
+    symmetry : (n1,) int64 or SoftmapsError
+        The source's self-symmetry, or the error finding it raised (raised by the rounds
+        only if a round asks for the symmetry, as when they find it themselves).
     """
     from .fmap import self_symmetry
     from .solvers.admm.blas import blas_threads
 
     with blas_threads(1):
         maps = descriptor_point_maps(source, target, 1)
-        symmetry = self_symmetry(source.spectrum, source.descriptor, source.patches.centers,
-                                 source.center_distances)
+        try:
+            symmetry = self_symmetry(source.spectrum, source.descriptor,
+                                     source.patches.centers, source.center_distances)
+        except SoftmapsError as exc:
+            symmetry = exc
     return maps, symmetry
 
 
@@ -968,7 +972,13 @@ def refine_rounds(program: Program, solution, P: np.ndarray, source: Shape, targ
 
         if partial is None and prepared is not None:
             descriptor_maps, found = prepared.result()
-            symmetry = Beside(lambda: found, 1)
+
+            def found_symmetry():
+                if isinstance(found, BaseException):
+                    raise found
+                return found
+
+            symmetry = Beside(found_symmetry, 1)
         elif partial is None:
             # Only a round that is solved needs the symmetry (remembered across rounds and
             # maps); with a second thread it is found beside the point maps.
