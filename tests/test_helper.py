@@ -182,28 +182,33 @@ def test_result_from_two_threads():
         assert got == [45, 45]
 
 
+def _ends(pid: int, seconds: float = 5.0) -> bool:
+    """Whether process ``pid`` is gone within ``seconds``."""
+    import time
+
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.1)
+    return False
+
+
 def test_a_dropped_helper_ends_its_child():
     import gc
-    import time
 
     h = Helper()
     pid = h.submit(os.getpid).result()
     del h
     gc.collect()
-    for _ in range(50):
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            break
-        time.sleep(0.1)
-    else:
-        pytest.fail("the child of a dropped helper is still running")
+    assert _ends(pid), "the child of a dropped helper is still running"
 
 
-def test_the_child_ends_when_its_parent_is_killed(tmp_path):
+def test_the_child_ends_when_its_parent_is_killed():
     import subprocess
     import sys
-    import time
 
     code = ("import os, sys, time; from softmaps.helper import Helper; h = Helper(); "
             "print(h.submit(os.getpid).result(), flush=True); "
@@ -212,15 +217,10 @@ def test_the_child_ends_when_its_parent_is_killed(tmp_path):
     child = int(parent.stdout.readline())
     parent.kill()
     parent.wait()
-    for _ in range(50):
-        try:
-            os.kill(child, 0)
-        except ProcessLookupError:
-            break
-        time.sleep(0.1)
-    else:
+    gone = _ends(child)
+    if not gone:
         os.kill(child, signal.SIGKILL)
-        pytest.fail("the helper outlived its killed parent")
+    assert gone, "the helper outlived its killed parent"
 
 
 def test_relative_target_paths_are_read_where_the_caller_is(tmp_path, monkeypatch):
