@@ -89,13 +89,25 @@ def test_close_ends_the_child_and_pending_calls_run_here():
     assert pending.result() == 90000.0 and not pending.remote
 
 
-def test_soft_map_with_a_helper_is_the_same_map(tmp_path):
+@pytest.mark.parametrize("cores", [2, 4], ids=["target only", "spectral inputs too"])
+def test_soft_map_with_a_helper_is_the_same_map(monkeypatch, cores):
+    import softmaps.pipeline as pipeline
+
     src, tgt = softmaps.example_pair(resolution=0.08)
     plain = softmaps.soft_map(src, tgt, n_patches=12, n_threads=2)
+    monkeypatch.setattr(pipeline, "usable_cores", lambda: cores)
+    sent = []
+    original = Helper.submit
+
+    def submit(self, fn, *args, **kwargs):
+        sent.append(fn.__name__)
+        return original(self, fn, *args, **kwargs)
+
+    monkeypatch.setattr(Helper, "submit", submit)
     with Helper() as h:
         helped = softmaps.soft_map(src, tgt, n_patches=12, n_threads=2, helper=h)
-        # the target was preprocessed in the helper, and the spectral round's inputs too
-        assert h.submit(os.getpid).result() != os.getpid()
+    assert sent[0] == "preprocess"
+    assert ("spectral_inputs" in sent) is (cores >= pipeline.HELPER_SPECTRAL_CORES)
     assert "refine" in helped.metadata and len(helped.metadata["refine"]["rounds"]) == 2
     np.testing.assert_array_equal(helped.A, plain.A)
     assert [s["iterations"] for s in helped.metadata["solves"]] == \

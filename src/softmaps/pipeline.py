@@ -18,6 +18,7 @@ import numpy as np
 from .helper import Helper, Kept
 from ._io import check_writable
 from ._progress import Progress, ProgressLike
+from ._threads import usable_cores
 from ._warn import user_level
 from .errors import ParameterError
 from .gemd import DEFAULT_GARBAGE_FACTOR
@@ -33,7 +34,8 @@ from .solvers import SolverResult, make_solver
 from .solvers.highs import DELEGATED
 
 __all__ = ["soft_map", "build_program", "map_from_solution", "result_notes", "LAMBDA_STAR_TOL",
-           "SEED_TOL", "ROUND_SEED_TOL", "UNIFORM_TOL", "FLATTENING_BETA", "NEAR_UNIFORM"]
+           "SEED_TOL", "ROUND_SEED_TOL", "UNIFORM_TOL", "FLATTENING_BETA", "NEAR_UNIFORM",
+           "HELPER_SPECTRAL_CORES"]
 
 #: Relative gap to which lambda* is found before a scaled solve: the rule needs lambda* only
 #: to about a percent, and the automatic program's last digits are its slowest.
@@ -59,6 +61,10 @@ FLATTENING_BETA = 1.0
 #: ... and within which of uniform (relative sharpness ``1 + NEAR_UNIFORM``) a map it gave is
 #: reported as flattened by it.
 NEAR_UNIFORM = 1e-2
+#: Usable cores from which a helper process (:mod:`softmaps.helper`) also finds a spectral
+#: round's inputs (the solver runs at most two threads; on two cores the helper only
+#: preprocesses the target).
+HELPER_SPECTRAL_CORES = 3
 _UNSET = object()
 
 
@@ -628,9 +634,10 @@ def soft_map(
         Also save the result there (checked for writability before any computation).
     helper : bool or softmaps.helper.Helper
         Run the pieces of the map that depend on its inputs alone in a second Python
-        process (:mod:`softmaps.helper`): the target's preprocessing beside the source's,
-        and a spectral refinement round's descriptor point maps and the source's
-        self-symmetry beside the descriptor distances and the first solves. True starts one
+        process (:mod:`softmaps.helper`): the target's preprocessing beside the source's
+        and, with at least :data:`HELPER_SPECTRAL_CORES` usable cores, a spectral refinement
+        round's descriptor point maps and the source's self-symmetry beside the descriptor
+        distances and the first solves. True starts one
         for this call (the process imports the package, about half a second of another
         core) and ends it on return; a ``Helper`` is used as it is and left running, for a
         caller that starts it early or maps several pairs one after another. The map is the
@@ -730,7 +737,11 @@ def _compute(source, target, params: MapParams, partial, partial_area, output,
         params = params.replace(refine=params.resolved_refine(
             partial is None, has_spectral_data(s1) and has_spectral_data(s2)))
     prepared = None
-    if helper is not None and partial is None and params.refine:
+    # A spectral round's inputs go to the helper only where a core is left beside the
+    # solver's two threads: on two cores that work slowed the first solves by more than it
+    # took off the main process's path.
+    if (helper is not None and partial is None and params.refine
+            and usable_cores() >= HELPER_SPECTRAL_CORES):
         from .refine import has_spectral_data, round_method, spectral_inputs
 
         if (any(round_method(params.refine_method, False, r) == "spectral"
