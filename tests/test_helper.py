@@ -89,7 +89,7 @@ def test_close_ends_the_child_and_pending_calls_run_here():
     assert pending.result() == 90000.0 and not pending.remote
 
 
-@pytest.mark.parametrize("cores", [2, 4], ids=["target only", "spectral inputs too"])
+@pytest.mark.parametrize("cores", [1, 2], ids=["target only", "spectral inputs too"])
 def test_soft_map_with_a_helper_is_the_same_map(monkeypatch, cores):
     import softmaps.pipeline as pipeline
 

@@ -62,9 +62,8 @@ FLATTENING_BETA = 1.0
 #: reported as flattened by it.
 NEAR_UNIFORM = 1e-2
 #: Usable cores from which a helper process (:mod:`softmaps.helper`) also finds a spectral
-#: round's inputs (the solver runs at most two threads; on two cores the helper only
-#: preprocesses the target).
-HELPER_SPECTRAL_CORES = 3
+#: round's inputs; below it the helper only preprocesses the target.
+HELPER_SPECTRAL_CORES = 2
 _UNSET = object()
 
 
@@ -737,9 +736,8 @@ def _compute(source, target, params: MapParams, partial, partial_area, output,
         params = params.replace(refine=params.resolved_refine(
             partial is None, has_spectral_data(s1) and has_spectral_data(s2)))
     prepared = None
-    # A spectral round's inputs go to the helper only where a core is left beside the
-    # solver's two threads: on two cores that work slowed the first solves by more than it
-    # took off the main process's path.
+    # (on two cores this work slows the first solves while it runs, and the map still
+    # ends sooner in most runs: docs/performance.md, the helper process)
     if (helper is not None and partial is None and params.refine
             and usable_cores() >= HELPER_SPECTRAL_CORES):
         from .refine import has_spectral_data, round_method, spectral_inputs
