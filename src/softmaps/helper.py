@@ -86,9 +86,14 @@ class Kept:
         return (_Ref, (self.pending._tid, self.release))
 
 
-def _write(stream, tid: int, obj) -> None:
+def _frame(tid: int, obj) -> bytes:
+    """The message of call ``tid`` carrying ``obj`` (pickling errors propagate)."""
     data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    stream.write(_HEADER.pack(len(data), tid) + data)
+    return _HEADER.pack(len(data), tid) + data
+
+
+def _write(stream, tid: int, obj) -> None:
+    stream.write(_frame(tid, obj))
     stream.flush()
 
 
@@ -431,13 +436,12 @@ class Helper:
         with self._lock:
             if sendable and self.alive:
                 try:
-                    data = pickle.dumps((module, name, args, kwargs, bool(keep)),
-                                        protocol=pickle.HIGHEST_PROTOCOL)
+                    message = _frame(self._next, (module, name, args, kwargs, bool(keep)))
                 except (pickle.PicklingError, TypeError, AttributeError, ValueError):
                     pass                # (computed here when taken)
                 else:
                     tid, self._next = self._next, self._next + 1
-                    self._channel.outbox.put(_HEADER.pack(len(data), tid) + data)
+                    self._channel.outbox.put(message)
         return Pending(self._channel, tid, fn, args, kwargs)
 
     def forget(self, pending: Pending) -> None:
