@@ -720,6 +720,7 @@ def test_settings_are_validated_in_one_place(lp):
 
     for bad in (dict(tol=0), dict(time_limit=-1), dict(relax=2.0), dict(check_every=0),
                 dict(anderson=-1), dict(restart_beta=(0.2, 0.8)), dict(exact_share=2),
+                dict(exact_gap=0),
                 dict(compiled="yes"), dict(max_iter=1.5), dict(no_such_option=1)):
         with pytest.raises(ParameterError):
             Solver(lp, **bad)
@@ -768,6 +769,22 @@ def test_automatic_penalty_rule_is_continuous_and_grows_with_the_size():
     assert np.all(np.diff(values) >= 0)
     # no jump anywhere: each piece grows at most as n^3
     assert np.all(np.diff(np.log(values)) <= 3.0 * np.diff(np.log(sizes)) + 1e-12)
+
+
+def test_exact_gemds_start_at_the_smaller_of_the_two_gaps():
+    from softmaps.solvers.admm import Solver
+
+    prog = procedural((4, 4), (4, 5), beta=1e-3, seed=2)
+    runs = {g: [Solver(prog, exact_gap=g).solve(None, tol=tol) for tol in (1e-2, 1e-4)]
+            for g in (1.0, 2e-2, 1e-12)}
+    # a loose stage evaluates them from 2e-2 only, not from 20 x 1e-2
+    assert runs[2e-2][0].info["n_exact"] < runs[1.0][0].info["n_exact"]
+    # the tight stage's 20 x 1e-4 is below the default cap: the same solve
+    assert runs[2e-2][1].iterations == runs[1.0][1].iterations
+    assert runs[2e-2][1].info["n_exact"] == runs[1.0][1].info["n_exact"] > 1
+    # no cap reached: the only exact evaluation is the returned map's
+    for r in runs[1e-12]:
+        assert r.info["n_exact"] == 1 and r.status == "optimal"
 
 
 def test_partial_programs_start_from_their_own_penalty_rule(lp):

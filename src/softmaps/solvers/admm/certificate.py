@@ -274,7 +274,8 @@ class Certificate:
     nonneg_block : bool
         Whether the state has an ``A >= 0`` block (its ``Z0`` is a second candidate map).
     settings : Settings
-        The solve's settings (``tol``, ``exact_check``, ``exact_factor``, ``exact_share``).
+        The solve's settings (``tol``, ``exact_check``, ``exact_factor``, ``exact_gap``,
+        ``exact_share``).
     compiled : bool
         Project on the simplex with the compiled kernel (NumPy backend).
     """
@@ -292,7 +293,7 @@ class Certificate:
         self.partial = getattr(program, "partial", None)
         self.marginal = program.marginal if self.partial is not None else 1.0
         self.tol, self.exact_check = settings.tol, settings.exact_check
-        self.exact_factor = settings.exact_factor
+        self.exact_factor, self.exact_gap = settings.exact_factor, settings.exact_gap
         share = settings.exact_share
         # extra exact evaluations are paced by bound checks, not by the clock: the same
         # input gives the same map whatever the machine's load
@@ -301,7 +302,7 @@ class Certificate:
         self.A = self.y = self.dual = self.bounds = None
         self.exact = False
         self.n_exact = 0
-        self.n_near = 0        # bound checks within exact_factor * tol of the target gap
+        self.n_near = 0        # bound checks since the gap came within the exact GEMDs' gap
         self.exact_seconds = 0.0
 
     @property
@@ -461,7 +462,7 @@ class Certificate:
         avg = None if averaged is None else self._upper(*averaged)
         self.lower = max(self.lower, lower)
         gap = self.gap
-        near = self.exact_check and gap <= self.exact_factor * self.tol
+        near = self.exact_check and gap <= min(self.exact_factor * self.tol, self.exact_gap)
         want = self.exact_check and (force_exact or near) and not self.exact
         if want and np.isfinite(self.lower):
             t0 = time.perf_counter()

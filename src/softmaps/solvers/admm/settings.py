@@ -221,10 +221,14 @@ class Settings:
         Penalty of the ``A >= 0`` block relative to ``rho`` (kept through balancing); default
         :data:`NONNEG_WEIGHT` of the form.
     exact_check : bool
-        Evaluate exact edge GEMDs (:mod:`softmaps.gemd`) for the upper bound once the cheap bound is within
-        ``exact_factor * tol``, and for the returned map.
+        Evaluate exact edge GEMDs (:mod:`softmaps.gemd`) for the upper bound once the cheap
+        bound is within ``min(exact_factor * tol, exact_gap)``, and for the returned map.
     exact_factor : float
-        Gap, in units of ``tol``, below which exact GEMDs are evaluated.
+        Gap, in units of ``tol``, below which exact GEMDs are evaluated...
+    exact_gap : float
+        ... but never above this relative gap: a loose stage (``tol = 1e-2``) would
+        otherwise evaluate them at nearly every check from its start, where they cost up to
+        a third of its time and rarely bring its stop nearer.
     exact_share : float
         Near the end, the newest map's exact GEMDs are also evaluated at every
         ``round(1 / exact_share)``-th bound check when its flow bound is not the best (0:
@@ -322,6 +326,7 @@ class Settings:
     nonneg_weight: float | None = None
     exact_check: bool = True
     exact_factor: float = 20.0
+    exact_gap: float = 2e-2
     exact_share: float = 0.2
     anderson: int = 0
     safeguard: float = 2.0
@@ -362,7 +367,7 @@ class Settings:
             check(self, "check_every", check_int("check_every", self.check_every, 1))
         check(self, "check_horizon", check_int("check_horizon", self.check_horizon, 0))
         check(self, "flow_power", check_float("flow_power", self.flow_power))
-        for name in ("kappa_factor", "block_weight", "exact_factor", "safeguard",
+        for name in ("kappa_factor", "block_weight", "exact_factor", "exact_gap", "safeguard",
                      "balance_ratio"):
             check(self, name, check_positive(name, getattr(self, name)))
         if self.nonneg_weight is not None:

@@ -212,8 +212,8 @@ class Run:
     Each :meth:`solve` goes on from where the previous one stopped: the iterates, the
     penalty, the averaging windows and the certificate's best bounds carry over, so the
     iterates are those of one uninterrupted solve. The certificate evaluates exact GEMDs
-    once the gap is within ``exact_factor`` times the tolerance of the stage running, so a
-    loose first stage starts them sooner, and the stop of a later stage can differ from the
+    once the gap is within ``exact_factor`` times the tolerance of the stage running (at most
+    ``exact_gap``), so a loose first stage can start them sooner, and the stop of a later stage can differ from the
     uninterrupted solve's by a few bound checks either way. Which checks evaluate the bounds
     also follows the stage's tolerance (:class:`~.acceleration.CheckSchedule`), and the
     stall and bound-balance rules act at those checks only: where they change the penalty,
