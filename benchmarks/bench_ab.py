@@ -140,9 +140,13 @@ def main(argv=None) -> None:
             for n in args.sizes:
                 path = build(pair, n, 1e-3, cache)
                 shapes = _shapes(pair, n, cache) if default else None
-                # (first use of each tree's kernels compiles them: not timed)
+                # (first use of each tree's kernels compiles them: not timed; a map also
+                # compiles the descriptor and GEMD kernels, so its warm-up is a whole map)
                 for src in trees.values():
-                    _child(src, path, "fast", args.tol, args.threads, {"max_iter": 8})
+                    if default:
+                        _map_child(src, shapes, args.threads)
+                    else:
+                        _child(src, path, "fast", args.tol, args.threads, {"max_iter": 8})
                 secs = {"base": [], "work": []}
                 its, objs = {}, {}
                 for r in range(args.repeats):
