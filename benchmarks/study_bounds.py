@@ -129,14 +129,19 @@ def main(argv=None) -> int:
                     f"| {r['upper_lag']:.1e} | {r['lower_lag']:.1e} | {cell(r['upper_within'])} "
                     f"| {cell(r['lower_within'])} | {r['ref_gap']:.1e} | {r['ref_iterations']} |")
                 print(lines[-1], flush=True)
-    command = "python benchmarks/study_bounds.py " + shlex.join(
-        argv if argv is not None else sys.argv[1:])
-    text = (f"# study_bounds.py\n\n`{command.strip()}` (one thread; OPT is the middle of the "
-            f"reference bracket)\n\n" + "\n".join(lines) + "\n")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    _write(args.out, text)
-    _write(args.out.with_suffix(".json"), json.dumps(rows, indent=1))
+    write_report("study_bounds.py", argv, "one thread; OPT is the middle of the reference "
+                 "bracket", "\n".join(lines), rows, args.out)
     return 0
+
+
+def write_report(script: str, argv, note: str, body: str, rows: list, out: Path) -> None:
+    """A study's table at ``out`` under the command that made it, its rows beside it
+    (``.json``), each written atomically."""
+    command = f"python benchmarks/{script} " + shlex.join(
+        argv if argv is not None else sys.argv[1:])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _write(out, f"# {script}\n\n`{command.strip()}` ({note})\n\n{body}\n")
+    _write(out.with_suffix(".json"), json.dumps(rows, indent=1))
 
 
 if __name__ == "__main__":

@@ -27,9 +27,7 @@ the meshes of ``$SOFTMAPS_DATA`` (see ``bench_settings.py``).
 from __future__ import annotations
 
 import argparse
-import json
 import pickle
-import shlex
 import sys
 from pathlib import Path
 
@@ -39,8 +37,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 from bench_settings import CACHE, DATA, PAIRS, RESULTS  # noqa: E402
-from bench_solver import _write  # noqa: E402
-from study_bounds import first_within  # noqa: E402
+from study_bounds import first_within, write_report  # noqa: E402
 
 
 def last_program(pair: str, n: int, cache: Path):
@@ -107,7 +104,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ref-max-iter", type=int, default=100000)
     ap.add_argument("--out", type=Path, default=RESULTS / "study_round_bounds.md")
     ap.add_argument("--cache", type=Path, default=None,
-                    help="folder of the kept programs (default: in the temporary folder)")
+                    help="folder of the kept programs (default: in the temporary folder; delete "
+                         "it after a change of the package: the round's program follows the map)")
     args = ap.parse_args(argv)
     cache = args.cache or CACHE
     cache.mkdir(parents=True, exist_ok=True)
@@ -151,14 +149,9 @@ def main(argv=None) -> int:
                               f"| {r['over']} of {r['edges']} | {r['top1']:.5f} "
                               f"| {r['top10']:.5f} | {r['top50']:.5f} |")
                 print(splits[-1], flush=True)
-    command = "python benchmarks/study_round_bounds.py " + shlex.join(
-        argv if argv is not None else sys.argv[1:])
-    text = (f"# study_round_bounds.py\n\n`{command.strip()}` (one thread; OPT is the middle of "
-            f"the reference bracket; lags relative to |OPT|)\n\n" + "\n".join(stops)
-            + "\n\n" + "\n".join(splits) + "\n")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    _write(args.out, text)
-    _write(args.out.with_suffix(".json"), json.dumps(rows, indent=1))
+    write_report("study_round_bounds.py", argv, "one thread; OPT is the middle of the reference "
+                 "bracket; lags relative to |OPT|", "\n".join(stops) + "\n\n" + "\n".join(splits),
+                 rows, args.out)
     return 0
 
 
