@@ -22,8 +22,8 @@ default map (``soft_map`` on the preprocessed shapes, its refinement round inclu
 seconds are all its solves', the iterations each solve's, and its last round's objective
 tells whether the two commits give the same map). ``--max-iter K`` stops each solve
 after K iterations (a fixed amount of work at large sizes; not with ``default``). The
-programs and shapes are built once, with the working tree's code. Writes ``bench_ab.md`` into ``--out`` (default
-``benchmarks/results``).
+programs and shapes are built once, with the working tree's code. Writes ``bench_ab.md``
+into ``--out`` (default ``benchmarks/results``).
 """
 from __future__ import annotations
 
@@ -41,7 +41,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from bench_solver import DATA, PAIRS, RESULTS, _write, build, child_env, run_child  # noqa: E402
+from bench_solver import (DATA, PAIRS, RESULTS, _write, build, child_env,  # noqa: E402
+                          json_child, run_child)
 
 REPO = HERE.parent
 
@@ -87,13 +88,11 @@ def map_one(path: str, threads: int) -> dict:
 
 def _map_child(tree_src: Path, path: Path, threads: int) -> dict:
     """:func:`map_one` in a fresh process with the code under ``tree_src``."""
-    env = dict(os.environ, PYTHONPATH=str(tree_src))
-    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--one-map",
-                          str(path), str(threads)], capture_output=True, text=True, env=env)
-    try:
-        return json.loads(out.stdout.strip().splitlines()[-1])
-    except (IndexError, json.JSONDecodeError):
-        sys.exit(f"a map with {tree_src} failed:\n{out.stderr[-2000:]}")
+    row, err = json_child([Path(__file__).resolve(), "--one-map", path, threads],
+                          dict(os.environ, PYTHONPATH=str(tree_src)))
+    if row is None:
+        sys.exit(f"a map with {tree_src} failed:\n{err[-2000:]}")
+    return row
 
 
 def _g(x) -> str:

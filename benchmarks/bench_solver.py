@@ -199,16 +199,21 @@ def child_env(threads: int, options: dict, ref_threads: int | None = None,
     return env
 
 
-def run_child(path: Path, solver: str, tol: float, time_limit: float,
-              env: dict) -> tuple[dict | None, str]:
-    """:func:`run_one` in a fresh process: its row (None if it crashed) and its stderr."""
-    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--one", str(path),
-                          solver, str(tol), str(time_limit)],
-                         capture_output=True, text=True, env=env)
+def json_child(argv: list, env: dict) -> tuple[dict | None, str]:
+    """``python *argv`` in a fresh process: the JSON row of its last line of output (None if
+    it crashed) and its stderr."""
+    out = subprocess.run([sys.executable, *map(str, argv)], capture_output=True, text=True,
+                         env=env)
     try:
         return json.loads(out.stdout.strip().splitlines()[-1]), out.stderr
     except (IndexError, json.JSONDecodeError):
         return None, out.stderr
+
+
+def run_child(path: Path, solver: str, tol: float, time_limit: float,
+              env: dict) -> tuple[dict | None, str]:
+    """:func:`run_one` in a fresh process: its row (None if it crashed) and its stderr."""
+    return json_child([Path(__file__).resolve(), "--one", path, solver, tol, time_limit], env)
 
 
 def run_pdlp(prog, tol: float, time_limit: float) -> dict:

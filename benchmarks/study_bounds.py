@@ -57,6 +57,11 @@ def first_within(history, opt: float, tol: float) -> tuple[int | None, int | Non
     return up, lo
 
 
+def cell(v) -> str:
+    """A table cell: ``-`` for None."""
+    return "-" if v is None else str(v)
+
+
 def study(prog, options: dict, tol: float, ref: tuple[float, float]) -> dict:
     """One solve of the automatic program to ``tol`` and where its bounds stood."""
     from softmaps.solvers.admm import Solver
@@ -109,9 +114,6 @@ def main(argv=None) -> int:
     lines = ["| pair | N | settings | iterations | gap | upper - OPT | OPT - lower "
              "| upper within tol/2 at | lower within tol/2 at | ref gap | ref iterations |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
-
-    def cell(v):
-        return "-" if v is None else str(v)
 
     for n in args.sizes:
         for pair in args.pairs:

@@ -37,7 +37,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 from bench_settings import CACHE, DATA, PAIRS, RESULTS  # noqa: E402
-from study_bounds import first_within, write_report  # noqa: E402
+from study_bounds import cell, first_within, write_report  # noqa: E402
 
 
 def last_program(pair: str, n: int, cache: Path):
@@ -69,12 +69,14 @@ def last_program(pair: str, n: int, cache: Path):
     return seen[-1]
 
 
-def excess_at(solver, prog, lam: float, k: int, opt: float, smooth_opt: float,
+def excess_at(solver, lam: float, k: int, opt: float, smooth_opt: float,
               y_opt: float) -> dict:
-    """The split of the excess of the ``k``-th x-iterate's projected map over ``OPT``."""
+    """The split of the excess of the ``k``-th x-iterate's projected map over ``OPT``
+    (``solver``: a solver of the program, for its exact GEMDs and ``Phi``)."""
     from softmaps.solvers.admm import Solver
     from softmaps.solvers.admm.projections import proj_simplex
 
+    prog = solver.program
     res = Solver(prog, n_threads=1, max_iter=k, tol=1e-12).solve(lam)
     P = proj_simplex(res.info["last_x"]["A"])
     g = np.concatenate(solver.exact_max.edges(P))
@@ -112,15 +114,16 @@ def main(argv=None) -> int:
     stops = ["| pair | N | iterations | gap | upper - OPT | OPT - lower | upper within tol/2 at "
              "| lower within tol/2 at | lower within tol at | ref gap | ref iterations |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    splits = ["| pair | N | K | OPT - best lower | best upper - OPT | iterate - OPT | smooth part | lam (y_max - y*) "
-              "| edges over y* | y_max / y* | 10th / y* | 50th / y* |",
+    splits = ["| pair | N | K | OPT - best lower | best upper - OPT | iterate - OPT | smooth part "
+              "| lam (y_max - y*) | edges over y* | y_max / y* | 10th / y* | 50th / y* |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     rows = []
     for n in args.sizes:
         for pair in args.pairs:
             prog, lam = last_program(pair, n, cache)
             solver = Solver(prog, n_threads=1)
-            ref = Solver(prog, n_threads=1, max_iter=args.ref_max_iter).solve(lam, tol=args.ref_tol)
+            ref = Solver(prog, n_threads=1, max_iter=args.ref_max_iter).solve(lam,
+                                                                              tol=args.ref_tol)
             opt = 0.5 * (float(ref.info["upper"]) + float(ref.info["lower"]))
             y_opt = float(max(g.max() for g in solver.exact_max.edges(ref.A)))
             smooth_opt = float(ref.objective) - lam * y_opt
@@ -131,20 +134,20 @@ def main(argv=None) -> int:
             stop = dict(pair=pair, N=n, iterations=res.iterations, gap=float(res.gap),
                         upper_lag=(float(res.info["upper"]) - opt) / scale,
                         lower_lag=(opt - float(res.info["lower"])) / scale,
-                        upper_within=up_at, lower_within=lo_at, lower_within_tol=lo_tol, ref_gap=float(ref.gap),
-                        ref_iterations=ref.iterations, lam=lam)
+                        upper_within=up_at, lower_within=lo_at, lower_within_tol=lo_tol,
+                        ref_gap=float(ref.gap), ref_iterations=ref.iterations, lam=lam)
             rows.append(stop)
             stops.append(f"| {pair} | {n} | {res.iterations} | {res.gap:.1e} "
                          f"| {stop['upper_lag']:.1e} | {stop['lower_lag']:.1e} "
-                         f"| {'-' if up_at is None else up_at} | {'-' if lo_at is None else lo_at} "
-                         f"| {'-' if lo_tol is None else lo_tol} "
+                         f"| {cell(up_at)} | {cell(lo_at)} | {cell(lo_tol)} "
                          f"| {ref.gap:.1e} | {ref.iterations} |")
             print(stops[-1], flush=True)
             for k in args.at:
-                r = excess_at(solver, prog, lam, k, opt, smooth_opt, y_opt)
+                r = excess_at(solver, lam, k, opt, smooth_opt, y_opt)
                 r.update(pair=pair, N=n)
                 rows.append(r)
-                splits.append(f"| {pair} | {n} | {k} | {r['best_lower']:.2e} | {r['best_upper']:.2e} | {r['iterate']:.2e} "
+                splits.append(f"| {pair} | {n} | {k} | {r['best_lower']:.2e} "
+                              f"| {r['best_upper']:.2e} | {r['iterate']:.2e} "
                               f"| {r['smooth']:.2e} | {r['continuity']:.2e} "
                               f"| {r['over']} of {r['edges']} | {r['top1']:.5f} "
                               f"| {r['top10']:.5f} | {r['top50']:.5f} |")
