@@ -104,10 +104,22 @@ def test_soft_map_with_a_helper_is_the_same_map(monkeypatch, cores):
         return original(self, fn, *args, **kwargs)
 
     monkeypatch.setattr(Helper, "submit", submit)
+    from softmaps.helper import Pending
+
+    taken = Pending.result
+
+    def result(self):
+        sent.append(f"result of {self._fn.__name__}")
+        return taken(self)
+
+    monkeypatch.setattr(Pending, "result", result)
     with Helper() as h:
         helped = softmaps.soft_map(src, tgt, n_patches=12, n_threads=2, helper=h)
     assert sent[0] == "preprocess"
     assert ("spectral_inputs" in sent) is (cores >= pipeline.HELPER_SPECTRAL_CORES)
+    if cores >= pipeline.HELPER_SPECTRAL_CORES:
+        # sent with the source, to run next in the child, before the target is waited for
+        assert sent.index("spectral_inputs") < sent.index("result of preprocess")
     assert "refine" in helped.metadata and len(helped.metadata["refine"]["rounds"]) == 2
     np.testing.assert_array_equal(helped.A, plain.A)
     assert [s["iterations"] for s in helped.metadata["solves"]] == \
@@ -249,3 +261,68 @@ def test_relative_target_paths_are_read_where_the_caller_is(tmp_path, monkeypatc
         helped = softmaps.soft_map(src, "t.off", n_patches=12, refine=0, helper=h)
     plain = softmaps.soft_map(src, "t.off", n_patches=12, refine=0)
     np.testing.assert_array_equal(helped.A, plain.A)
+
+
+@pytest.mark.parametrize("argv, wanted", [
+    (["map", "a.off", "b.off"], None),
+    (["-v", "map", "a.off", "b.off", "--threads", "4"], None),
+    (["map", "a.off", "b.off", "--helper", "--threads", "1"], True),
+    (["map", "a.off", "b.off", "--no-helper"], False),
+    (["map", "a.off", "b.off", "--threads", "1"], False),
+    (["map", "a.off", "b.off", "--threads=1"], False),
+    (["map", "-h"], False),
+    (["preprocess", "a.off"], False),
+    (["map", "a.off", "b.off", "--threads", "x"], False),
+    ([], False),
+])
+def test_the_map_command_starts_its_helper_before_parsing(monkeypatch, argv, wanted):
+    from softmaps import _threads
+    from softmaps.cli import _early
+
+    for cores in (1, 2):
+        monkeypatch.setattr(_threads, "usable_cores", lambda: cores)
+        assert _early.wanted(argv) is (cores >= 2 if wanted is None else wanted)
+
+
+def test_an_early_helper_is_taken_by_the_map_or_ended(monkeypatch, tmp_path, capsys):
+    from softmaps import _threads
+    from softmaps.cli import _early
+    from softmaps.cli.example import write_off
+    from softmaps.cli.main import main
+
+    monkeypatch.setattr(_threads, "usable_cores", lambda: 2)
+    started, closed, used = [], [], []
+    real_start, real_close = Helper.__init__, Helper.close
+
+    def init(self, *a, **k):
+        started.append(self)
+        real_start(self, *a, **k)
+
+    def close(self):
+        closed.append(self)
+        real_close(self)
+
+    monkeypatch.setattr(Helper, "__init__", init)
+    monkeypatch.setattr(Helper, "close", close)
+    import softmaps.pipeline as pipeline
+    real_soft_map = pipeline.soft_map
+
+    def soft_map(*a, helper=False, **k):
+        used.append(helper)
+        return real_soft_map(*a, helper=helper, **k)
+
+    monkeypatch.setattr(pipeline, "soft_map", soft_map)
+    paths = []
+    for m in softmaps.example_pair(resolution=0.08):
+        paths.append(str(tmp_path / f"{m.name}.off"))
+        write_off(paths[-1], m.V, m.F)
+    assert main(["map", *paths, "-o", str(tmp_path / "m.npz"), "-n", "12", "-q"]) == 0
+    # one helper, started before the parser and used by the map, then ended
+    assert len(started) == 1 and used == started and started[0] in closed
+    assert not started[0].alive and _early.take() is None
+    # a usage error after an early start: the helper is ended all the same
+    started.clear()
+    with pytest.raises(SystemExit):
+        main(["map", *paths, "--patches", "many"])
+    assert len(started) == 1 and started[0] in closed and not started[0].alive
+    capsys.readouterr()

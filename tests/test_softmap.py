@@ -354,15 +354,21 @@ def test_package_attributes_are_lazy():
     import sys
 
     code = ("import sys, softmaps\n"
-            "heavy = ('matplotlib', 'plotly', 'dask', 'distributed', 'numba', 'ot',\n"
-            "         'softmaps.evaluate', 'softmaps.transfer', 'softmaps.viz',\n"
-            "         'softmaps.collection')\n"
+            "heavy = ('numpy', 'scipy', 'matplotlib', 'plotly', 'dask', 'distributed',\n"
+            "         'numba', 'ot', 'softmaps.evaluate', 'softmaps.transfer',\n"
+            "         'softmaps.viz', 'softmaps.collection')\n"
             "print(sorted(m for m in heavy if m in sys.modules))\n"
-            "names = ('analysis', 'evaluate', 'transfer', 'viz', 'collection', 'MapParams')\n"
-            "print(all(hasattr(softmaps, n) and n in dir(softmaps) for n in names))\n")
+            "names = ('analysis', 'evaluate', 'transfer', 'viz', 'collection', 'MapParams',\n"
+            "         'soft_map', 'Shape', 'preprocess')\n"
+            "print(all(hasattr(softmaps, n) and n in dir(softmaps) for n in names))\n"
+            "import softmaps.preprocess as sub, softmaps.mesh\n"
+            "print(callable(softmaps.preprocess), sub is softmaps.preprocess)\n"
+            "from softmaps import *\n"
+            "print(sorted(set(softmaps.__all__) - set(globals())))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
-    assert out == ["[]", "True"]
+    # the function, not the submodule of its name, even once that is imported
+    assert out == ["[]", "True", "True", "True", "[]"]
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         softmaps.nope
 

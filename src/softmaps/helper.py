@@ -40,9 +40,20 @@ from typing import Any
 
 __all__ = ["Helper", "Kept", "Pending"]
 
-#: Modules the child imports before its first call (the parent goes on meanwhile).
-WARM_MODULES = ("softmaps.preprocess", "softmaps.fmap", "softmaps.refine", "potpourri3d",
-                "robust_laplacian", "scipy.sparse.linalg", "scipy.spatial")
+#: Modules the child imports before its first call (the parent goes on meanwhile): what a
+#: shape's preprocessing needs, a map's first call.
+WARM_MODULES = ("softmaps.preprocess", "potpourri3d", "robust_laplacian", "scipy.sparse.linalg")
+#: Modules it imports once its first call is answered (a spectral round's inputs need them),
+#: so that they do not delay that call.
+LATER_MODULES = ("softmaps.fmap", "softmaps.refine", "scipy.spatial")
+
+
+def _import_all(names) -> None:
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except Exception:  # noqa: BLE001 - a call that needs it reports the failure
+            pass
 
 # (Ctrl-C reaches the whole process group: the parent handles it and ends the child)
 _BOOTSTRAP = ("import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); "
@@ -139,11 +150,8 @@ def serve() -> None:
     os.dup2(2, 1)
     sys.stdout = sys.stderr
     threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
-    for name in WARM_MODULES:
-        try:
-            importlib.import_module(name)
-        except Exception:  # noqa: BLE001 - a call that needs it reports the failure
-            pass
+    _import_all(WARM_MODULES)
+    later = LATER_MODULES
     kept: dict[int, Any] = {}
 
     def value_of(v):
@@ -184,6 +192,9 @@ def serve() -> None:
                 _write(wfile, tid, reply)
             except (pickle.PicklingError, TypeError, AttributeError, ValueError):
                 _write(wfile, tid, ("error", None, caught, time.perf_counter() - t))
+            if later:
+                _import_all(later)
+                later = ()
     except (KeyboardInterrupt, BrokenPipeError):
         pass                        # the parent is going away
     finally:
@@ -356,8 +367,9 @@ class Pending:
 class Helper:
     """A second Python process that runs module-level functions for this one.
 
-    The child starts at once and imports :data:`WARM_MODULES` while the caller goes on; it
-    has the environment and working directory of this process at that moment. Calls run
+    The child starts at once and imports :data:`WARM_MODULES` while the caller goes on (and
+    :data:`LATER_MODULES` after its first call); it has the environment and working
+    directory of this process at that moment. Calls run
     one at a time, in the order submitted; :meth:`submit` sends the arguments (pickled) and
     returns at once, :meth:`Pending.result` waits for the value. Close it with
     :meth:`close` or a ``with`` block; a helper that is dropped, or whose parent exits or is

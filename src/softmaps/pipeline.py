@@ -195,11 +195,13 @@ def _load_compiled() -> None:
 
 
 def _preprocess_pair(source, target, params: MapParams, report: Progress,
-                     helper=None) -> tuple[Shape, Shape, dict, object]:
+                     helper=None, source_ready=None) -> tuple[Shape, Shape, dict, object]:
     """Both shapes (the given Shapes as they are), the seconds spent preprocessing and, with
     a :class:`~softmaps.helper.Helper`, the :class:`~softmaps.helper.Pending` of the
     target's preprocessing (kept in the helper; None without one): the target's runs there
-    while the source's runs here."""
+    while the source's runs here. ``source_ready(source, pending)`` is called with the source
+    Shape and that Pending as soon as the source is ready and before the target is waited
+    for (only when the target is preprocessed in the helper)."""
     n_patches = params.resolved_patches()
     options = params.preprocess_options()
     what = (f"spectrum ({params.n_eigs} eigenpairs), {params.descriptor.upper()}, "
@@ -217,6 +219,8 @@ def _preprocess_pair(source, target, params: MapParams, report: Progress,
             shapes.append(obj)
             continue
         if side == "target" and pending is not None:
+            if source_ready is not None:
+                source_ready(shapes[0], pending)
             if not isinstance(source, Shape):
                 # (needed next, by the descriptor distances)
                 _load_compiled()
@@ -714,6 +718,34 @@ def soft_map(
             helper.close()
 
 
+def _wants_spectral_inputs(helper, params: MapParams, partial, s1: Shape,
+                           s2: Shape | None) -> bool:
+    """Whether the helper finds the spectral rounds' inputs (``s2`` None: a target still
+    being preprocessed there, taken to carry the spectral data as preprocess makes it)."""
+    # (on two cores this work slows the first solves while it runs, and the map still
+    # ends sooner in most runs: docs/performance.md, the helper process)
+    if helper is None or partial is not None or usable_cores() < HELPER_SPECTRAL_CORES:
+        return False
+    from .refine import has_spectral_data, round_method
+
+    spectral = has_spectral_data(s1) and (s2 is None or has_spectral_data(s2))
+    rounds = params.refine if params.refine is not None else \
+        params.resolved_refine(True, spectral)
+    return bool(rounds and spectral and any(
+        round_method(params.refine_method, False, r) == "spectral"
+        for r in range(1, rounds + 1)))
+
+
+def _submit_spectral_inputs(helper, s1: Shape, s2: Shape | None, target_pending):
+    """The helper's :func:`~softmaps.refine.spectral_inputs` of the pair, beside the
+    descriptor distances and the first solves (the target as the helper keeps it, when it
+    preprocessed it: its last use there)."""
+    from .refine import spectral_inputs
+
+    return helper.submit(spectral_inputs, s1, s2 if target_pending is None
+                         else Kept(target_pending, release=True))
+
+
 def _check_helper(helper):
     """The :class:`~softmaps.helper.Helper` a map uses, or None (``True``: a new one)."""
     if helper is None or helper is False:
@@ -729,28 +761,27 @@ def _check_helper(helper):
 def _compute(source, target, params: MapParams, partial, partial_area, output,
              report: Progress, helper) -> SoftMap:
     """The body of :func:`soft_map`, its inputs checked."""
-    s1, s2, timings, target_pending = _preprocess_pair(source, target, params, report, helper)
+    early = []
+
+    def source_ready(s1, pending):
+        # The target the helper is preprocessing will carry the spectral data (preprocess
+        # computes it): its spectral inputs go to the helper now, to run right after the
+        # target there, while this process loads the compiled sweep and waits.
+        if _wants_spectral_inputs(helper, params, partial, s1, None):
+            early.append(_submit_spectral_inputs(helper, s1, None, pending))
+
+    s1, s2, timings, target_pending = _preprocess_pair(source, target, params, report, helper,
+                                                       source_ready)
     if params.refine is None:
         from .refine import has_spectral_data
 
         params = params.replace(refine=params.resolved_refine(
             partial is None, has_spectral_data(s1) and has_spectral_data(s2)))
     prepared = None
-    # (on two cores this work slows the first solves while it runs, and the map still
-    # ends sooner in most runs: docs/performance.md, the helper process)
-    if (helper is not None and partial is None and params.refine
-            and usable_cores() >= HELPER_SPECTRAL_CORES):
-        from .refine import has_spectral_data, round_method, spectral_inputs
-
-        if (any(round_method(params.refine_method, False, r) == "spectral"
-                for r in range(1, params.refine + 1))
-                and has_spectral_data(s1) and has_spectral_data(s2)):
-            # beside the descriptor distances and the first solves
-            # (the target as the helper keeps it, when it preprocessed it; its last use)
-            prepared = helper.submit(spectral_inputs, s1,
-                                     s2 if target_pending is None
-                                     else Kept(target_pending, release=True))
-    if prepared is None and target_pending is not None:
+    if _wants_spectral_inputs(helper, params, partial, s1, s2):
+        prepared = early[0] if early else _submit_spectral_inputs(helper, s1, s2,
+                                                                  target_pending)
+    elif target_pending is not None and not early:
         helper.forget(target_pending)
     t = time.perf_counter()
     if partial is None:

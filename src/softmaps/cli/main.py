@@ -20,6 +20,7 @@ from typing import Sequence
 
 from .. import __version__
 from ..errors import SoftmapsError
+from . import _early
 
 #: Subcommand modules, in the order ``--help`` lists them.
 COMMANDS = ("map", "preprocess", "example", "sweep", "evaluate", "view", "demo",
@@ -94,6 +95,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         :class:`~softmaps.errors.SoftmapsError`, one line), and usage errors (argparse's
         message); 130 interrupted.
     """
+    # (the helper of a map starts before the parser, whose imports it then overlaps)
+    _early.start(sys.argv[1:] if argv is None else argv)
+    try:
+        return _run(argv)
+    finally:
+        _early.close()
+
+
+def _run(argv: Sequence[str] | None) -> int:
+    """:func:`main` once the early helper, if any, is started."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

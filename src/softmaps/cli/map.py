@@ -114,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
     """
     from ..helper import Helper
     from .._io import check_writable
+    from . import _early
     from ..pipeline import soft_map
     from ..program import check_partial
 
@@ -138,8 +139,10 @@ def run(args: argparse.Namespace) -> int:
         from ..viz.figures import check_figure_path
 
         check_figure_path(args.png)
-    # started first: the helper imports the package while the inputs are read
-    helper = Helper() if use_helper(args) else None
+    # started before the parser (softmaps.cli._early) or now: the helper imports the
+    # package while the inputs are read
+    helper = (_early.take() or Helper()) if use_helper(args) else None
+    _early.close()
     try:
         src = load_input(args.source, args, keep_largest=params.keep_largest)
         tgt = load_input(args.target, args, keep_largest=params.keep_largest)
