@@ -99,6 +99,22 @@ def _g(x) -> str:
     return "-" if x is None else f"{x:.9g}"
 
 
+def checkout(rev: str, where: Path) -> Path:
+    """A detached git worktree of commit ``rev`` at ``where`` (exits if it cannot be made);
+    end it with :func:`remove_checkout`."""
+    made = subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach",
+                           str(where), rev], capture_output=True, text=True)
+    if made.returncode != 0:
+        sys.exit(f"cannot check out {rev!r}: {made.stderr.strip()}")
+    return where
+
+
+def remove_checkout(where: Path) -> None:
+    """Remove the worktree :func:`checkout` made."""
+    subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(where)],
+                   capture_output=True)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--base", required=True, help="the commit to compare against")
@@ -121,11 +137,7 @@ def main(argv=None) -> None:
     solver = "fast" if args.solve == "automatic" else "fixed:0.2"
     options = {} if args.max_iter is None else {"max_iter": args.max_iter}
     tmp = Path(tempfile.mkdtemp(prefix="softmaps_ab_"))
-    worktree = tmp / "base"
-    made = subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach",
-                           str(worktree), args.base], capture_output=True, text=True)
-    if made.returncode != 0:
-        sys.exit(f"cannot check out {args.base!r}: {made.stderr.strip()}")
+    worktree = checkout(args.base, tmp / "base")
     trees = {"base": worktree / "src", "work": REPO / "src"}
     default = args.solve == "default"
     lines = ["| pair | N | solve | base seconds | work seconds | work / base (median) "
@@ -167,8 +179,7 @@ def main(argv=None) -> None:
                     f"{its['base']} / {its['work']} |"
                     + (f" {_g(objs['base'])} / {_g(objs['work'])} |" if default else ""))
     finally:
-        subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force",
-                        str(worktree)], capture_output=True)
+        remove_checkout(worktree)
         shutil.rmtree(tmp, ignore_errors=True)   # the built programs
     command = "python benchmarks/bench_ab.py " + shlex.join(argv if argv is not None
                                                              else sys.argv[1:])

@@ -19,7 +19,13 @@ one after another and the repeats alternate, so every variant sees the same mach
   Python program does;
 - ``--refine 0`` (with ``--refine 0``): the unrefined map;
 - ``--no-helper`` (with ``--no-helper``): the map without its helper process
-  (:mod:`softmaps.helper`), all of its work in the one process.
+  (:mod:`softmaps.helper`), all of its work in the one process;
+- ``at REV`` (with ``--base REV``): the command with the code of commit ``REV`` (checked out
+  in a temporary git worktree and put first on ``PYTHONPATH``), to compare a change
+  side by side. The command of the working tree then runs the same way (``python -c`` of
+  ``softmaps.cli.main.console``, the working tree's ``src`` first on the path), each tree
+  first runs one untimed map (its compiled kernels are cached per source tree), and the
+  order of the variants alternates from repeat to repeat.
 
 Before every run ``python -m timeit "sum(range(10**6))"``'s best loop is taken as a probe of
 the machine's single-thread speed (its range goes in the table: a quiet 2-core machine reads
@@ -41,6 +47,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shutil
 import statistics
 import subprocess
 import sys
@@ -55,8 +62,12 @@ sys.path.insert(0, str(HERE))
 
 from bench_solver import DATA, PAIRS  # noqa: E402  (the same two pairs)
 from table1 import RESULTS, write_results  # noqa: E402
+from bench_ab import REPO, checkout, remove_checkout  # noqa: E402
 
 _TEARDOWN = "import sys; from softmaps.cli.main import main; sys.exit(main())"
+# the installed script's body, for a tree put on PYTHONPATH
+_CONSOLE = ("import sys; from softmaps.cli.main import console; sys.argv[0] = 'softmaps'; "
+            "console()")
 
 
 def executable() -> str:
@@ -92,13 +103,13 @@ def _tree_rss_mb(pid: int) -> float:
     return total
 
 
-def run(cmd: list[str]) -> dict:
-    """One command: wall seconds, seconds from its last output to its exit (the flush of
-    stdout comes before any teardown), peak resident MB (the child's own, ``os.wait4``) and
-    the map's solve seconds."""
+def run(cmd: list[str], env: dict | None = None) -> dict:
+    """One command (in environment ``env``, default this one's): wall seconds, seconds from
+    its last output to its exit (the flush of stdout comes before any teardown), peak
+    resident MB (the child's own, ``os.wait4``) and the map's solve seconds."""
     with tempfile.TemporaryFile() as ferr:
         t = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=ferr)
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=ferr, env=env)
         # the whole process tree's resident memory (a helper process's too), sampled
         tree, stop = [0.0], threading.Event()
 
@@ -149,29 +160,58 @@ def main(argv=None) -> int:
     ap.add_argument("--quiet-wait", type=float, default=900.0, metavar="S",
                     help="longest wait for a quiet moment before a run (default 900 s; the "
                          "run then goes ahead and its probe shows it)")
+    ap.add_argument("--base", default=None, metavar="REV",
+                    help="also time the command with the code of commit REV, side by side")
     ap.add_argument("--out", type=Path, default=RESULTS / "bench_cli")
     args = ap.parse_args(argv)
     if not DATA.exists():
         print(f"bench_cli: no data at {DATA} (set SOFTMAPS_DATA)", file=sys.stderr)
         return 2
+    tmp_base = Path(tempfile.mkdtemp(prefix="softmaps_cli_")) if args.base else None
+    try:
+        return _series(args, argv, tmp_base)
+    finally:
+        if tmp_base is not None:
+            remove_checkout(tmp_base / "base")
+            shutil.rmtree(tmp_base, ignore_errors=True)
+
+
+def _series(args, argv, tmp_base: Path | None) -> int:
+    """The runs, the table and the files of :func:`main`."""
     exe = executable()
-    # each variant: its name, and the command's words before and after "map SRC TGT -o OUT"
-    variants = [("softmaps map", [exe], [])]
+    head, env = [exe], None
+    if args.base:
+        head = [sys.executable, "-c", _CONSOLE]
+        env = dict(os.environ, PYTHONPATH=str(REPO / "src"))
+    # each variant: its name, the command's words before and after "map SRC TGT -o OUT"
+    # and its environment
+    variants = [("softmaps map", head, [], env)]
+    if args.base:
+        base_src = checkout(args.base, tmp_base / "base") / "src"
+        variants.append((f"at {args.base}", [sys.executable, "-c", _CONSOLE], [],
+                         dict(os.environ, PYTHONPATH=str(base_src))))
     if args.teardown:
-        variants.append(("main() + teardown", [sys.executable, "-c", _TEARDOWN], []))
+        variants.append(("main() + teardown", [sys.executable, "-c", _TEARDOWN], [], env))
     if args.refine == 0:
-        variants.append(("--refine 0", [exe], ["--refine", "0"]))
+        variants.append(("--refine 0", head, ["--refine", "0"], env))
     if args.no_helper:
-        variants.append(("--no-helper", [exe], ["--no-helper"]))
+        variants.append(("--no-helper", head, ["--no-helper"], env))
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
             for _ in range(args.load)]
     rows = []
     try:
         with tempfile.TemporaryDirectory() as tmp:
+            if args.base:
+                # (a tree's first map compiles its kernels)
+                a, b = (str(DATA / p) for p in PAIRS[args.pairs[0]])
+                for _, head_, tail, env_ in variants[:2]:
+                    run(head_ + ["map", a, b, "-o", str(Path(tmp) / "warm.npz"), "-q"]
+                        + tail, env_)
             for rep in range(args.repeats):
                 for pair in args.pairs:
                     a, b = (str(DATA / p) for p in PAIRS[pair])
-                    for name, head, tail in variants:
+                    order = variants[::-1] if args.base and rep % 2 else variants
+                    for name, head_, tail, env_ in order:
                         ms = probe()
                         if args.quiet_below is not None:
                             until = time.perf_counter() + args.quiet_wait
@@ -179,7 +219,7 @@ def main(argv=None) -> int:
                                 time.sleep(5.0)
                                 ms = probe()
                         out = str(Path(tmp) / "map.npz")
-                        r = run(head + ["map", a, b, "-o", out, "-q"] + tail)
+                        r = run(head_ + ["map", a, b, "-o", out, "-q"] + tail, env_)
                         rows.append(dict(pair=pair, variant=name, repeat=rep, **r,
                                          timeit_ms=ms, load=args.load))
                         print(f"{pair:16s} {name:18s} {r['wall']:6.2f} s  exit {r['exit']:.2f} s"
