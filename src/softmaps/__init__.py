@@ -22,6 +22,7 @@ __version__ = "0.1.0"
 import importlib
 import sys
 import types
+from typing import TYPE_CHECKING
 
 from .errors import (MapFileError, MeshError, OutputError, ParameterError, SchedulerError,
                      SoftmapsError, SolverError, StoreError)
@@ -37,6 +38,16 @@ _LAZY_NAMES = {
     "Program": "program", "MapParams": "params",
     "build_program": "pipeline", "soft_map": "pipeline", "SoftMap": "softmap",
 }
+
+if TYPE_CHECKING:  # (for type checkers and editors; at run time see __getattr__)
+    from .examples import example_pair, example_shape
+    from .mesh import Mesh, load_mesh, make_mesh
+    from .params import MapParams
+    from .patches import Patches, compute_patches
+    from .pipeline import build_program, soft_map
+    from .preprocess import Shape, descriptor_distances, preprocess
+    from .program import Program
+    from .softmap import SoftMap
 
 #: Submodules listed by ``dir(softmaps)``; these and the others are imported on first use
 #: as attributes of the package (some pull in plotting, HiGHS or Dask).
