@@ -617,8 +617,9 @@ class WindowAverage:
 #: whether both modes' kernels have run. Timing state only: a step's iterate is the same in
 #: either mode.
 _LAST_MODE: dict = {}
-#: Largest probe interval a chooser starts with.
-NEW_EVERY = 256
+#: Largest probe interval a chooser starts with: a map's next program often starts as other
+#: work of the map ends (its helper process's, say), and a probe costs a few steps.
+NEW_EVERY = 64
 
 
 class ThreadChooser:
