@@ -2,12 +2,12 @@
 
 Building the parser imports NumPy and SciPy (the subcommands' options name the package's
 parameters), about half a second in which a helper started afterwards would still be
-starting. :func:`start` reads just enough of the arguments to tell whether ``softmaps map``
-will want a helper (:func:`softmaps.cli.map.use_helper` decides on the parsed arguments)
-and starts one at once, so that its interpreter and imports run beside the parser's;
-:func:`take` hands it to the command, and :func:`close` ends one nobody took. A guess that
-is wrong either way costs time only: the command starts its own helper, or ends this one.
-This module imports nothing heavy.
+starting. :func:`start` reads just enough of the arguments for :func:`use_helper`, the
+decision ``softmaps map`` makes on its parsed arguments, and starts a helper at once, so
+that its interpreter and imports run beside the parser's; :func:`take` hands it to the
+command, and :func:`close` ends one nobody took. A guess that is wrong either way costs
+time only: the command starts its own helper, or ends this one. This module imports
+nothing heavy.
 """
 from __future__ import annotations
 
@@ -29,8 +29,6 @@ def wanted(argv: Sequence[str]) -> bool:
     -------
     bool
     """
-    from .._threads import usable_cores
-
     argv = list(argv)
     rest = [a for a in argv if a not in ("-v", "--verbose")]
     if not rest or rest[0] != "map" or "-h" in argv or "--help" in argv:
@@ -42,12 +40,32 @@ def wanted(argv: Sequence[str]) -> bool:
         known, _ = pre.parse_known_args(rest[1:])
     except SystemExit:      # (a malformed option: the real parser reports it)
         return False
-    if known.helper is not None:
-        return bool(known.helper)
-    try:
-        n = None if known.n_threads is None else int(known.n_threads)
-    except ValueError:
-        return False
+    if known.helper is None:
+        try:
+            known.n_threads = None if known.n_threads is None else int(known.n_threads)
+        except ValueError:
+            return False
+    return use_helper(known)
+
+
+def use_helper(args: argparse.Namespace) -> bool:
+    """Whether the map runs with a helper process: ``--helper``/``--no-helper``, else when
+    two cores are usable and ``--threads`` allows more than one.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+
+    Returns
+    -------
+    bool
+    """
+    from .._threads import usable_cores
+
+    choice = getattr(args, "helper", None)
+    if choice is not None:
+        return bool(choice)
+    n = getattr(args, "n_threads", None)
     return usable_cores() >= 2 and (n is None or n >= 2)
 
 

@@ -7,6 +7,7 @@ import os
 import numpy as np
 
 from ..errors import ParameterError
+from ._early import use_helper
 from ._common import (add_point_cloud_args, add_preprocess_args, add_program_args,
                       add_refine_args, add_threads_arg, check_distinct_paths, load_input,
                       map_params, options_named)
@@ -76,27 +77,6 @@ def write_point_map(path: str | os.PathLike, ids: np.ndarray) -> None:
 
     with atomic_path(path) as tmp:
         np.savetxt(tmp, np.asarray(ids, dtype=np.int64), fmt="%d")
-
-
-def use_helper(args: argparse.Namespace) -> bool:
-    """Whether the map runs with a helper process: ``--helper``/``--no-helper``, else when
-    two cores are usable and ``--threads`` allows more than one.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-
-    Returns
-    -------
-    bool
-    """
-    from .._threads import usable_cores
-
-    choice = getattr(args, "helper", None)
-    if choice is not None:
-        return bool(choice)
-    n = getattr(args, "n_threads", None)
-    return usable_cores() >= 2 and (n is None or n >= 2)
 
 
 def run(args: argparse.Namespace) -> int:
